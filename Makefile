@@ -1,0 +1,51 @@
+# harvest: every command a user or CI needs. `make demo` and `make test` work on a fresh clone.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+# Exact pins live here, not in pyproject (which keeps loose ranges): these wheels install offline,
+# and the CPU-only torch 2.13.0 wheel breaks torchvision (`operator torchvision::nms does not exist`).
+TORCH_PINS := torch==2.14.1 torchvision==0.29.1
+STAMP  := $(VENV)/.installed
+BENCH_STAMP := $(VENV)/.installed-bench
+export YOLO_OFFLINE := true
+export YOLO_AUTOINSTALL := false
+export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
+
+.PHONY: venv demo test bench lint clean help
+
+help:
+	@echo "make demo   create .venv, install, run the merge demo on a generated scene"
+	@echo "make test   install and run the whole test suite"
+	@echo "make bench  benchmarks against SAHI and supervision (slow; installs them in .venv)"
+	@echo "make lint   ruff"
+
+$(STAMP): pyproject.toml Makefile
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q $(TORCH_PINS)
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $@
+
+venv: $(STAMP)
+
+demo: venv
+	$(BIN)/harvest demo
+
+test: venv
+	$(BIN)/python -m pytest -q
+
+lint: venv
+	$(BIN)/ruff check harvest tests bench
+
+# SAHI declares GUI opencv-python, which clashes with the headless OpenCV Ultralytics uses; its
+# merge code needs neither, so it goes in without its declared dependencies.
+$(BENCH_STAMP): $(STAMP)
+	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11'
+	$(BIN)/python -m pip install -q 'supervision>=0.20' shapely fire click requests
+	touch $@
+
+bench: $(BENCH_STAMP)
+	$(BIN)/python bench/merge.py
+
+clean:
+	rm -rf $(VENV) .yolo .pytest_cache .ruff_cache datasets/demo

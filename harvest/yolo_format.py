@@ -1,0 +1,73 @@
+"""YOLO label text: ``class cx cy w h [conf]`` per line, normalised to [0, 1].
+
+The format the Ultralytics trainer reads and ``predict(save_txt=True, save_conf=True)`` writes.
+Pure functions over text, so ingest, export and ``harvest merge`` share one parser with one set of
+error messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class LabelError(ValueError):
+    """A label line is malformed; the message names the line and what is wrong."""
+
+
+@dataclass(frozen=True)
+class YoloLabels:
+    class_ids: np.ndarray  # (n,) int
+    xywhn: np.ndarray  # (n, 4) normalised centre x, centre y, width, height
+    conf: np.ndarray | None  # (n,) when every line had a sixth column
+
+
+def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
+    """Parse label text; LabelError on a malformed line or a coordinate outside [0, 1].
+
+    The rule is the trainer's own (Ultralytics rejects values above 1): each of cx, cy, w, h must lie
+    in [0, 1]. A box whose corner pokes past the border is kept; converting it clips it.
+    """
+    classes, coords, confs = [], [], []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) not in (5, 6):
+            raise LabelError(f"line {lineno}: expected 'class cx cy w h [conf]', got {len(parts)} fields")
+        try:
+            cls = float(parts[0])
+            values = [float(v) for v in parts[1:]]
+        except ValueError:
+            raise LabelError(f"line {lineno}: not a number in {line.strip()!r}") from None
+        if not np.isfinite([cls, *values]).all() or cls != int(cls) or cls < 0:
+            raise LabelError(f"line {lineno}: class must be a non-negative integer, got {parts[0]!r}")
+        cx, cy, w, h = values[:4]
+        if w <= 0 or h <= 0:
+            raise LabelError(f"line {lineno}: width and height must be positive, got {w} x {h}")
+        if min(cx, cy, w, h) < -tolerance or max(cx, cy, w, h) > 1 + tolerance:
+            raise LabelError(f"line {lineno}: coordinates {cx} {cy} {w} {h} are outside [0, 1] (not normalised?)")
+        classes.append(int(cls))
+        coords.append((cx, cy, w, h))
+        confs.append(values[4] if len(values) == 5 else None)
+    conf = None
+    if confs and all(c is not None for c in confs):
+        conf = np.asarray(confs, dtype=np.float64)
+    return YoloLabels(
+        class_ids=np.asarray(classes, dtype=np.int64),
+        xywhn=np.asarray(coords, dtype=np.float64).reshape(-1, 4),
+        conf=conf,
+    )
+
+
+def format_yolo_txt(class_ids, xywhn, conf=None) -> str:
+    """Label text with six decimals, one line per box (and a confidence column when given)."""
+    lines = []
+    xywhn = np.asarray(xywhn, dtype=np.float64).reshape(-1, 4)
+    for k, (cls, row) in enumerate(zip(np.asarray(class_ids).tolist(), xywhn.tolist(), strict=True)):
+        fields = [str(int(cls))] + [f"{v:.6f}" for v in row]
+        if conf is not None:
+            fields.append(f"{float(conf[k]):.6f}")
+        lines.append(" ".join(fields))
+    return "\n".join(lines) + ("\n" if lines else "")
