@@ -55,7 +55,7 @@ def test_swimmer_seen_also_as_boat_keeps_its_box_next_to_the_real_boat():
     boxes = np.array([boat, swimmer, twin], float)
     m = merge_boxes(boxes, [0.6, 0.2, 0.35], [BOAT, SWIMMER, BOAT], protected=PROTECTED)
     assert len(m) == 2
-    small = int(np.argmin((m.boxes[:, 2] - m.boxes[:, 0])))
+    small = int(np.argmin(m.boxes[:, 2] - m.boxes[:, 0]))
     assert sorted(m.members[small].tolist()) == [1, 2]
     assert m.class_ids[small] == BOAT  # the best member's class, as the rule says ...
     assert m.guarded[small] and m.flagged[small]  # ... but guarded and flagged for review first
