@@ -10,23 +10,40 @@ import os
 import tempfile
 from pathlib import Path
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+FILE_MODE = 0o666 & ~_UMASK
+"""mkstemp creates 0600 files; written files get the usual mode so the app and other users can read them."""
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Replace ``path`` with ``data`` atomically, creating the parent folder if needed."""
+
+def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> Path:
+    """Replace ``path`` with ``data`` atomically, creating the parent folder if needed.
+
+    ``fsync=False`` keeps the rename atomic but leaves flushing to the caller: the recorder writes
+    many images that way and calls :func:`sync_all` once before committing the log that names them.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), FILE_MODE)
             fh.write(data)
             fh.flush()
-            os.fsync(fh.fileno())
+            if fsync:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    if fsync:
+        _fsync_dir(path.parent)
     return path
+
+
+def sync_all() -> None:
+    """Flush every written file to disk (one call instead of one fsync per image)."""
+    os.sync()
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

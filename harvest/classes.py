@@ -17,6 +17,9 @@ import yaml
 DEFAULT_CLASSES_FILE = Path(__file__).resolve().parent.parent / "labels" / "classes.yaml"
 
 
+DROP_TARGETS = {"-", "ignore", "drop"}
+
+
 class TaxonomyError(ValueError):
     """The classes file, a class map or a class name is wrong; the message says which and why."""
 
@@ -87,16 +90,20 @@ class Taxonomy:
             raise TaxonomyError(f"unknown class {name!r}; known classes: {', '.join(self.names)}")
         return found
 
-    def map_names(self, names, class_map: dict[str, str] | None = None) -> dict[str, int]:
+    def map_names(self, names, class_map: dict[str, str] | None = None) -> dict[str, int | None]:
         """Map foreign class names onto ids: the class map first, then names and aliases.
 
+        A class map target of ``-`` (or ``ignore``) maps a name to None: its boxes are dropped.
         Raises one TaxonomyError listing every name that maps nowhere, with the fix to apply.
         """
         class_map = {normalise_name(k): v for k, v in (class_map or {}).items()}
-        mapping: dict[str, int] = {}
+        mapping: dict[str, int | None] = {}
         missing: list[str] = []
         for name in names:
             target = class_map.get(normalise_name(name), name)
+            if str(target).strip().lower() in DROP_TARGETS:
+                mapping[name] = None
+                continue
             found = self.lookup(target)
             if found is None:
                 missing.append(str(name))
@@ -106,7 +113,8 @@ class Taxonomy:
             example = ",".join(f"{m}=<class>" for m in missing[:3])
             raise TaxonomyError(
                 f"no class for {', '.join(repr(m) for m in missing)}; known classes: {', '.join(self.names)}. "
-                f"Map them with --class-map \"{example}\" or add an alias to {self.source}"
+                f"Map them with --class-map \"{example}\" (<class> '-' drops those boxes) "
+                f"or add an alias to {self.source}"
             )
         return mapping
 

@@ -68,6 +68,140 @@ def cmd_merge(args) -> int:
     return EXIT_OK if report.files else EXIT_BAD_INPUT
 
 
+def cmd_record(args) -> int:
+    from tqdm import tqdm
+
+    from harvest.classes import parse_class_map
+    from harvest.detect import DetectorError, YoloDetector
+    from harvest.record import (
+        Recorder,
+        RecordError,
+        RecordOptions,
+        describe_source,
+        iter_source,
+        note_model,
+        note_run,
+        open_or_create,
+    )
+    from harvest.store import StoreError
+    from harvest.workspace import default_mission_name, mission_dir, workspace_dir
+
+    taxonomy = _taxonomy(args)
+    options = RecordOptions(
+        conf=args.conf, imgsz=args.imgsz, merge_threshold=args.merge_threshold, metric="ios",
+        every=args.every, batch=args.batch, strict=args.strict, max_frames=args.max_frames,
+    )
+    try:
+        kind, total = describe_source(args.source)
+        name = args.mission or default_mission_name(args.source)
+        root = mission_dir(workspace_dir(args.workspace), name)
+        detector = YoloDetector(_model_path(args.model), conf=args.conf, imgsz=args.imgsz, device=args.device)
+        class_map = parse_class_map(args.class_map)
+        taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
+        store = open_or_create(root)
+        recorder = Recorder(
+            store, detector, taxonomy, options, class_map=class_map,
+            on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr),
+        )
+        note_model(store, detector, options)
+        if total is not None and args.max_frames is not None:
+            total = min(total, args.max_frames)
+        with tqdm(total=total, unit="frame", desc=f"record {name}", disable=args.quiet, dynamic_ncols=True) as bar:
+            summary = recorder.run(iter_source(args.source, args.every, args.max_frames), progress=bar)
+        note_run(store, detector, options, args.source, summary)
+    except (RecordError, DetectorError, StoreError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"mission {name}: {summary.line()}")
+    print(f"  log: {store.log_path.resolve()}")
+    print(f"next: harvest missions{_ws(args)}   (then review the merged boxes in `harvest app`)")
+    if summary.frames == 0 and summary.already == 0:
+        return EXIT_BAD_INPUT
+    return EXIT_OK
+
+
+def _ws(args) -> str:
+    return f" --workspace {args.workspace}" if getattr(args, "workspace", None) else ""
+
+
+def _model_path(value: str | None) -> Path:
+    from harvest.demo_model import DEMO_WEIGHTS
+    from harvest.detect import DetectorError
+
+    if value:
+        return Path(value)
+    if not DEMO_WEIGHTS.is_file():
+        raise DetectorError(f"{DEMO_WEIGHTS}: the bundled demo model is missing; `make model` rebuilds it")
+    return DEMO_WEIGHTS
+
+
+def cmd_ingest(args) -> int:
+    from tqdm import tqdm
+
+    from harvest.classes import parse_class_map
+    from harvest.ingest import IngestError, ingest, is_mission_folder
+    from harvest.store import StoreError
+    from harvest.workspace import default_mission_name, mission_dir, workspace_dir
+
+    taxonomy = _taxonomy(args)
+    path = Path(args.path)
+    try:
+        name = args.mission or (path.name if is_mission_folder(path) else default_mission_name(str(path)))
+        root = mission_dir(workspace_dir(args.workspace), name)
+        names = [n.strip() for n in args.names.split(",")] if args.names else None
+        with tqdm(unit="frame", desc=f"ingest {name}", disable=args.quiet, dynamic_ncols=True) as bar:
+            summary = ingest(
+                path, root, taxonomy, label_format=args.format, class_map=parse_class_map(args.class_map),
+                names=names, progress=bar,
+                report=lambda item, reason: tqdm.write(f"skip: {item}: {reason}", file=sys.stderr),
+            )
+    except (IngestError, StoreError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    for note in summary.notes:
+        print(f"note: {note}")
+    print(f"mission {name}: {summary.line()}")
+    print(f"next: harvest missions{_ws(args)}")
+    if args.strict and summary.skipped:
+        return EXIT_BAD_INPUT
+    return EXIT_OK if (summary.frames or summary.already) else EXIT_BAD_INPUT
+
+
+def cmd_missions(args) -> int:
+    from harvest.store import StoreError
+    from harvest.workspace import list_missions, workspace_dir
+
+    rows, problems = [], []
+    for store in list_missions(workspace_dir(args.workspace)):
+        try:
+            view = store.view()
+        except StoreError as exc:
+            problems.append(str(exc))
+            continue
+        counts = view.counts()
+        model = view.mission.get("model") or {}
+        rows.append({
+            "mission": store.root.name,
+            "path": str(store.root.resolve()),
+            "model": Path(model.get("path", "")).name or None,
+            **{k: counts[k] for k in ("frames", "raw", "merged", "human", "skipped", "reviewed")},
+            "by_class": counts["by_class"],
+        })
+    for p in problems:
+        print(f"error: {p}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return EXIT_OK
+    if not rows:
+        print(f"no missions in {workspace_dir(args.workspace).resolve()}; `harvest record SOURCE` makes one")
+        return EXIT_OK
+    print(f"{'mission':<28}{'frames':>8}{'raw':>8}{'merged':>8}{'human':>7}{'skipped':>9}{'reviewed':>10}  model")
+    for r in rows:
+        print(f"{r['mission']:<28}{r['frames']:>8}{r['raw']:>8}{r['merged']:>8}{r['human']:>7}{r['skipped']:>9}"
+              f"{r['reviewed']:>10}  {r['model'] or '-'}")
+    return EXIT_OK
+
+
 def cmd_classes(args) -> int:
     taxonomy = _taxonomy(args)
     if args.json:
@@ -121,6 +255,56 @@ def build_parser() -> argparse.ArgumentParser:
     _merge_options(merge)
     merge.set_defaults(func=cmd_merge)
 
+    record = sub.add_parser(
+        "record",
+        help="run the detector at conf 0.1 and the merge filter over frames, into a mission log",
+        description="Record SOURCE into a mission: an image folder, a glob ('frames/*.jpg'), a video file "
+        "(every k-th frame with --every) or a camera index (0). Raw and merged detections, the original bytes "
+        "(once, under their sha256) and a crop per merged box are stored. Running again on the same frames adds "
+        "nothing; a run that was killed finishes the rest. Exit 0 when something was recorded, 2 when nothing "
+        "could be.",
+    )
+    record.add_argument("source", metavar="SOURCE")
+    record.add_argument("--model", help="YOLO weights, a local .pt (default: the bundled models/harvest-demo.pt)")
+    record.add_argument("--conf", type=_unit_interval, default=0.1, help="detector confidence (default: %(default)s)")
+    record.add_argument("--imgsz", type=int, default=640, help="inference size (default: %(default)s)")
+    record.add_argument("--mission", help="mission name (default: from the source's name)")
+    record.add_argument("--every", type=_positive, default=1, help="video: record every k-th frame (default: 1)")
+    record.add_argument("--batch", type=_positive, default=8, help="frames per inference batch (default: %(default)s)")
+    record.add_argument("--max-frames", type=_positive, help="stop after this many frames")
+    record.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    record.add_argument("--class-map", help="model class names onto the taxonomy: 'person=swimmer,vessel=boat'")
+    record.add_argument("--strict", action="store_true", help="stop at the first input that cannot be used")
+    record.add_argument("--quiet", action="store_true", help="no progress bar")
+    _workspace_option(record)
+    _merge_options(record)
+    record.set_defaults(func=cmd_record)
+
+    ing = sub.add_parser(
+        "ingest",
+        help="import a mission folder, or an image folder with YOLO / COCO / VOC labels as ground truth",
+        description="Import PATH into a workspace mission. A mission folder (with log.json) is validated "
+        "(log, sha256 of every original, no paths out of the folder) and merged in. An image folder with labels "
+        "becomes human-accepted ground truth; class names are mapped onto labels/classes.yaml through its aliases "
+        "and --class-map. Re-ingesting adds nothing.",
+    )
+    ing.add_argument("path", metavar="PATH")
+    ing.add_argument("--mission", help="target mission name (default: from PATH)")
+    ing.add_argument("--format", choices=["auto", "yolo", "coco", "voc"], default="auto",
+                     help="label format of an image folder (default: found from the files)")
+    ing.add_argument("--class-map", help="source=target class pairs: 'jetski=boat,life_saving_appliances=buoy' "
+                     "(target '-' drops that class)")
+    ing.add_argument("--names", help="YOLO class names in id order, when there is no data.yaml/classes.txt")
+    ing.add_argument("--strict", action="store_true", help="exit 2 if any input was skipped")
+    ing.add_argument("--quiet", action="store_true", help="no progress bar")
+    _workspace_option(ing)
+    ing.set_defaults(func=cmd_ingest)
+
+    missions = sub.add_parser("missions", help="list the missions of the workspace with their counts")
+    missions.add_argument("--json", action="store_true", help="machine-readable output")
+    _workspace_option(missions)
+    missions.set_defaults(func=cmd_missions)
+
     classes = sub.add_parser("classes", help="list the taxonomy: ids, names, aliases, protected classes")
     classes.add_argument("--json", action="store_true", help="machine-readable output")
     classes.set_defaults(func=cmd_classes)
@@ -137,6 +321,23 @@ def _merge_options(p: argparse.ArgumentParser) -> None:
             "--metric", choices=["ios", "both", "iou"], default="ios",
             help="overlap: intersection over the smaller box (ios), over the larger (both), or IoU (default: %(default)s)",
         )
+
+
+def _workspace_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--workspace", metavar="DIR",
+        help="where missions live (default: $HARVEST_WORKSPACE, else datasets/)",
+    )
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def _unit_interval(text: str) -> float:

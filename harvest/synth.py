@@ -12,7 +12,9 @@ Two levels:
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFilter
@@ -184,29 +186,113 @@ OBJECT_PAINT = {
     "ship": (120, 40, 40),
     "buoy": (250, 120, 20),
     "swimmer": (230, 180, 140),
-    "drowning_person": (230, 170, 130),
+    "drowning_person": (240, 200, 60),
     "garbage": (140, 130, 60),
+}
+
+# typical extent in pixels at 640 px frame width, (min, max) of the longer side
+OBJECT_SIZE = {
+    "boat": (40, 110),
+    "ship": (110, 220),
+    "buoy": (10, 20),
+    "swimmer": (12, 24),
+    "drowning_person": (12, 24),
+    "garbage": (14, 36),
 }
 
 
 def paint_objects(image: Image.Image, objects: np.ndarray, names: list[str]) -> Image.Image:
-    """Draw each object in its box: hulls with a wake, round buoys, heads with arms, debris."""
+    """Draw each object in its box: hulls with a wake, round buoys, swimmers, raised arms, debris."""
     img = image.copy()
     draw = ImageDraw.Draw(img)
-    for (x1, y1, x2, y2), name in zip(objects.tolist(), names, strict=True):
+    for (x1, y1, x2, y2), name in zip(np.asarray(objects).tolist(), names, strict=True):
         colour = OBJECT_PAINT.get(name, (200, 200, 200))
         w, h = x2 - x1, y2 - y1
+        cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
         if name in ("boat", "ship"):
-            draw.polygon([(x1, y1 + h * 0.2), (x2 - w * 0.25, y1), (x2, (y1 + y2) / 2),
+            draw.polygon([(x1, y1 + h * 0.2), (x2 - w * 0.25, y1), (x2, cy),
                           (x2 - w * 0.25, y2), (x1, y2 - h * 0.2)], fill=colour)
-            draw.line([(x1, (y1 + y2) / 2), (x1 - w * 0.6, (y1 + y2) / 2)], fill=(210, 225, 235), width=max(1, int(h / 5)))
+            if name == "ship":
+                draw.rectangle([x1 + w * 0.15, y1 + h * 0.3, x1 + w * 0.45, y2 - h * 0.3], fill=(230, 230, 230))
+            draw.line([(x1, cy), (x1 - w * 0.6, cy)], fill=(210, 225, 235), width=max(1, int(h / 5)))
         elif name == "buoy":
             draw.ellipse([x1, y1, x2, y2], fill=colour, outline=(255, 255, 255))
-        elif name in ("swimmer", "drowning_person"):
+        elif name == "swimmer":
             r = min(w, h) * 0.3
-            cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
             draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=colour)
             draw.line([(x1, cy), (x2, cy)], fill=colour, width=max(1, int(r / 2)))
+        elif name == "drowning_person":
+            r = min(w, h) * 0.25
+            draw.ellipse([x1, y1, x2, y2], outline=(235, 245, 250), width=max(1, int(r / 2)))  # splash
+            draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=colour)
+            draw.line([(cx - r, cy), (x1 + w * 0.15, y1)], fill=colour, width=max(1, int(r / 2)))
+            draw.line([(cx + r, cy), (x2 - w * 0.15, y1)], fill=colour, width=max(1, int(r / 2)))
         else:
-            draw.rectangle([x1, y1 + h * 0.3, x2, y2 - h * 0.2], fill=colour)
+            draw.polygon([(x1, y1 + h * 0.4), (x1 + w * 0.5, y1), (x2, y1 + h * 0.5),
+                          (x1 + w * 0.6, y2)], fill=colour)
     return img
+
+
+@dataclass(frozen=True)
+class LabelledScene:
+    image: Image.Image
+    boxes: np.ndarray  # (k, 4) pixel xyxy
+    names: list[str]
+
+
+def labelled_scene(names: list[str], width: int = 640, height: int = 480, *, seed: int = 0,
+                   max_objects: int = 8) -> LabelledScene:
+    """A water picture with 1..max_objects objects of random classes, and their exact boxes."""
+    rng = np.random.default_rng(seed)
+    scale = width / 640
+    k = int(rng.integers(1, max_objects + 1))
+    boxes, chosen = [], []
+    for _ in range(k * 4):  # rejection sampling: objects do not overlap
+        if len(boxes) == k:
+            break
+        name = names[int(rng.integers(len(names)))]
+        lo, hi = OBJECT_SIZE.get(name, (12, 40))
+        long_side = rng.uniform(lo, hi) * scale
+        aspect = rng.uniform(0.3, 0.5) if name in ("boat", "ship") else rng.uniform(0.7, 1.0)
+        w, h = (long_side, long_side * aspect) if name in ("boat", "ship", "garbage") else (long_side * aspect, long_side)
+        if w >= width - 2 or h >= height - 2:
+            continue
+        x1 = rng.uniform(1, width - w - 1)
+        y1 = rng.uniform(1, height - h - 1)
+        box = np.array([x1, y1, x1 + w, y1 + h])
+        grown = box + np.array([-w * 0.7, -4, 4, 4])  # keep the wake clear of other objects
+        if any(_intersects(grown, b) for b in boxes):
+            continue
+        boxes.append(box)
+        chosen.append(name)
+    arr = np.array(boxes, dtype=np.float64).reshape(-1, 4)
+    picture = paint_objects(water_image(width, height, seed=seed), arr, chosen)
+    return LabelledScene(image=picture, boxes=arr, names=chosen)
+
+
+def _intersects(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3])
+
+
+def write_yolo_dataset(root: Path, names: list[str], *, n_train: int = 48, n_val: int = 16,
+                       width: int = 320, height: int = 240, seed: int = 0, max_objects: int = 6) -> Path:
+    """Procedural scenes as an Ultralytics dataset (images/, labels/, data.yaml); returns data.yaml."""
+    import yaml
+
+    from harvest.atomic import atomic_write_bytes, atomic_write_text
+    from harvest.geometry import xyxy_to_xywhn
+    from harvest.yolo_format import format_yolo_txt
+
+    root = Path(root)
+    for split, count, offset in (("train", n_train, 0), ("val", n_val, 1_000_000)):
+        for k in range(count):
+            scene = labelled_scene(names, width, height, seed=seed + offset + k, max_objects=max_objects)
+            buf = io.BytesIO()
+            scene.image.save(buf, format="JPEG", quality=92)
+            atomic_write_bytes(root / "images" / split / f"scene_{k:05d}.jpg", buf.getvalue())
+            ids = [names.index(n) for n in scene.names]
+            text = format_yolo_txt(ids, xyxy_to_xywhn(scene.boxes, width, height))
+            atomic_write_text(root / "labels" / split / f"scene_{k:05d}.txt", text)
+    data = {"path": str(root.resolve()), "train": "images/train", "val": "images/val",
+            "names": dict(enumerate(names))}
+    return atomic_write_text(root / "data.yaml", yaml.safe_dump(data, sort_keys=False))

@@ -1,0 +1,426 @@
+"""The ground side's door: mission folders recorded elsewhere, and labelled image folders.
+
+Two kinds of PATH:
+
+* a **mission folder** (it holds ``log.json``): the log is validated, every original is checked
+  against its sha256, paths that lead out of the folder are refused; valid frames are copied into
+  the workspace mission with their detections, crops and events.
+* a **labelled image folder**: images with YOLO txt (found where Ultralytics finds them: the last
+  ``/images/`` becomes ``/labels/``), COCO json or Pascal VOC xml labels. Labels are human ground
+  truth: boxes of kind ``human``, status ``accepted``, frames ``reviewed``. Class names come from a
+  data.yaml / classes.txt (YOLO), the categories (COCO) or the xml (VOC), and are mapped onto
+  labels/classes.yaml through its aliases and ``--class-map``; names that map nowhere stop the
+  import before anything is written, listed in one error.
+
+Either way, re-ingesting adds nothing (frames are their sha256), and an input that cannot be used is
+reported with its file and reason, recorded as skipped, and the rest goes on.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from filelock import Timeout
+
+from harvest.atomic import atomic_write_bytes, sync_all
+from harvest.classes import Taxonomy
+from harvest.geometry import xywhn_to_xyxy
+from harvest.label_formats import (
+    LabelFileError,
+    find_class_names_file,
+    find_coco_files,
+    read_class_names,
+    read_coco,
+    read_voc,
+    voc_label_path,
+    yolo_label_path,
+)
+from harvest.media import IMAGE_EXTENSIONS, MediaError, crop_jpeg, decode_image, inside, sha256_bytes
+from harvest.store import MissionStore, StoreError
+from harvest.store.log_file import read_log
+from harvest.store.mission import utc_now
+from harvest.store.schema import migrate
+from harvest.types import Detection, Frame, FrameStatus, Kind, Status
+from harvest.yolo_format import LabelError, parse_yolo_txt
+
+FORMATS = ("auto", "yolo", "coco", "voc")
+
+
+class IngestError(RuntimeError):
+    """Nothing can be imported from PATH; the message says why."""
+
+
+@dataclass
+class IngestSummary:
+    kind: str = ""
+    label_format: str = ""
+    frames: int = 0
+    already: int = 0
+    boxes: int = 0
+    dropped: int = 0  # boxes of classes mapped to '-'
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    stem_matches: int = 0  # COCO records found by file stem only
+
+    def line(self) -> str:
+        what = "a mission folder" if self.kind == "mission" else f"{self.label_format.upper()} labels"
+        dropped = f", {self.dropped} dropped by the class map" if self.dropped else ""
+        return (f"{self.frames} frames imported from {what} ({self.already} already there), "
+                f"{self.boxes} boxes{dropped}, {len(self.skipped)} skipped")
+
+
+Reporter = Callable[[str, str], None]
+
+
+def is_mission_folder(path: Path) -> bool:
+    return (path / MissionStore.LOG_NAME).is_file()
+
+
+def ingest(
+    path: Path,
+    target: Path,
+    taxonomy: Taxonomy,
+    *,
+    label_format: str = "auto",
+    class_map: dict[str, str] | None = None,
+    names: list[str] | None = None,
+    report: Reporter | None = None,
+    progress=None,
+) -> IngestSummary:
+    """Import PATH into ``target`` (see the module docstring). ``names``: YOLO class names by id,
+    when the folder has no data.yaml or classes.txt. The target mission folder is created only when
+    there is something valid to write into it."""
+    path = Path(path)
+    report = report or (lambda name, reason: None)
+    if not path.exists():
+        raise IngestError(f"{path}: no such file or folder")
+    if not is_mission_folder(path) and not path.is_dir():
+        raise IngestError(f"{path}: not a folder (expected a mission folder or an image folder with labels)")
+    lock = MissionStore(target).writer_lock()
+    try:
+        lock.acquire()
+    except Timeout:
+        raise IngestError(f"{target}: another `harvest record` or `harvest ingest` is writing this mission") from None
+    try:
+        if is_mission_folder(path):
+            return _ingest_mission(path, target, report, progress)
+        return _ingest_labelled(path, target, taxonomy, label_format, class_map or {}, names, report, progress)
+    finally:
+        lock.release()
+
+
+# --- mission folders ------------------------------------------------------------------------------
+
+
+def _known_frames(target: Path) -> set[str]:
+    if not (target / MissionStore.LOG_NAME).is_file():
+        return set()
+    return {f["frame_id"] for f in MissionStore.open(target).view().frames()}
+
+
+def _open_target(target: Path) -> MissionStore:
+    from harvest.record import open_or_create
+
+    return open_or_create(target)
+
+
+def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) -> IngestSummary:
+    summary = IngestSummary(kind="mission")
+    log_path = src / MissionStore.LOG_NAME
+    try:
+        log, _ = migrate(read_log(log_path), str(log_path))
+    except StoreError as exc:
+        raise IngestError(str(exc)) from None
+    frames = list(log["frames"].values())
+    dets_by_frame: dict[str, list[dict]] = {}
+    for det in log["detections"].values():
+        dets_by_frame.setdefault(det.get("frame_id"), []).append(det)
+    same_folder = src.resolve() == target_root.resolve()
+    known = _known_frames(target_root)
+    good: list[tuple[dict, list[dict]]] = []
+    for doc in frames:
+        if progress is not None:
+            progress.update(1)
+        try:
+            frame_id = _check_frame(src, doc, dets_by_frame.get(doc.get("frame_id"), []))
+        except (MediaError, StoreError, KeyError, TypeError, ValueError) as exc:
+            summary.skipped.append((f"{log_path} frame {doc.get('frame_id', '?')}", str(exc)))
+            report(f"{log_path} frame {doc.get('frame_id', '?')}", str(exc))
+            continue
+        if frame_id in known:
+            summary.already += 1
+            continue
+        good.append((doc, dets_by_frame.get(frame_id, [])))
+    if same_folder:
+        summary.already += len(good)
+        good = []
+    if not good and not summary.skipped:
+        return summary
+    target = _open_target(target_root)
+    for doc, dets in good:
+        for rel in [doc["original"], *[d["crop"] for d in dets if d.get("crop")]]:
+            source_file = inside(src, rel)
+            if source_file.is_file():
+                atomic_write_bytes(inside(target.root, rel), source_file.read_bytes(), fsync=False)
+    sync_all()
+    events = [e for e in log.get("events", {}).values() if e.get("frame_id") in {d["frame_id"] for d, _ in good}]
+    with target.transaction() as tx:
+        if not tx.mission.get("model") and log["mission"]:
+            source_mission = next(iter(log["mission"].values()))
+            keep = {k: v for k, v in source_mission.items() if k in ("model", "parameters", "vehicle", "runs")}
+            if keep:
+                tx.update_mission(**keep)
+        for doc, dets in good:
+            if tx.has_frame(doc["frame_id"]):
+                continue
+            tx.add_frame(Frame.from_doc(doc))
+            tx.add_detections(Detection.from_doc(d) for d in dets)
+            summary.frames += 1
+            summary.boxes += sum(1 for d in dets if d.get("kind") != Kind.RAW)
+        if events:
+            tx.add_events(events)
+        for name, reason in summary.skipped:
+            tx.record_skip(name, reason)
+    return summary
+
+
+def _check_frame(src: Path, doc: dict, dets: list[dict]) -> str:
+    """The frame's id when its original is present, inside the folder and matches its sha256."""
+    frame_id = str(doc["frame_id"])
+    original = inside(src, doc["original"])
+    if not original.is_file():
+        raise MediaError(f"original {doc['original']} is missing")
+    actual = sha256_bytes(original.read_bytes())
+    if actual != frame_id:
+        raise MediaError(f"original {doc['original']} does not match its sha256 (file changed or corrupt)")
+    for det in dets:
+        if det.get("crop"):
+            inside(src, det["crop"])
+        box = det["box"]
+        if len(box) != 4 or not np.isfinite(np.asarray(box, dtype=float)).all():
+            raise MediaError(f"detection {det.get('det_id')} has a malformed box {box}")
+    return frame_id
+
+
+# --- labelled image folders -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _LabelSource:
+    """How to find the labels of each image, once the format is known."""
+
+    fmt: str
+    names: list[str] | None = None  # YOLO class names by id
+    coco: object = None  # CocoFile
+
+
+def _images_under(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+
+
+def _choose_format(folder: Path, images: list[Path], wanted: str, summary: IngestSummary,
+                   names: list[str] | None = None) -> _LabelSource:
+    if wanted not in FORMATS:
+        raise IngestError(f"unknown label format {wanted!r}; expected one of {', '.join(FORMATS)}")
+    has_yolo = any(yolo_label_path(p).is_file() for p in images)
+    coco_files = find_coco_files(folder) if wanted in ("auto", "coco") else []
+    has_voc = any(voc_label_path(p, folder) for p in images[:50]) if wanted in ("auto", "voc") else False
+    fmt = wanted
+    if wanted == "auto":
+        fmt = "yolo" if has_yolo else "coco" if coco_files else "voc" if has_voc else ""
+        if not fmt:
+            raise IngestError(f"{folder}: found no YOLO txt, COCO json or VOC xml labels for its {len(images)} images")
+    if fmt == "yolo" and names:
+        summary.notes.append(f"class names given: {', '.join(names)}")
+        return _LabelSource("yolo", names=list(names))
+    if fmt == "yolo":
+        names_file = find_class_names_file(folder, images)
+        if names_file is None:
+            raise IngestError(
+                f"{folder}: YOLO labels need class names: put a data.yaml or classes.txt in the folder, "
+                "or pass --names 'swimmer,boat,...' (in id order)"
+            )
+        try:
+            names = read_class_names(names_file)
+        except LabelFileError as exc:
+            raise IngestError(str(exc)) from None
+        summary.notes.append(f"class names from {names_file}")
+        return _LabelSource("yolo", names=names)
+    if fmt == "coco":
+        if not coco_files:
+            raise IngestError(f"{folder}: no COCO json file found")
+        if len(coco_files) > 1:
+            summary.notes.append(f"several COCO files; using {coco_files[0]}")
+        try:
+            coco = read_coco(coco_files[0])
+        except LabelFileError as exc:
+            raise IngestError(str(exc)) from None
+        summary.notes.append(f"labels from {coco_files[0]}")
+        return _LabelSource("coco", coco=coco)
+    return _LabelSource("voc")
+
+
+def _read_labels(image: Path, folder: Path, source: _LabelSource, width: int, height: int, summary):
+    """(boxes xyxy, source class names) of one image; empty when it has no labels (a background)."""
+    if source.fmt == "yolo":
+        label = yolo_label_path(image)
+        if not label.is_file():
+            return np.zeros((0, 4)), []
+        try:
+            parsed = parse_yolo_txt(label.read_text(encoding="utf-8"))
+        except (LabelError, UnicodeDecodeError) as exc:
+            raise LabelFileError(f"{label}: {exc}") from None
+        if len(parsed.class_ids) and parsed.class_ids.max() >= len(source.names):
+            raise LabelFileError(f"{label}: class id {int(parsed.class_ids.max())} has no name ({len(source.names)} names)")
+        boxes = np.clip(xywhn_to_xyxy(parsed.xywhn, width, height), 0, [width, height, width, height])
+        return boxes, [source.names[c] for c in parsed.class_ids]
+    if source.fmt == "coco":
+        record, by_stem = source.coco.lookup(image)
+        if record is None:
+            raise LabelFileError(f"{image.name}: no image record in {source.coco.path}")
+        if by_stem:
+            summary.stem_matches += 1
+        labels = source.coco.labels(record)
+        _check_size(image, labels, width, height, source.coco.path)
+        return labels.boxes, labels.names
+    xml = voc_label_path(image, folder)
+    if xml is None:
+        return np.zeros((0, 4)), []
+    labels = read_voc(xml)
+    _check_size(image, labels, width, height, xml)
+    return labels.boxes, labels.names
+
+
+def _check_size(image: Path, labels, width: int, height: int, label_file: Path) -> None:
+    if labels.width and labels.height and (labels.width, labels.height) != (width, height):
+        raise LabelFileError(
+            f"{label_file}: says {image.name} is {labels.width}x{labels.height}, the image is {width}x{height}"
+        )
+
+
+def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, names, report, progress) -> IngestSummary:
+    summary = IngestSummary(kind="labelled")
+    images = _images_under(folder)
+    if not images:
+        raise IngestError(f"{folder}: no images ({', '.join(sorted(IMAGE_EXTENSIONS))})")
+    source = _choose_format(folder, images, label_format, summary, names)
+    summary.label_format = source.fmt
+    used = _names_used(folder, images, source)
+    mapping = taxonomy.map_names(sorted(used), class_map)  # TaxonomyError before anything is written
+
+    known = _known_frames(target_root)
+    target: MissionStore | None = None
+    frames: list[Frame] = []
+    detections: list[Detection] = []
+    seen: dict[str, Frame] = {}
+    extra_names: list[tuple[str, str]] = []
+    recorded_at = utc_now()
+    for image in images:
+        if progress is not None:
+            progress.update(1)
+        try:
+            data = image.read_bytes()
+        except OSError as exc:
+            _skip(summary, report, str(image), f"cannot read ({exc.strerror or exc})")
+            continue
+        sha = sha256_bytes(data)
+        if sha in known or sha in seen:
+            summary.already += 1
+            extra_names.append((sha, str(image)))
+            continue
+        try:
+            decoded = decode_image(data, str(image))
+            boxes, names = _read_labels(image, folder, source, decoded.width, decoded.height, summary)
+        except (MediaError, LabelFileError) as exc:
+            _skip(summary, report, str(image), str(exc).removeprefix(f"{image}: "))
+            continue
+        if target is None:
+            target = _open_target(target_root)
+        original = f"originals/{sha}{decoded.ext}"
+        atomic_write_bytes(target.root / original, data, fsync=False)
+        frame = Frame(frame_id=sha, original=original, source_names=(str(image),), width=decoded.width,
+                      height=decoded.height, taken_at=decoded.taken_at, status=FrameStatus.REVIEWED,
+                      recorded_at=recorded_at)
+        seen[sha] = frame
+        frames.append(frame)
+        for box, name in zip(boxes.tolist(), names, strict=True):
+            class_id = mapping[name]
+            if class_id is None:
+                summary.dropped += 1
+                continue
+            det_id = str(uuid.uuid4())
+            crop = f"crops/{det_id}.jpg"
+            atomic_write_bytes(target.root / crop, crop_jpeg(decoded.rgb, box), fsync=False)
+            detections.append(Detection(
+                det_id=det_id, frame_id=sha, box=tuple(box), class_id=class_id,
+                class_name=taxonomy.name(class_id), score=1.0, kind=Kind.HUMAN, status=Status.ACCEPTED,
+                class_scores={taxonomy.name(class_id): 1.0}, crop=crop,
+            ))
+    if summary.stem_matches:
+        summary.notes.append(
+            f"{summary.stem_matches} images matched their COCO record by file stem only (the file_name there differs)"
+        )
+    if target is None:
+        if not summary.skipped and not extra_names:
+            return summary
+        target = _open_target(target_root)
+    sync_all()
+    by_frame: dict[str, list[Detection]] = {}
+    for d in detections:
+        by_frame.setdefault(d.frame_id, []).append(d)
+    with target.transaction() as tx:
+        for frame in frames:
+            if tx.has_frame(frame.frame_id):
+                summary.already += 1
+                continue
+            tx.add_frame(frame)
+            tx.add_detections(by_frame.get(frame.frame_id, []))
+            summary.frames += 1
+            summary.boxes += len(by_frame.get(frame.frame_id, []))
+        for sha, name in extra_names:
+            if tx.has_frame(sha):
+                tx.add_source_name(sha, name)
+        for name, reason in summary.skipped:
+            tx.record_skip(name, reason)
+        was_skipped = {d["source"] for d in tx.skipped()}
+        for frame in frames:
+            for name in frame.source_names:
+                if name in was_skipped:
+                    tx.clear_skip(name)
+    return summary
+
+
+def _names_used(folder: Path, images: list[Path], source: _LabelSource) -> set[str]:
+    """The source class names that boxes actually use (a name nobody uses needs no mapping)."""
+    if source.fmt == "yolo":
+        used_ids: set[int] = set()
+        for image in images:
+            label = yolo_label_path(image)
+            if not label.is_file():
+                continue
+            try:
+                used_ids.update(parse_yolo_txt(label.read_text(encoding="utf-8")).class_ids.tolist())
+            except (LabelError, UnicodeDecodeError, OSError):
+                continue  # reported per image later
+        return {source.names[i] for i in used_ids if i < len(source.names)}
+    if source.fmt == "coco":
+        return source.coco.used_names()
+    used: set[str] = set()
+    for image in images:
+        xml = voc_label_path(image, folder)
+        if xml is None:
+            continue
+        try:
+            used.update(read_voc(xml).names)
+        except LabelFileError:
+            continue  # reported per image later
+    return used
+
+
+def _skip(summary: IngestSummary, report: Reporter, name: str, reason: str) -> None:
+    summary.skipped.append((name, reason))
+    report(name, reason)

@@ -1,0 +1,193 @@
+"""The only image and video reader: decode, verify, hash, crop, and keep paths inside their folder.
+
+Everything a camera, a disk or a stranger hands us is checked here before it reaches the model or
+the log: empty files, text files named .jpg, truncated JPEGs, decompression bombs, videos OpenCV
+cannot open. Each problem is a :class:`MediaError` whose message names the file and the problem.
+Originals are kept as the bytes received (never re-encoded); their sha256 is the frame id.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import ExifTags, Image, ImageFile, ImageOps, UnidentifiedImageError
+
+IMAGE_EXTENSIONS = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
+VIDEO_EXTENSIONS = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv", ".ts"}
+MAX_PIXELS = 120_000_000
+"""Larger images are refused as likely decompression bombs (a 48 MP drone camera is well below)."""
+FORMAT_EXT = {"JPEG": ".jpg", "PNG": ".png", "BMP": ".bmp", "TIFF": ".tif", "WEBP": ".webp", "MPO": ".jpg"}
+VIDEO_FRAME_QUALITY = 95
+
+
+class MediaError(ValueError):
+    """An input cannot be used; the message names it and says what is wrong."""
+
+
+@dataclass(frozen=True)
+class DecodedImage:
+    data: bytes  # the original bytes, as received
+    sha256: str
+    ext: str  # the extension its format calls for: .jpg, .png, ...
+    rgb: np.ndarray  # (h, w, 3) uint8, EXIF orientation applied
+    taken_at: str | None = None  # EXIF DateTimeOriginal, ISO 8601, when present
+
+    @property
+    def width(self) -> int:
+        return int(self.rgb.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.rgb.shape[0])
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+@contextmanager
+def _strict_pillow():
+    """Refuse truncated images even if a library (Ultralytics does) switched Pillow to tolerate them."""
+    saved = ImageFile.LOAD_TRUNCATED_IMAGES
+    ImageFile.LOAD_TRUNCATED_IMAGES = False
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            yield
+    finally:
+        ImageFile.LOAD_TRUNCATED_IMAGES = saved
+
+
+def decode_image(data: bytes, name: str) -> DecodedImage:
+    """Decode and verify image bytes; MediaError naming ``name`` when they are not a usable image."""
+    if not data:
+        raise MediaError(f"{name}: empty file (0 bytes)")
+    with _strict_pillow():
+        try:
+            with Image.open(io.BytesIO(data)) as im:
+                fmt = im.format or ""
+                w, h = im.size
+                if w * h > MAX_PIXELS:
+                    raise MediaError(
+                        f"{name}: {w}x{h} is {w * h / 1e6:.0f} megapixels, over the {MAX_PIXELS / 1e6:.0f} MP "
+                        "limit (a decompression bomb?)"
+                    )
+                im.load()
+                taken_at = _exif_time(im)
+                oriented = ImageOps.exif_transpose(im)
+                rgb = np.asarray(oriented.convert("RGB"))
+        except MediaError:
+            raise
+        except UnidentifiedImageError:
+            raise MediaError(f"{name}: not an image (unrecognised format, {len(data)} bytes)") from None
+        except Image.DecompressionBombError as exc:
+            raise MediaError(f"{name}: refused as a decompression bomb ({exc})") from None
+        except (OSError, SyntaxError, ValueError) as exc:
+            raise MediaError(f"{name}: truncated or corrupt image data ({exc})") from None
+    if rgb.size == 0:
+        raise MediaError(f"{name}: image has no pixels")
+    ext = FORMAT_EXT.get(fmt, Path(name).suffix.lower() or ".img")
+    return DecodedImage(data=data, sha256=sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at)
+
+
+def read_image(path: Path) -> DecodedImage:
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MediaError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    return decode_image(data, str(path))
+
+
+def _exif_time(im: Image.Image) -> str | None:
+    try:
+        exif = im.getexif()
+        value = exif.get_ifd(ExifTags.IFD.Exif).get(ExifTags.Base.DateTimeOriginal) or exif.get(
+            ExifTags.Base.DateTime
+        )
+    except Exception:  # EXIF in the wild is often malformed; a frame time is optional
+        return None
+    if not value or not isinstance(value, str):
+        return None
+    try:
+        date, time = value.strip().split(" ")
+        return f"{date.replace(':', '-')}T{time}"
+    except ValueError:
+        return None
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = VIDEO_FRAME_QUALITY) -> bytes:
+    """JPEG bytes of an RGB array (video and camera frames have no original file of their own)."""
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb)).save(buf, format="JPEG", quality=quality)
+    return buf.getvalue()
+
+
+def crop_jpeg(rgb: np.ndarray, box, quality: int = 90, min_side: int = 1) -> bytes:
+    """JPEG of ``box`` (pixel xyxy) cut from ``rgb``, clipped to the frame."""
+    h, w = rgb.shape[:2]
+    x1, y1, x2, y2 = (float(v) for v in box)
+    x1, y1 = int(np.clip(np.floor(x1), 0, w - 1)), int(np.clip(np.floor(y1), 0, h - 1))
+    x2, y2 = int(np.clip(np.ceil(x2), x1 + min_side, w)), int(np.clip(np.ceil(y2), y1 + min_side, h))
+    return encode_jpeg(rgb[y1:y2, x1:x2], quality)
+
+
+def thumbnail(rgb: np.ndarray, max_side: int = 256) -> Image.Image:
+    img = Image.fromarray(rgb)
+    img.thumbnail((max_side, max_side))
+    return img
+
+
+def inside(root: Path, relative: str | Path) -> Path:
+    """``root / relative``, refusing absolute paths and any that lead out of ``root``."""
+    rel = Path(relative)
+    if rel.is_absolute() or ".." in rel.parts:
+        raise MediaError(f"{relative}: path leaves its folder {root}")
+    target = (root / rel).resolve()
+    if not target.is_relative_to(root.resolve()):
+        raise MediaError(f"{relative}: path leaves its folder {root}")
+    return target
+
+
+@dataclass(frozen=True)
+class VideoFrame:
+    index: int
+    seconds: float
+    rgb: np.ndarray
+
+
+def iter_video(source: str | int, every: int = 1, max_frames: int | None = None) -> Iterator[VideoFrame]:
+    """Every ``every``-th frame of a video file or camera index; MediaError if it cannot be opened."""
+    import cv2
+
+    name = f"camera {source}" if isinstance(source, int) else str(source)
+    cap = cv2.VideoCapture(source)
+    try:
+        if not cap.isOpened():
+            raise MediaError(f"{name}: cannot open video (not a video, or no decoder for it)")
+        fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
+        index, produced = -1, 0
+        while max_frames is None or produced < max_frames:
+            ok = cap.grab()
+            if not ok:
+                break
+            index += 1
+            if index % max(1, every):
+                continue
+            ok, bgr = cap.retrieve()
+            if not ok or bgr is None:
+                break
+            msec = cap.get(cv2.CAP_PROP_POS_MSEC)
+            seconds = msec / 1000.0 if msec and msec > 0 else (index / fps if fps > 0 else float(index))
+            produced += 1
+            yield VideoFrame(index=index, seconds=seconds, rgb=np.ascontiguousarray(bgr[..., ::-1]))
+        if produced == 0 and index < 0:
+            raise MediaError(f"{name}: no frame could be decoded")
+    finally:
+        cap.release()

@@ -1,0 +1,418 @@
+"""The on-board pipeline: frames -> detector at conf 0.1 -> merge filter -> mission log.
+
+Resumable and idempotent: a frame is the sha256 of its bytes, so running again on the same frames
+adds nothing, and a run killed halfway (even with SIGKILL) loses at most the batch it had not
+committed yet, which the next run records. Originals and crops are written (atomically) before the
+log batch that names them is committed; the log commit is the point at which a frame exists.
+
+Batching keeps recording linear in the number of frames: the log is rewritten whole at each commit,
+so commits come when the batch reaches a quarter of the frames already logged (geometric growth) or
+when enough time has passed for the rewrite to be a small share of it. Every input that cannot be
+used is recorded in the mission's ``skipped`` table with the reason, and the run goes on.
+"""
+
+from __future__ import annotations
+
+import glob
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from filelock import Timeout
+
+from harvest.atomic import atomic_write_bytes, sync_all
+from harvest.classes import Taxonomy
+from harvest.detect import Detector, RawDetections
+from harvest.media import (
+    IMAGE_EXTENSIONS,
+    VIDEO_EXTENSIONS,
+    DecodedImage,
+    MediaError,
+    crop_jpeg,
+    decode_image,
+    encode_jpeg,
+    iter_video,
+    sha256_bytes,
+)
+from harvest.merge import merge_boxes
+from harvest.store import MissionStore, StoreError
+from harvest.store.mission import utc_now
+from harvest.types import Detection, Frame, Kind
+
+MIN_COMMIT_FRAMES = 64
+COMMIT_GROWTH = 0.25
+MIN_COMMIT_SECONDS = 5.0
+
+
+class RecordError(RuntimeError):
+    """The run cannot go on (no usable source, another recorder on the mission, --strict)."""
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    conf: float = 0.1
+    imgsz: int = 640
+    merge_threshold: float = 0.8
+    metric: str = "ios"
+    every: int = 1
+    batch: int = 8
+    strict: bool = False
+    max_frames: int | None = None
+
+
+@dataclass(frozen=True)
+class SourceItem:
+    """One frame to record: a file's bytes, or a video/camera frame already decoded."""
+
+    name: str
+    data: bytes | None = None
+    image: DecodedImage | None = None
+    taken_at: str | None = None
+
+
+@dataclass(frozen=True)
+class SourceProblem:
+    name: str
+    reason: str
+
+
+@dataclass
+class RecordSummary:
+    frames: int = 0  # new frames recorded
+    already: int = 0  # frames the mission had already
+    raw: int = 0
+    merged: int = 0
+    skipped: list[SourceProblem] = field(default_factory=list)
+    seconds: float = 0.0
+    model_seconds: float = 0.0
+    commits: int = 0
+    orphans_removed: int = 0  # files a killed run had written but never committed
+
+    def line(self) -> str:
+        rate = self.frames / self.seconds if self.seconds > 0 else 0.0
+        return (
+            f"{self.frames} frames recorded ({self.already} already in the mission), {self.raw} raw boxes -> "
+            f"{self.merged} merged, {len(self.skipped)} skipped, {rate:.1f} frames/s"
+        )
+
+
+# --- sources ---------------------------------------------------------------------------------------
+
+
+def describe_source(source: str) -> tuple[str, int | None]:
+    """What kind of source this is ('camera', 'folder', 'glob', 'video', 'image') and, if known, its size."""
+    if source.isdigit():
+        return "camera", None
+    path = Path(source)
+    if path.is_dir():
+        return "folder", len(_folder_images(path))
+    if any(ch in source for ch in "*?["):
+        return "glob", len(sorted(glob.glob(source, recursive=True)))
+    if path.suffix.lower() in VIDEO_EXTENSIONS:
+        return "video", None
+    if path.is_file():
+        return "image", 1
+    raise RecordError(f"{source}: no such file, folder, glob match or camera")
+
+
+def _folder_images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+
+
+def iter_source(source: str, every: int = 1, max_frames: int | None = None) -> Iterator[SourceItem | SourceProblem]:
+    """Frames of an image folder, a glob, a video file (every ``every``-th frame) or a camera index."""
+    kind, _ = describe_source(source)
+    if kind in ("camera", "video"):
+        video = int(source) if kind == "camera" else source
+        stem = f"camera{source}" if kind == "camera" else Path(source).name
+        try:
+            for vf in iter_video(video, every=every, max_frames=max_frames):
+                data = encode_jpeg(vf.rgb)
+                taken = utc_now() if kind == "camera" else None
+                yield SourceItem(
+                    name=f"{stem}#frame={vf.index:06d}",
+                    image=DecodedImage(data=data, sha256=sha256_bytes(data), ext=".jpg", rgb=vf.rgb),
+                    taken_at=taken,
+                )
+        except MediaError as exc:
+            yield SourceProblem(str(source), str(exc).removeprefix(f"{source}: "))
+        return
+    if kind == "folder":
+        paths = _folder_images(Path(source))
+    elif kind == "glob":
+        paths = [Path(p) for p in sorted(glob.glob(source, recursive=True)) if Path(p).is_file()]
+    else:
+        paths = [Path(source)]
+    for n, path in enumerate(paths):
+        if max_frames is not None and n >= max_frames:
+            break
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            yield SourceProblem(str(path), f"cannot read ({exc.strerror or exc})")
+            continue
+        yield SourceItem(name=str(path), data=data)
+
+
+# --- the pipeline --------------------------------------------------------------------------------
+
+
+@dataclass
+class _Pending:
+    frames: list[Frame] = field(default_factory=list)
+    detections: list[Detection] = field(default_factory=list)
+    source_names: list[tuple[str, str]] = field(default_factory=list)  # (frame_id, name) of known frames
+    problems: list[SourceProblem] = field(default_factory=list)
+    recorded_sources: list[str] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return bool(self.frames or self.source_names or self.problems)
+
+
+class Recorder:
+    """Records frames into one mission; see the module docstring for the guarantees."""
+
+    def __init__(
+        self,
+        store: MissionStore,
+        detector: Detector,
+        taxonomy: Taxonomy,
+        options: RecordOptions = RecordOptions(),
+        class_map: dict[str, str] | None = None,
+        on_problem: Callable[[SourceProblem], None] | None = None,
+    ):
+        self.store = store
+        self.detector = detector
+        self.taxonomy = taxonomy
+        self.options = options
+        self.on_problem = on_problem or (lambda p: None)
+        mapping = taxonomy.map_names(detector.names, class_map)
+        self._class_of_model = [mapping[name] for name in detector.names]
+        self._protected = taxonomy.protected_ids
+
+    def run(self, items: Iterator[SourceItem | SourceProblem], progress=None) -> RecordSummary:
+        summary = RecordSummary()
+        started = time.perf_counter()
+        lock = self.store.writer_lock()
+        try:
+            lock.acquire()
+        except Timeout:
+            raise RecordError(
+                f"{self.store.root}: another `harvest record` or `harvest ingest` is writing this mission"
+            ) from None
+        try:
+            summary.orphans_removed = self.store.remove_orphans()
+            self._run(items, summary, progress)
+        finally:
+            lock.release()
+            summary.seconds = time.perf_counter() - started
+        return summary
+
+    def _run(self, items, summary: RecordSummary, progress) -> None:
+        view = self.store.view()
+        known = {f["frame_id"] for f in view.frames()}
+        known_sources = {n for f in view.frames() for n in f.get("source_names", ())}
+        logged = len(known)
+        pending = _Pending()
+        batch: list[tuple[SourceItem, DecodedImage]] = []
+        last_commit = time.perf_counter()
+        commit_cost = 0.0
+
+        def commit() -> None:
+            nonlocal pending, last_commit, commit_cost, logged
+            t0 = time.perf_counter()
+            self._commit(pending)
+            commit_cost = time.perf_counter() - t0
+            last_commit = time.perf_counter()
+            logged += len(pending.frames)
+            summary.commits += 1
+            pending = _Pending()
+
+        def due() -> bool:
+            if not pending:
+                return False
+            if len(pending.frames) >= max(MIN_COMMIT_FRAMES, COMMIT_GROWTH * logged):
+                return True
+            return time.perf_counter() - last_commit >= max(MIN_COMMIT_SECONDS, 20 * commit_cost)
+
+        try:
+            for item in items:
+                if progress is not None:
+                    progress.update(1)
+                if isinstance(item, SourceProblem):
+                    self._problem(item, pending, summary)
+                    continue
+                decoded = item.image
+                sha = decoded.sha256 if decoded is not None else sha256_bytes(item.data)
+                if sha in known:
+                    summary.already += 1
+                    if item.name not in known_sources:
+                        pending.source_names.append((sha, item.name))
+                        known_sources.add(item.name)
+                    continue
+                if decoded is None:
+                    try:
+                        decoded = decode_image(item.data, item.name)
+                    except MediaError as exc:
+                        self._problem(SourceProblem(item.name, str(exc).removeprefix(f"{item.name}: ")), pending, summary)
+                        continue
+                known.add(sha)
+                known_sources.add(item.name)
+                batch.append((item, decoded))
+                if len(batch) >= self.options.batch:
+                    self._process(batch, pending, summary)
+                    batch = []
+                if due():
+                    commit()
+            if batch:
+                self._process(batch, pending, summary)
+        finally:
+            if pending:  # also on Ctrl-C / SIGTERM: keep what was done
+                commit()
+
+    def _problem(self, problem: SourceProblem, pending: _Pending, summary: RecordSummary) -> None:
+        summary.skipped.append(problem)
+        pending.problems.append(problem)
+        self.on_problem(problem)
+        if self.options.strict:
+            raise RecordError(f"{problem.name}: {problem.reason} (--strict)")
+
+    def _process(self, batch, pending: _Pending, summary: RecordSummary) -> None:
+        t0 = time.perf_counter()
+        results = self.detector.predict([d.rgb for _, d in batch])
+        summary.model_seconds += time.perf_counter() - t0
+        for (item, decoded), raw in zip(batch, results, strict=True):
+            frame, dets = self._records(item, decoded, raw)
+            pending.frames.append(frame)
+            pending.detections.extend(dets)
+            pending.recorded_sources.append(item.name)
+            summary.frames += 1
+            summary.raw += sum(1 for d in dets if d.kind == Kind.RAW)
+            summary.merged += sum(1 for d in dets if d.kind == Kind.MERGED)
+
+    def _records(self, item: SourceItem, decoded: DecodedImage, raw: RawDetections):
+        """The frame and its raw + merged detections; writes the original and the crops."""
+        root = self.store.root
+        original = f"originals/{decoded.sha256}{decoded.ext}"
+        target = root / original
+        if not target.exists():
+            atomic_write_bytes(target, decoded.data, fsync=False)
+        frame = Frame(
+            frame_id=decoded.sha256,
+            original=original,
+            source_names=(item.name,),
+            width=decoded.width,
+            height=decoded.height,
+            taken_at=item.taken_at or decoded.taken_at,
+            recorded_at=utc_now(),
+        )
+        mapped = [self._class_of_model[int(c)] for c in raw.class_ids]
+        keep = [k for k, c in enumerate(mapped) if c is not None]  # a class mapped to '-' is dropped
+        if len(keep) < len(mapped):
+            raw = RawDetections(raw.boxes[keep], raw.scores[keep], raw.class_ids[keep])
+        class_ids = [mapped[k] for k in keep]
+        raw_ids = [str(uuid.uuid4()) for _ in range(len(raw))]
+        dets = [
+            Detection(
+                det_id=raw_ids[k],
+                frame_id=frame.frame_id,
+                box=tuple(float(v) for v in raw.boxes[k]),
+                class_id=class_ids[k],
+                class_name=self.taxonomy.name(class_ids[k]),
+                score=float(raw.scores[k]),
+                kind=Kind.RAW,
+            )
+            for k in range(len(raw))
+        ]
+        m = merge_boxes(
+            raw.boxes, raw.scores, class_ids,
+            threshold=self.options.merge_threshold, metric=self.options.metric, protected=self._protected,
+        )
+        flagged = m.flagged
+        for k in range(len(m)):
+            det_id = str(uuid.uuid4())
+            crop = f"crops/{det_id}.jpg"
+            atomic_write_bytes(root / crop, crop_jpeg(decoded.rgb, m.boxes[k]), fsync=False)
+            dets.append(
+                Detection(
+                    det_id=det_id,
+                    frame_id=frame.frame_id,
+                    box=tuple(float(v) for v in m.boxes[k]),
+                    class_id=int(m.class_ids[k]),
+                    class_name=self.taxonomy.name(int(m.class_ids[k])),
+                    score=float(m.scores[k]),
+                    kind=Kind.MERGED,
+                    members=tuple(raw_ids[i] for i in m.members[k]),
+                    class_scores={self.taxonomy.name(c): s for c, s in m.class_scores[k].items()},
+                    flagged=bool(flagged[k]),
+                    crop=crop,
+                )
+            )
+        return frame, dets
+
+    def _commit(self, pending: _Pending) -> None:
+        sync_all()  # the images a batch names reach the disk before the log that names them
+        by_frame: dict[str, list[Detection]] = {}
+        for det in pending.detections:
+            by_frame.setdefault(det.frame_id, []).append(det)
+        with self.store.transaction() as tx:
+            for frame in pending.frames:
+                if tx.has_frame(frame.frame_id):  # another process recorded it meanwhile
+                    continue
+                tx.add_frame(frame)
+                tx.add_detections(by_frame.get(frame.frame_id, []))
+            for frame_id, name in pending.source_names:
+                if tx.has_frame(frame_id):
+                    tx.add_source_name(frame_id, name)
+            for problem in pending.problems:
+                tx.record_skip(problem.name, problem.reason)
+            was_skipped = {d["source"] for d in tx.skipped()}
+            for name in pending.recorded_sources:
+                if name in was_skipped:
+                    tx.clear_skip(name)
+
+
+def _run_info(detector, options: RecordOptions) -> dict:
+    return {
+        "model": {
+            "path": str(getattr(detector, "path", "")),
+            "sha256": getattr(detector, "sha256", None),
+            "names": list(detector.names),
+        },
+        "parameters": {
+            "conf": options.conf,
+            "imgsz": options.imgsz,
+            "merge": {"threshold": options.merge_threshold, "metric": options.metric},
+            "every": options.every,
+        },
+    }
+
+
+def note_model(store: MissionStore, detector, options: RecordOptions) -> None:
+    """A new mission learns its model and parameters before the first frame goes in."""
+    if "model" in store.view().mission:
+        return
+    with store.transaction() as tx:
+        if "model" not in tx.mission:
+            tx.update_mission(**_run_info(detector, options))
+
+
+def note_run(store: MissionStore, detector, options: RecordOptions, source: str, summary: RecordSummary) -> None:
+    """Append this run to the mission's ``runs`` when it changed anything (a re-run adds nothing)."""
+    if not (summary.frames or summary.skipped):
+        return
+    run = {"finished": utc_now(), "source": source, **_run_info(detector, options),
+           "frames": summary.frames, "raw": summary.raw, "merged": summary.merged, "skipped": len(summary.skipped)}
+    with store.transaction() as tx:
+        tx.update_mission(runs=[*tx.mission.get("runs", []), run])
+
+
+def open_or_create(mission_root: Path, **fields) -> MissionStore:
+    if (mission_root / MissionStore.LOG_NAME).exists():
+        return MissionStore.open(mission_root)
+    try:
+        return MissionStore.create(mission_root, **fields)
+    except StoreError:
+        return MissionStore.open(mission_root)  # created by a concurrent process

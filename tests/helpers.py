@@ -1,0 +1,65 @@
+"""Test doubles and small builders shared by the tests (real files, real store; only the model is faked)."""
+
+from __future__ import annotations
+
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from harvest.detect import RawDetections
+from harvest.synth import labelled_scene
+
+
+class ClusterDetector:
+    """A stand-in for YOLO that fires what a low-confidence model fires: per image, a cluster of three
+    overlapping boxes of mixed classes in the middle, and one lone box in a corner. Real tests cover
+    the same path with a real YOLO; this one isolates the pipeline's logic and is fast."""
+
+    names = ["boat", "ship", "buoy", "swimmer", "drowning_person", "garbage"]
+
+    def __init__(self, delay: float = 0.0):
+        self.delay = delay
+        self.calls = 0
+
+    def predict(self, images):
+        self.calls += 1
+        if self.delay:
+            time.sleep(self.delay * len(images))
+        out = []
+        for img in images:
+            h, w = img.shape[:2]
+            cx, cy, s = w / 2, h / 2, min(w, h) / 4
+            boxes = np.array([
+                [cx - s, cy - s / 2, cx + s, cy + s / 2],
+                [cx - s + 1, cy - s / 2, cx + s, cy + s / 2 + 1],
+                [cx - s / 2, cy - s / 4, cx + s / 2, cy + s / 4],
+                [0, 0, w / 10, h / 10],
+            ])
+            out.append(RawDetections(boxes, np.array([0.6, 0.4, 0.3, 0.2]), np.array([0, 1, 0, 2])))
+        return out
+
+
+def jpeg_bytes(seed: int, size=(160, 120)) -> bytes:
+    scene = labelled_scene(ClusterDetector.names, size[0], size[1], seed=seed, max_objects=3)
+    buf = io.BytesIO()
+    scene.image.save(buf, format="JPEG", quality=90)
+    return buf.getvalue()
+
+
+def write_frames(folder: Path, n: int, start: int = 0, size=(160, 120)) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k in range(start, start + n):
+        p = folder / f"frame_{k:04d}.jpg"
+        p.write_bytes(jpeg_bytes(k, size))
+        paths.append(p)
+    return paths
+
+
+def decompression_bomb(path: Path, side: int = 12_000) -> Path:
+    """A small PNG that claims side x side pixels (144 MP for the default)."""
+    Image.new("1", (side, side)).save(path, format="PNG", optimize=True)
+    return path

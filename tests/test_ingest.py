@@ -1,0 +1,180 @@
+"""harvest ingest on the real third-party data in ../shared/realdata, and on broken inputs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harvest.classes import TaxonomyError, load_taxonomy
+from harvest.ingest import IngestError, ingest
+from harvest.media import sha256_bytes
+from harvest.store import MissionStore
+from tests.helpers import ClusterDetector, write_frames
+
+SDS_NAMES = ["swimmer", "boat", "jetski", "life_saving_appliances", "buoy"]
+SDS_MAP = {"jetski": "boat", "life_saving_appliances": "buoy"}
+SHORE_MAP = {"human": "swimmer", "sea": "boat", "land": "-"}
+
+
+@pytest.fixture(scope="module")
+def taxonomy():
+    return load_taxonomy()
+
+
+def boxes_by_source(store: MissionStore) -> dict[str, list]:
+    view = store.view()
+    out = {}
+    for f in view.frames():
+        dets = view.detections(f["frame_id"], kind="human")
+        rows = [(d["class_name"], *d["box"]) for d in dets]
+        # sort on whole pixels, so sub-pixel differences between formats cannot reorder boxes
+        out[Path(f["source_names"][0]).stem] = sorted(rows, key=lambda r: (r[0], *np.round(r[1:])))
+    return out
+
+
+def test_seadronessee_yolo_and_coco_give_the_same_boxes(realdata, tmp_path, taxonomy):
+    sds = realdata / "seadronessee"
+    yolo = ingest(sds / "val", tmp_path / "yolo", taxonomy, names=SDS_NAMES, class_map=SDS_MAP)
+    coco = ingest(sds, tmp_path / "coco", taxonomy, label_format="coco", class_map=SDS_MAP)
+    label_files = sorted((sds / "val" / "labels").glob("*.txt"))
+    n_labels = sum(len(p.read_text().split("\n")) - 1 for p in label_files)
+    assert (yolo.frames, yolo.boxes) == (160, n_labels) == (coco.frames, coco.boxes)
+    a, b = boxes_by_source(MissionStore(tmp_path / "yolo")), boxes_by_source(MissionStore(tmp_path / "coco"))
+    assert a.keys() == b.keys()
+    for stem in a:
+        assert [r[0] for r in a[stem]] == [r[0] for r in b[stem]], stem
+        np.testing.assert_allclose([r[1:] for r in a[stem]], [r[1:] for r in b[stem]], atol=0.01)
+    view = MissionStore(tmp_path / "yolo").view()
+    counts = view.counts()
+    assert counts["reviewed"] == 160 and counts["human"] == n_labels
+    assert counts["by_class"] == {"boat": 95 + 7, "buoy": 7 + 2, "swimmer": 845}
+    assert all(d["status"] == "accepted" for d in view.detections())
+
+
+def test_unmapped_classes_are_listed_and_nothing_is_created(realdata, tmp_path, taxonomy):
+    with pytest.raises(TaxonomyError) as err:
+        ingest(realdata / "seadronessee" / "val", tmp_path / "m", taxonomy, names=SDS_NAMES)
+    assert "'jetski'" in str(err.value) and "'life_saving_appliances'" in str(err.value)
+    assert not (tmp_path / "m").exists()
+
+
+def test_shore_livecams_in_all_three_formats_with_coco_names_matched_by_stem(realdata, tmp_path, taxonomy):
+    shore = realdata / "shore_livecams"
+    results = {fmt: ingest(shore, tmp_path / fmt, taxonomy, label_format=fmt, class_map=SHORE_MAP)
+               for fmt in ("yolo", "coco", "voc")}
+    for s in results.values():
+        assert s.frames == 18 and s.boxes + s.dropped == 658 and not s.skipped
+    assert results["coco"].stem_matches > 0
+    assert any("by file stem" in n for n in results["coco"].notes)
+    stores = {fmt: boxes_by_source(MissionStore(tmp_path / fmt)) for fmt in results}
+    for stem in stores["voc"]:
+        for other in ("yolo", "coco"):
+            assert [r[0] for r in stores[other][stem]] == [r[0] for r in stores["voc"][stem]]
+            np.testing.assert_allclose(
+                [r[1:] for r in stores[other][stem]], [r[1:] for r in stores["voc"][stem]], atol=1.0
+            )
+
+
+def test_reingesting_adds_nothing(realdata, tmp_path, taxonomy):
+    shore = realdata / "shore_livecams"
+    ingest(shore, tmp_path / "m", taxonomy, class_map=SHORE_MAP)
+    before = (tmp_path / "m" / "log.json").read_bytes()
+    again = ingest(shore, tmp_path / "m", taxonomy, class_map=SHORE_MAP)
+    assert (again.frames, again.already) == (0, 18)
+    assert (tmp_path / "m" / "log.json").read_bytes() == before
+
+
+def _labelled_folder(root: Path) -> Path:
+    images = root / "images"
+    paths = write_frames(images, 3)
+    labels = root / "labels"
+    labels.mkdir()
+    (root / "data.yaml").write_text("names: [boat, swimmer]\n")
+    for p in paths:
+        (labels / f"{p.stem}.txt").write_text("0 0.5 0.5 0.2 0.2\n1 0.2 0.2 0.05 0.05\n")
+    return root
+
+
+def test_a_label_outside_the_image_is_skipped_with_its_file_named(tmp_path, taxonomy):
+    src = _labelled_folder(tmp_path / "src")
+    bad = src / "labels" / "frame_0001.txt"
+    bad.write_text("0 0.5 1.4 0.2 0.2\n")
+    summary = ingest(src, tmp_path / "m", taxonomy)
+    assert summary.frames == 2 and summary.boxes == 4
+    (name, reason), = summary.skipped
+    assert name.endswith("frame_0001.jpg") and str(bad) in reason and "outside [0, 1]" in reason
+    assert [s["source"] for s in MissionStore(tmp_path / "m").view().skipped()] == [name]
+    bad.write_text("0 0.5 0.5 0.2 0.2\n")  # fixed: the next ingest takes it and forgets the skip
+    fixed = ingest(src, tmp_path / "m", taxonomy)
+    assert (fixed.frames, fixed.already) == (1, 2)
+    assert MissionStore(tmp_path / "m").view().skipped() == []
+
+
+def _recorded_mission(tmp_path: Path) -> Path:
+    from harvest.record import Recorder, iter_source
+
+    write_frames(tmp_path / "frames", 4)
+    store = MissionStore.create(tmp_path / "elsewhere" / "flight1")
+    Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(tmp_path / "frames")))
+    return store.root
+
+
+def test_a_mission_folder_recorded_elsewhere_is_verified_and_merged_in(tmp_path, taxonomy):
+    src = _recorded_mission(tmp_path)
+    summary = ingest(src, tmp_path / "ws" / "flight1", taxonomy)
+    assert (summary.kind, summary.frames, summary.boxes) == ("mission", 4, 8)
+    view = MissionStore(tmp_path / "ws" / "flight1").view()
+    assert len(view.detections(kind="raw")) == 16
+    for f in view.frames():
+        assert sha256_bytes((view.root / f["original"]).read_bytes()) == f["frame_id"]
+    for d in view.detections(kind="merged"):
+        assert (view.root / d["crop"]).is_file()
+    again = ingest(src, tmp_path / "ws" / "flight1", taxonomy)
+    assert (again.frames, again.already) == (0, 4)
+
+
+def test_mission_folder_defects_each_skip_their_frame(tmp_path, taxonomy):
+    src = _recorded_mission(tmp_path)
+    log = json.loads((src / "log.json").read_text())
+    frames = list(log["frames"].values())
+    (src / frames[0]["original"]).unlink()  # a missing original
+    with open(src / frames[1]["original"], "ab") as fh:  # an original that no longer matches its sha256
+        fh.write(b"tampered")
+    frames[2]["original"] = "../../../etc/passwd"  # a path that leaves the mission folder
+    (src / "log.json").write_text(json.dumps(log))
+    summary = ingest(src, tmp_path / "ws" / "m", taxonomy)
+    assert summary.frames == 1
+    reasons = sorted(r for _, r in summary.skipped)
+    assert len(reasons) == 3
+    assert any("missing" in r for r in reasons)
+    assert any("does not match its sha256" in r for r in reasons)
+    assert any("leaves its folder" in r for r in reasons)
+    assert not (tmp_path / "etc").exists()
+
+
+def test_a_malformed_mission_log_is_refused_and_nothing_changes(tmp_path, taxonomy):
+    src = _recorded_mission(tmp_path)
+    (src / "log.json").write_text('{"frames": {"1": ')
+    target = tmp_path / "ws" / "m"
+    ingest(_labelled_folder(tmp_path / "ok"), target, taxonomy)
+    before = (target / "log.json").read_bytes()
+    with pytest.raises(IngestError, match="log.json: the mission log is not valid JSON"):
+        ingest(src, target, taxonomy)
+    assert (target / "log.json").read_bytes() == before
+
+
+def test_folders_without_labels_or_names_say_what_is_missing(tmp_path, taxonomy):
+    write_frames(tmp_path / "plain", 2)
+    with pytest.raises(IngestError, match="found no YOLO txt, COCO json or VOC xml"):
+        ingest(tmp_path / "plain", tmp_path / "m", taxonomy)
+    src = _labelled_folder(tmp_path / "src")
+    (src / "data.yaml").unlink()
+    with pytest.raises(IngestError, match="need class names"):
+        ingest(src, tmp_path / "m", taxonomy)
+    shutil.rmtree(src / "images")
+    with pytest.raises(IngestError, match="no images"):
+        ingest(src, tmp_path / "m", taxonomy)

@@ -1,0 +1,186 @@
+"""The mission log on a real TinyDB file: atomic commits, rollback, locks, other processes, schema."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from harvest.store import MissionStore, StoreError
+from harvest.store import schema as schema_module
+from harvest.types import Detection, Frame, FrameStatus, Kind
+
+
+def frame(k: int, status=FrameStatus.PENDING) -> Frame:
+    return Frame(frame_id=f"{k:064x}", original=f"originals/{k:064x}.jpg", source_names=(f"f{k}.jpg",),
+                 width=640, height=480, status=status)
+
+
+def det(k: int, frame_id: str, kind=Kind.MERGED, cls="boat") -> Detection:
+    return Detection(det_id=f"d{k}", frame_id=frame_id, box=(1.0, 2.0, 30.0, 40.0), class_id=0, class_name=cls,
+                     score=np.float32(0.5), kind=kind)
+
+
+@pytest.fixture
+def store(tmp_path):
+    return MissionStore.create(tmp_path / "m1", vehicle="test-drone")
+
+
+def test_create_writes_a_mission_record_with_schema_version(store):
+    view = store.view()
+    assert view.mission["name"] == "m1"
+    assert view.mission["schema_version"] == schema_module.SCHEMA_VERSION
+    assert view.mission["vehicle"] == "test-drone"
+    assert (store.root / "originals").is_dir() and (store.root / "crops").is_dir()
+    with pytest.raises(StoreError, match="already exists"):
+        MissionStore.create(store.root)
+
+
+def test_commit_is_one_atomic_write_keeping_a_backup_and_numpy_becomes_plain_json(store):
+    before = store.log_path.read_bytes()
+    with store.transaction() as tx:
+        for k in range(3):
+            tx.add_frame(frame(k))
+            tx.add_detections([det(k, frame(k).frame_id)])
+    assert (store.root / "log.json.bak").read_bytes() == before
+    raw = json.loads(store.log_path.read_text())
+    scores = [d["score"] for d in raw["detections"].values()]
+    assert scores == [0.5, 0.5, 0.5] and all(type(s) is float for s in scores)
+    assert not list(store.root.glob(".*.tmp"))  # no temp files left behind
+
+
+def test_an_exception_inside_a_transaction_changes_nothing(store):
+    with store.transaction() as tx:
+        tx.add_frame(frame(1))
+    before = store.log_path.read_bytes()
+    with pytest.raises(RuntimeError), store.transaction() as tx:
+        tx.add_frame(frame(2))
+        raise RuntimeError("boom")
+    assert store.log_path.read_bytes() == before
+    assert [f["frame_id"] for f in store.view().frames()] == [frame(1).frame_id]
+
+
+def test_non_finite_numbers_are_refused_and_nothing_is_written(store):
+    before = store.log_path.read_bytes()
+    bad = Detection(det_id="x", frame_id="f", box=(0, 0, 1, 1), class_id=0, class_name="boat",
+                    score=float("nan"), kind=Kind.RAW)
+    with pytest.raises(StoreError, match="non-finite"), store.transaction() as tx:
+        tx.add_detections([bad])
+    assert store.log_path.read_bytes() == before
+
+
+def test_a_frame_is_never_added_twice(store):
+    with store.transaction() as tx:
+        tx.add_frame(frame(1))
+        with pytest.raises(StoreError, match="already"):
+            tx.add_frame(frame(1))
+
+
+def test_queries_the_app_needs(store):
+    with store.transaction() as tx:
+        for k in range(10):
+            f = frame(k, FrameStatus.REVIEWED if k % 3 == 0 else FrameStatus.PENDING)
+            tx.add_frame(f)
+            tx.add_detections([det(2 * k, f.frame_id, Kind.RAW), det(2 * k + 1, f.frame_id, cls="buoy" if k % 2 else "boat")])
+        tx.record_skip("bad.jpg", "not an image")
+    view = store.view()
+    assert len(view.frames()) == 10
+    assert [f["frame_id"] for f in view.frames(FrameStatus.REVIEWED)] == [frame(k).frame_id for k in (0, 3, 6, 9)]
+    assert [f["frame_id"] for f in view.page(offset=4, limit=3)] == [frame(k).frame_id for k in (4, 5, 6)]
+    assert view.page(offset=20, limit=5) == []
+    assert {d["kind"] for d in view.detections(frame(2).frame_id)} == {"raw", "merged"}
+    assert len(view.detections(frame(2).frame_id, kind="merged")) == 1
+    counts = view.counts()
+    assert counts == {
+        "frames": 10, "raw": 10, "merged": 10, "human": 0, "skipped": 1, "reviewed": 4,
+        "by_class": {"boat": 5, "buoy": 5}, "by_status": {"pending": 10},
+    }
+    assert view.frame_of_source("f3.jpg") == frame(3).frame_id
+
+
+def test_a_reader_in_another_process_sees_committed_writes(store):
+    code = textwrap.dedent(f"""
+        from harvest.store import MissionStore
+        print(MissionStore.open({str(store.root)!r}).view().counts()["frames"])
+    """)
+    read = lambda: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert read().strip() == "0"
+    with store.transaction() as tx:
+        tx.add_frame(frame(7))
+    assert read().strip() == "1"
+
+
+def test_the_lock_keeps_a_second_writer_out_and_says_so(store):
+    holder = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(f"""
+            import sys, time
+            from harvest.store import MissionStore
+            s = MissionStore.open({str(store.root)!r})
+            with s.transaction() as tx:
+                print("locked", flush=True)
+                sys.stdin.readline()
+                tx.add_frame(__import__("harvest.types", fromlist=["Frame"]).Frame(
+                    frame_id="a" * 64, original="originals/a.jpg", source_names=("a.jpg",), width=1, height=1))
+        """)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        impatient = MissionStore.open(store.root)
+        impatient.lock_timeout = 0.3
+        impatient._lock.timeout = 0.3
+        with pytest.raises(StoreError, match="locked by another process"), impatient.transaction():
+            pass
+        holder.stdin.write("\n")
+        holder.stdin.flush()
+        assert holder.wait(timeout=30) == 0
+    finally:
+        holder.kill()
+    with store.transaction() as tx:  # the lock is free again and the other writer's frame is there
+        assert tx.has_frame("a" * 64)
+
+
+def test_malformed_logs_are_named_errors_and_left_alone(tmp_path):
+    root = tmp_path / "bad"
+    root.mkdir()
+    log = root / "log.json"
+    for content, message in [(b"", "empty"), (b"{not json", "not valid JSON"), (b"[1, 2]", "JSON object"),
+                             (b'{"frames": 3}', "table 'frames'")]:
+        log.write_bytes(content)
+        store = MissionStore.open(root)
+        with pytest.raises(StoreError, match=message) as err:
+            store.view()
+        assert str(log) in str(err.value)
+        with pytest.raises(StoreError), store.transaction():
+            pass
+        assert log.read_bytes() == content  # nothing stored changes
+    with pytest.raises(StoreError, match="no mission log"):
+        MissionStore.open(tmp_path / "nothing")
+
+
+def test_schema_newer_than_ours_is_refused_and_migrations_run_in_order(store, monkeypatch):
+    data = json.loads(store.log_path.read_text())
+    data["mission"]["1"]["schema_version"] = schema_module.SCHEMA_VERSION + 1
+    store.log_path.write_text(json.dumps(data))
+    with pytest.raises(StoreError, match="newer than this harvest"):
+        MissionStore.open(store.root).view()
+    data["mission"]["1"]["schema_version"] = 1
+    store.log_path.write_text(json.dumps(data))
+
+    def to_v2(log):
+        for f in log["frames"].values():
+            f["migrated"] = True
+        return log
+
+    monkeypatch.setattr(schema_module, "SCHEMA_VERSION", 2)
+    monkeypatch.setitem(schema_module.MIGRATIONS, 1, to_v2)
+    with store.transaction() as tx:
+        tx.add_frame(frame(1))
+    with store.transaction():
+        pass  # opening an old log migrates it and the commit persists it
+    on_disk = json.loads(store.log_path.read_text())
+    assert on_disk["mission"]["1"]["schema_version"] == 2
