@@ -11,13 +11,14 @@ export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 
-.PHONY: venv demo test bench lint clean help
+.PHONY: venv demo test bench lint model clean help
 
 help:
 	@echo "make demo   create .venv, install, run the merge demo on a generated scene"
 	@echo "make test   install and run the whole test suite"
 	@echo "make bench  benchmarks against SAHI and supervision (slow; installs them in .venv)"
 	@echo "make lint   ruff"
+	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~10 min on CPU)"
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -46,6 +47,10 @@ $(BENCH_STAMP): $(STAMP)
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python bench/merge.py
+	$(BIN)/python bench/record.py
+
+model: venv
+	$(BIN)/python -m harvest.demo_model
 
 clean:
 	rm -rf $(VENV) .yolo .pytest_cache .ruff_cache datasets/demo

@@ -25,10 +25,41 @@ def _taxonomy(args):
 
 
 def cmd_demo(args) -> int:
+    if args.merge_scene:
+        return _demo_merge_scene(args)
+    from harvest.demo import draw_recorded_frame, write_demo_frames
+    from harvest.workspace import workspace_dir
+
+    taxonomy = _taxonomy(args)
+    workspace = workspace_dir(args.workspace)
+    frames = write_demo_frames(workspace / "demo" / "frames", taxonomy)
+    print(f"demo frames: {len(frames)} procedural water scenes in {frames[0].parent.resolve()}")
+    code = main([
+        *(["--classes", args.classes] if args.classes else []),
+        "record", str(frames[0].parent), "--mission", "demo", "--workspace", str(workspace),
+        "--merge-threshold", str(args.merge_threshold), "--imgsz", "640", *(["--quiet"] if args.quiet else []),
+    ])
+    if code != EXIT_OK:
+        return code
+    from harvest.store import MissionStore
+    from harvest.workspace import mission_dir
+
+    store = MissionStore.open(mission_dir(workspace, "demo"))
+    picture = draw_recorded_frame(store, args.out or workspace / "demo" / "demo_frame.png")
+    counts = store.view().counts()
+    print(f"mission demo: {counts['frames']} frames, {counts['raw']} raw -> {counts['merged']} merged boxes; "
+          f"by class: {', '.join(f'{k} {v}' for k, v in counts['by_class'].items()) or 'none'}")
+    if picture:
+        print(f"picture: {picture.resolve()}  (raw predictions red, merged boxes green)")
+    print(f"next: harvest missions{_ws(args)}   |   harvest demo --merge-scene (the merge cases, drawn)")
+    return EXIT_OK
+
+
+def _demo_merge_scene(args) -> int:
     from harvest.demo import run_demo
 
     taxonomy = _taxonomy(args)
-    result = run_demo(args.out, taxonomy, threshold=args.merge_threshold, seed=args.seed)
+    result = run_demo(args.out or "datasets/demo/merge_demo.png", taxonomy, threshold=args.merge_threshold, seed=args.seed)
     m = result.merged
     print(
         f"scene: {result.scene.n_objects} objects, {len(result.scene.boxes)} raw predictions at conf >= 0.1"
@@ -40,7 +71,7 @@ def cmd_demo(args) -> int:
     for cls, score, size in zip(m.class_ids.tolist(), m.scores.tolist(), m.sizes.tolist(), strict=True):
         print(f"  {taxonomy.name(cls):<16} {score:.2f}  from {size} raw box{'es' if size != 1 else ''}")
     print(f"picture: {result.path.resolve()}  (raw boxes red, merged green)")
-    print("next: open the picture; `harvest merge --help` merges your own YOLO prediction files; `make test`.")
+    print("next: `harvest demo` records a whole demo mission; `harvest merge --help` merges your own YOLO files.")
     return EXIT_OK
 
 
@@ -231,12 +262,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser(
         "demo",
-        help="merge the predictions of a generated water scene and draw them (raw red, merged green)",
-        description="Generate a water scene with boats, a ship, buoys, swimmers and garbage, simulate what a "
-        "detector at conf 0.1 fires on it, run the merge filter and write a PNG of the result.",
+        help="record a generated demo mission with the bundled model and draw a frame (raw red, merged green)",
+        description="Write procedural water frames (boats, ships, buoys, swimmers, drowning people, garbage), "
+        "record them into the mission 'demo' with the bundled model at conf 0.1, and draw the busiest frame. "
+        "--merge-scene instead draws the merge filter on a fixed scene of simulated predictions (no model).",
     )
-    demo.add_argument("--out", default="datasets/demo/merge_demo.png", help="PNG to write (default: %(default)s)")
-    demo.add_argument("--seed", type=int, default=7, help="scene seed (default: %(default)s)")
+    demo.add_argument("--merge-scene", action="store_true", help="only the merge cases on a fixed scene, no model")
+    demo.add_argument("--out", help="PNG to write (default: in <workspace>/demo/)")
+    demo.add_argument("--seed", type=int, default=7, help="--merge-scene: scene seed (default: %(default)s)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bar")
+    _workspace_option(demo)
     _merge_options(demo)
     demo.set_defaults(func=cmd_demo)
 

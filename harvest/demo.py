@@ -1,8 +1,12 @@
-"""The merge on a generated scene, drawn as in the method's figures (raw red, merged green).
+"""The demo: a generated mission recorded with the bundled model, and pictures of the merge.
 
-A fixed layout that shows each case the filter must get right: duplicates of mixed classes on one
-boat, two boats close together that must stay two, a swimmer beside a boat that must keep its own
-box, a ship, buoys, a drowning person and floating garbage.
+``harvest demo`` writes procedural water frames, records them with models/harvest-demo.pt at conf 0.1
+(the method's setting) into the workspace mission ``demo``, and draws one recorded frame with the raw
+predictions red and the merged boxes green, as in the method's figures.
+
+``harvest demo --merge-scene`` needs no model: a fixed layout that shows each case the filter must get
+right: duplicates of mixed classes on one boat, two boats close together that must stay two, a
+swimmer by a boat that must keep its own box, a ship, buoys, a drowning person, floating garbage.
 """
 
 from __future__ import annotations
@@ -76,3 +80,42 @@ def run_demo(out: str | Path, taxonomy: Taxonomy, *, threshold: float = 0.8, see
     labels = [f"{taxonomy.name(c)} {s:.2f}" for c, s in zip(merged.class_ids, merged.scores, strict=True)]
     drawn = draw_detections(picture, scene.boxes, merged.boxes, labels)
     return DemoResult(path=save_png(drawn, out), scene=scene, merged=merged)
+
+
+DEMO_FRAMES = 24
+
+
+def write_demo_frames(folder: Path, taxonomy: Taxonomy, n: int = DEMO_FRAMES, seed: int = 100) -> list[Path]:
+    """Procedural water frames (640 x 480 JPEG), written once; the same seed gives the same bytes."""
+    import io
+
+    from harvest.atomic import atomic_write_bytes
+    from harvest.synth import labelled_scene
+
+    paths = []
+    for k in range(n):
+        path = folder / f"demo_{k:03d}.jpg"
+        if not path.exists():
+            scene = labelled_scene(taxonomy.names, 640, 480, seed=seed + k, max_objects=7)
+            buf = io.BytesIO()
+            scene.image.save(buf, format="JPEG", quality=92)
+            atomic_write_bytes(path, buf.getvalue())
+        paths.append(path)
+    return paths
+
+
+def draw_recorded_frame(store, out: str | Path) -> Path | None:
+    """The recorded frame with the most raw boxes: raw red, merged green with class and score."""
+    from PIL import Image
+
+    view = store.view()
+    frames = view.frames()
+    if not frames:
+        return None
+    best = max(frames, key=lambda f: len(view.detections(f["frame_id"], kind="raw")))
+    raw = [d["box"] for d in view.detections(best["frame_id"], kind="raw")]
+    merged = view.detections(best["frame_id"], kind="merged")
+    image = Image.open(store.root / best["original"])
+    drawn = draw_detections(image, np.array(raw).reshape(-1, 4), np.array([d["box"] for d in merged]).reshape(-1, 4),
+                            [f"{d['class_name']} {d['score']:.2f}" for d in merged])
+    return save_png(drawn, out)

@@ -25,8 +25,10 @@ def build(out: Path, *, n_train: int, n_val: int, epochs: int, imgsz: int, seed:
     taxonomy = load_taxonomy()
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="harvest-demo-data-") as tmp:
+        # objects at the pixel size they have in the 640 px demo frames, so a model trained fast on
+        # small frames finds them at full resolution (YOLO works in pixels, not in image fractions)
         data = write_yolo_dataset(Path(tmp), taxonomy.names, n_train=n_train, n_val=n_val,
-                                  width=imgsz, height=imgsz * 3 // 4, seed=seed)
+                                  width=imgsz, height=imgsz * 3 // 4, seed=seed, object_scale=1.0)
         result = train_yolo(
             data, out, model="yolov8n.yaml", epochs=epochs, imgsz=imgsz, seed=seed,
             card_extra={"data": f"harvest.synth procedural water scenes: {n_train} train / {n_val} val, seed {seed}",
@@ -50,7 +52,8 @@ def _model_card_md(out, names, n_train, n_val, epochs, imgsz, seed, metrics, min
   `make model` (`python -m harvest.demo_model`) on CPU in about {minutes:.0f} min.
 - **Classes** (ids 0..{len(names) - 1}, labels/classes.yaml): {", ".join(names)}.
 - **Data**: {n_train} train / {n_val} val procedural water scenes from `harvest.synth` (waves, glint,
-  boats with wakes, ships, buoys, swimmers, drowning people, floating garbage), seed {seed}.
+  boats with wakes, ships, buoys, swimmers, drowning people, floating garbage), seed {seed};
+  {imgsz} px frames with objects at their size in 640 px frames, so it runs best at imgsz 640.
 - **Training**: {epochs} epochs, imgsz {imgsz}, amp off, offline.
 - **sha256**: `{sha}`
 - **Intended use**: the demo mission and tests. It has never seen a real drone frame; on real
@@ -65,7 +68,7 @@ def _model_card_md(out, names, n_train, n_val, epochs, imgsz, seed, metrics, min
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--out", type=Path, default=DEMO_WEIGHTS)
-    p.add_argument("--train", type=int, default=160)
+    p.add_argument("--train", type=int, default=200)
     p.add_argument("--val", type=int, default=40)
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--imgsz", type=int, default=320)

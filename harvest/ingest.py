@@ -65,11 +65,13 @@ class IngestSummary:
     skipped: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     stem_matches: int = 0  # COCO records found by file stem only
+    labelled: int = 0  # frames recorded before that got their ground truth from this import
 
     def line(self) -> str:
         what = "a mission folder" if self.kind == "mission" else f"{self.label_format.upper()} labels"
         dropped = f", {self.dropped} dropped by the class map" if self.dropped else ""
-        return (f"{self.frames} frames imported from {what} ({self.already} already there), "
+        attached = f", labels attached to {self.labelled} recorded frames" if self.labelled else ""
+        return (f"{self.frames} frames imported from {what} ({self.already} already there){attached}, "
                 f"{self.boxes} boxes{dropped}, {len(self.skipped)} skipped")
 
 
@@ -116,10 +118,15 @@ def ingest(
 # --- mission folders ------------------------------------------------------------------------------
 
 
-def _known_frames(target: Path) -> set[str]:
+def _known_frames(target: Path) -> dict[str, bool]:
+    """The target's frames, each with whether it has ground truth already (reviewed, or human boxes)."""
     if not (target / MissionStore.LOG_NAME).is_file():
-        return set()
-    return {f["frame_id"] for f in MissionStore.open(target).view().frames()}
+        return {}
+    view = MissionStore.open(target).view()
+    return {
+        f["frame_id"]: f.get("status") == FrameStatus.REVIEWED or bool(view.detections(f["frame_id"], kind=Kind.HUMAN))
+        for f in view.frames()
+    }
 
 
 def _open_target(target: Path) -> MissionStore:
@@ -316,7 +323,8 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
     target: MissionStore | None = None
     frames: list[Frame] = []
     detections: list[Detection] = []
-    seen: dict[str, Frame] = {}
+    seen: dict[str, bool] = {}
+    attach: set[str] = set()  # recorded frames that get their labels now
     extra_names: list[tuple[str, str]] = []
     recorded_at = utc_now()
     for image in images:
@@ -328,7 +336,7 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
             _skip(summary, report, str(image), f"cannot read ({exc.strerror or exc})")
             continue
         sha = sha256_bytes(data)
-        if sha in known or sha in seen:
+        if sha in seen or known.get(sha):  # this file, or one with its bytes and labels, is in already
             summary.already += 1
             extra_names.append((sha, str(image)))
             continue
@@ -340,13 +348,17 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
             continue
         if target is None:
             target = _open_target(target_root)
-        original = f"originals/{sha}{decoded.ext}"
-        atomic_write_bytes(target.root / original, data, fsync=False)
-        frame = Frame(frame_id=sha, original=original, source_names=(str(image),), width=decoded.width,
-                      height=decoded.height, taken_at=decoded.taken_at, status=FrameStatus.REVIEWED,
-                      recorded_at=recorded_at)
-        seen[sha] = frame
-        frames.append(frame)
+        if sha in known:  # recorded before, now its ground truth arrives: attach the labels
+            attach.add(sha)
+            extra_names.append((sha, str(image)))
+        else:
+            original = f"originals/{sha}{decoded.ext}"
+            atomic_write_bytes(target.root / original, data, fsync=False)
+            frame = Frame(frame_id=sha, original=original, source_names=(str(image),), width=decoded.width,
+                          height=decoded.height, taken_at=decoded.taken_at, status=FrameStatus.REVIEWED,
+                          recorded_at=recorded_at)
+            frames.append(frame)
+        seen[sha] = True
         for box, name in zip(boxes.tolist(), names, strict=True):
             class_id = mapping[name]
             if class_id is None:
@@ -381,6 +393,12 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
             tx.add_detections(by_frame.get(frame.frame_id, []))
             summary.frames += 1
             summary.boxes += len(by_frame.get(frame.frame_id, []))
+        for sha in sorted(attach):
+            if tx.has_frame(sha) and tx.frame(sha).get("status") != FrameStatus.REVIEWED:
+                tx.add_detections(by_frame.get(sha, []))
+                tx.set_frame_status(sha, FrameStatus.REVIEWED)
+                summary.labelled += 1
+                summary.boxes += len(by_frame.get(sha, []))
         for sha, name in extra_names:
             if tx.has_frame(sha):
                 tx.add_source_name(sha, name)

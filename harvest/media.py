@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import sys
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -65,13 +66,22 @@ def _strict_pillow():
         ImageFile.LOAD_TRUNCATED_IMAGES = saved
 
 
+def _pil_open(fp):
+    """Pillow's own ``Image.open``: Ultralytics replaces it with one that tries to install a HEIF
+    plugin from the network when a file is not an image, which offline turns into an ImportError."""
+    opener = Image.open
+    if getattr(opener, "__module__", Image.__name__) != Image.__name__:
+        opener = getattr(sys.modules.get("ultralytics.utils.patches"), "_image_open", opener)
+    return opener(fp)
+
+
 def decode_image(data: bytes, name: str) -> DecodedImage:
     """Decode and verify image bytes; MediaError naming ``name`` when they are not a usable image."""
     if not data:
         raise MediaError(f"{name}: empty file (0 bytes)")
     with _strict_pillow():
         try:
-            with Image.open(io.BytesIO(data)) as im:
+            with _pil_open(io.BytesIO(data)) as im:
                 fmt = im.format or ""
                 w, h = im.size
                 if w * h > MAX_PIXELS:

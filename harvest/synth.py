@@ -241,10 +241,15 @@ class LabelledScene:
 
 
 def labelled_scene(names: list[str], width: int = 640, height: int = 480, *, seed: int = 0,
-                   max_objects: int = 8) -> LabelledScene:
-    """A water picture with 1..max_objects objects of random classes, and their exact boxes."""
+                   max_objects: int = 8, object_scale: float | None = None) -> LabelledScene:
+    """A water picture with 1..max_objects objects of random classes, and their exact boxes.
+
+    Objects have their OBJECT_SIZE pixel sizes times ``object_scale`` (default: width / 640, so a
+    smaller frame shows the same scene). A model trained on small frames with ``object_scale=1``
+    sees objects at the pixel size they have in full 640 px frames.
+    """
     rng = np.random.default_rng(seed)
-    scale = width / 640
+    scale = width / 640 if object_scale is None else object_scale
     k = int(rng.integers(1, max_objects + 1))
     boxes, chosen = [], []
     for _ in range(k * 4):  # rejection sampling: objects do not overlap
@@ -275,7 +280,8 @@ def _intersects(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def write_yolo_dataset(root: Path, names: list[str], *, n_train: int = 48, n_val: int = 16,
-                       width: int = 320, height: int = 240, seed: int = 0, max_objects: int = 6) -> Path:
+                       width: int = 320, height: int = 240, seed: int = 0, max_objects: int = 6,
+                       object_scale: float | None = None) -> Path:
     """Procedural scenes as an Ultralytics dataset (images/, labels/, data.yaml); returns data.yaml."""
     import yaml
 
@@ -286,7 +292,8 @@ def write_yolo_dataset(root: Path, names: list[str], *, n_train: int = 48, n_val
     root = Path(root)
     for split, count, offset in (("train", n_train, 0), ("val", n_val, 1_000_000)):
         for k in range(count):
-            scene = labelled_scene(names, width, height, seed=seed + offset + k, max_objects=max_objects)
+            scene = labelled_scene(names, width, height, seed=seed + offset + k, max_objects=max_objects,
+                                   object_scale=object_scale)
             buf = io.BytesIO()
             scene.image.save(buf, format="JPEG", quality=92)
             atomic_write_bytes(root / "images" / split / f"scene_{k:05d}.jpg", buf.getvalue())

@@ -27,3 +27,23 @@ def realdata() -> Path:
     if not REALDATA.is_dir():
         pytest.skip(f"real data not found at {REALDATA}")
     return REALDATA
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory) -> Path:
+    """A real YOLO (yolov8n.yaml) trained here for 2 epochs on 24 procedural frames (~10 s on CPU)."""
+    from harvest.classes import load_taxonomy
+    from harvest.synth import write_yolo_dataset
+    from harvest.train import train_yolo
+
+    root = tmp_path_factory.mktemp("tiny_model")
+    data = write_yolo_dataset(root / "data", load_taxonomy().names, n_train=24, n_val=8, width=160, height=120)
+    return train_yolo(data, root / "tiny.pt", epochs=2, imgsz=160, batch=8).weights
+
+
+@pytest.fixture(scope="session")
+def demo_model() -> Path:
+    from harvest.demo_model import DEMO_WEIGHTS
+
+    assert DEMO_WEIGHTS.is_file(), "models/harvest-demo.pt is part of the repository (make model rebuilds it)"
+    return DEMO_WEIGHTS

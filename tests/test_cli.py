@@ -31,7 +31,7 @@ def test_help_lists_the_subcommands_that_exist():
 
 def test_demo_writes_a_png_with_red_raw_and_green_merged_boxes(tmp_path):
     target = tmp_path / "demo.png"
-    out = harvest("demo", "--out", target)
+    out = harvest("demo", "--merge-scene", "--out", target)
     assert out.returncode == 0, out.stderr
     assert str(target) in out.stdout
     raw = sum(row[-1] for row in DEMO_LAYOUT)
@@ -43,7 +43,7 @@ def test_demo_writes_a_png_with_red_raw_and_green_merged_boxes(tmp_path):
 
 
 def test_demo_rejects_a_threshold_outside_the_unit_interval(tmp_path):
-    out = harvest("demo", "--out", tmp_path / "x.png", "--merge-threshold", "1.5")
+    out = harvest("demo", "--merge-scene", "--out", tmp_path / "x.png", "--merge-threshold", "1.5")
     assert out.returncode == 2 and "must be in (0, 1]" in out.stderr
 
 

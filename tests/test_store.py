@@ -107,7 +107,10 @@ def test_a_reader_in_another_process_sees_committed_writes(store):
         from harvest.store import MissionStore
         print(MissionStore.open({str(store.root)!r}).view().counts()["frames"])
     """)
-    read = lambda: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+
+    def read():
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+
     assert read().strip() == "0"
     with store.transaction() as tx:
         tx.add_frame(frame(7))

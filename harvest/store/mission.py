@@ -204,6 +204,14 @@ class Transaction(MissionView):
         if ids:
             table.remove(doc_ids=ids)
 
+    def set_frame_status(self, frame_id: str, status: str) -> None:
+        doc = self._frame_index[frame_id]
+        doc["status"] = str(status)
+        if frame_id not in self._new_frame_ids:
+            self._db.table("frames").update(
+                {"status": str(status)}, doc_ids=[self._doc_id("frames", "frame_id", frame_id)]
+            )
+
     def add_events(self, events: Iterable[dict]) -> None:
         events = list(events)
         if events:
