@@ -6,14 +6,13 @@ on POSIX and Windows), and fsync the folder so the rename survives a power cut.
 
 from __future__ import annotations
 
+import itertools
 import os
-import tempfile
 from pathlib import Path
 
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-FILE_MODE = 0o666 & ~_UMASK
-"""mkstemp creates 0600 files; written files get the usual mode so the app and other users can read them."""
+FILE_MODE = 0o666
+"""Written files get the usual mode (less the umask), so the app and other users can read them."""
+_counter = itertools.count()
 
 
 def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> Path:
@@ -23,11 +22,9 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> 
     many images that way and calls :func:`sync_all` once before committing the log that names them.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _open_temp(path)
     try:
         with os.fdopen(fd, "wb") as fh:
-            os.fchmod(fh.fileno(), FILE_MODE)
             fh.write(data)
             fh.flush()
             if fsync:
@@ -39,6 +36,24 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> 
     if fsync:
         _fsync_dir(path.parent)
     return path
+
+
+def _open_temp(path: Path) -> tuple[int, str]:
+    """A new temp file beside ``path`` (same file system, so the rename is atomic), created exclusively.
+
+    Cheaper than tempfile.mkstemp, which matters when a recorder writes thousands of small crops.
+    """
+    for attempt in range(100):
+        tmp = str(path.parent / f".{path.name}.{os.getpid()}.{next(_counter)}.tmp")
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, FILE_MODE), tmp
+        except FileExistsError:
+            continue
+        except FileNotFoundError:
+            if attempt:
+                raise
+            path.parent.mkdir(parents=True, exist_ok=True)
+    raise FileExistsError(f"{path}: cannot create a temporary file beside it")
 
 
 def sync_all() -> None:

@@ -28,14 +28,14 @@ def as_boxes(boxes) -> np.ndarray:
 def area(boxes: np.ndarray) -> np.ndarray:
     """Areas of xyxy boxes; zero for degenerate boxes."""
     b = as_boxes(boxes)
-    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    return np.maximum(b[:, 2] - b[:, 0], 0.0) * np.maximum(b[:, 3] - b[:, 1], 0.0)
 
 
 def paired_intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Intersection areas of ``a[k]`` and ``b[k]`` for every k (aligned arrays)."""
     w = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
     h = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
-    return np.clip(w, 0, None) * np.clip(h, 0, None)
+    return np.maximum(w, 0.0) * np.maximum(h, 0.0)
 
 
 def intersection_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -43,7 +43,7 @@ def intersection_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a, b = as_boxes(a), as_boxes(b)
     w = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
     h = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    return np.clip(w, 0, None) * np.clip(h, 0, None)
+    return np.maximum(w, 0.0) * np.maximum(h, 0.0)
 
 
 def _ratio(inter: np.ndarray, denom: np.ndarray) -> np.ndarray:

@@ -90,9 +90,11 @@ def decode_image(data: bytes, name: str) -> DecodedImage:
                         "limit (a decompression bomb?)"
                     )
                 im.load()
-                taken_at = _exif_time(im)
-                oriented = ImageOps.exif_transpose(im)
-                rgb = np.asarray(oriented.convert("RGB"))
+                exif = im.getexif()
+                taken_at = _exif_time(exif) if exif else None
+                if exif.get(ExifTags.Base.Orientation, 1) not in (0, 1):
+                    im = ImageOps.exif_transpose(im)
+                rgb = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))
         except MediaError:
             raise
         except UnidentifiedImageError:
@@ -115,9 +117,8 @@ def read_image(path: Path) -> DecodedImage:
     return decode_image(data, str(path))
 
 
-def _exif_time(im: Image.Image) -> str | None:
+def _exif_time(exif: Image.Exif) -> str | None:
     try:
-        exif = im.getexif()
         value = exif.get_ifd(ExifTags.IFD.Exif).get(ExifTags.Base.DateTimeOriginal) or exif.get(
             ExifTags.Base.DateTime
         )

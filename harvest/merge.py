@@ -65,6 +65,8 @@ class Merged:
     """For every input index, the row of the merged box it went into (the inverse of ``members``)."""
     guarded: np.ndarray = field(repr=False)
     """Per merged box: it holds a member of a protected class, so no unprotected box may swallow it."""
+    groups: np.ndarray = field(repr=False, default=None)
+    """Per merged box: the group (frame) its members came from; all zeros when no groups were given."""
     rounds: int = 0
     """How many rounds of merging it took to reach the fixed point (0: nothing merged)."""
     _input_scores: np.ndarray = field(repr=False, default=None)
@@ -112,8 +114,10 @@ class Merged:
         """Per merged box: its members carried more than one class."""
         if len(self.owner) == 0:
             return np.zeros(0, dtype=bool)
-        pairs = np.unique(np.stack([self.owner, self._input_classes]), axis=1)
-        return np.bincount(pairs[0], minlength=len(self.boxes)) > 1
+        order = np.lexsort((self._input_classes, self.owner))
+        o, c = self.owner[order], self._input_classes[order]
+        first = np.r_[True, (o[1:] != o[:-1]) | (c[1:] != c[:-1])]
+        return np.bincount(o[first], minlength=len(self.boxes)) > 1
 
     @property
     def flagged(self) -> np.ndarray:
@@ -129,6 +133,7 @@ def merge_boxes(
     threshold: float = 0.8,
     metric: str = "ios",
     protected=(),
+    groups=None,
 ) -> Merged:
     """Merge overlapping predictions into one box per object (see the module docstring for the rule).
 
@@ -139,6 +144,9 @@ def merge_boxes(
         threshold: two boxes are one object when their overlap is at least this, in ``(0, 1]``.
         metric: ``"ios"`` (intersection over the smaller box), ``"both"`` or ``"iou"``.
         protected: class ids whose boxes an unprotected box of another extent never swallows.
+        groups: optional ``(n,)`` ints; boxes of different groups never merge. The recorder merges a
+            whole batch of frames in one call this way (group = frame), which costs far less than a
+            call per frame. Output rows are then ordered by group first.
 
     Raises:
         ValueError: on mismatched lengths, NaN/inf, negative width or height (naming the index), a
@@ -147,25 +155,26 @@ def merge_boxes(
     b, s, c = _validate(boxes, scores, class_ids, threshold, metric)
     n = len(b)
     protected_ids = np.unique(np.asarray(list(protected), dtype=np.int64))
+    g = _as_groups(groups, n)
 
     owner = np.arange(n)
-    cur_b, cur_s, cur_c = b, s, c
+    cur_b, cur_s, cur_c, cur_g = b, s, c, g
     guard = np.isin(c, protected_ids)  # the box holds a protected member
     active = np.ones(n, dtype=bool)  # boxes whose pairs have not been judged yet
     rounds = 0
     while True:
-        i, j = _allowed_pairs(cur_b, guard, active, threshold, metric)
+        i, j = _allowed_pairs(cur_b, guard, active, cur_g if groups is not None else None, threshold, metric)
         if len(i) == 0:
             break
         rounds += 1
         comp = connected_components(len(cur_b), i, j)
-        cur_b, cur_s, cur_c, sizes = _reduce(comp, cur_b, cur_s, cur_c)
+        cur_b, cur_s, cur_c, cur_g, sizes = _reduce(comp, cur_b, cur_s, cur_c, cur_g)
         guard = np.bincount(comp, weights=guard.astype(np.float64)) > 0
         owner = comp[owner]
         active = sizes > 1
 
     # canonical order: best score first, then coordinates and class, so any input order gives the same arrays
-    order = np.lexsort((cur_c, cur_b[:, 3], cur_b[:, 2], cur_b[:, 1], cur_b[:, 0], -cur_s))
+    order = np.lexsort((cur_c, cur_b[:, 3], cur_b[:, 2], cur_b[:, 1], cur_b[:, 0], -cur_s, cur_g))
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     owner = rank[owner]
@@ -176,6 +185,7 @@ def merge_boxes(
         class_ids=out_c,
         owner=owner,
         guarded=guard[order],
+        groups=cur_g[order],
         rounds=rounds,
         _input_scores=s,
         _input_classes=c,
@@ -224,9 +234,9 @@ def _as_class_ids(c_raw: np.ndarray) -> np.ndarray:
     return cf.astype(np.int64)
 
 
-def _allowed_pairs(boxes, guard, active, threshold, metric):
+def _allowed_pairs(boxes, guard, active, groups, threshold, metric):
     """Index pairs of current boxes that the rule merges this round (see :func:`guard_closure`)."""
-    i, j = candidate_pairs(boxes, active)
+    i, j = candidate_pairs(boxes, active, groups)
     if len(i) == 0:
         return i, j
     keep = paired_overlap(boxes[i], boxes[j], metric) >= threshold
@@ -261,13 +271,30 @@ def guard_closure(boxes: np.ndarray, guard: np.ndarray, i: np.ndarray, j: np.nda
         guard[u[joins]] = True
 
 
-def candidate_pairs(boxes: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+SMALL = 64
+"""Up to this many boxes, all pairs are compared directly (a frame's worth: cheaper than the grid)."""
+
+
+def candidate_pairs(
+    boxes: np.ndarray, active: np.ndarray | None = None, groups: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """All pairs of boxes whose interiors intersect, each once, via a uniform grid hash.
 
-    ``active`` (bool per box) restricts the output to pairs with at least one active box. Boxes of zero
-    width or height intersect nothing and are left out.
+    ``active`` (bool per box) restricts the output to pairs with at least one active box; ``groups``
+    (int per box) to pairs within one group. Boxes of zero width or height intersect nothing.
     """
     boxes = np.asarray(boxes, dtype=np.float64)
+    if len(boxes) <= SMALL:
+        return _all_pairs(boxes, active, groups)
+    return grid_pairs(boxes, active, groups)
+
+
+def grid_pairs(
+    boxes: np.ndarray, active: np.ndarray | None = None, groups: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`candidate_pairs` through the grid hash, whatever the number of boxes.
+
+    Each group gets its own copy of the grid (the group id is the high part of the cell id)."""
     empty = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
     w = boxes[:, 2] - boxes[:, 0]
     h = boxes[:, 3] - boxes[:, 1]
@@ -280,6 +307,9 @@ def candidate_pairs(boxes: np.ndarray, active: np.ndarray | None = None) -> tupl
     x0, y0 = bx[:, 0].min(), bx[:, 1].min()
     cell = float(np.median(np.maximum(w[idx], h[idx])))
     budget = 8 * len(idx) + 1024
+    gid = np.zeros(len(idx), dtype=np.int64) if groups is None else np.asarray(groups, dtype=np.int64)[idx]
+    gid = gid - gid.min()
+    n_groups = int(gid.max()) + 1
     while True:
         gx0 = np.floor((bx[:, 0] - x0) / cell).astype(np.int64)
         gy0 = np.floor((bx[:, 1] - y0) / cell).astype(np.int64)
@@ -288,15 +318,16 @@ def candidate_pairs(boxes: np.ndarray, active: np.ndarray | None = None) -> tupl
         counts = nx * ny
         width = int((gx0 + nx).max()) + 1
         height = int((gy0 + ny).max()) + 1
-        if counts.sum() <= budget and width * height < 2**62:
+        if counts.sum() <= budget and n_groups * width * height < 2**62:
             break
         cell *= 2.0
+    plane = width * height
 
     total = int(counts.sum())
     owner = np.repeat(np.arange(len(idx)), counts)
     k = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
     nx_e = nx[owner]
-    cid = (gy0[owner] + k // nx_e) * width + (gx0[owner] + k % nx_e)
+    cid = gid[owner] * plane + (gy0[owner] + k // nx_e) * width + (gx0[owner] + k % nx_e)
     order = np.argsort(cid, kind="stable")
     cid, owner = cid[order], owner[order]
 
@@ -317,7 +348,11 @@ def candidate_pairs(boxes: np.ndarray, active: np.ndarray | None = None) -> tupl
     # report each pair once: in the cell holding the top-left corner of the pair's intersection
     px = np.maximum(bx[a, 0], bx[b, 0])
     py = np.maximum(bx[a, 1], bx[b, 1])
-    home = np.floor((py - y0) / cell).astype(np.int64) * width + np.floor((px - x0) / cell).astype(np.int64)
+    home = (
+        gid[a] * plane
+        + np.floor((py - y0) / cell).astype(np.int64) * width
+        + np.floor((px - x0) / cell).astype(np.int64)
+    )
     keep = home == cid[p]
     if active is not None:
         act_b = active[idx]
@@ -325,6 +360,16 @@ def candidate_pairs(boxes: np.ndarray, active: np.ndarray | None = None) -> tupl
     a, b = a[keep], b[keep]
     keep = paired_intersection(bx[a], bx[b]) > 0
     return idx[a[keep]], idx[b[keep]]
+
+
+def _all_pairs(boxes: np.ndarray, active: np.ndarray | None, groups: np.ndarray | None = None):
+    i, j = np.triu_indices(len(boxes), k=1)
+    keep = paired_intersection(boxes[i], boxes[j]) > 0
+    if active is not None:
+        keep &= active[i] | active[j]
+    if groups is not None:
+        keep &= groups[i] == groups[j]
+    return i[keep], j[keep]
 
 
 def connected_components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -351,11 +396,21 @@ def connected_components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
             parent = grand
         live = differ  # edges already inside one component never matter again
         i, j = i[live], j[live]
-    _, labels = np.unique(parent, return_inverse=True)
-    return labels.reshape(-1)
+    # every root is its component's smallest node; number components in the order of their roots
+    rank = np.cumsum(parent == np.arange(n)) - 1
+    return rank[parent]
 
 
-def _reduce(comp, boxes, scores, classes):
+def _as_groups(groups, n: int) -> np.ndarray:
+    if groups is None:
+        return np.zeros(n, dtype=np.int64)
+    g = np.asarray(groups).reshape(-1)
+    if len(g) != n:
+        raise ValueError(f"mismatched lengths: {n} boxes, {len(g)} group ids")
+    return g.astype(np.int64)
+
+
+def _reduce(comp, boxes, scores, classes, groups):
     """Collapse each component into its enclosing box, best score and the best member's class."""
     k = int(comp.max()) + 1
     order = np.lexsort((classes, -scores, comp))  # per component: best score first, ties by class id
@@ -369,4 +424,4 @@ def _reduce(comp, boxes, scores, classes):
     out[:, 3] = np.maximum.reduceat(sb[:, 3], starts)
     best = order[starts]
     sizes = np.diff(np.r_[starts, len(comp)])
-    return out, scores[best], classes[best], sizes
+    return out, scores[best], classes[best], groups[best], sizes

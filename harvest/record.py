@@ -18,11 +18,14 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
+import numpy as np
 from filelock import Timeout
 
-from harvest.atomic import atomic_write_bytes, sync_all
+from harvest.atomic import sync_all
+from harvest.background import BackgroundWriter, prefetch
 from harvest.classes import Taxonomy
 from harvest.detect import Detector, RawDetections
 from harvest.media import (
@@ -191,6 +194,7 @@ class Recorder:
         mapping = taxonomy.map_names(detector.names, class_map)
         self._class_of_model = [mapping[name] for name in detector.names]
         self._protected = taxonomy.protected_ids
+        self._names = taxonomy.names
 
     def run(self, items: Iterator[SourceItem | SourceProblem], progress=None) -> RecordSummary:
         summary = RecordSummary()
@@ -213,16 +217,19 @@ class Recorder:
     def _run(self, items, summary: RecordSummary, progress) -> None:
         view = self.store.view()
         known = {f["frame_id"] for f in view.frames()}
+        known_at_start = frozenset(known)
         known_sources = {n for f in view.frames() for n in f.get("source_names", ())}
         logged = len(known)
         pending = _Pending()
         batch: list[tuple[SourceItem, DecodedImage]] = []
         last_commit = time.perf_counter()
         commit_cost = 0.0
+        self._writer = BackgroundWriter()
 
         def commit() -> None:
             nonlocal pending, last_commit, commit_cost, logged
             t0 = time.perf_counter()
+            self._writer.flush()
             self._commit(pending)
             commit_cost = time.perf_counter() - t0
             last_commit = time.perf_counter()
@@ -237,27 +244,35 @@ class Recorder:
                 return True
             return time.perf_counter() - last_commit >= max(MIN_COMMIT_SECONDS, 20 * commit_cost)
 
+        def prepare(item):
+            """Hash and decode ahead of the model, in the prefetch thread."""
+            if isinstance(item, SourceProblem):
+                return item, None, None
+            decoded = item.image
+            sha = decoded.sha256 if decoded is not None else sha256_bytes(item.data)
+            if decoded is None and sha not in known_at_start:
+                try:
+                    decoded = decode_image(item.data, item.name)
+                except MediaError as exc:
+                    return item, sha, SourceProblem(item.name, str(exc).removeprefix(f"{item.name}: "))
+            return item, sha, decoded
+
         try:
-            for item in items:
+            for item, sha, decoded in prefetch(items, prepare, depth=2 * self.options.batch):
                 if progress is not None:
                     progress.update(1)
                 if isinstance(item, SourceProblem):
                     self._problem(item, pending, summary)
                     continue
-                decoded = item.image
-                sha = decoded.sha256 if decoded is not None else sha256_bytes(item.data)
                 if sha in known:
                     summary.already += 1
                     if item.name not in known_sources:
                         pending.source_names.append((sha, item.name))
                         known_sources.add(item.name)
                     continue
-                if decoded is None:
-                    try:
-                        decoded = decode_image(item.data, item.name)
-                    except MediaError as exc:
-                        self._problem(SourceProblem(item.name, str(exc).removeprefix(f"{item.name}: ")), pending, summary)
-                        continue
+                if isinstance(decoded, SourceProblem):
+                    self._problem(decoded, pending, summary)
+                    continue
                 known.add(sha)
                 known_sources.add(item.name)
                 batch.append((item, decoded))
@@ -269,8 +284,11 @@ class Recorder:
             if batch:
                 self._process(batch, pending, summary)
         finally:
-            if pending:  # also on Ctrl-C / SIGTERM: keep what was done
-                commit()
+            try:
+                if pending:  # also on Ctrl-C / SIGTERM: keep what was done
+                    commit()
+            finally:
+                self._writer.close()
 
     def _problem(self, problem: SourceProblem, pending: _Pending, summary: RecordSummary) -> None:
         summary.skipped.append(problem)
@@ -280,77 +298,71 @@ class Recorder:
             raise RecordError(f"{problem.name}: {problem.reason} (--strict)")
 
     def _process(self, batch, pending: _Pending, summary: RecordSummary) -> None:
+        """Detect a batch of frames, merge all of them in one call (a group per frame), keep records."""
         t0 = time.perf_counter()
         results = self.detector.predict([d.rgb for _, d in batch])
         summary.model_seconds += time.perf_counter() - t0
-        for (item, decoded), raw in zip(batch, results, strict=True):
-            frame, dets = self._records(item, decoded, raw)
+        raws = [self._mapped(raw) for raw in results]
+        sizes = [len(r[0]) for r in raws]
+        offsets = np.r_[0, np.cumsum(sizes)]
+        boxes = np.concatenate([r[0].boxes for r in raws]) if raws else np.zeros((0, 4))
+        scores = np.concatenate([r[0].scores for r in raws]) if raws else np.zeros(0)
+        classes = np.concatenate([np.asarray(r[1], dtype=np.int64) for r in raws]) if raws else np.zeros(0, int)
+        m = merge_boxes(
+            boxes, scores, classes, groups=np.repeat(np.arange(len(batch)), sizes),
+            threshold=self.options.merge_threshold, metric=self.options.metric, protected=self._protected,
+        )
+        rows_of = np.split(np.arange(len(m)), np.searchsorted(m.groups, np.arange(1, len(batch))))
+        members, class_scores, flagged = m.members, m.class_scores, m.flagged
+        for k, ((item, decoded), (raw, class_ids)) in enumerate(zip(batch, raws, strict=True)):
+            frame = self._frame(item, decoded)
+            raw_ids = [str(uuid.uuid4()) for _ in range(len(raw))]
+            dets = [
+                Detection(
+                    det_id=raw_ids[i], frame_id=frame.frame_id, box=tuple(raw.boxes[i].tolist()),
+                    class_id=class_ids[i], class_name=self._names[class_ids[i]], score=float(raw.scores[i]),
+                    kind=Kind.RAW,
+                )
+                for i in range(len(raw))
+            ]
+            for row in rows_of[k].tolist():
+                det_id = str(uuid.uuid4())
+                crop = f"crops/{det_id}.jpg"
+                box = m.boxes[row].copy()
+                self._writer.write(self.store.root / crop, partial(crop_jpeg, decoded.rgb, box))
+                dets.append(Detection(
+                    det_id=det_id, frame_id=frame.frame_id, box=tuple(box.tolist()),
+                    class_id=int(m.class_ids[row]), class_name=self._names[int(m.class_ids[row])],
+                    score=float(m.scores[row]), kind=Kind.MERGED,
+                    members=tuple(raw_ids[i - offsets[k]] for i in members[row].tolist()),
+                    class_scores={self._names[c]: s for c, s in class_scores[row].items()},
+                    flagged=bool(flagged[row]), crop=crop,
+                ))
             pending.frames.append(frame)
             pending.detections.extend(dets)
             pending.recorded_sources.append(item.name)
             summary.frames += 1
-            summary.raw += sum(1 for d in dets if d.kind == Kind.RAW)
-            summary.merged += sum(1 for d in dets if d.kind == Kind.MERGED)
+            summary.raw += len(raw)
+            summary.merged += len(rows_of[k])
 
-    def _records(self, item: SourceItem, decoded: DecodedImage, raw: RawDetections):
-        """The frame and its raw + merged detections; writes the original and the crops."""
-        root = self.store.root
-        original = f"originals/{decoded.sha256}{decoded.ext}"
-        target = root / original
-        if not target.exists():
-            atomic_write_bytes(target, decoded.data, fsync=False)
-        frame = Frame(
-            frame_id=decoded.sha256,
-            original=original,
-            source_names=(item.name,),
-            width=decoded.width,
-            height=decoded.height,
-            taken_at=item.taken_at or decoded.taken_at,
-            recorded_at=utc_now(),
-        )
-        mapped = [self._class_of_model[int(c)] for c in raw.class_ids]
-        keep = [k for k, c in enumerate(mapped) if c is not None]  # a class mapped to '-' is dropped
+    def _mapped(self, raw: RawDetections) -> tuple[RawDetections, list[int]]:
+        """The raw boxes with taxonomy class ids; classes the class map sends to '-' are dropped."""
+        mapped = [self._class_of_model[c] for c in raw.class_ids.tolist()]
+        keep = [k for k, c in enumerate(mapped) if c is not None]
         if len(keep) < len(mapped):
             raw = RawDetections(raw.boxes[keep], raw.scores[keep], raw.class_ids[keep])
-        class_ids = [mapped[k] for k in keep]
-        raw_ids = [str(uuid.uuid4()) for _ in range(len(raw))]
-        dets = [
-            Detection(
-                det_id=raw_ids[k],
-                frame_id=frame.frame_id,
-                box=tuple(float(v) for v in raw.boxes[k]),
-                class_id=class_ids[k],
-                class_name=self.taxonomy.name(class_ids[k]),
-                score=float(raw.scores[k]),
-                kind=Kind.RAW,
-            )
-            for k in range(len(raw))
-        ]
-        m = merge_boxes(
-            raw.boxes, raw.scores, class_ids,
-            threshold=self.options.merge_threshold, metric=self.options.metric, protected=self._protected,
+        return raw, [mapped[k] for k in keep]
+
+    def _frame(self, item: SourceItem, decoded: DecodedImage) -> Frame:
+        """The frame record; its original is written (once: it is named by its sha256)."""
+        original = f"originals/{decoded.sha256}{decoded.ext}"
+        target = self.store.root / original
+        if not target.exists():
+            self._writer.write(target, decoded.data)
+        return Frame(
+            frame_id=decoded.sha256, original=original, source_names=(item.name,), width=decoded.width,
+            height=decoded.height, taken_at=item.taken_at or decoded.taken_at, recorded_at=utc_now(),
         )
-        flagged = m.flagged
-        for k in range(len(m)):
-            det_id = str(uuid.uuid4())
-            crop = f"crops/{det_id}.jpg"
-            atomic_write_bytes(root / crop, crop_jpeg(decoded.rgb, m.boxes[k]), fsync=False)
-            dets.append(
-                Detection(
-                    det_id=det_id,
-                    frame_id=frame.frame_id,
-                    box=tuple(float(v) for v in m.boxes[k]),
-                    class_id=int(m.class_ids[k]),
-                    class_name=self.taxonomy.name(int(m.class_ids[k])),
-                    score=float(m.scores[k]),
-                    kind=Kind.MERGED,
-                    members=tuple(raw_ids[i] for i in m.members[k]),
-                    class_scores={self.taxonomy.name(c): s for c, s in m.class_scores[k].items()},
-                    flagged=bool(flagged[k]),
-                    crop=crop,
-                )
-            )
-        return frame, dets
 
     def _commit(self, pending: _Pending) -> None:
         sync_all()  # the images a batch names reach the disk before the log that names them

@@ -6,7 +6,7 @@ Boxes are pixel ``x1, y1, x2, y2`` in the original frame.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
@@ -42,10 +42,17 @@ class Frame:
     recorded_at: str | None = None
 
     def to_doc(self) -> dict[str, Any]:
-        doc = asdict(self)
-        doc["source_names"] = list(self.source_names)
-        doc["status"] = str(self.status)
-        return doc
+        return {
+            "frame_id": self.frame_id,
+            "original": self.original,
+            "source_names": list(self.source_names),
+            "width": int(self.width),
+            "height": int(self.height),
+            "taken_at": self.taken_at,
+            "position": dict(self.position) if self.position else None,
+            "status": str(self.status),
+            "recorded_at": self.recorded_at,
+        }
 
     @classmethod
     def from_doc(cls, doc: dict[str, Any]) -> Frame:
@@ -70,12 +77,20 @@ class Detection:
     crop: str | None = None  # crops/<det_id>.jpg
 
     def to_doc(self) -> dict[str, Any]:
-        doc = asdict(self)
-        doc["box"] = [float(v) for v in self.box]
-        doc["members"] = list(self.members)
-        doc["kind"] = str(self.kind)
-        doc["status"] = str(self.status)
-        return doc
+        return {
+            "det_id": self.det_id,
+            "frame_id": self.frame_id,
+            "box": [float(v) for v in self.box],
+            "class_id": int(self.class_id),
+            "class_name": self.class_name,
+            "score": float(self.score),
+            "kind": str(self.kind),
+            "status": str(self.status),
+            "members": list(self.members),
+            "class_scores": {str(k): float(v) for k, v in self.class_scores.items()},
+            "flagged": bool(self.flagged),
+            "crop": self.crop,
+        }
 
     @classmethod
     def from_doc(cls, doc: dict[str, Any]) -> Detection:

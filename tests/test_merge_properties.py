@@ -7,17 +7,17 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from harvest.geometry import area, overlap_matrix
-from harvest.merge import SAME_EXTENT_IOU, merge_boxes
+from harvest.merge import SAME_EXTENT_IOU, _all_pairs, grid_pairs, merge_boxes
 from harvest.merge_reference import merge_reference
 
 PROTECTED = (3, 4)
 
 
 @st.composite
-def box_sets(draw, max_boxes=40):
+def box_sets(draw, max_boxes=40, max_clusters=6):
     """Dense clusters of jittered duplicates, boxes wholly inside others, exact copies, loners."""
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    n_clusters = draw(st.integers(0, 6))
+    n_clusters = draw(st.integers(0, max_clusters))
     rows = []
     for _ in range(n_clusters):
         cx, cy = rng.uniform(0, 200, 2)
@@ -165,3 +165,39 @@ def test_output_does_not_depend_on_units(data, exponent):
     b = merge_boxes(boxes * scale, scores, classes, protected=PROTECTED)
     assert sorted(tuple(x.tolist()) for x in a.members) == sorted(tuple(x.tolist()) for x in b.members)
     np.testing.assert_array_equal(a.boxes * scale, b.boxes)
+
+
+@given(data=box_sets(max_boxes=400, max_clusters=60), use_active=st.booleans())
+def test_grid_hash_finds_exactly_the_intersecting_pairs(data, use_active):
+    boxes, _, _ = data
+    active = (np.arange(len(boxes)) % 3 == 0) if use_active else None
+    grid = {tuple(sorted(p)) for p in zip(*grid_pairs(boxes, active), strict=True)}
+    brute = {tuple(sorted(p)) for p in zip(*_all_pairs(boxes, active), strict=True)}
+    assert grid == brute
+
+
+@given(data=box_sets(max_boxes=300, max_clusters=50), protected=st.sampled_from([(), PROTECTED]))
+def test_fast_filter_equals_the_reference_on_larger_scenes(data, protected):
+    """Above the small-set shortcut the grid hash finds the pairs; the result must not change."""
+    boxes, scores, classes = data
+    m = merge_boxes(boxes, scores, classes, protected=protected)
+    _, _, _, rmembers = merge_reference(boxes, scores, classes, protected=protected)
+    assert sorted(tuple(x.tolist()) for x in m.members) == sorted(rmembers)
+
+
+@given(data=box_sets(max_boxes=120, max_clusters=20), n_groups=st.integers(1, 5), seed=st.integers(0, 1000),
+       protected=st.sampled_from([(), PROTECTED]))
+def test_groups_merge_as_if_each_were_merged_alone(data, n_groups, seed, protected):
+    """One call for a batch of frames gives what one call per frame gives."""
+    boxes, scores, classes = data
+    groups = np.random.default_rng(seed).integers(0, n_groups, len(boxes))
+    together = merge_boxes(boxes, scores, classes, protected=protected, groups=groups)
+    expected = []
+    for g in range(n_groups):
+        idx = np.flatnonzero(groups == g)
+        alone = merge_boxes(boxes[idx], scores[idx], classes[idx], protected=protected)
+        expected += [tuple(idx[m].tolist()) for m in alone.members]
+    assert sorted(tuple(m.tolist()) for m in together.members) == sorted(expected)
+    assert all(len(set(groups[m].tolist())) == 1 for m in together.members)
+    np.testing.assert_array_equal(together.groups, [groups[m[0]] for m in together.members])
+    assert (np.diff(together.groups) >= 0).all()  # rows ordered by group

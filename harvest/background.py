@@ -1,0 +1,98 @@
+"""Two small threads that let disk and decoding work overlap the model's inference.
+
+On board, the detector is the bottleneck and it runs in native code that releases the GIL; reading,
+hashing and decoding the next frames, and writing the last frames' originals and crops, can happen
+meanwhile. Both helpers keep order and hand errors back to the caller instead of losing them.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import TypeVar
+
+from harvest.atomic import atomic_write_bytes
+
+T = TypeVar("T")
+R = TypeVar("R")
+_DONE = object()
+
+
+def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16) -> Iterator[R]:
+    """``fn(item)`` for each item, computed up to ``depth`` items ahead in a background thread."""
+    q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for item in items:
+                if stop.is_set():
+                    return
+                q.put((True, fn(item)))
+        except BaseException as exc:  # handed to the consumer, raised there
+            q.put((False, exc))
+        finally:
+            q.put((True, _DONE))
+
+    thread = threading.Thread(target=work, name="harvest-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            ok, value = q.get()
+            if not ok:
+                raise value
+            if value is _DONE:
+                return
+            yield value
+    finally:
+        stop.set()
+        while thread.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                thread.join(timeout=0.05)
+
+
+class BackgroundWriter:
+    """Writes files atomically (no fsync: the caller syncs once before committing) in a thread."""
+
+    def __init__(self, depth: int = 256):
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._errors: list[BaseException] = []
+        self._thread = threading.Thread(target=self._work, name="harvest-writer", daemon=True)
+        self._thread.start()
+
+    def write(self, path: Path, data: bytes | Callable[[], bytes]) -> None:
+        """Queue ``data`` (or a function that makes it, run in the thread) for ``path``."""
+        self._raise()
+        self._q.put((path, data))
+
+    def flush(self) -> None:
+        """Wait until every queued file is written; raise the first error, if any."""
+        self._q.join()
+        self._raise()
+
+    def close(self) -> None:
+        self._q.join()
+        self._q.put(None)
+        self._thread.join()
+        self._raise()
+
+    def _raise(self) -> None:
+        if self._errors:
+            raise self._errors.pop(0)
+
+    def _work(self) -> None:
+        while True:
+            job = self._q.get()
+            try:
+                if job is None:
+                    return
+                path, data = job
+                atomic_write_bytes(path, data() if callable(data) else data, fsync=False)
+            except BaseException as exc:
+                self._errors.append(exc)
+            finally:
+                self._q.task_done()
