@@ -4,7 +4,9 @@ Records 1,000 and 10,000 small procedural frames with the bundled demo model (a 
 CPU) into fresh missions, in one process. Everything that is not ``detector.predict`` -- reading,
 hashing, decoding, merging, writing originals and crops, committing the log -- is "the rest".
 Targets: the rest stays below 10 % of the time, and the time per frame at 10,000 frames is within
-1.5x of that at 1,000 (recording is linear in the number of frames).
+1.5x of that at 1,000 (recording is linear in the number of frames). Reading, decoding and writing
+run in background threads that overlap inference, so the honest second figure is also printed: the
+whole recording against the model alone on the same (pre-decoded) frames, measured in this process.
 
     make bench
     .venv/bin/python bench/record.py --sizes 1000 --imgsz 64
@@ -17,6 +19,7 @@ import io
 import json
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +51,13 @@ def run(n: int, size, imgsz: int, batch: int, weights: Path, tmp: Path) -> dict:
     make_frames(frames, n, size, taxonomy.names)
     detector = YoloDetector(weights, conf=0.1, imgsz=imgsz)
     detector.predict([np.zeros((size[1], size[0], 3), np.uint8)] * batch)  # warm up
+    # baseline in the same process: the model alone over the same frames, already decoded
+    rgbs = [np.asarray(Image.open(p).convert("RGB")) for p in sorted(frames.iterdir())]
+    t0 = time.perf_counter()
+    for k in range(0, len(rgbs), batch):
+        detector.predict(rgbs[k : k + batch])
+    model_alone = time.perf_counter() - t0
+    del rgbs
     store = MissionStore.create(tmp / f"mission_{n}")
     summary = Recorder(store, detector, taxonomy, RecordOptions(imgsz=imgsz, batch=batch)).run(
         iter_source(str(frames))
@@ -60,6 +70,8 @@ def run(n: int, size, imgsz: int, batch: int, weights: Path, tmp: Path) -> dict:
         "model_seconds": summary.model_seconds,
         "rest_seconds": rest,
         "rest_share": rest / summary.seconds,
+        "model_alone_seconds": model_alone,
+        "overhead_vs_model_alone": (summary.seconds - model_alone) / summary.seconds,
         "ms_per_frame": 1000 * summary.seconds / n,
         "raw": summary.raw,
         "merged": summary.merged,
@@ -85,7 +97,8 @@ def main(argv=None) -> int:
             print(
                 f"{n:>7} frames: {r['seconds']:7.1f} s, {r['ms_per_frame']:6.2f} ms/frame, model {r['model_seconds']:6.1f} s, "
                 f"rest {r['rest_seconds']:5.1f} s = {r['rest_share']:5.1%} of the time; {r['raw']} raw -> {r['merged']} "
-                f"merged, {r['commits']} commits, log {r['log_mb']:.1f} MB",
+                f"merged, {r['commits']} commits, log {r['log_mb']:.1f} MB; the model alone on the same frames: "
+                f"{r['model_alone_seconds']:.1f} s, so recording adds {r['overhead_vs_model_alone']:.1%}",
                 flush=True,
             )
     if len(rows) >= 2:

@@ -56,7 +56,8 @@ def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16) -> Itera
 
 
 class BackgroundWriter:
-    """Writes files atomically (no fsync: the caller syncs once before committing) in a thread."""
+    """Writes files atomically (no fsync: the caller syncs once before committing) in a thread,
+    and runs jobs queued between them in order, so a log commit follows the files it names."""
 
     def __init__(self, depth: int = 256):
         self._q: queue.Queue = queue.Queue(maxsize=depth)
@@ -68,6 +69,11 @@ class BackgroundWriter:
         """Queue ``data`` (or a function that makes it, run in the thread) for ``path``."""
         self._raise()
         self._q.put((path, data))
+
+    def call(self, job: Callable[[], object]) -> None:
+        """Queue a job to run after every file queued before it (the log commit that names them)."""
+        self._raise()
+        self._q.put((None, job))
 
     def flush(self) -> None:
         """Wait until every queued file is written; raise the first error, if any."""
@@ -91,7 +97,10 @@ class BackgroundWriter:
                 if job is None:
                     return
                 path, data = job
-                atomic_write_bytes(path, data() if callable(data) else data, fsync=False)
+                if path is None:
+                    data()
+                else:
+                    atomic_write_bytes(path, data() if callable(data) else data, fsync=False)
             except BaseException as exc:
                 self._errors.append(exc)
             finally:

@@ -226,12 +226,16 @@ class Recorder:
         commit_cost = 0.0
         self._writer = BackgroundWriter()
 
-        def commit() -> None:
-            nonlocal pending, last_commit, commit_cost, logged
+        def commit_job(batch: _Pending) -> None:
+            nonlocal commit_cost
             t0 = time.perf_counter()
-            self._writer.flush()
-            self._commit(pending)
+            self._commit(batch)
             commit_cost = time.perf_counter() - t0
+
+        def commit() -> None:
+            """Hand the batch to the writer thread: it commits after the files the batch names."""
+            nonlocal pending, last_commit, logged
+            self._writer.call(partial(commit_job, pending))
             last_commit = time.perf_counter()
             logged += len(pending.frames)
             summary.commits += 1
@@ -314,8 +318,9 @@ class Recorder:
         )
         rows_of = np.split(np.arange(len(m)), np.searchsorted(m.groups, np.arange(1, len(batch))))
         members, class_scores, flagged = m.members, m.class_scores, m.flagged
+        now = utc_now()
         for k, ((item, decoded), (raw, class_ids)) in enumerate(zip(batch, raws, strict=True)):
-            frame = self._frame(item, decoded)
+            frame = self._frame(item, decoded, now)
             raw_ids = [str(uuid.uuid4()) for _ in range(len(raw))]
             dets = [
                 Detection(
@@ -353,15 +358,14 @@ class Recorder:
             raw = RawDetections(raw.boxes[keep], raw.scores[keep], raw.class_ids[keep])
         return raw, [mapped[k] for k in keep]
 
-    def _frame(self, item: SourceItem, decoded: DecodedImage) -> Frame:
-        """The frame record; its original is written (once: it is named by its sha256)."""
+    def _frame(self, item: SourceItem, decoded: DecodedImage, now: str) -> Frame:
+        """The frame record; its original is written under its sha256 (a frame seen before never
+        gets here, and rewriting identical bytes atomically would be harmless anyway)."""
         original = f"originals/{decoded.sha256}{decoded.ext}"
-        target = self.store.root / original
-        if not target.exists():
-            self._writer.write(target, decoded.data)
+        self._writer.write(self.store.root / original, decoded.data)
         return Frame(
             frame_id=decoded.sha256, original=original, source_names=(item.name,), width=decoded.width,
-            height=decoded.height, taken_at=item.taken_at or decoded.taken_at, recorded_at=utc_now(),
+            height=decoded.height, taken_at=item.taken_at or decoded.taken_at, recorded_at=now,
         )
 
     def _commit(self, pending: _Pending) -> None:

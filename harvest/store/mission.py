@@ -153,27 +153,47 @@ class Transaction(MissionView):
         self._new_frames: list[dict] = []
         self._new_frame_ids: set[str] = set()
         self._new_detections: list[dict] = []
-        # build every index now, so the additions below keep them in step
-        _ = self._frame_index, self._source_index, self._detections_by_frame, self._detection_index
+
+    # Indices are built on first use, from the stored records plus those added since; an index that
+    # exists is kept in step by the add_* methods. A recorder's commit never needs the detection
+    # indices, so it never pays for them.
+    @cached_property
+    def _frames(self) -> list[dict]:
+        return [dict(d) for d in self._db.table("frames").all()] + self._new_frames
+
+    @cached_property
+    def _detections(self) -> list[dict]:
+        return [dict(d) for d in self._db.table("detections").all()] + self._new_detections
+
+    def _built(self, name: str) -> bool:
+        return name in self.__dict__
 
     def add_frame(self, frame: Frame) -> None:
         doc = frame.to_doc()
         if self.has_frame(frame.frame_id):
             raise StoreError(f"frame {frame.frame_id} is already in the mission")
+        built = {n: self._built(n) for n in ("_frames", "_frame_index", "_source_index")}
         self._new_frames.append(doc)
         self._new_frame_ids.add(frame.frame_id)
-        self._frames.append(doc)
-        self._frame_index[frame.frame_id] = doc
-        for name in frame.source_names:
-            self._source_index[name] = frame.frame_id
+        if built["_frames"]:
+            self._frames.append(doc)
+        if built["_frame_index"]:
+            self._frame_index[frame.frame_id] = doc
+        if built["_source_index"]:
+            for name in frame.source_names:
+                self._source_index[name] = frame.frame_id
 
     def add_detections(self, detections: Iterable[Detection]) -> None:
+        built = {n: self._built(n) for n in ("_detections", "_detections_by_frame", "_detection_index")}
         for det in detections:
             doc = det.to_doc()
             self._new_detections.append(doc)
-            self._detections.append(doc)
-            self._detections_by_frame.setdefault(det.frame_id, []).append(doc)
-            self._detection_index[det.det_id] = doc
+            if built["_detections"]:
+                self._detections.append(doc)
+            if built["_detections_by_frame"]:
+                self._detections_by_frame.setdefault(det.frame_id, []).append(doc)
+            if built["_detection_index"]:
+                self._detection_index[det.det_id] = doc
 
     def add_source_name(self, frame_id: str, source_name: str) -> bool:
         """Record that ``source_name`` holds the same bytes as a frame we have; False if known."""
@@ -222,6 +242,41 @@ class Transaction(MissionView):
         table.update(fields, doc_ids=[table.all()[0].doc_id])
         self.mission.update(fields)
 
+    def apply_change(self, change) -> None:
+        """Write a review change (harvest.review.Change): put/remove detections, set frame fields,
+        record its event, and mark the event it undoes."""
+        self._flush_inserts()
+        dets = self._db.table("detections")
+        ids = {d["det_id"]: d.doc_id for d in dets.all()}
+        replace = {doc["det_id"]: dict(doc) for doc in change.put if doc["det_id"] in ids}
+        new = [dict(doc) for doc in change.put if doc["det_id"] not in ids]
+        if replace:
+            def swap(doc):
+                fresh = replace[doc["det_id"]]
+                doc.clear()
+                doc.update(fresh)
+
+            dets.update(swap, doc_ids=[ids[k] for k in replace])
+        if new:
+            dets.insert_multiple(new)
+        gone = [ids[k] for k in change.remove if k in ids]
+        if gone:
+            dets.remove(doc_ids=gone)
+        if change.frames:
+            frames = self._db.table("frames")
+            frame_ids = {f["frame_id"]: f.doc_id for f in frames.all()}
+            for frame_id, fields in change.frames.items():
+                if frame_id in frame_ids:
+                    frames.update(dict(fields), doc_ids=[frame_ids[frame_id]])
+        events = self._db.table("events")
+        if change.undoes:
+            target = [e.doc_id for e in events.all() if e.get("event_id") == change.undoes]
+            events.update({"undone_by": change.event["event_id"]}, doc_ids=target)
+        events.insert(change.event)
+        for name in ("_frames", "_frame_index", "_detections", "_detections_by_frame", "_detection_index",
+                     "_source_index", "mission"):
+            self.__dict__.pop(name, None)
+
     def _doc_id(self, table: str, key: str, value: str) -> int:
         for d in self._db.table(table).all():
             if d.get(key) == value:
@@ -248,6 +303,7 @@ class MissionStore:
         self.lock_timeout = lock_timeout
         self._lock = FileLock(str(self.root / ".log.lock"), timeout=lock_timeout)
         self._cached: tuple[tuple | None, MissionView] | None = None
+        self._last_commit: tuple[tuple | None, dict] | None = None  # what this process last wrote
 
     @property
     def originals(self) -> Path:
@@ -326,7 +382,12 @@ class MissionStore:
         An exception inside the block discards every change: the file is not touched.
         """
         with self._locked():
-            log, migrated = migrate(read_log(self.log_path), str(self.log_path))
+            stamp = file_stamp(self.log_path)
+            if self._last_commit is not None and self._last_commit[0] == stamp:
+                log, migrated = self._last_commit[1], False  # nobody wrote since our own commit
+            else:
+                log, migrated = migrate(read_log(self.log_path), str(self.log_path))
+            self._last_commit = None  # the dict is about to change: trusted again only after a commit
             db = _tinydb(log)
             tx = Transaction(self.root, db)
             yield tx
@@ -335,6 +396,7 @@ class MissionStore:
             if storage.dirty or migrated:
                 write_log(self.log_path, storage.data)
                 self._cached = None
+            self._last_commit = (file_stamp(self.log_path), storage.data)
 
     @contextmanager
     def _locked(self):

@@ -1,0 +1,275 @@
+"""Operator actions on a mission: relabel, move, draw, delete, split a merge, accept, undo.
+
+Every action is a pure function of the current state (a :class:`~harvest.store.MissionView`) that
+returns a :class:`Change`: the detection records to put or remove, the frame fields to set, and an
+audit event holding the records before and after. :func:`apply` runs one under the mission's lock,
+so the app, the notebook and the CLI all write the same store the same way, and any correction can
+be undone (the undo is itself an event) and audited.
+
+The review queue puts the riskiest frames first: merges that joined a protected class (a swimmer
+with something else) before merges whose members disagreed on the class, before low scores.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+from harvest.classes import Taxonomy
+from harvest.store import MissionStore, MissionView, StoreError
+from harvest.store.mission import utc_now
+from harvest.types import FrameStatus, Kind, Status
+
+EDITABLE = (Kind.MERGED, Kind.HUMAN)
+"""Review works on merged predictions and human boxes; raw predictions stay as recorded."""
+
+
+class ReviewError(ValueError):
+    """The action does not apply (unknown box, bad class, nothing to undo); nothing was changed."""
+
+
+@dataclass(frozen=True)
+class Change:
+    action: str
+    frame_ids: tuple[str, ...]
+    put: tuple[dict, ...] = ()
+    remove: tuple[str, ...] = ()
+    frames: dict[str, dict] = field(default_factory=dict)  # frame_id -> fields to set
+    event: dict = field(default_factory=dict)
+    undoes: str | None = None
+
+
+# --- helpers --------------------------------------------------------------------------------------
+
+
+def _editable(view: MissionView, det_id: str) -> dict:
+    det = view.detection(det_id)
+    if det is None:
+        raise ReviewError(f"no detection {det_id} in mission {view.name}")
+    if det.get("kind") not in EDITABLE:
+        raise ReviewError(f"detection {det_id} is a raw prediction; review the merged box it belongs to")
+    return det
+
+
+def _class(taxonomy: Taxonomy, class_id: int) -> tuple[int, str]:
+    try:
+        return int(class_id), taxonomy.name(int(class_id))
+    except (ValueError, TypeError) as exc:
+        raise ReviewError(str(exc)) from None
+
+
+def _clip_box(view: MissionView, frame_id: str, box) -> list[float]:
+    frame = view.frame(frame_id)
+    if frame is None:
+        raise ReviewError(f"no frame {frame_id} in mission {view.name}")
+    try:
+        x1, y1, x2, y2 = (float(v) for v in box)
+    except (TypeError, ValueError):
+        raise ReviewError(f"a box is four numbers x1, y1, x2, y2; got {box!r}") from None
+    w, h = float(frame["width"]), float(frame["height"])
+    x1, x2 = sorted((min(max(x1, 0.0), w), min(max(x2, 0.0), w)))
+    y1, y2 = sorted((min(max(y1, 0.0), h), min(max(y2, 0.0), h)))
+    if x2 - x1 < 1 or y2 - y1 < 1:
+        raise ReviewError(f"box {box!r} is empty inside the {int(w)}x{int(h)} frame")
+    return [x1, y1, x2, y2]
+
+
+def _event(action: str, frame_ids, before: dict, after: dict, frames_before=None, frames_after=None, **extra) -> dict:
+    return {
+        "event_id": str(uuid.uuid4()),
+        "at": utc_now(),
+        "action": action,
+        "frame_id": frame_ids[0] if len(frame_ids) == 1 else None,
+        "frame_ids": list(frame_ids),
+        "before": before,
+        "after": after,
+        "frames_before": frames_before or {},
+        "frames_after": frames_after or {},
+        **extra,
+    }
+
+
+def _changed(action: str, olds: list[dict], news: list[dict], **extra) -> Change:
+    frame_ids = tuple(dict.fromkeys(d["frame_id"] for d in olds + news))
+    before = {d["det_id"]: d for d in olds}
+    after = {d["det_id"]: d for d in news}
+    return Change(action, frame_ids, put=tuple(news), event=_event(action, frame_ids, before, after, **extra))
+
+
+# --- actions --------------------------------------------------------------------------------------
+
+
+def relabel(view: MissionView, det_ids, class_id: int, taxonomy: Taxonomy) -> Change:
+    """Give one box or many (the gallery's bulk relabel) another class."""
+    ids = [det_ids] if isinstance(det_ids, str) else list(det_ids)
+    cid, name = _class(taxonomy, class_id)
+    olds = [_editable(view, d) for d in ids]
+    news = [{**d, "class_id": cid, "class_name": name, "status": Status.RELABELLED if d["class_id"] != cid
+             else d.get("status", Status.PENDING)} for d in olds]
+    return _changed("relabel", olds, news, class_name=name)
+
+
+def move(view: MissionView, det_id: str, box) -> Change:
+    """Move or resize a box (pixel xyxy of the original frame; clipped to it)."""
+    old = _editable(view, det_id)
+    new_box = _clip_box(view, old["frame_id"], box)
+    status = old.get("status", Status.PENDING)
+    new = {**old, "box": new_box, "status": Status.ACCEPTED if status == Status.PENDING else status,
+           "moved": True}
+    return _changed("move", [old], [new])
+
+
+def add_box(view: MissionView, frame_id: str, box, class_id: int, taxonomy: Taxonomy) -> Change:
+    """A box the model missed, drawn by the operator."""
+    cid, name = _class(taxonomy, class_id)
+    new = {
+        "det_id": str(uuid.uuid4()), "frame_id": frame_id, "box": _clip_box(view, frame_id, box),
+        "class_id": cid, "class_name": name, "score": 1.0, "kind": Kind.HUMAN.value,
+        "status": Status.ACCEPTED.value, "members": [], "class_scores": {name: 1.0}, "flagged": False,
+        "crop": None,
+    }
+    return _changed("add", [], [new])
+
+
+def delete(view: MissionView, det_ids) -> Change:
+    """Reject boxes (a false alarm). They stay in the log as rejected, so undo and audit keep working."""
+    ids = [det_ids] if isinstance(det_ids, str) else list(det_ids)
+    olds = [_editable(view, d) for d in ids]
+    news = [{**d, "status": Status.REJECTED.value} for d in olds]
+    return _changed("delete", olds, news)
+
+
+def split(view: MissionView, det_id: str) -> Change:
+    """Undo the merge filter for one box: each raw member becomes a box of its own to review."""
+    old = _editable(view, det_id)
+    members = [view.detection(m) for m in old.get("members") or []]
+    members = [m for m in members if m is not None]
+    if len(members) < 2:
+        raise ReviewError(f"detection {det_id} is not a merge of several boxes")
+    news = [{
+        "det_id": str(uuid.uuid4()), "frame_id": old["frame_id"], "box": list(m["box"]),
+        "class_id": m["class_id"], "class_name": m["class_name"], "score": m["score"],
+        "kind": Kind.MERGED.value, "status": Status.PENDING.value, "members": [m["det_id"]],
+        "class_scores": {m["class_name"]: m["score"]}, "flagged": False, "crop": None, "split_from": det_id,
+    } for m in members]
+    gone = {**old, "status": Status.REJECTED.value, "split": True}
+    return _changed("split", [old], [gone, *news])
+
+
+def accept_frame(view: MissionView, frame_id: str) -> Change:
+    """The operator is done with the frame: its pending boxes are accepted, it counts as reviewed."""
+    frame = view.frame(frame_id)
+    if frame is None:
+        raise ReviewError(f"no frame {frame_id} in mission {view.name}")
+    olds = [d for d in view.detections(frame_id) if d.get("kind") in EDITABLE and d.get("status") == Status.PENDING]
+    news = [{**d, "status": Status.ACCEPTED.value} for d in olds]
+    before = {frame_id: {"status": frame.get("status")}}
+    after = {frame_id: {"status": FrameStatus.REVIEWED.value}}
+    change = _changed("accept", olds, news, frames_before=before, frames_after=after)
+    return Change(change.action, (frame_id,), put=change.put, frames=after,
+                  event={**change.event, "frame_id": frame_id, "frame_ids": [frame_id]})
+
+
+def undo(view: MissionView, frame_id: str | None = None) -> Change:
+    """Revert the latest action that is not undone yet (of one frame, when given)."""
+    for event in reversed(view.events()):
+        if event.get("action") == "undo" or event.get("undone_by"):
+            continue
+        if frame_id is not None and frame_id not in event.get("frame_ids", []):
+            continue
+        before, after = event.get("before", {}), event.get("after", {})
+        put = tuple(doc for doc in before.values() if doc is not None)
+        remove = tuple(det for det in after if before.get(det) is None)
+        frames = dict(event.get("frames_before") or {})
+        ev = _event("undo", event.get("frame_ids", []), after, before, event.get("frames_after"), frames,
+                    undoes=event["event_id"])
+        return Change("undo", tuple(event.get("frame_ids", [])), put=put, remove=remove, frames=frames, event=ev,
+                      undoes=event["event_id"])
+    raise ReviewError("nothing to undo" + (f" on frame {frame_id}" if frame_id else ""))
+
+
+# --- running actions ------------------------------------------------------------------------------
+
+
+def apply(store: MissionStore, action: Callable[..., Change], *args, **kwargs) -> Change:
+    """Run ``action(view, *args)`` on the latest state under the lock and commit its change."""
+    with store.transaction() as tx:
+        change = action(tx, *args, **kwargs)
+        tx.apply_change(change)
+    return change
+
+
+# --- the queue ------------------------------------------------------------------------------------
+
+RISK_PROTECTED, RISK_DISAGREE, RISK_SCORE, RISK_NONE = range(4)
+RISK_LABELS = {
+    RISK_PROTECTED: "protected class in a merge",
+    RISK_DISAGREE: "members disagree on the class",
+    RISK_SCORE: "low score",
+    RISK_NONE: "nothing flagged",
+}
+
+
+@dataclass(frozen=True)
+class QueueItem:
+    frame_id: str
+    risk: int
+    score: float  # the lowest score among the frame's open boxes
+    boxes: int  # open (merged or human, not rejected) boxes
+    reason: str
+
+
+def detection_risk(det: dict, protected_names: frozenset[str]) -> int:
+    classes = set(det.get("class_scores") or {}) | {det.get("class_name")}
+    if len(det.get("members") or ()) > 1 and classes & protected_names and len(classes) > 1:
+        return RISK_PROTECTED
+    if det.get("flagged"):
+        return RISK_PROTECTED
+    if len(det.get("class_scores") or {}) > 1:
+        return RISK_DISAGREE
+    return RISK_SCORE
+
+
+def review_queue(view: MissionView, taxonomy: Taxonomy, *, cls: str | None = None,
+                 status: str | None = FrameStatus.PENDING) -> list[QueueItem]:
+    """Frames to review, riskiest first; ``cls``: only frames with a box of that class; ``status``:
+    frame status to include (None: all)."""
+    return list(_queue(view, frozenset(taxonomy.names[i] for i in taxonomy.protected_ids), cls, status))
+
+
+@lru_cache(maxsize=16)
+def _queue(view: MissionView, protected: frozenset[str], cls, status) -> tuple[QueueItem, ...]:
+    items = []
+    for frame in view.frames(status):
+        dets = [d for d in view.detections(frame["frame_id"]) if d.get("kind") in EDITABLE
+                and d.get("status") != Status.REJECTED]
+        if cls is not None and not any(d.get("class_name") == cls for d in dets):
+            continue
+        if dets:
+            risk = min(detection_risk(d, protected) for d in dets)
+            score = min(float(d.get("score", 1.0)) for d in dets)
+        else:
+            risk, score = RISK_NONE, 1.0
+        items.append(QueueItem(frame["frame_id"], risk, score, len(dets), RISK_LABELS[risk]))
+    items.sort(key=lambda q: (q.risk, q.score))
+    return tuple(items)
+
+
+def open_boxes(view: MissionView, frame_id: str) -> list[dict]:
+    """The boxes an operator works on in a frame: merged and human, not rejected."""
+    return [d for d in view.detections(frame_id) if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
+
+
+def check_class(taxonomy: Taxonomy, name: str) -> int:
+    try:
+        return taxonomy.resolve(name)
+    except ValueError as exc:
+        raise ReviewError(str(exc)) from None
+
+
+__all__ = [
+    "Change", "ReviewError", "QueueItem", "StoreError", "accept_frame", "add_box", "apply", "delete",
+    "move", "open_boxes", "relabel", "review_queue", "split", "undo",
+]
