@@ -233,6 +233,32 @@ def cmd_missions(args) -> int:
     return EXIT_OK
 
 
+def cmd_app(args) -> int:
+    import os
+    import subprocess
+
+    from harvest.workspace import workspace_dir
+
+    app = Path(__file__).resolve().parent.parent / "app" / "main.py"
+    if not app.is_file():
+        print(f"error: {app}: the app is not installed beside harvest", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    env = {**os.environ, "HARVEST_WORKSPACE": str(workspace_dir(args.workspace).resolve())}
+    if args.classes:
+        env["HARVEST_CLASSES"] = str(Path(args.classes).resolve())
+    cmd = [
+        sys.executable, "-m", "streamlit", "run", str(app),
+        "--server.address", args.address, "--server.port", str(args.port), "--server.headless", "true",
+        "--browser.gatherUsageStats", "false", "--client.showErrorDetails", "none",
+        "--client.toolbarMode", "minimal", "--server.fileWatcherType", "none", "--global.developmentMode", "false",
+    ]
+    print(f"harvest app on http://{args.address}:{args.port}  (workspace {env['HARVEST_WORKSPACE']}; Ctrl-C stops)")
+    try:
+        return subprocess.call(cmd, env=env, cwd=app.parent.parent)
+    except KeyboardInterrupt:
+        return EXIT_OK
+
+
 def cmd_classes(args) -> int:
     taxonomy = _taxonomy(args)
     if args.json:
@@ -339,6 +365,17 @@ def build_parser() -> argparse.ArgumentParser:
     missions.add_argument("--json", action="store_true", help="machine-readable output")
     _workspace_option(missions)
     missions.set_defaults(func=cmd_missions)
+
+    app = sub.add_parser(
+        "app",
+        help="start the review app in the browser (Streamlit on 127.0.0.1)",
+        description="Start the review app over the workspace: missions, the risk-ordered review queue with the "
+        "box editor, and the crop gallery. Local only (127.0.0.1), offline, no usage statistics.",
+    )
+    app.add_argument("--port", type=int, default=8501, help="port (default: %(default)s)")
+    app.add_argument("--address", default="127.0.0.1", help="address to bind (default: %(default)s)")
+    _workspace_option(app)
+    app.set_defaults(func=cmd_app)
 
     classes = sub.add_parser("classes", help="list the taxonomy: ids, names, aliases, protected classes")
     classes.add_argument("--json", action="store_true", help="machine-readable output")

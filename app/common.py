@@ -1,0 +1,79 @@
+"""What every page shares: the workspace, the chosen mission, cached stores, errors as messages.
+
+Pages only render and call harvest: store queries for reading, harvest.review actions for writing.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from contextlib import contextmanager
+from pathlib import Path
+
+import streamlit as st
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:  # `streamlit run app/main.py` from anywhere: harvest is importable
+    sys.path.insert(0, str(ROOT))
+
+from harvest.classes import TaxonomyError, load_taxonomy  # noqa: E402
+from harvest.media import MediaError  # noqa: E402
+from harvest.review import ReviewError  # noqa: E402
+from harvest.store import MissionStore, StoreError  # noqa: E402
+from harvest.workspace import list_missions, mission_dir, workspace_dir  # noqa: E402
+
+EXPECTED = (StoreError, ReviewError, TaxonomyError, MediaError, OSError, ValueError)
+
+
+def workspace() -> Path:
+    return workspace_dir(os.environ.get("HARVEST_WORKSPACE"))
+
+
+@st.cache_resource
+def _stores() -> tuple[dict, threading.Lock]:
+    return {}, threading.Lock()
+
+
+def store(name: str) -> MissionStore:
+    """One MissionStore per mission for the whole server (it caches the parsed log per file state)."""
+    cache, lock = _stores()
+    path = mission_dir(workspace(), name)
+    with lock:
+        if path not in cache:
+            cache[path] = MissionStore.open(path)
+        return cache[path]
+
+
+@st.cache_resource
+def taxonomy():
+    return load_taxonomy(os.environ.get("HARVEST_CLASSES") or None)
+
+
+def mission_names() -> list[str]:
+    return [s.root.name for s in list_missions(workspace())]
+
+
+def choose_mission() -> str | None:
+    """The mission picked in the sidebar; kept in the URL (?mission=) so a reload shows the same one."""
+    names = mission_names()
+    if not names:
+        st.info(f"No missions in {workspace().resolve()} yet. Record one: `harvest record FRAMES` "
+                "or `harvest demo`.")
+        return None
+    wanted = st.query_params.get("mission") or st.session_state.get("mission") or names[0]
+    index = names.index(wanted) if wanted in names else 0
+    name = st.sidebar.selectbox("Mission", names, index=index, key="mission_select")
+    if st.query_params.get("mission") != name:
+        st.query_params["mission"] = name
+    st.session_state["mission"] = name
+    return name
+
+
+@contextmanager
+def friendly_errors():
+    """Expected problems become a message on the page, never a traceback."""
+    try:
+        yield
+    except EXPECTED as exc:
+        st.error(str(exc))

@@ -1,0 +1,77 @@
+"""Gallery: crops of the merged boxes, one class at a time; tick several and relabel or reject them
+together -- the fastest way to fix a class the model keeps confusing."""
+
+from __future__ import annotations
+
+import streamlit as st
+from common import choose_mission, friendly_errors, store, taxonomy
+
+from harvest import review
+from harvest.review import EDITABLE
+from harvest.types import Status
+
+PAGE = 48
+COLUMNS = 8
+
+st.title("Gallery")
+
+
+def main() -> None:
+    name = choose_mission()
+    if name is None:
+        return
+    tax = taxonomy()
+    s = store(name)
+    view = s.view()
+    dets = [d for d in view.detections() if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
+    by_class: dict[str, list[dict]] = {}
+    for d in dets:
+        by_class.setdefault(d["class_name"], []).append(d)
+    if not by_class:
+        st.info("No boxes in this mission yet.")
+        return
+    names = [n for n in tax.names if n in by_class]
+    cls = st.sidebar.radio("Class", names, format_func=lambda n: f"{n} ({len(by_class[n])})", key="gallery_class")
+    crops = sorted(by_class[cls], key=lambda d: float(d.get("score", 0)))  # doubtful ones first
+    pages = max(1, (len(crops) + PAGE - 1) // PAGE)
+    page = st.sidebar.number_input("Page", 1, pages, 1, key="gallery_page") - 1
+    shown = crops[page * PAGE : (page + 1) * PAGE]
+    st.caption(f"{len(crops)} {cls} boxes, lowest score first · page {page + 1} of {pages}")
+
+    bar = st.columns([2, 1, 1, 2])
+    target = bar[0].selectbox("Relabel selected as", tax.names, key="gallery_target")
+    picked = [d["det_id"] for d in shown if st.session_state.get(f"pick-{d['det_id']}")]
+    if bar[1].button(f"Relabel {len(picked)}", disabled=not picked, key="gallery_relabel"):
+        review.apply(s, review.relabel, picked, tax.resolve(target), tax)
+        _clear(picked)
+        st.rerun()
+    if bar[2].button(f"Reject {len(picked)}", disabled=not picked, key="gallery_reject"):
+        review.apply(s, review.delete, picked)
+        _clear(picked)
+        st.rerun()
+    if bar[3].button("Undo last", key="gallery_undo"):
+        try:
+            review.apply(s, review.undo)
+        except review.ReviewError as exc:
+            st.warning(str(exc))
+        else:
+            st.rerun()
+
+    for start in range(0, len(shown), COLUMNS):
+        cols = st.columns(COLUMNS)
+        for col, d in zip(cols, shown[start : start + COLUMNS], strict=False):
+            crop = s.root / d["crop"] if d.get("crop") else None
+            if crop is not None and crop.is_file():
+                col.image(str(crop), use_container_width=True)
+            else:
+                col.caption("(no crop)")
+            col.checkbox(f"{d.get('score', 0):.2f}", key=f"pick-{d['det_id']}")
+
+
+def _clear(ids) -> None:
+    for det_id in ids:
+        st.session_state.pop(f"pick-{det_id}", None)
+
+
+with friendly_errors():
+    main()

@@ -1,0 +1,125 @@
+"""Review: the risk-ordered queue of frames; fix each box, accept the frame, move on.
+
+Reading goes through store queries, writing through harvest.review actions (each one an audit
+event). The frame and the queue position live in the URL (?mission=&frame=), so a reload comes back
+to the same frame.
+"""
+
+from __future__ import annotations
+
+import streamlit as st
+from common import choose_mission, friendly_errors, store, taxonomy
+from editor import box_editor
+
+from harvest import review
+from harvest.types import FrameStatus
+
+STATUS_FILTERS = {"to review": FrameStatus.PENDING.value, "reviewed": FrameStatus.REVIEWED.value, "all": None}
+
+st.title("Review")
+
+
+def act(mission_store, action, *args) -> None:
+    """Run a review action; problems show as a message, and the page redraws from the store."""
+    try:
+        review.apply(mission_store, action, *args)
+    except review.ReviewError as exc:
+        st.session_state["review_message"] = str(exc)
+
+
+def main() -> None:
+    name = choose_mission()
+    if name is None:
+        return
+    tax = taxonomy()
+    s = store(name)
+    view = s.view()
+    st.sidebar.radio("Frames", list(STATUS_FILTERS), key="status_filter", horizontal=True)
+    st.sidebar.selectbox("Class", ["all classes", *tax.names], key="class_filter")
+    st.sidebar.toggle("Show raw predictions (red)", key="show_raw", value=False)
+    status = STATUS_FILTERS[st.session_state.get("status_filter", "to review")]
+    cls = st.session_state.get("class_filter", "all classes")
+    queue = review.review_queue(view, tax, cls=None if cls == "all classes" else cls, status=status)
+    counts = view.counts()
+    st.caption(f"{counts['reviewed']} of {counts['frames']} frames reviewed · {len(queue)} in this queue")
+    if message := st.session_state.pop("review_message", None):
+        st.warning(message)
+    if not queue:
+        st.success("Nothing left in this queue.")
+        return
+
+    ids = [q.frame_id for q in queue]
+    wanted = st.query_params.get("frame")
+    pos = ids.index(wanted) if wanted in ids else min(st.session_state.get("queue_pos", 0), len(ids) - 1)
+    item = queue[pos]
+    frame = view.frame(item.frame_id)
+    st.query_params["frame"] = item.frame_id
+    st.session_state["queue_pos"] = pos
+
+    nav = st.columns([1, 1, 3, 1, 1])
+    if nav[0].button("Previous", disabled=pos == 0, use_container_width=True):
+        st.query_params["frame"] = ids[pos - 1]
+        st.rerun()
+    if nav[1].button("Next", disabled=pos + 1 >= len(ids), use_container_width=True):
+        st.query_params["frame"] = ids[pos + 1]
+        st.rerun()
+    nav[2].progress((pos + 1) / len(ids), text=f"frame {pos + 1} of {len(ids)} · {item.reason}")
+    if nav[3].button("Undo", use_container_width=True, key="undo"):
+        act(s, review.undo, item.frame_id)
+        st.rerun()
+    if nav[4].button("Accept frame", type="primary", use_container_width=True, key="accept"):
+        act(s, review.accept_frame, item.frame_id)
+        st.rerun()
+
+    boxes = review.open_boxes(view, item.frame_id)
+    raw = view.detections(item.frame_id, kind="raw") if st.session_state.get("show_raw") else []
+    left, right = st.columns([3, 2])
+    with left:
+        current = st.selectbox("Class for new boxes", range(len(tax.names)), format_func=lambda i: f"{i + 1} {tax.names[i]}",
+                               key="draw_class")
+        action = box_editor(frame=frame, image_path=str(s.root / frame["original"]), boxes=boxes, raw=raw,
+                            classes=tax.names, current_class=current, show_raw=bool(raw),
+                            selected=st.session_state.get("selected"), key=f"editor-{item.frame_id}")
+        st.caption(f"{frame['width']}x{frame['height']} px · {', '.join(frame.get('source_names', []))[:200]}")
+    if action and action.get("frame_id") == item.frame_id:
+        kind = action.get("type")
+        if kind == "select":
+            st.session_state["selected"] = action.get("det_id")
+        elif kind == "relabel":
+            act(s, review.relabel, action["det_id"], int(action["class_id"]), tax)
+        elif kind == "move":
+            act(s, review.move, action["det_id"], action["box"])
+        elif kind == "add":
+            act(s, review.add_box, item.frame_id, action["box"], int(action["class_id"]), tax)
+        elif kind == "delete":
+            act(s, review.delete, action["det_id"])
+        if kind != "select":
+            st.rerun()
+
+    with right:
+        st.subheader(f"{len(boxes)} boxes")
+        if frame.get("status") == FrameStatus.REVIEWED:
+            st.caption("This frame is reviewed.")
+        for k, d in enumerate(sorted(boxes, key=lambda d: -float(d.get("score", 0)))):
+            others = " / ".join(f"{c} {v:.2f}" for c, v in (d.get("class_scores") or {}).items())
+            flag = " :material/warning:" if review.detection_risk(d, frozenset(tax.names[i] for i in tax.protected_ids)) == 0 else ""
+            row = st.columns([3, 2, 1, 1])
+            row[0].markdown(f"**{k + 1}.** {d['kind']} · {d['status']}{flag}  \n{others or d['class_name']}")
+            row[1].selectbox("class", range(len(tax.names)), index=int(d["class_id"]), key=f"cls-{d['det_id']}",
+                             format_func=lambda i: tax.names[i], label_visibility="collapsed",
+                             on_change=_relabel_from_select, args=(s, d["det_id"]))
+            if row[2].button("Delete", key=f"del-{d['det_id']}", help="delete (reject) this box"):
+                act(s, review.delete, d["det_id"])
+                st.rerun()
+            if len(d.get("members") or []) > 1 and row[3].button("Split", key=f"split-{d['det_id']}",
+                                                                 help="split the merge back into its raw boxes"):
+                act(s, review.split, d["det_id"])
+                st.rerun()
+
+
+def _relabel_from_select(mission_store, det_id: str) -> None:
+    act(mission_store, review.relabel, det_id, int(st.session_state[f"cls-{det_id}"]), taxonomy())
+
+
+with friendly_errors():
+    main()

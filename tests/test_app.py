@@ -1,0 +1,114 @@
+"""The review app's pages under Streamlit's AppTest, on a real store with a recorded mission."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from streamlit.testing.v1 import AppTest
+
+from harvest.classes import load_taxonomy
+from harvest.record import Recorder, iter_source
+from harvest.store import MissionStore
+from tests.helpers import ClusterDetector, write_frames
+
+APP = Path(__file__).resolve().parent.parent / "app"
+TAX = load_taxonomy()
+
+
+@pytest.fixture
+def workspace(tmp_path, monkeypatch):
+    write_frames(tmp_path / "frames", 4)
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "flight1")
+    Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
+    monkeypatch.setenv("HARVEST_WORKSPACE", str(tmp_path / "ws"))
+    return tmp_path / "ws"
+
+
+def run(page: str, **query) -> AppTest:
+    at = AppTest.from_file(str(APP / page), default_timeout=30)
+    for k, v in query.items():
+        at.query_params[k] = v
+    return at.run()
+
+
+def mission(workspace) -> MissionStore:
+    return MissionStore.open(workspace / "missions" / "flight1")
+
+
+def test_missions_page_lists_counts_classes_progress_and_model(workspace):
+    at = run("page_missions.py")
+    assert not at.exception
+    (table,) = at.dataframe
+    row = table.value.iloc[0]
+    assert (row["mission"], row["frames"], row["reviewed"], row["raw"], row["merged"]) == ("flight1", 4, "0 / 4", 16, 8)
+    assert row["classes"] == "boat 4, buoy 4"
+    assert "flight1: 0 / 4 frames reviewed" in at.get("progress")[0].proto.text
+
+
+def test_review_page_relabels_deletes_accepts_and_undoes(workspace):
+    at = run("page_review.py", mission="flight1")
+    assert not at.exception, at.exception
+    assert "0 of 4 frames reviewed · 4 in this queue" in at.caption[0].value
+    frame_id = at.query_params["frame"]
+    store = mission(workspace)
+    boxes = {d["det_id"]: d for d in store.view().detections(frame_id, kind="merged")}
+    cluster = next(k for k, d in boxes.items() if len(d["members"]) > 1)
+    at.selectbox(key=f"cls-{cluster}").set_value(TAX.resolve("ship")).run()
+    assert store.view().detection(cluster)["class_name"] == "ship"
+    lone = next(k for k, d in boxes.items() if len(d["members"]) == 1)
+    at.button(key=f"del-{lone}").click().run()
+    assert store.view().detection(lone)["status"] == "rejected"
+    at.button(key="accept").click().run()
+    view = store.view()
+    assert view.frame(frame_id)["status"] == "reviewed"
+    assert [e["action"] for e in view.events()] == ["relabel", "delete", "accept"]
+    assert not at.exception
+    # the accepted frame left the queue: the page moved on
+    assert at.query_params["frame"] != frame_id
+    assert "1 of 4 frames reviewed · 3 in this queue" in at.caption[0].value
+    at.button(key="undo").click().run()  # undo on the new frame has nothing to undo there
+    assert "nothing to undo" in at.warning[0].value
+
+
+def test_review_page_splits_a_merge_and_filters_by_class(workspace):
+    at = run("page_review.py", mission="flight1")
+    frame_id = at.query_params["frame"]
+    store = mission(workspace)
+    cluster = next(d for d in store.view().detections(frame_id, kind="merged") if len(d["members"]) > 1)
+    at.button(key=f"split-{cluster['det_id']}").click().run()
+    pieces = [d for d in store.view().detections(frame_id, kind="merged") if d.get("split_from") == cluster["det_id"]]
+    assert sorted(p["members"][0] for p in pieces) == sorted(cluster["members"])
+    at.selectbox(key="class_filter").set_value("garbage").run()
+    assert "Nothing left in this queue." in at.success[0].value
+
+
+def test_gallery_relabels_several_crops_at_once(workspace):
+    at = run("page_gallery.py", mission="flight1")
+    assert not at.exception, at.exception
+    store = mission(workspace)
+    buoys = [d["det_id"] for d in store.view().detections(kind="merged") if d["class_name"] == "buoy"]
+    at.radio(key="gallery_class").set_value("buoy").run()
+    for det_id in buoys[:3]:
+        at.checkbox(key=f"pick-{det_id}").check()
+    at.selectbox(key="gallery_target").set_value("garbage").run()
+    at.button(key="gallery_relabel").click().run()
+    view = store.view()
+    assert sorted(view.detection(d)["class_name"] for d in buoys) == ["buoy", "garbage", "garbage", "garbage"]
+    assert [e["action"] for e in view.events()] == ["relabel"]
+
+
+def test_a_broken_mission_is_a_message_not_a_traceback(workspace):
+    (workspace / "missions" / "flight1" / "log.json").write_text("{broken")
+    for page in ("page_missions.py", "page_review.py", "page_gallery.py"):
+        at = run(page, mission="flight1")
+        assert not at.exception, (page, at.exception)
+        assert any("not valid JSON" in e.value for e in at.error), page
+
+
+def test_an_empty_workspace_says_what_to_do(tmp_path, monkeypatch):
+    monkeypatch.setenv("HARVEST_WORKSPACE", str(tmp_path / "empty"))
+    for page in ("page_missions.py", "page_review.py", "page_gallery.py"):
+        at = run(page)
+        assert not at.exception
+        assert any("harvest demo" in i.value for i in at.info), page
