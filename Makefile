@@ -11,7 +11,7 @@ export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 
-.PHONY: venv demo test bench lint model clean help
+.PHONY: venv demo test bench lint model browser app clean help
 
 help:
 	@echo "make demo   create .venv, install, run the merge demo on a generated scene"
@@ -32,7 +32,17 @@ venv: $(STAMP)
 demo: venv
 	$(BIN)/harvest demo
 
-test: venv
+app: venv
+	$(BIN)/harvest app
+
+# The browser test drives Debian's Chromium (never a downloaded browser); install it when missing.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
+	  else echo "note: chromium missing and not root; the browser test will be skipped"; fi; }
+
+test: venv browser
 	$(BIN)/python -m pytest -q
 
 lint: venv

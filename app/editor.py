@@ -25,18 +25,23 @@ export default function (component) {
     root.className = "hv-root";
     parentElement.appendChild(root);
   }
-  root.innerHTML = "";
-  const W = data.view_width;
+  // the canvas survives reruns (it keeps the keyboard focus); handlers are replaced, not added
+  let canvas = root.querySelector("canvas.hv-canvas");
+  let info = root.querySelector(".hv-info");
+  if (!canvas) {
+    canvas = document.createElement("canvas");
+    canvas.className = "hv-canvas";
+    canvas.tabIndex = 0;
+    canvas.setAttribute("data-testid", "hv-editor");
+    info = document.createElement("div");
+    info.className = "hv-info";
+    root.append(canvas, info);
+  }
+  // draw at the size it is shown, so labels stay crisp whatever the frame's size
+  const W = Math.round(root.clientWidth || parentElement.host?.clientWidth || data.view_width) || data.view_width;
   const H = Math.round((W * data.height) / data.width);
-  const canvas = document.createElement("canvas");
-  canvas.className = "hv-canvas";
-  canvas.width = W;
-  canvas.height = H;
-  canvas.tabIndex = 0;
-  canvas.setAttribute("data-testid", "hv-editor");
-  const info = document.createElement("div");
-  info.className = "hv-info";
-  root.append(canvas, info);
+  if (canvas.width !== W) canvas.width = W;
+  if (canvas.height !== H) canvas.height = H;
 
   const memo = (window.__harvestView = window.__harvestView || {});
   const view = memo[data.frame_id] || { zoom: 1, ox: 0, oy: 0, showRaw: data.show_raw, cls: data.current_class };
@@ -127,7 +132,7 @@ export default function (component) {
     return [((ev.clientX - r.left) * W) / r.width, ((ev.clientY - r.top) * H) / r.height];
   }
 
-  canvas.addEventListener("mousedown", (ev) => {
+  canvas.onmousedown = (ev) => {
     canvas.focus();
     const [cx, cy] = pos(ev);
     const start = toImg(cx, cy);
@@ -146,9 +151,9 @@ export default function (component) {
     }
     window.addEventListener("mouseup", onUp, { once: true });
     draw();
-  });
+  };
 
-  canvas.addEventListener("mousemove", (ev) => {
+  canvas.onmousemove = (ev) => {
     if (!drag) return;
     const [cx, cy] = pos(ev);
     const [x, y] = toImg(cx, cy);
@@ -172,7 +177,7 @@ export default function (component) {
       drag.moved = Math.abs(dx) + Math.abs(dy) > 1 / sc();
     }
     draw();
-  });
+  };
 
   function onUp() {
     if (!drag) return;
@@ -189,7 +194,7 @@ export default function (component) {
     draw();
   }
 
-  canvas.addEventListener("wheel", (ev) => {
+  canvas.onwheel = (ev) => {
     ev.preventDefault();
     const [cx, cy] = pos(ev);
     const [x, y] = toImg(cx, cy);
@@ -198,9 +203,9 @@ export default function (component) {
     view.oy = y - cy / sc();
     clampView();
     draw();
-  }, { passive: false });
+  };
 
-  canvas.addEventListener("keydown", (ev) => {
+  canvas.onkeydown = (ev) => {
     const k = ev.key;
     if (/^[1-9]$/.test(k) && Number(k) <= data.classes.length) {
       const cls = Number(k) - 1;
@@ -217,7 +222,7 @@ export default function (component) {
     } else if (k === "Escape") {
       selected = null; draw();
     }
-  });
+  };
   draw();
 }
 """

@@ -104,14 +104,17 @@ def main() -> None:
             others = " / ".join(f"{c} {v:.2f}" for c, v in (d.get("class_scores") or {}).items())
             flag = " :material/warning:" if review.detection_risk(d, frozenset(tax.names[i] for i in tax.protected_ids)) == 0 else ""
             row = st.columns([3, 2, 1, 1])
-            row[0].markdown(f"**{k + 1}.** {d['kind']} · {d['status']}{flag}  \n{others or d['class_name']}")
-            row[1].selectbox("class", range(len(tax.names)), index=int(d["class_id"]), key=f"cls-{d['det_id']}",
+            row[0].markdown(f"**{k + 1}. {d['class_name']}** · {d['kind']} · {d['status']}{flag}  \n"
+                            f"{others or ''}")
+            if st.session_state.get(f"cls-{d['det_id']}") != int(d["class_id"]):
+                st.session_state[f"cls-{d['det_id']}"] = int(d["class_id"])  # the store is the truth
+            row[1].selectbox("class", range(len(tax.names)), key=f"cls-{d['det_id']}",
                              format_func=lambda i: tax.names[i], label_visibility="collapsed",
                              on_change=_relabel_from_select, args=(s, d["det_id"]))
-            if row[2].button("Delete", key=f"del-{d['det_id']}", help="delete (reject) this box"):
+            if row[2].button(":material/delete:", key=f"del-{d['det_id']}", help="delete (reject) this box"):
                 act(s, review.delete, d["det_id"])
                 st.rerun()
-            if len(d.get("members") or []) > 1 and row[3].button("Split", key=f"split-{d['det_id']}",
+            if len(d.get("members") or []) > 1 and row[3].button(":material/call_split:", key=f"split-{d['det_id']}",
                                                                  help="split the merge back into its raw boxes"):
                 act(s, review.split, d["det_id"])
                 st.rerun()

@@ -1,0 +1,158 @@
+"""End to end in a real browser: `harvest app` on loopback, Debian's Chromium driven by Playwright.
+
+The operator relabels a box with a key, draws one, deletes one, accepts the frame, reloads; the
+store (read from disk, as another process would) must hold every correction. A screenshot is saved
+under tests/artifacts/ (review_corrected.png, review_after_reload.png) for people to look at.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from harvest.classes import load_taxonomy
+from harvest.record import Recorder, iter_source
+from harvest.store import MissionStore
+from tests.helpers import ClusterDetector, write_frames
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = ROOT / "tests" / "artifacts"
+TAX = load_taxonomy()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def app(tmp_path):
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+    write_frames(tmp_path / "frames", 3)
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "flight1")
+    Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harvest.cli", "app", "--workspace", str(tmp_path / "ws"), "--port", str(port)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
+                if r.status == 200:
+                    break
+        except OSError:
+            time.sleep(0.3)
+    else:
+        proc.kill()
+        pytest.fail(f"harvest app did not start: {proc.stdout.read()}")
+    yield url, store
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+def wait_for(predicate, timeout=20.0, what="the store to change"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def fresh(store: MissionStore):
+    """The log as another process sees it: parsed from disk now."""
+    return json.loads(store.log_path.read_text())
+
+
+def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
+    from playwright.sync_api import sync_playwright
+
+    url, store = app
+    view = store.view()
+    with sync_playwright() as p:
+        browser = p.chromium.launch(
+            executable_path=str(CHROMIUM),
+            args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+        )
+        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        page.goto(f"{url}/review?mission=flight1", wait_until="domcontentloaded")
+        canvas = page.locator("canvas.hv-canvas")
+        canvas.wait_for(state="visible", timeout=30_000)
+        frame_id = wait_for(lambda: page.evaluate("new URLSearchParams(location.search).get('frame')"),
+                            what="the review page to pick a frame")
+        frame = view.frame(frame_id)
+        merged = view.detections(frame_id, kind="merged")
+        cluster = next(d for d in merged if len(d["members"]) > 1)
+        lone = next(d for d in merged if len(d["members"]) == 1)
+
+        def at(x, y):
+            box = wait_for(canvas.bounding_box, what="the editor canvas")  # it redraws after each action
+            return box["x"] + x * box["width"] / frame["width"], box["y"] + y * box["height"] / frame["height"]
+
+        def events():
+            return [e["action"] for e in fresh(store)["events"].values()]
+
+        # relabel: click the merged boat, press 2 (ship)
+        x1, y1, x2, y2 = cluster["box"]
+        page.mouse.click(*at(x2 - 3, y1 + 3))
+        page.keyboard.press("2")
+        wait_for(lambda: events() == ["relabel"], what="the relabel")
+        canvas.wait_for(state="visible")
+        # draw: drag on open water
+        page.mouse.move(*at(120, 90))
+        page.mouse.down()
+        page.mouse.move(*at(135, 100), steps=5)
+        page.mouse.move(*at(150, 112), steps=5)
+        page.mouse.up()
+        wait_for(lambda: events() == ["relabel", "add"], what="the drawn box")
+        canvas.wait_for(state="visible")
+        # delete: select the lone box, press Delete
+        lx1, ly1, lx2, ly2 = lone["box"]
+        page.mouse.click(*at((lx1 + lx2) / 2, (ly1 + ly2) / 2))
+        page.keyboard.press("Delete")
+        wait_for(lambda: events() == ["relabel", "add", "delete"], what="the delete")
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.get_by_text("2 boxes").wait_for(timeout=30_000)
+        canvas.wait_for(state="visible")
+        page.wait_for_timeout(1000)
+        page.screenshot(path=str(ARTIFACTS / "review_corrected.png"), full_page=True)
+        # accept the frame
+        page.get_by_role("button", name="Accept frame").click()
+        wait_for(lambda: events() == ["relabel", "add", "delete", "accept"], what="the accept")
+        page.reload(wait_until="domcontentloaded")
+        page.get_by_text("1 of 3 frames reviewed").wait_for(timeout=30_000)
+        canvas.wait_for(state="visible", timeout=30_000)
+        page.wait_for_timeout(1000)
+        page.screenshot(path=str(ARTIFACTS / "review_after_reload.png"), full_page=True)
+        browser.close()
+
+    log = fresh(store)
+    dets = {d["det_id"]: d for d in log["detections"].values()}
+    assert dets[cluster["det_id"]]["class_name"] == "ship" and dets[cluster["det_id"]]["status"] == "relabelled"
+    assert dets[lone["det_id"]]["status"] == "rejected"
+    drawn = [d for d in dets.values() if d["kind"] == "human"]
+    assert len(drawn) == 1 and drawn[0]["class_name"] == "boat" and drawn[0]["frame_id"] == frame_id
+    bx1, by1, bx2, by2 = drawn[0]["box"]
+    assert 115 < bx1 < 125 and 85 < by1 < 95 and 145 < bx2 < 155 and 107 < by2 < 117  # original pixels
+    frames = {f["frame_id"]: f for f in log["frames"].values()}
+    assert frames[frame_id]["status"] == "reviewed"
+    for shot in ("review_corrected.png", "review_after_reload.png"):
+        assert (ARTIFACTS / shot).stat().st_size > 10_000
