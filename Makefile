@@ -46,7 +46,7 @@ test: venv browser
 	$(BIN)/python -m pytest -q
 
 lint: venv
-	$(BIN)/ruff check harvest tests bench
+	$(BIN)/ruff check harvest tests bench app
 
 # SAHI declares GUI opencv-python, which clashes with the headless OpenCV Ultralytics uses; its
 # merge code needs neither, so it goes in without its declared dependencies.
@@ -58,6 +58,7 @@ $(BENCH_STAMP): $(STAMP)
 bench: $(BENCH_STAMP)
 	$(BIN)/python bench/merge.py
 	$(BIN)/python bench/record.py
+	$(BIN)/python bench/app.py
 
 model: venv
 	$(BIN)/python -m harvest.demo_model

@@ -8,7 +8,6 @@ under tests/artifacts/ (review_corrected.png, review_after_reload.png) for peopl
 from __future__ import annotations
 
 import json
-import os
 import socket
 import subprocess
 import sys

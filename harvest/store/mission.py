@@ -130,7 +130,14 @@ class MissionView:
         return [dict(d) for d in self._db.table("events").all()]
 
     def counts(self) -> dict[str, Any]:
-        """Frames, raw / merged / human boxes, skipped inputs, reviewed frames; per class and status."""
+        """Frames, raw / merged / human boxes, skipped inputs, reviewed frames; per class and status.
+
+        Computed once per committed state (a view never changes); a transaction recounts each time."""
+        if "_counts" not in self.__dict__ or isinstance(self, Transaction):
+            self.__dict__["_counts"] = self._count()
+        return dict(self.__dict__["_counts"])
+
+    def _count(self) -> dict[str, Any]:
         kinds = Counter(d.get("kind") for d in self._detections)
         merged = [d for d in self._detections if d.get("kind") in (Kind.MERGED, Kind.HUMAN)]
         return {
