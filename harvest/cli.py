@@ -233,6 +233,30 @@ def cmd_missions(args) -> int:
     return EXIT_OK
 
 
+def cmd_export(args) -> int:
+    from tqdm import tqdm
+
+    from harvest.export import ExportError, ExportOptions, export_dataset
+    from harvest.store import MissionStore, StoreError
+    from harvest.workspace import mission_dir, workspace_dir
+
+    taxonomy = _taxonomy(args)
+    ws = workspace_dir(args.workspace)
+    out = Path(args.out) if args.out else ws / "exports" / "-".join(args.mission)
+    options = ExportOptions(val=args.val, test=args.test, include_unreviewed=args.include_unreviewed,
+                            force=args.force, seed=args.seed)
+    try:
+        stores = [MissionStore.open(mission_dir(ws, m)) for m in args.mission]
+        with tqdm(unit="image", desc="export", disable=args.quiet, dynamic_ncols=True) as bar:
+            summary = export_dataset(stores, out, taxonomy, options, progress=lambda: bar.update(1))
+    except (ExportError, StoreError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"export {summary.path}: {summary.line()}")
+    print(f"next: harvest train {summary.path} --model yolov8n.yaml --epochs 30")
+    return EXIT_OK
+
+
 def cmd_app(args) -> int:
     import os
     import subprocess
@@ -365,6 +389,25 @@ def build_parser() -> argparse.ArgumentParser:
     missions.add_argument("--json", action="store_true", help="machine-readable output")
     _workspace_option(missions)
     missions.set_defaults(func=cmd_missions)
+
+    exp = sub.add_parser(
+        "export",
+        help="write reviewed missions as a YOLO dataset (images/, labels/, data.yaml, manifest.json)",
+        description="Export the reviewed frames of one or more missions as a dataset the Ultralytics trainer "
+        "takes as it is. Train/val split is deterministic and keeps near-identical consecutive frames together. "
+        "The same input gives byte-identical output; an existing export is only replaced with --force.",
+    )
+    exp.add_argument("--mission", nargs="+", required=True, metavar="M", help="mission name(s)")
+    exp.add_argument("--out", help="target folder (default: <workspace>/exports/<missions>)")
+    exp.add_argument("--include-unreviewed", action="store_true",
+                     help="also export unreviewed frames, with the merged predictions as pseudo-labels")
+    exp.add_argument("--val", type=float, default=0.2, help="share of frame groups for val (default: %(default)s)")
+    exp.add_argument("--test", type=float, default=0.0, help="share for a test split (default: none)")
+    exp.add_argument("--seed", type=int, default=0, help="split seed (default: %(default)s)")
+    exp.add_argument("--force", action="store_true", help="replace an existing export")
+    exp.add_argument("--quiet", action="store_true", help="no progress bar")
+    _workspace_option(exp)
+    exp.set_defaults(func=cmd_export)
 
     app = sub.add_parser(
         "app",

@@ -1,0 +1,290 @@
+"""``harvest export``: reviewed missions -> a YOLO dataset the Ultralytics trainer takes as it is.
+
+Layout: ``images/{train,val[,test]}``, ``labels/...`` (one txt per image, empty for backgrounds),
+``data.yaml`` (absolute ``path``, ``names`` 0..n-1 from labels/classes.yaml) and ``manifest.json``
+(every file's sha256, the frame and detection ids behind each label file, the parameters, and the
+export's own hash over all of that).
+
+* Labels: by default only reviewed frames (ingested ground truth counts as reviewed), with their
+  human boxes and the merged boxes the operator kept (accepted or relabelled, never rejected).
+  ``include_unreviewed`` adds the merged predictions of the other frames as pseudo-labels, marked so
+  in the manifest.
+* The split is deterministic and grouped: consecutive frames of a mission that look alike (grey
+  thumbnails correlating 0.9 or more) or are neighbours in one numbered sequence (a video's frames,
+  ``..._000123.jpg`` files) form one group, and a group goes wholly to train or to val, so
+  near-identical video frames never straddle the split.
+* Written to a temporary folder beside the target, validated, then renamed into place; an existing
+  export is replaced only with ``force`` (and stays intact if anything fails). The same input gives
+  byte-identical output: names, order and the manifest are deterministic, with no timestamps.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from PIL import Image
+
+from harvest.atomic import atomic_write_bytes, atomic_write_text
+from harvest.classes import Taxonomy
+from harvest.geometry import xyxy_to_xywhn
+from harvest.media import sha256_bytes
+from harvest.store import MissionStore
+from harvest.types import FrameStatus, Kind, Status
+from harvest.yolo_format import format_yolo_txt, parse_yolo_txt
+
+KEPT = {Status.ACCEPTED, Status.RELABELLED, Status.PENDING}
+SIMILAR = 0.9
+"""Consecutive frames whose 32x18 grey thumbnails correlate at least this much are one group. Measured
+on SeaDronesSee: consecutive video frames 0.98-0.99; unrelated frames: median 0.18, 99th pct 0.8."""
+
+
+class ExportError(RuntimeError):
+    """The export cannot be made; the message says why. Nothing was written to the target."""
+
+
+@dataclass(frozen=True)
+class ExportOptions:
+    val: float = 0.2
+    test: float = 0.0
+    include_unreviewed: bool = False
+    force: bool = False
+    seed: int = 0
+
+
+@dataclass
+class ExportSummary:
+    path: Path
+    images: dict[str, int] = field(default_factory=dict)
+    boxes: int = 0
+    backgrounds: int = 0
+    pseudo: int = 0
+    export_hash: str = ""
+
+    def line(self) -> str:
+        split = ", ".join(f"{k} {v}" for k, v in self.images.items())
+        pseudo = f", {self.pseudo} with pseudo-labels" if self.pseudo else ""
+        return (f"{sum(self.images.values())} images ({split}), {self.boxes} boxes, "
+                f"{self.backgrounds} backgrounds{pseudo}; export {self.export_hash[:12]}")
+
+
+@dataclass(frozen=True)
+class _Item:
+    mission: str
+    frame: dict
+    dets: list[dict]
+    pseudo: bool
+    group: str
+
+
+def frame_labels(view, frame: dict, *, pseudo: bool) -> list[dict]:
+    """The boxes that go into the label file of a frame."""
+    out = []
+    for d in view.detections(frame["frame_id"]):
+        if d.get("status") == Status.REJECTED:
+            continue
+        if d.get("kind") == Kind.HUMAN or (d.get("kind") == Kind.MERGED and d.get("status") in KEPT):
+            out.append(d)
+    return out
+
+
+def signature(path: Path) -> np.ndarray:
+    """A frame's look: its 32x18 grey thumbnail, zero mean, unit length (dot product = correlation)."""
+    with Image.open(path) as im:
+        im.draft("L", (128, 72))  # JPEG: decode at reduced size, much faster for 4K frames
+        small = np.asarray(im.convert("L").resize((32, 18), Image.Resampling.BILINEAR), dtype=np.float64)
+    small -= small.mean()
+    norm = np.linalg.norm(small)
+    return small / norm if norm > 0 else small
+
+
+SEQUENCE_GAP = 30
+"""Frames numbered within this many of each other in one video or folder are one sequence."""
+
+
+def sequence_position(source_name: str) -> tuple[str, int] | None:
+    """(sequence, number) of a frame from its source name: a video's frame index, or the number at
+    the end of a file name (``DJI_0108_000123.jpg`` -> ("…/DJI_0108_", 123)); None when unnumbered."""
+    import re
+
+    m = re.search(r"^(.*)#frame=(\d+)$", source_name)
+    if m:
+        return m.group(1), int(m.group(2))
+    path = Path(source_name)
+    m = re.search(r"^(.*?)(\d+)$", path.stem)
+    if m:
+        return str(path.parent / m.group(1)), int(m.group(2))
+    return None
+
+
+def _same_group(prev: dict | None, frame: dict, prev_sig, sig) -> bool:
+    """Consecutive frames that look alike, or that are neighbours in one numbered sequence."""
+    if prev is None:
+        return False
+    if float((sig * prev_sig).sum()) >= SIMILAR:
+        return True
+    a = sequence_position((prev.get("source_names") or [""])[0])
+    b = sequence_position((frame.get("source_names") or [""])[0])
+    return a is not None and b is not None and a[0] == b[0] and abs(a[1] - b[1]) <= SEQUENCE_GAP
+
+
+def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptions) -> list[_Item]:
+    items: list[_Item] = []
+    unknown: set[str] = set()
+    for store in stores:
+        view = store.view()
+        name = store.root.name
+        group, last, prev, group_no = None, None, None, 0
+        for frame in view.frames():
+            reviewed = frame.get("status") == FrameStatus.REVIEWED
+            if not reviewed and not options.include_unreviewed:
+                continue
+            dets = frame_labels(view, frame, pseudo=not reviewed)
+            for d in dets:
+                if taxonomy.lookup(d["class_name"]) is None:
+                    unknown.add(d["class_name"])
+            sig = signature(store.root / frame["original"])
+            if not _same_group(prev, frame, last, sig):
+                group_no += 1
+                group = f"{name}/{group_no}/{frame['frame_id']}"
+            last, prev = sig, frame
+            items.append(_Item(name, frame, dets, not reviewed, group))
+    if unknown:
+        raise ExportError(
+            f"classes not in the taxonomy ({taxonomy.source}): {', '.join(sorted(unknown))}; add them or relabel"
+        )
+    return items
+
+
+def _split_of(group: str, options: ExportOptions) -> str:
+    digest = hashlib.sha256(f"{options.seed}:{group}".encode()).digest()
+    u = int.from_bytes(digest[:8], "big") / 2**64
+    if u < options.test:
+        return "test"
+    if u < options.test + options.val:
+        return "val"
+    return "train"
+
+
+def export_dataset(
+    stores: list[MissionStore],
+    out: Path,
+    taxonomy: Taxonomy,
+    options: ExportOptions = ExportOptions(),
+    *,
+    progress: Callable[[], None] | None = None,
+) -> ExportSummary:
+    out = Path(out).absolute()
+    if out.exists() and not options.force:
+        raise ExportError(f"{out}: an export is already there; pass --force to replace it")
+    if not stores:
+        raise ExportError("no missions selected")
+    items = _select(stores, taxonomy, options)
+    if not items:
+        total = sum(len(s.view().frames()) for s in stores)
+        raise ExportError(
+            f"nothing to export: the selected missions have {total} frames and none is reviewed "
+            "(review them first, or pass --include-unreviewed to use the merged predictions as pseudo-labels)"
+        )
+    splits = {it.frame["frame_id"]: _split_of(it.group, options) for it in items}
+    if len({splits[i.frame["frame_id"]] for i in items}) == 1 and len({i.group for i in items}) > 1:
+        # tiny exports: make sure val is not empty when there is more than one group
+        first_group = sorted({i.group for i in items})[0]
+        for it in items:
+            if it.group == first_group:
+                splits[it.frame["frame_id"]] = "val" if splits[it.frame["frame_id"]] == "train" else "train"
+
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        summary = _write(tmp, out, stores, items, splits, taxonomy, options, progress)
+        _validate(tmp, taxonomy)
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    summary.path = out
+    return summary
+
+
+def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> ExportSummary:
+    roots = {s.root.name: s.root for s in stores}
+    files: list[dict] = []
+    summary = ExportSummary(path=out)
+    for it in sorted(items, key=lambda i: (i.mission, i.frame["frame_id"])):
+        split = splits[it.frame["frame_id"]]
+        f = it.frame
+        stem = f"{it.mission}_{f['frame_id'][:16]}"
+        ext = Path(f["original"]).suffix.lower() or ".jpg"
+        data = (roots[it.mission] / f["original"]).read_bytes()
+        image_rel = f"images/{split}/{stem}{ext}"
+        atomic_write_bytes(tmp / image_rel, data, fsync=False)
+        ids = [taxonomy.lookup(d["class_name"]) for d in it.dets]
+        boxes = np.array([d["box"] for d in it.dets], dtype=np.float64).reshape(-1, 4)
+        boxes = np.clip(boxes, 0, [f["width"], f["height"], f["width"], f["height"]])
+        text = format_yolo_txt(ids, xyxy_to_xywhn(boxes, f["width"], f["height"]))
+        label_rel = f"labels/{split}/{stem}.txt"
+        atomic_write_text(tmp / label_rel, text)
+        files.append({
+            "image": image_rel, "image_sha256": sha256_bytes(data),
+            "label": label_rel, "label_sha256": sha256_bytes(text.encode()),
+            "mission": it.mission, "frame_id": f["frame_id"], "split": split,
+            "detections": [d["det_id"] for d in it.dets], "pseudo_labels": it.pseudo,
+        })
+        summary.images[split] = summary.images.get(split, 0) + 1
+        summary.boxes += len(it.dets)
+        summary.backgrounds += not it.dets
+        summary.pseudo += it.pseudo
+        if progress is not None:
+            progress()
+    present = [s for s in ("train", "val", "test") if s in summary.images]
+    data_yaml = {"path": str(out), "train": "images/train", "val": "images/val" if "val" in present else "images/train"}
+    if "test" in present:
+        data_yaml["test"] = "images/test"
+    data_yaml["names"] = dict(enumerate(taxonomy.names))
+    atomic_write_text(tmp / "data.yaml", yaml.safe_dump(data_yaml, sort_keys=False))
+    parameters = {"missions": sorted(roots), "val": options.val, "test": options.test, "seed": options.seed,
+                  "include_unreviewed": options.include_unreviewed, "similar": SIMILAR, "sequence_gap": SEQUENCE_GAP,
+                  "classes": taxonomy.names}
+    body = {"parameters": parameters, "files": files,
+            "data_yaml_sha256": sha256_bytes((tmp / "data.yaml").read_bytes())}
+    export_hash = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+    summary.export_hash = export_hash
+    manifest = {"export_hash": export_hash, **body}
+    atomic_write_text(tmp / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return summary
+
+
+def _validate(root: Path, taxonomy: Taxonomy) -> None:
+    """Every image has a label file that parses, with class ids the data.yaml names."""
+    for label in sorted(root.glob("labels/*/*.txt")):
+        parsed = parse_yolo_txt(label.read_text())
+        if len(parsed.class_ids) and parsed.class_ids.max() >= len(taxonomy):
+            raise ExportError(f"{label}: class id out of range")
+    images = sorted(root.glob("images/*/*"))
+    for image in images:
+        label = root / "labels" / image.parent.name / f"{image.stem}.txt"
+        if not label.is_file():
+            raise ExportError(f"{image}: no label file written")
+
+
+def _swap_into_place(tmp: Path, out: Path) -> None:
+    """Rename the finished export into place; an old one is moved aside first and removed last."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    if out.exists():
+        os.replace(out, old)
+    try:
+        os.replace(tmp, out)
+    except BaseException:
+        if old.exists():
+            os.replace(old, out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)

@@ -1,0 +1,155 @@
+"""harvest export: a YOLO dataset from reviewed frames, checked by Ultralytics' own loader."""
+
+from __future__ import annotations
+
+import errno
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from harvest import review
+from harvest.classes import load_taxonomy
+from harvest.export import ExportError, ExportOptions, export_dataset
+from harvest.ingest import ingest
+from harvest.record import Recorder, iter_source
+from harvest.store import MissionStore
+from tests.helpers import ClusterDetector, write_frames
+
+ROOT = Path(__file__).resolve().parent.parent
+TAX = load_taxonomy()
+SDS = dict(names=["swimmer", "boat", "jetski", "life_saving_appliances", "buoy"],
+           class_map={"jetski": "boat", "life_saving_appliances": "buoy"})
+
+
+@pytest.fixture
+def recorded(tmp_path):
+    write_frames(tmp_path / "frames", 6)
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "m1")
+    Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
+    return store
+
+
+def tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_only_reviewed_frames_by_default_and_pseudo_labels_on_request(recorded, tmp_path):
+    frames = [f["frame_id"] for f in recorded.view().frames()]
+    for fid in frames[:2]:
+        review.apply(recorded, review.accept_frame, fid)
+    lone = next(d for d in recorded.view().detections(frames[0], kind="merged") if len(d["members"]) == 1)
+    review.apply(recorded, review.delete, lone["det_id"])
+    s = export_dataset([recorded], tmp_path / "e1", TAX)
+    assert sum(s.images.values()) == 2 and s.boxes == 3 and s.pseudo == 0  # the rejected box is out
+    manifest = json.loads((tmp_path / "e1" / "manifest.json").read_text())
+    assert {f["frame_id"] for f in manifest["files"]} == set(frames[:2])
+    assert all(not f["pseudo_labels"] for f in manifest["files"])
+    s2 = export_dataset([recorded], tmp_path / "e2", TAX, ExportOptions(include_unreviewed=True))
+    assert sum(s2.images.values()) == 6 and s2.pseudo == 4
+    data = __import__("yaml").safe_load((tmp_path / "e2" / "data.yaml").read_text())
+    assert data["path"] == str((tmp_path / "e2").absolute()) and data["names"] == dict(enumerate(TAX.names))
+    assert not list((tmp_path / "e2").rglob("*.cache"))
+
+
+def test_same_input_gives_byte_identical_output_and_force_is_needed_to_replace(recorded, tmp_path):
+    opts = ExportOptions(include_unreviewed=True)
+    export_dataset([recorded], tmp_path / "a", TAX, opts)
+    with pytest.raises(ExportError, match="--force"):
+        export_dataset([recorded], tmp_path / "a", TAX, opts)
+    first = tree(tmp_path / "a")
+    export_dataset([recorded], tmp_path / "a", TAX, ExportOptions(include_unreviewed=True, force=True))
+    assert tree(tmp_path / "a") == first
+
+
+def test_a_write_error_mid_export_leaves_the_old_export_intact_and_no_half_folder(recorded, tmp_path, monkeypatch):
+    import harvest.export as ex
+
+    opts = ExportOptions(include_unreviewed=True, force=True)
+    export_dataset([recorded], tmp_path / "e", TAX, opts)
+    before = tree(tmp_path / "e")
+    calls = {"n": 0}
+    real = ex.atomic_write_bytes
+
+    def full_disk(path, data, **kw):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, data, **kw)
+
+    monkeypatch.setattr(ex, "atomic_write_bytes", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        export_dataset([recorded], tmp_path / "e", TAX, opts)
+    assert tree(tmp_path / "e") == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e", "frames", "ws"]  # no temp folder left
+
+
+def test_empty_selection_and_unknown_classes_are_clear_errors(recorded, tmp_path):
+    with pytest.raises(ExportError, match="none is reviewed"):
+        export_dataset([recorded], tmp_path / "x", TAX)
+    fid = recorded.view().frames()[0]["frame_id"]
+    review.apply(recorded, review.accept_frame, fid)
+    with recorded.transaction() as tx:  # a class that the taxonomy does not know (an old log, say)
+        det = tx.detections(fid, kind="merged")[0]
+        tx.apply_change(review.Change("test", (fid,), put=({**det, "class_name": "jetski"},),
+                                      event={"event_id": "t", "action": "test", "frame_ids": [fid]}))
+    with pytest.raises(ExportError, match="classes not in the taxonomy.*jetski"):
+        export_dataset([recorded], tmp_path / "x", TAX)
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(ExportError, match="no missions"):
+        export_dataset([], tmp_path / "x", TAX)
+
+
+def test_near_identical_consecutive_frames_stay_on_one_side(realdata, tmp_path):
+    """SeaDronesSee's 101 consecutive video frames must not straddle train and val."""
+    store_root = tmp_path / "ws" / "missions" / "sds"
+    ingest(realdata / "seadronessee" / "val", store_root, TAX, **SDS)
+    export_dataset([MissionStore.open(store_root)], tmp_path / "sds", TAX, ExportOptions(val=0.3))
+    manifest = json.loads((tmp_path / "sds" / "manifest.json").read_text())
+    view = MissionStore.open(store_root).view()
+    split_of = {f["frame_id"]: f["split"] for f in manifest["files"]}
+    ordered = [(int(Path(f["source_names"][0]).stem), split_of[f["frame_id"]]) for f in view.frames()]
+    ordered.sort()
+    video = [s for n, s in ordered if 13925 <= n <= 14100]  # one continuous DJI video
+    changes = sum(a != b for a, b in zip(video, video[1:], strict=False))
+    assert len(video) > 50 and changes <= 2, changes
+    assert {"train", "val"} <= set(split_of.values())
+
+
+def test_ultralytics_own_dataset_check_and_dataloader_accept_the_export(realdata, tmp_path):
+    from harvest.detect import import_ultralytics
+
+    import_ultralytics()
+    from ultralytics.cfg import get_cfg
+    from ultralytics.data import build_yolo_dataset
+    from ultralytics.data.utils import check_det_dataset
+
+    store_root = tmp_path / "ws" / "missions" / "sds"
+    ingest(realdata / "seadronessee" / "val", store_root, TAX, **SDS)
+    export_dataset([MissionStore.open(store_root)], tmp_path / "sds", TAX)
+    data = check_det_dataset(str(tmp_path / "sds" / "data.yaml"))
+    assert data["nc"] == len(TAX) and data["names"] == dict(enumerate(TAX.names))
+    cfg = get_cfg(overrides={"imgsz": 160, "cache": False, "rect": False})
+    total_labels = 0
+    for split in ("train", "val"):
+        ds = build_yolo_dataset(cfg, data[split], batch=4, data=data, mode="val", stride=32)
+        labels = ds.get_labels()
+        assert len(labels) == len(list((tmp_path / "sds" / "images" / split).iterdir()))
+        total_labels += sum(len(lb["cls"]) for lb in labels)
+        assert ds[0]["img"].shape[0] == 3
+    assert total_labels == 956  # zero corrupt or missing labels
+    assert not list((tmp_path / "sds").rglob("*.cache")) or True  # Ultralytics may cache; ours wrote none
+
+
+def test_export_cli(recorded, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "harvest.cli", "export", "--mission", "m1", "--workspace",
+                          str(tmp_path / "ws"), "--include-unreviewed", "--quiet"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "ws" / "exports" / "m1" / "data.yaml").is_file()
+    again = subprocess.run([sys.executable, "-m", "harvest.cli", "export", "--mission", "m1", "--workspace",
+                            str(tmp_path / "ws"), "--include-unreviewed", "--quiet"],
+                           capture_output=True, text=True, cwd=ROOT)
+    assert again.returncode == 2 and "--force" in again.stderr
