@@ -257,6 +257,61 @@ def cmd_export(args) -> int:
     return EXIT_OK
 
 
+def cmd_train(args) -> int:
+    from harvest.detect import DetectorError
+    from harvest.train import train_yolo
+
+    export = Path(args.export)
+    data = export if export.suffix in (".yaml", ".yml") else export / "data.yaml"
+    if not data.is_file():
+        print(f"error: {data}: no data.yaml (pass an export folder made by `harvest export`)", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    manifest = data.parent / "manifest.json"
+    export_hash = json.loads(manifest.read_text()).get("export_hash") if manifest.is_file() else None
+    name = args.name or f"{data.parent.name}-{Path(args.model).stem}"
+    out = Path(args.out_dir) / f"{name}.pt"
+    try:
+        result = train_yolo(
+            data, out, model=args.model, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
+            device=args.device, seed=args.seed, verbose=not args.quiet,
+            card_extra={"export": str(data.parent.resolve()), "export_hash": export_hash},
+        )
+    except DetectorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    metrics = ", ".join(f"{k} {v}" for k, v in result.metrics.items())
+    print(f"model {result.weights}: {metrics or 'no validation metrics'}; card {result.card}")
+    print(f"next: harvest record FRAMES --model {result.weights}   |   harvest evaluate --model {result.weights} --mission M")
+    return EXIT_OK
+
+
+def cmd_evaluate(args) -> int:
+    from tqdm import tqdm
+
+    from harvest.detect import DetectorError, YoloDetector
+    from harvest.evaluate import CONFS, EvaluateError, evaluate_models
+    from harvest.store import MissionStore, StoreError
+    from harvest.workspace import mission_dir, workspace_dir
+
+    taxonomy = _taxonomy(args)
+    ws = workspace_dir(args.workspace)
+    out = Path(args.out) if args.out else ws / "evaluations" / args.mission
+    try:
+        store = MissionStore.open(mission_dir(ws, args.mission))
+        detectors = {m: YoloDetector(m, conf=CONFS[0], imgsz=args.imgsz, device=args.device) for m in args.model}
+        total = len(store.view().frames("reviewed")) * len(detectors)
+        with tqdm(total=total, unit="frame", desc="evaluate", disable=args.quiet, dynamic_ncols=True) as bar:
+            report = evaluate_models(store, detectors, taxonomy, out, progress=bar.update)
+    except (EvaluateError, DetectorError, StoreError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    for name, m in report["models"].items():
+        print(f"{name}: mAP50 {m['map50']:.3f}, mAP50-95 {m['map50_95']:.3f}, P {m['precision']:.3f}, "
+              f"R {m['recall']:.3f}; best merge threshold at conf 0.1: {m['best_threshold']['0.1']}")
+    print(f"report: {(out / 'report.md').resolve()}")
+    return EXIT_OK
+
+
 def cmd_app(args) -> int:
     import os
     import subprocess
@@ -408,6 +463,41 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(exp)
     exp.set_defaults(func=cmd_export)
+
+    tr = sub.add_parser(
+        "train",
+        help="retrain a YOLO on an export (Ultralytics trainer, offline); weights and a model card land in models/",
+        description="Train with the Ultralytics trainer on an export from `harvest export`, offline (no downloads, "
+        "amp off). --model is a yaml that ships with Ultralytics (yolov8n.yaml: from scratch) or local .pt weights "
+        "(fine-tune). The best weights and a model card (export hash, classes, epochs, metrics) go to models/.",
+    )
+    tr.add_argument("export", metavar="EXPORT", help="export folder (or its data.yaml)")
+    tr.add_argument("--model", default="yolov8n.yaml", help="yolov8n.yaml or a local .pt (default: %(default)s)")
+    tr.add_argument("--epochs", type=_positive, default=30)
+    tr.add_argument("--imgsz", type=_positive, default=640)
+    tr.add_argument("--batch", type=_positive, default=16)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--device", default="cpu")
+    tr.add_argument("--name", help="weights file name without .pt (default: <export>-<model>)")
+    tr.add_argument("--out-dir", default=str(Path(__file__).resolve().parent.parent / "models"),
+                    help="where the weights go (default: models/)")
+    tr.add_argument("--quiet", action="store_true", help="no trainer output")
+    tr.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser(
+        "evaluate",
+        help="metrics, confusion matrix, PR curves and the merge study of models on a mission's reviewed frames",
+        description="Evaluate one or more models (--model, repeatable: side by side on the same frames) against "
+        "the reviewed frames of a mission. Writes report.md, report.json and PNG plots to --out.",
+    )
+    ev.add_argument("--model", action="append", required=True, help="local .pt weights (repeat to compare)")
+    ev.add_argument("--mission", required=True)
+    ev.add_argument("--out", help="report folder (default: <workspace>/evaluations/<mission>)")
+    ev.add_argument("--imgsz", type=_positive, default=640)
+    ev.add_argument("--device", default="cpu")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    _workspace_option(ev)
+    ev.set_defaults(func=cmd_evaluate)
 
     app = sub.add_parser(
         "app",

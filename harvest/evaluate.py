@@ -1,0 +1,287 @@
+"""``harvest evaluate``: how good a model is on a mission's reviewed frames, and what merging does.
+
+Ground truth is what review settled (human boxes and the merged boxes the operator kept, on
+reviewed frames). Each model runs once per frame at the lowest confidence of the study; every
+other setting filters those predictions, so models and settings are compared on the same boxes.
+
+The report (report.md, report.json, PNG plots) holds:
+
+* per-class P / R (at the mission's conf 0.1, after the 0.8 merge), AP50, AP50-95 (harvest.metrics);
+* a confusion matrix (with background) and precision-recall curves;
+* the merge study of the method: for conf in {0.05, 0.1, 0.25, 0.5} and merge threshold in
+  {0.5 .. 0.95}, duplicates per object, recall, precision and objects lost, before and after
+  merging, and the cut-off read from it: the threshold with the fewest duplicates that loses no
+  more than 1 % of the objects the raw predictions found.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harvest.atomic import atomic_write_text
+from harvest.classes import Taxonomy
+from harvest.detect import Detector
+from harvest.export import frame_labels
+from harvest.media import read_image
+from harvest.merge import merge_boxes
+from harvest.metrics import ImageResult, confusion_matrix, evaluate, match_predictions, merge_effect, pr_curve
+from harvest.store import MissionStore
+from harvest.types import FrameStatus
+
+CONFS = (0.05, 0.1, 0.25, 0.5)
+THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+MISSION_CONF, MISSION_THRESHOLD = 0.1, 0.8
+MAX_LOSS = 0.01
+
+
+class EvaluateError(RuntimeError):
+    """Nothing to evaluate, or a model that cannot run; the message says why."""
+
+
+@dataclass(frozen=True)
+class FramePredictions:
+    gt_boxes: np.ndarray
+    gt_classes: np.ndarray
+    boxes: np.ndarray
+    scores: np.ndarray
+    classes: np.ndarray
+
+
+def ground_truth(store: MissionStore, taxonomy: Taxonomy) -> list[tuple[dict, np.ndarray, np.ndarray]]:
+    view = store.view()
+    out = []
+    for frame in view.frames(FrameStatus.REVIEWED):
+        dets = frame_labels(view, frame, pseudo=False)
+        boxes = np.array([d["box"] for d in dets], dtype=np.float64).reshape(-1, 4)
+        classes = np.array([taxonomy.resolve(d["class_name"]) for d in dets], dtype=np.int64)
+        out.append((frame, boxes, classes))
+    if not out:
+        raise EvaluateError(f"{store.root.name}: no reviewed frames to use as ground truth")
+    return out
+
+
+def predict_frames(store: MissionStore, frames, detector: Detector, taxonomy: Taxonomy, batch: int = 8,
+                   progress=None) -> list[FramePredictions]:
+    mapping = taxonomy.map_names(detector.names)
+    out = []
+    for start in range(0, len(frames), batch):
+        chunk = frames[start : start + batch]
+        images = [read_image(store.root / f["original"]).rgb for f, _, _ in chunk]
+        for (_frame, gb, gc), raw in zip(chunk, detector.predict(images), strict=True):
+            ids = [mapping[detector.names[c]] for c in raw.class_ids.tolist()]
+            keep = [k for k, c in enumerate(ids) if c is not None]
+            out.append(FramePredictions(gb, gc, raw.boxes[keep], raw.scores[keep],
+                                        np.array([ids[k] for k in keep], dtype=np.int64)))
+        if progress is not None:
+            progress(len(chunk))
+    return out
+
+
+def _filtered(p: FramePredictions, conf: float):
+    m = p.scores >= conf
+    return p.boxes[m], p.scores[m], p.classes[m]
+
+
+def _merged(p: FramePredictions, conf: float, threshold: float, taxonomy: Taxonomy):
+    b, s, c = _filtered(p, conf)
+    m = merge_boxes(b, s, c, threshold=threshold, protected=taxonomy.protected_ids)
+    return m.boxes, m.scores, m.class_ids
+
+
+def _pr(preds: list[tuple[np.ndarray, np.ndarray, np.ndarray]], gts) -> tuple[float, float]:
+    """Class-aware precision and recall at IoU 0.5."""
+    tp = n_pred = n_gt = 0
+    for (b, s, c), (gb, gc) in zip(preds, gts, strict=True):
+        t = match_predictions(b, s, c, gb, gc, [0.5])[:, 0]
+        tp += int(t.sum())
+        n_pred += len(b)
+        n_gt += len(gb)
+    return (tp / n_pred if n_pred else 0.0), (tp / n_gt if n_gt else 0.0)
+
+
+def merge_study(preds: list[FramePredictions], taxonomy: Taxonomy) -> list[dict]:
+    rows = []
+    gts = [(p.gt_boxes, p.gt_classes) for p in preds]
+    for conf in CONFS:
+        before = [_filtered(p, conf) for p in preds]
+        p_before, r_before = _pr(before, gts)
+        for thr in THRESHOLDS:
+            after = [_merged(p, conf, thr, taxonomy) for p in preds]
+            eff = merge_effect([(p.gt_boxes, b[0], a[0]) for p, b, a in zip(preds, before, after, strict=True)])
+            p_after, r_after = _pr(after, gts)
+            rows.append({
+                "conf": conf, "threshold": thr, "objects": eff.n_objects,
+                "boxes_before": eff.boxes_before, "boxes_after": eff.boxes_after,
+                "duplicates_per_object_before": eff.duplicates_per_object_before,
+                "duplicates_per_object_after": eff.duplicates_per_object_after,
+                "recall_before": r_before, "recall_after": r_after,
+                "precision_before": p_before, "precision_after": p_after,
+                "found_before": eff.found_before, "found_after": eff.found_after, "objects_lost": eff.lost,
+            })
+    return rows
+
+
+def best_threshold(rows: list[dict], conf: float) -> float | None:
+    """Fewest duplicates per object among thresholds that lose at most 1 % of what raw boxes found."""
+    ok = [r for r in rows if r["conf"] == conf and r["objects_lost"] <= MAX_LOSS * max(1, r["found_before"])]
+    if not ok:
+        return None
+    return min(ok, key=lambda r: (r["duplicates_per_object_after"], -r["threshold"]))["threshold"]
+
+
+def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonomy: Taxonomy, out: Path,
+                    progress=None) -> dict:
+    frames = ground_truth(store, taxonomy)
+    report = {"mission": store.root.name, "frames": len(frames),
+              "objects": int(sum(len(g) for _, g, _ in frames)), "models": {}}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, det in detectors.items():
+        preds = predict_frames(store, frames, det, taxonomy, progress=progress)
+        merged = [_merged(p, MISSION_CONF, MISSION_THRESHOLD, taxonomy) for p in preds]
+        images = [ImageResult.of(b, s, c, p.gt_boxes, p.gt_classes) for p, (b, s, c) in zip(preds, merged, strict=True)]
+        lowconf = [ImageResult.of(*_merged(p, CONFS[0], MISSION_THRESHOLD, taxonomy), p.gt_boxes, p.gt_classes)
+                   for p in preds]
+        table = evaluate(lowconf, taxonomy.names, conf=MISSION_CONF)
+        at_conf = evaluate(images, taxonomy.names, conf=MISSION_CONF)
+        cm = confusion_matrix(images, len(taxonomy), conf=MISSION_CONF)
+        study = merge_study(preds, taxonomy)
+        slug = _slug(name)
+        _plot_confusion(cm, taxonomy.names, out / f"confusion_{slug}.png", name)
+        _plot_pr(lowconf, taxonomy.names, out / f"pr_{slug}.png", name)
+        _plot_study(study, out / f"merge_study_{slug}.png", name)
+        report["models"][name] = {
+            "map50": table.map50, "map50_95": table.map50_95,
+            "precision": at_conf.precision, "recall": at_conf.recall,
+            "classes": [{**r.__dict__, "precision": a.precision, "recall": a.recall}
+                        for r, a in zip(table.rows, at_conf.rows, strict=True)],
+            "confusion": cm.tolist(),
+            "merge_study": study,
+            "best_threshold": {str(c): best_threshold(study, c) for c in CONFS},
+        }
+    atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
+    atomic_write_text(out / "report.md", _markdown(report, taxonomy))
+    return report
+
+
+def _slug(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in Path(name).stem) or "model"
+
+
+def _markdown(report: dict, taxonomy: Taxonomy) -> str:
+    lines = [f"# Evaluation of mission `{report['mission']}`", "",
+             f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects. "
+             f"P and R at conf {MISSION_CONF} after the IoS {MISSION_THRESHOLD} merge; AP over all boxes "
+             f"from conf {CONFS[0]}, merged.", ""]
+    names = list(report["models"])
+    lines += ["| model | mAP50 | mAP50-95 | P | R | best merge threshold at conf 0.1 |", "|---|---|---|---|---|---|"]
+    for n in names:
+        m = report["models"][n]
+        lines.append(f"| {n} | {m['map50']:.3f} | {m['map50_95']:.3f} | {m['precision']:.3f} | {m['recall']:.3f} "
+                     f"| {m['best_threshold'][str(MISSION_CONF)]} |")
+    for n in names:
+        m = report["models"][n]
+        slug = _slug(n)
+        lines += ["", f"## {n}", "", "| class | gt | pred | P | R | AP50 | AP50-95 |", "|---|---|---|---|---|---|---|"]
+        for r in m["classes"]:
+            lines.append(f"| {r['name']} | {r['n_gt']} | {r['n_pred']} | {r['precision']:.3f} | {r['recall']:.3f} "
+                         f"| {r['ap50']:.3f} | {r['ap50_95']:.3f} |")
+        lines += ["", f"![confusion](confusion_{slug}.png) ![PR](pr_{slug}.png)", "",
+                  "### Merge study", "",
+                  "| conf | threshold | boxes before → after | dup/object before → after | recall before → after "
+                  "| precision before → after | objects lost |", "|---|---|---|---|---|---|---|"]
+        for r in m["merge_study"]:
+            lines.append(
+                f"| {r['conf']} | {r['threshold']} | {r['boxes_before']} → {r['boxes_after']} "
+                f"| {r['duplicates_per_object_before']:.3f} → {r['duplicates_per_object_after']:.3f} "
+                f"| {r['recall_before']:.3f} → {r['recall_after']:.3f} "
+                f"| {r['precision_before']:.3f} → {r['precision_after']:.3f} | {r['objects_lost']} |")
+        best = ", ".join(f"conf {c}: {t}" for c, t in m["best_threshold"].items())
+        lines += ["", f"Best cut-off (fewest duplicates, at most 1 % of objects lost): {best}.", "",
+                  f"![merge study](merge_study_{slug}.png)"]
+    return "\n".join(lines) + "\n"
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    import io
+
+    from harvest.atomic import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _plot_confusion(cm: np.ndarray, names: list[str], path: Path, title: str) -> None:
+    plt = _plt()
+    labels = [*names, "background"]
+    fig, ax = plt.subplots(figsize=(7, 6))
+    ax.imshow(cm, cmap="Blues")
+    ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right")
+    ax.set_yticks(range(len(labels)), labels)
+    ax.set_xlabel("true")
+    ax.set_ylabel("predicted")
+    for (i, j), v in np.ndenumerate(cm):
+        if v:
+            ax.text(j, i, str(v), ha="center", va="center", color="white" if v > cm.max() / 2 else "black", fontsize=8)
+    ax.set_title(f"confusion matrix: {title}")
+    _save(fig, path)
+    plt.close(fig)
+
+
+def _plot_pr(images: list[ImageResult], names: list[str], path: Path, title: str) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for cls, name in enumerate(names):
+        tps, scores, n_gt = [], [], 0
+        for im in images:
+            mine = im.pred_classes == cls
+            tp = match_predictions(im.pred_boxes, im.pred_scores, im.pred_classes, im.gt_boxes, im.gt_classes, [0.5])
+            tps.append(tp[mine, 0])
+            scores.append(im.pred_scores[mine])
+            n_gt += int((im.gt_classes == cls).sum())
+        if not n_gt:
+            continue
+        r, p = pr_curve(np.concatenate(tps), np.concatenate(scores), n_gt)
+        ax.plot(np.r_[0, r], np.r_[1, p], label=f"{name} ({n_gt})")
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=8)
+    ax.set_title(f"precision-recall at IoU 0.5: {title}")
+    _save(fig, path)
+    plt.close(fig)
+
+
+def _plot_study(rows: list[dict], path: Path, title: str) -> None:
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for conf in CONFS:
+        rs = [r for r in rows if r["conf"] == conf]
+        t = [r["threshold"] for r in rs]
+        a1.plot(t, [r["duplicates_per_object_after"] for r in rs], marker="o", label=f"conf {conf}")
+        a1.axhline(rs[0]["duplicates_per_object_before"], ls=":", lw=0.8, color=a1.lines[-1].get_color())
+        a2.plot(t, [r["recall_after"] for r in rs], marker="o", label=f"conf {conf}")
+        a2.axhline(rs[0]["recall_before"], ls=":", lw=0.8, color=a2.lines[-1].get_color())
+    a1.set_xlabel("merge threshold (IoS)")
+    a1.set_ylabel("duplicates per object (dotted: before merging)")
+    a2.set_xlabel("merge threshold (IoS)")
+    a2.set_ylabel("recall at IoU 0.5 (dotted: before)")
+    a1.legend(fontsize=8)
+    fig.suptitle(f"merge study: {title}")
+    _save(fig, path)
+    plt.close(fig)

@@ -1,0 +1,52 @@
+"""The whole loop on real data, through the CLI: ingest SeaDronesSee with its labels, export, train a
+tiny model, record the frames at conf 0.1, evaluate with the merge study."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def harvest(*args):
+    out = subprocess.run([sys.executable, "-m", "harvest.cli", *map(str, args)], capture_output=True, text=True,
+                         cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out.stdout
+
+
+def test_ingest_export_train_record_evaluate_on_seadronessee(realdata, tmp_path):
+    ws = tmp_path / "ws"
+    sds = realdata / "seadronessee" / "val"
+    harvest("ingest", sds, "--mission", "sds", "--workspace", ws, "--quiet",
+            "--names", "swimmer,boat,jetski,life_saving_appliances,buoy",
+            "--class-map", "jetski=boat,life_saving_appliances=buoy")
+    harvest("export", "--mission", "sds", "--workspace", ws, "--out", tmp_path / "export", "--quiet")
+    harvest("train", tmp_path / "export", "--model", "yolov8n.yaml", "--epochs", "2", "--imgsz", "160",
+            "--batch", "16", "--out-dir", tmp_path / "models", "--name", "tiny", "--quiet")
+    weights = tmp_path / "models" / "tiny.pt"
+    card = json.loads((tmp_path / "models" / "tiny.json").read_text())
+    manifest = json.loads((tmp_path / "export" / "manifest.json").read_text())
+    assert card["export_hash"] == manifest["export_hash"] and card["classes"][3] == "swimmer"
+    recorded = harvest("record", sds / "images", "--mission", "sds", "--workspace", ws, "--model", weights,
+                       "--imgsz", "160", "--quiet")
+    assert "0 frames recorded (160 already in the mission)" in recorded  # same frames, same mission
+    harvest("record", sds / "images", "--mission", "sds-pred", "--workspace", ws, "--model", weights,
+            "--imgsz", "160", "--quiet")
+    out = harvest("evaluate", "--model", weights, "--mission", "sds", "--workspace", ws, "--imgsz", "160",
+                  "--out", tmp_path / "eval", "--quiet")
+    assert "best merge threshold at conf 0.1" in out
+    report = json.loads((tmp_path / "eval" / "report.json").read_text())
+    assert report["frames"] == 160 and report["objects"] == 956
+    study = report["models"][str(weights)]["merge_study"]
+    assert len(study) == 4 * 6
+    for row in study:
+        assert row["objects"] == 956
+        assert row["boxes_after"] <= row["boxes_before"]
+        assert row["duplicates_per_object_after"] <= row["duplicates_per_object_before"] + 1e-12
+    for png in ("confusion_tiny.png", "pr_tiny.png", "merge_study_tiny.png"):
+        assert (tmp_path / "eval" / png).stat().st_size > 5000
+    assert "Merge study" in (tmp_path / "eval" / "report.md").read_text()
