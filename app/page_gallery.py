@@ -62,7 +62,7 @@ def main() -> None:
         for col, d in zip(cols, shown[start : start + COLUMNS], strict=False):
             crop = s.root / d["crop"] if d.get("crop") else None
             if crop is not None and crop.is_file():
-                col.image(str(crop), use_container_width=True)
+                col.image(str(crop), width="stretch")
             else:
                 col.caption("(no crop)")
             col.checkbox(f"{d.get('score', 0):.2f}", key=f"pick-{d['det_id']}")

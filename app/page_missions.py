@@ -32,7 +32,7 @@ with friendly_errors():
             "model": model.rsplit("/", 1)[-1] or "-",
         })
 if rows:
-    st.dataframe(rows, hide_index=True, use_container_width=True)
+    st.dataframe(rows, hide_index=True, width="stretch")
     for r in rows:
         done, total = (int(x) for x in r["reviewed"].split(" / "))
         st.progress(done / total if total else 0.0, text=f"{r['mission']}: {r['reviewed']} frames reviewed")

@@ -57,17 +57,17 @@ def main() -> None:
     st.session_state["queue_pos"] = pos
 
     nav = st.columns([1, 1, 3, 1, 1])
-    if nav[0].button("Previous", disabled=pos == 0, use_container_width=True):
+    if nav[0].button("Previous", disabled=pos == 0, width="stretch"):
         st.query_params["frame"] = ids[pos - 1]
         st.rerun()
-    if nav[1].button("Next", disabled=pos + 1 >= len(ids), use_container_width=True):
+    if nav[1].button("Next", disabled=pos + 1 >= len(ids), width="stretch"):
         st.query_params["frame"] = ids[pos + 1]
         st.rerun()
     nav[2].progress((pos + 1) / len(ids), text=f"frame {pos + 1} of {len(ids)} · {item.reason}")
-    if nav[3].button("Undo", use_container_width=True, key="undo"):
+    if nav[3].button("Undo", width="stretch", key="undo"):
         act(s, review.undo, item.frame_id)
         st.rerun()
-    if nav[4].button("Accept frame", type="primary", use_container_width=True, key="accept"):
+    if nav[4].button("Accept frame", type="primary", width="stretch", key="accept"):
         act(s, review.accept_frame, item.frame_id)
         st.rerun()
 

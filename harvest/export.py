@@ -105,22 +105,25 @@ def signature(path: Path) -> np.ndarray:
     return small / norm if norm > 0 else small
 
 
-SEQUENCE_GAP = 30
-"""Frames numbered within this many of each other in one video or folder are one sequence."""
+VIDEO_GAP = 30
+"""Frames of one video within this many frame numbers of each other are one sequence (--every k)."""
+FILE_GAP = 2
+"""Files numbered 1 or 2 apart in one folder (frames dumped from a video) are one sequence; stills
+numbered further apart are judged by their look alone."""
 
 
-def sequence_position(source_name: str) -> tuple[str, int] | None:
-    """(sequence, number) of a frame from its source name: a video's frame index, or the number at
-    the end of a file name (``DJI_0108_000123.jpg`` -> ("…/DJI_0108_", 123)); None when unnumbered."""
+def sequence_position(source_name: str) -> tuple[str, int, int] | None:
+    """(sequence, number, allowed gap) of a frame from its source name: a video's frame index, or the
+    number at the end of a file name (``DJI_0108_000123.jpg`` -> ("…/DJI_0108_", 123, 2))."""
     import re
 
     m = re.search(r"^(.*)#frame=(\d+)$", source_name)
     if m:
-        return m.group(1), int(m.group(2))
+        return m.group(1), int(m.group(2)), VIDEO_GAP
     path = Path(source_name)
     m = re.search(r"^(.*?)(\d+)$", path.stem)
     if m:
-        return str(path.parent / m.group(1)), int(m.group(2))
+        return str(path.parent / m.group(1)), int(m.group(2)), FILE_GAP
     return None
 
 
@@ -132,7 +135,7 @@ def _same_group(prev: dict | None, frame: dict, prev_sig, sig) -> bool:
         return True
     a = sequence_position((prev.get("source_names") or [""])[0])
     b = sequence_position((frame.get("source_names") or [""])[0])
-    return a is not None and b is not None and a[0] == b[0] and abs(a[1] - b[1]) <= SEQUENCE_GAP
+    return a is not None and b is not None and a[0] == b[0] and abs(a[1] - b[1]) <= a[2]
 
 
 def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptions) -> list[_Item]:
@@ -251,7 +254,7 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
     data_yaml["names"] = dict(enumerate(taxonomy.names))
     atomic_write_text(tmp / "data.yaml", yaml.safe_dump(data_yaml, sort_keys=False))
     parameters = {"missions": sorted(roots), "val": options.val, "test": options.test, "seed": options.seed,
-                  "include_unreviewed": options.include_unreviewed, "similar": SIMILAR, "sequence_gap": SEQUENCE_GAP,
+                  "include_unreviewed": options.include_unreviewed, "similar": SIMILAR, "video_gap": VIDEO_GAP, "file_gap": FILE_GAP,
                   "classes": taxonomy.names}
     body = {"parameters": parameters, "files": files,
             "data_yaml_sha256": sha256_bytes((tmp / "data.yaml").read_bytes())}

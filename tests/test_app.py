@@ -112,3 +112,32 @@ def test_an_empty_workspace_says_what_to_do(tmp_path, monkeypatch):
         at = run(page)
         assert not at.exception
         assert any("harvest demo" in i.value for i in at.info), page
+
+
+def test_export_page_writes_an_export_and_lists_it(workspace):
+    at = run("page_export.py")
+    assert not at.exception, at.exception
+    at.checkbox(key="export_unreviewed").check().run()
+    at.button(key="export_run").click().run()
+    assert not at.exception
+    assert "4 images" in at.success[0].value
+    assert (workspace / "exports" / "flight1" / "data.yaml").is_file()
+    (table,) = at.dataframe
+    assert table.value.iloc[0]["images"] == 4 and table.value.iloc[0]["pseudo-labelled"] == 4
+    at.button(key="export_run").click().run()  # again without "replace": a message, not a traceback
+    assert "--force" in at.error[0].value
+
+
+def test_evaluate_page_shows_a_report(workspace, tmp_path):
+    from harvest import review
+    from harvest.evaluate import evaluate_models
+
+    store = mission(workspace)
+    for f in store.view().frames():
+        review.apply(store, review.accept_frame, f["frame_id"])
+    evaluate_models(store, {"stand-in": ClusterDetector()}, TAX, workspace / "evaluations" / "flight1")
+    at = run("page_evaluate.py")
+    assert not at.exception, at.exception
+    text = "\n".join(m.value for m in at.markdown)
+    assert "Evaluation of mission `flight1`" in text and "Merge study" in text
+    assert len(at.get("image")) >= 1

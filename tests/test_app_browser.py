@@ -66,7 +66,7 @@ def app(tmp_path):
         proc.kill()
 
 
-def wait_for(predicate, timeout=20.0, what="the store to change"):
+def wait_for(predicate, timeout=40.0, what="the store to change"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = predicate()
@@ -114,6 +114,7 @@ def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
         page.mouse.click(*at(x2 - 3, y1 + 3))
         page.keyboard.press("2")
         wait_for(lambda: events() == ["relabel"], what="the relabel")
+        page.get_by_text("ship · merged").wait_for(timeout=30_000)  # the page has redrawn
         canvas.wait_for(state="visible")
         # draw: drag on open water
         page.mouse.move(*at(120, 90))
@@ -122,6 +123,7 @@ def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
         page.mouse.move(*at(150, 112), steps=5)
         page.mouse.up()
         wait_for(lambda: events() == ["relabel", "add"], what="the drawn box")
+        page.get_by_text("boat · human").wait_for(timeout=30_000)
         canvas.wait_for(state="visible")
         # delete: select the lone box, press Delete
         lx1, ly1, lx2, ly2 = lone["box"]

@@ -1,0 +1,50 @@
+"""Evaluate: the reports of `harvest evaluate` (metrics, confusion matrix, PR curves, merge study),
+and a form to run one on a mission's reviewed frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import streamlit as st
+from common import ROOT, friendly_errors, mission_names, store, taxonomy, workspace
+
+from harvest.detect import YoloDetector
+from harvest.evaluate import CONFS, EvaluateError, evaluate_models
+
+st.title("Evaluate")
+
+
+def main() -> None:
+    names = mission_names()
+    models = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "models").glob("*.pt"))
+    with st.expander("Run an evaluation", expanded=not list((workspace() / "evaluations").glob("*/report.md"))):
+        mission = st.selectbox("Mission (reviewed frames are the ground truth)", names, key="eval_mission")
+        chosen = st.multiselect("Models (several: side by side)", models, default=models[:1], key="eval_models")
+        imgsz = st.number_input("imgsz", 64, 1920, 640, 32, key="eval_imgsz")
+        if st.button("Evaluate", type="primary", disabled=not (mission and chosen), key="eval_run"):
+            with st.spinner("running the models on every reviewed frame ..."):
+                try:
+                    dets = {m: YoloDetector(ROOT / m, conf=CONFS[0], imgsz=int(imgsz)) for m in chosen}
+                    evaluate_models(store(mission), dets, taxonomy(), workspace() / "evaluations" / mission)
+                except EvaluateError as exc:
+                    st.error(str(exc))
+    reports = sorted((workspace() / "evaluations").glob("*/report.md"))
+    if not reports:
+        st.info("No evaluations yet: run one above, or `harvest evaluate --model M --mission M`.")
+        return
+    pick = st.selectbox("Report", [r.parent.name for r in reports], key="eval_report")
+    folder = workspace() / "evaluations" / pick
+    text = (folder / "report.md").read_text()
+    for block in text.split("\n\n"):
+        if block.startswith("!["):
+            images = [part.split("(")[1].rstrip(")") for part in block.split(" ") if "](" in part]
+            cols = st.columns(len(images))
+            for col, img in zip(cols, images, strict=True):
+                if (folder / img).is_file():
+                    col.image(str(folder / Path(img).name), width="stretch")
+        else:
+            st.markdown(block)
+
+
+with friendly_errors():
+    main()

@@ -1,0 +1,55 @@
+"""Export: reviewed missions as a YOLO dataset for the Ultralytics trainer (same as `harvest export`)."""
+
+from __future__ import annotations
+
+import json
+
+import streamlit as st
+from common import friendly_errors, mission_names, store, taxonomy, workspace
+
+from harvest.export import ExportError, ExportOptions, export_dataset
+
+st.title("Export")
+
+
+def main() -> None:
+    names = mission_names()
+    if not names:
+        st.info("No missions yet: `harvest demo` or `harvest record FRAMES` make one.")
+        return
+    chosen = st.multiselect("Missions", names, default=names[:1], key="export_missions")
+    cols = st.columns(4)
+    val = cols[0].number_input("val share", 0.0, 0.9, 0.2, 0.05, key="export_val")
+    unreviewed = cols[1].checkbox("include unreviewed (pseudo-labels)", key="export_unreviewed")
+    force = cols[2].checkbox("replace an existing export", key="export_force")
+    name = cols[3].text_input("export name", value="-".join(chosen) or "export", key="export_name")
+    if st.button("Export", type="primary", disabled=not chosen, key="export_run"):
+        try:
+            summary = export_dataset([store(m) for m in chosen], workspace() / "exports" / name, taxonomy(),
+                                     ExportOptions(val=val, include_unreviewed=unreviewed, force=force))
+        except ExportError as exc:
+            st.error(str(exc))
+        else:
+            st.success(f"{summary.path}: {summary.line()}")
+            st.code(f"harvest train {summary.path} --model yolov8n.yaml --epochs 30", language="sh")
+    st.subheader("Exports")
+    exports = sorted((workspace() / "exports").glob("*/manifest.json"))
+    if not exports:
+        st.caption("none yet")
+    rows = []
+    for manifest in exports:
+        m = json.loads(manifest.read_text())
+        splits: dict[str, int] = {}
+        for f in m["files"]:
+            splits[f["split"]] = splits.get(f["split"], 0) + 1
+        rows.append({"export": manifest.parent.name, "images": len(m["files"]),
+                     "split": ", ".join(f"{k} {v}" for k, v in sorted(splits.items())),
+                     "boxes": sum(len(f["detections"]) for f in m["files"]),
+                     "pseudo-labelled": sum(f["pseudo_labels"] for f in m["files"]),
+                     "missions": ", ".join(m["parameters"]["missions"]), "hash": m["export_hash"][:12]})
+    if rows:
+        st.dataframe(rows, hide_index=True, width="stretch")
+
+
+with friendly_errors():
+    main()
