@@ -70,6 +70,15 @@ def choose_mission() -> str | None:
     return name
 
 
+def chosen_mission():
+    """(name, store, committed view) of the mission picked in the sidebar, or None when there is none."""
+    name = choose_mission()
+    if name is None:
+        return None
+    s = store(name)
+    return name, s, s.view()
+
+
 @contextmanager
 def friendly_errors():
     """Expected problems become a message on the page, never a traceback."""

@@ -4,11 +4,9 @@ together -- the fastest way to fix a class the model keeps confusing."""
 from __future__ import annotations
 
 import streamlit as st
-from common import choose_mission, friendly_errors, store, taxonomy
+from common import chosen_mission, friendly_errors, taxonomy
 
 from harvest import review
-from harvest.review import EDITABLE
-from harvest.types import Status
 
 PAGE = 48
 COLUMNS = 8
@@ -17,13 +15,12 @@ st.title("Gallery")
 
 
 def main() -> None:
-    name = choose_mission()
-    if name is None:
+    chosen = chosen_mission()
+    if chosen is None:
         return
+    _, s, view = chosen
     tax = taxonomy()
-    s = store(name)
-    view = s.view()
-    dets = [d for d in view.detections() if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
+    dets = review.open_boxes(view)
     by_class: dict[str, list[dict]] = {}
     for d in dets:
         by_class.setdefault(d["class_name"], []).append(d)

@@ -8,7 +8,7 @@ to the same frame.
 from __future__ import annotations
 
 import streamlit as st
-from common import choose_mission, friendly_errors, store, taxonomy
+from common import chosen_mission, friendly_errors, taxonomy
 from editor import box_editor
 
 from harvest import review
@@ -28,12 +28,11 @@ def act(mission_store, action, *args) -> None:
 
 
 def main() -> None:
-    name = choose_mission()
-    if name is None:
+    chosen = chosen_mission()
+    if chosen is None:
         return
+    _, s, view = chosen
     tax = taxonomy()
-    s = store(name)
-    view = s.view()
     st.sidebar.radio("Frames", list(STATUS_FILTERS), key="status_filter", horizontal=True)
     st.sidebar.selectbox("Class", ["all classes", *tax.names], key="class_filter")
     st.sidebar.toggle("Show raw predictions (red)", key="show_raw", value=False)

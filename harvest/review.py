@@ -243,8 +243,7 @@ def review_queue(view: MissionView, taxonomy: Taxonomy, *, cls: str | None = Non
 def _queue(view: MissionView, protected: frozenset[str], cls, status) -> tuple[QueueItem, ...]:
     items = []
     for frame in view.frames(status):
-        dets = [d for d in view.detections(frame["frame_id"]) if d.get("kind") in EDITABLE
-                and d.get("status") != Status.REJECTED]
+        dets = open_boxes(view, frame["frame_id"])
         if cls is not None and not any(d.get("class_name") == cls for d in dets):
             continue
         if dets:
@@ -257,8 +256,8 @@ def _queue(view: MissionView, protected: frozenset[str], cls, status) -> tuple[Q
     return tuple(items)
 
 
-def open_boxes(view: MissionView, frame_id: str) -> list[dict]:
-    """The boxes an operator works on in a frame: merged and human, not rejected."""
+def open_boxes(view: MissionView, frame_id: str | None = None) -> list[dict]:
+    """The boxes an operator works on (in one frame, or the whole mission): merged and human, not rejected."""
     return [d for d in view.detections(frame_id) if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
 
 

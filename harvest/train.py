@@ -47,7 +47,10 @@ def train_yolo(
         raise DetectorError(f"{model}: no such weights file (weights are only loaded from local paths)")
     out_weights = Path(out_weights)
     with tempfile.TemporaryDirectory(prefix="harvest-train-") as tmp:
-        yolo = YOLO(model)
+        try:
+            yolo = YOLO(model)
+        except Exception as exc:  # Ultralytics raises many kinds for a file that is not a model
+            raise DetectorError(f"{model}: not a YOLO model or model yaml ({type(exc).__name__}: {exc})") from None
         yolo.train(
             data=str(data_yaml), epochs=epochs, imgsz=imgsz, batch=batch, device=device, workers=0,
             amp=False, plots=False, project=tmp, name="run", exist_ok=True, seed=seed, deterministic=True,

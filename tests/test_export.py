@@ -153,3 +153,19 @@ def test_export_cli(recorded, tmp_path):
                             str(tmp_path / "ws"), "--include-unreviewed", "--quiet"],
                            capture_output=True, text=True, cwd=ROOT)
     assert again.returncode == 2 and "--force" in again.stderr
+
+
+def test_train_and_evaluate_refuse_a_weights_file_that_is_not_a_model(recorded, tmp_path):
+    export_dataset([recorded], tmp_path / "e", TAX, ExportOptions(include_unreviewed=True))
+    fake = tmp_path / "broken.pt"
+    fake.write_bytes(b"PK\x03\x04 this is not a checkpoint")
+    cli = [sys.executable, "-m", "harvest.cli"]
+    out = subprocess.run([*cli, "train", tmp_path / "e", "--model", fake, "--epochs", "1", "--quiet",
+                          "--out-dir", tmp_path / "models"], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 2 and f"{fake}: not a YOLO model" in out.stderr
+    assert not (tmp_path / "models").exists()
+    out = subprocess.run([*cli, "evaluate", "--model", fake, "--mission", "m1", "--workspace", tmp_path / "ws",
+                          "--quiet"], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 2 and f"{fake}: not a YOLO model" in out.stderr
+    out = subprocess.run([*cli, "train", tmp_path / "nowhere", "--quiet"], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 2 and "no data.yaml" in out.stderr
