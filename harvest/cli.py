@@ -115,6 +115,7 @@ def cmd_record(args) -> int:
         open_or_create,
     )
     from harvest.store import StoreError
+    from harvest.telemetry import TelemetryError
     from harvest.workspace import default_mission_name, mission_dir, workspace_dir
 
     taxonomy = _taxonomy(args)
@@ -129,18 +130,21 @@ def cmd_record(args) -> int:
         detector = YoloDetector(_model_path(args.model), conf=args.conf, imgsz=args.imgsz, device=args.device)
         class_map = parse_class_map(args.class_map)
         taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
+        track = _read_track(args.telemetry)
+        start = _parse_start(args.start)
         store = open_or_create(root)
+        _note_camera(store, args)
         recorder = Recorder(
-            store, detector, taxonomy, options, class_map=class_map,
+            store, detector, taxonomy, options, class_map=class_map, track=track, offset=args.offset,
             on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr),
         )
         note_model(store, detector, options)
         if total is not None and args.max_frames is not None:
             total = min(total, args.max_frames)
         with tqdm(total=total, unit="frame", desc=f"record {name}", disable=args.quiet, dynamic_ncols=True) as bar:
-            summary = recorder.run(iter_source(args.source, args.every, args.max_frames), progress=bar)
+            summary = recorder.run(iter_source(args.source, args.every, args.max_frames, start), progress=bar)
         note_run(store, detector, options, args.source, summary)
-    except (RecordError, DetectorError, StoreError) as exc:
+    except (RecordError, DetectorError, StoreError, TelemetryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(f"mission {name}: {summary.line()}")
@@ -149,6 +153,67 @@ def cmd_record(args) -> int:
     if summary.frames == 0 and summary.already == 0:
         return EXIT_BAD_INPUT
     return EXIT_OK
+
+
+def _read_track(path):
+    if not path:
+        return None
+    from harvest.telemetry import read_log
+
+    return read_log(path)
+
+
+def _parse_start(value):
+    if not value:
+        return None
+    from harvest.telemetry import parse_time
+
+    return parse_time(value)
+
+
+def _note_camera(store, args) -> None:
+    """The camera model goes into the mission once (ground positions of detections need it)."""
+    no_camera_given = getattr(args, "hfov", None) is None and getattr(args, "camera_pitch", None) is None
+    if no_camera_given and "camera" in store.view().mission:
+        return
+    camera = {"hfov_deg": args.hfov if args.hfov is not None else 82.0,
+              "pitch_deg": args.camera_pitch if args.camera_pitch is not None else -90.0}
+    with store.transaction() as tx:
+        tx.update_mission(camera=camera)
+
+
+def cmd_telemetry(args) -> int:
+    from harvest.telemetry import TelemetryError, read_log
+
+    try:
+        track = read_log(args.log)
+    except TelemetryError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    s = track.summary()
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return EXIT_OK
+    print(f"{args.log}: {s['positions']} positions from {s['messages']} messages, {s['packets_skipped']} corrupt "
+          f"packets skipped")
+    print(f"  time     {s['first']} .. {s['last']}")
+    air = s["airborne"]
+    print(f"  airborne {air[0]} .. {air[1]} ({s['airborne_seconds']} s above 2 m)" if air else "  airborne never")
+    if s["bbox"]:
+        b = s["bbox"]
+        print(f"  track    lat {b[0]:.6f} .. {b[2]:.6f}, lon {b[1]:.6f} .. {b[3]:.6f}, "
+              f"max {s['max_alt_rel_m']} m above home")
+    for note in s["notes"]:
+        print(f"  note: {note}")
+    return EXIT_OK
+
+
+def _telemetry_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--telemetry", metavar="LOG", help="a .tlog or .bin: each frame gets the position at its time")
+    p.add_argument("--offset", type=float, default=0.0,
+                   help="seconds to add to frame times before the join, when camera and log clocks differ")
+    p.add_argument("--hfov", type=float, help="camera horizontal field of view in degrees (default 82)")
+    p.add_argument("--camera-pitch", type=float, help="camera pitch in degrees, -90 = straight down (default)")
 
 
 def _ws(args) -> str:
@@ -172,21 +237,27 @@ def cmd_ingest(args) -> int:
     from harvest.classes import parse_class_map
     from harvest.ingest import IngestError, ingest, is_mission_folder
     from harvest.store import StoreError
+    from harvest.telemetry import TelemetryError
     from harvest.workspace import default_mission_name, mission_dir, workspace_dir
 
     taxonomy = _taxonomy(args)
     path = Path(args.path)
     try:
+        track = _read_track(args.telemetry)
         name = args.mission or (path.name if is_mission_folder(path) else default_mission_name(str(path)))
         root = mission_dir(workspace_dir(args.workspace), name)
         names = [n.strip() for n in args.names.split(",")] if args.names else None
         with tqdm(unit="frame", desc=f"ingest {name}", disable=args.quiet, dynamic_ncols=True) as bar:
             summary = ingest(
                 path, root, taxonomy, label_format=args.format, class_map=parse_class_map(args.class_map),
-                names=names, progress=bar,
+                names=names, progress=bar, track=track, offset=args.offset,
                 report=lambda item, reason: tqdm.write(f"skip: {item}: {reason}", file=sys.stderr),
             )
-    except (IngestError, StoreError) as exc:
+        if summary.frames and (track is not None or summary.positioned or args.hfov is not None):
+            from harvest.store import MissionStore
+
+            _note_camera(MissionStore.open(root), args)
+    except (IngestError, StoreError, TelemetryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for note in summary.notes:
@@ -244,7 +315,7 @@ def cmd_export(args) -> int:
     ws = workspace_dir(args.workspace)
     out = Path(args.out) if args.out else ws / "exports" / "-".join(args.mission)
     options = ExportOptions(val=args.val, test=args.test, include_unreviewed=args.include_unreviewed,
-                            force=args.force, seed=args.seed)
+                            force=args.force, seed=args.seed, geojson=args.geojson)
     try:
         stores = [MissionStore.open(mission_dir(ws, m)) for m in args.mission]
         with tqdm(unit="image", desc="export", disable=args.quiet, dynamic_ncols=True) as bar:
@@ -415,6 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
     record.add_argument("--class-map", help="model class names onto the taxonomy: 'person=swimmer,vessel=boat'")
     record.add_argument("--strict", action="store_true", help="stop at the first input that cannot be used")
+    record.add_argument("--start", help="video: UTC time of its first frame (ISO 8601), for --telemetry")
+    _telemetry_options(record)
     record.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(record)
     _merge_options(record)
@@ -436,9 +509,20 @@ def build_parser() -> argparse.ArgumentParser:
                      "(target '-' drops that class)")
     ing.add_argument("--names", help="YOLO class names in id order, when there is no data.yaml/classes.txt")
     ing.add_argument("--strict", action="store_true", help="exit 2 if any input was skipped")
+    _telemetry_options(ing)
     ing.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(ing)
     ing.set_defaults(func=cmd_ingest)
+
+    tel = sub.add_parser(
+        "telemetry",
+        help="summarise a flight log (.tlog / .bin): positions, time span, airborne interval, corrupt packets",
+        description="Read a MAVLink .tlog or an ArduPilot DataFlash .bin with pymavlink and summarise it. "
+        "Corrupt packets are skipped and counted.",
+    )
+    tel.add_argument("log", metavar="LOG")
+    tel.add_argument("--json", action="store_true", help="machine-readable output")
+    tel.set_defaults(func=cmd_telemetry)
 
     missions = sub.add_parser("missions", help="list the missions of the workspace with their counts")
     missions.add_argument("--json", action="store_true", help="machine-readable output")
@@ -460,6 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--test", type=float, default=0.0, help="share for a test split (default: none)")
     exp.add_argument("--seed", type=int, default=0, help="split seed (default: %(default)s)")
     exp.add_argument("--force", action="store_true", help="replace an existing export")
+    exp.add_argument("--geojson", action="store_true",
+                     help="also write detections.geojson (a point per reviewed detection on the water) and .csv")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(exp)
     exp.set_defaults(func=cmd_export)

@@ -57,6 +57,7 @@ class ExportOptions:
     include_unreviewed: bool = False
     force: bool = False
     seed: int = 0
+    geojson: bool = False
 
 
 @dataclass
@@ -67,10 +68,13 @@ class ExportSummary:
     backgrounds: int = 0
     pseudo: int = 0
     export_hash: str = ""
+    placed: int | None = None  # detections with a ground position (with geojson)
 
     def line(self) -> str:
         split = ", ".join(f"{k} {v}" for k, v in self.images.items())
         pseudo = f", {self.pseudo} with pseudo-labels" if self.pseudo else ""
+        if self.placed is not None:
+            pseudo += f", {self.placed} boxes placed on the map (detections.geojson, detections.csv)"
         return (f"{sum(self.images.values())} images ({split}), {self.boxes} boxes, "
                 f"{self.backgrounds} backgrounds{pseudo}; export {self.export_hash[:12]}")
 
@@ -253,6 +257,8 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
         data_yaml["test"] = "images/test"
     data_yaml["names"] = dict(enumerate(taxonomy.names))
     atomic_write_text(tmp / "data.yaml", yaml.safe_dump(data_yaml, sort_keys=False))
+    if options.geojson:
+        summary.placed = write_geo(tmp, stores, [i for i in items if not i.pseudo])
     parameters = {"missions": sorted(roots), "val": options.val, "test": options.test, "seed": options.seed,
                   "include_unreviewed": options.include_unreviewed, "similar": SIMILAR, "video_gap": VIDEO_GAP, "file_gap": FILE_GAP,
                   "classes": taxonomy.names}
@@ -263,6 +269,46 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
     manifest = {"export_hash": export_hash, **body}
     atomic_write_text(tmp / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return summary
+
+
+def geo_rows(stores: list[MissionStore], items) -> list[dict]:
+    """One row per reviewed detection: class, score, frame, time, and its ground position if known."""
+    from harvest.geo import Camera, ground_position
+
+    cameras = {s.root.name: Camera.from_mission(s.view().mission) for s in stores}
+    rows = []
+    for it in sorted(items, key=lambda i: (i.mission, i.frame["frame_id"])):
+        f = it.frame
+        pos = f.get("position")
+        for d in it.dets:
+            where = ground_position(pos, d["box"], f["width"], f["height"], cameras[it.mission]) if pos else None
+            rows.append({
+                "mission": it.mission, "frame_id": f["frame_id"], "det_id": d["det_id"], "class": d["class_name"],
+                "score": round(float(d.get("score", 1.0)), 4), "kind": d["kind"], "status": d["status"],
+                "time": f.get("taken_at") or (pos or {}).get("time"),
+                "source": (f.get("source_names") or [""])[0],
+                "lat": None if where is None else round(where[0], 7), "lon": None if where is None else round(where[1], 7),
+            })
+    return rows
+
+
+def write_geo(folder: Path, stores: list[MissionStore], items) -> int:
+    """detections.geojson (a Feature per placed detection) and detections.csv (every detection)."""
+    import csv
+    import io
+
+    rows = geo_rows(stores, items)
+    features = [{"type": "Feature", "geometry": {"type": "Point", "coordinates": [r["lon"], r["lat"]]},
+                 "properties": {k: v for k, v in r.items() if k not in ("lat", "lon")}}
+                for r in rows if r["lat"] is not None]
+    atomic_write_text(folder / "detections.geojson",
+                      json.dumps({"type": "FeatureCollection", "features": features}, indent=1, sort_keys=True) + "\n")
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]) if rows else ["mission"], lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(folder / "detections.csv", buf.getvalue())
+    return len(features)
 
 
 def _validate(root: Path, taxonomy: Taxonomy) -> None:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +44,7 @@ from harvest.store import MissionStore, StoreError
 from harvest.store.log_file import read_log
 from harvest.store.mission import utc_now
 from harvest.store.schema import migrate
+from harvest.telemetry import TelemetryError, coco_meta_position, join_positions, parse_time
 from harvest.types import Detection, Frame, FrameStatus, Kind, Status
 from harvest.yolo_format import LabelError, parse_yolo_txt
 
@@ -65,12 +66,15 @@ class IngestSummary:
     skipped: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     stem_matches: int = 0  # COCO records found by file stem only
+    positioned: int = 0  # frames that got a position (COCO meta or --telemetry)
+    meta_positions: dict = field(default_factory=dict, repr=False)
     labelled: int = 0  # frames recorded before that got their ground truth from this import
 
     def line(self) -> str:
         what = "a mission folder" if self.kind == "mission" else f"{self.label_format.upper()} labels"
         dropped = f", {self.dropped} dropped by the class map" if self.dropped else ""
         attached = f", labels attached to {self.labelled} recorded frames" if self.labelled else ""
+        attached += f", {self.positioned} with a position" if self.positioned else ""
         return (f"{self.frames} frames imported from {what} ({self.already} already there){attached}, "
                 f"{self.boxes} boxes{dropped}, {len(self.skipped)} skipped")
 
@@ -92,6 +96,8 @@ def ingest(
     names: list[str] | None = None,
     report: Reporter | None = None,
     progress=None,
+    track=None,
+    offset: float = 0.0,
 ) -> IngestSummary:
     """Import PATH into ``target`` (see the module docstring). ``names``: YOLO class names by id,
     when the folder has no data.yaml or classes.txt. The target mission folder is created only when
@@ -110,7 +116,8 @@ def ingest(
     try:
         if is_mission_folder(path):
             return _ingest_mission(path, target, report, progress)
-        return _ingest_labelled(path, target, taxonomy, label_format, class_map or {}, names, report, progress)
+        return _ingest_labelled(path, target, taxonomy, label_format, class_map or {}, names, report, progress,
+                                track, offset)
     finally:
         lock.release()
 
@@ -293,6 +300,7 @@ def _read_labels(image: Path, folder: Path, source: _LabelSource, width: int, he
             summary.stem_matches += 1
         labels = source.coco.labels(record)
         _check_size(image, labels, width, height, source.coco.path)
+        summary.meta_positions[image] = coco_meta_position(record)
         return labels.boxes, labels.names
     xml = voc_label_path(image, folder)
     if xml is None:
@@ -309,7 +317,8 @@ def _check_size(image: Path, labels, width: int, height: int, label_file: Path) 
         )
 
 
-def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, names, report, progress) -> IngestSummary:
+def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, names, report, progress,
+                     track=None, offset: float = 0.0) -> IngestSummary:
     summary = IngestSummary(kind="labelled")
     images = _images_under(folder)
     if not images:
@@ -324,6 +333,7 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
     frames: list[Frame] = []
     detections: list[Detection] = []
     seen: dict[str, bool] = {}
+    frame_times: list[float | None] = []
     attach: set[str] = set()  # recorded frames that get their labels now
     extra_names: list[tuple[str, str]] = []
     recorded_at = utc_now()
@@ -354,10 +364,13 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
         else:
             original = f"originals/{sha}{decoded.ext}"
             atomic_write_bytes(target.root / original, data, fsync=False)
+            position = summary.meta_positions.get(image)
+            taken_at = decoded.taken_at or (_iso(position["time"]) if position and position.get("time") else None)
             frame = Frame(frame_id=sha, original=original, source_names=(str(image),), width=decoded.width,
-                          height=decoded.height, taken_at=decoded.taken_at, status=FrameStatus.REVIEWED,
-                          recorded_at=recorded_at)
+                          height=decoded.height, taken_at=taken_at, status=FrameStatus.REVIEWED,
+                          recorded_at=recorded_at, position=position)
             frames.append(frame)
+            frame_times.append(_time_of(frame, image))
         seen[sha] = True
         for box, name in zip(boxes.tolist(), names, strict=True):
             class_id = mapping[name]
@@ -380,6 +393,10 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
         if not summary.skipped and not extra_names:
             return summary
         target = _open_target(target_root)
+    if track is not None and frames:
+        positions = join_positions(track, frame_times, offset)  # TelemetryError: clocks do not overlap
+        frames = [replace(f, position=p) if p else f for f, p in zip(frames, positions, strict=True)]
+    summary.positioned = sum(1 for f in frames if f.position)
     sync_all()
     by_frame: dict[str, list[Detection]] = {}
     for d in detections:
@@ -410,6 +427,25 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
                 if name in was_skipped:
                     tx.clear_skip(name)
     return summary
+
+
+def _time_of(frame: Frame, image: Path) -> float | None:
+    """A frame's time for the telemetry join: EXIF or COCO meta time, else the file's modification time."""
+    if frame.taken_at:
+        try:
+            return parse_time(frame.taken_at)
+        except TelemetryError:
+            pass
+    try:
+        return image.stat().st_mtime
+    except OSError:
+        return None
+
+
+def _iso(seconds: float) -> str:
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(float(seconds), dt.UTC).isoformat(timespec="seconds").replace("+00:00", "Z")
 
 
 def _names_used(folder: Path, images: list[Path], source: _LabelSource) -> set[str]:

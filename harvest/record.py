@@ -73,6 +73,7 @@ class SourceItem:
     data: bytes | None = None
     image: DecodedImage | None = None
     taken_at: str | None = None
+    file_time: float | None = None  # the file's modification time: the last resort for a frame time
 
 
 @dataclass(frozen=True)
@@ -124,8 +125,11 @@ def _folder_images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
 
 
-def iter_source(source: str, every: int = 1, max_frames: int | None = None) -> Iterator[SourceItem | SourceProblem]:
-    """Frames of an image folder, a glob, a video file (every ``every``-th frame) or a camera index."""
+def iter_source(source: str, every: int = 1, max_frames: int | None = None,
+                start: float | None = None) -> Iterator[SourceItem | SourceProblem]:
+    """Frames of an image folder, a glob, a video file (every ``every``-th frame) or a camera index.
+
+    ``start``: UTC seconds of a video's first frame, so its frames get times (to join telemetry)."""
     kind, _ = describe_source(source)
     if kind in ("camera", "video"):
         video = int(source) if kind == "camera" else source
@@ -133,7 +137,7 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None) -> I
         try:
             for vf in iter_video(video, every=every, max_frames=max_frames):
                 data = encode_jpeg(vf.rgb)
-                taken = utc_now() if kind == "camera" else None
+                taken = utc_now() if kind == "camera" else (_iso_utc(start + vf.seconds) if start is not None else None)
                 yield SourceItem(
                     name=f"{stem}#frame={vf.index:06d}",
                     image=DecodedImage(data=data, sha256=sha256_bytes(data), ext=".jpg", rgb=vf.rgb),
@@ -153,10 +157,17 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None) -> I
             break
         try:
             data = path.read_bytes()
+            mtime = path.stat().st_mtime
         except OSError as exc:
             yield SourceProblem(str(path), f"cannot read ({exc.strerror or exc})")
             continue
-        yield SourceItem(name=str(path), data=data)
+        yield SourceItem(name=str(path), data=data, file_time=mtime)
+
+
+def _iso_utc(seconds: float) -> str:
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(seconds, dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 # --- the pipeline --------------------------------------------------------------------------------
@@ -185,6 +196,8 @@ class Recorder:
         options: RecordOptions = RecordOptions(),
         class_map: dict[str, str] | None = None,
         on_problem: Callable[[SourceProblem], None] | None = None,
+        track=None,
+        offset: float = 0.0,
     ):
         self.store = store
         self.detector = detector
@@ -195,6 +208,9 @@ class Recorder:
         self._class_of_model = [mapping[name] for name in detector.names]
         self._protected = taxonomy.protected_ids
         self._names = taxonomy.names
+        self.track = track  # a harvest.telemetry.Track: frames get the position at their time
+        self.offset = offset
+        self._joined_once = False
 
     def run(self, items: Iterator[SourceItem | SourceProblem], progress=None) -> RecordSummary:
         summary = RecordSummary()
@@ -319,8 +335,9 @@ class Recorder:
         rows_of = np.split(np.arange(len(m)), np.searchsorted(m.groups, np.arange(1, len(batch))))
         members, class_scores, flagged = m.members, m.class_scores, m.flagged
         now = utc_now()
+        positions = self._positions(batch)
         for k, ((item, decoded), (raw, class_ids)) in enumerate(zip(batch, raws, strict=True)):
-            frame = self._frame(item, decoded, now)
+            frame = self._frame(item, decoded, now, positions[k])
             raw_ids = [str(uuid.uuid4()) for _ in range(len(raw))]
             dets = [
                 Detection(
@@ -358,14 +375,33 @@ class Recorder:
             raw = RawDetections(raw.boxes[keep], raw.scores[keep], raw.class_ids[keep])
         return raw, [mapped[k] for k in keep]
 
-    def _frame(self, item: SourceItem, decoded: DecodedImage, now: str) -> Frame:
+    def _positions(self, batch) -> list[dict | None]:
+        """Telemetry positions of a batch's frames; the first batch must overlap the log at all."""
+        if self.track is None:
+            return [None] * len(batch)
+        from harvest.telemetry import TelemetryError, join_positions, parse_time
+
+        times = []
+        for item, decoded in batch:
+            when = item.taken_at or decoded.taken_at
+            times.append(parse_time(when) if when else item.file_time)
+        try:
+            positions = join_positions(self.track, times, self.offset)
+        except TelemetryError as exc:
+            if not self._joined_once:
+                raise RecordError(str(exc)) from None
+            positions = [None] * len(batch)
+        self._joined_once = True
+        return positions
+
+    def _frame(self, item: SourceItem, decoded: DecodedImage, now: str, position: dict | None = None) -> Frame:
         """The frame record; its original is written under its sha256 (a frame seen before never
         gets here, and rewriting identical bytes atomically would be harmless anyway)."""
         original = f"originals/{decoded.sha256}{decoded.ext}"
         self._writer.write(self.store.root / original, decoded.data)
         return Frame(
             frame_id=decoded.sha256, original=original, source_names=(item.name,), width=decoded.width,
-            height=decoded.height, taken_at=item.taken_at or decoded.taken_at, recorded_at=now,
+            height=decoded.height, taken_at=item.taken_at or decoded.taken_at, recorded_at=now, position=position,
         )
 
     def _commit(self, pending: _Pending) -> None:

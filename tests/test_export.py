@@ -140,7 +140,6 @@ def test_ultralytics_own_dataset_check_and_dataloader_accept_the_export(realdata
         total_labels += sum(len(lb["cls"]) for lb in labels)
         assert ds[0]["img"].shape[0] == 3
     assert total_labels == 956  # zero corrupt or missing labels
-    assert not list((tmp_path / "sds").rglob("*.cache")) or True  # Ultralytics may cache; ours wrote none
 
 
 def test_export_cli(recorded, tmp_path):

@@ -1,0 +1,67 @@
+"""Map: the flight track and the detections of a mission by class, drawn without any tile server
+(points on a plain canvas, so it works offline); clicking a detection opens its frame in review."""
+
+from __future__ import annotations
+
+import pydeck as pdk
+import streamlit as st
+from common import chosen_mission, friendly_errors, taxonomy
+
+from harvest.geo import Camera, ground_position
+from harvest.review import open_boxes
+
+st.title("Map")
+
+
+def _rgb(hex_colour: str) -> list[int]:
+    h = hex_colour.lstrip("#")
+    return [int(h[i : i + 2], 16) for i in (0, 2, 4)]
+
+
+def main() -> None:
+    chosen = chosen_mission()
+    if chosen is None:
+        return
+    name, _, view = chosen
+    tax = taxonomy()
+    colours = {c.name: _rgb(c.colour) for c in tax.classes}
+    camera = Camera.from_mission(view.mission)
+    track, points = [], []
+    for f in view.frames():
+        pos = f.get("position")
+        if not pos or pos.get("lat") is None:
+            continue
+        track.append([pos["lon"], pos["lat"]])
+        for d in open_boxes(view, f["frame_id"]):
+            where = ground_position(pos, d["box"], f["width"], f["height"], camera)
+            if where is not None:
+                points.append({"lon": where[1], "lat": where[0], "cls": d["class_name"], "score": round(d["score"], 2),
+                               "frame": f["frame_id"], "colour": colours.get(d["class_name"], [200, 200, 200])})
+    if not track:
+        st.info("No frame of this mission has a position. Record or ingest with `--telemetry LOG`, or ingest a "
+                "COCO file whose images carry GPS `meta`.")
+        return
+    st.caption(f"{len(track)} positioned frames, {len(points)} detections placed (camera: {camera.hfov_deg:g}° "
+               f"field of view, pitch {camera.pitch_deg:g}°)")
+    lats = [p[1] for p in track] + [p["lat"] for p in points]
+    lons = [p[0] for p in track] + [p["lon"] for p in points]
+    view_state = pdk.ViewState(latitude=sum(lats) / len(lats), longitude=sum(lons) / len(lons), zoom=15)
+    layers = [
+        pdk.Layer("PathLayer", [{"path": track}], get_path="path", get_color=[60, 60, 60], width_min_pixels=2),
+        pdk.Layer("ScatterplotLayer", points, id="detections", get_position=["lon", "lat"], get_fill_color="colour",
+                  get_radius=4, radius_min_pixels=4, pickable=True),
+    ]
+    deck = pdk.Deck(layers=layers, initial_view_state=view_state, map_style=None,
+                    tooltip={"text": "{cls} {score}"})
+    event = st.pydeck_chart(deck, on_select="rerun", selection_mode="single-object", key="map")
+    chosen_points = (getattr(event, "selection", None) or {}).get("objects", {}).get("detections", [])
+    if chosen_points:
+        frame = chosen_points[0]["frame"]
+        st.query_params.update({"mission": name, "frame": frame})
+        st.switch_page("page_review.py")
+    st.dataframe([{k: p[k] for k in ("cls", "score", "lat", "lon")} for p in points], hide_index=True,
+                 width="stretch")
+
+
+with friendly_errors():
+    main()
