@@ -1,0 +1,224 @@
+"""Review in Jupyter: the same corrections as the app, without starting a server.
+
+    from harvest.notebook import review, gallery
+    review("demo", workspace="datasets")          # the risk-ordered queue, one frame at a time
+    gallery("demo", cls="boat")                    # crops of one class, bulk relabel / reject
+
+The box drawing is jupyter-bbox-widget (anywidget-based: JupyterLab, Notebook 7, VS Code): select,
+move, resize, draw, delete boxes and pick their class (its number keys choose the label). Every
+edit it makes to its ``bboxes`` traitlet is turned into the same harvest.review actions the app
+uses (relabel, move, add, delete), so both write one store, one lock, one audit trail. Each box
+carries its ``det_id`` through the widget, which keeps unknown keys, so edits map to detections
+exactly; a box without one was drawn by the operator.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+from pathlib import Path
+
+import ipywidgets as w
+from jupyter_bbox_widget import BBoxWidget
+from PIL import Image
+
+from harvest import review as actions
+from harvest.classes import load_taxonomy
+from harvest.store import MissionStore
+from harvest.viz import draw_detections
+from harvest.workspace import mission_dir, workspace_dir
+
+MAX_SIDE = 1600
+
+
+def _data_url(image: Image.Image) -> str:
+    buf = io.BytesIO()
+    image.convert("RGB").save(buf, format="JPEG", quality=88)
+    return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+class ReviewWidget:
+    """The queue of a mission in a notebook; ``.widget`` is what is shown."""
+
+    def __init__(self, mission: str, workspace: str | Path | None = None, *, cls: str | None = None,
+                 status: str | None = "pending", classes_file: str | Path | None = None):
+        self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
+        self.taxonomy = load_taxonomy(classes_file)
+        self.cls, self.status = cls, status
+        self.queue = [q.frame_id for q in actions.review_queue(self.store.view(), self.taxonomy, cls=cls, status=status)]
+        self.pos = 0
+        self._scale = 1.0
+        self._ids: list[str | None] = []
+        self._syncing = False
+        self.bbox = BBoxWidget(classes=self.taxonomy.names, hide_buttons=False)
+        self.bbox.observe(self._on_bboxes, names=["bboxes"])
+        self.bbox.on_submit(self.accept)
+        self.bbox.on_skip(self.next)
+        self.header = w.HTML()
+        self.message = w.HTML()
+        self.show_raw = w.ToggleButton(description="raw (red)", value=False, tooltip="show the raw predictions")
+        self.show_raw.observe(lambda _: self._render(), names=["value"])
+        buttons = []
+        for label, fn in (("◀ previous", self.previous), ("next ▶", self.next), ("accept frame", self.accept),
+                          ("undo", self.undo)):
+            b = w.Button(description=label)
+            b.on_click(lambda _b, fn=fn: fn())
+            buttons.append(b)
+        self.widget = w.VBox([self.header, w.HBox([*buttons, self.show_raw]), self.bbox, self.message])
+        self._render()
+
+    # --- navigation and actions ------------------------------------------------------------------
+    @property
+    def frame_id(self) -> str | None:
+        return self.queue[self.pos] if self.queue else None
+
+    def next(self) -> None:
+        if self.pos + 1 < len(self.queue):
+            self.pos += 1
+        self._render()
+
+    def previous(self) -> None:
+        self.pos = max(0, self.pos - 1)
+        self._render()
+
+    def accept(self) -> None:
+        if self.frame_id:
+            self._do(actions.accept_frame, self.frame_id)
+            self.next()
+
+    def undo(self) -> None:
+        if self.frame_id:
+            self._do(actions.undo, self.frame_id)
+            self._render()
+
+    def _do(self, action, *args) -> None:
+        try:
+            actions.apply(self.store, action, *args)
+            self.message.value = ""
+        except actions.ReviewError as exc:
+            self.message.value = f"<span style='color:#b00'>{exc}</span>"
+
+    # --- drawing -------------------------------------------------------------------------------------
+    def _render(self) -> None:
+        view = self.store.view()
+        reviewed = view.counts()["reviewed"]
+        if not self.frame_id:
+            self.header.value = f"<b>{view.name}</b>: nothing in this queue ({reviewed} frames reviewed)"
+            return
+        frame = view.frame(self.frame_id)
+        boxes = actions.open_boxes(view, self.frame_id)
+        image = Image.open(self.store.root / frame["original"])
+        if self.show_raw.value:
+            image = draw_detections(image, [d["box"] for d in view.detections(self.frame_id, kind="raw")])
+        self._scale = min(1.0, MAX_SIDE / max(image.size))
+        if self._scale < 1:
+            image = image.resize((round(image.width * self._scale), round(image.height * self._scale)))
+        s = self._scale
+        self._syncing = True
+        try:
+            self.bbox.image = _data_url(image)
+            self.bbox.bboxes = [
+                {"x": d["box"][0] * s, "y": d["box"][1] * s, "width": (d["box"][2] - d["box"][0]) * s,
+                 "height": (d["box"][3] - d["box"][1]) * s, "label": d["class_name"], "det_id": d["det_id"]}
+                for d in boxes
+            ]
+        finally:
+            self._syncing = False
+        self._ids = [d["det_id"] for d in boxes]
+        self.header.value = (f"<b>{view.name}</b> · frame {self.pos + 1} of {len(self.queue)} · "
+                             f"{reviewed} of {view.counts()['frames']} reviewed · {len(boxes)} boxes")
+
+    def _on_bboxes(self, change) -> None:
+        """Turn the widget's edit into review actions (as the front end changed ``bboxes``)."""
+        if self._syncing or not self.frame_id:
+            return
+        s = self._scale
+        before = {d["det_id"]: d for d in actions.open_boxes(self.store.view(), self.frame_id)}
+        seen = set()
+        for b in change["new"]:
+            box = [b["x"] / s, b["y"] / s, (b["x"] + b["width"]) / s, (b["y"] + b["height"]) / s]
+            label = b.get("label") or self.taxonomy.names[0]
+            det_id = b.get("det_id")
+            if det_id is None or det_id not in before:
+                self._do(actions.add_box, self.frame_id, box, self.taxonomy.resolve(label), self.taxonomy)
+                continue
+            seen.add(det_id)
+            old = before[det_id]
+            if label != old["class_name"]:
+                self._do(actions.relabel, det_id, self.taxonomy.resolve(label), self.taxonomy)
+            if max(abs(a - c) for a, c in zip(box, old["box"], strict=True)) > 0.5 / s:
+                self._do(actions.move, det_id, box)
+        gone = [d for d in before if d not in seen]
+        if gone:
+            self._do(actions.delete, gone)
+        self._render()
+
+    def _ipython_display_(self):
+        from IPython.display import display
+
+        display(self.widget)
+
+
+def review(mission: str, workspace: str | Path | None = None, **kwargs) -> ReviewWidget:
+    """Review a mission's queue in the notebook (riskiest frames first)."""
+    return ReviewWidget(mission, workspace, **kwargs)
+
+
+class GalleryWidget:
+    """Crops of one class; tick several, relabel or reject them together."""
+
+    def __init__(self, mission: str, cls: str, workspace: str | Path | None = None, *, limit: int = 60,
+                 classes_file: str | Path | None = None):
+        self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
+        self.taxonomy = load_taxonomy(classes_file)
+        self.cls = self.taxonomy.name(self.taxonomy.resolve(cls))
+        self.limit = limit
+        self.target = w.Dropdown(options=self.taxonomy.names, value=self.cls, description="relabel as")
+        relabel = w.Button(description="relabel ticked")
+        reject = w.Button(description="reject ticked")
+        relabel.on_click(lambda _b: self.relabel_ticked(self.target.value))
+        reject.on_click(lambda _b: self.reject_ticked())
+        self.grid = w.GridBox(layout=w.Layout(grid_template_columns="repeat(6, 150px)"))
+        self.message = w.HTML()
+        self.ticks: dict[str, w.Checkbox] = {}
+        self.widget = w.VBox([w.HBox([self.target, relabel, reject]), self.message, self.grid])
+        self._render()
+
+    def _render(self) -> None:
+        view = self.store.view()
+        dets = sorted((d for d in actions.open_boxes(view) if d["class_name"] == self.cls),
+                      key=lambda d: float(d.get("score", 0)))[: self.limit]
+        cells, self.ticks = [], {}
+        for d in dets:
+            crop = self.store.root / d["crop"] if d.get("crop") else None
+            img = w.Image(value=crop.read_bytes(), format="jpeg", width=140) if crop and crop.is_file() else w.HTML("(no crop)")
+            tick = w.Checkbox(description=f"{d.get('score', 0):.2f}", value=False, indent=False)
+            self.ticks[d["det_id"]] = tick
+            cells.append(w.VBox([img, tick]))
+        self.grid.children = cells
+        self.message.value = f"{len(dets)} {self.cls} boxes, lowest score first"
+
+    def ticked(self) -> list[str]:
+        return [det_id for det_id, t in self.ticks.items() if t.value]
+
+    def relabel_ticked(self, class_name: str) -> None:
+        ids = self.ticked()
+        if ids:
+            actions.apply(self.store, actions.relabel, ids, self.taxonomy.resolve(class_name), self.taxonomy)
+        self._render()
+
+    def reject_ticked(self) -> None:
+        ids = self.ticked()
+        if ids:
+            actions.apply(self.store, actions.delete, ids)
+        self._render()
+
+    def _ipython_display_(self):
+        from IPython.display import display
+
+        display(self.widget)
+
+
+def gallery(mission: str, cls: str = "boat", workspace: str | Path | None = None, **kwargs) -> GalleryWidget:
+    """Crops of one class of a mission, with bulk relabel and reject."""
+    return GalleryWidget(mission, cls, workspace, **kwargs)
