@@ -364,7 +364,7 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
         else:
             original = f"originals/{sha}{decoded.ext}"
             atomic_write_bytes(target.root / original, data, fsync=False)
-            position = summary.meta_positions.get(image)
+            position = summary.meta_positions.get(image) or decoded.gps
             taken_at = decoded.taken_at or (_iso(position["time"]) if position and position.get("time") else None)
             frame = Frame(frame_id=sha, original=original, source_names=(str(image),), width=decoded.width,
                           height=decoded.height, taken_at=taken_at, status=FrameStatus.REVIEWED,

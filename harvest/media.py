@@ -39,6 +39,7 @@ class DecodedImage:
     ext: str  # the extension its format calls for: .jpg, .png, ...
     rgb: np.ndarray  # (h, w, 3) uint8, EXIF orientation applied
     taken_at: str | None = None  # EXIF DateTimeOriginal, ISO 8601, when present
+    gps: dict | None = None  # EXIF GPS position, when present
 
     @property
     def width(self) -> int:
@@ -92,6 +93,7 @@ def decode_image(data: bytes, name: str) -> DecodedImage:
                 im.load()
                 exif = im.getexif()
                 taken_at = _exif_time(exif) if exif else None
+                gps = _exif_gps(im, taken_at) if exif else None
                 if exif.get(ExifTags.Base.Orientation, 1) not in (0, 1):
                     im = ImageOps.exif_transpose(im)
                 rgb = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))
@@ -106,7 +108,22 @@ def decode_image(data: bytes, name: str) -> DecodedImage:
     if rgb.size == 0:
         raise MediaError(f"{name}: image has no pixels")
     ext = FORMAT_EXT.get(fmt, Path(name).suffix.lower() or ".img")
-    return DecodedImage(data=data, sha256=sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at)
+    return DecodedImage(data=data, sha256=sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at, gps=gps)
+
+
+def _exif_gps(im: Image.Image, taken_at: str | None) -> dict | None:
+    from harvest.telemetry import TelemetryError, exif_position, parse_time
+
+    try:
+        pos = exif_position(im)
+    except (ValueError, TypeError, ZeroDivisionError):
+        return None  # malformed GPS tags: no position rather than no frame
+    if pos is not None and taken_at:
+        try:
+            pos["time"] = parse_time(taken_at)
+        except TelemetryError:
+            pass
+    return pos
 
 
 def read_image(path: Path) -> DecodedImage:

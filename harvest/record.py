@@ -377,8 +377,8 @@ class Recorder:
 
     def _positions(self, batch) -> list[dict | None]:
         """Telemetry positions of a batch's frames; the first batch must overlap the log at all."""
-        if self.track is None:
-            return [None] * len(batch)
+        if self.track is None:  # without a log, a frame's own EXIF GPS is its position
+            return [decoded.gps for _, decoded in batch]
         from harvest.telemetry import TelemetryError, join_positions, parse_time
 
         times = []

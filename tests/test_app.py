@@ -141,3 +141,20 @@ def test_evaluate_page_shows_a_report(workspace, tmp_path):
     text = "\n".join(m.value for m in at.markdown)
     assert "Evaluation of mission `flight1`" in text and "Merge study" in text
     assert len(at.get("image")) >= 1
+
+
+def test_large_frames_go_to_the_editor_scaled_and_boxes_stay_in_frame_pixels(tmp_path):
+    import base64
+    import io
+    import sys
+
+    from PIL import Image
+
+    sys.path.insert(0, str(APP))
+    from editor import EDITOR_MAX_SIDE, frame_data_url
+
+    big = tmp_path / "4k.jpg"
+    Image.new("RGB", (3840, 2160), (20, 60, 90)).save(big, quality=80)
+    url = frame_data_url.__wrapped__(str(big)) if hasattr(frame_data_url, "__wrapped__") else frame_data_url(str(big))
+    shown = Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1])))
+    assert max(shown.size) == EDITOR_MAX_SIDE and shown.size[0] / shown.size[1] == pytest.approx(3840 / 2160, rel=1e-3)

@@ -8,6 +8,7 @@ under tests/artifacts/ (review_corrected.png, review_after_reload.png) for peopl
 from __future__ import annotations
 
 import json
+import re
 import socket
 import subprocess
 import sys
@@ -141,6 +142,10 @@ def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
         page.reload(wait_until="domcontentloaded")
         page.get_by_text("1 of 3 frames reviewed").wait_for(timeout=30_000)
         canvas.wait_for(state="visible", timeout=30_000)
+        # zoom with the wheel over the frame (large frames are shown scaled; boxes stay in frame pixels)
+        page.mouse.move(*at(80, 60))
+        page.mouse.wheel(0, -300)
+        page.get_by_text(re.compile(r"zoom 1\.[1-9]x")).wait_for(timeout=10_000)
         page.wait_for_timeout(1000)
         page.screenshot(path=str(ARTIFACTS / "review_after_reload.png"), full_page=True)
         browser.close()

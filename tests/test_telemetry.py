@@ -162,3 +162,28 @@ def test_map_page_places_the_detections(realdata, tmp_path, monkeypatch):
     assert "59 positioned frames" in at.caption[0].value
     (table,) = at.dataframe
     assert len(table.value) > 100 and table.value["lat"].between(47, 54).all()
+
+
+def test_exif_gps_becomes_the_frame_position(tmp_path):
+    import io
+
+    from PIL import ExifTags, Image
+
+    from harvest.media import decode_image
+
+    exif = Image.Exif()
+    exif[ExifTags.Base.DateTime] = "2021:08:19 11:56:11"
+    exif[ExifTags.IFD.GPSInfo] = {1: "N", 2: (53.0, 43.0, 18.0), 3: "E", 4: (7.0, 9.0, 36.0), 5: 0, 6: 40.5}
+    buf = io.BytesIO()
+    Image.new("RGB", (64, 48), (20, 60, 90)).save(buf, format="JPEG", exif=exif.tobytes())
+    decoded = decode_image(buf.getvalue(), "gps.jpg")
+    assert decoded.gps["lat"] == pytest.approx(53 + 43 / 60 + 18 / 3600)
+    assert decoded.gps["lon"] == pytest.approx(7 + 9 / 60 + 36 / 3600)
+    assert decoded.gps["alt_amsl"] == pytest.approx(40.5) and decoded.gps["source"] == "exif"
+    assert decoded.gps["time"] == parse_time("2021-08-19T11:56:11Z")
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "gps.jpg").write_bytes(buf.getvalue())
+    store = MissionStore.create(tmp_path / "m")
+    Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "in")))
+    (frame,) = store.view().frames()
+    assert frame["position"]["lat"] == pytest.approx(53.721667, abs=1e-5)
