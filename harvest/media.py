@@ -13,7 +13,7 @@ import io
 import sys
 import warnings
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,10 +119,8 @@ def _exif_gps(im: Image.Image, taken_at: str | None) -> dict | None:
     except (ValueError, TypeError, ZeroDivisionError):
         return None  # malformed GPS tags: no position rather than no frame
     if pos is not None and taken_at:
-        try:
+        with suppress(TelemetryError):
             pos["time"] = parse_time(taken_at)
-        except TelemetryError:
-            pass
     return pos
 
 
