@@ -180,6 +180,21 @@ def _split_of(group: str, options: ExportOptions) -> str:
     return "train"
 
 
+def _assign_splits(items: list[_Item], options: ExportOptions) -> dict[str, str]:
+    """frame_id -> split, by group; a small export still gets a train split (and a val one when it
+    has more than one group), moving whole groups, deterministically."""
+    groups = sorted({i.group for i in items})
+    of_group = {g: _split_of(g, options) for g in groups}
+    if "train" not in of_group.values():
+        of_group[groups[0]] = "train"
+    if len(groups) > 1 and options.val > 0 and "val" not in of_group.values():
+        trains = [g for g in groups if of_group[g] == "train"]
+        pool = trains[1:] or [g for g in groups if of_group[g] != "train"]
+        if pool:
+            of_group[pool[-1]] = "val"
+    return {i.frame["frame_id"]: of_group[i.group] for i in items}
+
+
 def export_dataset(
     stores: list[MissionStore],
     out: Path,
@@ -200,14 +215,7 @@ def export_dataset(
             f"nothing to export: the selected missions have {total} frames and none is reviewed "
             "(review them first, or pass --include-unreviewed to use the merged predictions as pseudo-labels)"
         )
-    splits = {it.frame["frame_id"]: _split_of(it.group, options) for it in items}
-    if len({splits[i.frame["frame_id"]] for i in items}) == 1 and len({i.group for i in items}) > 1:
-        # tiny exports: make sure val is not empty when there is more than one group
-        first_group = sorted({i.group for i in items})[0]
-        for it in items:
-            if it.group == first_group:
-                splits[it.frame["frame_id"]] = "val" if splits[it.frame["frame_id"]] == "train" else "train"
-
+    splits = _assign_splits(items, options)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:

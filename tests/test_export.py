@@ -168,3 +168,12 @@ def test_train_and_evaluate_refuse_a_weights_file_that_is_not_a_model(recorded, 
     assert out.returncode == 2 and f"{fake}: not a YOLO model" in out.stderr
     out = subprocess.run([*cli, "train", tmp_path / "nowhere", "--quiet"], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 2 and "no data.yaml" in out.stderr
+
+
+def test_a_one_frame_export_still_has_a_train_split_the_trainer_can_read(recorded, tmp_path):
+    fid = recorded.view().frames()[0]["frame_id"]
+    review.apply(recorded, review.accept_frame, fid)
+    s = export_dataset([recorded], tmp_path / "one", TAX)
+    assert s.images == {"train": 1}
+    data = __import__("yaml").safe_load((tmp_path / "one" / "data.yaml").read_text())
+    assert (tmp_path / "one" / data["train"]).is_dir() and (tmp_path / "one" / data["val"]).is_dir()

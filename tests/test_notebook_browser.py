@@ -1,0 +1,94 @@
+"""The review widget in a real JupyterLab, in Debian's Chromium: the example notebook runs, the
+bbox widget and the gallery render, and the notebook's correction is in the store. A screenshot
+goes to tests/artifacts/notebook.png."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from harvest.store import MissionStore
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_review_notebook_in_jupyterlab(tmp_path):
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+    pytest.importorskip("jupyterlab")
+    from playwright.sync_api import sync_playwright
+
+    shutil.copy(ROOT / "notebooks" / "review.ipynb", tmp_path / "review.ipynb")
+    port = free_port()
+    env = {**__import__("os").environ, "HARVEST_WORKSPACE": str(tmp_path / "ws"), "JUPYTER_CONFIG_DIR": str(tmp_path / "cfg"),
+           "JUPYTER_DATA_DIR": str(tmp_path / "data"), "JUPYTER_RUNTIME_DIR": str(tmp_path / "rt")}
+    lab = subprocess.Popen(
+        [sys.executable, "-m", "jupyterlab", "--no-browser", "--allow-root", f"--port={port}", "--ServerApp.ip=127.0.0.1",
+         "--ServerApp.token=", "--ServerApp.password=", f"--ServerApp.root_dir={tmp_path}",
+         "--LabApp.news_url=", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=tmp_path,
+    )
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            try:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/api/status", timeout=2)
+                break
+            except OSError:
+                time.sleep(0.5)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM),
+                                        args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            page = browser.new_page(viewport={"width": 1400, "height": 1100})
+            page.goto(f"http://127.0.0.1:{port}/lab/tree/review.ipynb")
+            page.wait_for_selector(".jp-Notebook", timeout=90_000)
+            page.wait_for_selector(".jp-Notebook-ExecutionIndicator, .jp-KernelStatus", timeout=90_000)
+            page.wait_for_timeout(3000)
+            page.get_by_role("menuitem", name="Run").click()
+            page.get_by_text("Run All Cells", exact=True).click()
+            # the bbox widget's class buttons, and the gallery's buttons, rendered by the front end
+            page.get_by_text("drowning_person", exact=False).first.wait_for(timeout=180_000)
+            page.get_by_role("button", name="relabel ticked").wait_for(timeout=180_000)
+            # the last cell writes the evaluation report: then every cell has run (JupyterLab renders only
+            # the cells in view, so the page itself cannot tell)
+            report = tmp_path / "ws" / "evaluations" / "notebook-demo" / "report.md"
+            deadline = time.monotonic() + 240
+            while not report.is_file() and time.monotonic() < deadline:
+                time.sleep(1)
+            (ROOT / "tests" / "artifacts").mkdir(exist_ok=True)
+            page.wait_for_timeout(1000)
+            page.screenshot(path=str(ROOT / "tests" / "artifacts" / "notebook.png"))
+            assert report.is_file(), "the notebook did not run to its last cell"
+            browser.close()
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            log = tmp_path / "ws" / "missions" / "notebook-demo" / "log.json"
+            if log.is_file():
+                view = MissionStore.open(log.parent).view()
+                if any(e["action"] == "relabel" for e in view.events()):
+                    break
+            time.sleep(1)
+        view = MissionStore.open(tmp_path / "ws" / "missions" / "notebook-demo").view()
+        relabel = next(e for e in view.events() if e["action"] == "relabel")
+        (det_id,) = relabel["after"]
+        assert view.detection(det_id)["class_name"] == "drowning_person"
+    finally:
+        lab.terminate()
+        try:
+            lab.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            lab.kill()
