@@ -43,13 +43,13 @@ def main() -> None:
         return
     st.caption(f"{len(track)} positioned frames, {len(points)} detections placed (camera: {camera.hfov_deg:g}° "
                f"field of view, pitch {camera.pitch_deg:g}°)")
-    lats = [p[1] for p in track] + [p["lat"] for p in points]
-    lons = [p[0] for p in track] + [p["lon"] for p in points]
-    view_state = pdk.ViewState(latitude=sum(lats) / len(lats), longitude=sum(lons) / len(lons), zoom=15)
+    everything = track + [[p["lon"], p["lat"]] for p in points]
+    view_state = pdk.data_utils.compute_view(everything, view_proportion=0.95)  # fit the track and the detections
+    view_state.zoom = min(float(view_state.zoom), 19.0)
     layers = [
         pdk.Layer("PathLayer", [{"path": track}], get_path="path", get_color=[60, 60, 60], width_min_pixels=2),
         pdk.Layer("ScatterplotLayer", points, id="detections", get_position=["lon", "lat"], get_fill_color="colour",
-                  get_radius=4, radius_min_pixels=4, pickable=True),
+                  get_radius=0.6, radius_min_pixels=5, radius_max_pixels=10, pickable=True),
     ]
     deck = pdk.Deck(layers=layers, initial_view_state=view_state, map_style=None,
                     tooltip={"text": "{cls} {score}"})

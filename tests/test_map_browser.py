@@ -1,0 +1,79 @@
+"""The map page in a real browser: the track and detections render without tiles, and clicking a
+detection opens its frame in review."""
+
+from __future__ import annotations
+
+import io
+import os
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from harvest.classes import load_taxonomy
+from harvest.record import Recorder, iter_source
+from harvest.store import MissionStore
+from harvest.telemetry import read_log
+from tests.helpers import ClusterDetector, write_frames
+from tests.test_app_browser import CHROMIUM, ROOT, wait_for
+
+TAX = load_taxonomy()
+
+
+def test_clicking_a_detection_on_the_map_opens_its_frame(realdata, tmp_path):
+    import socket
+    import subprocess
+    import sys
+    import urllib.request
+
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+    from playwright.sync_api import sync_playwright
+
+    track = read_log(realdata / "telemetry/dronekit-python/examples/flight_replay/flight.tlog")
+    start, _ = track.airborne
+    for k, p in enumerate(write_frames(tmp_path / "frames", 6)):
+        os.utime(p, (start + 60 + 40 * k, start + 60 + 40 * k))
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "flight")
+    Recorder(store, ClusterDetector(), TAX, track=track).run(iter_source(str(tmp_path / "frames")))
+    frames = {f["frame_id"] for f in store.view().frames()}
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(tmp_path / "ws"),
+                             "--port", str(port)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    try:
+        url = f"http://127.0.0.1:{port}"
+
+        def up():
+            try:
+                return urllib.request.urlopen(f"{url}/_stcore/health", timeout=2).status == 200
+            except OSError:
+                return False
+
+        wait_for(up, what="harvest app")
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM),
+                                        args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.goto(f"{url}/map?mission=flight")
+            page.get_by_text("6 positioned frames").wait_for(timeout=60_000)
+            page.wait_for_timeout(4000)  # deck.gl draws
+            shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+            boat = np.array([0x1F, 0x77, 0xB4])
+            ys, xs = np.nonzero((np.abs(shot - boat) < 14).all(axis=2))
+            assert len(xs) > 0, "no detection drawn on the map"
+            k = int(np.argmin(xs))
+            page.mouse.click(int(xs[k]) + 3, int(ys[k]))
+            deadline = time.monotonic() + 30
+            while "/review" not in page.url and time.monotonic() < deadline:
+                page.wait_for_timeout(200)
+            page.screenshot(path=str(ROOT / "tests" / "artifacts" / "map_click.png"))
+            assert "/review" in page.url
+            frame = page.url.split("frame=")[1].split("&")[0]
+            assert frame in frames
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=15)
