@@ -1,6 +1,6 @@
 """The review widget in a real JupyterLab, in Debian's Chromium: the example notebook runs, the
 bbox widget and the gallery render, and the notebook's correction is in the store. A screenshot
-goes to tests/artifacts/notebook.png."""
+goes to tests/artifacts/notebook_<front end>.png. Both front ends: JupyterLab and Notebook 7."""
 
 from __future__ import annotations
 
@@ -26,10 +26,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_review_notebook_in_jupyterlab(tmp_path):
+@pytest.mark.parametrize(("module", "path"), [("jupyterlab", "lab/tree"), ("notebook", "notebooks")],
+                         ids=["JupyterLab", "Notebook"])
+def test_review_notebook_in_a_real_front_end(tmp_path, module, path):
     if not CHROMIUM.exists():
         pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
-    pytest.importorskip("jupyterlab")
+    pytest.importorskip(module)
     from playwright.sync_api import sync_playwright
 
     shutil.copy(ROOT / "notebooks" / "review.ipynb", tmp_path / "review.ipynb")
@@ -37,7 +39,7 @@ def test_review_notebook_in_jupyterlab(tmp_path):
     env = {**__import__("os").environ, "HARVEST_WORKSPACE": str(tmp_path / "ws"), "JUPYTER_CONFIG_DIR": str(tmp_path / "cfg"),
            "JUPYTER_DATA_DIR": str(tmp_path / "data"), "JUPYTER_RUNTIME_DIR": str(tmp_path / "rt")}
     lab = subprocess.Popen(
-        [sys.executable, "-m", "jupyterlab", "--no-browser", "--allow-root", f"--port={port}", "--ServerApp.ip=127.0.0.1",
+        [sys.executable, "-m", module, "--no-browser", "--allow-root", f"--port={port}", "--ServerApp.ip=127.0.0.1",
          "--ServerApp.token=", "--ServerApp.password=", f"--ServerApp.root_dir={tmp_path}",
          "--LabApp.news_url=", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=tmp_path,
@@ -54,7 +56,7 @@ def test_review_notebook_in_jupyterlab(tmp_path):
             browser = p.chromium.launch(executable_path=str(CHROMIUM),
                                         args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
             page = browser.new_page(viewport={"width": 1400, "height": 1100})
-            page.goto(f"http://127.0.0.1:{port}/lab/tree/review.ipynb")
+            page.goto(f"http://127.0.0.1:{port}/{path}/review.ipynb")
             page.wait_for_selector(".jp-Notebook", timeout=90_000)
             page.wait_for_selector(".jp-Notebook-ExecutionIndicator, .jp-KernelStatus", timeout=90_000)
             page.wait_for_timeout(3000)
@@ -71,7 +73,7 @@ def test_review_notebook_in_jupyterlab(tmp_path):
                 time.sleep(1)
             (ROOT / "tests" / "artifacts").mkdir(exist_ok=True)
             page.wait_for_timeout(1000)
-            page.screenshot(path=str(ROOT / "tests" / "artifacts" / "notebook.png"))
+            page.screenshot(path=str(ROOT / "tests" / "artifacts" / f"notebook_{module}.png"))
             assert report.is_file(), "the notebook did not run to its last cell"
             browser.close()
         deadline = time.monotonic() + 120
