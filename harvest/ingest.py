@@ -327,6 +327,8 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
     summary.label_format = source.fmt
     used = _names_used(folder, images, source)
     mapping = taxonomy.map_names(sorted(used), class_map)  # TaxonomyError before anything is written
+    if track is not None:  # clocks that do not overlap: refuse before anything is written
+        join_positions(track, [_quick_time(p) for p in images], offset)
 
     known = _known_frames(target_root)
     target: MissionStore | None = None
@@ -427,6 +429,24 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
                 if name in was_skipped:
                     tx.clear_skip(name)
     return summary
+
+
+def _quick_time(image: Path) -> float | None:
+    """An image's time without decoding it: EXIF DateTimeOriginal/DateTime, else the file time."""
+    from PIL import ExifTags, Image
+
+    try:
+        with Image.open(image) as im:
+            exif = im.getexif()
+            value = exif.get_ifd(ExifTags.IFD.Exif).get(ExifTags.Base.DateTimeOriginal) or exif.get(ExifTags.Base.DateTime)
+        if value:
+            return parse_time(str(value))
+    except Exception:  # unreadable images are reported by the import itself
+        pass
+    try:
+        return image.stat().st_mtime
+    except OSError:
+        return None
 
 
 def _time_of(frame: Frame, image: Path) -> float | None:

@@ -187,3 +187,44 @@ def test_exif_gps_becomes_the_frame_position(tmp_path):
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "in")))
     (frame,) = store.view().frames()
     assert frame["position"]["lat"] == pytest.approx(53.721667, abs=1e-5)
+
+
+def test_ingest_with_telemetry_and_a_video_with_start_time(realdata, tlog, tmp_path):
+    import cv2
+    import numpy as np
+
+    start, _ = tlog.airborne
+    # ingest: a labelled folder whose file times fall in the flight
+    src = tmp_path / "labelled"
+    paths = write_frames(src / "images", 3)
+    (src / "labels").mkdir()
+    (src / "data.yaml").write_text("names: [boat]\n")
+    for k, p in enumerate(paths):
+        (src / "labels" / f"{p.stem}.txt").write_text("0 0.5 0.5 0.2 0.2\n")
+        os.utime(p, (start + 100 + k, start + 100 + k))
+    s = ingest(src, tmp_path / "ws" / "missions" / "lab", TAX, track=tlog)
+    assert s.positioned == 3
+    frames = MissionStore.open(tmp_path / "ws" / "missions" / "lab").view().frames()
+    assert all(f["position"]["source"] == "tlog:flight.tlog" for f in frames)
+    # the same frames a day late: a clear error, and --offset fixes it
+    late = tmp_path / "late"
+    for k, p in enumerate(write_frames(late / "images", 2, start=10)):
+        (late / "labels").mkdir(exist_ok=True)
+        (late / "labels" / f"{p.stem}.txt").write_text("0 0.5 0.5 0.2 0.2\n")
+        os.utime(p, (start + 86_400 + k, start + 86_400 + k))
+    (late / "data.yaml").write_text("names: [boat]\n")
+    with pytest.raises(TelemetryError, match="do not overlap"):
+        ingest(late, tmp_path / "ws" / "missions" / "late", TAX, track=tlog)
+    assert not (tmp_path / "ws" / "missions" / "late").exists()  # nothing was written
+    fixed = ingest(late, tmp_path / "ws" / "missions" / "late", TAX, track=tlog, offset=-86_400)
+    assert fixed.positioned == 2
+    # a video: frame time = --start + its time in the video
+    video = tmp_path / "flight.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 2, (160, 120))
+    for k in range(4):
+        writer.write(np.full((120, 160, 3), 30 * k, np.uint8))
+    writer.release()
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "video")
+    Recorder(store, ClusterDetector(), TAX, track=tlog).run(iter_source(str(video), start=start + 200))
+    times = sorted(f["position"]["time"] for f in store.view().frames())
+    assert times == pytest.approx([start + 200 + 0.5 * k for k in range(4)], abs=0.01)
