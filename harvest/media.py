@@ -164,12 +164,6 @@ def crop_jpeg(rgb: np.ndarray, box, quality: int = 90, min_side: int = 1) -> byt
     return encode_jpeg(rgb[y1:y2, x1:x2], quality)
 
 
-def thumbnail(rgb: np.ndarray, max_side: int = 256) -> Image.Image:
-    img = Image.fromarray(rgb)
-    img.thumbnail((max_side, max_side))
-    return img
-
-
 def inside(root: Path, relative: str | Path) -> Path:
     """``root / relative``, refusing absolute paths and any that lead out of ``root``."""
     rel = Path(relative)

@@ -261,13 +261,6 @@ def open_boxes(view: MissionView, frame_id: str | None = None) -> list[dict]:
     return [d for d in view.detections(frame_id) if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
 
 
-def check_class(taxonomy: Taxonomy, name: str) -> int:
-    try:
-        return taxonomy.resolve(name)
-    except ValueError as exc:
-        raise ReviewError(str(exc)) from None
-
-
 __all__ = [
     "Change", "ReviewError", "QueueItem", "StoreError", "accept_frame", "add_box", "apply", "delete",
     "move", "open_boxes", "relabel", "review_queue", "split", "undo",
