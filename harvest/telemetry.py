@@ -167,33 +167,37 @@ def _connection(path: Path):
         raise TelemetryError(f"{path}: cannot open as a MAVLink log ({exc})") from None
 
 
-def read_tlog(path: Path) -> Track:
+def _scan(path: Path, handle) -> tuple[int, int, str | None]:
+    """Call ``handle(msg)`` for every good message; returns (corrupt packets skipped, messages, note)."""
     conn = _connection(path)
-    rows, attitude = [], []
     skipped = messages = 0
     try:
         while True:
             msg = conn.recv_match()
             if msg is None:
-                break
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
+                return skipped, messages, None
+            if msg.get_type() == "BAD_DATA":
                 skipped += 1
                 continue
             messages += 1
-            if kind == "GLOBAL_POSITION_INT":
-                if msg.lat == 0 and msg.lon == 0:  # no fix yet
-                    continue
-                heading = msg.hdg / 100.0 if msg.hdg != 65535 else math.nan
-                rows.append([msg._timestamp, msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
-                             msg.alt / 1000.0, heading, math.nan, math.nan])
-            elif kind == "ATTITUDE":
-                attitude.append((msg._timestamp, math.degrees(msg.pitch), math.degrees(msg.roll)))
+            handle(msg)
     except Exception as exc:  # pymavlink can raise on a truncated tail; keep what was read
-        skipped += 1
-        note = f"stopped early: {type(exc).__name__}: {exc}"
-    else:
-        note = None
+        return skipped + 1, messages, f"stopped early: {type(exc).__name__}: {exc}"
+
+
+def read_tlog(path: Path) -> Track:
+    rows, attitude = [], []
+
+    def handle(msg) -> None:
+        kind = msg.get_type()
+        if kind == "GLOBAL_POSITION_INT" and not (msg.lat == 0 and msg.lon == 0):  # 0, 0: no fix yet
+            heading = msg.hdg / 100.0 if msg.hdg != 65535 else math.nan
+            rows.append([msg._timestamp, msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
+                         msg.alt / 1000.0, heading, math.nan, math.nan])
+        elif kind == "ATTITUDE":
+            attitude.append((msg._timestamp, math.degrees(msg.pitch), math.degrees(msg.roll)))
+
+    skipped, messages, note = _scan(path, handle)
     if not rows:
         raise TelemetryError(f"{path}: no GLOBAL_POSITION_INT with a GPS fix in {messages} messages")
     track = Track.from_rows(f"tlog:{path.name}", rows, skipped=skipped, messages=messages)
@@ -204,31 +208,19 @@ def read_tlog(path: Path) -> Track:
 
 
 def read_dataflash(path: Path) -> Track:
-    conn = _connection(path)
     rows, attitude, rel = [], [], []
-    skipped = messages = 0
-    try:
-        while True:
-            msg = conn.recv_match()
-            if msg is None:
-                break
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                skipped += 1
-                continue
-            messages += 1
-            if kind == "GPS" and getattr(msg, "Status", 0) >= 3:
-                rows.append([msg._timestamp, msg.Lat, msg.Lng, math.nan, msg.Alt, getattr(msg, "GCrs", math.nan),
-                             math.nan, math.nan])
-            elif kind == "ATT":
-                attitude.append((msg._timestamp, msg.Pitch, msg.Roll))
-            elif kind == "POS" and hasattr(msg, "RelHomeAlt"):
-                rel.append((msg._timestamp, msg.RelHomeAlt))
-    except Exception as exc:
-        skipped += 1
-        note = f"stopped early: {type(exc).__name__}: {exc}"
-    else:
-        note = None
+
+    def handle(msg) -> None:
+        kind = msg.get_type()
+        if kind == "GPS" and getattr(msg, "Status", 0) >= 3:
+            rows.append([msg._timestamp, msg.Lat, msg.Lng, math.nan, msg.Alt, getattr(msg, "GCrs", math.nan),
+                         math.nan, math.nan])
+        elif kind == "ATT":
+            attitude.append((msg._timestamp, msg.Pitch, msg.Roll))
+        elif kind == "POS" and hasattr(msg, "RelHomeAlt"):
+            rel.append((msg._timestamp, msg.RelHomeAlt))
+
+    skipped, messages, note = _scan(path, handle)
     if not rows:
         raise TelemetryError(f"{path}: no GPS message with a 3D fix in {messages} messages")
     track = Track.from_rows(f"bin:{path.name}", rows, skipped=skipped, messages=messages)
