@@ -18,7 +18,7 @@ help:
 	@echo "make test   install and run the whole test suite"
 	@echo "make bench  benchmarks against SAHI and supervision (slow; installs them in .venv)"
 	@echo "make lint   ruff"
-	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~10 min on CPU)"
+	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
