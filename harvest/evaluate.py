@@ -55,7 +55,7 @@ def ground_truth(store: MissionStore, taxonomy: Taxonomy) -> list[tuple[dict, np
     view = store.view()
     out = []
     for frame in view.frames(FrameStatus.REVIEWED):
-        dets = frame_labels(view, frame, pseudo=False)
+        dets = frame_labels(view, frame)
         boxes = np.array([d["box"] for d in dets], dtype=np.float64).reshape(-1, 4)
         classes = np.array([taxonomy.resolve(d["class_name"]) for d in dets], dtype=np.int64)
         out.append((frame, boxes, classes))

@@ -88,7 +88,7 @@ class _Item:
     group: str
 
 
-def frame_labels(view, frame: dict, *, pseudo: bool) -> list[dict]:
+def frame_labels(view, frame: dict) -> list[dict]:
     """The boxes that go into the label file of a frame."""
     out = []
     for d in view.detections(frame["frame_id"]):
@@ -153,7 +153,7 @@ def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptio
             reviewed = frame.get("status") == FrameStatus.REVIEWED
             if not reviewed and not options.include_unreviewed:
                 continue
-            dets = frame_labels(view, frame, pseudo=not reviewed)
+            dets = frame_labels(view, frame)
             for d in dets:
                 if taxonomy.lookup(d["class_name"]) is None:
                     unknown.add(d["class_name"])

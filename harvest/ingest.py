@@ -423,11 +423,7 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
                 tx.add_source_name(sha, name)
         for name, reason in summary.skipped:
             tx.record_skip(name, reason)
-        was_skipped = {d["source"] for d in tx.skipped()}
-        for frame in frames:
-            for name in frame.source_names:
-                if name in was_skipped:
-                    tx.clear_skip(name)
+        tx.clear_skips(name for frame in frames for name in frame.source_names)
     return summary
 
 

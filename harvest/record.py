@@ -420,10 +420,7 @@ class Recorder:
                     tx.add_source_name(frame_id, name)
             for problem in pending.problems:
                 tx.record_skip(problem.name, problem.reason)
-            was_skipped = {d["source"] for d in tx.skipped()}
-            for name in pending.recorded_sources:
-                if name in was_skipped:
-                    tx.clear_skip(name)
+            tx.clear_skips(pending.recorded_sources)
 
 
 def _run_info(detector, options: RecordOptions) -> dict:

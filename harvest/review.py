@@ -15,10 +15,9 @@ from __future__ import annotations
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 from harvest.classes import Taxonomy
-from harvest.store import MissionStore, MissionView, StoreError
+from harvest.store import MissionStore, MissionView, StoreError, Transaction
 from harvest.store.mission import utc_now
 from harvest.types import FrameStatus, Kind, Status
 
@@ -236,10 +235,15 @@ def review_queue(view: MissionView, taxonomy: Taxonomy, *, cls: str | None = Non
                  status: str | None = FrameStatus.PENDING) -> list[QueueItem]:
     """Frames to review, riskiest first; ``cls``: only frames with a box of that class; ``status``:
     frame status to include (None: all)."""
-    return list(_queue(view, frozenset(taxonomy.names[i] for i in taxonomy.protected_ids), cls, status))
+    key = (frozenset(taxonomy.names[i] for i in taxonomy.protected_ids), cls, status)
+    if isinstance(view, Transaction):  # a transaction changes under us: never memoised
+        return list(_queue(view, *key))
+    memo = view.__dict__.setdefault("_review_queues", {})  # a committed view never changes
+    if key not in memo:
+        memo[key] = _queue(view, *key)
+    return list(memo[key])
 
 
-@lru_cache(maxsize=16)
 def _queue(view: MissionView, protected: frozenset[str], cls, status) -> tuple[QueueItem, ...]:
     items = []
     for frame in view.frames(status):

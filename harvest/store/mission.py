@@ -133,7 +133,7 @@ class MissionView:
         """Frames, raw / merged / human boxes, skipped inputs, reviewed frames; per class and status.
 
         Computed once per committed state (a view never changes); a transaction recounts each time."""
-        if "_counts" not in self.__dict__ or isinstance(self, Transaction):
+        if "_counts" not in self.__dict__:
             self.__dict__["_counts"] = self._count()
         return dict(self.__dict__["_counts"])
 
@@ -171,6 +171,9 @@ class Transaction(MissionView):
     @cached_property
     def _detections(self) -> list[dict]:
         return [dict(d) for d in self._db.table("detections").all()] + self._new_detections
+
+    def counts(self) -> dict[str, Any]:
+        return self._count()
 
     def _built(self, name: str) -> bool:
         return name in self.__dict__
@@ -225,9 +228,11 @@ class Transaction(MissionView):
         else:
             table.insert(doc)
 
-    def clear_skip(self, source: str) -> None:
+    def clear_skips(self, sources) -> None:
+        """Forget the skip records of inputs that have now been taken (one pass, one write)."""
+        sources = set(sources)
         table = self._db.table("skipped")
-        ids = [d.doc_id for d in table.all() if d.get("source") == source]
+        ids = [d.doc_id for d in table.all() if d.get("source") in sources]
         if ids:
             table.remove(doc_ids=ids)
 
