@@ -266,7 +266,7 @@ def cmd_ingest(args) -> int:
     print(f"next: harvest missions{_ws(args)}")
     if args.strict and summary.skipped:
         return EXIT_BAD_INPUT
-    return EXIT_OK if (summary.frames or summary.already) else EXIT_BAD_INPUT
+    return EXIT_OK if (summary.frames or summary.already or summary.labelled) else EXIT_BAD_INPUT
 
 
 def cmd_missions(args) -> int:

@@ -1,7 +1,8 @@
 """``harvest evaluate``: how good a model is on a mission's reviewed frames, and what merging does.
 
-Ground truth is what review settled (human boxes and the merged boxes the operator kept, on
-reviewed frames). Each model runs once per frame at the lowest confidence of the study; every
+Ground truth is what people made or confirmed on reviewed frames (human boxes, and the merged
+boxes an operator accepted, moved or relabelled: :func:`harvest.export.label_boxes`); a prediction
+nobody confirmed is never truth, so a model is never scored against its own boxes. Each model runs once per frame at the lowest confidence of the study; every
 other setting filters those predictions, so models and settings are compared on the same boxes.
 
 The report (report.md, report.json, PNG plots) holds:
@@ -25,7 +26,7 @@ import numpy as np
 from harvest.atomic import atomic_write_text
 from harvest.classes import Taxonomy
 from harvest.detect import Detector
-from harvest.export import frame_labels
+from harvest.export import label_boxes
 from harvest.media import read_image
 from harvest.merge import merge_boxes
 from harvest.metrics import ImageResult, confusion_matrix, evaluate, match_predictions, merge_effect, pr_curve
@@ -55,7 +56,7 @@ def ground_truth(store: MissionStore, taxonomy: Taxonomy) -> list[tuple[dict, np
     view = store.view()
     out = []
     for frame in view.frames(FrameStatus.REVIEWED):
-        dets = frame_labels(view, frame)
+        dets = label_boxes(view, frame["frame_id"])  # never a prediction nobody confirmed
         boxes = np.array([d["box"] for d in dets], dtype=np.float64).reshape(-1, 4)
         classes = np.array([taxonomy.resolve(d["class_name"]) for d in dets], dtype=np.int64)
         out.append((frame, boxes, classes))

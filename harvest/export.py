@@ -5,10 +5,13 @@ Layout: ``images/{train,val[,test]}``, ``labels/...`` (one txt per image, empty 
 (every file's sha256, the frame and detection ids behind each label file, the parameters, and the
 export's own hash over all of that).
 
-* Labels: by default only reviewed frames (ingested ground truth counts as reviewed), with their
-  human boxes and the merged boxes the operator kept (accepted or relabelled, never rejected).
-  ``include_unreviewed`` adds the merged predictions of the other frames as pseudo-labels, marked so
-  in the manifest.
+* Labels: a label is what a person made or confirmed, never a prediction nobody looked at. A
+  frame's labels are its human boxes (drawn in review, or ingested ground truth) and the merged boxes
+  an operator accepted, moved or relabelled (:func:`label_boxes`). A pending prediction is never a
+  label, whatever the frame's status: ingesting labels onto recorded frames marks them reviewed, and
+  their predictions stay predictions. Only reviewed frames are exported. ``include_unreviewed`` adds
+  the frames nobody reviewed, with their pending merged predictions as pseudo-labels, flagged per
+  file and per detection in the manifest (evaluate never takes them as truth).
 * The split is deterministic and grouped: consecutive frames of a mission that look alike (grey
   thumbnails correlating 0.9 or more) or are neighbours in one numbered sequence (a video's frames,
   ``..._000123.jpg`` files) form one group, and a group goes wholly to train or to val, so
@@ -40,7 +43,8 @@ from harvest.store import MissionStore
 from harvest.types import FrameStatus, Kind, Status
 from harvest.yolo_format import format_yolo_txt, parse_yolo_txt
 
-KEPT = {Status.ACCEPTED, Status.RELABELLED, Status.PENDING}
+CONFIRMED = frozenset({Status.ACCEPTED, Status.RELABELLED})
+"""Statuses of a merged prediction that a person confirmed (a move sets ACCEPTED)."""
 SIMILAR = 0.9
 """Consecutive frames whose 32x18 grey thumbnails correlate at least this much are one group. Measured
 on SeaDronesSee: consecutive video frames 0.98-0.99; unrelated frames: median 0.18, 99th pct 0.8."""
@@ -66,13 +70,17 @@ class ExportSummary:
     images: dict[str, int] = field(default_factory=dict)
     boxes: int = 0
     backgrounds: int = 0
-    pseudo: int = 0
+    pseudo: int = 0  # images with pseudo-labels (include_unreviewed)
+    pseudo_boxes: int = 0
+    unconfirmed: int = 0  # predictions on reviewed frames that nobody confirmed: left out
     export_hash: str = ""
     placed: int | None = None  # detections with a ground position (with geojson)
 
     def line(self) -> str:
         split = ", ".join(f"{k} {v}" for k, v in self.images.items())
-        pseudo = f", {self.pseudo} with pseudo-labels" if self.pseudo else ""
+        pseudo = f", {self.pseudo} with pseudo-labels ({self.pseudo_boxes} boxes)" if self.pseudo else ""
+        if self.unconfirmed:
+            pseudo += f", {self.unconfirmed} unconfirmed predictions on reviewed frames left out (not labels)"
         if self.placed is not None:
             pseudo += f", {self.placed} boxes placed on the map (detections.geojson, detections.csv)"
         return (f"{sum(self.images.values())} images ({split}), {self.boxes} boxes, "
@@ -84,19 +92,31 @@ class _Item:
     mission: str
     frame: dict
     dets: list[dict]
-    pseudo: bool
+    pseudo: bool  # the frame was never reviewed: its boxes are pseudo-labels
     group: str
+    unconfirmed: int = 0  # pending predictions of a reviewed frame, which are not labels
 
 
-def frame_labels(view, frame: dict) -> list[dict]:
-    """The boxes that go into the label file of a frame."""
-    out = []
-    for d in view.detections(frame["frame_id"]):
-        if d.get("status") == Status.REJECTED:
-            continue
-        if d.get("kind") == Kind.HUMAN or (d.get("kind") == Kind.MERGED and d.get("status") in KEPT):
-            out.append(d)
-    return out
+def is_label(det: dict) -> bool:
+    """A human box that is not rejected, or a merged prediction a person accepted, moved or relabelled."""
+    if det.get("kind") == Kind.HUMAN:
+        return det.get("status") != Status.REJECTED
+    return det.get("kind") == Kind.MERGED and det.get("status") in CONFIRMED
+
+
+def is_unconfirmed(det: dict) -> bool:
+    """A merged prediction nobody has looked at yet: never a label, at most a pseudo-label."""
+    return det.get("kind") == Kind.MERGED and det.get("status") == Status.PENDING
+
+
+def label_boxes(view, frame_id: str) -> list[dict]:
+    """A frame's labels: what a person made or confirmed (export's labels, evaluate's ground truth)."""
+    return [d for d in view.detections(frame_id) if is_label(d)]
+
+
+def pseudo_boxes(view, frame_id: str) -> list[dict]:
+    """A frame's unconfirmed merged predictions (pseudo-labels, with ``include_unreviewed`` only)."""
+    return [d for d in view.detections(frame_id) if is_unconfirmed(d)]
 
 
 def signature(path: Path) -> np.ndarray:
@@ -153,7 +173,10 @@ def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptio
             reviewed = frame.get("status") == FrameStatus.REVIEWED
             if not reviewed and not options.include_unreviewed:
                 continue
-            dets = frame_labels(view, frame)
+            dets = label_boxes(view, frame["frame_id"])
+            guesses = pseudo_boxes(view, frame["frame_id"])
+            if not reviewed:  # nobody finished this frame: what people did, plus the model's guesses
+                dets += guesses
             for d in dets:
                 if taxonomy.lookup(d["class_name"]) is None:
                     unknown.add(d["class_name"])
@@ -162,7 +185,7 @@ def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptio
                 group_no += 1
                 group = f"{name}/{group_no}/{frame['frame_id']}"
             last, prev = sig, frame
-            items.append(_Item(name, frame, dets, not reviewed, group))
+            items.append(_Item(name, frame, dets, not reviewed, group, 0 if not reviewed else len(guesses)))
     if unknown:
         raise ExportError(
             f"classes not in the taxonomy ({taxonomy.source}): {', '.join(sorted(unknown))}; add them or relabel"
@@ -245,18 +268,22 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
         boxes = np.array([d["box"] for d in it.dets], dtype=np.float64).reshape(-1, 4)
         boxes = np.clip(boxes, 0, [f["width"], f["height"], f["width"], f["height"]])
         text = format_yolo_txt(ids, xyxy_to_xywhn(boxes, f["width"], f["height"]))
+        pseudo_ids = [d["det_id"] for d in it.dets if is_unconfirmed(d)]
         label_rel = f"labels/{split}/{stem}.txt"
         atomic_write_text(tmp / label_rel, text)
         files.append({
             "image": image_rel, "image_sha256": sha256_bytes(data),
             "label": label_rel, "label_sha256": sha256_bytes(text.encode()),
             "mission": it.mission, "frame_id": f["frame_id"], "split": split,
-            "detections": [d["det_id"] for d in it.dets], "pseudo_labels": it.pseudo,
+            "detections": [d["det_id"] for d in it.dets], "pseudo_labels": bool(pseudo_ids),
+            "pseudo_detections": pseudo_ids,
         })
         summary.images[split] = summary.images.get(split, 0) + 1
         summary.boxes += len(it.dets)
         summary.backgrounds += not it.dets
-        summary.pseudo += it.pseudo
+        summary.pseudo += bool(pseudo_ids)
+        summary.pseudo_boxes += len(pseudo_ids)
+        summary.unconfirmed += it.unconfirmed
         if progress is not None:
             progress()
     present = [s for s in ("train", "val", "test") if s in summary.images]

@@ -370,7 +370,7 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
             taken_at = decoded.taken_at or (_iso(position["time"]) if position and position.get("time") else None)
             frame = Frame(frame_id=sha, original=original, source_names=(str(image),), width=decoded.width,
                           height=decoded.height, taken_at=taken_at, status=FrameStatus.REVIEWED,
-                          recorded_at=recorded_at, position=position)
+                          recorded_at=recorded_at, position=position, predicted=False)
             frames.append(frame)
             frame_times.append(_time_of(frame, image))
         seen[sha] = True

@@ -232,7 +232,10 @@ class Recorder:
 
     def _run(self, items, summary: RecordSummary, progress) -> None:
         view = self.store.view()
-        known = {f["frame_id"] for f in view.frames()}
+        # A frame is known once the model has run on it. Frames that came in as labelled ground
+        # truth (ingest) have no predictions yet: recording them adds the model's boxes as pending
+        # predictions beside the labels, which stay the truth.
+        known = {f["frame_id"] for f in view.frames() if f.get("predicted", True)}
         known_at_start = frozenset(known)
         known_sources = {n for f in view.frames() for n in f.get("source_names", ())}
         logged = len(known)
@@ -411,9 +414,14 @@ class Recorder:
             by_frame.setdefault(det.frame_id, []).append(det)
         with self.store.transaction() as tx:
             for frame in pending.frames:
-                if tx.has_frame(frame.frame_id):  # another process recorded it meanwhile
-                    continue
-                tx.add_frame(frame)
+                if tx.has_frame(frame.frame_id):
+                    if tx.frame(frame.frame_id).get("predicted", True):
+                        continue  # another process recorded it meanwhile
+                    tx.set_frame_fields(frame.frame_id, predicted=True)  # ingested labels get predictions
+                    for name in frame.source_names:
+                        tx.add_source_name(frame.frame_id, name)
+                else:
+                    tx.add_frame(frame)
                 tx.add_detections(by_frame.get(frame.frame_id, []))
             for frame_id, name in pending.source_names:
                 if tx.has_frame(frame_id):

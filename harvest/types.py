@@ -40,6 +40,7 @@ class Frame:
     position: dict[str, Any] | None = None
     status: str = FrameStatus.PENDING
     recorded_at: str | None = None
+    predicted: bool = True  # the model has run on it (False: ingested ground truth, awaiting a record)
 
     def to_doc(self) -> dict[str, Any]:
         return {
@@ -52,6 +53,7 @@ class Frame:
             "position": dict(self.position) if self.position else None,
             "status": str(self.status),
             "recorded_at": self.recorded_at,
+            "predicted": bool(self.predicted),
         }
 
     @classmethod

@@ -237,12 +237,13 @@ class Transaction(MissionView):
             table.remove(doc_ids=ids)
 
     def set_frame_status(self, frame_id: str, status: str) -> None:
+        self.set_frame_fields(frame_id, status=str(status))
+
+    def set_frame_fields(self, frame_id: str, **fields: Any) -> None:
         doc = self._frame_index[frame_id]
-        doc["status"] = str(status)
+        doc.update(fields)
         if frame_id not in self._new_frame_ids:
-            self._db.table("frames").update(
-                {"status": str(status)}, doc_ids=[self._doc_id("frames", "frame_id", frame_id)]
-            )
+            self._db.table("frames").update(dict(fields), doc_ids=[self._doc_id("frames", "frame_id", frame_id)])
 
     def add_events(self, events: Iterable[dict]) -> None:
         events = list(events)
