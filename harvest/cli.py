@@ -116,18 +116,22 @@ def cmd_record(args) -> int:
     )
     from harvest.store import StoreError
     from harvest.telemetry import TelemetryError
+    from harvest.tiles import TileError, check_tile_settings
     from harvest.workspace import default_mission_name, mission_dir, workspace_dir
 
     taxonomy = _taxonomy(args)
     options = RecordOptions(
         conf=args.conf, imgsz=args.imgsz, merge_threshold=args.merge_threshold, metric="ios",
         every=args.every, batch=args.batch, strict=args.strict, max_frames=args.max_frames,
+        tile=args.tile, tile_overlap=args.tile_overlap, full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
     )
     try:
         kind, total = describe_source(args.source)
         name = args.mission or default_mission_name(args.source)
         root = mission_dir(workspace_dir(args.workspace), name)
-        detector = YoloDetector(_model_path(args.model), conf=args.conf, imgsz=args.imgsz, device=args.device)
+        check_tile_settings(args.tile or 640, args.tile_overlap)
+        detector = options.detector(
+            YoloDetector(_model_path(args.model), conf=args.conf, imgsz=args.imgsz, device=args.device))
         class_map = parse_class_map(args.class_map)
         taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
         track = _read_track(args.telemetry)
@@ -144,7 +148,7 @@ def cmd_record(args) -> int:
         with tqdm(total=total, unit="frame", desc=f"record {name}", disable=args.quiet, dynamic_ncols=True) as bar:
             summary = recorder.run(iter_source(args.source, args.every, args.max_frames, start), progress=bar)
         note_run(store, detector, options, args.source, summary)
-    except (RecordError, DetectorError, StoreError, TelemetryError) as exc:
+    except (RecordError, DetectorError, StoreError, TelemetryError, TileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(f"mission {name}: {summary.line()}")
@@ -315,7 +319,8 @@ def cmd_export(args) -> int:
     ws = workspace_dir(args.workspace)
     out = Path(args.out) if args.out else ws / "exports" / "-".join(args.mission)
     options = ExportOptions(val=args.val, test=args.test, include_unreviewed=args.include_unreviewed,
-                            force=args.force, seed=args.seed, geojson=args.geojson)
+                            force=args.force, seed=args.seed, geojson=args.geojson, tile=args.tile,
+                            tile_overlap=args.tile_overlap, background_ratio=args.background_ratio)
     try:
         stores = [MissionStore.open(mission_dir(ws, m)) for m in args.mission]
         with tqdm(unit="image", desc="export", disable=args.quiet, dynamic_ncols=True) as bar:
@@ -362,6 +367,7 @@ def cmd_evaluate(args) -> int:
     from harvest.detect import DetectorError, YoloDetector
     from harvest.evaluate import CONFS, EvaluateError, evaluate_models
     from harvest.store import MissionStore, StoreError
+    from harvest.tiles import TileError, check_tile_settings, make_detector
     from harvest.workspace import mission_dir, workspace_dir
 
     taxonomy = _taxonomy(args)
@@ -369,11 +375,15 @@ def cmd_evaluate(args) -> int:
     out = Path(args.out) if args.out else ws / "evaluations" / args.mission
     try:
         store = MissionStore.open(mission_dir(ws, args.mission))
-        detectors = {m: YoloDetector(m, conf=CONFS[0], imgsz=args.imgsz, device=args.device) for m in args.model}
+        check_tile_settings(args.tile or 640, args.tile_overlap)
+        detectors = {m: make_detector(YoloDetector(m, conf=CONFS[0], imgsz=args.imgsz, device=args.device),
+                                      tile=args.tile, overlap=args.tile_overlap, full_frame=not args.no_full_frame,
+                                      tile_imgsz=args.tile_imgsz)
+                     for m in args.model}
         total = len(store.view().frames("reviewed")) * len(detectors)
         with tqdm(total=total, unit="frame", desc="evaluate", disable=args.quiet, dynamic_ncols=True) as bar:
             report = evaluate_models(store, detectors, taxonomy, out, progress=bar.update)
-    except (EvaluateError, DetectorError, StoreError) as exc:
+    except (EvaluateError, DetectorError, StoreError, TileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for name, m in report["models"].items():
@@ -487,6 +497,7 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--class-map", help="model class names onto the taxonomy: 'person=swimmer,vessel=boat'")
     record.add_argument("--strict", action="store_true", help="stop at the first input that cannot be used")
     record.add_argument("--start", help="video: UTC time of its first frame (ISO 8601), for --telemetry")
+    _tile_options(record)
     _telemetry_options(record)
     record.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(record)
@@ -546,6 +557,12 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--force", action="store_true", help="replace an existing export")
     exp.add_argument("--geojson", action="store_true",
                      help="also write detections.geojson (a point per reviewed detection on the water) and .csv")
+    exp.add_argument("--tile", type=_positive, metavar="SIZE",
+                     help="write SIZE x SIZE tiles (the grid `record --tile` sees) instead of whole frames; a box cut "
+                     "by a tile border is kept, clipped, when at least half of it is inside")
+    exp.add_argument("--tile-overlap", type=float, default=0.2, help="with --tile (default: %(default)s)")
+    exp.add_argument("--background-ratio", type=float, default=0.1, metavar="R",
+                     help="with --tile: tiles without labels kept per tile with labels (default: %(default)s)")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(exp)
     exp.set_defaults(func=cmd_export)
@@ -581,6 +598,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", help="report folder (default: <workspace>/evaluations/<mission>)")
     ev.add_argument("--imgsz", type=_positive, default=640)
     ev.add_argument("--device", default="cpu")
+    _tile_options(ev)
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(ev)
     ev.set_defaults(func=cmd_evaluate)
@@ -612,6 +630,17 @@ def _merge_options(p: argparse.ArgumentParser) -> None:
             "--metric", choices=["ios", "both", "iou"], default="ios",
             help="overlap: intersection over the smaller box (ios), over the larger (both), or IoU (default: %(default)s)",
         )
+
+
+def _tile_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tile", type=_positive, metavar="SIZE",
+                   help="tiled inference for small objects: overlapping SIZE x SIZE tiles (e.g. 640) plus a full-frame "
+                   "pass at --imgsz; frames no larger than a tile are not sliced (default: whole frames only)")
+    p.add_argument("--tile-overlap", type=float, default=0.2,
+                   help="share of a tile its neighbour overlaps, 0 to 0.9 (default: %(default)s)")
+    p.add_argument("--tile-imgsz", type=_positive, metavar="PX",
+                   help="inference size of a tile (default: the tile size, full resolution)")
+    p.add_argument("--no-full-frame", action="store_true", help="with --tile: skip the full-frame pass")
 
 
 def _workspace_option(p: argparse.ArgumentParser) -> None:

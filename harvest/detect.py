@@ -60,6 +60,10 @@ class RawDetections:
     def __len__(self) -> int:
         return len(self.boxes)
 
+    def select(self, keep) -> RawDetections:
+        """The boxes at indices ``keep`` (a subclass keeps its own extra columns)."""
+        return RawDetections(self.boxes[keep], self.scores[keep], self.class_ids[keep])
+
 
 class Detector(Protocol):
     """Anything that turns a batch of RGB frames into raw detections (a YOLO, or a test double)."""
@@ -102,6 +106,14 @@ class YoloDetector:
         self.imgsz = int(imgsz)
         self.device = device
         self.sha256 = file_sha256(self.path)
+
+    def with_imgsz(self, imgsz: int) -> YoloDetector:
+        """The same loaded model, run at another input size (tiles at their own size, say)."""
+        import copy
+
+        twin = copy.copy(self)
+        twin.imgsz = int(imgsz)
+        return twin
 
     def predict(self, images: list[np.ndarray]) -> list[RawDetections]:
         if not images:

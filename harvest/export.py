@@ -37,6 +37,7 @@ from PIL import Image
 
 from harvest.atomic import atomic_write_bytes, atomic_write_text
 from harvest.classes import Taxonomy
+from harvest.export_tiles import MIN_VISIBLE, FrameImages, plan_pieces
 from harvest.geometry import xyxy_to_xywhn
 from harvest.media import sha256_bytes
 from harvest.store import MissionStore
@@ -62,6 +63,9 @@ class ExportOptions:
     force: bool = False
     seed: int = 0
     geojson: bool = False
+    tile: int | None = None  # export tiles of this size (harvest.export_tiles) instead of whole frames
+    tile_overlap: float = 0.2
+    background_ratio: float = 0.1  # tiles without labels kept per tile with labels
 
 
 @dataclass
@@ -231,6 +235,15 @@ def export_dataset(
         raise ExportError(f"{out}: an export is already there; pass --force to replace it")
     if not stores:
         raise ExportError("no missions selected")
+    if options.tile:
+        from harvest.tiles import TileError, check_tile_settings
+
+        try:
+            check_tile_settings(options.tile, options.tile_overlap)
+        except TileError as exc:
+            raise ExportError(str(exc)) from None
+        if options.background_ratio < 0:
+            raise ExportError(f"--background-ratio {options.background_ratio}: must be 0 or more")
     items = _select(stores, taxonomy, options)
     if not items:
         total = sum(len(s.view().frames()) for s in stores)
@@ -256,34 +269,40 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
     roots = {s.root.name: s.root for s in stores}
     files: list[dict] = []
     summary = ExportSummary(path=out)
-    for it in sorted(items, key=lambda i: (i.mission, i.frame["frame_id"])):
-        split = splits[it.frame["frame_id"]]
-        f = it.frame
+    summary.unconfirmed = sum(it.unconfirmed for it in items)
+    images = FrameImages(roots)
+    pieces = plan_pieces(sorted(items, key=lambda i: (i.mission, i.frame["frame_id"])), options.tile,
+                         options.tile_overlap, options.background_ratio, options.seed)
+    for piece in pieces:
+        it, f = piece.item, piece.item.frame
+        split = splits[f["frame_id"]]
         stem = f"{it.mission}_{f['frame_id'][:16]}"
-        ext = Path(f["original"]).suffix.lower() or ".jpg"
-        data = (roots[it.mission] / f["original"]).read_bytes()
+        if piece.window is not None:
+            stem += "_{}_{}".format(*piece.window[:2])
+        data, ext = images.piece_bytes(piece)
         image_rel = f"images/{split}/{stem}{ext}"
         atomic_write_bytes(tmp / image_rel, data, fsync=False)
-        ids = [taxonomy.lookup(d["class_name"]) for d in it.dets]
-        boxes = np.array([d["box"] for d in it.dets], dtype=np.float64).reshape(-1, 4)
-        boxes = np.clip(boxes, 0, [f["width"], f["height"], f["width"], f["height"]])
-        text = format_yolo_txt(ids, xyxy_to_xywhn(boxes, f["width"], f["height"]))
-        pseudo_ids = [d["det_id"] for d in it.dets if is_unconfirmed(d)]
+        dets = [it.dets[k] for k in piece.det_index]
+        ids = [taxonomy.lookup(d["class_name"]) for d in dets]
+        text = format_yolo_txt(ids, xyxy_to_xywhn(piece.boxes, *piece.size))
+        pseudo_ids = [d["det_id"] for d in dets if is_unconfirmed(d)]
         label_rel = f"labels/{split}/{stem}.txt"
         atomic_write_text(tmp / label_rel, text)
-        files.append({
+        entry = {
             "image": image_rel, "image_sha256": sha256_bytes(data),
             "label": label_rel, "label_sha256": sha256_bytes(text.encode()),
             "mission": it.mission, "frame_id": f["frame_id"], "split": split,
-            "detections": [d["det_id"] for d in it.dets], "pseudo_labels": bool(pseudo_ids),
+            "detections": [d["det_id"] for d in dets], "pseudo_labels": bool(pseudo_ids),
             "pseudo_detections": pseudo_ids,
-        })
+        }
+        if piece.window is not None:  # where the tile sits in its frame
+            entry["tile"] = {"window": list(piece.window), "offset": list(piece.window[:2])}
+        files.append(entry)
         summary.images[split] = summary.images.get(split, 0) + 1
-        summary.boxes += len(it.dets)
-        summary.backgrounds += not it.dets
+        summary.boxes += len(dets)
+        summary.backgrounds += not dets
         summary.pseudo += bool(pseudo_ids)
         summary.pseudo_boxes += len(pseudo_ids)
-        summary.unconfirmed += it.unconfirmed
         if progress is not None:
             progress()
     present = [s for s in ("train", "val", "test") if s in summary.images]
@@ -297,6 +316,9 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
     parameters = {"missions": sorted(roots), "val": options.val, "test": options.test, "seed": options.seed,
                   "include_unreviewed": options.include_unreviewed, "similar": SIMILAR, "video_gap": VIDEO_GAP, "file_gap": FILE_GAP,
                   "classes": taxonomy.names}
+    if options.tile:
+        parameters["tiles"] = {"tile": options.tile, "overlap": options.tile_overlap,
+                               "background_ratio": options.background_ratio, "min_visible": MIN_VISIBLE}
     body = {"parameters": parameters, "files": files,
             "data_yaml_sha256": sha256_bytes((tmp / "data.yaml").read_bytes())}
     export_hash = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()

@@ -42,6 +42,7 @@ from harvest.media import (
 from harvest.merge import merge_boxes
 from harvest.store import MissionStore, StoreError
 from harvest.store.mission import utc_now
+from harvest.tiles import tile_of
 from harvest.types import Detection, Frame, Kind
 
 MIN_COMMIT_FRAMES = 64
@@ -63,6 +64,17 @@ class RecordOptions:
     batch: int = 8
     strict: bool = False
     max_frames: int | None = None
+    tile: int | None = None  # tiled inference (harvest.tiles): tile side in px; None: the whole frame only
+    tile_overlap: float = 0.2
+    full_frame: bool = True  # with tiles, also a pass over the whole frame at imgsz
+    tile_imgsz: int | None = None  # inference size of a tile (default: the tile size)
+
+    def detector(self, base):
+        """``base`` (a YoloDetector at ``imgsz``) as these options run it: tiled or whole."""
+        from harvest.tiles import make_detector
+
+        return make_detector(base, tile=self.tile, overlap=self.tile_overlap, full_frame=self.full_frame,
+                             tile_imgsz=self.tile_imgsz)
 
 
 @dataclass(frozen=True)
@@ -346,7 +358,7 @@ class Recorder:
                 Detection(
                     det_id=raw_ids[i], frame_id=frame.frame_id, box=tuple(raw.boxes[i].tolist()),
                     class_id=class_ids[i], class_name=self._names[class_ids[i]], score=float(raw.scores[i]),
-                    kind=Kind.RAW,
+                    kind=Kind.RAW, tile=tile_of(raw, i),
                 )
                 for i in range(len(raw))
             ]
@@ -375,7 +387,7 @@ class Recorder:
         mapped = [self._class_of_model[c] for c in raw.class_ids.tolist()]
         keep = [k for k, c in enumerate(mapped) if c is not None]
         if len(keep) < len(mapped):
-            raw = RawDetections(raw.boxes[keep], raw.scores[keep], raw.class_ids[keep])
+            raw = raw.select(keep)
         return raw, [mapped[k] for k in keep]
 
     def _positions(self, batch) -> list[dict | None]:
@@ -443,6 +455,8 @@ def _run_info(detector, options: RecordOptions) -> dict:
             "imgsz": options.imgsz,
             "merge": {"threshold": options.merge_threshold, "metric": options.metric},
             "every": options.every,
+            **({"tiles": {"tile": options.tile, "overlap": options.tile_overlap, "full_frame": options.full_frame,
+                          "tile_imgsz": options.tile_imgsz or options.tile}} if options.tile else {}),
         },
     }
 

@@ -77,9 +77,10 @@ class Detection:
     class_scores: dict[str, float] = field(default_factory=dict)  # best score per class among members
     flagged: bool = False  # a protected class met another class in this merge
     crop: str | None = None  # crops/<det_id>.jpg
+    tile: tuple[int, int, int, int] | None = None  # a raw box's pass: its tile's window; None: the full frame
 
     def to_doc(self) -> dict[str, Any]:
-        return {
+        doc = {
             "det_id": self.det_id,
             "frame_id": self.frame_id,
             "box": [float(v) for v in self.box],
@@ -93,11 +94,16 @@ class Detection:
             "flagged": bool(self.flagged),
             "crop": self.crop,
         }
+        if self.tile is not None:  # stored only for tiled passes: untiled logs stay as small as before
+            doc["tile"] = [int(v) for v in self.tile]
+        return doc
 
     @classmethod
     def from_doc(cls, doc: dict[str, Any]) -> Detection:
         fields = {k: doc.get(k) for k in cls.__dataclass_fields__ if k in doc}
         fields["box"] = tuple(float(v) for v in doc["box"])
+        if doc.get("tile") is not None:
+            fields["tile"] = tuple(int(v) for v in doc["tile"])
         fields["members"] = tuple(doc.get("members") or ())
         fields["class_scores"] = dict(doc.get("class_scores") or {})
         return cls(**fields)
