@@ -14,6 +14,9 @@ import io
 import streamlit as st
 from PIL import Image
 
+from harvest.types import provenance
+from harvest.viz import BOX_STYLES
+
 EDITOR_MAX_SIDE = 2048
 
 JS = r"""
@@ -79,15 +82,20 @@ export default function (component) {
       const [x1, y1] = toCan(b.box[0], b.box[1]);
       const [x2, y2] = toCan(b.box[2], b.box[3]);
       const isSel = b.id === selected;
-      ctx.lineWidth = b.kind === "raw" ? 1 : isSel ? 3 : 2;
-      ctx.strokeStyle = b.kind === "raw" ? "#e62828" : isSel ? "#ffd400" : "#28dc50";
+      // class colour; the line says who stands behind the box (solid: a person, dashed: the model only)
+      const st = b.kind === "raw" ? { width: 1, dash: [2, 2] } : data.styles[b.prov] || data.styles.prediction;
+      ctx.setLineDash(st.dash);
+      ctx.lineWidth = isSel ? st.width + 1 : st.width;
+      ctx.strokeStyle = b.kind === "raw" ? "#e62828" : b.colour;
       ctx.strokeRect(x1, y1, x2 - x1, y2 - y1);
+      ctx.setLineDash([]);
       if (b.kind !== "raw") {
-        const label = `${b.label}${b.kind === "human" ? "" : " " + b.score.toFixed(2)}`;
+        const mark = b.prov === "prediction" ? " " + b.score.toFixed(2) : b.prov === "confirmed" ? " \u2713" : "";
+        const label = `${b.label}${mark}`;
         const tw = ctx.measureText(label).width + 6;
-        ctx.fillStyle = ctx.strokeStyle;
+        ctx.fillStyle = isSel ? "#ffd400" : b.colour;
         ctx.fillRect(x1, Math.max(0, y1 - 15), tw, 15);
-        ctx.fillStyle = "#000";
+        ctx.fillStyle = isSel ? "#000" : b.ink;
         ctx.fillText(label, x1 + 3, Math.max(11, y1 - 3));
       }
       if (isSel) {
@@ -99,7 +107,7 @@ export default function (component) {
       const [x1, y1] = toCan(drag.box[0], drag.box[1]);
       const [x2, y2] = toCan(drag.box[2], drag.box[3]);
       ctx.setLineDash([5, 3]);
-      ctx.strokeStyle = "#28dc50";
+      ctx.strokeStyle = "#ffd400";
       ctx.lineWidth = 2;
       ctx.strokeRect(x1, y1, x2 - x1, y2 - y1);
       ctx.setLineDash([]);
@@ -247,10 +255,18 @@ def frame_data_url(path: str, max_side: int = EDITOR_MAX_SIDE) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+def _ink(hex_colour: str) -> str:
+    """Black or white text, whichever reads on the class colour."""
+    r, g, b = (int(hex_colour.lstrip("#")[k : k + 2], 16) for k in (0, 2, 4))
+    return "#000" if 0.299 * r + 0.587 * g + 0.114 * b > 140 else "#fff"
+
+
 def box_editor(*, frame: dict, image_path: str, boxes: list[dict], raw: list[dict], classes: list[str],
-               current_class: int, show_raw: bool, selected: str | None, key: str, view_width: int = 1100):
+               colours: dict[str, str], current_class: int, show_raw: bool, selected: str | None, key: str,
+               view_width: int = 1100):
     """Mount the editor; returns the action the operator just took (a dict) or None."""
     payload = {
+        "styles": {str(k): {"width": v["width"], "dash": v["dash"]} for k, v in BOX_STYLES.items()},
         "frame_id": frame["frame_id"],
         "width": frame["width"],
         "height": frame["height"],
@@ -262,7 +278,8 @@ def box_editor(*, frame: dict, image_path: str, boxes: list[dict], raw: list[dic
         "selected": selected,
         "boxes": [
             {"id": d["det_id"], "box": list(d["box"]), "label": d["class_name"], "score": float(d.get("score", 1)),
-             "kind": d["kind"]}
+             "kind": d["kind"], "prov": str(provenance(d)), "colour": colours.get(d["class_name"], "#28dc50"),
+             "ink": _ink(colours.get(d["class_name"], "#28dc50"))}
             for d in boxes
         ] + [{"id": d["det_id"], "box": list(d["box"]), "label": d["class_name"], "score": float(d.get("score", 0)),
               "kind": "raw"} for d in raw],

@@ -12,7 +12,8 @@ from common import chosen_mission, friendly_errors, taxonomy
 from editor import box_editor
 
 from harvest import review
-from harvest.types import FrameStatus
+from harvest.types import FrameStatus, provenance
+from harvest.viz import legend_html
 
 STATUS_FILTERS = {"to review": FrameStatus.PENDING.value, "reviewed": FrameStatus.REVIEWED.value, "all": None}
 
@@ -76,8 +77,10 @@ def main() -> None:
     with left:
         current = st.selectbox("Class for new boxes", range(len(tax.names)), format_func=lambda i: f"{i + 1} {tax.names[i]}",
                                key="draw_class")
+        st.html(legend_html(tax))
         action = box_editor(frame=frame, image_path=str(s.root / frame["original"]), boxes=boxes, raw=raw,
-                            classes=tax.names, current_class=current, show_raw=bool(raw),
+                            classes=tax.names, colours={c.name: c.colour for c in tax.classes},
+                            current_class=current, show_raw=bool(raw),
                             selected=st.session_state.get("selected"), key=f"editor-{item.frame_id}")
         st.caption(f"{frame['width']}x{frame['height']} px · {', '.join(frame.get('source_names', []))[:200]}")
     if action and action.get("frame_id") == item.frame_id:
@@ -104,7 +107,7 @@ def main() -> None:
             flag = " :material/warning:" if review.detection_risk(d, frozenset(tax.names[i] for i in tax.protected_ids)) == 0 else ""
             row = st.columns([3, 2, 1, 1])
             row[0].markdown(f"**{k + 1}. {d['class_name']}** · {d['kind']} · {d['status']}{flag}  \n"
-                            f"{others or ''}")
+                            f"{provenance(d)}{' · ' + others if others else ''}")
             if st.session_state.get(f"cls-{d['det_id']}") != int(d["class_id"]):
                 st.session_state[f"cls-{d['det_id']}"] = int(d["class_id"])  # the store is the truth
             row[1].selectbox("class", range(len(tax.names)), key=f"cls-{d['det_id']}",

@@ -41,11 +41,9 @@ from harvest.export_tiles import MIN_VISIBLE, FrameImages, plan_pieces
 from harvest.geometry import xyxy_to_xywhn
 from harvest.media import sha256_bytes
 from harvest.store import MissionStore
-from harvest.types import FrameStatus, Kind, Status
+from harvest.types import FrameStatus, Kind, Provenance, provenance
 from harvest.yolo_format import format_yolo_txt, parse_yolo_txt
 
-CONFIRMED = frozenset({Status.ACCEPTED, Status.RELABELLED})
-"""Statuses of a merged prediction that a person confirmed (a move sets ACCEPTED)."""
 SIMILAR = 0.9
 """Consecutive frames whose 32x18 grey thumbnails correlate at least this much are one group. Measured
 on SeaDronesSee: consecutive video frames 0.98-0.99; unrelated frames: median 0.18, 99th pct 0.8."""
@@ -103,14 +101,12 @@ class _Item:
 
 def is_label(det: dict) -> bool:
     """A human box that is not rejected, or a merged prediction a person accepted, moved or relabelled."""
-    if det.get("kind") == Kind.HUMAN:
-        return det.get("status") != Status.REJECTED
-    return det.get("kind") == Kind.MERGED and det.get("status") in CONFIRMED
+    return provenance(det) in (Provenance.HUMAN, Provenance.CONFIRMED)
 
 
 def is_unconfirmed(det: dict) -> bool:
     """A merged prediction nobody has looked at yet: never a label, at most a pseudo-label."""
-    return det.get("kind") == Kind.MERGED and det.get("status") == Status.PENDING
+    return det.get("kind") == Kind.MERGED and provenance(det) == Provenance.PREDICTION
 
 
 def label_boxes(view, frame_id: str) -> list[dict]:

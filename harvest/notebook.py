@@ -20,12 +20,13 @@ from pathlib import Path
 
 import ipywidgets as w
 from jupyter_bbox_widget import BBoxWidget
-from PIL import Image
+from PIL import Image, ImageDraw
 
 from harvest import review as actions
 from harvest.classes import load_taxonomy
 from harvest.store import MissionStore
-from harvest.viz import draw_detections
+from harvest.types import Provenance, provenance
+from harvest.viz import BOX_STYLES, dashed_rectangle, draw_detections, legend_html
 from harvest.workspace import mission_dir, workspace_dir
 
 MAX_SIDE = 1600
@@ -50,11 +51,13 @@ class ReviewWidget:
         self._scale = 1.0
         self._ids: list[str | None] = []
         self._syncing = False
-        self.bbox = BBoxWidget(classes=self.taxonomy.names, hide_buttons=False)
+        self.bbox = BBoxWidget(classes=self.taxonomy.names, colors=[c.colour for c in self.taxonomy.classes],
+                               hide_buttons=False)
         self.bbox.observe(self._on_bboxes, names=["bboxes"])
         self.bbox.on_submit(self.accept)
         self.bbox.on_skip(self.next)
         self.header = w.HTML()
+        self.legend = w.HTML(legend_html(self.taxonomy))
         self.message = w.HTML()
         self.show_raw = w.ToggleButton(description="raw (red)", value=False, tooltip="show the raw predictions")
         self.show_raw.observe(lambda _: self._render(), names=["value"])
@@ -64,7 +67,7 @@ class ReviewWidget:
             b = w.Button(description=label)
             b.on_click(lambda _b, fn=fn: fn())
             buttons.append(b)
-        self.widget = w.VBox([self.header, w.HBox([*buttons, self.show_raw]), self.bbox, self.message])
+        self.widget = w.VBox([self.header, w.HBox([*buttons, self.show_raw]), self.legend, self.bbox, self.message])
         self._render()
 
     # --- navigation and actions ------------------------------------------------------------------
@@ -114,6 +117,7 @@ class ReviewWidget:
         if self._scale < 1:
             image = image.resize((round(image.width * self._scale), round(image.height * self._scale)))
         s = self._scale
+        image = self._mark_predictions(image, boxes, s)
         self._syncing = True
         try:
             self.bbox.image = _data_url(image)
@@ -127,6 +131,22 @@ class ReviewWidget:
         self._ids = [d["det_id"] for d in boxes]
         self.header.value = (f"<b>{view.name}</b> · frame {self.pos + 1} of {len(self.queue)} · "
                              f"{reviewed} of {view.counts()['frames']} reviewed · {len(boxes)} boxes")
+
+    def _mark_predictions(self, image: Image.Image, boxes: list[dict], scale: float) -> Image.Image:
+        """The widget draws every box alike, solid in its class colour; a prediction nobody confirmed
+        also gets a dashed outline a few pixels outside it, drawn into the picture (the legend says so)."""
+        pending = [d for d in boxes if provenance(d) == Provenance.PREDICTION]
+        if not pending:
+            return image
+        image = image.convert("RGB").copy()
+        draw = ImageDraw.Draw(image)
+        style = BOX_STYLES[Provenance.PREDICTION]
+        colours = {c.name: c.colour for c in self.taxonomy.classes}
+        for d in pending:
+            x1, y1, x2, y2 = (v * scale for v in d["box"])
+            dashed_rectangle(draw, (x1 - 4, y1 - 4, x2 + 4, y2 + 4), colours.get(d["class_name"], "#28dc50"),
+                             style["width"], tuple(style["dash"]))
+        return image
 
     def _on_bboxes(self, change) -> None:
         """Turn the widget's edit into review actions (as the front end changed ``bboxes``)."""

@@ -24,6 +24,29 @@ class Status(StrEnum):
     REJECTED = "rejected"
 
 
+CONFIRMED = frozenset({Status.ACCEPTED, Status.RELABELLED})
+"""Statuses of a merged prediction that a person confirmed (a move sets ACCEPTED): it is a label."""
+
+
+class Provenance(StrEnum):
+    """Who stands behind a box, as review shows it (line style) and export counts it (labels)."""
+
+    HUMAN = "human"  # drawn in review, or ingested ground truth
+    CONFIRMED = "confirmed"  # a prediction a person accepted, moved or relabelled
+    PREDICTION = "prediction"  # a prediction nobody confirmed: never a label
+    REJECTED = "rejected"
+
+
+def provenance(det: dict) -> Provenance:
+    if det.get("status") == Status.REJECTED:
+        return Provenance.REJECTED
+    if det.get("kind") == Kind.HUMAN:
+        return Provenance.HUMAN
+    if det.get("kind") == Kind.MERGED and det.get("status") in CONFIRMED:
+        return Provenance.CONFIRMED
+    return Provenance.PREDICTION
+
+
 class FrameStatus(StrEnum):
     PENDING = "pending"  # recorded, not reviewed
     REVIEWED = "reviewed"  # a person accepted the frame (or its labels were imported as ground truth)

@@ -47,3 +47,18 @@ def demo_model() -> Path:
 
     assert DEMO_WEIGHTS.is_file(), "models/harvest-demo.pt is part of the repository (make model rebuilds it)"
     return DEMO_WEIGHTS
+
+
+@pytest.fixture(scope="session")
+def sds_store(realdata, tmp_path_factory):
+    """The shared SeaDronesSee ingested once with its labels (160 frames, 956 boxes). Read it only:
+    a test that changes a mission ingests its own."""
+    from harvest.classes import load_taxonomy
+    from harvest.ingest import ingest
+    from harvest.store import MissionStore
+
+    root = tmp_path_factory.mktemp("sds") / "ws" / "missions" / "sds"
+    ingest(realdata / "seadronessee" / "val", root, load_taxonomy(),
+           names=["swimmer", "boat", "jetski", "life_saving_appliances", "buoy"],
+           class_map={"jetski": "boat", "life_saving_appliances": "buoy"})
+    return MissionStore.open(root)

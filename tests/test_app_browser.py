@@ -8,12 +8,15 @@ under tests/artifacts/ (review_corrected.png, review_after_reload.png) for peopl
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
 import socket
 import subprocess
 import sys
 import time
 import urllib.request
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -35,6 +38,37 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@contextmanager
+def serve(workspace: Path):
+    """`harvest app` on a free loopback port, in its own process group, killed with it."""
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harvest.cli", "app", "--workspace", str(workspace), "--port", str(port)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                time.sleep(0.3)
+        else:
+            pytest.fail(f"harvest app did not start: {proc.stdout.read()}")
+        yield url
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(proc.pid, sig)
+                proc.wait(timeout=10)
+                break
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                continue
+
+
 @pytest.fixture
 def app(tmp_path):
     if not CHROMIUM.exists():
@@ -42,29 +76,8 @@ def app(tmp_path):
     write_frames(tmp_path / "frames", 3)
     store = MissionStore.create(tmp_path / "ws" / "missions" / "flight1")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
-    port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "harvest.cli", "app", "--workspace", str(tmp_path / "ws"), "--port", str(port)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
-                if r.status == 200:
-                    break
-        except OSError:
-            time.sleep(0.3)
-    else:
-        proc.kill()
-        pytest.fail(f"harvest app did not start: {proc.stdout.read()}")
-    yield url, store
-    proc.terminate()
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+    with serve(tmp_path / "ws") as url:
+        yield url, store
 
 
 def wait_for(predicate, timeout=40.0, what="the store to change"):
@@ -162,3 +175,59 @@ def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
     assert frames[frame_id]["status"] == "reviewed"
     for shot in ("review_corrected.png", "review_after_reload.png"):
         assert (ARTIFACTS / shot).stat().st_size > 10_000
+
+
+def _edge_coverage(shot, x: float, y1: float, y2: float, colour: str, tolerance: float = 60) -> float:
+    """Share of the rows along a vertical box edge (canvas pixels) where the class colour is drawn."""
+    import numpy as np
+
+    rgb = np.array([int(colour.lstrip("#")[k : k + 2], 16) for k in (0, 2, 4)], dtype=float)
+    rows = range(int(y1 + 0.2 * (y2 - y1)), int(y2 - 0.2 * (y2 - y1)))
+    hits = [np.linalg.norm(shot[r, max(0, int(x) - 2) : int(x) + 3, :3].astype(float) - rgb, axis=-1).min() < tolerance
+            for r in rows]
+    return sum(hits) / max(1, len(hits))
+
+
+def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, tmp_path):
+    """Class colours, solid lines for what a person made, dashes for what only the model says; read
+    back from the pixels of a real browser's canvas."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+    from playwright.sync_api import sync_playwright
+
+    from harvest import review
+
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "13925.jpg").write_bytes((realdata / "seadronessee/val/images/13925.jpg").read_bytes())
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "real")
+    Recorder(store, ClusterDetector(), TAX).run(iter_source(str(frames)))
+    frame = store.view().frames()[0]
+    human_class = TAX.resolve("swimmer")
+    review.apply(store, review.add_box, frame["frame_id"], [150, 760, 450, 1000], human_class, TAX)
+    prediction = max(store.view().detections(frame["frame_id"], kind="merged"),
+                     key=lambda d: (d["box"][2] - d["box"][0]) * (d["box"][3] - d["box"][1]))
+    colour = {c.name: c.colour for c in TAX.classes}
+    with serve(tmp_path / "ws") as url, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM),
+                                    args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        page = browser.new_page(viewport={"width": 1400, "height": 1100})
+        page.goto(f"{url}/review?mission=real", wait_until="domcontentloaded")
+        page.get_by_text("prediction nobody confirmed: not a label").wait_for(timeout=30_000)
+        canvas = page.locator("canvas.hv-canvas")
+        canvas.wait_for(state="visible", timeout=30_000)
+        page.wait_for_timeout(1500)  # the frame image has loaded and the boxes are drawn
+        shot = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"))
+        ARTIFACTS.mkdir(exist_ok=True)
+        Image.fromarray(shot).save(ARTIFACTS / "review_styles.png")
+        browser.close()
+    k = shot.shape[1] / frame["width"]
+    human = _edge_coverage(shot, 150 * k, 760 * k, 1000 * k, colour["swimmer"])
+    x1, y1, _, y2 = prediction["box"]
+    predicted = _edge_coverage(shot, x1 * k, y1 * k, y2 * k, colour[prediction["class_name"]])
+    assert human > 0.9, human  # solid, in the swimmer colour
+    assert 0.3 < predicted < 0.85, predicted  # dashed, in its class colour
