@@ -58,6 +58,7 @@ $(BENCH_STAMP): $(STAMP)
 bench: $(BENCH_STAMP)
 	$(BIN)/python bench/merge.py
 	$(BIN)/python bench/record.py
+	$(BIN)/python bench/tiles.py
 	$(BIN)/python bench/app.py
 
 model: venv

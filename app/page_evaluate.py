@@ -8,8 +8,9 @@ from pathlib import Path
 import streamlit as st
 from common import ROOT, friendly_errors, mission_names, store, taxonomy, workspace
 
-from harvest.detect import YoloDetector
-from harvest.evaluate import CONFS, EvaluateError, evaluate_models
+from harvest.detect import DetectorError
+from harvest.evaluate import EvaluateError, EvaluateOptions, evaluate_models
+from harvest.tiles import TileError
 
 st.title("Evaluate")
 
@@ -20,13 +21,21 @@ def main() -> None:
     with st.expander("Run an evaluation", expanded=not list((workspace() / "evaluations").glob("*/report.md"))):
         mission = st.selectbox("Mission (reviewed frames are the ground truth)", names, key="eval_mission")
         chosen = st.multiselect("Models (several: side by side)", models, default=models[:1], key="eval_models")
-        imgsz = st.number_input("imgsz", 64, 1920, 640, 32, key="eval_imgsz")
+        imgsz = st.number_input("imgsz (whole frame)", 64, 3840, 640, 32, key="eval_imgsz")
+        cols = st.columns(4)
+        tiled = cols[0].toggle("Tiles (small objects in large frames)", key="eval_tiled")
+        tile = cols[1].number_input("tile px", 64, 3840, 640, 32, key="eval_tile", disabled=not tiled)
+        overlap = cols[2].number_input("tile overlap", 0.0, 0.9, 0.2, 0.05, key="eval_overlap", disabled=not tiled)
+        full = cols[3].toggle("plus the full frame", value=True, key="eval_full", disabled=not tiled)
+        options = EvaluateOptions(imgsz=int(imgsz), tile=int(tile) if tiled else None, tile_overlap=float(overlap),
+                                  full_frame=bool(full))
         if st.button("Evaluate", type="primary", disabled=not (mission and chosen), key="eval_run"):
             with st.spinner("running the models on every reviewed frame ..."):
                 try:
-                    dets = {m: YoloDetector(ROOT / m, conf=CONFS[0], imgsz=int(imgsz)) for m in chosen}
-                    evaluate_models(store(mission), dets, taxonomy(), workspace() / "evaluations" / mission)
-                except EvaluateError as exc:
+                    dets = options.detectors([ROOT / m for m in chosen])
+                    evaluate_models(store(mission), dets, taxonomy(), workspace() / "evaluations" / mission,
+                                    options=options)
+                except (EvaluateError, DetectorError, TileError) as exc:
                     st.error(str(exc))
     reports = sorted((workspace() / "evaluations").glob("*/report.md"))
     if not reports:

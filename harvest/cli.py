@@ -364,10 +364,10 @@ def cmd_train(args) -> int:
 def cmd_evaluate(args) -> int:
     from tqdm import tqdm
 
-    from harvest.detect import DetectorError, YoloDetector
-    from harvest.evaluate import CONFS, EvaluateError, evaluate_models
+    from harvest.detect import DetectorError
+    from harvest.evaluate import EvaluateError, EvaluateOptions, evaluate_models
     from harvest.store import MissionStore, StoreError
-    from harvest.tiles import TileError, check_tile_settings, make_detector
+    from harvest.tiles import TileError
     from harvest.workspace import mission_dir, workspace_dir
 
     taxonomy = _taxonomy(args)
@@ -375,14 +375,12 @@ def cmd_evaluate(args) -> int:
     out = Path(args.out) if args.out else ws / "evaluations" / args.mission
     try:
         store = MissionStore.open(mission_dir(ws, args.mission))
-        check_tile_settings(args.tile or 640, args.tile_overlap)
-        detectors = {m: make_detector(YoloDetector(m, conf=CONFS[0], imgsz=args.imgsz, device=args.device),
-                                      tile=args.tile, overlap=args.tile_overlap, full_frame=not args.no_full_frame,
-                                      tile_imgsz=args.tile_imgsz)
-                     for m in args.model}
+        options = EvaluateOptions(imgsz=args.imgsz, device=args.device, tile=args.tile, tile_overlap=args.tile_overlap,
+                                  full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz)
+        detectors = options.detectors(args.model)
         total = len(store.view().frames("reviewed")) * len(detectors)
         with tqdm(total=total, unit="frame", desc="evaluate", disable=args.quiet, dynamic_ncols=True) as bar:
-            report = evaluate_models(store, detectors, taxonomy, out, progress=bar.update)
+            report = evaluate_models(store, detectors, taxonomy, out, progress=bar.update, options=options)
     except (EvaluateError, DetectorError, StoreError, TileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

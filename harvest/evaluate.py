@@ -30,7 +30,9 @@ from harvest.export import label_boxes
 from harvest.media import read_image
 from harvest.merge import merge_boxes
 from harvest.metrics import ImageResult, confusion_matrix, evaluate, match_predictions, merge_effect, pr_curve
+from harvest.pass_study import pass_study
 from harvest.store import MissionStore
+from harvest.tiles import TiledDetections
 from harvest.types import FrameStatus
 
 CONFS = (0.05, 0.1, 0.25, 0.5)
@@ -44,12 +46,43 @@ class EvaluateError(RuntimeError):
 
 
 @dataclass(frozen=True)
+class EvaluateOptions:
+    """How the models run on the ground-truth frames: whole at ``imgsz``, or tiled (harvest.tiles)."""
+
+    imgsz: int = 640
+    device: str = "cpu"
+    tile: int | None = None
+    tile_overlap: float = 0.2
+    full_frame: bool = True
+    tile_imgsz: int | None = None
+
+    def detectors(self, models) -> dict[str, Detector]:
+        """One detector per weights file, at the study's lowest confidence, as these options run it.
+        DetectorError / TileError name what is wrong."""
+        from harvest.detect import YoloDetector
+        from harvest.tiles import check_tile_settings, make_detector
+
+        if self.tile:
+            check_tile_settings(self.tile, self.tile_overlap)
+        return {str(m): make_detector(YoloDetector(m, conf=CONFS[0], imgsz=self.imgsz, device=self.device),
+                                      tile=self.tile, overlap=self.tile_overlap, full_frame=self.full_frame,
+                                      tile_imgsz=self.tile_imgsz)
+                for m in models}
+
+    def describe(self) -> dict:
+        tiles = {"tile": self.tile, "overlap": self.tile_overlap, "full_frame": self.full_frame,
+                 "tile_imgsz": self.tile_imgsz or self.tile} if self.tile else None
+        return {"imgsz": self.imgsz, "tiles": tiles}
+
+
+@dataclass(frozen=True)
 class FramePredictions:
     gt_boxes: np.ndarray
     gt_classes: np.ndarray
     boxes: np.ndarray
     scores: np.ndarray
     classes: np.ndarray
+    windows: np.ndarray | None = None  # per raw box, its tile (NaN: full frame); None: untiled
 
 
 def ground_truth(store: MissionStore, taxonomy: Taxonomy) -> list[tuple[dict, np.ndarray, np.ndarray]]:
@@ -75,8 +108,9 @@ def predict_frames(store: MissionStore, frames, detector: Detector, taxonomy: Ta
         for (_frame, gb, gc), raw in zip(chunk, detector.predict(images), strict=True):
             ids = [mapping[detector.names[c]] for c in raw.class_ids.tolist()]
             keep = [k for k, c in enumerate(ids) if c is not None]
+            windows = raw.windows[keep] if isinstance(raw, TiledDetections) else None
             out.append(FramePredictions(gb, gc, raw.boxes[keep], raw.scores[keep],
-                                        np.array([ids[k] for k in keep], dtype=np.int64)))
+                                        np.array([ids[k] for k in keep], dtype=np.int64), windows))
         if progress is not None:
             progress(len(chunk))
     return out
@@ -135,10 +169,13 @@ def best_threshold(rows: list[dict], conf: float) -> float | None:
 
 
 def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonomy: Taxonomy, out: Path,
-                    progress=None) -> dict:
+                    progress=None, options: EvaluateOptions | None = None) -> dict:
+    """Run each detector over the mission's ground-truth frames and write the report (see above)."""
     frames = ground_truth(store, taxonomy)
     report = {"mission": store.root.name, "frames": len(frames),
               "objects": int(sum(len(g) for _, g, _ in frames)), "models": {}}
+    if options is not None:
+        report["inference"] = options.describe()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for name, det in detectors.items():
@@ -155,7 +192,13 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
         _plot_confusion(cm, taxonomy.names, out / f"confusion_{slug}.png", name)
         _plot_pr(lowconf, taxonomy.names, out / f"pr_{slug}.png", name)
         _plot_study(study, out / f"merge_study_{slug}.png", name)
+        if all(p.windows is not None for p in preds):
+            passes = pass_study([(p.gt_boxes, p.boxes[p.scores >= MISSION_CONF], p.windows[p.scores >= MISSION_CONF])
+                                 for p in preds])
+        else:
+            passes = None
         report["models"][name] = {
+            "passes": passes,
             "map50": table.map50, "map50_95": table.map50_95,
             "precision": at_conf.precision, "recall": at_conf.recall,
             "classes": [{**r.__dict__, "precision": a.precision, "recall": a.recall}
@@ -169,13 +212,25 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
     return report
 
 
+def _inference_line(report: dict) -> str:
+    inf = report.get("inference")
+    if not inf:
+        return ""
+    t = inf.get("tiles")
+    if not t:
+        return f"Whole frames at imgsz {inf['imgsz']}. "
+    full = f" plus the full frame at imgsz {inf['imgsz']}" if t["full_frame"] else ""
+    return f"Tiles of {t['tile']} px (overlap {t['overlap']}, imgsz {t['tile_imgsz']}){full}. "
+
+
 def _slug(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in Path(name).stem) or "model"
 
 
 def _markdown(report: dict, taxonomy: Taxonomy) -> str:
     lines = [f"# Evaluation of mission `{report['mission']}`", "",
-             f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects. "
+             f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects "
+             f"(human boxes and confirmed predictions only). {_inference_line(report)}"
              f"P and R at conf {MISSION_CONF} after the IoS {MISSION_THRESHOLD} merge; AP over all boxes "
              f"from conf {CONFS[0]}, merged.", ""]
     names = list(report["models"])
@@ -201,6 +256,14 @@ def _markdown(report: dict, taxonomy: Taxonomy) -> str:
                 f"| {r['duplicates_per_object_before']:.3f} → {r['duplicates_per_object_after']:.3f} "
                 f"| {r['recall_before']:.3f} → {r['recall_after']:.3f} "
                 f"| {r['precision_before']:.3f} → {r['precision_after']:.3f} | {r['objects_lost']} |")
+        if m.get("passes"):
+            ps = m["passes"]
+            lines += ["", f"### Where boxes come from (tiled, conf {MISSION_CONF}, before the merge)", "",
+                      "| objects | found by full frame only | tiles only | both | missed | recall full / tiles / any "
+                      "| duplicates within a pass | across passes | seam fragments |", "|---|---|---|---|---|---|---|---|---|",
+                      f"| {ps['objects']} | {ps['found_full_only']} | {ps['found_tiles_only']} | {ps['found_both']} "
+                      f"| {ps['missed']} | {ps['recall_full']:.3f} / {ps['recall_tiles']:.3f} / {ps['recall_any']:.3f} "
+                      f"| {ps['duplicates_within_pass']} | {ps['duplicates_across_passes']} | {ps['seam_fragments']} |"]
         best = ", ".join(f"conf {c}: {t}" for c, t in m["best_threshold"].items())
         lines += ["", f"Best cut-off (fewest duplicates, at most 1 % of objects lost): {best}.", "",
                   f"![merge study](merge_study_{slug}.png)"]
