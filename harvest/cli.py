@@ -37,7 +37,8 @@ def cmd_demo(args) -> int:
     code = main([
         *(["--classes", args.classes] if args.classes else []),
         "record", str(frames[0].parent), "--mission", "demo", "--workspace", str(workspace),
-        "--merge-threshold", str(args.merge_threshold), "--imgsz", "640", *(["--quiet"] if args.quiet else []),
+        "--merge-threshold", str(args.merge_threshold), "--merge-box", args.merge_box, "--imgsz", "640",
+        *(["--quiet"] if args.quiet else []),
     ])
     if code != EXIT_OK:
         return code
@@ -86,6 +87,7 @@ def cmd_merge(args) -> int:
         threshold=args.merge_threshold,
         metric=args.metric,
         protected=protected,
+        box=args.merge_box,
         progress=not args.quiet,
     )
     for problem in report.problems:
@@ -121,7 +123,7 @@ def cmd_record(args) -> int:
 
     taxonomy = _taxonomy(args)
     options = RecordOptions(
-        conf=args.conf, imgsz=args.imgsz, merge_threshold=args.merge_threshold, metric="ios",
+        conf=args.conf, imgsz=args.imgsz, merge_threshold=args.merge_threshold, metric="ios", merge_box=args.merge_box,
         every=args.every, batch=args.batch, strict=args.strict, max_frames=args.max_frames,
         tile=args.tile, tile_overlap=args.tile_overlap, full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
     )
@@ -376,7 +378,8 @@ def cmd_evaluate(args) -> int:
     try:
         store = MissionStore.open(mission_dir(ws, args.mission))
         options = EvaluateOptions(imgsz=args.imgsz, device=args.device, tile=args.tile, tile_overlap=args.tile_overlap,
-                                  full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz)
+                                  full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
+                                  merge_box=args.merge_box)
         detectors = options.detectors(args.model)
         total = len(store.view().frames("reviewed")) * len(detectors)
         with tqdm(total=total, unit="frame", desc="evaluate", disable=args.quiet, dynamic_ncols=True) as bar:
@@ -597,6 +600,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--imgsz", type=_positive, default=640)
     ev.add_argument("--device", default="cpu")
     _tile_options(ev)
+    from harvest.merge_geometry import BOX_RULES, DEFAULT_BOX_RULE
+
+    ev.add_argument("--merge-box", choices=BOX_RULES, default=DEFAULT_BOX_RULE,
+                    help="the merged box the metrics use; the report compares every rule (default: %(default)s)")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(ev)
     ev.set_defaults(func=cmd_evaluate)
@@ -619,9 +626,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _merge_options(p: argparse.ArgumentParser) -> None:
+    from harvest.merge_geometry import BOX_RULES, DEFAULT_BOX_RULE
+
     p.add_argument(
         "--merge-threshold", type=_unit_interval, default=0.8,
         help="overlap at which two boxes are one object, in (0, 1] (default: %(default)s)",
+    )
+    p.add_argument(
+        "--merge-box", choices=BOX_RULES, default=DEFAULT_BOX_RULE,
+        help="the merged box: enclose all members (the paper), the best member's box, the score-weighted mean, "
+        "or fuse (average shifted copies, enclose seam halves into their whole) (default: %(default)s)",
     )
     if p.prog.endswith("merge"):
         p.add_argument(

@@ -27,8 +27,10 @@ from harvest.atomic import atomic_write_text
 from harvest.classes import Taxonomy
 from harvest.detect import Detector
 from harvest.export import label_boxes
+from harvest.geometry_study import geometry_study, plot_geometry_study
 from harvest.media import read_image
 from harvest.merge import merge_boxes
+from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.metrics import ImageResult, confusion_matrix, evaluate, match_predictions, merge_effect, pr_curve
 from harvest.pass_study import pass_study
 from harvest.store import MissionStore
@@ -55,6 +57,7 @@ class EvaluateOptions:
     tile_overlap: float = 0.2
     full_frame: bool = True
     tile_imgsz: int | None = None
+    merge_box: str = DEFAULT_BOX_RULE
 
     def detectors(self, models) -> dict[str, Detector]:
         """One detector per weights file, at the study's lowest confidence, as these options run it.
@@ -72,7 +75,7 @@ class EvaluateOptions:
     def describe(self) -> dict:
         tiles = {"tile": self.tile, "overlap": self.tile_overlap, "full_frame": self.full_frame,
                  "tile_imgsz": self.tile_imgsz or self.tile} if self.tile else None
-        return {"imgsz": self.imgsz, "tiles": tiles}
+        return {"imgsz": self.imgsz, "tiles": tiles, "merge_box": self.merge_box}
 
 
 @dataclass(frozen=True)
@@ -121,9 +124,9 @@ def _filtered(p: FramePredictions, conf: float):
     return p.boxes[m], p.scores[m], p.classes[m]
 
 
-def _merged(p: FramePredictions, conf: float, threshold: float, taxonomy: Taxonomy):
+def _merged(p: FramePredictions, conf: float, threshold: float, taxonomy: Taxonomy, box: str = DEFAULT_BOX_RULE):
     b, s, c = _filtered(p, conf)
-    m = merge_boxes(b, s, c, threshold=threshold, protected=taxonomy.protected_ids)
+    m = merge_boxes(b, s, c, threshold=threshold, protected=taxonomy.protected_ids, box=box)
     return m.boxes, m.scores, m.class_ids
 
 
@@ -138,14 +141,14 @@ def _pr(preds: list[tuple[np.ndarray, np.ndarray, np.ndarray]], gts) -> tuple[fl
     return (tp / n_pred if n_pred else 0.0), (tp / n_gt if n_gt else 0.0)
 
 
-def merge_study(preds: list[FramePredictions], taxonomy: Taxonomy) -> list[dict]:
+def merge_study(preds: list[FramePredictions], taxonomy: Taxonomy, box: str = DEFAULT_BOX_RULE) -> list[dict]:
     rows = []
     gts = [(p.gt_boxes, p.gt_classes) for p in preds]
     for conf in CONFS:
         before = [_filtered(p, conf) for p in preds]
         p_before, r_before = _pr(before, gts)
         for thr in THRESHOLDS:
-            after = [_merged(p, conf, thr, taxonomy) for p in preds]
+            after = [_merged(p, conf, thr, taxonomy, box) for p in preds]
             eff = merge_effect([(p.gt_boxes, b[0], a[0]) for p, b, a in zip(preds, before, after, strict=True)])
             p_after, r_after = _pr(after, gts)
             rows.append({
@@ -180,15 +183,19 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
     out.mkdir(parents=True, exist_ok=True)
     for name, det in detectors.items():
         preds = predict_frames(store, frames, det, taxonomy, progress=progress)
-        merged = [_merged(p, MISSION_CONF, MISSION_THRESHOLD, taxonomy) for p in preds]
+        box = options.merge_box if options is not None else DEFAULT_BOX_RULE
+        merged = [_merged(p, MISSION_CONF, MISSION_THRESHOLD, taxonomy, box) for p in preds]
         images = [ImageResult.of(b, s, c, p.gt_boxes, p.gt_classes) for p, (b, s, c) in zip(preds, merged, strict=True)]
-        lowconf = [ImageResult.of(*_merged(p, CONFS[0], MISSION_THRESHOLD, taxonomy), p.gt_boxes, p.gt_classes)
+        lowconf = [ImageResult.of(*_merged(p, CONFS[0], MISSION_THRESHOLD, taxonomy, box), p.gt_boxes, p.gt_classes)
                    for p in preds]
         table = evaluate(lowconf, taxonomy.names, conf=MISSION_CONF)
         at_conf = evaluate(images, taxonomy.names, conf=MISSION_CONF)
         cm = confusion_matrix(images, len(taxonomy), conf=MISSION_CONF)
-        study = merge_study(preds, taxonomy)
+        study = merge_study(preds, taxonomy, box)
+        geometry = geometry_study([(p.gt_boxes, *_filtered(p, MISSION_CONF)) for p in preds],
+                                  threshold=MISSION_THRESHOLD, protected=taxonomy.protected_ids)
         slug = _slug(name)
+        plot_geometry_study(geometry, out / f"merge_geometry_{slug}.png", name)
         _plot_confusion(cm, taxonomy.names, out / f"confusion_{slug}.png", name)
         _plot_pr(lowconf, taxonomy.names, out / f"pr_{slug}.png", name)
         _plot_study(study, out / f"merge_study_{slug}.png", name)
@@ -205,6 +212,8 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
                         for r, a in zip(table.rows, at_conf.rows, strict=True)],
             "confusion": cm.tolist(),
             "merge_study": study,
+            "merge_box": box,
+            "merge_geometry": geometry,
             "best_threshold": {str(c): best_threshold(study, c) for c in CONFS},
         }
     atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
@@ -264,6 +273,14 @@ def _markdown(report: dict, taxonomy: Taxonomy) -> str:
                       f"| {ps['objects']} | {ps['found_full_only']} | {ps['found_tiles_only']} | {ps['found_both']} "
                       f"| {ps['missed']} | {ps['recall_full']:.3f} / {ps['recall_tiles']:.3f} / {ps['recall_any']:.3f} "
                       f"| {ps['duplicates_within_pass']} | {ps['duplicates_across_passes']} | {ps['seam_fragments']} |"]
+        lines += ["", f"### The merged box's geometry (conf {MISSION_CONF}, IoS {MISSION_THRESHOLD}; this report "
+                  f"uses `{m['merge_box']}`)", "",
+                  "| rule | size | objects | found before → after | lost | dup/object | mean IoU of the kept box |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in m["merge_geometry"]:
+            lines.append(f"| {r['rule']} | {r['size']} | {r['objects']} | {r['found_before']} → {r['found_after']} "
+                         f"| {r['lost']} | {r['duplicates_per_object']:.3f} | {r['mean_iou']:.3f} |")
+        lines += ["", f"![merge geometry](merge_geometry_{slug}.png)"]
         best = ", ".join(f"conf {c}: {t}" for c, t in m["best_threshold"].items())
         lines += ["", f"Best cut-off (fewest duplicates, at most 1 % of objects lost): {best}.", "",
                   f"![merge study](merge_study_{slug}.png)"]

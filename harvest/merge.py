@@ -44,6 +44,7 @@ from functools import cached_property
 import numpy as np
 
 from harvest.geometry import OVERLAP_METRICS, paired_intersection, paired_overlap
+from harvest.merge_geometry import check_box_rule, cluster_boxes
 
 SAME_EXTENT_IOU = 0.5
 """A protected box still merges with an unprotected one of the same extent: IoU at least this."""
@@ -134,6 +135,7 @@ def merge_boxes(
     metric: str = "ios",
     protected=(),
     groups=None,
+    box: str = "enclose",
 ) -> Merged:
     """Merge overlapping predictions into one box per object (see the module docstring for the rule).
 
@@ -147,12 +149,16 @@ def merge_boxes(
         groups: optional ``(n,)`` ints; boxes of different groups never merge. The recorder merges a
             whole batch of frames in one call this way (group = frame), which costs far less than a
             call per frame. Output rows are then ordered by group first.
+        box: how a cluster becomes one box (harvest.merge_geometry): ``"enclose"`` (the paper's
+            enclosing rectangle, used while merging), ``"best"``, ``"weighted"`` or ``"fuse"``. The
+            clusters, scores and classes are the same for every rule.
 
     Raises:
         ValueError: on mismatched lengths, NaN/inf, negative width or height (naming the index), a
             threshold outside ``(0, 1]`` or an unknown metric.
     """
     b, s, c = _validate(boxes, scores, class_ids, threshold, metric)
+    check_box_rule(box)
     n = len(b)
     protected_ids = np.unique(np.asarray(list(protected), dtype=np.int64))
     g = _as_groups(groups, n)
@@ -173,6 +179,7 @@ def merge_boxes(
         owner = comp[owner]
         active = sizes > 1
 
+    cur_b = cluster_boxes(box, b, s, c, owner, cur_b)
     # canonical order: best score first, then coordinates and class, so any input order gives the same arrays
     order = np.lexsort((cur_c, cur_b[:, 3], cur_b[:, 2], cur_b[:, 1], cur_b[:, 0], -cur_s, cur_g))
     rank = np.empty_like(order)

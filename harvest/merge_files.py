@@ -46,7 +46,8 @@ def expand_inputs(paths: Iterable[Path]) -> list[Path]:
 
 
 def merge_prediction_files(
-    paths: Iterable[Path], out_dir: Path, *, threshold=0.8, metric="ios", protected=(), progress=True
+    paths: Iterable[Path], out_dir: Path, *, threshold=0.8, metric="ios", protected=(), progress=True,
+    box: str = "enclose",
 ) -> MergeFilesReport:
     report = MergeFilesReport()
     files = expand_inputs(paths)
@@ -70,7 +71,7 @@ def merge_prediction_files(
         scores = labels.conf if labels.conf is not None else np.zeros(0)
         m = merge_boxes(
             xywhn_to_xyxy(labels.xywhn, 1, 1), scores, labels.class_ids,
-            threshold=threshold, metric=metric, protected=protected,
+            threshold=threshold, metric=metric, protected=protected, box=box,
         )
         atomic_write_text(target, format_yolo_txt(m.class_ids, xyxy_to_xywhn(m.boxes, 1, 1), m.scores))
         written[path.name] = path

@@ -40,6 +40,7 @@ from harvest.media import (
     sha256_bytes,
 )
 from harvest.merge import merge_boxes
+from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.store import MissionStore, StoreError
 from harvest.store.mission import utc_now
 from harvest.tiles import tile_of
@@ -60,6 +61,7 @@ class RecordOptions:
     imgsz: int = 640
     merge_threshold: float = 0.8
     metric: str = "ios"
+    merge_box: str = DEFAULT_BOX_RULE  # how a cluster becomes one box (harvest.merge_geometry)
     every: int = 1
     batch: int = 8
     strict: bool = False
@@ -346,6 +348,7 @@ class Recorder:
         m = merge_boxes(
             boxes, scores, classes, groups=np.repeat(np.arange(len(batch)), sizes),
             threshold=self.options.merge_threshold, metric=self.options.metric, protected=self._protected,
+            box=self.options.merge_box,
         )
         rows_of = np.split(np.arange(len(m)), np.searchsorted(m.groups, np.arange(1, len(batch))))
         members, class_scores, flagged = m.members, m.class_scores, m.flagged
@@ -453,7 +456,7 @@ def _run_info(detector, options: RecordOptions) -> dict:
         "parameters": {
             "conf": options.conf,
             "imgsz": options.imgsz,
-            "merge": {"threshold": options.merge_threshold, "metric": options.metric},
+            "merge": {"threshold": options.merge_threshold, "metric": options.metric, "box": options.merge_box},
             "every": options.every,
             **({"tiles": {"tile": options.tile, "overlap": options.tile_overlap, "full_frame": options.full_frame,
                           "tile_imgsz": options.tile_imgsz or options.tile}} if options.tile else {}),

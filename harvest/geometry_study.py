@@ -1,0 +1,92 @@
+"""The merged box's geometry, measured: each rule of harvest.merge_geometry by object size.
+
+For every rule the clusters are the same (the filter's), so the rules differ only in the box they
+keep. Objects are bucketed by size (the square root of the ground-truth area: under 32 px, 32-96,
+over 96, the COCO cut-offs). Per bucket and rule:
+
+* ``duplicates_per_object``: merged boxes matched to an object (IoU >= 0.5) beyond the first;
+* ``lost``: objects some raw box found (IoU >= 0.5) that no merged box finds;
+* ``mean_iou``: the mean IoU of each found object with its best merged box (how tight labels are).
+
+The default rule is read from this table (see README).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvest.geometry import as_boxes, iou_matrix
+from harvest.merge import merge_boxes
+from harvest.merge_geometry import BOX_RULES
+from harvest.metrics import hits_per_object
+
+SIZES = (("small <32", 0.0, 32.0), ("medium 32-96", 32.0, 96.0), ("large >96", 96.0, np.inf))
+MATCH_IOU = 0.5
+
+
+def _bucket(gt: np.ndarray) -> np.ndarray:
+    side = np.sqrt(np.maximum(gt[:, 2] - gt[:, 0], 0) * np.maximum(gt[:, 3] - gt[:, 1], 0))
+    out = np.zeros(len(gt), dtype=np.int64)
+    for k, (_, lo, hi) in enumerate(SIZES):
+        out[(side >= lo) & (side < hi)] = k
+    return out
+
+
+def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
+    """``frames``: (gt boxes, raw boxes, scores, classes) per frame, raw boxes already at the conf
+    studied. One row per rule and size bucket, plus an "all" bucket per rule."""
+    acc = {(r, k): {"objects": 0, "found_before": 0, "found_after": 0, "lost": 0, "duplicates": 0, "iou_sum": 0.0}
+           for r in BOX_RULES for k in range(len(SIZES) + 1)}
+    for gt, boxes, scores, classes in frames:
+        gt = as_boxes(gt)
+        if not len(gt):
+            continue
+        bucket = _bucket(gt)
+        found_before = hits_per_object(boxes, gt, MATCH_IOU) > 0
+        for rule in BOX_RULES:
+            m = merge_boxes(boxes, scores, classes, threshold=threshold, protected=protected, box=rule)
+            hits = hits_per_object(m.boxes, gt, MATCH_IOU)
+            best_iou = iou_matrix(m.boxes, gt).max(axis=0) if len(m) else np.zeros(len(gt))
+            for k in (*range(len(SIZES)), len(SIZES)):
+                sel = bucket == k if k < len(SIZES) else np.ones(len(gt), bool)
+                a = acc[(rule, k)]
+                a["objects"] += int(sel.sum())
+                a["found_before"] += int(found_before[sel].sum())
+                a["found_after"] += int((hits[sel] > 0).sum())
+                a["lost"] += int((found_before & (hits == 0))[sel].sum())
+                a["duplicates"] += int(np.clip(hits[sel] - 1, 0, None).sum())
+                a["iou_sum"] += float(best_iou[sel & (hits > 0)].sum())
+    rows = []
+    names = [s[0] for s in SIZES] + ["all"]
+    for (rule, k), a in acc.items():
+        rows.append({
+            "rule": rule, "size": names[k], "objects": a["objects"], "found_before": a["found_before"],
+            "found_after": a["found_after"], "lost": a["lost"],
+            "duplicates_per_object": a["duplicates"] / a["objects"] if a["objects"] else 0.0,
+            "mean_iou": a["iou_sum"] / a["found_after"] if a["found_after"] else 0.0,
+            "kept_share": a["found_after"] / a["found_before"] if a["found_before"] else 0.0,
+        })
+    return rows
+
+
+def plot_geometry_study(rows: list[dict], path, title: str) -> None:
+    """Two panels by size bucket: objects kept by the merge (share of those found before), mean IoU."""
+    from harvest.evaluate import _plt, _save
+
+    plt = _plt()
+    sizes = [s[0] for s in SIZES] + ["all"]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.8 / len(BOX_RULES)
+    for n, rule in enumerate(BOX_RULES):
+        mine = {r["size"]: r for r in rows if r["rule"] == rule}
+        x = np.arange(len(sizes)) + n * width
+        a1.bar(x, [mine[s]["kept_share"] for s in sizes], width, label=rule)
+        a2.bar(x, [mine[s]["mean_iou"] for s in sizes], width, label=rule)
+    for ax, label in ((a1, "objects kept by the merge (of those found before)"), (a2, "mean IoU of the kept box")):
+        ax.set_xticks(np.arange(len(sizes)) + 0.4 - width / 2, sizes)
+        ax.set_ylabel(label)
+        ax.set_ylim(0, 1.05)
+    a1.legend(fontsize=8)
+    fig.suptitle(f"merged box geometry: {title}")
+    _save(fig, path)
+    plt.close(fig)

@@ -1,0 +1,86 @@
+"""How a cluster of boxes that the merge filter joined becomes one box: the merged box's geometry.
+
+The clusters are the filter's (connected components on the grown boxes, protected classes guarded);
+only the final box differs:
+
+* ``enclose``: the rectangle enclosing every member, the paper's rule. On a small object the
+  union of slightly shifted boxes grows past the object: on real 29-px SeaDronesSee swimmers it lost
+  40 of 143 found objects to IoU < 0.5.
+* ``best``: the best-scoring member's own box.
+* ``weighted``: the score-weighted mean of the members' coordinates, as in weighted box fusion.
+* ``fuse``: the shifted copies of the best member (IoU >= 0.5 with it, neither nested in it nor
+  holding it) are averaged by score. A member that holds that average (covers at least 0.8 of it and
+  is larger: the best box was a seam half or a part of the object) is enclosed; a member that is a
+  part of it changes nothing. So it encloses where enclosing is right (a box cut by a tile seam and
+  the whole box from the neighbouring tile) and averages where enclosing bloats.
+
+Every rule is vectorised over all clusters at once (no loop over boxes or clusters).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvest.geometry import area, paired_intersection, paired_overlap
+
+BOX_RULES = ("enclose", "best", "weighted", "fuse")
+DEFAULT_BOX_RULE = "enclose"
+COPY_IOU = 0.5
+"""A member with at least this IoU with the best member is a shifted copy of it."""
+NESTED_IOS, SAME_IOU = 0.95, 0.8
+"""A member that lies inside the best member or holds it (IoS >= 0.95) and is not the same box
+(IoU < 0.8) is nested: a part or a whole, never a copy (a tile seam's half has IoU 0.5 with its whole)."""
+CONTAINS = 0.8
+"""A member covering at least this share of the fused copies' box holds it (the copies were a part)."""
+
+
+def check_box_rule(rule: str) -> str:
+    if rule not in BOX_RULES:
+        raise ValueError(f"unknown merge box rule {rule!r}; expected one of {', '.join(BOX_RULES)}")
+    return rule
+
+
+def best_members(owner: np.ndarray, scores: np.ndarray, classes: np.ndarray, k: int) -> np.ndarray:
+    """Index of the best-scoring input box of each of the ``k`` clusters (ties: lower class id)."""
+    order = np.lexsort((classes, -scores, owner))
+    starts = np.flatnonzero(np.r_[True, owner[order][1:] != owner[order][:-1]])
+    best = np.empty(k, dtype=np.int64)
+    best[owner[order][starts]] = order[starts]
+    return best
+
+
+def _weighted_mean(boxes: np.ndarray, weights: np.ndarray, owner: np.ndarray, k: int) -> np.ndarray:
+    total = np.bincount(owner, weights=weights, minlength=k)
+    total = np.where(total > 0, total, 1.0)
+    return np.column_stack([np.bincount(owner, weights=weights * boxes[:, j], minlength=k) / total for j in range(4)])
+
+
+def cluster_boxes(rule: str, boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, owner: np.ndarray,
+                  enclosed: np.ndarray) -> np.ndarray:
+    """The box of each cluster under ``rule``. ``owner[i]``: the cluster of input box i; ``enclosed``:
+    the clusters' enclosing boxes (the filter's own output, returned as it is for ``enclose``)."""
+    k = len(enclosed)
+    if rule == "enclose" or k == 0:
+        return enclosed
+    weights = np.maximum(scores, 1e-12)
+    if rule == "weighted":
+        return _weighted_mean(boxes, weights, owner, k)
+    best = best_members(owner, scores, classes, k)
+    if rule == "best":
+        return boxes[best].copy()
+    # fuse
+    ref = boxes[best[owner]]
+    iou = paired_overlap(boxes, ref, "iou")
+    nested = (paired_overlap(boxes, ref, "ios") >= NESTED_IOS) & (iou < SAME_IOU)  # a part, or a whole
+    copies = (iou >= COPY_IOU) & ~nested
+    core = _weighted_mean(boxes, np.where(copies, weights, 0.0), owner, k)
+    core_of = core[owner]
+    holds = (~copies & (area(boxes) > area(core_of))
+             & (paired_intersection(boxes, core_of) >= CONTAINS * np.maximum(area(core_of), 1e-12)))
+    out = core.copy()
+    idx = np.flatnonzero(holds)
+    np.minimum.at(out[:, 0], owner[idx], boxes[idx, 0])
+    np.minimum.at(out[:, 1], owner[idx], boxes[idx, 1])
+    np.maximum.at(out[:, 2], owner[idx], boxes[idx, 2])
+    np.maximum.at(out[:, 3], owner[idx], boxes[idx, 3])
+    return out
