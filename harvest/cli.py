@@ -396,7 +396,6 @@ def cmd_evaluate(args) -> int:
 
 def cmd_app(args) -> int:
     import os
-    import subprocess
 
     from harvest.workspace import workspace_dir
 
@@ -413,11 +412,13 @@ def cmd_app(args) -> int:
         "--browser.gatherUsageStats", "false", "--client.showErrorDetails", "none",
         "--client.toolbarMode", "minimal", "--server.fileWatcherType", "none", "--global.developmentMode", "false",
     ]
-    print(f"harvest app on http://{args.address}:{args.port}  (workspace {env['HARVEST_WORKSPACE']}; Ctrl-C stops)")
-    try:
-        return subprocess.call(cmd, env=env, cwd=app.parent.parent)
-    except KeyboardInterrupt:
-        return EXIT_OK
+    print(f"harvest app on http://{args.address}:{args.port}  (workspace {env['HARVEST_WORKSPACE']}; Ctrl-C stops)",
+          flush=True)
+    # exec, not a child: this process becomes the server, so SIGTERM or Ctrl-C reach Streamlit itself
+    # and nothing is left listening when `harvest app` is stopped
+    os.chdir(app.parent.parent)
+    os.execve(sys.executable, cmd, env)
+    return EXIT_OK  # not reached
 
 
 def cmd_classes(args) -> int:

@@ -24,7 +24,7 @@ import pytest
 from harvest.classes import load_taxonomy
 from harvest.record import Recorder, iter_source
 from harvest.store import MissionStore
-from tests.helpers import ClusterDetector, write_frames
+from tests.helpers import ClusterDetector, stop_process_group, write_frames
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
@@ -60,13 +60,7 @@ def serve(workspace: Path):
             pytest.fail(f"harvest app did not start: {proc.stdout.read()}")
         yield url
     finally:
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            try:
-                os.killpg(proc.pid, sig)
-                proc.wait(timeout=10)
-                break
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                continue
+        stop_process_group(proc)
 
 
 @pytest.fixture
@@ -231,3 +225,29 @@ def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, tm
     predicted = _edge_coverage(shot, x1 * k, y1 * k, y2 * k, colour[prediction["class_name"]])
     assert human > 0.9, human  # solid, in the swimmer colour
     assert 0.3 < predicted < 0.85, predicted  # dashed, in its class colour
+
+
+def test_sigterm_to_harvest_app_frees_its_port_and_leaves_no_child(tmp_path):
+    (tmp_path / "ws").mkdir()
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harvest.cli", "app", "--workspace", str(tmp_path / "ws"), "--port", str(port)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+    try:
+        wait_for(lambda: _answers(port), timeout=60, what="harvest app to start")
+        proc.send_signal(signal.SIGTERM)  # to `harvest app` alone, as a service manager would
+        proc.wait(timeout=5)
+        assert not _answers(port)
+        with pytest.raises(ProcessLookupError):
+            os.killpg(proc.pid, 0)  # nothing of its process group is left
+    finally:
+        stop_process_group(proc)
+
+
+def _answers(port: int) -> bool:
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/_stcore/health", timeout=1) as r:
+            return r.status == 200
+    except OSError:
+        return False

@@ -15,7 +15,7 @@ from harvest.classes import load_taxonomy
 from harvest.record import Recorder, iter_source
 from harvest.store import MissionStore
 from harvest.telemetry import read_log
-from tests.helpers import ClusterDetector, write_frames
+from tests.helpers import ClusterDetector, stop_process_group, write_frames
 from tests.test_app_browser import CHROMIUM, ROOT, wait_for
 
 TAX = load_taxonomy()
@@ -42,7 +42,8 @@ def test_clicking_a_detection_on_the_map_opens_its_frame(realdata, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     proc = subprocess.Popen([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(tmp_path / "ws"),
-                             "--port", str(port)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+                             "--port", str(port)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                            start_new_session=True)
     try:
         url = f"http://127.0.0.1:{port}"
 
@@ -75,5 +76,4 @@ def test_clicking_a_detection_on_the_map_opens_its_frame(realdata, tmp_path):
             assert frame in frames
             browser.close()
     finally:
-        proc.terminate()
-        proc.wait(timeout=15)
+        stop_process_group(proc)

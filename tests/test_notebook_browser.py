@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from harvest.store import MissionStore
+from tests.helpers import stop_process_group
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
@@ -42,7 +43,7 @@ def test_review_notebook_in_a_real_front_end(tmp_path, module, path):
         [sys.executable, "-m", module, "--no-browser", "--allow-root", f"--port={port}", "--ServerApp.ip=127.0.0.1",
          "--ServerApp.token=", "--ServerApp.password=", f"--ServerApp.root_dir={tmp_path}",
          "--LabApp.news_url=", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=tmp_path,
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=tmp_path, start_new_session=True,
     )
     try:
         deadline = time.monotonic() + 90
@@ -89,8 +90,4 @@ def test_review_notebook_in_a_real_front_end(tmp_path, module, path):
         (det_id,) = relabel["after"]
         assert view.detection(det_id)["class_name"] == "drowning_person"
     finally:
-        lab.terminate()
-        try:
-            lab.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            lab.kill()
+        stop_process_group(lab)
