@@ -220,6 +220,10 @@ class QueueItem:
     reason: str
 
 
+LOW_SCORE = 0.25
+"""A prediction under this score is flagged "low score": at conf 0.1 these are the likeliest false alarms."""
+
+
 def detection_risk(det: dict, protected_names: frozenset[str]) -> int:
     classes = set(det.get("class_scores") or {}) | {det.get("class_name")}
     if len(det.get("members") or ()) > 1 and classes & protected_names and len(classes) > 1:
@@ -228,7 +232,9 @@ def detection_risk(det: dict, protected_names: frozenset[str]) -> int:
         return RISK_PROTECTED
     if len(det.get("class_scores") or {}) > 1:
         return RISK_DISAGREE
-    return RISK_SCORE
+    if det.get("kind") != Kind.HUMAN and float(det.get("score", 1.0)) < LOW_SCORE:
+        return RISK_SCORE
+    return RISK_NONE
 
 
 def review_queue(view: MissionView, taxonomy: Taxonomy, *, cls: str | None = None,

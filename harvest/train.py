@@ -60,7 +60,7 @@ def train_yolo(
         best = run / "weights" / "best.pt"
         if not best.is_file():
             best = run / "weights" / "last.pt"
-        metrics = _final_metrics(run / "results.csv")
+        metrics = _checkpoint_metrics(best) or _final_metrics(run / "results.csv")
         out_weights.parent.mkdir(parents=True, exist_ok=True)
         tmp_out = out_weights.with_name(f".{out_weights.name}.tmp")
         shutil.copyfile(best, tmp_out)
@@ -83,8 +83,25 @@ def train_yolo(
     return TrainResult(weights=out_weights, card=card_path, metrics=metrics)
 
 
+WANTED = {"metrics/precision(B)": "precision", "metrics/recall(B)": "recall",
+          "metrics/mAP50(B)": "mAP50", "metrics/mAP50-95(B)": "mAP50-95"}
+
+
+def _checkpoint_metrics(weights: Path) -> dict:
+    """The validation metrics stored in the weights themselves (``train_metrics``: the epoch those
+    weights are from, which for best.pt is not the last epoch)."""
+    from ultralytics.utils.patches import torch_load
+
+    try:
+        stored = torch_load(str(weights), map_location="cpu").get("train_metrics") or {}
+    except Exception:  # an older checkpoint layout: fall back to results.csv
+        return {}
+    return {name: round(float(stored[key]), 4) for key, name in WANTED.items() if key in stored}
+
+
 def _final_metrics(results_csv: Path) -> dict:
-    """The last row of Ultralytics' results.csv (mAP50, mAP50-95, P, R of the final epoch)."""
+    """The last row of Ultralytics' results.csv (mAP50, mAP50-95, P, R of the final epoch): the
+    fallback when the weights do not carry their own metrics."""
     if not results_csv.is_file():
         return {}
     lines = [line for line in results_csv.read_text().splitlines() if line.strip()]
@@ -92,8 +109,7 @@ def _final_metrics(results_csv: Path) -> dict:
         return {}
     head = [h.strip() for h in lines[0].split(",")]
     last = [v.strip() for v in lines[-1].split(",")]
-    wanted = {"metrics/precision(B)": "precision", "metrics/recall(B)": "recall",
-              "metrics/mAP50(B)": "mAP50", "metrics/mAP50-95(B)": "mAP50-95"}
+    wanted = WANTED
     out = {}
     for key, value in zip(head, last, strict=False):
         if key in wanted:

@@ -123,3 +123,31 @@ def test_queue_puts_protected_merges_first_then_disagreement_then_low_scores(mis
     assert frames[2] not in [q.frame_id for q in review.review_queue(mission.view(), TAX)]
     assert len(review.review_queue(mission.view(), TAX, status=None)) == 3
     assert review.review_queue(mission.view(), TAX, cls="garbage") == []
+
+
+def test_only_a_frame_with_a_low_scoring_prediction_is_labelled_low_score(mission):
+    """ClusterDetector's lone box scores 0.2 (low); once it is gone the frame has nothing flagged."""
+    view = mission.view()
+    frame = view.frames()[0]["frame_id"]
+    boxes = review.open_boxes(view, frame)
+    lone = next(d for d in boxes if len(d["members"]) == 1)
+    cluster = next(d for d in boxes if len(d["members"]) > 1)
+    review.apply(mission, review.delete, lone["det_id"])
+    review.apply(mission, review.relabel, cluster["det_id"], BOAT, TAX)
+    with mission.transaction() as tx:  # the cluster's members agree now: no disagreement left
+        tx.apply_change(review.Change("test", (frame,), put=({**tx.detection(cluster["det_id"]),
+                                                               "class_scores": {"boat": 0.6}},),
+                                      event={"event_id": "t2", "action": "test", "frame_ids": [frame]}))
+    item = next(q for q in review.review_queue(mission.view(), TAX) if q.frame_id == frame)
+    assert item.reason == "nothing flagged" and item.score == 0.6
+    second = mission.view().frames()[1]["frame_id"]
+    agreed = next(d for d in review.open_boxes(mission.view(), second) if len(d["members"]) > 1)
+    with mission.transaction() as tx:  # the second frame keeps its 0.2 lone box
+        tx.apply_change(review.Change("test", (second,), put=({**agreed, "class_scores": {"boat": 0.6}},),
+                                      event={"event_id": "t3", "action": "test", "frame_ids": [second]}))
+    reasons = {q.frame_id: q.reason for q in review.review_queue(mission.view(), TAX)}
+    assert reasons[second] == "low score"
+    assert list(reasons.values()).count("members disagree on the class") == 1
+    review.apply(mission, review.add_box, frame, [1, 1, 20, 20], SWIMMER, TAX)  # a human box: never low score
+    item = next(q for q in review.review_queue(mission.view(), TAX) if q.frame_id == frame)
+    assert item.reason == "nothing flagged"
