@@ -3,8 +3,9 @@
 A tiled frame costs (tiles + 1) model calls: one per 640-px tile and one for the full frame. This
 measures, in one process and on the same frames:
 
-* the baseline: (tiles + 1) x the median time of one model call on one image (a tile, and the full
-  frame), which is what a user would pay calling the model tile by tile;
+* the baseline: (tiles + 1) x the median time of one model call on one image (each tile of two
+  frames called alone, and the full frame), which is what a user would pay calling the model tile
+  by tile;
 * tiled recording: ``harvest.record.Recorder`` with ``--tile``, everything included (reading and
   decoding the JPEG, batching the tiles, shifting boxes into frame coordinates, the merge, crops,
   originals and the log commit).
@@ -84,12 +85,15 @@ def main(argv=None) -> int:
         frames = four_k_frames(Path(tmp) / "frames", a.repeat)
         base = YoloDetector(a.model, conf=0.1, imgsz=a.imgsz)
         tiles = base.with_imgsz(a.tile)
-        full = np.asarray(Image.open(frames[0]).convert("RGB"))
-        tile_img = np.ascontiguousarray(full[:a.tile, :a.tile])
-        base.predict([full])
-        tiles.predict([tile_img])  # warm up both sizes
-        n_tiles = len(tile_windows(3840, 2160, a.tile))
-        t_tile, t_full = median_call(tiles, tile_img), median_call(base, full)
+        sample = [np.asarray(Image.open(f).convert("RGB")) for f in frames[:: a.repeat][:2]]
+        windows = tile_windows(3840, 2160, a.tile)
+        crops = [np.ascontiguousarray(im[y1:y2, x1:x2]) for im in sample for x1, y1, x2, y2 in windows]
+        base.predict([sample[0]])
+        tiles.predict([crops[0]])  # warm up both sizes
+        n_tiles = len(windows)
+        # one call per image: every tile of two frames (tiles with objects cost more than open water)
+        t_tile = statistics.median(median_call(tiles, c, n=1) for c in crops)
+        t_full = statistics.median(median_call(base, im, n=5) for im in sample)
         baseline = n_tiles * t_tile + t_full
         options = RecordOptions(conf=0.1, imgsz=a.imgsz, tile=a.tile, batch=2)
         store = MissionStore.create(Path(tmp) / "mission")

@@ -126,6 +126,7 @@ def cmd_record(args) -> int:
         conf=args.conf, imgsz=args.imgsz, merge_threshold=args.merge_threshold, metric="ios", merge_box=args.merge_box,
         every=args.every, batch=args.batch, strict=args.strict, max_frames=args.max_frames,
         tile=args.tile, tile_overlap=args.tile_overlap, full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
+        tile_batch=args.tile_batch,
     )
     try:
         kind, total = describe_source(args.source)
@@ -379,7 +380,7 @@ def cmd_evaluate(args) -> int:
         store = MissionStore.open(mission_dir(ws, args.mission))
         options = EvaluateOptions(imgsz=args.imgsz, device=args.device, tile=args.tile, tile_overlap=args.tile_overlap,
                                   full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
-                                  merge_box=args.merge_box)
+                                  merge_box=args.merge_box, tile_batch=args.tile_batch)
         detectors = options.detectors(args.model)
         total = len(store.view().frames("reviewed")) * len(detectors)
         with tqdm(total=total, unit="frame", desc="evaluate", disable=args.quiet, dynamic_ncols=True) as bar:
@@ -654,6 +655,8 @@ def _tile_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tile-imgsz", type=_positive, metavar="PX",
                    help="inference size of a tile (default: the tile size, full resolution)")
     p.add_argument("--no-full-frame", action="store_true", help="with --tile: skip the full-frame pass")
+    p.add_argument("--tile-batch", type=_positive, metavar="N",
+                   help="tiles per model call (default: 1 on a CPU, where batches measured slower; 16 on a GPU)")
 
 
 def _workspace_option(p: argparse.ArgumentParser) -> None:

@@ -58,6 +58,7 @@ class EvaluateOptions:
     full_frame: bool = True
     tile_imgsz: int | None = None
     merge_box: str = DEFAULT_BOX_RULE
+    tile_batch: int | None = None
 
     def detectors(self, models) -> dict[str, Detector]:
         """One detector per weights file, at the study's lowest confidence, as these options run it.
@@ -69,7 +70,7 @@ class EvaluateOptions:
             check_tile_settings(self.tile, self.tile_overlap)
         return {str(m): make_detector(YoloDetector(m, conf=CONFS[0], imgsz=self.imgsz, device=self.device),
                                       tile=self.tile, overlap=self.tile_overlap, full_frame=self.full_frame,
-                                      tile_imgsz=self.tile_imgsz)
+                                      tile_imgsz=self.tile_imgsz, tile_batch=self.tile_batch)
                 for m in models}
 
     def describe(self) -> dict:

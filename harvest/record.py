@@ -70,13 +70,14 @@ class RecordOptions:
     tile_overlap: float = 0.2
     full_frame: bool = True  # with tiles, also a pass over the whole frame at imgsz
     tile_imgsz: int | None = None  # inference size of a tile (default: the tile size)
+    tile_batch: int | None = None  # tiles per model call (default: 1 on a CPU, 16 on a GPU)
 
     def detector(self, base):
         """``base`` (a YoloDetector at ``imgsz``) as these options run it: tiled or whole."""
         from harvest.tiles import make_detector
 
         return make_detector(base, tile=self.tile, overlap=self.tile_overlap, full_frame=self.full_frame,
-                             tile_imgsz=self.tile_imgsz)
+                             tile_imgsz=self.tile_imgsz, tile_batch=self.tile_batch)
 
 
 @dataclass(frozen=True)

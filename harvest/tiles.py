@@ -12,8 +12,10 @@ Three rules keep the known failure modes of slicing away:
   full-frame pass) sees, so the IoS merge joins the two: no duplicates at slice borders.
 * **Swallowing.** Tile and full-frame boxes go through the same merge filter with its protected
   classes, so a swimmer inside a boat's box is never absorbed by it.
-* **Batching that pays.** All tiles of a batch of frames go through the model in few calls, and the
-  shift into frame coordinates is one vectorised add per call; the merge runs once per batch.
+* **Batching that pays.** On a GPU the tiles of a batch of frames go through the model 16 at a
+  time; on a CPU one at a time, which measured faster there (see ``TILE_BATCH_CPU``). The shift into
+  frame coordinates is one vectorised add per tile and the merge runs once per batch of frames, so
+  post-processing never holds the model up (``make bench``: bench/tiles.py).
 
 Each raw box remembers its pass: the window it was found in, or None for the full frame.
 """
@@ -28,8 +30,16 @@ import numpy as np
 from harvest.detect import Detector, RawDetections
 
 DEFAULT_OVERLAP = 0.2
-TILE_BATCH = 16
-"""Tiles per model call: enough to amortise a call's overhead, few enough to bound memory."""
+TILE_BATCH_GPU = 16
+"""Tiles per model call on a GPU: enough to fill it, few enough to bound memory."""
+TILE_BATCH_CPU = 1
+"""Tiles per model call on a CPU. Measured on 2 cores (YOLOv8n, 640-px tiles of a 4K frame): 83 ms a
+tile one by one, 93-108 ms a tile in batches of 2 to 32. A CPU gains nothing from a batch, and the
+per-call overhead of Ultralytics is already in the single-call time."""
+
+
+def default_tile_batch(device: str | None) -> int:
+    return TILE_BATCH_CPU if str(device or "cpu").lower() == "cpu" else TILE_BATCH_GPU
 
 Window = tuple[int, int, int, int]  # x1, y1, x2, y2 in frame pixels
 
@@ -98,10 +108,11 @@ class TiledDetector:
     """
 
     def __init__(self, tiles: Detector, tile: int, overlap: float = DEFAULT_OVERLAP, full: Detector | None = None,
-                 tile_batch: int = TILE_BATCH):
+                 tile_batch: int | None = None):
         check_tile_settings(tile, overlap)
         self.tiles, self.full = tiles, full
-        self.tile, self.overlap, self.tile_batch = int(tile), float(overlap), max(1, int(tile_batch))
+        batch = tile_batch or default_tile_batch(getattr(tiles, "device", "cpu"))
+        self.tile, self.overlap, self.tile_batch = int(tile), float(overlap), max(1, int(batch))
         self.names = list(tiles.names)
         if full is not None and list(full.names) != self.names:
             raise ValueError("the tile and full-frame detectors must be one model")
@@ -112,16 +123,17 @@ class TiledDetector:
 
     def settings(self) -> dict:
         return {"tile": self.tile, "tile_overlap": self.overlap, "full_frame": self.full is not None,
-                "tile_imgsz": getattr(self.tiles, "imgsz", None)}
+                "tile_imgsz": getattr(self.tiles, "imgsz", None), "tile_batch": self.tile_batch}
 
     def predict(self, images: list[np.ndarray]) -> list[TiledDetections]:
         parts: list[list[tuple[RawDetections, np.ndarray]]] = [[] for _ in images]
         nan = np.full(4, np.nan)
         whole = [k for k, im in enumerate(images) if self.full is not None
                  or not tile_windows(im.shape[1], im.shape[0], self.tile, self.overlap)]
-        if whole:
-            model = self.full if self.full is not None else self.tiles
-            for k, raw in zip(whole, self._call(model, [images[k] for k in whole]), strict=True):
+        model = self.full if self.full is not None else self.tiles
+        for start in range(0, len(whole), self.tile_batch):
+            chunk = whole[start : start + self.tile_batch]
+            for k, raw in zip(chunk, self._call(model, [images[k] for k in chunk]), strict=True):
                 parts[k].append((raw, nan))
         jobs = [(k, w) for k, im in enumerate(images) for w in tile_windows(im.shape[1], im.shape[0], self.tile,
                                                                              self.overlap)]
@@ -146,10 +158,10 @@ def tile_of(raw: RawDetections, i: int) -> Window | None:
 
 
 def make_detector(base, *, tile: int | None, overlap: float = DEFAULT_OVERLAP, full_frame: bool = True,
-                  tile_imgsz: int | None = None):
+                  tile_imgsz: int | None = None, tile_batch: int | None = None):
     """``base`` as it is without ``tile``; otherwise a TiledDetector whose tile pass runs ``base`` at
     ``tile_imgsz`` (default: the tile size) and whose full-frame pass runs ``base`` at its imgsz."""
     if not tile:
         return base
     tiles = base.with_imgsz(tile_imgsz or tile) if hasattr(base, "with_imgsz") else base
-    return TiledDetector(tiles, tile, overlap, full=base if full_frame else None)
+    return TiledDetector(tiles, tile, overlap, full=base if full_frame else None, tile_batch=tile_batch)
