@@ -31,6 +31,7 @@ venv: $(STAMP)
 
 demo: venv
 	$(BIN)/harvest demo
+	@echo "harvest is installed in $(VENV)/: run '. $(VENV)/bin/activate' in your shell first (or call $(BIN)/harvest)"
 
 app: venv
 	$(BIN)/harvest app

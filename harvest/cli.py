@@ -58,9 +58,11 @@ def cmd_demo(args) -> int:
 
 def _demo_merge_scene(args) -> int:
     from harvest.demo import run_demo
+    from harvest.workspace import workspace_dir
 
     taxonomy = _taxonomy(args)
-    result = run_demo(args.out or "datasets/demo/merge_demo.png", taxonomy, threshold=args.merge_threshold, seed=args.seed)
+    out = args.out or workspace_dir(args.workspace) / "demo" / "merge_demo.png"
+    result = run_demo(out, taxonomy, threshold=args.merge_threshold, seed=args.seed)
     m = result.merged
     print(
         f"scene: {result.scene.n_objects} objects, {len(result.scene.boxes)} raw predictions at conf >= 0.1"
@@ -368,7 +370,7 @@ def cmd_evaluate(args) -> int:
     from tqdm import tqdm
 
     from harvest.detect import DetectorError
-    from harvest.evaluate import EvaluateError, EvaluateOptions, evaluate_models
+    from harvest.evaluate import MISSION_CONF, EvaluateError, EvaluateOptions, evaluate_models
     from harvest.store import MissionStore, StoreError
     from harvest.tiles import TileError
     from harvest.workspace import mission_dir, workspace_dir
@@ -390,7 +392,7 @@ def cmd_evaluate(args) -> int:
         return EXIT_BAD_INPUT
     for name, m in report["models"].items():
         print(f"{name}: mAP50 {m['map50']:.3f}, mAP50-95 {m['map50_95']:.3f}, P {m['precision']:.3f}, "
-              f"R {m['recall']:.3f}; best merge threshold at conf 0.1: {m['best_threshold']['0.1']}")
+              f"R {m['recall']:.3f}; best merge threshold at conf {MISSION_CONF}: {m['best_threshold'][str(MISSION_CONF)]}")
     print(f"report: {(out / 'report.md').resolve()}")
     return EXIT_OK
 

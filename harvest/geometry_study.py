@@ -18,7 +18,7 @@ import numpy as np
 from harvest.geometry import as_boxes, iou_matrix
 from harvest.merge import merge_boxes
 from harvest.merge_geometry import BOX_RULES
-from harvest.metrics import hits_per_object
+from harvest.metrics import duplicates_of, hits_per_object, lost_of
 
 SIZES = (("small <32", 0.0, 32.0), ("medium 32-96", 32.0, 96.0), ("large >96", 96.0, np.inf))
 MATCH_IOU = 0.5
@@ -42,7 +42,7 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
         if not len(gt):
             continue
         bucket = _bucket(gt)
-        found_before = hits_per_object(boxes, gt, MATCH_IOU) > 0
+        hits_before = hits_per_object(boxes, gt, MATCH_IOU)
         for rule in BOX_RULES:
             m = merge_boxes(boxes, scores, classes, threshold=threshold, protected=protected, box=rule)
             hits = hits_per_object(m.boxes, gt, MATCH_IOU)
@@ -51,10 +51,10 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
                 sel = bucket == k if k < len(SIZES) else np.ones(len(gt), bool)
                 a = acc[(rule, k)]
                 a["objects"] += int(sel.sum())
-                a["found_before"] += int(found_before[sel].sum())
+                a["found_before"] += int((hits_before[sel] > 0).sum())
                 a["found_after"] += int((hits[sel] > 0).sum())
-                a["lost"] += int((found_before & (hits == 0))[sel].sum())
-                a["duplicates"] += int(np.clip(hits[sel] - 1, 0, None).sum())
+                a["lost"] += int(lost_of(hits_before, hits)[sel].sum())
+                a["duplicates"] += int(duplicates_of(hits[sel]).sum())
                 a["iou_sum"] += float(best_iou[sel & (hits > 0)].sum())
     rows = []
     names = [s[0] for s in SIZES] + ["all"]

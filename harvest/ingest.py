@@ -28,6 +28,7 @@ from filelock import Timeout
 
 from harvest.atomic import atomic_write_bytes, sync_all
 from harvest.classes import Taxonomy
+from harvest.clock import utc_iso
 from harvest.geometry import xywhn_to_xyxy
 from harvest.label_formats import (
     LabelFileError,
@@ -181,8 +182,8 @@ def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) ->
             if source_file.is_file():
                 atomic_write_bytes(inside(target.root, rel), source_file.read_bytes(), fsync=False)
     sync_all()
-    events = [e for e in log.get("events", {}).values() if e.get("frame_id") in {d["frame_id"] for d, _ in good}]
     with target.transaction() as tx:
+        events = _events_to_copy(log, {d["frame_id"] for d, _ in good}, tx)
         if not tx.mission.get("model") and log["mission"]:
             source_mission = next(iter(log["mission"].values()))
             keep = {k: v for k, v in source_mission.items() if k in ("model", "parameters", "vehicle", "runs")}
@@ -200,6 +201,22 @@ def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) ->
         for name, reason in summary.skipped:
             tx.record_skip(name, reason)
     return summary
+
+
+def _events_to_copy(log: dict, imported: set[str], tx) -> list[dict]:
+    """The audit events that come along: each one that touches an imported frame and whose frames are
+    all in the target once the import is done. A bulk action (a gallery relabel of many frames) has
+    no single ``frame_id``; its ``frame_ids`` say which frames it spans. An event touching a frame
+    that was skipped stays behind, since undoing it would write boxes of a frame that is not there."""
+    known = {e.get("event_id") for e in tx.events()}
+    out = []
+    for event in log.get("events", {}).values():
+        frames = set(event.get("frame_ids") or ([event["frame_id"]] if event.get("frame_id") else []))
+        if event.get("event_id") in known or not frames & imported:
+            continue
+        if all(f in imported or tx.has_frame(f) for f in frames):
+            out.append(event)
+    return out
 
 
 def _check_frame(src: Path, doc: dict, dets: list[dict]) -> str:
@@ -367,7 +384,7 @@ def _ingest_labelled(folder, target_root, taxonomy, label_format, class_map, nam
             original = f"originals/{sha}{decoded.ext}"
             atomic_write_bytes(target.root / original, data, fsync=False)
             position = summary.meta_positions.get(image) or decoded.gps
-            taken_at = decoded.taken_at or (_iso(position["time"]) if position and position.get("time") else None)
+            taken_at = decoded.taken_at or (utc_iso(position["time"]) if position and position.get("time") else None)
             frame = Frame(frame_id=sha, original=original, source_names=(str(image),), width=decoded.width,
                           height=decoded.height, taken_at=taken_at, status=FrameStatus.REVIEWED,
                           recorded_at=recorded_at, position=position, predicted=False)
@@ -456,12 +473,6 @@ def _time_of(frame: Frame, image: Path) -> float | None:
         return image.stat().st_mtime
     except OSError:
         return None
-
-
-def _iso(seconds: float) -> str:
-    import datetime as dt
-
-    return dt.datetime.fromtimestamp(float(seconds), dt.UTC).isoformat(timespec="seconds").replace("+00:00", "Z")
 
 
 def _names_used(folder: Path, images: list[Path], source: _LabelSource) -> set[str]:

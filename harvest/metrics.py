@@ -333,7 +333,17 @@ def hits_per_object(pred_boxes, gt_boxes, iou: float = 0.5) -> np.ndarray:
 
 def duplicates_per_object(pred_boxes, gt_boxes, iou: float = 0.5) -> np.ndarray:
     """Per ground-truth box: predictions matched to it at IoU >= ``iou`` beyond the first."""
-    return np.clip(hits_per_object(pred_boxes, gt_boxes, iou) - 1, 0, None)
+    return duplicates_of(hits_per_object(pred_boxes, gt_boxes, iou))
+
+
+def duplicates_of(hits: np.ndarray) -> np.ndarray:
+    """Hits beyond the first: the duplicates of each object."""
+    return np.clip(hits - 1, 0, None)
+
+
+def lost_of(hits_before: np.ndarray, hits_after: np.ndarray) -> np.ndarray:
+    """Objects some box found before the merge and no box finds after it."""
+    return (hits_before > 0) & (hits_after == 0)
 
 
 def objects_lost(gt_boxes, before_boxes, after_boxes, iou: float = 0.5) -> np.ndarray:
@@ -341,9 +351,7 @@ def objects_lost(gt_boxes, before_boxes, after_boxes, iou: float = 0.5) -> np.nd
 
     This is the price of merging: an object whose own box was swallowed into a neighbour's.
     """
-    before = hits_per_object(before_boxes, gt_boxes, iou) > 0
-    after = hits_per_object(after_boxes, gt_boxes, iou) > 0
-    return np.flatnonzero(before & ~after)
+    return np.flatnonzero(lost_of(hits_per_object(before_boxes, gt_boxes, iou), hits_per_object(after_boxes, gt_boxes, iou)))
 
 
 @dataclass(frozen=True)
@@ -385,9 +393,9 @@ def merge_effect(frames: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], io
         tot["n"] += len(gt)
         tot["bb"] += len(before)
         tot["ba"] += len(after)
-        tot["db"] += int(np.clip(hb - 1, 0, None).sum())
-        tot["da"] += int(np.clip(ha - 1, 0, None).sum())
+        tot["db"] += int(duplicates_of(hb).sum())
+        tot["da"] += int(duplicates_of(ha).sum())
         tot["fb"] += int((hb > 0).sum())
         tot["fa"] += int((ha > 0).sum())
-        tot["lost"] += int(((hb > 0) & (ha == 0)).sum())
+        tot["lost"] += int(lost_of(hb, ha).sum())
     return MergeEffect(tot["n"], tot["bb"], tot["ba"], tot["db"], tot["da"], tot["fb"], tot["fa"], tot["lost"])

@@ -27,6 +27,7 @@ from filelock import Timeout
 from harvest.atomic import sync_all
 from harvest.background import BackgroundWriter, prefetch
 from harvest.classes import Taxonomy
+from harvest.clock import utc_iso
 from harvest.detect import Detector, RawDetections
 from harvest.media import (
     IMAGE_EXTENSIONS,
@@ -152,7 +153,7 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None,
         try:
             for vf in iter_video(video, every=every, max_frames=max_frames):
                 data = encode_jpeg(vf.rgb)
-                taken = utc_now() if kind == "camera" else (_iso_utc(start + vf.seconds) if start is not None else None)
+                taken = utc_now() if kind == "camera" else (utc_iso(start + vf.seconds) if start is not None else None)
                 yield SourceItem(
                     name=f"{stem}#frame={vf.index:06d}",
                     image=DecodedImage(data=data, sha256=sha256_bytes(data), ext=".jpg", rgb=vf.rgb),
@@ -177,12 +178,6 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None,
             yield SourceProblem(str(path), f"cannot read ({exc.strerror or exc})")
             continue
         yield SourceItem(name=str(path), data=data, file_time=mtime)
-
-
-def _iso_utc(seconds: float) -> str:
-    import datetime as dt
-
-    return dt.datetime.fromtimestamp(seconds, dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 # --- the pipeline --------------------------------------------------------------------------------

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from harvest.clock import utc_iso
+
 AIRBORNE_M = 2.0
 """Above this relative altitude the vehicle counts as airborne."""
 
@@ -102,9 +104,9 @@ class Track:
             "positions": len(self),
             "messages": self.messages,
             "packets_skipped": self.skipped,
-            "first": _iso(self.time[0]) if len(self) else None,
-            "last": _iso(self.time[-1]) if len(self) else None,
-            "airborne": [_iso(air[0]), _iso(air[1])] if air else None,
+            "first": utc_iso(self.time[0]) if len(self) else None,
+            "last": utc_iso(self.time[-1]) if len(self) else None,
+            "airborne": [utc_iso(air[0]), utc_iso(air[1])] if air else None,
             "airborne_seconds": round(air[1] - air[0], 1) if air else 0.0,
             "max_alt_rel_m": round(float(np.nanmax(self.alt_rel)), 2) if len(self) and np.isfinite(self.alt_rel).any() else None,
             "bbox": self.bbox(),
@@ -125,10 +127,6 @@ def _interp_angle(t, xp, deg) -> np.ndarray:
         return np.full(len(t), np.nan)
     rad = np.unwrap(np.radians(deg[ok]))
     return np.degrees(np.interp(t, xp[ok], rad)) % 360.0
-
-
-def _iso(seconds: float) -> str:
-    return dt.datetime.fromtimestamp(float(seconds), dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 def parse_time(value: str) -> float:
@@ -328,8 +326,8 @@ def join_positions(track: Track, frame_times: list[float | None], offset: float 
     lo, hi = track.time[0], track.time[-1]
     if max(known) < lo - tolerance or min(known) > hi + tolerance:
         raise TelemetryError(
-            f"the frame times ({_iso(min(known))} .. {_iso(max(known))}) do not overlap the log "
-            f"{track.source} ({_iso(lo)} .. {_iso(hi)}); fix the clock with --offset SECONDS "
+            f"the frame times ({utc_iso(min(known))} .. {utc_iso(max(known))}) do not overlap the log "
+            f"{track.source} ({utc_iso(lo)} .. {utc_iso(hi)}); fix the clock with --offset SECONDS "
             f"(about {lo - min(known):+.0f} s would align the first frame with the log's start)"
         )
     positions = track.at([t if t is not None else math.nan for t in times], tolerance=tolerance)

@@ -22,10 +22,13 @@ def harvest(*args, cwd=None):
 
 
 def test_help_lists_the_subcommands_that_exist():
+    import re
+
     out = harvest("--help")
     assert out.returncode == 0
-    for command in ("demo", "merge", "classes"):
-        assert command in out.stdout
+    listed = set(re.findall(r"^ {4}(\w+) {2,}", out.stdout, flags=re.M))  # the subcommand table's rows
+    assert {"demo", "merge", "record", "ingest", "missions", "export", "train", "evaluate", "app", "classes",
+            "telemetry"} <= listed
     assert harvest().returncode == 2  # no command: help and a usage exit code
 
 
@@ -88,3 +91,10 @@ def test_a_broken_classes_file_is_a_clear_error(tmp_path):
     out = harvest("--classes", bad, "classes")
     assert out.returncode == 2
     assert "classes.yaml: expected a non-empty 'classes:' list" in out.stderr
+
+
+def test_demo_merge_scene_writes_into_the_workspace_it_is_given(tmp_path):
+    out = harvest("demo", "--merge-scene", "--workspace", tmp_path / "ws", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "ws" / "demo" / "merge_demo.png").is_file()
+    assert not (tmp_path / "datasets").exists()

@@ -178,3 +178,25 @@ def test_folders_without_labels_or_names_say_what_is_missing(tmp_path, taxonomy)
     shutil.rmtree(src / "images")
     with pytest.raises(IngestError, match="no images"):
         ingest(src, tmp_path / "m", taxonomy)
+
+
+def test_a_bulk_action_over_several_frames_comes_along_and_can_be_undone_in_the_copy(tmp_path, taxonomy):
+    from harvest import review
+
+    src = _recorded_mission(tmp_path)
+    store = MissionStore.open(src)
+    view = store.view()
+    frames = [f["frame_id"] for f in view.frames()][:2]
+    boxes = [next(d for d in view.detections(f, kind="merged")) for f in frames]
+    review.apply(store, review.relabel, [b["det_id"] for b in boxes], taxonomy.resolve("garbage"), taxonomy)
+    review.apply(store, review.delete, boxes[0]["det_id"])
+    target = tmp_path / "ws" / "copy"
+    ingest(src, target, taxonomy)
+    copy = MissionStore.open(target)
+    assert [e["action"] for e in copy.view().events()] == ["relabel", "delete"]
+    ingest(src, target, taxonomy)  # again: nothing doubles
+    assert len(copy.view().events()) == 2
+    review.apply(copy, review.undo)  # the delete
+    review.apply(copy, review.undo)  # the bulk relabel, across both frames
+    after = copy.view()
+    assert [after.detection(b["det_id"])["class_name"] for b in boxes] == [b["class_name"] for b in boxes]

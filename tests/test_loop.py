@@ -43,10 +43,16 @@ def test_ingest_export_train_record_evaluate_on_seadronessee(realdata, tmp_path)
     assert report["frames"] == 160 and report["objects"] == 956
     study = report["models"][str(weights)]["merge_study"]
     assert len(study) == 4 * 6
-    for row in study:
-        assert row["objects"] == 956
-        assert row["boxes_after"] <= row["boxes_before"]
-        assert row["duplicates_per_object_after"] <= row["duplicates_per_object_before"] + 1e-12
+    # a higher confidence keeps fewer boxes and finds no more objects; a lower merge threshold merges more
+    by = {(r["conf"], r["threshold"]): r for r in study}
+    confs, thresholds = sorted({c for c, _ in by}), sorted({t for _, t in by})
+    for lo, hi in zip(confs, confs[1:], strict=False):
+        assert by[(lo, 0.8)]["boxes_before"] >= by[(hi, 0.8)]["boxes_before"]
+        assert by[(lo, 0.8)]["found_before"] >= by[(hi, 0.8)]["found_before"]
+    for conf in confs:
+        after = [by[(conf, t)]["boxes_after"] for t in thresholds]
+        assert after == sorted(after)
+    assert by[(0.05, 0.8)]["boxes_before"] > by[(0.05, 0.5)]["boxes_after"]  # the merge did something
     for png in ("confusion_tiny.png", "pr_tiny.png", "merge_study_tiny.png"):
         assert (tmp_path / "eval" / png).stat().st_size > 5000
     assert "Merge study" in (tmp_path / "eval" / "report.md").read_text()

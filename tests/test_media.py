@@ -48,7 +48,8 @@ def test_crops_are_clipped_to_the_frame_and_paths_stay_inside(tmp_path):
     img = decode_image(jpeg_bytes(2), "x.jpg").rgb
     crop = decode_image(crop_jpeg(img, (-10, -10, 50, 40)), "crop.jpg")
     assert (crop.width, crop.height) == (50, 40)
-    assert decode_image(crop_jpeg(img, (159.5, 119.5, 170, 130)), "edge.jpg").width >= 1
+    edge = decode_image(crop_jpeg(img, (159.5, 119.5, 170, 130)), "edge.jpg")  # a box on the last pixel
+    assert (edge.width, edge.height) == (1, 1)
     assert inside(tmp_path, "originals/a.jpg") == (tmp_path / "originals" / "a.jpg").resolve()
     for bad in ("../x.jpg", "/etc/passwd", "originals/../../x"):
         with pytest.raises(MediaError, match="leaves its folder"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from harvest.geometry import paired_overlap
 from harvest.merge import candidate_pairs, connected_components, merge_boxes
 
 BOAT, SHIP, BUOY, SWIMMER, DROWNING = 0, 1, 2, 3, 4
@@ -95,9 +96,11 @@ def test_growing_creates_a_new_overlap_and_merging_repeats_on_the_grown_box():
     assert m.rounds == 2
     np.testing.assert_array_equal(m.boxes[0], [0, 1, 11, 13])
     assert m.class_ids[0] == 0
-    # judged against the keeper's original box a (what a greedy pass does), b would stay apart
-    single_pass = merge_boxes(np.array([a, c], float), [0.3, 0.1], [0, 2])
-    assert single_pass.rounds == 1
+    # judged against the keeper's original box a, or against c (what a greedy pass does), b stays
+    # apart; only the grown box [2, 1, 11, 13] reaches the threshold with it
+    a_, b_, c_, grown = (np.array([x], float) for x in (a, b, c, [2, 1, 11, 13]))
+    assert paired_overlap(a_, b_, "ios")[0] < 0.8 and paired_overlap(c_, b_, "ios")[0] < 0.8
+    assert paired_overlap(grown, b_, "ios")[0] >= 0.8
 
 
 def test_a_box_covered_only_partly_stays_apart():

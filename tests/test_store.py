@@ -173,6 +173,8 @@ def test_schema_newer_than_ours_is_refused_and_migrations_run_in_order(store, mo
         MissionStore.open(store.root).view()
     data["mission"]["1"]["schema_version"] = 1
     store.log_path.write_text(json.dumps(data))
+    with MissionStore.open(store.root).transaction() as tx:  # a log of today's schema, with a frame
+        tx.add_frame(frame(1))
 
     def to_v2(log):
         for f in log["frames"].values():
@@ -181,9 +183,8 @@ def test_schema_newer_than_ours_is_refused_and_migrations_run_in_order(store, mo
 
     monkeypatch.setattr(schema_module, "SCHEMA_VERSION", 2)
     monkeypatch.setitem(schema_module.MIGRATIONS, 1, to_v2)
-    with store.transaction() as tx:
-        tx.add_frame(frame(1))
     with store.transaction():
-        pass  # opening an old log migrates it and the commit persists it
+        pass  # a transaction that changes nothing still persists the migration of an old log
     on_disk = json.loads(store.log_path.read_text())
     assert on_disk["mission"]["1"]["schema_version"] == 2
+    assert [f.get("migrated") for f in on_disk["frames"].values()] == [True]

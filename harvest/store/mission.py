@@ -9,7 +9,6 @@ frames is one transaction, so recording costs one rewrite per batch, not one per
 
 from __future__ import annotations
 
-import datetime as dt
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -21,6 +20,7 @@ from filelock import FileLock, Timeout
 from tinydb import TinyDB
 from tinydb.storages import Storage
 
+from harvest.clock import utc_iso
 from harvest.store.log_file import StoreError, file_stamp, read_log, write_log
 from harvest.store.schema import SCHEMA_VERSION, TABLES, migrate
 from harvest.types import Detection, Frame, FrameStatus, Kind
@@ -29,7 +29,8 @@ LOCK_TIMEOUT_S = 60.0
 
 
 def utc_now() -> str:
-    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds").replace("+00:00", "Z")
+    """Now, in harvest's one time format (harvest.clock)."""
+    return utc_iso()
 
 
 class _DictStorage(Storage):
