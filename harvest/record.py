@@ -109,11 +109,13 @@ class RecordSummary:
     model_seconds: float = 0.0
     commits: int = 0
     orphans_removed: int = 0  # files a killed run had written but never committed
+    ground_truth: int = 0  # of the frames recorded, those that were in the mission as labelled ground truth
 
     def line(self) -> str:
         rate = self.frames / self.seconds if self.seconds > 0 else 0.0
+        truth = f"; {self.ground_truth} of them ingested ground truth, now with predictions" if self.ground_truth else ""
         return (
-            f"{self.frames} frames recorded ({self.already} already in the mission), {self.raw} raw boxes -> "
+            f"{self.frames} frames recorded ({self.already} already in the mission{truth}), {self.raw} raw boxes -> "
             f"{self.merged} merged, {len(self.skipped)} skipped, {rate:.1f} frames/s"
         )
 
@@ -246,6 +248,7 @@ class Recorder:
         # truth (ingest) have no predictions yet: recording them adds the model's boxes as pending
         # predictions beside the labels, which stay the truth.
         known = {f["frame_id"] for f in view.frames() if f.get("predicted", True)}
+        self._ground_truth = {f["frame_id"] for f in view.frames() if not f.get("predicted", True)}
         known_at_start = frozenset(known)
         known_sources = {n for f in view.frames() for n in f.get("source_names", ())}
         logged = len(known)
@@ -378,6 +381,7 @@ class Recorder:
             pending.detections.extend(dets)
             pending.recorded_sources.append(item.name)
             summary.frames += 1
+            summary.ground_truth += frame.frame_id in self._ground_truth
             summary.raw += len(raw)
             summary.merged += len(rows_of[k])
 

@@ -33,7 +33,11 @@ def test_ingest_export_train_record_evaluate_on_seadronessee(realdata, tmp_path)
     assert card["export_hash"] == manifest["export_hash"] and card["classes"][3] == "swimmer"
     recorded = harvest("record", sds / "images", "--mission", "sds", "--workspace", ws, "--model", weights,
                        "--imgsz", "160", "--quiet")
-    assert "0 frames recorded (160 already in the mission)" in recorded  # same frames, same mission
+    # the frames came in as ground truth: recording adds the model's predictions to them, once
+    assert "160 frames recorded (0 already in the mission; 160 of them ingested ground truth" in recorded
+    again = harvest("record", sds / "images", "--mission", "sds", "--workspace", ws, "--model", weights,
+                    "--imgsz", "160", "--quiet")
+    assert "0 frames recorded (160 already in the mission)" in again
     harvest("record", sds / "images", "--mission", "sds-pred", "--workspace", ws, "--model", weights,
             "--imgsz", "160", "--quiet")
     out = harvest("evaluate", "--model", weights, "--mission", "sds", "--workspace", ws, "--imgsz", "160",
