@@ -23,10 +23,17 @@ def main() -> None:
     unreviewed = cols[1].checkbox("include unreviewed (pseudo-labels)", key="export_unreviewed")
     force = cols[2].checkbox("replace an existing export", key="export_force")
     name = cols[3].text_input("export name", value="-".join(chosen) or "export", key="export_name")
+    tiles = st.columns(4)
+    tiled = tiles[0].toggle("Tiles (for a model that records with --tile)", key="export_tiled")
+    tile = tiles[1].number_input("tile px", 64, 3840, 640, 32, key="export_tile", disabled=not tiled)
+    overlap = tiles[2].number_input("tile overlap", 0.0, 0.9, 0.2, 0.05, key="export_overlap", disabled=not tiled)
+    backgrounds = tiles[3].number_input("background tiles per labelled tile", 0.0, 10.0, 0.1, 0.05,
+                                        key="export_backgrounds", disabled=not tiled)
     if st.button("Export", type="primary", disabled=not chosen, key="export_run"):
+        options = ExportOptions(val=val, include_unreviewed=unreviewed, force=force, tile=int(tile) if tiled else None,
+                                tile_overlap=float(overlap), background_ratio=float(backgrounds))
         try:
-            summary = export_dataset([store(m) for m in chosen], workspace() / "exports" / name, taxonomy(),
-                                     ExportOptions(val=val, include_unreviewed=unreviewed, force=force))
+            summary = export_dataset([store(m) for m in chosen], workspace() / "exports" / name, taxonomy(), options)
         except ExportError as exc:
             st.error(str(exc))
         else:
@@ -46,6 +53,7 @@ def main() -> None:
                      "split": ", ".join(f"{k} {v}" for k, v in sorted(splits.items())),
                      "boxes": sum(len(f["detections"]) for f in m["files"]),
                      "pseudo-labelled": sum(f["pseudo_labels"] for f in m["files"]),
+                     "tiles": (m["parameters"].get("tiles") or {}).get("tile"),
                      "missions": ", ".join(m["parameters"]["missions"]), "hash": m["export_hash"][:12]})
     if rows:
         st.dataframe(rows, hide_index=True, width="stretch")

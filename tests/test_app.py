@@ -158,3 +158,28 @@ def test_large_frames_go_to_the_editor_scaled_and_boxes_stay_in_frame_pixels(tmp
     url = frame_data_url.__wrapped__(str(big)) if hasattr(frame_data_url, "__wrapped__") else frame_data_url(str(big))
     shown = Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1])))
     assert max(shown.size) == EDITOR_MAX_SIDE and shown.size[0] / shown.size[1] == pytest.approx(3840 / 2160, rel=1e-3)
+
+
+def test_export_and_evaluate_pages_take_tile_settings(workspace):
+    import json
+
+    from harvest import review
+
+    store = mission(workspace)
+    for f in store.view().frames():
+        review.apply(store, review.accept_frame, f["frame_id"])
+    at = run("page_export.py")
+    at.toggle(key="export_tiled").set_value(True).run()
+    at.number_input(key="export_tile").set_value(64).run()
+    at.button(key="export_run").click().run()
+    assert not at.exception, at.exception
+    manifest = json.loads((workspace / "exports" / "flight1" / "manifest.json").read_text())
+    assert manifest["parameters"]["tiles"]["tile"] == 64 and all("tile" in f for f in manifest["files"])
+    at = run("page_evaluate.py")
+    at.toggle(key="eval_tiled").set_value(True).run()
+    at.number_input(key="eval_tile").set_value(96).run()
+    at.button(key="eval_run").click().run()
+    assert not at.exception, at.exception
+    report = json.loads((workspace / "evaluations" / "flight1" / "report.json").read_text())
+    assert report["inference"]["tiles"]["tile"] == 96
+    assert next(iter(report["models"].values()))["passes"]["objects"] == report["objects"]

@@ -56,7 +56,11 @@ def test_ingest_export_train_record_evaluate_on_seadronessee(realdata, tmp_path)
     for conf in confs:
         after = [by[(conf, t)]["boxes_after"] for t in thresholds]
         assert after == sorted(after)
-    assert by[(0.05, 0.8)]["boxes_before"] > by[(0.05, 0.5)]["boxes_after"]  # the merge did something
+    # evaluate's raw boxes at conf 0.1 are what the recorder stored for the same model and frames
+    from harvest.store import MissionStore
+
+    recorded_raw = len(MissionStore.open(ws / "missions" / "sds-pred").view().detections(kind="raw"))
+    assert by[(0.1, 0.8)]["boxes_before"] == recorded_raw
     for png in ("confusion_tiny.png", "pr_tiny.png", "merge_study_tiny.png"):
         assert (tmp_path / "eval" / png).stat().st_size > 5000
     assert "Merge study" in (tmp_path / "eval" / "report.md").read_text()

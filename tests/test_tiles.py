@@ -92,7 +92,7 @@ def test_a_seam_object_is_one_box_and_a_swimmer_inside_a_boat_survives(realdata,
     _paint(src, frames / "boat.png", [(0, boat), (1, swimmer)])
     finder = ColourFinder()
     store = MissionStore.create(tmp_path / "m")
-    Recorder(store, TiledDetector(finder, 640, 0.2, full=finder), TAX).run(iter_source(str(frames)))
+    Recorder(store, TiledDetector(finder, 640, 0.2, full=finder, tile_batch=8), TAX).run(iter_source(str(frames)))
     view = store.view()
     merged = view.detections(kind=Kind.MERGED)
     by_class = {d["class_name"]: d for d in merged}
@@ -108,7 +108,8 @@ def test_a_seam_object_is_one_box_and_a_swimmer_inside_a_boat_survives(realdata,
             assert x1 <= d["box"][0] and d["box"][2] <= x2 and y1 <= d["box"][1] and d["box"][3] <= y2
     shapes = {s for call in finder.calls for s in call}
     assert (640, 640, 3) in shapes and (2160, 3840, 3) in shapes
-    assert max(len(c) for c in finder.calls) > 1  # tiles go through the model in batches
+    assert max(len(c) for c in finder.calls) == 8  # tiles go through the model in batches
+    assert TiledDetector(finder, 640).tile_batch == 1  # one by one on a CPU (measured faster there)
 
 
 def test_without_the_full_frame_pass_an_untiled_frame_still_goes_through_once(tmp_path):

@@ -1,0 +1,33 @@
+"""Files harvest ships with: the taxonomy, the bundled demo model, the review app.
+
+In the source tree they live in ``labels/``, ``models/`` and ``app/``, where people edit them. The
+distribution maps those folders into the package as ``harvest._labels``, ``harvest._models`` and
+``harvest._app`` (pyproject.toml), so an installed wheel finds them through importlib.resources,
+without the source tree, and an editable install finds the source folders the same way.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib.resources import files
+from pathlib import Path
+
+SOURCE_ROOT = Path(__file__).resolve().parent.parent
+
+
+def bundled(kind: str, name: str = "") -> Path:
+    """The path of a shipped file: ``kind`` is "labels", "models" or "app"."""
+    local = SOURCE_ROOT / kind / name
+    if (SOURCE_ROOT / "pyproject.toml").is_file() and local.exists():
+        return local  # running from the source tree (a clone, or an editable install)
+    return Path(str(files(f"harvest._{kind}").joinpath(name))) if name else Path(str(files(f"harvest._{kind}")))
+
+
+def in_source_tree() -> bool:
+    return (SOURCE_ROOT / "pyproject.toml").is_file() and (SOURCE_ROOT / "harvest").is_dir()
+
+
+def user_cache(*parts: str) -> Path:
+    """A per-user folder for what an installed harvest writes for itself (Ultralytics settings)."""
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base.joinpath("harvest", *parts)
