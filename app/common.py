@@ -14,7 +14,7 @@ from pathlib import Path
 import streamlit as st
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # `streamlit run app/main.py` from anywhere: harvest is importable
+if (ROOT / "harvest").is_dir() and str(ROOT) not in sys.path:  # `streamlit run app/main.py` from a clone
     sys.path.insert(0, str(ROOT))
 
 from harvest.classes import TaxonomyError, load_taxonomy  # noqa: E402

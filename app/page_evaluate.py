@@ -6,10 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import streamlit as st
-from common import ROOT, friendly_errors, mission_names, store, taxonomy, workspace
+from common import friendly_errors, mission_names, store, taxonomy, workspace
 
 from harvest.detect import DetectorError
 from harvest.evaluate import EvaluateError, EvaluateOptions, evaluate_models
+from harvest.resources import bundled
 from harvest.tiles import TileError
 
 st.title("Evaluate")
@@ -17,7 +18,8 @@ st.title("Evaluate")
 
 def main() -> None:
     names = mission_names()
-    models = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "models").glob("*.pt"))
+    folder = bundled("models")
+    models = sorted(p.name for p in folder.glob("*.pt"))
     with st.expander("Run an evaluation", expanded=not list((workspace() / "evaluations").glob("*/report.md"))):
         mission = st.selectbox("Mission (reviewed frames are the ground truth)", names, key="eval_mission")
         chosen = st.multiselect("Models (several: side by side)", models, default=models[:1], key="eval_models")
@@ -32,7 +34,7 @@ def main() -> None:
         if st.button("Evaluate", type="primary", disabled=not (mission and chosen), key="eval_run"):
             with st.spinner("running the models on every reviewed frame ..."):
                 try:
-                    dets = options.detectors([ROOT / m for m in chosen])
+                    dets = options.detectors([folder / m for m in chosen])
                     evaluate_models(store(mission), dets, taxonomy(), workspace() / "evaluations" / mission,
                                     options=options)
                 except (EvaluateError, DetectorError, TileError) as exc:

@@ -14,7 +14,9 @@ from pathlib import Path
 
 import yaml
 
-DEFAULT_CLASSES_FILE = Path(__file__).resolve().parent.parent / "labels" / "classes.yaml"
+from harvest.resources import bundled
+
+DEFAULT_CLASSES_FILE = bundled("labels", "classes.yaml")
 
 
 DROP_TARGETS = {"-", "ignore", "drop"}

@@ -225,6 +225,12 @@ def _telemetry_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-pitch", type=float, help="camera pitch in degrees, -90 = straight down (default)")
 
 
+def _models_dir() -> Path:
+    from harvest.resources import bundled, in_source_tree
+
+    return bundled("models") if in_source_tree() else Path("models")
+
+
 def _ws(args) -> str:
     return f" --workspace {args.workspace}" if getattr(args, "workspace", None) else ""
 
@@ -350,7 +356,7 @@ def cmd_train(args) -> int:
     manifest = data.parent / "manifest.json"
     export_hash = json.loads(manifest.read_text()).get("export_hash") if manifest.is_file() else None
     name = args.name or f"{data.parent.name}-{Path(args.model).stem}"
-    out = Path(args.out_dir) / f"{name}.pt"
+    out = Path(args.out_dir or _models_dir()) / f"{name}.pt"
     try:
         result = train_yolo(
             data, out, model=args.model, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
@@ -400,9 +406,10 @@ def cmd_evaluate(args) -> int:
 def cmd_app(args) -> int:
     import os
 
+    from harvest.resources import bundled, in_source_tree
     from harvest.workspace import workspace_dir
 
-    app = Path(__file__).resolve().parent.parent / "app" / "main.py"
+    app = bundled("app", "main.py")
     if not app.is_file():
         print(f"error: {app}: the app is not installed beside harvest", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -419,7 +426,7 @@ def cmd_app(args) -> int:
           flush=True)
     # exec, not a child: this process becomes the server, so SIGTERM or Ctrl-C reach Streamlit itself
     # and nothing is left listening when `harvest app` is stopped
-    os.chdir(app.parent.parent)
+    os.chdir(app.parent.parent if in_source_tree() else app.parent)  # the clone's .streamlit/config.toml
     os.execve(sys.executable, cmd, env)
     return EXIT_OK  # not reached
 
@@ -587,8 +594,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--device", default="cpu")
     tr.add_argument("--name", help="weights file name without .pt (default: <export>-<model>)")
-    tr.add_argument("--out-dir", default=str(Path(__file__).resolve().parent.parent / "models"),
-                    help="where the weights go (default: models/)")
+    tr.add_argument("--out-dir", default=None,
+                    help="where the weights go (default: models/ of the clone, else ./models)")
     tr.add_argument("--quiet", action="store_true", help="no trainer output")
     tr.set_defaults(func=cmd_train)
 

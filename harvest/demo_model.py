@@ -15,10 +15,11 @@ from pathlib import Path
 
 from harvest.atomic import atomic_write_text
 from harvest.classes import load_taxonomy
+from harvest.resources import bundled
 from harvest.synth import write_yolo_dataset
 from harvest.train import train_yolo
 
-DEMO_WEIGHTS = Path(__file__).resolve().parent.parent / "models" / "harvest-demo.pt"
+DEMO_WEIGHTS = bundled("models", "harvest-demo.pt")
 
 
 def build(out: Path, *, n_train: int, n_val: int, epochs: int, imgsz: int, seed: int) -> Path:

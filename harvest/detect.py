@@ -16,8 +16,10 @@ from typing import Protocol
 
 import numpy as np
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIG_DIR = PROJECT_ROOT / ".yolo"
+from harvest.resources import SOURCE_ROOT, in_source_tree, user_cache
+
+DEFAULT_CONFIG_DIR = SOURCE_ROOT / ".yolo" if in_source_tree() else user_cache("yolo")
+"""Project-local in a clone (git-ignored); a per-user cache folder for an installed harvest."""
 
 
 def configure_offline(config_dir: str | Path | None = None) -> Path:
