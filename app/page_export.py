@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
-
 import streamlit as st
 from common import friendly_errors, mission_names, store, taxonomy, workspace
 
+from harvest.catalog import export_rows
 from harvest.export import ExportError, ExportOptions, export_dataset
 
 st.title("Export")
@@ -40,21 +39,12 @@ def main() -> None:
             st.success(f"{summary.path}: {summary.line()}")
             st.code(f"harvest train {summary.path} --model yolov8n.yaml --epochs 30", language="sh")
     st.subheader("Exports")
-    exports = sorted((workspace() / "exports").glob("*/manifest.json"))
+    exports = export_rows(workspace())
     if not exports:
         st.caption("none yet")
-    rows = []
-    for manifest in exports:
-        m = json.loads(manifest.read_text())
-        splits: dict[str, int] = {}
-        for f in m["files"]:
-            splits[f["split"]] = splits.get(f["split"], 0) + 1
-        rows.append({"export": manifest.parent.name, "images": len(m["files"]),
-                     "split": ", ".join(f"{k} {v}" for k, v in sorted(splits.items())),
-                     "boxes": sum(len(f["detections"]) for f in m["files"]),
-                     "pseudo-labelled": sum(f["pseudo_labels"] for f in m["files"]),
-                     "tiles": (m["parameters"].get("tiles") or {}).get("tile"),
-                     "missions": ", ".join(m["parameters"]["missions"]), "hash": m["export_hash"][:12]})
+    rows = [{"export": e.export, "images": e.images, "split": ", ".join(f"{k} {v}" for k, v in e.splits.items()),
+             "boxes": e.boxes, "pseudo-labelled": e.pseudo_labelled, "tiles": e.tile, "missions": ", ".join(e.missions),
+             "hash": e.export_hash[:12]} for e in exports]
     if rows:
         st.dataframe(rows, hide_index=True, width="stretch")
 

@@ -7,7 +7,8 @@ import pydeck as pdk
 import streamlit as st
 from common import chosen_mission, friendly_errors, taxonomy
 
-from harvest.geo import Camera, ground_position
+from harvest import catalog
+from harvest.geo import Camera
 from harvest.review import open_boxes
 
 st.title("Map")
@@ -26,17 +27,11 @@ def main() -> None:
     tax = taxonomy()
     colours = {c.name: _rgb(c.colour) for c in tax.classes}
     camera = Camera.from_mission(view.mission)
-    track, points = [], []
-    for f in view.frames():
-        pos = f.get("position")
-        if not pos or pos.get("lat") is None:
-            continue
-        track.append([pos["lon"], pos["lat"]])
-        for d in open_boxes(view, f["frame_id"]):
-            where = ground_position(pos, d["box"], f["width"], f["height"], camera)
-            if where is not None:
-                points.append({"lon": where[1], "lat": where[0], "cls": d["class_name"], "score": round(d["score"], 2),
-                               "frame": f["frame_id"], "colour": colours.get(d["class_name"], [200, 200, 200])})
+    track = [list(p) for p in catalog.track(view)]
+    frames = [(f, open_boxes(view, f["frame_id"])) for f in view.frames() if f.get("position")]
+    points = [{"lon": p.lon, "lat": p.lat, "cls": p.class_name, "score": round(p.score, 2), "frame": p.frame_id,
+               "colour": colours.get(p.class_name, [200, 200, 200])}
+              for p in catalog.placed_detections(name, view, frames, camera) if p.lat is not None]
     if not track:
         st.info("No frame of this mission has a position. Record or ingest with `--telemetry LOG`, or ingest a "
                 "COCO file whose images carry GPS `meta`.")

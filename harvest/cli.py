@@ -77,25 +77,11 @@ def cmd_ingest(args) -> int:
     return EXIT_OK if (summary.frames or summary.already or summary.labelled) else EXIT_BAD_INPUT
 
 def cmd_missions(args) -> int:
-    from harvest.store import StoreError
-    from harvest.workspace import list_missions, workspace_dir
+    from harvest.catalog import mission_rows
+    from harvest.workspace import workspace_dir
 
-    rows, problems = [], []
-    for store in list_missions(workspace_dir(args.workspace)):
-        try:
-            view = store.view()
-        except StoreError as exc:
-            problems.append(str(exc))
-            continue
-        counts = view.counts()
-        model = view.mission.get("model") or {}
-        rows.append({
-            "mission": store.root.name,
-            "path": str(store.root.resolve()),
-            "model": Path(model.get("path", "")).name or None,
-            **{k: counts[k] for k in ("frames", "raw", "merged", "human", "skipped", "reviewed")},
-            "by_class": counts["by_class"],
-        })
+    missions, problems = mission_rows(workspace_dir(args.workspace))
+    rows = [m.to_dict() for m in missions]
     for p in problems:
         print(f"error: {p}", file=sys.stderr)
     if args.json:

@@ -325,24 +325,18 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
 
 
 def geo_rows(stores: list[MissionStore], items) -> list[dict]:
-    """One row per reviewed detection: class, score, frame, time, and its ground position if known."""
-    from harvest.geo import Camera, ground_position
+    """One row per exported detection: class, score, frame, time, and its ground position if known."""
+    from dataclasses import asdict
 
-    cameras = {s.root.name: Camera.from_mission(s.view().mission) for s in stores}
+    from harvest.catalog import placed_detections
+
+    views = {s.root.name: s.view() for s in stores}
     rows = []
-    for it in sorted(items, key=lambda i: (i.mission, i.frame["frame_id"])):
-        f = it.frame
-        pos = f.get("position")
-        for d in it.dets:
-            where = ground_position(pos, d["box"], f["width"], f["height"], cameras[it.mission]) if pos else None
-            rows.append({
-                "mission": it.mission, "frame_id": f["frame_id"], "det_id": d["det_id"], "class": d["class_name"],
-                "score": round(float(d.get("score", 1.0)), 4), "kind": d["kind"], "status": d["status"],
-                "time": f.get("taken_at") or (pos or {}).get("time"),
-                "source": (f.get("source_names") or [""])[0],
-                "lat": None if where is None else round(where[0], 7), "lon": None if where is None else round(where[1], 7),
-            })
-    return rows
+    ordered = sorted(items, key=lambda i: (i.mission, i.frame["frame_id"]))
+    for mission in sorted({it.mission for it in ordered}):
+        pairs = [(it.frame, it.dets) for it in ordered if it.mission == mission]
+        rows += [asdict(p) for p in placed_detections(mission, views[mission], pairs)]
+    return [{("class" if k == "class_name" else k): v for k, v in r.items()} for r in rows]
 
 
 def write_geo(folder: Path, stores: list[MissionStore], items) -> int:
