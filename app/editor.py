@@ -55,6 +55,7 @@ export default function (component) {
   const toCan = (x, y) => [(x - view.ox) * sc(), (y - view.oy) * sc()];
   const boxes = data.boxes.map((b) => ({ ...b, box: b.box.slice() }));
   let selected = boxes.find((b) => b.id === data.selected) ? data.selected : null;
+  let hovered = null;
   let drag = null;
   const img = new Image();
   img.onload = draw;
@@ -90,13 +91,18 @@ export default function (component) {
       ctx.strokeRect(x1, y1, x2 - x1, y2 - y1);
       ctx.setLineDash([]);
       if (b.kind !== "raw") {
+        // the full label only for the selected or hovered box; a small numbered tag otherwise, so
+        // labels of neighbouring boxes never pile up on a dense frame (the number is the list's)
+        const full = isSel || b.id === hovered;
         const mark = b.prov === "prediction" ? " " + b.score.toFixed(2) : b.prov === "confirmed" ? " \u2713" : "";
-        const label = `${b.label}${mark}`;
+        const label = full ? `${b.n}. ${b.label}${mark}` : String(b.n);
+        ctx.font = full ? "12px sans-serif" : "10px sans-serif";
+        const th = full ? 15 : 12;
         const tw = ctx.measureText(label).width + 6;
         ctx.fillStyle = isSel ? "#ffd400" : b.colour;
-        ctx.fillRect(x1, Math.max(0, y1 - 15), tw, 15);
+        ctx.fillRect(x1, Math.max(0, y1 - th), tw, th);
         ctx.fillStyle = isSel ? "#000" : b.ink;
-        ctx.fillText(label, x1 + 3, Math.max(11, y1 - 3));
+        ctx.fillText(label, x1 + 3, Math.max(th - 3, y1 - 3));
       }
       if (isSel) {
         ctx.fillStyle = "#ffd400";
@@ -162,7 +168,12 @@ export default function (component) {
   };
 
   canvas.onmousemove = (ev) => {
-    if (!drag) return;
+    if (!drag) {
+      const h = hit(...pos(ev));
+      const id = h ? h.box.id : null;
+      if (id !== hovered) { hovered = id; draw(); }
+      return;
+    }
     const [cx, cy] = pos(ev);
     const [x, y] = toImg(cx, cy);
     if (drag.mode === "pan") {
@@ -279,9 +290,9 @@ def box_editor(*, frame: dict, image_path: str, boxes: list[dict], raw: list[dic
         "boxes": [
             {"id": d["det_id"], "box": list(d["box"]), "label": d["class_name"], "score": float(d.get("score", 1)),
              "kind": d["kind"], "prov": str(provenance(d)), "colour": colours.get(d["class_name"], "#28dc50"),
-             "ink": _ink(colours.get(d["class_name"], "#28dc50"))}
-            for d in boxes
-        ] + [{"id": d["det_id"], "box": list(d["box"]), "label": d["class_name"], "score": float(d.get("score", 0)),
+             "ink": _ink(colours.get(d["class_name"], "#28dc50")), "n": n}
+            for n, d in enumerate(boxes, start=1)
+        ] + [{"id": d["det_id"], "box": list(d["box"]), "label": d["class_name"], "score": float(d.get("score", 0)), "n": 0,
               "kind": "raw"} for d in raw],
     }
     result = _editor(data=payload, key=key, on_action_change=lambda: None)

@@ -71,9 +71,9 @@ def main() -> None:
         act(s, review.accept_frame, item.frame_id)
         st.rerun()
 
-    boxes = review.open_boxes(view, item.frame_id)
+    boxes = sorted(review.open_boxes(view, item.frame_id), key=lambda d: -float(d.get("score", 0)))  # list order
     raw = view.detections(item.frame_id, kind="raw") if st.session_state.get("show_raw") else []
-    left, right = st.columns([3, 2])
+    left, right = st.columns([7, 3])
     with left:
         current = st.selectbox("Class for new boxes", range(len(tax.names)), format_func=lambda i: f"{i + 1} {tax.names[i]}",
                                key="draw_class")
@@ -102,12 +102,13 @@ def main() -> None:
         st.subheader(f"{len(boxes)} boxes")
         if frame.get("status") == FrameStatus.REVIEWED:
             st.caption("This frame is reviewed.")
-        for k, d in enumerate(sorted(boxes, key=lambda d: -float(d.get("score", 0)))):
+        for k, d in enumerate(boxes):
             others = " / ".join(f"{c} {v:.2f}" for c, v in (d.get("class_scores") or {}).items())
             flag = " :material/warning:" if review.detection_risk(d, frozenset(tax.names[i] for i in tax.protected_ids)) == 0 else ""
-            row = st.columns([3, 2, 1, 1])
-            row[0].markdown(f"**{k + 1}. {d['class_name']}** · {d['kind']} · {d['status']}{flag}  \n"
-                            f"{provenance(d)}{' · ' + others if others else ''}")
+            row = st.columns([5, 4, 2, 2], vertical_alignment="center", gap="small")
+            score = f" {float(d.get('score', 1)):.2f}" if provenance(d) == "prediction" else ""
+            row[0].markdown(f"**{k + 1}. {d['class_name']}**{score} · {provenance(d)}{flag}",
+                            help=f"{d['kind']} · {d['status']}" + (f" · members: {others}" if others else ""))
             if st.session_state.get(f"cls-{d['det_id']}") != int(d["class_id"]):
                 st.session_state[f"cls-{d['det_id']}"] = int(d["class_id"])  # the store is the truth
             row[1].selectbox("class", range(len(tax.names)), key=f"cls-{d['det_id']}",

@@ -80,9 +80,9 @@ def legend_html(taxonomy) -> str:
         for c in taxonomy.classes
     )
     lines = " ".join(
-        f"<span style='white-space:nowrap;margin-right:12px'><svg width='34' height='10'><line x1='1' y1='5' "
-        f"x2='33' y2='5' stroke='currentColor' stroke-width='{s['width']}' "
-        f"stroke-dasharray='{' '.join(map(str, s['dash'])) or 'none'}'/></svg> {s['legend']}</span>"
+        f"<span style='white-space:nowrap;margin-right:12px'><span style='display:inline-block;width:30px;"
+        f"vertical-align:middle;border-top:{s['width']}px {'dashed' if s['dash'] else 'solid'} currentColor'>"
+        f"</span> {s['legend']}</span>"
         for s in BOX_STYLES.values()
     )
     return f"<div class='hv-legend' style='font-size:0.8rem;line-height:1.6'>{classes}<br>{lines}</div>"

@@ -122,7 +122,7 @@ def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
         page.mouse.click(*at(x2 - 3, y1 + 3))
         page.keyboard.press("2")
         wait_for(lambda: events() == ["relabel"], what="the relabel")
-        page.get_by_text("ship · merged").wait_for(timeout=30_000)  # the page has redrawn
+        page.get_by_text("ship · confirmed").wait_for(timeout=30_000)  # the page has redrawn
         canvas.wait_for(state="visible")
         # draw: drag on open water
         page.mouse.move(*at(120, 90))
