@@ -13,7 +13,6 @@ used is recorded in the mission's ``skipped`` table with the reason, and the run
 
 from __future__ import annotations
 
-import glob
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -27,33 +26,28 @@ from filelock import Timeout
 from harvest.atomic import sync_all
 from harvest.background import BackgroundWriter, prefetch
 from harvest.classes import Taxonomy
-from harvest.clock import utc_iso
 from harvest.detect import Detector, RawDetections
 from harvest.media import (
-    IMAGE_EXTENSIONS,
-    VIDEO_EXTENSIONS,
     DecodedImage,
     MediaError,
     crop_jpeg,
     decode_image,
-    encode_jpeg,
-    iter_video,
     sha256_bytes,
 )
 from harvest.merge import merge_boxes
 from harvest.merge_geometry import DEFAULT_BOX_RULE
+from harvest.sources import RecordError, SourceItem, SourceProblem, describe_source, iter_source
 from harvest.store import MissionStore, StoreError
 from harvest.store.mission import utc_now
 from harvest.tiles import tile_of
 from harvest.types import Detection, Frame, Kind
 
+__all__ = ["RecordError", "RecordOptions", "RecordSummary", "Recorder", "SourceItem", "SourceProblem",
+           "describe_source", "iter_source", "note_model", "note_run", "open_or_create"]
+
 MIN_COMMIT_FRAMES = 64
 COMMIT_GROWTH = 0.25
 MIN_COMMIT_SECONDS = 5.0
-
-
-class RecordError(RuntimeError):
-    """The run cannot go on (no usable source, another recorder on the mission, --strict)."""
 
 
 @dataclass(frozen=True)
@@ -81,23 +75,6 @@ class RecordOptions:
                              tile_imgsz=self.tile_imgsz, tile_batch=self.tile_batch)
 
 
-@dataclass(frozen=True)
-class SourceItem:
-    """One frame to record: a file's bytes, or a video/camera frame already decoded."""
-
-    name: str
-    data: bytes | None = None
-    image: DecodedImage | None = None
-    taken_at: str | None = None
-    file_time: float | None = None  # the file's modification time: the last resort for a frame time
-
-
-@dataclass(frozen=True)
-class SourceProblem:
-    name: str
-    reason: str
-
-
 @dataclass
 class RecordSummary:
     frames: int = 0  # new frames recorded
@@ -118,71 +95,6 @@ class RecordSummary:
             f"{self.frames} frames recorded ({self.already} already in the mission{truth}), {self.raw} raw boxes -> "
             f"{self.merged} merged, {len(self.skipped)} skipped, {rate:.1f} frames/s"
         )
-
-
-# --- sources ---------------------------------------------------------------------------------------
-
-
-def describe_source(source: str) -> tuple[str, int | None]:
-    """What kind of source this is ('camera', 'folder', 'glob', 'video', 'image') and, if known, its size."""
-    if source.isdigit():
-        return "camera", None
-    path = Path(source)
-    if path.is_dir():
-        return "folder", len(_folder_images(path))
-    if any(ch in source for ch in "*?["):
-        return "glob", len(sorted(glob.glob(source, recursive=True)))
-    if path.suffix.lower() in VIDEO_EXTENSIONS:
-        return "video", None
-    if path.is_file():
-        return "image", 1
-    raise RecordError(f"{source}: no such file, folder, glob match or camera")
-
-
-def _folder_images(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
-
-
-def iter_source(source: str, every: int = 1, max_frames: int | None = None,
-                start: float | None = None) -> Iterator[SourceItem | SourceProblem]:
-    """Frames of an image folder, a glob, a video file (every ``every``-th frame) or a camera index.
-
-    ``start``: UTC seconds of a video's first frame, so its frames get times (to join telemetry)."""
-    kind, _ = describe_source(source)
-    if kind in ("camera", "video"):
-        video = int(source) if kind == "camera" else source
-        stem = f"camera{source}" if kind == "camera" else Path(source).name
-        try:
-            for vf in iter_video(video, every=every, max_frames=max_frames):
-                data = encode_jpeg(vf.rgb)
-                taken = utc_now() if kind == "camera" else (utc_iso(start + vf.seconds) if start is not None else None)
-                yield SourceItem(
-                    name=f"{stem}#frame={vf.index:06d}",
-                    image=DecodedImage(data=data, sha256=sha256_bytes(data), ext=".jpg", rgb=vf.rgb),
-                    taken_at=taken,
-                )
-        except MediaError as exc:
-            yield SourceProblem(str(source), str(exc).removeprefix(f"{source}: "))
-        return
-    if kind == "folder":
-        paths = _folder_images(Path(source))
-    elif kind == "glob":
-        paths = [Path(p) for p in sorted(glob.glob(source, recursive=True)) if Path(p).is_file()]
-    else:
-        paths = [Path(source)]
-    for n, path in enumerate(paths):
-        if max_frames is not None and n >= max_frames:
-            break
-        try:
-            data = path.read_bytes()
-            mtime = path.stat().st_mtime
-        except OSError as exc:
-            yield SourceProblem(str(path), f"cannot read ({exc.strerror or exc})")
-            continue
-        yield SourceItem(name=str(path), data=data, file_time=mtime)
-
-
-# --- the pipeline --------------------------------------------------------------------------------
 
 
 @dataclass
