@@ -12,7 +12,8 @@ from pathlib import Path
 
 from harvest.cli_common import EXIT_BAD_INPUT, EXIT_OK, models_dir, taxonomy_of, ws_hint
 from harvest.cli_parser import build_parser
-from harvest.cli_record import cmd_demo, cmd_record, cmd_telemetry, note_camera, read_track
+from harvest.cli_record import cmd_demo, cmd_record, cmd_telemetry
+from harvest.record_run import note_camera, read_track
 
 
 def cmd_merge(args) -> int:
@@ -64,7 +65,7 @@ def cmd_ingest(args) -> int:
         if summary.frames and (track is not None or summary.positioned or args.hfov is not None):
             from harvest.store import MissionStore
 
-            note_camera(MissionStore.open(root), args)
+            note_camera(MissionStore.open(root), args.hfov, args.camera_pitch)
     except (IngestError, StoreError, TelemetryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

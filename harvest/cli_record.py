@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 from harvest.cli_common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, ws_hint
 
@@ -66,21 +65,12 @@ def _demo_merge_scene(args) -> int:
 def cmd_record(args) -> int:
     from tqdm import tqdm
 
-    from harvest.classes import parse_class_map
-    from harvest.detect import DetectorError, YoloDetector
-    from harvest.record import (
-        Recorder,
-        RecordError,
-        RecordOptions,
-        describe_source,
-        iter_source,
-        note_model,
-        note_run,
-        open_or_create,
-    )
+    from harvest.detect import DetectorError
+    from harvest.record import RecordError, RecordOptions, describe_source
+    from harvest.record_run import RecordRun, record
     from harvest.store import StoreError
     from harvest.telemetry import TelemetryError
-    from harvest.tiles import TileError, check_tile_settings
+    from harvest.tiles import TileError
     from harvest.workspace import default_mission_name, mission_dir, workspace_dir
 
     taxonomy = taxonomy_of(args)
@@ -91,28 +81,18 @@ def cmd_record(args) -> int:
         tile_batch=args.tile_batch,
     )
     try:
-        kind, total = describe_source(args.source)
+        _, total = describe_source(args.source)
         name = args.mission or default_mission_name(args.source)
-        root = mission_dir(workspace_dir(args.workspace), name)
-        check_tile_settings(args.tile or 640, args.tile_overlap)
-        detector = options.detector(
-            YoloDetector(_model_path(args.model), conf=args.conf, imgsz=args.imgsz, device=args.device))
-        class_map = parse_class_map(args.class_map)
-        taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
-        track = read_track(args.telemetry)
-        start = _parse_start(args.start)
-        store = open_or_create(root)
-        note_camera(store, args)
-        recorder = Recorder(
-            store, detector, taxonomy, options, class_map=class_map, track=track, offset=args.offset,
-            on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr),
+        run = RecordRun(
+            source=args.source, mission_root=mission_dir(workspace_dir(args.workspace), name), model=args.model,
+            device=args.device, class_map=args.class_map, telemetry=args.telemetry, offset=args.offset,
+            start=args.start, hfov=args.hfov, camera_pitch=args.camera_pitch,
         )
-        note_model(store, detector, options)
         if total is not None and args.max_frames is not None:
             total = min(total, args.max_frames)
         with tqdm(total=total, unit="frame", desc=f"record {name}", disable=args.quiet, dynamic_ncols=True) as bar:
-            summary = recorder.run(iter_source(args.source, args.every, args.max_frames, start), progress=bar)
-        note_run(store, detector, options, args.source, summary)
+            store, summary = record(run, options, taxonomy, progress=bar,
+                                    on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr))
     except (RecordError, DetectorError, StoreError, TelemetryError, TileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -123,29 +103,6 @@ def cmd_record(args) -> int:
         return EXIT_BAD_INPUT
     return EXIT_OK
 
-def read_track(path):
-    if not path:
-        return None
-    from harvest.telemetry import read_log
-
-    return read_log(path)
-
-def _parse_start(value):
-    if not value:
-        return None
-    from harvest.telemetry import parse_time
-
-    return parse_time(value)
-
-def note_camera(store, args) -> None:
-    """The camera model goes into the mission once (ground positions of detections need it)."""
-    no_camera_given = getattr(args, "hfov", None) is None and getattr(args, "camera_pitch", None) is None
-    if no_camera_given and "camera" in store.view().mission:
-        return
-    camera = {"hfov_deg": args.hfov if args.hfov is not None else 82.0,
-              "pitch_deg": args.camera_pitch if args.camera_pitch is not None else -90.0}
-    with store.transaction() as tx:
-        tx.update_mission(camera=camera)
 
 def cmd_telemetry(args) -> int:
     from harvest.telemetry import TelemetryError, read_log
@@ -171,13 +128,3 @@ def cmd_telemetry(args) -> int:
     for note in s["notes"]:
         print(f"  note: {note}")
     return EXIT_OK
-
-def _model_path(value: str | None) -> Path:
-    from harvest.demo_model import DEMO_WEIGHTS
-    from harvest.detect import DetectorError
-
-    if value:
-        return Path(value)
-    if not DEMO_WEIGHTS.is_file():
-        raise DetectorError(f"{DEMO_WEIGHTS}: the bundled demo model is missing; `make model` rebuilds it")
-    return DEMO_WEIGHTS

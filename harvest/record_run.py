@@ -1,0 +1,98 @@
+"""One ``harvest record`` as a library call: :func:`record` takes a :class:`RecordRun` (what to
+record, into which mission, with which model, telemetry and camera) and :class:`RecordOptions`
+(how), and does what the CLI does: load the model (tiled or whole), check its classes against the
+taxonomy before creating anything, read the flight log, note the camera and the model in the
+mission, record, and note the run. The CLI, the app and the notebook call this; they only print.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from harvest.classes import Taxonomy, parse_class_map
+from harvest.record import (
+    Recorder,
+    RecordOptions,
+    RecordSummary,
+    iter_source,
+    note_model,
+    note_run,
+    open_or_create,
+)
+from harvest.store import MissionStore
+
+DEFAULT_HFOV_DEG, DEFAULT_PITCH_DEG = 82.0, -90.0
+
+
+@dataclass(frozen=True)
+class RecordRun:
+    source: str  # an image folder, a glob, a video file or a camera index
+    mission_root: Path
+    model: Path | None = None  # None: the bundled demo model
+    device: str = "cpu"
+    class_map: str | None = None  # "person=swimmer,vessel=boat"
+    telemetry: str | None = None  # a .tlog or .bin: frames get the position at their time
+    offset: float = 0.0  # seconds added to frame times before the telemetry join
+    start: str | None = None  # a video's first frame time (ISO 8601)
+    hfov: float | None = None  # camera field of view (degrees)
+    camera_pitch: float | None = None  # degrees, -90 = straight down
+
+
+def model_path(value: str | Path | None) -> Path:
+    """The weights to load: the given path, else the bundled demo model (DetectorError if missing)."""
+    from harvest.demo_model import DEMO_WEIGHTS
+    from harvest.detect import DetectorError
+
+    if value:
+        return Path(value)
+    if not DEMO_WEIGHTS.is_file():
+        raise DetectorError(f"{DEMO_WEIGHTS}: the bundled demo model is missing; `make model` rebuilds it")
+    return DEMO_WEIGHTS
+
+
+def read_track(path: str | Path | None):
+    """A flight log's track (harvest.telemetry.Track), or None without a log."""
+    if not path:
+        return None
+    from harvest.telemetry import read_log
+
+    return read_log(path)
+
+
+def note_camera(store: MissionStore, hfov: float | None = None, pitch: float | None = None) -> None:
+    """The camera goes into the mission once (ground positions of detections need it); given
+    values replace what is there."""
+    if hfov is None and pitch is None and "camera" in store.view().mission:
+        return
+    camera = {"hfov_deg": DEFAULT_HFOV_DEG if hfov is None else hfov,
+              "pitch_deg": DEFAULT_PITCH_DEG if pitch is None else pitch}
+    with store.transaction() as tx:
+        tx.update_mission(camera=camera)
+
+
+def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progress=None,
+           on_problem=None) -> tuple[MissionStore, RecordSummary]:
+    """Record ``run.source`` into ``run.mission_root``. Raises RecordError, DetectorError,
+    StoreError, TelemetryError or TileError, each naming what is wrong; nothing is created before
+    the model, its classes, the tile settings and the flight log have been checked."""
+    from harvest.detect import YoloDetector
+    from harvest.telemetry import parse_time
+    from harvest.tiles import check_tile_settings
+
+    if options.tile:
+        check_tile_settings(options.tile, options.tile_overlap)
+    detector = options.detector(YoloDetector(model_path(run.model), conf=options.conf, imgsz=options.imgsz,
+                                             device=run.device))
+    class_map = parse_class_map(run.class_map)
+    taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
+    track = read_track(run.telemetry)
+    start = parse_time(run.start) if run.start else None
+    store = open_or_create(run.mission_root)
+    note_camera(store, run.hfov, run.camera_pitch)
+    recorder = Recorder(store, detector, taxonomy, options, class_map=class_map, track=track, offset=run.offset,
+                        on_problem=on_problem)
+    note_model(store, detector, options)
+    summary = recorder.run(iter_source(run.source, options.every, options.max_frames, start), progress=progress)
+    note_run(store, detector, options, run.source, summary)
+    return store, summary
