@@ -9,7 +9,7 @@ import streamlit as st
 from common import friendly_errors, mission_names, store, taxonomy, workspace
 
 from harvest.detect import DetectorError
-from harvest.evaluate import EvaluateError, EvaluateOptions, evaluate_models
+from harvest.evaluate import EvaluateError, EvaluateOptions, evaluate_models, load_report, report_blocks
 from harvest.resources import bundled
 from harvest.tiles import TileError
 
@@ -39,22 +39,24 @@ def main() -> None:
                                     options=options)
                 except (EvaluateError, DetectorError, TileError) as exc:
                     st.error(str(exc))
-    reports = sorted((workspace() / "evaluations").glob("*/report.md"))
+    reports = sorted((workspace() / "evaluations").glob("*/report.json"))
     if not reports:
         st.info("No evaluations yet: run one above, or `harvest evaluate --model M --mission M`.")
         return
     pick = st.selectbox("Report", [r.parent.name for r in reports], key="eval_report")
     folder = workspace() / "evaluations" / pick
-    text = (folder / "report.md").read_text()
-    for block in text.split("\n\n"):
-        if block.startswith("!["):
-            images = [part.split("(")[1].rstrip(")") for part in block.split(" ") if "](" in part]
-            cols = st.columns(len(images))
-            for col, img in zip(cols, images, strict=True):
+    try:
+        report = load_report(folder)
+    except EvaluateError as exc:
+        st.error(str(exc))
+        return
+    for kind, content in report_blocks(report, taxonomy()):
+        if kind == "images":
+            for col, img in zip(st.columns(len(content)), content, strict=True):
                 if (folder / img).is_file():
                     col.image(str(folder / Path(img).name), width="stretch")
         else:
-            st.markdown(block)
+            st.markdown(content)
 
 
 with friendly_errors():

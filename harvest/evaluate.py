@@ -222,6 +222,27 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
     return report
 
 
+def load_report(folder: Path) -> dict:
+    """The report.json of an evaluation folder (EvaluateError if there is none or it is broken)."""
+    path = Path(folder) / "report.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise EvaluateError(f"{path}: not a readable evaluation report ({exc})") from None
+
+
+def report_blocks(report: dict, taxonomy: Taxonomy) -> list[tuple[str, object]]:
+    """The report as the app shows it: ("markdown", text) and ("images", [file names]) blocks, in
+    the order of report.md (which is the same blocks joined)."""
+    blocks: list[tuple[str, object]] = []
+    for block in _markdown(report, taxonomy).split("\n\n"):
+        if block.startswith("!["):
+            blocks.append(("images", [part.split("(")[1].rstrip(")") for part in block.split(" ") if "](" in part]))
+        elif block.strip():
+            blocks.append(("markdown", block))
+    return blocks
+
+
 def _inference_line(report: dict) -> str:
     inf = report.get("inference")
     if not inf:

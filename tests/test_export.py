@@ -13,7 +13,6 @@ import pytest
 from harvest import review
 from harvest.classes import load_taxonomy
 from harvest.export import ExportError, ExportOptions, export_dataset
-from harvest.ingest import ingest
 from harvest.record import Recorder, iter_source
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, write_frames
@@ -102,13 +101,11 @@ def test_empty_selection_and_unknown_classes_are_clear_errors(recorded, tmp_path
         export_dataset([], tmp_path / "x", TAX)
 
 
-def test_near_identical_consecutive_frames_stay_on_one_side(realdata, tmp_path):
+def test_near_identical_consecutive_frames_stay_on_one_side(sds_store, tmp_path):
     """SeaDronesSee's 101 consecutive video frames must not straddle train and val."""
-    store_root = tmp_path / "ws" / "missions" / "sds"
-    ingest(realdata / "seadronessee" / "val", store_root, TAX, **SDS)
-    export_dataset([MissionStore.open(store_root)], tmp_path / "sds", TAX, ExportOptions(val=0.3))
+    export_dataset([sds_store], tmp_path / "sds", TAX, ExportOptions(val=0.3))
     manifest = json.loads((tmp_path / "sds" / "manifest.json").read_text())
-    view = MissionStore.open(store_root).view()
+    view = sds_store.view()
     split_of = {f["frame_id"]: f["split"] for f in manifest["files"]}
     ordered = [(int(Path(f["source_names"][0]).stem), split_of[f["frame_id"]]) for f in view.frames()]
     ordered.sort()
@@ -118,7 +115,7 @@ def test_near_identical_consecutive_frames_stay_on_one_side(realdata, tmp_path):
     assert {"train", "val"} <= set(split_of.values())
 
 
-def test_ultralytics_own_dataset_check_and_dataloader_accept_the_export(realdata, tmp_path):
+def test_ultralytics_own_dataset_check_and_dataloader_accept_the_export(sds_store, tmp_path):
     from harvest.detect import import_ultralytics
 
     import_ultralytics()
@@ -126,9 +123,7 @@ def test_ultralytics_own_dataset_check_and_dataloader_accept_the_export(realdata
     from ultralytics.data import build_yolo_dataset
     from ultralytics.data.utils import check_det_dataset
 
-    store_root = tmp_path / "ws" / "missions" / "sds"
-    ingest(realdata / "seadronessee" / "val", store_root, TAX, **SDS)
-    export_dataset([MissionStore.open(store_root)], tmp_path / "sds", TAX)
+    export_dataset([sds_store], tmp_path / "sds", TAX)
     data = check_det_dataset(str(tmp_path / "sds" / "data.yaml"))
     assert data["nc"] == len(TAX) and data["names"] == dict(enumerate(TAX.names))
     cfg = get_cfg(overrides={"imgsz": 160, "cache": False, "rect": False})
