@@ -8,6 +8,12 @@ from __future__ import annotations
 import argparse
 
 from harvest import __version__
+from harvest.evaluate import EvaluateOptions
+from harvest.export import ExportOptions
+from harvest.record import RecordOptions
+
+# the defaults live in the options dataclasses the library takes; the parser only shows them
+REC, EXP, EVAL = RecordOptions(), ExportOptions(), EvaluateOptions()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -64,11 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     record.add_argument("source", metavar="SOURCE")
     record.add_argument("--model", help="YOLO weights, a local .pt (default: the bundled models/harvest-demo.pt)")
-    record.add_argument("--conf", type=_unit_interval, default=0.1, help="detector confidence (default: %(default)s)")
-    record.add_argument("--imgsz", type=int, default=640, help="inference size (default: %(default)s)")
+    record.add_argument("--conf", type=_unit_interval, default=REC.conf, help="detector confidence (default: %(default)s)")
+    record.add_argument("--imgsz", type=int, default=REC.imgsz, help="inference size (default: %(default)s)")
     record.add_argument("--mission", help="mission name (default: from the source's name)")
-    record.add_argument("--every", type=_positive, default=1, help="video: record every k-th frame (default: 1)")
-    record.add_argument("--batch", type=_positive, default=8, help="frames per inference batch (default: %(default)s)")
+    record.add_argument("--every", type=_positive, default=REC.every, help="video: record every k-th frame (default: %(default)s)")
+    record.add_argument("--batch", type=_positive, default=REC.batch, help="frames per inference batch (default: %(default)s)")
     record.add_argument("--max-frames", type=_positive, help="stop after this many frames")
     record.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
     record.add_argument("--class-map", help="model class names onto the taxonomy: 'person=swimmer,vessel=boat'")
@@ -128,17 +134,17 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", help="target folder (default: <workspace>/exports/<missions>)")
     exp.add_argument("--include-unreviewed", action="store_true",
                      help="also export unreviewed frames, with the merged predictions as pseudo-labels")
-    exp.add_argument("--val", type=float, default=0.2, help="share of frame groups for val (default: %(default)s)")
-    exp.add_argument("--test", type=float, default=0.0, help="share for a test split (default: none)")
-    exp.add_argument("--seed", type=int, default=0, help="split seed (default: %(default)s)")
+    exp.add_argument("--val", type=float, default=EXP.val, help="share of frame groups for val (default: %(default)s)")
+    exp.add_argument("--test", type=float, default=EXP.test, help="share for a test split (default: none)")
+    exp.add_argument("--seed", type=int, default=EXP.seed, help="split seed (default: %(default)s)")
     exp.add_argument("--force", action="store_true", help="replace an existing export")
     exp.add_argument("--geojson", action="store_true",
                      help="also write detections.geojson (a point per reviewed detection on the water) and .csv")
     exp.add_argument("--tile", type=_positive, metavar="SIZE",
                      help="write SIZE x SIZE tiles (the grid `record --tile` sees) instead of whole frames; a box cut "
                      "by a tile border is kept, clipped, when at least half of it is inside")
-    exp.add_argument("--tile-overlap", type=float, default=0.2, help="with --tile (default: %(default)s)")
-    exp.add_argument("--background-ratio", type=float, default=0.1, metavar="R",
+    exp.add_argument("--tile-overlap", type=float, default=EXP.tile_overlap, help="with --tile (default: %(default)s)")
+    exp.add_argument("--background-ratio", type=float, default=EXP.background_ratio, metavar="R",
                      help="with --tile: tiles without labels kept per tile with labels (default: %(default)s)")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(exp)
@@ -173,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--model", action="append", required=True, help="local .pt weights (repeat to compare)")
     ev.add_argument("--mission", required=True)
     ev.add_argument("--out", help="report folder (default: <workspace>/evaluations/<mission>)")
-    ev.add_argument("--imgsz", type=_positive, default=640)
+    ev.add_argument("--imgsz", type=_positive, default=EVAL.imgsz, help="whole-frame inference size (default: %(default)s)")
     ev.add_argument("--device", default="cpu")
     _tile_options(ev)
     from harvest.merge_geometry import BOX_RULES, DEFAULT_BOX_RULE
@@ -211,7 +217,7 @@ def _merge_options(p: argparse.ArgumentParser) -> None:
     from harvest.merge_geometry import BOX_RULES, DEFAULT_BOX_RULE
 
     p.add_argument(
-        "--merge-threshold", type=_unit_interval, default=0.8,
+        "--merge-threshold", type=_unit_interval, default=REC.merge_threshold,
         help="overlap at which two boxes are one object, in (0, 1] (default: %(default)s)",
     )
     p.add_argument(
@@ -229,7 +235,7 @@ def _tile_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tile", type=_positive, metavar="SIZE",
                    help="tiled inference for small objects: overlapping SIZE x SIZE tiles (e.g. 640) plus a full-frame "
                    "pass at --imgsz; frames no larger than a tile are not sliced (default: whole frames only)")
-    p.add_argument("--tile-overlap", type=float, default=0.2,
+    p.add_argument("--tile-overlap", type=float, default=REC.tile_overlap,
                    help="share of a tile its neighbour overlaps, 0 to 0.9 (default: %(default)s)")
     p.add_argument("--tile-imgsz", type=_positive, metavar="PX",
                    help="inference size of a tile (default: the tile size, full resolution)")
