@@ -11,7 +11,7 @@ export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 
-.PHONY: venv demo test bench lint model browser app clean help
+.PHONY: venv demo test bench lint model model-sds browser app clean help
 
 help:
 	@echo "make demo   create .venv, install, run the merge demo on a generated scene"
@@ -19,6 +19,7 @@ help:
 	@echo "make bench  benchmarks against SAHI and supervision (slow; installs them in .venv)"
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
+	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, ~1 h on CPU)"
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -64,6 +65,10 @@ bench: $(BENCH_STAMP)
 
 model: venv
 	$(BIN)/python -m harvest.demo_model
+
+# A model for real footage, built with harvest ingest / export / train / evaluate (harvest/model_sds.py).
+model-sds: venv
+	$(BIN)/python -m harvest.model_sds $(MODEL_SDS_ARGS)
 
 clean:
 	rm -rf $(VENV) .yolo .pytest_cache .ruff_cache datasets/demo
