@@ -228,3 +228,16 @@ def test_ingest_with_telemetry_and_a_video_with_start_time(realdata, tlog, tmp_p
     Recorder(store, ClusterDetector(), TAX, track=tlog).run(iter_source(str(video), start=start + 200))
     times = sorted(f["position"]["time"] for f in store.view().frames())
     assert times == pytest.approx([start + 200 + 0.5 * k for k in range(4)], abs=0.01)
+
+
+def test_every_time_harvest_writes_has_milliseconds_and_one_format(tmp_path):
+    """Camera frames used to get whole seconds and video frames milliseconds; the 10 Hz telemetry
+    join needs the milliseconds everywhere."""
+    import re
+
+    from harvest.clock import utc_iso
+    from harvest.store.mission import utc_now
+
+    assert utc_iso(1.5) == "1970-01-01T00:00:01.500Z"
+    assert utc_iso(parse_time("2015-07-05T00:34:40.25Z")) == "2015-07-05T00:34:40.250Z"
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z", utc_now())
