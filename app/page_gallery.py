@@ -7,6 +7,7 @@ import streamlit as st
 from common import chosen_mission, friendly_errors, taxonomy
 
 from harvest import review
+from harvest.types import Provenance, provenance
 
 PAGE = 48
 COLUMNS = 8
@@ -33,7 +34,10 @@ def main() -> None:
     pages = max(1, (len(crops) + PAGE - 1) // PAGE)
     page = st.sidebar.number_input("Page", 1, pages, 1, key="gallery_page") - 1
     shown = crops[page * PAGE : (page + 1) * PAGE]
-    st.caption(f"{len(crops)} {cls} boxes, lowest score first · page {page + 1} of {pages}")
+    colour = next((c.colour for c in tax.classes if c.name == cls), "#888")
+    st.html(f"<div style='border-left:6px solid {colour};padding-left:8px'>{len(crops)} {cls} boxes, lowest score "
+            f"first · page {page + 1} of {pages} · each crop says who stands behind it (human, confirmed, or a "
+            "prediction with its score)</div>")
 
     bar = st.columns([2, 1, 1, 2])
     target = bar[0].selectbox("Relabel selected as", tax.names, key="gallery_target")
@@ -62,7 +66,9 @@ def main() -> None:
                 col.image(str(crop), width="stretch")
             else:
                 col.caption("(no crop)")
-            col.checkbox(f"{d.get('score', 0):.2f}", key=f"pick-{d['det_id']}")
+            prov = provenance(d)
+            label = f"{d.get('score', 0):.2f} · {prov}" if prov == Provenance.PREDICTION else str(prov)
+            col.checkbox(label, key=f"pick-{d['det_id']}")
 
 
 def _clear(ids) -> None:
