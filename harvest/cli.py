@@ -123,24 +123,14 @@ def cmd_export(args) -> int:
 
 def cmd_train(args) -> int:
     from harvest.detect import DetectorError
-    from harvest.train import train_yolo
+    from harvest.train import TrainError, TrainOptions, train_export
 
-    export = Path(args.export)
-    data = export if export.suffix in (".yaml", ".yml") else export / "data.yaml"
-    if not data.is_file():
-        print(f"error: {data}: no data.yaml (pass an export folder made by `harvest export`)", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    manifest = data.parent / "manifest.json"
-    export_hash = json.loads(manifest.read_text()).get("export_hash") if manifest.is_file() else None
-    name = args.name or f"{data.parent.name}-{Path(args.model).stem}"
-    out = Path(args.out_dir or models_dir()) / f"{name}.pt"
+    options = TrainOptions(model=args.model, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch, seed=args.seed,
+                           device=args.device)
     try:
-        result = train_yolo(
-            data, out, model=args.model, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
-            device=args.device, seed=args.seed, verbose=not args.quiet,
-            card_extra={"export": str(data.parent.resolve()), "export_hash": export_hash},
-        )
-    except DetectorError as exc:
+        result = train_export(args.export, args.out_dir or models_dir(), options, name=args.name,
+                              verbose=not args.quiet)
+    except (DetectorError, TrainError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     metrics = ", ".join(f"{k} {v}" for k, v in result.metrics.items())

@@ -11,9 +11,10 @@ from harvest import __version__
 from harvest.evaluate import EvaluateOptions
 from harvest.export import ExportOptions
 from harvest.record import RecordOptions
+from harvest.train import TrainOptions
 
 # the defaults live in the options dataclasses the library takes; the parser only shows them
-REC, EXP, EVAL = RecordOptions(), ExportOptions(), EvaluateOptions()
+REC, EXP, EVAL, TRAIN = RecordOptions(), ExportOptions(), EvaluateOptions(), TrainOptions()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -158,12 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(fine-tune). The best weights and a model card (export hash, classes, epochs, metrics) go to models/.",
     )
     tr.add_argument("export", metavar="EXPORT", help="export folder (or its data.yaml)")
-    tr.add_argument("--model", default="yolov8n.yaml", help="yolov8n.yaml or a local .pt (default: %(default)s)")
-    tr.add_argument("--epochs", type=_positive, default=30)
-    tr.add_argument("--imgsz", type=_positive, default=640)
-    tr.add_argument("--batch", type=_positive, default=16)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--device", default="cpu")
+    tr.add_argument("--model", default=TRAIN.model, help="yolov8n.yaml or a local .pt (default: %(default)s)")
+    tr.add_argument("--epochs", type=_positive, default=TRAIN.epochs, help="(default: %(default)s)")
+    tr.add_argument("--imgsz", type=_positive, default=TRAIN.imgsz, help="(default: %(default)s)")
+    tr.add_argument("--batch", type=_positive, default=TRAIN.batch, help="(default: %(default)s)")
+    tr.add_argument("--seed", type=int, default=TRAIN.seed, help="(default: %(default)s)")
+    tr.add_argument("--device", default=TRAIN.device, help="torch device (default: %(default)s)")
     tr.add_argument("--name", help="weights file name without .pt (default: <export>-<model>)")
     tr.add_argument("--out-dir", default=None,
                     help="where the weights go (default: models/ of the clone, else ./models)")

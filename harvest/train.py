@@ -19,6 +19,38 @@ from harvest.detect import DetectorError, file_sha256, import_ultralytics
 
 
 @dataclass(frozen=True)
+class TrainOptions:
+    """How ``harvest train`` trains (the CLI's defaults come from here)."""
+
+    model: str = "yolov8n.yaml"  # a yaml that ships with Ultralytics, or local .pt weights to fine-tune
+    epochs: int = 30
+    imgsz: int = 640
+    batch: int = 16
+    seed: int = 0
+    device: str = "cpu"
+
+
+class TrainError(ValueError):
+    """The export cannot be trained on (no data.yaml); the message names the file."""
+
+
+def train_export(export: str | Path, out_dir: str | Path, options: TrainOptions = TrainOptions(), *,
+                 name: str | None = None, verbose: bool = False) -> TrainResult:
+    """Train on an export from ``harvest export`` (its folder or data.yaml); the weights go to
+    ``out_dir/<name>.pt`` (default name: ``<export>-<model>``) with a card naming the export's hash."""
+    export = Path(export)
+    data = export if export.suffix in (".yaml", ".yml") else export / "data.yaml"
+    if not data.is_file():
+        raise TrainError(f"{data}: no data.yaml (pass an export folder made by `harvest export`)")
+    manifest = data.parent / "manifest.json"
+    export_hash = json.loads(manifest.read_text()).get("export_hash") if manifest.is_file() else None
+    out = Path(out_dir) / f"{name or f'{data.parent.name}-{Path(options.model).stem}'}.pt"
+    return train_yolo(data, out, model=options.model, epochs=options.epochs, imgsz=options.imgsz,
+                      batch=options.batch, device=options.device, seed=options.seed, verbose=verbose,
+                      card_extra={"export": str(data.parent.resolve()), "export_hash": export_hash})
+
+
+@dataclass(frozen=True)
 class TrainResult:
     weights: Path
     card: Path
