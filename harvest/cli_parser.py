@@ -70,7 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
         "could be.",
     )
     record.add_argument("source", metavar="SOURCE")
-    record.add_argument("--model", help="YOLO weights, a local .pt (default: the bundled models/harvest-demo.pt)")
+    record.add_argument("--model", help="YOLO weights, a local .pt (default: the bundled real-footage model "
+                        "models/harvest-sds.pt with its tile settings, else models/harvest-demo.pt)")
     record.add_argument("--conf", type=_unit_interval, default=REC.conf, help="detector confidence (default: %(default)s)")
     record.add_argument("--imgsz", type=int, default=REC.imgsz, help="inference size (default: %(default)s)")
     record.add_argument("--mission", help="mission name (default: from the source's name)")
@@ -233,9 +234,10 @@ def _merge_options(p: argparse.ArgumentParser) -> None:
         )
 
 def _tile_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--tile", type=_positive, metavar="SIZE",
+    p.add_argument("--tile", type=_not_negative, metavar="SIZE",
                    help="tiled inference for small objects: overlapping SIZE x SIZE tiles (e.g. 640) plus a full-frame "
-                   "pass at --imgsz; frames no larger than a tile are not sliced (default: whole frames only)")
+                   "pass at --imgsz; frames no larger than a tile are not sliced; 0: whole frames (default: what the "
+                   "model's card says it was trained for, else whole frames)")
     p.add_argument("--tile-overlap", type=float, default=REC.tile_overlap,
                    help="share of a tile its neighbour overlaps, 0 to 0.9 (default: %(default)s)")
     p.add_argument("--tile-imgsz", type=_positive, metavar="PX",
@@ -258,6 +260,16 @@ def _positive(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
     return value
+
+def _not_negative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
 
 def _unit_interval(text: str) -> float:
     try:

@@ -12,6 +12,7 @@ def cmd_demo(args) -> int:
     if args.merge_scene:
         return _demo_merge_scene(args)
     from harvest.demo import draw_recorded_frame, write_demo_frames
+    from harvest.demo_model import DEMO_WEIGHTS
     from harvest.workspace import workspace_dir
 
     taxonomy = taxonomy_of(args)
@@ -22,7 +23,7 @@ def cmd_demo(args) -> int:
 
     code = main([
         *(["--classes", args.classes] if args.classes else []),
-        "record", str(frames[0].parent), "--mission", "demo", "--workspace", str(workspace),
+        "record", str(frames[0].parent), "--mission", "demo", "--workspace", str(workspace), "--model", str(DEMO_WEIGHTS),
         "--merge-threshold", str(args.merge_threshold), "--merge-box", args.merge_box, "--imgsz", "640",
         *(["--quiet"] if args.quiet else []),
     ])
@@ -97,6 +98,12 @@ def cmd_record(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(f"mission {name}: {summary.line()}")
+    tiles = summary.tiles
+    how = ", whole frames"
+    if tiles:
+        how = f", tiles of {tiles['tile']} px at imgsz {tiles['tile_imgsz']}"
+        how += f" plus the full frame at {options.imgsz}" if tiles["full_frame"] else ""
+    print(f"  model: {summary.model}{how}")
     print(f"  log: {store.log_path.resolve()}")
     print(f"next: harvest missions{ws_hint(args)}   (then review the merged boxes in `harvest app`)")
     if summary.frames == 0 and summary.already == 0:

@@ -32,9 +32,11 @@ NAMES = "swimmer,boat,jetski,life_saving_appliances,buoy"
 CLASS_MAP = "jetski=boat,life_saving_appliances=buoy"
 RECIPES = {
     "tiles-320": {"export": ["--tile", "640", "--background-ratio", "0.1"], "imgsz": 320,
-                  "infer": ["--tile", "640", "--tile-imgsz", "320"]},
-    "full-640": {"export": [], "imgsz": 640, "infer": []},
+                  "infer": ["--tile", "640", "--tile-imgsz", "320"], "recording": {"tile": 640, "tile_imgsz": 320}},
+    "full-640": {"export": [], "imgsz": 640, "infer": ["--tile", "0"], "recording": {"tile": 0}},
 }
+"""Each recipe: how its export is cut, the training size, and how its model records (the card's
+``recording``, which ``harvest record`` applies unless ``--tile`` is given)."""
 
 
 def harvest(*args) -> str:
@@ -102,7 +104,7 @@ def main(argv=None) -> int:
     for ext in (".pt", ".json"):
         shutil.copy(a.work / "models" / f"{best}{ext}", a.out.with_suffix(ext))
     card = json.loads(a.out.with_suffix(".json").read_text())
-    card.update({"weights": a.out.name, "recipe": best, "record_with": RECIPES[best]["infer"], "comparison": results,
+    card.update({"weights": a.out.name, "recipe": best, "recording": RECIPES[best]["recording"], "comparison": results,
                  "data": "SeaDronesSee ODv2 (Varga et al., WACV 2022), the 160 validation frames in ../shared/realdata"})
     a.out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
     rows = "\n".join(f"| {k} | {v['minutes']} | {v['frames']} | {v['objects']} | {v['map50']:.3f} | "

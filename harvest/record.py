@@ -87,6 +87,8 @@ class RecordSummary:
     commits: int = 0
     orphans_removed: int = 0  # files a killed run had written but never committed
     ground_truth: int = 0  # of the frames recorded, those that were in the mission as labelled ground truth
+    model: str = ""  # the weights file's name
+    tiles: dict | None = None  # the tile settings used (harvest.tiles.TiledDetector.settings), None: whole frames
 
     def line(self) -> str:
         rate = self.frames / self.seconds if self.seconds > 0 else 0.0

@@ -7,7 +7,8 @@ mission, record, and note the run. The CLI, the app and the notebook call this; 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from harvest.classes import Taxonomy, parse_class_map
@@ -20,6 +21,7 @@ from harvest.record import (
     note_run,
     open_or_create,
 )
+from harvest.resources import bundled
 from harvest.store import MissionStore
 
 DEFAULT_HFOV_DEG, DEFAULT_PITCH_DEG = 82.0, -90.0
@@ -39,16 +41,38 @@ class RecordRun:
     camera_pitch: float | None = None  # degrees, -90 = straight down
 
 
+REAL_WEIGHTS = bundled("models", "harvest-sds.pt")
+"""The bundled model for real drone footage (``make model-sds``), the default when it is there."""
+
+
 def model_path(value: str | Path | None) -> Path:
-    """The weights to load: the given path, else the bundled demo model (DetectorError if missing)."""
+    """The weights to load: the given path, else the bundled real-footage model, else the demo model
+    (DetectorError if none is there)."""
     from harvest.demo_model import DEMO_WEIGHTS
     from harvest.detect import DetectorError
 
     if value:
         return Path(value)
-    if not DEMO_WEIGHTS.is_file():
-        raise DetectorError(f"{DEMO_WEIGHTS}: the bundled demo model is missing; `make model` rebuilds it")
-    return DEMO_WEIGHTS
+    for weights in (REAL_WEIGHTS, DEMO_WEIGHTS):
+        if weights.is_file():
+            return weights
+    raise DetectorError(f"{DEMO_WEIGHTS}: the bundled demo model is missing; `make model` rebuilds it")
+
+
+def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
+    """A model card may say how its model records (``recording``: the tile settings it was trained
+    for); those apply unless ``--tile`` was given (``--tile 0``: whole frames)."""
+    card = Path(weights).with_suffix(".json")
+    if options.tile is not None or not card.is_file():
+        return options
+    try:
+        recording = json.loads(card.read_text()).get("recording") or {}
+    except ValueError:
+        return options
+    if not recording.get("tile"):
+        return options
+    return replace(options, tile=int(recording["tile"]), tile_imgsz=recording.get("tile_imgsz"),
+                   tile_overlap=float(recording.get("tile_overlap", options.tile_overlap)))
 
 
 def read_track(path: str | Path | None):
@@ -80,10 +104,11 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     from harvest.telemetry import parse_time
     from harvest.tiles import check_tile_settings
 
+    weights = model_path(run.model)
+    options = card_settings(weights, options)
     if options.tile:
         check_tile_settings(options.tile, options.tile_overlap)
-    detector = options.detector(YoloDetector(model_path(run.model), conf=options.conf, imgsz=options.imgsz,
-                                             device=run.device))
+    detector = options.detector(YoloDetector(weights, conf=options.conf, imgsz=options.imgsz, device=run.device))
     class_map = parse_class_map(run.class_map)
     taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
     track = read_track(run.telemetry)
@@ -94,5 +119,7 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
                         on_problem=on_problem)
     note_model(store, detector, options)
     summary = recorder.run(iter_source(run.source, options.every, options.max_frames, start), progress=progress)
+    summary.model = weights.name
+    summary.tiles = detector.settings() if hasattr(detector, "settings") else None
     note_run(store, detector, options, run.source, summary)
     return store, summary

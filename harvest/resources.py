@@ -15,16 +15,17 @@ from pathlib import Path
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
 
 
-def bundled(kind: str, name: str = "") -> Path:
-    """The path of a shipped file: ``kind`` is "labels", "models" or "app"."""
-    local = SOURCE_ROOT / kind / name
-    if (SOURCE_ROOT / "pyproject.toml").is_file() and local.exists():
-        return local  # running from the source tree (a clone, or an editable install)
-    return Path(str(files(f"harvest._{kind}").joinpath(name))) if name else Path(str(files(f"harvest._{kind}")))
-
-
 def in_source_tree() -> bool:
     return (SOURCE_ROOT / "pyproject.toml").is_file() and (SOURCE_ROOT / "harvest").is_dir()
+
+
+def bundled(kind: str, name: str = "") -> Path:
+    """The path of a shipped file (which may not exist yet: ``make model`` writes the demo model
+    there): ``kind`` is "labels", "models" or "app"."""
+    if in_source_tree():  # a clone, or an editable install of one
+        return SOURCE_ROOT / kind / name
+    root = files(f"harvest._{kind}")
+    return Path(str(root.joinpath(name) if name else root))
 
 
 def user_cache(*parts: str) -> Path:

@@ -53,7 +53,8 @@ def record_then_ingest(realdata, demo_model, tmp_path_factory):
     """The README's order, through the CLI: record, ingest the labels, export."""
     ws = tmp_path_factory.mktemp("rti") / "ws"
     sds = realdata / "seadronessee" / "val"
-    rec = harvest("record", sds / "images", "--mission", "sds", "--conf", "0.01", "--workspace", ws, "--quiet")
+    rec = harvest("record", sds / "images", "--mission", "sds", "--conf", "0.01", "--workspace", ws, "--quiet",
+                  "--model", demo_model)
     assert rec.returncode == 0, rec.stderr
     ing = harvest("ingest", sds, "--mission", "sds", "--workspace", ws, "--quiet", "--names", NAMES,
                   "--class-map", CLASS_MAP)

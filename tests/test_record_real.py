@@ -54,11 +54,12 @@ def test_seadronessee_recorded_with_a_model_trained_here_then_its_labels_ingeste
     assert view.counts()["raw"] == summary.raw  # the model's boxes are still there beside the labels
 
 
-def test_record_cli_with_the_bundled_model_and_missions_json(demo_model, tmp_path):
+def test_record_cli_with_the_demo_model_and_missions_json(demo_model, tmp_path):
     from harvest.demo import write_demo_frames
 
     frames = write_demo_frames(tmp_path / "frames", load_taxonomy(), n=6)
-    out = harvest("record", frames[0].parent, "--workspace", tmp_path / "ws", "--mission", "flight", "--quiet")
+    out = harvest("record", frames[0].parent, "--workspace", tmp_path / "ws", "--mission", "flight", "--quiet",
+                  "--model", demo_model)
     assert out.returncode == 0, out.stderr
     assert "mission flight: 6 frames recorded" in out.stdout
     listing = json.loads(harvest("missions", "--json", "--workspace", tmp_path / "ws").stdout)
@@ -69,7 +70,8 @@ def test_record_cli_with_the_bundled_model_and_missions_json(demo_model, tmp_pat
     mission = store.view().mission
     assert mission["model"]["sha256"] == json.loads(demo_model.with_suffix(".json").read_text())["sha256"]
     assert mission["parameters"]["conf"] == 0.1 and mission["parameters"]["merge"]["threshold"] == 0.8
-    again = harvest("record", frames[0].parent, "--workspace", tmp_path / "ws", "--mission", "flight", "--quiet")
+    again = harvest("record", frames[0].parent, "--workspace", tmp_path / "ws", "--mission", "flight", "--quiet",
+                    "--model", demo_model)
     assert again.returncode == 0 and "0 frames recorded (6 already" in again.stdout
     assert len(MissionStore.open(store.root).view().mission["runs"]) == 1  # a re-run adds nothing
 
