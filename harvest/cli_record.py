@@ -48,7 +48,7 @@ def _demo_merge_scene(args) -> int:
 
     taxonomy = taxonomy_of(args)
     out = args.out or workspace_dir(args.workspace) / "demo" / "merge_demo.png"
-    result = run_demo(out, taxonomy, threshold=args.merge_threshold, seed=args.seed)
+    result = run_demo(out, taxonomy, threshold=args.merge_threshold, seed=args.seed, box=args.merge_box)
     m = result.merged
     print(
         f"scene: {result.scene.n_objects} objects, {len(result.scene.boxes)} raw predictions at conf >= 0.1"

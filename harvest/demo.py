@@ -66,11 +66,12 @@ def demo_scene(taxonomy: Taxonomy, seed: int = 7) -> Scene:
     )
 
 
-def run_demo(out: str | Path, taxonomy: Taxonomy, *, threshold: float = 0.8, seed: int = 7) -> DemoResult:
-    """Generate the scene, merge its raw predictions, write the PNG to ``out``."""
+def run_demo(out: str | Path, taxonomy: Taxonomy, *, threshold: float = 0.8, seed: int = 7,
+             box: str = "enclose") -> DemoResult:
+    """Generate the scene, merge its raw predictions (``box``: the merged box's geometry), write the PNG."""
     scene = demo_scene(taxonomy, seed)
     merged = merge_boxes(
-        scene.boxes, scene.scores, scene.class_ids, threshold=threshold, protected=taxonomy.protected_ids
+        scene.boxes, scene.scores, scene.class_ids, threshold=threshold, protected=taxonomy.protected_ids, box=box
     )
     picture = paint_objects(
         water_image(scene.width, scene.height, seed=seed),

@@ -295,14 +295,15 @@ def _markdown(report: dict, taxonomy: Taxonomy) -> str:
                       f"| {ps['objects']} | {ps['found_full_only']} | {ps['found_tiles_only']} | {ps['found_both']} "
                       f"| {ps['missed']} | {ps['recall_full']:.3f} / {ps['recall_tiles']:.3f} / {ps['recall_any']:.3f} "
                       f"| {ps['duplicates_within_pass']} | {ps['duplicates_across_passes']} | {ps['seam_fragments']} |"]
-        lines += ["", f"### The merged box's geometry (conf {MISSION_CONF}, IoS {MISSION_THRESHOLD}; this report "
-                  f"uses `{m['merge_box']}`)", "",
-                  "| rule | size | objects | found before → after | lost | dup/object | mean IoU of the kept box |",
-                  "|---|---|---|---|---|---|---|"]
-        for r in m["merge_geometry"]:
-            lines.append(f"| {r['rule']} | {r['size']} | {r['objects']} | {r['found_before']} → {r['found_after']} "
-                         f"| {r['lost']} | {r['duplicates_per_object']:.3f} | {r['mean_iou']:.3f} |")
-        lines += ["", f"![merge geometry](merge_geometry_{slug}.png)"]
+        if m.get("merge_geometry"):  # reports written before the geometry study have none
+            lines += ["", f"### The merged box's geometry (conf {MISSION_CONF}, IoS {MISSION_THRESHOLD}; this report "
+                      f"uses `{m.get('merge_box', 'enclose')}`)", "",
+                      "| rule | size | objects | found before → after | lost | dup/object | mean IoU of the kept box |",
+                      "|---|---|---|---|---|---|---|"]
+            for r in m["merge_geometry"]:
+                lines.append(f"| {r['rule']} | {r['size']} | {r['objects']} | {r['found_before']} → {r['found_after']} "
+                             f"| {r['lost']} | {r['duplicates_per_object']:.3f} | {r['mean_iou']:.3f} |")
+            lines += ["", f"![merge geometry](merge_geometry_{slug}.png)"]
         best = ", ".join(f"conf {c}: {t}" for c, t in m["best_threshold"].items())
         lines += ["", f"Best cut-off (fewest duplicates, at most 1 % of objects lost): {best}.", "",
                   f"![merge study](merge_study_{slug}.png)"]

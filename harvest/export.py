@@ -288,7 +288,7 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
             "image": image_rel, "image_sha256": sha256_bytes(data),
             "label": label_rel, "label_sha256": sha256_bytes(text.encode()),
             "mission": it.mission, "frame_id": f["frame_id"], "split": split,
-            "detections": [d["det_id"] for d in dets], "pseudo_labels": bool(pseudo_ids),
+            "detections": [d["det_id"] for d in dets], "pseudo_labels": it.pseudo or bool(pseudo_ids),
             "pseudo_detections": pseudo_ids,
         }
         if piece.window is not None:  # where the tile sits in its frame
@@ -297,7 +297,7 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
         summary.images[split] = summary.images.get(split, 0) + 1
         summary.boxes += len(dets)
         summary.backgrounds += not dets
-        summary.pseudo += bool(pseudo_ids)
+        summary.pseudo += it.pseudo or bool(pseudo_ids)
         summary.pseudo_boxes += len(pseudo_ids)
         if progress is not None:
             progress()

@@ -12,7 +12,9 @@ uses), with these rules:
   one tile, so nothing small is lost.
 * **Backgrounds.** Tiles with no label are most tiles of a drone frame (open water). They are kept
   at ``background_ratio`` per tile with a label, chosen by a hash of the seed, the frame and the
-  window: deterministic, and spread over the frames.
+  window: deterministic, and spread over the frames. A tile that a labelled box touches at all
+  (a sliver that was dropped) is never a background: it would teach the model that part of an
+  object is water.
 * Frames no larger than a tile are exported whole, as one piece.
 * The split is decided per frame group before slicing, so a frame's tiles never sit in two splits.
 """
@@ -24,7 +26,7 @@ import io
 from dataclasses import dataclass
 
 import numpy as np
-from PIL import Image
+from PIL import Image, ImageOps
 
 from harvest.tiles import Window, tile_windows
 
@@ -66,6 +68,12 @@ def clip_to_window(boxes: np.ndarray, window: Window, min_visible: float = MIN_V
     return clipped[keep] - np.array([x1, y1, x1, y1], dtype=np.float64), keep
 
 
+def _touches(boxes: np.ndarray, window: Window) -> bool:
+    """Some box overlaps the window at all."""
+    x1, y1, x2, y2 = window
+    return bool(((boxes[:, 0] < x2) & (boxes[:, 2] > x1) & (boxes[:, 1] < y2) & (boxes[:, 3] > y1)).any())
+
+
 def _rank(seed: int, frame_id: str, window: Window) -> int:
     return int.from_bytes(hashlib.sha256(f"{seed}:{frame_id}:{window}".encode()).digest()[:8], "big")
 
@@ -85,9 +93,12 @@ def plan_pieces(items, tile: int | None, overlap: float, background_ratio: float
         for win in windows:
             inside, keep = clip_to_window(boxes, win)
             piece = Piece(it, win, inside, tuple(int(k) for k in keep))
-            (pieces if len(keep) else backgrounds).append(piece)
+            if len(keep):
+                pieces.append(piece)
+            elif not _touches(boxes, win):  # a tile with a cut-off part of an object is no background
+                backgrounds.append(piece)
     if tile:
-        wanted = round(background_ratio * len(pieces))
+        wanted = round(background_ratio * sum(1 for p in pieces if p.det_index))
         backgrounds.sort(key=lambda p: _rank(seed, p.item.frame["frame_id"], p.window))
         pieces += backgrounds[:wanted]
     pieces.sort(key=lambda p: (p.item.mission, p.item.frame["frame_id"], p.window or (0, 0, 0, 0)))
@@ -108,8 +119,8 @@ class FrameImages:
         if piece.window is None:
             return path.read_bytes(), path.suffix.lower() or ".jpg"
         if self._last is None or self._last[0] != it.frame["frame_id"]:
-            with Image.open(path) as im:
-                self._last = (it.frame["frame_id"], im.convert("RGB"))
+            with Image.open(path) as im:  # frames and boxes are in upright (EXIF-transposed) pixels
+                self._last = (it.frame["frame_id"], ImageOps.exif_transpose(im).convert("RGB"))
         buf = io.BytesIO()
         self._last[1].crop(piece.window).save(buf, format="JPEG", quality=TILE_JPEG_QUALITY)
         return buf.getvalue(), ".jpg"

@@ -74,6 +74,13 @@ def main(argv=None) -> int:
     shutil.rmtree(a.work, ignore_errors=True)
     ws = a.work / "ws"
     harvest("ingest", SDS, "--mission", "sds", "--workspace", ws, "--quiet", "--names", NAMES, "--class-map", CLASS_MAP)
+    # the held-out frames: the val groups of a whole-frame export (a tiled export leaves out frames
+    # whose tiles are all unsampled backgrounds), the same frames for every recipe
+    split = a.work / "export-split"
+    harvest("export", "--mission", "sds", "--workspace", ws, "--out", split, "--val", "0.25", "--seed", "0", "--quiet")
+    held = held_out_folder(split, ws, a.work / "heldout")
+    harvest("ingest", held, "--mission", "heldout", "--workspace", ws, "--quiet", "--names", NAMES,
+            "--class-map", CLASS_MAP)
     results = {}
     for name in a.recipes:
         r = RECIPES[name]
@@ -84,11 +91,8 @@ def main(argv=None) -> int:
         harvest("train", export, "--model", SOURCE_ROOT / "models" / "harvest-demo.pt", "--epochs", a.epochs,
                 "--imgsz", r["imgsz"], "--seed", "0", "--out-dir", a.work / "models", "--name", name, "--quiet")
         minutes = (time.perf_counter() - t0) / 60
-        held = held_out_folder(export, ws, a.work / f"heldout-{name}")
-        harvest("ingest", held, "--mission", f"heldout-{name}", "--workspace", ws, "--quiet", "--names", NAMES,
-                "--class-map", CLASS_MAP)
         weights = a.work / "models" / f"{name}.pt"
-        harvest("evaluate", "--model", weights, "--mission", f"heldout-{name}", "--workspace", ws, "--imgsz", "640",
+        harvest("evaluate", "--model", weights, "--mission", "heldout", "--workspace", ws, "--imgsz", "640",
                 "--out", a.work / f"eval-{name}", "--quiet", *r["infer"])
         report = json.loads((a.work / f"eval-{name}" / "report.json").read_text())
         m = report["models"][str(weights)]

@@ -2,7 +2,8 @@
 record, into which mission, with which model, telemetry and camera) and :class:`RecordOptions`
 (how), and does what the CLI does: load the model (tiled or whole), check its classes against the
 taxonomy before creating anything, read the flight log, note the camera and the model in the
-mission, record, and note the run. The CLI, the app and the notebook call this; they only print.
+mission, record, and note the run. The CLI calls this and only prints; the notebook's example
+records with the Recorder itself, on frames it has just made.
 """
 
 from __future__ import annotations

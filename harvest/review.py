@@ -154,7 +154,14 @@ def split(view: MissionView, det_id: str) -> Change:
         "class_scores": {m["class_name"]: m["score"]}, "flagged": False, "crop": None, "split_from": det_id,
     } for m in members]
     gone = {**old, "status": Status.REJECTED.value, "split": True}
-    return _changed("split", [old], [gone, *news])
+    frame = view.frame(old["frame_id"]) or {}
+    if frame.get("status") != FrameStatus.REVIEWED:
+        return _changed("split", [old], [gone, *news])
+    # the split boxes are predictions nobody confirmed yet: the frame goes back to the queue
+    fid = old["frame_id"]
+    before, after = {fid: {"status": frame.get("status")}}, {fid: {"status": FrameStatus.PENDING.value}}
+    change = _changed("split", [old], [gone, *news], frames_before=before, frames_after=after)
+    return Change(change.action, change.frame_ids, put=change.put, frames=after, event=change.event)
 
 
 def accept_frame(view: MissionView, frame_id: str) -> Change:

@@ -100,3 +100,37 @@ def test_bad_tile_settings_are_clear_errors(sds_store, tmp_path):
     with pytest.raises(ExportError, match="background-ratio"):
         export_dataset([sds_store], tmp_path / "x", TAX, ExportOptions(tile=640, background_ratio=-1))
     assert not (tmp_path / "x").exists()
+
+
+def test_a_tile_that_a_dropped_sliver_touches_is_never_a_background():
+    from types import SimpleNamespace
+
+    from harvest.export_tiles import plan_pieces
+
+    frame = {"frame_id": "f", "width": 1280, "height": 640}
+    # a box whose sliver (a fifth) reaches into the second tile, and open water elsewhere
+    item = SimpleNamespace(mission="m", frame=frame, dets=[{"box": [500, 100, 650, 200]}])
+    pieces = plan_pieces([item], 640, 0.0, background_ratio=10.0, seed=0)
+    windows = {p.window: len(p.det_index) for p in pieces}
+    assert windows == {(0, 0, 640, 640): 1}  # the touched tile is neither a positive nor a background
+    frame2 = {"frame_id": "g", "width": 1920, "height": 640}
+    item2 = SimpleNamespace(mission="m", frame=frame2, dets=[{"box": [10, 10, 50, 50]}])
+    pieces2 = plan_pieces([item2], 640, 0.0, background_ratio=10.0, seed=0)
+    assert sum(1 for p in pieces2 if not p.det_index) == 2  # open water: backgrounds, up to the ratio
+
+
+def test_unreviewed_frames_are_flagged_pseudo_even_without_predictions(tmp_path):
+    from harvest import review
+    from harvest.record import Recorder, iter_source
+    from harvest.store import MissionStore
+    from tests.helpers import ClusterDetector, write_frames
+
+    write_frames(tmp_path / "frames", 2)
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "m")
+    Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
+    empty = store.view().frames()[0]["frame_id"]
+    review.apply(store, review.delete, [d["det_id"] for d in review.open_boxes(store.view(), empty)])
+    export_dataset([store], tmp_path / "e", TAX, ExportOptions(include_unreviewed=True))
+    manifest = json.loads((tmp_path / "e" / "manifest.json").read_text())
+    flags = {f["frame_id"]: (f["pseudo_labels"], len(f["detections"])) for f in manifest["files"]}
+    assert flags[empty] == (True, 0)  # nobody said this frame is empty water

@@ -101,6 +101,21 @@ def test_growing_creates_a_new_overlap_and_merging_repeats_on_the_grown_box():
     a_, b_, c_, grown = (np.array([x], float) for x in (a, b, c, [2, 1, 11, 13]))
     assert paired_overlap(a_, b_, "ios")[0] < 0.8 and paired_overlap(c_, b_, "ios")[0] < 0.8
     assert paired_overlap(grown, b_, "ios")[0] >= 0.8
+    assert len(_greedy([a, b, c], [0.3, 0.2, 0.1])) == 2  # a greedy pass leaves b behind
+
+
+def _greedy(boxes, scores, threshold=0.8):
+    """SAHI's greedy_nmm in a few lines: each keeper, in score order, absorbs the boxes overlapping
+    its *original* box, so an overlap that only the grown box reaches is never seen."""
+    order = np.argsort(scores)[::-1]
+    boxes = np.array(boxes, float)
+    left, kept = list(order), []
+    while left:
+        k = left.pop(0)
+        keep = boxes[k : k + 1]
+        kept.append(k)
+        left = [j for j in left if paired_overlap(keep, boxes[j : j + 1], "ios")[0] < threshold]
+    return kept
 
 
 def test_a_box_covered_only_partly_stays_apart():

@@ -61,7 +61,9 @@ def test_evaluate_tiled_on_real_4k_frames_reports_the_passes(realdata, demo_mode
     passes = report["models"][str(demo_model)]["passes"]
     assert passes["objects"] == report["objects"] == 10
     assert passes["boxes_tiles"] > 0
-    found = passes["found_full_only"] + passes["found_tiles_only"] + passes["found_both"]
-    assert found + passes["missed"] == 10
+    # the pass study and the merge study count the same raw boxes at conf 0.1, by different code
+    row = next(r for r in report["models"][str(demo_model)]["merge_study"] if r["conf"] == 0.1)
+    assert passes["boxes_full"] + passes["boxes_tiles"] == row["boxes_before"]
+    assert passes["found_full_only"] + passes["found_tiles_only"] + passes["found_both"] == row["found_before"]
     md = (tmp_path / "eval" / "report.md").read_text()
     assert "Tiles of 640 px" in md and "Where boxes come from" in md

@@ -151,3 +151,16 @@ def test_only_a_frame_with_a_low_scoring_prediction_is_labelled_low_score(missio
     review.apply(mission, review.add_box, frame, [1, 1, 20, 20], SWIMMER, TAX)  # a human box: never low score
     item = next(q for q in review.review_queue(mission.view(), TAX) if q.frame_id == frame)
     assert item.reason == "nothing flagged"
+
+
+def test_splitting_a_merge_on_a_reviewed_frame_sends_the_frame_back_to_the_queue(mission):
+    """The split boxes are predictions nobody confirmed: they are no labels until someone looks."""
+    frame = mission.view().frames()[0]["frame_id"]
+    cluster = next(d for d in review.open_boxes(mission.view(), frame) if len(d["members"]) > 1)
+    review.apply(mission, review.accept_frame, frame)
+    assert mission.view().frame(frame)["status"] == "reviewed"
+    review.apply(mission, review.split, cluster["det_id"])
+    assert mission.view().frame(frame)["status"] == "pending"
+    assert frame in [q.frame_id for q in review.review_queue(mission.view(), TAX)]
+    review.apply(mission, review.undo)
+    assert mission.view().frame(frame)["status"] == "reviewed"

@@ -171,20 +171,57 @@ def test_schema_newer_than_ours_is_refused_and_migrations_run_in_order(store, mo
     store.log_path.write_text(json.dumps(data))
     with pytest.raises(StoreError, match="newer than this harvest"):
         MissionStore.open(store.root).view()
-    data["mission"]["1"]["schema_version"] = 1
+    current = schema_module.SCHEMA_VERSION
+    data["mission"]["1"]["schema_version"] = current
     store.log_path.write_text(json.dumps(data))
     with MissionStore.open(store.root).transaction() as tx:  # a log of today's schema, with a frame
         tx.add_frame(frame(1))
 
-    def to_v2(log):
+    def to_next(log):
         for f in log["frames"].values():
             f["migrated"] = True
         return log
 
-    monkeypatch.setattr(schema_module, "SCHEMA_VERSION", 2)
-    monkeypatch.setitem(schema_module.MIGRATIONS, 1, to_v2)
+    monkeypatch.setattr(schema_module, "SCHEMA_VERSION", current + 1)
+    monkeypatch.setitem(schema_module.MIGRATIONS, current, to_next)
     with store.transaction():
         pass  # a transaction that changes nothing still persists the migration of an old log
     on_disk = json.loads(store.log_path.read_text())
-    assert on_disk["mission"]["1"]["schema_version"] == 2
+    assert on_disk["mission"]["1"]["schema_version"] == current + 1
     assert [f.get("migrated") for f in on_disk["frames"].values()] == [True]
+
+
+def test_a_version_1_log_is_migrated_and_its_ingested_ground_truth_gets_predictions(tmp_path):
+    """A log as harvest wrote it before schema 2: no ``predicted`` on frames. The frame that only has
+    human boxes is ground truth the model never saw; recording it adds predictions, once."""
+    from harvest.classes import load_taxonomy
+    from harvest.record import Recorder, iter_source
+    from tests.helpers import ClusterDetector, write_frames
+
+    paths = write_frames(tmp_path / "frames", 2)
+    store = MissionStore.create(tmp_path / "m")
+    Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(paths[0])))
+    log = json.loads(store.log_path.read_text())
+    log["mission"]["1"]["schema_version"] = 1
+    for f in log["frames"].values():
+        del f["predicted"]
+    from harvest.media import sha256_bytes
+
+    sha = sha256_bytes(paths[1].read_bytes())
+    log["frames"]["99"] = {"frame_id": sha, "original": f"originals/{sha}.jpg", "source_names": [str(paths[1])],
+                           "width": 160, "height": 120, "taken_at": None, "position": None, "status": "reviewed",
+                           "recorded_at": None}
+    (store.root / "originals" / f"{sha}.jpg").write_bytes(paths[1].read_bytes())
+    log["detections"]["999"] = {"det_id": "h1", "frame_id": sha, "box": [1, 1, 20, 20], "class_id": 0,
+                                "class_name": "boat", "score": 1.0, "kind": "human", "status": "accepted",
+                                "members": [], "class_scores": {"boat": 1.0}, "flagged": False, "crop": None}
+    store.log_path.write_text(json.dumps(log))
+    view = MissionStore.open(store.root).view()
+    assert {f["frame_id"] == sha: f["predicted"] for f in view.frames()} == {True: False, False: True}
+    summary = Recorder(MissionStore.open(store.root), ClusterDetector(), load_taxonomy()).run(
+        iter_source(str(tmp_path / "frames")))
+    assert (summary.frames, summary.already, summary.ground_truth) == (1, 1, 1)
+    after = MissionStore.open(store.root).view()
+    assert len(after.detections(sha, kind="merged")) == 2 and after.frame(sha)["status"] == "reviewed"
+    on_disk = json.loads(store.log_path.read_text())
+    assert on_disk["mission"]["1"]["schema_version"] == schema_module.SCHEMA_VERSION

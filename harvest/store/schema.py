@@ -8,12 +8,25 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 TABLES = ("mission", "frames", "detections", "skipped", "events")
 
-MIGRATIONS: dict[int, Callable[[dict], dict]] = {
-    # 1: lambda log: ...  -> returns the log at version 2
-}
+
+def _v1_to_v2(log: dict) -> dict:
+    """Version 2 marks frames the model has not seen (``predicted: false``): ground truth ingested
+    before version 2 has human boxes and no raw or merged ones, so a later record can add the
+    model's boxes. Frames with predictions, or with no boxes at all, count as predicted."""
+    predicted, human = set(), set()
+    for d in log.get("detections", {}).values():
+        (human if d.get("kind") == "human" else predicted).add(d.get("frame_id"))
+    for f in log.get("frames", {}).values():
+        if "predicted" not in f:
+            f["predicted"] = not (f.get("frame_id") in human and f.get("frame_id") not in predicted)
+    return log
+
+
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _v1_to_v2}
+"""version -> the step that returns the log at version + 1."""
 
 
 def schema_version(log: dict) -> int:
