@@ -18,6 +18,7 @@ import numpy as np
 
 from harvest.classes import Taxonomy
 from harvest.merge import Merged, merge_boxes
+from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.synth import Scene, paint_objects, simulate_detections, water_image
 from harvest.viz import draw_detections, save_png
 
@@ -67,7 +68,7 @@ def demo_scene(taxonomy: Taxonomy, seed: int = 7) -> Scene:
 
 
 def run_demo(out: str | Path, taxonomy: Taxonomy, *, threshold: float = 0.8, seed: int = 7,
-             box: str = "enclose") -> DemoResult:
+             box: str = DEFAULT_BOX_RULE) -> DemoResult:
     """Generate the scene, merge its raw predictions (``box``: the merged box's geometry), write the PNG."""
     scene = demo_scene(taxonomy, seed)
     merged = merge_boxes(

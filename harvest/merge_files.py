@@ -17,6 +17,7 @@ from tqdm import tqdm
 from harvest.atomic import atomic_write_text
 from harvest.geometry import xywhn_to_xyxy, xyxy_to_xywhn
 from harvest.merge import merge_boxes
+from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.yolo_format import LabelError, format_yolo_txt, parse_yolo_txt
 
 
@@ -47,7 +48,7 @@ def expand_inputs(paths: Iterable[Path]) -> list[Path]:
 
 def merge_prediction_files(
     paths: Iterable[Path], out_dir: Path, *, threshold=0.8, metric="ios", protected=(), progress=True,
-    box: str = "enclose",
+    box: str = DEFAULT_BOX_RULE,
 ) -> MergeFilesReport:
     report = MergeFilesReport()
     files = expand_inputs(paths)
