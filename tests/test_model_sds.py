@@ -1,0 +1,50 @@
+"""The bundled real-footage model: it loads, records a real 4K frame with the tiles its card names,
+and finds the swimmer the labels have."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from harvest.geometry import iou_matrix
+from harvest.store import MissionStore
+
+ROOT = Path(__file__).resolve().parent.parent
+SDS_WEIGHTS = ROOT / "models" / "harvest-sds.pt"
+
+
+def test_the_card_names_its_source_licence_classes_recipe_and_checksum():
+    from harvest.detect import file_sha256
+
+    card = json.loads(SDS_WEIGHTS.with_suffix(".json").read_text())
+    assert card["sha256"] == file_sha256(SDS_WEIGHTS)
+    assert card["recording"] == {"tile": 640, "tile_imgsz": 320}
+    text = SDS_WEIGHTS.with_suffix(".md").read_text()
+    for words in ("SeaDronesSee", "Varga", "WACV 2022", "No licence from the authors", "research use",
+                  "boat (includes jetski)", "buoy (includes life-saving appliances)", card["sha256"]):
+        assert words in text, words
+
+
+def test_record_uses_the_real_footage_model_and_finds_the_swimmer_in_a_4k_frame(realdata, tmp_path):
+    stem = "15973"  # 3840x2160, DJI M210: boats and one swimmer at the bottom edge
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    shutil.copy(realdata / "seadronessee" / "val" / "images" / f"{stem}.jpg", frames)
+    out = subprocess.run([sys.executable, "-m", "harvest.cli", "record", str(frames), "--workspace",
+                          str(tmp_path / "ws"), "--mission", "k4", "--quiet"], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert "model: harvest-sds.pt, tiles of 640 px at imgsz 320" in out.stdout  # the card's settings, by default
+    view = MissionStore.open(tmp_path / "ws" / "missions" / "k4").view()
+    assert any(d.get("tile") for d in view.detections(kind="raw"))
+    labels = [line.split() for line in (realdata / "seadronessee" / "val" / "labels" / f"{stem}.txt").open()]
+    swimmers = np.array([[(float(x) - float(w) / 2) * 3840, (float(y) - float(h) / 2) * 2160,
+                          (float(x) + float(w) / 2) * 3840, (float(y) + float(h) / 2) * 2160]
+                         for c, x, y, w, h in labels if c == "0"])
+    merged = [d for d in view.detections(kind="merged") if d["class_name"] == "swimmer"]
+    assert len(swimmers) == 1 and merged
+    assert iou_matrix(np.array([d["box"] for d in merged]), swimmers).max() >= 0.5
