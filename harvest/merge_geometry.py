@@ -27,9 +27,9 @@ BOX_RULES = ("enclose", "best", "weighted", "fuse")
 DEFAULT_BOX_RULE = "best"
 """What record, merge, demo and evaluate use unless told otherwise. Measured with ``harvest evaluate``
 (conf 0.1, IoS 0.8; objects found before the merge that no merged box finds at IoU 0.5), on held-out
-real SeaDronesSee frames with tile-trained models (see README "The merged box" and the issue-10/11
-notes): enclose lost 20 of 99 found objects, fuse 11, weighted 10, best 7, at the same duplicates
-(the clusters are the same) and a mean IoU within 0.01. ``merge_boxes`` itself keeps the paper's
+real SeaDronesSee frames with tile-trained models, five runs, 120 objects found before the merge
+(docs/real-data.md): enclose lost 23, fuse 13, weighted 11, best 8, at the same duplicates (the
+clusters are the same) and a mean IoU within 0.01. ``merge_boxes`` itself keeps the paper's
 enclosing rule as its default: it is the filter's definition, and its properties are stated on it."""
 COPY_IOU = 0.5
 """A member with at least this IoU with the best member is a shifted copy of it."""
