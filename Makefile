@@ -19,7 +19,7 @@ help:
 	@echo "make bench  benchmarks against SAHI and supervision (slow; installs them in .venv)"
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
-	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, ~1 h on CPU)"
+	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, ~35 min on CPU)"
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)

@@ -11,8 +11,8 @@
    it was trained, and keep the one with the higher recall at conf 0.1 after the merge.
 
 The weights, their JSON card (written by ``harvest train``) and a Markdown card naming the data's
-source and licence land in ``models/``. It takes about an hour on 2 CPU cores (``--epochs`` less
-for a quicker, weaker model).
+source and licence land in ``models/``. With the default 12 epochs it takes about 35 minutes on 2
+CPU cores (15 min for the tile recipe, 12 for the whole-frame one, the rest exports and evaluation).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def held_out_folder(export: Path, ws: Path, dest: Path) -> Path:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--epochs", type=int, default=20)
+    p.add_argument("--epochs", type=int, default=12)
     p.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=list(RECIPES))
     p.add_argument("--work", type=Path, default=Path("/tmp/harvest-model-sds"))
     p.add_argument("--out", type=Path, default=SOURCE_ROOT / "models" / "harvest-sds.pt")
