@@ -40,6 +40,7 @@ def cmd_merge(args) -> int:
         return EXIT_BAD_INPUT
     return EXIT_OK if report.files else EXIT_BAD_INPUT
 
+
 def cmd_ingest(args) -> int:
     from tqdm import tqdm
 
@@ -77,6 +78,7 @@ def cmd_ingest(args) -> int:
         return EXIT_BAD_INPUT
     return EXIT_OK if (summary.frames or summary.already or summary.labelled) else EXIT_BAD_INPUT
 
+
 def cmd_missions(args) -> int:
     from harvest.catalog import mission_rows
     from harvest.workspace import workspace_dir
@@ -96,6 +98,7 @@ def cmd_missions(args) -> int:
         print(f"{r['mission']:<28}{r['frames']:>8}{r['raw']:>8}{r['merged']:>8}{r['human']:>7}{r['skipped']:>9}"
               f"{r['reviewed']:>10}  {r['model'] or '-'}")
     return EXIT_OK
+
 
 def cmd_export(args) -> int:
     from tqdm import tqdm
@@ -121,6 +124,7 @@ def cmd_export(args) -> int:
     print(f"next: harvest train {summary.path} --model yolov8n.yaml --epochs 30")
     return EXIT_OK
 
+
 def cmd_train(args) -> int:
     from harvest.detect import DetectorError
     from harvest.train import TrainError, TrainOptions, train_export
@@ -137,6 +141,7 @@ def cmd_train(args) -> int:
     print(f"model {result.weights}: {metrics or 'no validation metrics'}; card {result.card}")
     print(f"next: harvest record FRAMES --model {result.weights}   |   harvest evaluate --model {result.weights} --mission M")
     return EXIT_OK
+
 
 def cmd_evaluate(args) -> int:
     from tqdm import tqdm
@@ -168,6 +173,7 @@ def cmd_evaluate(args) -> int:
     print(f"report: {(out / 'report.md').resolve()}")
     return EXIT_OK
 
+
 def cmd_app(args) -> int:
     import os
 
@@ -194,6 +200,7 @@ def cmd_app(args) -> int:
     os.chdir(app.parent.parent if in_source_tree() else app.parent)  # the clone's .streamlit/config.toml
     os.execve(sys.executable, cmd, env)
     return EXIT_OK  # not reached
+
 
 def cmd_classes(args) -> int:
     taxonomy = taxonomy_of(args)

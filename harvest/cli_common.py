@@ -14,10 +14,12 @@ def taxonomy_of(args):
 
     return load_taxonomy(args.classes)
 
+
 def models_dir() -> Path:
     from harvest.resources import bundled, in_source_tree
 
     return bundled("models") if in_source_tree() else Path("models")
+
 
 def ws_hint(args) -> str:
     return f" --workspace {args.workspace}" if getattr(args, "workspace", None) else ""

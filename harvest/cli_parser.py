@@ -208,12 +208,14 @@ def build_parser() -> argparse.ArgumentParser:
     classes.set_defaults(command_name="classes")
     return parser
 
+
 def _telemetry_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--telemetry", metavar="LOG", help="a .tlog or .bin: each frame gets the position at its time")
     p.add_argument("--offset", type=float, default=0.0,
                    help="seconds to add to frame times before the join, when camera and log clocks differ")
     p.add_argument("--hfov", type=float, help="camera horizontal field of view in degrees (default 82)")
     p.add_argument("--camera-pitch", type=float, help="camera pitch in degrees, -90 = straight down (default)")
+
 
 def _merge_options(p: argparse.ArgumentParser) -> None:
     from harvest.merge_geometry import BOX_RULES, DEFAULT_BOX_RULE
@@ -233,6 +235,7 @@ def _merge_options(p: argparse.ArgumentParser) -> None:
             help="overlap: intersection over the smaller box (ios), over the larger (both), or IoU (default: %(default)s)",
         )
 
+
 def _tile_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tile", type=_not_negative, metavar="SIZE",
                    help="tiled inference for small objects: overlapping SIZE x SIZE tiles (e.g. 640) plus a full-frame "
@@ -246,29 +249,30 @@ def _tile_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tile-batch", type=_positive, metavar="N",
                    help="tiles per model call (default: 1 on a CPU, where batches measured slower; 16 on a GPU)")
 
+
 def _workspace_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workspace", metavar="DIR",
         help="where missions live (default: $HARVEST_WORKSPACE, else datasets/)",
     )
 
-def _positive(text: str) -> int:
+
+def _whole(text: str, minimum: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
     return value
 
+
+def _positive(text: str) -> int:
+    return _whole(text, 1)
+
+
 def _not_negative(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
-    return value
+    return _whole(text, 0)
 
 
 def _unit_interval(text: str) -> float:

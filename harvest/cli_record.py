@@ -42,6 +42,7 @@ def cmd_demo(args) -> int:
     print(f"next: harvest missions{ws_hint(args)}   |   harvest demo --merge-scene (the merge cases, drawn)")
     return EXIT_OK
 
+
 def _demo_merge_scene(args) -> int:
     from harvest.demo import run_demo
     from harvest.workspace import workspace_dir
@@ -62,6 +63,7 @@ def _demo_merge_scene(args) -> int:
     print(f"picture: {result.path.resolve()}  (raw boxes red, merged green)")
     print("next: `harvest demo` records a whole demo mission; `harvest merge --help` merges your own YOLO files.")
     return EXIT_OK
+
 
 def cmd_record(args) -> int:
     from tqdm import tqdm
