@@ -23,6 +23,7 @@ from harvest.record import (
     open_or_create,
 )
 from harvest.resources import bundled
+from harvest.sources import check_camera
 from harvest.store import MissionStore
 
 DEFAULT_HFOV_DEG, DEFAULT_PITCH_DEG = 82.0, -90.0
@@ -105,6 +106,7 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     from harvest.telemetry import parse_time
     from harvest.tiles import check_tile_settings
 
+    check_camera(run.source)  # before the model loads (it imports OpenCV) and before any mission exists
     weights = model_path(run.model)
     options = card_settings(weights, options)
     if options.tile:

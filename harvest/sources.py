@@ -104,3 +104,36 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None,
 
 
 # --- the pipeline --------------------------------------------------------------------------------
+
+
+def check_camera(source: str) -> None:
+    """A camera index that cannot be opened is an error naming it (RecordError), before anything is
+    created; OpenCV's own warnings about it are kept quiet."""
+    if describe_source(source)[0] != "camera":
+        return
+    import os
+
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    import cv2
+
+    with _quiet_opencv(cv2):
+        cap = cv2.VideoCapture(int(source))
+        try:
+            if not cap.isOpened():
+                raise RecordError(f"camera {source}: cannot be opened (no such device, or no access to it)")
+        finally:
+            cap.release()
+
+
+class _quiet_opencv:
+    def __init__(self, cv2):
+        self.logging = getattr(getattr(cv2, "utils", None), "logging", None)
+
+    def __enter__(self):
+        if self.logging is not None:
+            self.level = self.logging.getLogLevel()
+            self.logging.setLogLevel(self.logging.LOG_LEVEL_SILENT)
+
+    def __exit__(self, *exc):
+        if self.logging is not None:
+            self.logging.setLogLevel(self.level)

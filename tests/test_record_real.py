@@ -102,3 +102,10 @@ def test_a_weights_file_that_is_not_a_model_is_a_clear_error(tmp_path):
     assert out.returncode == 2
     assert f"{fake}: not a YOLO model" in out.stderr
     assert not (tmp_path / "ws" / "missions").exists()  # nothing was created
+
+
+def test_a_camera_that_cannot_be_opened_is_an_error_and_creates_no_mission(tmp_path):
+    out = harvest("record", "7", "--workspace", tmp_path / "ws", "--quiet")
+    assert out.returncode == 2
+    assert "camera 7: cannot be opened" in out.stderr and "WARN" not in out.stderr  # no OpenCV chatter
+    assert not (tmp_path / "ws").exists()
