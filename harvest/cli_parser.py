@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(every k-th frame with --every) or a camera index (0). Raw and merged detections, the original bytes "
         "(once, under their sha256) and a crop per merged box are stored. Running again on the same frames adds "
         "nothing; a run that was killed finishes the rest. Exit 0 when something was recorded, 2 when nothing "
-        "could be.",
+        "could be, 130 when stopped by Ctrl-C or SIGTERM (what was taken is committed).",
     )
     record.add_argument("source", metavar="SOURCE")
     record.add_argument("--model", help="YOLO weights, a local .pt (default: the bundled real-footage model "
@@ -82,6 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--class-map", help="model class names onto the taxonomy: 'person=swimmer,vessel=boat'")
     record.add_argument("--strict", action="store_true", help="stop at the first input that cannot be used")
     record.add_argument("--start", help="video: UTC time of its first frame (ISO 8601), for --telemetry")
+    record.add_argument("--live", action="store_true",
+                        help="a camera or stream (rtsp://, udp://): keep only the newest frame when the model is slower "
+                        "than the camera; reports frames seen, recorded and dropped; Ctrl-C or SIGTERM ends it cleanly")
+    record.add_argument("--max-fps", type=float, metavar="F", help="with --live: take at most F frames a second")
+    record.add_argument("--speed", type=float, default=1.0,
+                        help="with --live and a video file: play it at this many times its frame rate, to rehearse "
+                        "a flight (default: %(default)s)")
     _tile_options(record)
     _telemetry_options(record)
     record.add_argument("--quiet", action="store_true", help="no progress bar")

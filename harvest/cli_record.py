@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 
-from harvest.cli_common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, ws_hint
+from harvest.cli_common import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, taxonomy_of, ws_hint
 
 
 def cmd_demo(args) -> int:
@@ -89,10 +90,12 @@ def cmd_record(args) -> int:
         run = RecordRun(
             source=args.source, mission_root=mission_dir(workspace_dir(args.workspace), name), model=args.model,
             device=args.device, class_map=args.class_map, telemetry=args.telemetry, offset=args.offset,
-            start=args.start, hfov=args.hfov, camera_pitch=args.camera_pitch,
+            start=args.start, hfov=args.hfov, camera_pitch=args.camera_pitch, live=args.live, max_fps=args.max_fps,
+            speed=args.speed,
         )
         if total is not None and args.max_frames is not None:
             total = min(total, args.max_frames)
+        signal.signal(signal.SIGTERM, _interrupt)  # a service manager's stop ends the run like Ctrl-C
         with tqdm(total=total, unit="frame", desc=f"record {name}", disable=args.quiet, dynamic_ncols=True) as bar:
             store, summary = record(run, options, taxonomy, progress=bar,
                                     on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr))
@@ -106,6 +109,8 @@ def cmd_record(args) -> int:
         how = f", tiles of {tiles['tile']} px at imgsz {tiles['tile_imgsz']}"
         how += f" plus the full frame at {options.imgsz}" if tiles["full_frame"] else ""
     print(f"  model: {summary.model}{how}")
+    if summary.interrupted:
+        return EXIT_INTERRUPTED
     print(f"  log: {store.log_path.resolve()}")
     print(f"next: harvest missions{ws_hint(args)}   (then review the merged boxes in `harvest app`)")
     if summary.frames == 0 and summary.already == 0:
@@ -137,3 +142,7 @@ def cmd_telemetry(args) -> int:
     for note in s["notes"]:
         print(f"  note: {note}")
     return EXIT_OK
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt

@@ -87,12 +87,18 @@ class RecordSummary:
     commits: int = 0
     orphans_removed: int = 0  # files a killed run had written but never committed
     ground_truth: int = 0  # of the frames recorded, those that were in the mission as labelled ground truth
+    interrupted: bool = False  # stopped by Ctrl-C or SIGTERM; everything taken so far is committed
+    live: object = None  # harvest.live.LiveStats of a live capture
     model: str = ""  # the weights file's name
     tiles: dict | None = None  # the tile settings used (harvest.tiles.TiledDetector.settings), None: whole frames
 
     def line(self) -> str:
         rate = self.frames / self.seconds if self.seconds > 0 else 0.0
         truth = f"; {self.ground_truth} of them ingested ground truth, now with predictions" if self.ground_truth else ""
+        if self.live is not None:
+            truth += f"; {self.live.line()}"
+        if self.interrupted:
+            truth += "; interrupted, all taken frames committed"
         return (
             f"{self.frames} frames recorded ({self.already} already in the mission{truth}), {self.raw} raw boxes -> "
             f"{self.merged} merged, {len(self.skipped)} skipped, {rate:.1f} frames/s"
@@ -151,6 +157,8 @@ class Recorder:
         try:
             summary.orphans_removed = self.store.remove_orphans()
             self._run(items, summary, progress)
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into one: what was taken is committed
+            summary.interrupted = True
         finally:
             lock.release()
             summary.seconds = time.perf_counter() - started

@@ -41,6 +41,9 @@ class RecordRun:
     start: str | None = None  # a video's first frame time (ISO 8601)
     hfov: float | None = None  # camera field of view (degrees)
     camera_pitch: float | None = None  # degrees, -90 = straight down
+    live: bool = False  # newest frame only (harvest.live): a camera or stream that may outrun the model
+    max_fps: float | None = None  # with live: at most this many frames a second are taken
+    speed: float = 1.0  # with live and a video file: play it at this many times its frame rate
 
 
 REAL_WEIGHTS = bundled("models", "harvest-sds.pt")
@@ -106,22 +109,35 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     from harvest.telemetry import parse_time
     from harvest.tiles import check_tile_settings
 
-    check_camera(run.source)  # before the model loads (it imports OpenCV) and before any mission exists
-    weights = model_path(run.model)
-    options = card_settings(weights, options)
-    if options.tile:
-        check_tile_settings(options.tile, options.tile_overlap)
-    detector = options.detector(YoloDetector(weights, conf=options.conf, imgsz=options.imgsz, device=run.device))
-    class_map = parse_class_map(run.class_map)
-    taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
-    track = read_track(run.telemetry)
-    start = parse_time(run.start) if run.start else None
-    store = open_or_create(run.mission_root)
-    note_camera(store, run.hfov, run.camera_pitch)
-    recorder = Recorder(store, detector, taxonomy, options, class_map=class_map, track=track, offset=run.offset,
-                        on_problem=on_problem)
-    note_model(store, detector, options)
-    summary = recorder.run(iter_source(run.source, options.every, options.max_frames, start), progress=progress)
+    live = None
+    if run.live:  # opened first: a camera or stream that cannot be opened creates nothing
+        from harvest.live import LiveSource
+
+        live = LiveSource(run.source, max_fps=run.max_fps, speed=run.speed, max_frames=options.max_frames)
+        options = replace(options, batch=1)  # the newest frame goes straight to the model
+    else:
+        check_camera(run.source)  # before the model loads (it imports OpenCV) and before any mission exists
+    try:
+        weights = model_path(run.model)
+        options = card_settings(weights, options)
+        if options.tile:
+            check_tile_settings(options.tile, options.tile_overlap)
+        detector = options.detector(YoloDetector(weights, conf=options.conf, imgsz=options.imgsz, device=run.device))
+        class_map = parse_class_map(run.class_map)
+        taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
+        track = read_track(run.telemetry)
+        start = parse_time(run.start) if run.start else None
+        store = open_or_create(run.mission_root)
+        note_camera(store, run.hfov, run.camera_pitch)
+        recorder = Recorder(store, detector, taxonomy, options, class_map=class_map, track=track, offset=run.offset,
+                            on_problem=on_problem)
+        note_model(store, detector, options)
+        items = live.frames() if live is not None else iter_source(run.source, options.every, options.max_frames, start)
+        summary = recorder.run(items, progress=progress)
+    finally:
+        if live is not None:
+            live.close()
+    summary.live = live.stats if live is not None else None
     summary.model = weights.name
     summary.tiles = detector.settings() if hasattr(detector, "settings") else None
     note_run(store, detector, options, run.source, summary)

@@ -7,6 +7,7 @@ time); an input that cannot be used is a :class:`SourceProblem` with its reason,
 from __future__ import annotations
 
 import glob
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,9 @@ from harvest.media import (
     iter_video,
     sha256_bytes,
 )
+
+STREAM = re.compile(r"^(rtsp|rtsps|rtmp|udp|tcp|http|https)://", re.IGNORECASE)
+"""A stream URL OpenCV opens (an RTSP camera, a UDP or HTTP video feed)."""
 
 
 class RecordError(RuntimeError):
@@ -45,9 +49,12 @@ class SourceProblem:
 
 
 def describe_source(source: str) -> tuple[str, int | None]:
-    """What kind of source this is ('camera', 'folder', 'glob', 'video', 'image') and, if known, its size."""
+    """What kind of source this is ('camera', 'stream', 'folder', 'glob', 'video', 'image') and, if
+    known, its size."""
     if source.isdigit():
         return "camera", None
+    if STREAM.match(source):
+        return "stream", None
     path = Path(source)
     if path.is_dir():
         return "folder", len(_folder_images(path))
@@ -70,7 +77,7 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None,
 
     ``start``: UTC seconds of a video's first frame, so its frames get times (to join telemetry)."""
     kind, _ = describe_source(source)
-    if kind in ("camera", "video"):
+    if kind in ("camera", "video", "stream"):
         video = int(source) if kind == "camera" else source
         stem = f"camera{source}" if kind == "camera" else Path(source).name
         try:
