@@ -86,6 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a camera or stream (rtsp://, udp://): keep only the newest frame when the model is slower "
                         "than the camera; reports frames seen, recorded and dropped; Ctrl-C or SIGTERM ends it cleanly")
     record.add_argument("--max-fps", type=float, metavar="F", help="with --live: take at most F frames a second")
+    record.add_argument("--mavlink", metavar="URL",
+                        help="live positions from the flight controller: a pymavlink connection (udpin:0.0.0.0:14550, "
+                        "/dev/ttyACM0, tcp:host:port); its stream is also saved as mavlink.tlog in the mission; a "
+                        "link that drops never stops the recording")
+    record.add_argument("--baud", type=int, default=57600, help="with a serial --mavlink (default: %(default)s)")
     record.add_argument("--speed", type=float, default=1.0,
                         help="with --live and a video file: play it at this many times its frame rate, to rehearse "
                         "a flight (default: %(default)s)")

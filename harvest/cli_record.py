@@ -91,7 +91,7 @@ def cmd_record(args) -> int:
             source=args.source, mission_root=mission_dir(workspace_dir(args.workspace), name), model=args.model,
             device=args.device, class_map=args.class_map, telemetry=args.telemetry, offset=args.offset,
             start=args.start, hfov=args.hfov, camera_pitch=args.camera_pitch, live=args.live, max_fps=args.max_fps,
-            speed=args.speed,
+            speed=args.speed, mavlink=args.mavlink, baud=args.baud,
         )
         if total is not None and args.max_frames is not None:
             total = min(total, args.max_frames)

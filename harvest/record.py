@@ -88,6 +88,8 @@ class RecordSummary:
     orphans_removed: int = 0  # files a killed run had written but never committed
     ground_truth: int = 0  # of the frames recorded, those that were in the mission as labelled ground truth
     interrupted: bool = False  # stopped by Ctrl-C or SIGTERM; everything taken so far is committed
+    placed: int = 0  # frames recorded with a position (telemetry, a live link or EXIF GPS)
+    link: dict | None = None  # the state of a live MAVLink link (harvest.mavlink_live)
     live: object = None  # harvest.live.LiveStats of a live capture
     model: str = ""  # the weights file's name
     tiles: dict | None = None  # the tile settings used (harvest.tiles.TiledDetector.settings), None: whole frames
@@ -97,6 +99,9 @@ class RecordSummary:
         truth = f"; {self.ground_truth} of them ingested ground truth, now with predictions" if self.ground_truth else ""
         if self.live is not None:
             truth += f"; {self.live.line()}"
+        if self.link is not None:
+            truth += (f"; mavlink: {self.link['messages']} messages, {self.link['positions']} positions, "
+                      f"{self.link['gaps']} gaps, {self.frames - self.placed} frames without a position")
         if self.interrupted:
             truth += "; interrupted, all taken frames committed"
         return (
@@ -303,6 +308,7 @@ class Recorder:
             pending.detections.extend(dets)
             pending.recorded_sources.append(item.name)
             summary.frames += 1
+            summary.placed += frame.position is not None
             summary.ground_truth += frame.frame_id in self._ground_truth
             summary.raw += len(raw)
             summary.merged += len(rows_of[k])
@@ -325,6 +331,8 @@ class Recorder:
         for item, decoded in batch:
             when = item.taken_at or decoded.taken_at
             times.append(parse_time(when) if when else item.file_time)
+        if hasattr(self.track, "positions_at"):  # a live link: it grows, and silence is no error
+            return self.track.positions_at([None if t is None else t + self.offset for t in times])
         try:
             positions = join_positions(self.track, times, self.offset)
         except TelemetryError as exc:

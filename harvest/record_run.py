@@ -44,6 +44,8 @@ class RecordRun:
     live: bool = False  # newest frame only (harvest.live): a camera or stream that may outrun the model
     max_fps: float | None = None  # with live: at most this many frames a second are taken
     speed: float = 1.0  # with live and a video file: play it at this many times its frame rate
+    mavlink: str | None = None  # a pymavlink connection: udpin:0.0.0.0:14550, /dev/ttyACM0, tcp:host:port
+    baud: int = 57600  # for a serial MAVLink link
 
 
 REAL_WEIGHTS = bundled("models", "harvest-sds.pt")
@@ -109,7 +111,7 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     from harvest.telemetry import parse_time
     from harvest.tiles import check_tile_settings
 
-    live = None
+    live = link = None
     if run.live:  # opened first: a camera or stream that cannot be opened creates nothing
         from harvest.live import LiveSource
 
@@ -129,6 +131,10 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
         start = parse_time(run.start) if run.start else None
         store = open_or_create(run.mission_root)
         note_camera(store, run.hfov, run.camera_pitch)
+        if run.mavlink:  # positions from the flight controller, its raw stream kept beside the mission
+            from harvest.mavlink_live import MavlinkLink
+
+            track = link = MavlinkLink(run.mavlink, baud=run.baud, tlog=store.root / "mavlink.tlog")
         recorder = Recorder(store, detector, taxonomy, options, class_map=class_map, track=track, offset=run.offset,
                             on_problem=on_problem)
         note_model(store, detector, options)
@@ -137,7 +143,13 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     finally:
         if live is not None:
             live.close()
+        if link is not None:
+            link.close()
     summary.live = live.stats if live is not None else None
+    if link is not None:
+        summary.link = link.state()
+        with store.transaction() as tx:  # the link as it was, for whoever reviews the mission
+            tx.update_mission(links=[*tx.mission.get("links", []), summary.link])
     summary.model = weights.name
     summary.tiles = detector.settings() if hasattr(detector, "settings") else None
     note_run(store, detector, options, run.source, summary)
