@@ -20,7 +20,7 @@ import numpy as np
 
 from harvest.clock import utc_iso
 from harvest.media import DecodedImage, encode_jpeg, sha256_bytes
-from harvest.sources import RecordError, SourceItem
+from harvest.sources import SourceItem, open_capture
 
 
 @dataclass
@@ -41,20 +41,6 @@ class LiveStats:
                 f"{self.effective_fps:.1f} frames/s recorded")
 
 
-def _open(source: str | int):
-    import os
-
-    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
-    import cv2
-
-    cap = cv2.VideoCapture(source)
-    if not cap.isOpened():
-        cap.release()
-        what = f"camera {source}" if isinstance(source, int) else str(source)
-        raise RecordError(f"{what}: cannot be opened (no such device or stream, or no access to it)")
-    return cap
-
-
 class LiveSource:
     """The newest frame of a capture, one at a time (see the module docstring)."""
 
@@ -63,7 +49,7 @@ class LiveSource:
         self.source = source
         is_camera = source.isdigit()
         self.name = f"camera{source}" if is_camera else Path(source.split("?")[0]).name or "stream"
-        self.cap = _open(int(source) if is_camera else source)  # RecordError before anything is created
+        self.cap = open_capture(int(source) if is_camera else source)  # RecordError before anything is created
         import cv2
 
         file_fps = 0.0 if is_camera or "://" in source else float(self.cap.get(cv2.CAP_PROP_FPS) or 0.0)

@@ -13,12 +13,15 @@ positions, gaps, the last fix, the last error) goes into the mission and the run
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import math
 import struct
 import threading
 import time
 from pathlib import Path
+
+import numpy as np
 
 from harvest.telemetry import Track
 
@@ -36,6 +39,7 @@ class MavlinkLink:
         self.messages = self.gaps = 0
         self.error: str | None = None
         self._rows: list[list[float]] = []
+        self._times: list[float] = []  # the rows' times, for bisect
         self._attitude = (math.nan, math.nan)
         self._last_message: float | None = None
         self._log = None
@@ -89,23 +93,31 @@ class MavlinkLink:
                     self._attitude = (math.degrees(msg.pitch), math.degrees(msg.roll))
                 elif kind == "GLOBAL_POSITION_INT" and not (msg.lat == 0 and msg.lon == 0):
                     heading = msg.hdg / 100.0 if msg.hdg != 65535 else math.nan
-                    self._rows.append([getattr(msg, "_timestamp", now), msg.lat / 1e7, msg.lon / 1e7,
-                                       msg.relative_alt / 1000.0, msg.alt / 1000.0, heading, *self._attitude])
+                    when = getattr(msg, "_timestamp", now)
+                    self._rows.append([when, msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
+                                       msg.alt / 1000.0, heading, *self._attitude])
+                    self._times.append(when)
         _close(conn)
 
     # --- what the recorder asks ----------------------------------------------------------------------
     def positions_at(self, times) -> list[dict | None]:
-        """The position at each frame time, None where the link had no fix within GAP_S."""
-        with self._lock:
-            rows = [list(r) for r in self._rows]
-        if not rows:
-            return [None] * len(times)
-        track = Track.from_rows(f"mavlink:{self.url}", rows)
+        """The position at each frame time, None where the link had no fix within GAP_S. Only the
+        fixes around the asked times are read, so the cost stays flat over a long flight."""
         known = [math.nan if t is None else float(t) for t in times]
+        finite = [t for t in known if math.isfinite(t)]
+        if not finite:
+            return [None] * len(known)
+        with self._lock:  # fixes arrive in time order
+            lo = bisect.bisect_left(self._times, min(finite) - 2 * GAP_S)
+            hi = bisect.bisect_right(self._times, max(finite) + 2 * GAP_S)
+            rows = [list(r) for r in self._rows[lo:hi]]
+        if not rows:
+            return [None] * len(known)
+        track = Track.from_rows(f"mavlink:{self.url}", rows)
         out = track.at(known, tolerance=GAP_S)
         # inside the track but inside a gap of the link: no position either
         for k, t in enumerate(known):
-            if out[k] is not None and _nearest_gap(track.time, t) > GAP_S:
+            if out[k] is not None and _seconds_to_nearest_fix(track.time, t) > GAP_S:
                 out[k] = None
         return out
 
@@ -131,10 +143,7 @@ class MavlinkLink:
             self._log.close()
 
 
-def _nearest_gap(times, t: float) -> float:
-    """Seconds from ``t`` to the nearest fix."""
-    import numpy as np
-
+def _seconds_to_nearest_fix(times: np.ndarray, t: float) -> float:
     if not math.isfinite(t) or len(times) == 0:
         return math.inf
     k = int(np.searchsorted(times, t))

@@ -110,26 +110,27 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None,
         yield SourceItem(name=str(path), data=data, file_time=mtime)
 
 
-# --- the pipeline --------------------------------------------------------------------------------
-
-
-def check_camera(source: str) -> None:
-    """A camera index that cannot be opened is an error naming it (RecordError), before anything is
-    created; OpenCV's own warnings about it are kept quiet."""
-    if describe_source(source)[0] != "camera":
-        return
+def open_capture(source: str | int):
+    """An opened cv2.VideoCapture of a camera index, a stream URL or a video file; RecordError naming
+    the source when it cannot be opened. OpenCV's own warnings about it are kept quiet."""
     import os
 
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     import cv2
 
     with _quiet_opencv(cv2):
-        cap = cv2.VideoCapture(int(source))
-        try:
-            if not cap.isOpened():
-                raise RecordError(f"camera {source}: cannot be opened (no such device, or no access to it)")
-        finally:
+        cap = cv2.VideoCapture(source)
+        if not cap.isOpened():
             cap.release()
+            what = f"camera {source}" if isinstance(source, int) else str(source)
+            raise RecordError(f"{what}: cannot be opened (no such device or stream, or no access to it)")
+    return cap
+
+
+def check_camera(source: str) -> None:
+    """A camera index that cannot be opened is an error naming it, before anything is created."""
+    if describe_source(source)[0] == "camera":
+        open_capture(int(source)).release()
 
 
 class _quiet_opencv:

@@ -128,15 +128,14 @@ class TiledDetector:
     def predict(self, images: list[np.ndarray]) -> list[TiledDetections]:
         parts: list[list[tuple[RawDetections, np.ndarray]]] = [[] for _ in images]
         nan = np.full(4, np.nan)
-        whole = [k for k, im in enumerate(images) if self.full is not None
-                 or not tile_windows(im.shape[1], im.shape[0], self.tile, self.overlap)]
+        windows = [tile_windows(im.shape[1], im.shape[0], self.tile, self.overlap) for im in images]
+        whole = [k for k, wins in enumerate(windows) if self.full is not None or not wins]
         model = self.full if self.full is not None else self.tiles
         for start in range(0, len(whole), self.tile_batch):
             chunk = whole[start : start + self.tile_batch]
             for k, raw in zip(chunk, self._call(model, [images[k] for k in chunk]), strict=True):
                 parts[k].append((raw, nan))
-        jobs = [(k, w) for k, im in enumerate(images) for w in tile_windows(im.shape[1], im.shape[0], self.tile,
-                                                                             self.overlap)]
+        jobs = [(k, w) for k, wins in enumerate(windows) for w in wins]
         for start in range(0, len(jobs), self.tile_batch):
             chunk = jobs[start : start + self.tile_batch]
             crops = [images[k][y1:y2, x1:x2] for k, (x1, y1, x2, y2) in chunk]
