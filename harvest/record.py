@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from filelock import Timeout
@@ -41,6 +42,9 @@ from harvest.store import MissionStore, StoreError
 from harvest.store.mission import utc_now
 from harvest.tiles import tile_of
 from harvest.types import Detection, Frame, Kind
+
+if TYPE_CHECKING:
+    from harvest.live import LiveStats
 
 __all__ = ["RecordError", "RecordOptions", "RecordSummary", "Recorder", "SourceItem", "SourceProblem",
            "describe_source", "iter_source", "note_model", "note_run", "open_or_create"]
@@ -90,7 +94,7 @@ class RecordSummary:
     interrupted: bool = False  # stopped by Ctrl-C or SIGTERM; everything taken so far is committed
     placed: int = 0  # frames recorded with a position (telemetry, a live link or EXIF GPS)
     link: dict | None = None  # the state of a live MAVLink link (harvest.mavlink_live)
-    live: object = None  # harvest.live.LiveStats of a live capture
+    live: LiveStats | None = None  # the counts of a live capture
     model: str = ""  # the weights file's name
     tiles: dict | None = None  # the tile settings used (harvest.tiles.TiledDetector.settings), None: whole frames
 

@@ -16,8 +16,8 @@ import pytest
 from harvest import review
 from harvest.classes import load_taxonomy, parse_class_map
 from harvest.detect import YoloDetector
-from harvest.evaluate import ground_truth
-from harvest.export import ExportOptions, export_dataset
+from harvest.evaluate import EvaluateError, ground_truth
+from harvest.export import ExportError, ExportOptions, export_dataset
 from harvest.ingest import ingest
 from harvest.record import Recorder, RecordOptions, iter_source
 from harvest.store import MissionStore
@@ -139,12 +139,12 @@ def test_pseudo_labels_only_on_request_and_flagged_per_detection(realdata, demo_
     _record(store, folder, demo_model)
     pending = _pending_predictions(store)
     assert pending
-    with pytest.raises(Exception, match="none is reviewed"):
+    with pytest.raises(ExportError, match="none is reviewed"):
         export_dataset([store], tmp_path / "plain", TAX)
     summary = export_dataset([store], tmp_path / "pseudo", TAX, ExportOptions(include_unreviewed=True))
     assert summary.pseudo_boxes == len(pending) == summary.boxes
     manifest = json.loads((tmp_path / "pseudo" / "manifest.json").read_text())
     flagged = {d for f in manifest["files"] for d in f["pseudo_detections"]}
     assert flagged == {d["det_id"] for d in pending}
-    with pytest.raises(Exception, match="no reviewed frames"):
+    with pytest.raises(EvaluateError, match="no reviewed frames"):
         ground_truth(store, TAX)  # pseudo-labels are never the truth
