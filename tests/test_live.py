@@ -86,15 +86,26 @@ def test_record_live_through_the_cli_then_sigterm_then_resume(demo_model, tmp_pa
     assert seen == 150 and taken + dropped == seen and dropped > 0
     first = len(MissionStore.open(ws / "missions" / "live").view().frames())
     assert 0 < first <= taken
-    # played at its own speed, stopped by SIGTERM halfway: what was taken is committed
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                            start_new_session=True)
-    time.sleep(3.5)
+    # played at its own speed, stopped by SIGTERM once it has taken new frames (their originals are on
+    # disk) but long before its next timed commit: what was taken is committed by the signal's unwinding
+    long = make_video(tmp_path / "long.avi", 900, fps=30.0)  # 30 s: a slow machine cannot reach its end
+    originals = ws / "missions" / "live" / "originals"
+
+    def written() -> int:  # originals complete on disk (a write in progress is a hidden temp file)
+        return sum(1 for p in originals.iterdir() if not p.name.startswith("."))
+
+    proc = subprocess.Popen([*cmd[:4], str(long), *cmd[5:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=ROOT, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while written() <= first and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, proc.communicate()
     os.kill(proc.pid, signal.SIGTERM)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, out + err
     assert "interrupted, all taken frames committed" in out
     view = MissionStore.open(ws / "missions" / "live").view()
     assert len(view.frames()) > first
+    assert written() == len(view.frames())  # every original written is named by the log
     assert len({f["frame_id"] for f in view.frames()}) == len(view.frames())
     assert len(view.mission["runs"]) == 2
