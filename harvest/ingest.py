@@ -29,8 +29,7 @@ from harvest.atomic import atomic_write_bytes, sync_all
 from harvest.classes import Taxonomy
 from harvest.media import MediaError, inside, sha256_bytes
 from harvest.store import MissionStore, StoreError
-from harvest.store.log_file import read_log
-from harvest.store.schema import migrate
+from harvest.store.intents import forget_writes, note_writes, remove_unfinished
 from harvest.types import Detection, Frame, FrameStatus, Kind
 
 FORMATS = ("auto", "yolo", "coco", "voc")
@@ -99,12 +98,17 @@ def ingest(
     except Timeout:
         raise IngestError(f"{target}: another `harvest record` or `harvest ingest` is writing this mission") from None
     try:
+        if (target / MissionStore.LOG_NAME).is_file():
+            remove_unfinished(MissionStore(target))  # what a killed ingest or record left uncommitted
         if is_mission_folder(path):
-            return _ingest_mission(path, target, report, progress)
-        from harvest.ingest_labels import ingest_labelled
+            summary = _ingest_mission(path, target, report, progress)
+        else:
+            from harvest.ingest_labels import ingest_labelled
 
-        return ingest_labelled(path, target, taxonomy, label_format, class_map or {}, names, report, progress,
-                                track, offset)
+            summary = ingest_labelled(path, target, taxonomy, label_format, class_map or {}, names, report,
+                                      progress, track, offset)
+        forget_writes(target)
+        return summary
     finally:
         lock.release()
 
@@ -132,14 +136,15 @@ def _open_target(target: Path) -> MissionStore:
 def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) -> IngestSummary:
     summary = IngestSummary(kind="mission")
     log_path = src / MissionStore.LOG_NAME
-    try:
-        log, _ = migrate(read_log(log_path), str(log_path))
+    try:  # read as it is: the source folder is never written (an older layout is converted in memory)
+        source = MissionStore(src).view()
+        frames = source.frames()
+        dets_by_frame: dict[str, list[dict]] = {}
+        for det in source.detections():
+            dets_by_frame.setdefault(det.get("frame_id"), []).append(det)
+        source_events = source.events()
     except StoreError as exc:
         raise IngestError(str(exc)) from None
-    frames = list(log["frames"].values())
-    dets_by_frame: dict[str, list[dict]] = {}
-    for det in log["detections"].values():
-        dets_by_frame.setdefault(det.get("frame_id"), []).append(det)
     same_folder = src.resolve() == target_root.resolve()
     known = _known_frames(target_root)
     good: list[tuple[dict, list[dict]]] = []
@@ -163,16 +168,17 @@ def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) ->
         return summary
     target = _open_target(target_root)
     for doc, dets in good:
-        for rel in [doc["original"], *[d["crop"] for d in dets if d.get("crop")]]:
+        files = [doc["original"], *[d["crop"] for d in dets if d.get("crop")]]
+        note_writes(target.root, doc["frame_id"], files)
+        for rel in files:
             source_file = inside(src, rel)
             if source_file.is_file():
                 atomic_write_bytes(inside(target.root, rel), source_file.read_bytes(), fsync=False)
     sync_all()
     with target.transaction() as tx:
-        events = _events_to_copy(log, {d["frame_id"] for d, _ in good}, tx)
-        if not tx.mission.get("model") and log["mission"]:
-            source_mission = next(iter(log["mission"].values()))
-            keep = {k: v for k, v in source_mission.items() if k in ("model", "parameters", "vehicle", "runs")}
+        events = _events_to_copy(source_events, {d["frame_id"] for d, _ in good}, tx)
+        if not tx.mission.get("model") and source.mission:
+            keep = {k: v for k, v in source.mission.items() if k in ("model", "parameters", "vehicle", "runs")}
             if keep:
                 tx.update_mission(**keep)
         for doc, dets in good:
@@ -189,14 +195,14 @@ def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) ->
     return summary
 
 
-def _events_to_copy(log: dict, imported: set[str], tx) -> list[dict]:
+def _events_to_copy(source_events: list[dict], imported: set[str], tx) -> list[dict]:
     """The audit events that come along: each one that touches an imported frame and whose frames are
     all in the target once the import is done. A bulk action (a gallery relabel of many frames) has
     no single ``frame_id``; its ``frame_ids`` say which frames it spans. An event touching a frame
     that was skipped stays behind, since undoing it would write boxes of a frame that is not there."""
     known = {e.get("event_id") for e in tx.events()}
     out = []
-    for event in log.get("events", {}).values():
+    for event in source_events:
         frames = set(event.get("frame_ids") or ([event["frame_id"]] if event.get("frame_id") else []))
         if event.get("event_id") in known or not frames & imported:
             continue

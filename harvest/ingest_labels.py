@@ -32,6 +32,7 @@ from harvest.label_formats import (
 )
 from harvest.media import IMAGE_EXTENSIONS, MediaError, crop_jpeg, decode_image, sha256_bytes
 from harvest.store import MissionStore
+from harvest.store.intents import note_writes
 from harvest.store.mission import utc_now
 from harvest.telemetry import TelemetryError, coco_meta_position, join_positions, parse_time
 from harvest.types import Detection, Frame, FrameStatus, Kind, Status
@@ -180,6 +181,7 @@ def ingest_labelled(folder, target_root, taxonomy, label_format, class_map, name
             extra_names.append((sha, str(image)))
         else:
             original = f"originals/{sha}{decoded.ext}"
+            note_writes(target.root, sha, [original])
             atomic_write_bytes(target.root / original, data, fsync=False)
             position = summary.meta_positions.get(image) or decoded.gps
             taken_at = decoded.taken_at or (utc_iso(position["time"]) if position and position.get("time") else None)
@@ -196,6 +198,7 @@ def ingest_labelled(folder, target_root, taxonomy, label_format, class_map, name
                 continue
             det_id = str(uuid.uuid4())
             crop = f"crops/{det_id}.jpg"
+            note_writes(target.root, sha, [crop])
             atomic_write_bytes(target.root / crop, crop_jpeg(decoded.rgb, box), fsync=False)
             detections.append(Detection(
                 det_id=det_id, frame_id=sha, box=tuple(box), class_id=class_id,

@@ -5,9 +5,9 @@ adds nothing, and a run killed halfway (even with SIGKILL) loses at most the bat
 committed yet, which the next run records. Originals and crops are written (atomically) before the
 log batch that names them is committed; the log commit is the point at which a frame exists.
 
-Batching keeps recording linear in the number of frames: the log is rewritten whole at each commit,
-so commits come when the batch reaches a quarter of the frames already logged (geometric growth) or
-when enough time has passed for the rewrite to be a small share of it. Every input that cannot be
+A commit rewrites only the log blocks its frames fall in (harvest.store.segments), so its cost does
+not grow with the mission: commits come every MIN_COMMIT_FRAMES frames, or after MIN_COMMIT_SECONDS
+on a slow model, and a SIGKILL loses at most that much work. Every input that cannot be
 used is recorded in the mission's ``skipped`` table with the reason, and the run goes on.
 """
 
@@ -39,6 +39,7 @@ from harvest.merge import merge_boxes
 from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.sources import RecordError, SourceItem, SourceProblem, describe_source, iter_source
 from harvest.store import MissionStore, StoreError
+from harvest.store.intents import forget_writes, note_writes, remove_unfinished
 from harvest.store.mission import utc_now
 from harvest.tiles import tile_of
 from harvest.types import Detection, Frame, Kind
@@ -50,7 +51,6 @@ __all__ = ["RecordError", "RecordOptions", "RecordSummary", "Recorder", "SourceI
            "describe_source", "iter_source", "note_model", "note_run", "open_or_create"]
 
 MIN_COMMIT_FRAMES = 64
-COMMIT_GROWTH = 0.25
 MIN_COMMIT_SECONDS = 5.0
 
 
@@ -164,25 +164,25 @@ class Recorder:
                 f"{self.store.root}: another `harvest record` or `harvest ingest` is writing this mission"
             ) from None
         try:
-            summary.orphans_removed = self.store.remove_orphans()
+            summary.orphans_removed = remove_unfinished(self.store)
             self._run(items, summary, progress)
+            forget_writes(self.store.root)  # every file noted is named by a committed record now
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into one: what was taken is committed
-            summary.interrupted = True
+            summary.interrupted = True  # (the notes stay: the next run checks them, whatever landed)
         finally:
             lock.release()
             summary.seconds = time.perf_counter() - started
         return summary
 
     def _run(self, items, summary: RecordSummary, progress) -> None:
-        view = self.store.view()
+        rows = self.store.view().digest_rows()  # the blocks' digests: a start costs little at 100,000 frames
         # A frame is known once the model has run on it. Frames that came in as labelled ground
         # truth (ingest) have no predictions yet: recording them adds the model's boxes as pending
         # predictions beside the labels, which stay the truth.
-        known = {f["frame_id"] for f in view.frames() if f.get("predicted", True)}
-        self._ground_truth = {f["frame_id"] for f in view.frames() if not f.get("predicted", True)}
+        known = {r["frame_id"] for r in rows if r.get("predicted", True)}
+        self._ground_truth = {r["frame_id"] for r in rows if not r.get("predicted", True)}
         known_at_start = frozenset(known)
-        known_sources = {n for f in view.frames() for n in f.get("source_names", ())}
-        logged = len(known)
+        known_sources = {n for r in rows for n in r.get("source_names", ())}
         pending = _Pending()
         batch: list[tuple[SourceItem, DecodedImage]] = []
         last_commit = time.perf_counter()
@@ -197,17 +197,16 @@ class Recorder:
 
         def commit() -> None:
             """Hand the batch to the writer thread: it commits after the files the batch names."""
-            nonlocal pending, last_commit, logged
+            nonlocal pending, last_commit
             self._writer.call(partial(commit_job, pending))
             last_commit = time.perf_counter()
-            logged += len(pending.frames)
             summary.commits += 1
             pending = _Pending()
 
         def due() -> bool:
             if not pending:
                 return False
-            if len(pending.frames) >= max(MIN_COMMIT_FRAMES, COMMIT_GROWTH * logged):
+            if len(pending.frames) >= MIN_COMMIT_FRAMES:
                 return True
             return time.perf_counter() - last_commit >= max(MIN_COMMIT_SECONDS, 20 * commit_cost)
 
@@ -295,8 +294,10 @@ class Recorder:
                 )
                 for i in range(len(raw))
             ]
-            for row in rows_of[k].tolist():
-                det_id = str(uuid.uuid4())
+            merged_ids = [str(uuid.uuid4()) for _ in rows_of[k]]
+            note_writes(self.store.root, frame.frame_id, [frame.original, *(f"crops/{d}.jpg" for d in merged_ids)])
+            self._writer.write(self.store.root / frame.original, decoded.data)
+            for det_id, row in zip(merged_ids, rows_of[k].tolist(), strict=True):
                 crop = f"crops/{det_id}.jpg"
                 box = m.boxes[row].copy()
                 self._writer.write(self.store.root / crop, partial(crop_jpeg, decoded.rgb, box))
@@ -347,10 +348,9 @@ class Recorder:
         return positions
 
     def _frame(self, item: SourceItem, decoded: DecodedImage, now: str, position: dict | None = None) -> Frame:
-        """The frame record; its original is written under its sha256 (a frame seen before never
-        gets here, and rewriting identical bytes atomically would be harmless anyway)."""
+        """The frame record; its original goes under its sha256 (a frame seen before never gets
+        here, and rewriting identical bytes atomically would be harmless anyway)."""
         original = f"originals/{decoded.sha256}{decoded.ext}"
-        self._writer.write(self.store.root / original, decoded.data)
         return Frame(
             frame_id=decoded.sha256, original=original, source_names=(item.name,), width=decoded.width,
             height=decoded.height, taken_at=item.taken_at or decoded.taken_at, recorded_at=now, position=position,

@@ -17,8 +17,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from harvest.classes import Taxonomy
-from harvest.store import MissionStore, MissionView, StoreError, Transaction
+from harvest.store import MissionStore, MissionView, StoreError
 from harvest.store.mission import utc_now
+from harvest.store.segments import box_summary
 from harvest.types import FrameStatus, Kind, Status
 
 EDITABLE = (Kind.MERGED, Kind.HUMAN)
@@ -180,7 +181,7 @@ def accept_frame(view: MissionView, frame_id: str) -> Change:
 
 def undo(view: MissionView, frame_id: str | None = None) -> Change:
     """Revert the latest action that is not undone yet (of one frame, when given)."""
-    for event in reversed(view.events()):
+    for event in view.events_newest_first():
         if event.get("action") == "undo" or event.get("undone_by"):
             continue
         if frame_id is not None and frame_id not in event.get("frame_ids", []):
@@ -232,14 +233,19 @@ LOW_SCORE = 0.25
 
 
 def detection_risk(det: dict, protected_names: frozenset[str]) -> int:
-    classes = set(det.get("class_scores") or {}) | {det.get("class_name")}
-    if len(det.get("members") or ()) > 1 and classes & protected_names and len(classes) > 1:
+    """The risk of one box (a detection record, or an open-box summary from a block's digest)."""
+    return box_risk(det if isinstance(det.get("members"), int) else box_summary(det), protected_names)
+
+
+def box_risk(box: dict, protected_names: frozenset[str]) -> int:
+    classes = set(box.get("classes") or ()) | {box.get("class_name")}
+    if box.get("members", 0) > 1 and classes & protected_names and len(classes) > 1:
         return RISK_PROTECTED
-    if det.get("flagged"):
+    if box.get("flagged"):
         return RISK_PROTECTED
-    if len(det.get("class_scores") or {}) > 1:
+    if len(box.get("classes") or ()) > 1:
         return RISK_DISAGREE
-    if det.get("kind") != Kind.HUMAN and float(det.get("score", 1.0)) < LOW_SCORE:
+    if box.get("kind") != Kind.HUMAN and float(box.get("score", 1.0)) < LOW_SCORE:
         return RISK_SCORE
     return RISK_NONE
 
@@ -247,29 +253,35 @@ def detection_risk(det: dict, protected_names: frozenset[str]) -> int:
 def review_queue(view: MissionView, taxonomy: Taxonomy, *, cls: str | None = None,
                  status: str | None = FrameStatus.PENDING) -> list[QueueItem]:
     """Frames to review, riskiest first; ``cls``: only frames with a box of that class; ``status``:
-    frame status to include (None: all)."""
+    frame status to include (None: all).
+
+    Built from the blocks' digests, never from the blocks: each digest keeps its own items (a
+    digest never changes), so after an edit only the edited block's items are computed again."""
     key = (frozenset(taxonomy.names[i] for i in taxonomy.protected_ids), cls, status)
-    if isinstance(view, Transaction):  # a transaction changes under us: never memoised
-        return list(_queue(view, *key))
-    memo = view.__dict__.setdefault("_review_queues", {})  # a committed view never changes
-    if key not in memo:
-        memo[key] = _queue(view, *key)
-    return list(memo[key])
+    items: list[QueueItem] = []
+    for digest in view.digests():
+        memo = digest.__dict__.setdefault("_review_items", {})
+        if key not in memo:
+            memo[key] = _queue_items(digest.rows, *key)
+        items.extend(memo[key])
+    items.sort(key=lambda q: (q.risk, q.score))
+    return items
 
 
-def _queue(view: MissionView, protected: frozenset[str], cls, status) -> tuple[QueueItem, ...]:
+def _queue_items(rows: list[dict], protected: frozenset[str], cls, status) -> tuple[QueueItem, ...]:
     items = []
-    for frame in view.frames(status):
-        dets = open_boxes(view, frame["frame_id"])
-        if cls is not None and not any(d.get("class_name") == cls for d in dets):
+    for row in rows:
+        if status is not None and row.get("status") != status:
             continue
-        if dets:
-            risk = min(detection_risk(d, protected) for d in dets)
-            score = min(float(d.get("score", 1.0)) for d in dets)
+        boxes = row.get("open", ())
+        if cls is not None and not any(b.get("class_name") == cls for b in boxes):
+            continue
+        if boxes:
+            risk = min(box_risk(b, protected) for b in boxes)
+            score = min(float(b.get("score", 1.0)) for b in boxes)
         else:
             risk, score = RISK_NONE, 1.0
-        items.append(QueueItem(frame["frame_id"], risk, score, len(dets), RISK_LABELS[risk]))
-    items.sort(key=lambda q: (q.risk, q.score))
+        items.append(QueueItem(row["frame_id"], risk, score, len(boxes), RISK_LABELS[risk]))
     return tuple(items)
 
 

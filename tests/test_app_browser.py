@@ -7,7 +7,6 @@ under tests/artifacts/ (review_corrected.png, review_after_reload.png) for peopl
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import signal
@@ -85,8 +84,10 @@ def wait_for(predicate, timeout=40.0, what="the store to change"):
 
 
 def fresh(store: MissionStore):
-    """The log as another process sees it: parsed from disk now."""
-    return json.loads(store.log_path.read_text())
+    """The log as another process sees it: read from disk now, by a store of its own."""
+    view = MissionStore(store.root).view()
+    return {table: dict(enumerate(records)) for table, records in
+            (("events", view.events()), ("detections", view.detections()), ("frames", view.frames()))}
 
 
 def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):

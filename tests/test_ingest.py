@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -139,13 +138,12 @@ def test_a_mission_folder_recorded_elsewhere_is_verified_and_merged_in(tmp_path,
 
 def test_mission_folder_defects_each_skip_their_frame(tmp_path, taxonomy):
     src = _recorded_mission(tmp_path)
-    log = json.loads((src / "log.json").read_text())
-    frames = list(log["frames"].values())
+    frames = MissionStore.open(src).view().frames()
     (src / frames[0]["original"]).unlink()  # a missing original
     with open(src / frames[1]["original"], "ab") as fh:  # an original that no longer matches its sha256
         fh.write(b"tampered")
-    frames[2]["original"] = "../../../etc/passwd"  # a path that leaves the mission folder
-    (src / "log.json").write_text(json.dumps(log))
+    with MissionStore.open(src).transaction() as tx:  # a path that leaves the mission folder
+        tx.set_frame_fields(frames[2]["frame_id"], original="../../../etc/passwd")
     summary = ingest(src, tmp_path / "ws" / "m", taxonomy)
     assert summary.frames == 1
     reasons = sorted(r for _, r in summary.skipped)

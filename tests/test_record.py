@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -142,7 +141,6 @@ def test_sigkill_halfway_then_run_again_finishes_with_each_frame_once(tmp_path):
         from harvest.store import MissionStore
         from tests.helpers import ClusterDetector
         r.MIN_COMMIT_FRAMES = 4
-        r.COMMIT_GROWTH = 0.0
         store = MissionStore({str(mission)!r})
         if not store.exists():
             store = MissionStore.create({str(mission)!r})
@@ -154,12 +152,12 @@ def test_sigkill_halfway_then_run_again_finishes_with_each_frame_once(tmp_path):
     log = mission / "log.json"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
-        if log.is_file() and len(json.loads(log.read_text()).get("frames", {})) >= 8:
+        if log.is_file() and len(MissionStore(mission).view().frames()) >= 8:
             break
         time.sleep(0.05)
     os.kill(child.pid, signal.SIGKILL)
     child.wait()
-    halfway = len(json.loads(log.read_text())["frames"])
+    halfway = len(MissionStore(mission).view().frames())
     assert 8 <= halfway < 40
     done = subprocess.run([sys.executable, "-c", script], env=env, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
@@ -168,3 +166,7 @@ def test_sigkill_halfway_then_run_again_finishes_with_each_frame_once(tmp_path):
     assert len(ids) == 40 and len(set(ids)) == 40
     assert all(len(view.detections(i, kind="merged")) == 2 for i in ids)
     assert f"{40 - halfway} frames recorded ({halfway} already" in done.stdout
+    named = {f["original"] for f in view.frames()} | {d["crop"] for d in view.detections() if d.get("crop")}
+    on_disk = {f"{p.parent.name}/{p.name}" for folder in ("originals", "crops") for p in (mission / folder).iterdir()
+               if not p.name.startswith(".")}
+    assert on_disk == named  # what the killed run wrote and never committed is gone, nothing else

@@ -47,8 +47,9 @@ def test_commit_is_one_atomic_write_keeping_a_backup_and_numpy_becomes_plain_jso
             tx.add_frame(frame(k))
             tx.add_detections([det(k, frame(k).frame_id)])
     assert (store.root / "log.json.bak").read_bytes() == before
-    raw = json.loads(store.log_path.read_text())
-    scores = [d["score"] for d in raw["detections"].values()]
+    manifest = json.loads(store.log_path.read_text())
+    block = json.loads((store.root / manifest["segments"]["1"]["file"]).read_text())
+    scores = [d["score"] for d in block["detections"].values()]
     assert scores == [0.5, 0.5, 0.5] and all(type(s) is float for s in scores)
     assert not list(store.root.glob(".*.tmp"))  # no temp files left behind
 
@@ -165,30 +166,25 @@ def test_malformed_logs_are_named_errors_and_left_alone(tmp_path):
         MissionStore.open(tmp_path / "nothing")
 
 
-def test_schema_newer_than_ours_is_refused_and_migrations_run_in_order(store, monkeypatch):
+def test_schema_newer_than_ours_is_refused(store):
     data = json.loads(store.log_path.read_text())
     data["mission"]["1"]["schema_version"] = schema_module.SCHEMA_VERSION + 1
     store.log_path.write_text(json.dumps(data))
     with pytest.raises(StoreError, match="newer than this harvest"):
         MissionStore.open(store.root).view()
-    current = schema_module.SCHEMA_VERSION
-    data["mission"]["1"]["schema_version"] = current
-    store.log_path.write_text(json.dumps(data))
-    with MissionStore.open(store.root).transaction() as tx:  # a log of today's schema, with a frame
-        tx.add_frame(frame(1))
+    with pytest.raises(StoreError, match="newer than this harvest"), MissionStore(store.root).transaction():
+        pass
+    assert json.loads(store.log_path.read_text()) == data  # left as it is
 
-    def to_next(log):
-        for f in log["frames"].values():
-            f["migrated"] = True
-        return log
 
-    monkeypatch.setattr(schema_module, "SCHEMA_VERSION", current + 1)
-    monkeypatch.setitem(schema_module.MIGRATIONS, current, to_next)
-    with store.transaction():
-        pass  # a transaction that changes nothing still persists the migration of an old log
-    on_disk = json.loads(store.log_path.read_text())
-    assert on_disk["mission"]["1"]["schema_version"] == current + 1
-    assert [f.get("migrated") for f in on_disk["frames"].values()] == [True]
+def whole_log(view, version: int) -> dict:
+    """The one-file log.json of schema 1 or 2 (what harvest wrote before the segmented layout)."""
+    mission = {**view.mission, "schema_version": version}
+    return {"mission": {"1": mission},
+            "frames": {str(k + 1): dict(f) for k, f in enumerate(view.frames())},
+            "detections": {str(k + 1): dict(d) for k, d in enumerate(view.detections())},
+            "skipped": {str(k + 1): d for k, d in enumerate(view.skipped())},
+            "events": {str(k + 1): e for k, e in enumerate(view.events())}}
 
 
 def test_a_version_1_log_is_migrated_and_its_ingested_ground_truth_gets_predictions(tmp_path):
@@ -201,8 +197,7 @@ def test_a_version_1_log_is_migrated_and_its_ingested_ground_truth_gets_predicti
     paths = write_frames(tmp_path / "frames", 2)
     store = MissionStore.create(tmp_path / "m")
     Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(paths[0])))
-    log = json.loads(store.log_path.read_text())
-    log["mission"]["1"]["schema_version"] = 1
+    log = whole_log(store.view(), 1)
     for f in log["frames"].values():
         del f["predicted"]
     from harvest.media import sha256_bytes

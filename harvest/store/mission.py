@@ -1,313 +1,111 @@
-"""MissionStore: one mission folder, its TinyDB log, and the queries the recorder, CLI and app need.
+"""MissionStore: one mission folder, its segmented TinyDB log, and how it is read and committed.
 
-Reading: :meth:`MissionStore.view` parses the committed ``log.json`` (no lock needed: files are only
-ever replaced whole) and returns a :class:`MissionView` with indices built once per state.
-Writing: :meth:`MissionStore.transaction` takes the inter-process lock, reads the current state,
-lets the caller change it through TinyDB, and commits with one atomic file write. A batch of many
-frames is one transaction, so recording costs one rewrite per batch, not one per frame.
+Layout (schema 3, see harvest.store.segments): ``log.json`` is a small manifest (the mission record,
+skipped inputs, and the current file of every block of frames and of the journal); ``log/`` holds the
+blocks. Reading: :meth:`MissionStore.view` re-reads the manifest when it changed and reads blocks
+lazily, from a cache keyed by file name (a file never changes once written). Writing:
+:meth:`MissionStore.transaction` takes the inter-process lock, lets the caller change the state, then
+writes each changed block under a new name and renames the new manifest over the old one: that rename
+is the commit, so a commit is atomic however many blocks it touched, and a process killed before it
+leaves only files no manifest names (removed at the next commit). The previous manifest stays as
+``log.json.bak``, and the files it names are kept until the commit after.
+
+A log written by an older harvest (one whole ``log.json``) is migrated on :meth:`open`, atomically:
+the blocks are written first, then the manifest replaces the old file, which stays as
+``log.json.schema2``. A view of an old log that cannot be migrated (a read-only copy) is built in
+memory.
 """
 
 from __future__ import annotations
 
-from collections import Counter
-from collections.abc import Iterable, Iterator
+import json
+import os
+from collections.abc import Iterator
 from contextlib import contextmanager
-from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 from filelock import FileLock, Timeout
-from tinydb import TinyDB
-from tinydb.storages import Storage
 
-from harvest.clock import utc_iso
-from harvest.store.log_file import StoreError, file_stamp, read_log, write_log
-from harvest.store.schema import SCHEMA_VERSION, TABLES, migrate
-from harvest.types import Detection, Frame, FrameStatus, Kind
+from harvest.atomic import atomic_write_bytes
+from harvest.store.log_file import StoreError, encode, file_stamp, read_log, write_log
+from harvest.store.schema import SCHEMA_VERSION, migrate, schema_version
+from harvest.store.segments import (
+    JOURNAL_EVENTS,
+    LOG_DIR,
+    SEGMENT_FRAMES,
+    Block,
+    Digest,
+    Journal,
+    digest_file,
+    events_file,
+    frames_file,
+    split_whole_log,
+)
+from harvest.store.view import MissionView, Transaction, table_docs, utc_now
 
 LOCK_TIMEOUT_S = 60.0
+__all__ = ["MissionStore", "MissionView", "StoreError", "Transaction", "utc_now"]
 
 
-def utc_now() -> str:
-    """Now, in harvest's one time format (harvest.clock)."""
-    return utc_iso()
+class _Files:
+    """Parsed log files by name. A name is never reused for other content, so nothing here goes stale."""
 
-
-class _DictStorage(Storage):
-    """TinyDB storage over a dict we read and write ourselves (atomically, under the lock)."""
-
-    def __init__(self, data: dict):
-        super().__init__()
-        self.data = data
-        self.dirty = False
-
-    def read(self):
-        return self.data
-
-    def write(self, data) -> None:
-        self.data = data
-        self.dirty = True
-
-
-def _tinydb(data: dict) -> TinyDB:
-    return TinyDB(data, storage=_DictStorage)
-
-
-class MissionView:
-    """Queries over one state of a mission log. Records are plain dicts (the stored JSON)."""
-
-    def __init__(self, root: Path, db: TinyDB):
+    def __init__(self, root: Path):
         self.root = root
-        self._db = db
+        self._parsed: dict[str, Any] = {}
 
-    # --- records ------------------------------------------------------------------------------
-    @cached_property
-    def mission(self) -> dict:
-        docs = self._db.table("mission").all()
-        return dict(docs[0]) if docs else {}
+    def _load(self, name: str, make):
+        if name not in self._parsed:
+            path = self.root / name
+            try:
+                raw = path.read_bytes()
+            except FileNotFoundError:
+                raise StoreError(f"{path}: missing (the mission changed since this view was taken; "
+                                 "take a new view)") from None
+            try:
+                data = json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise StoreError(f"{path}: not valid JSON ({exc})") from None
+            self._parsed[name] = make(data)
+        return self._parsed[name]
 
-    @cached_property
-    def _frames(self) -> list[dict]:
-        return [dict(d) for d in self._db.table("frames").all()]
+    def block(self, name: str) -> Block:
+        return self._load(name, Block)
 
-    @cached_property
-    def _frame_index(self) -> dict[str, dict]:
-        return {f["frame_id"]: f for f in self._frames}
+    def digest(self, name: str) -> Digest:
+        return self._load(name, lambda data: Digest(table_docs(data.get("digest", {}))))
 
-    @cached_property
-    def _detections(self) -> list[dict]:
-        return [dict(d) for d in self._db.table("detections").all()]
+    def journal(self, name: str) -> Journal:
+        return self._load(name, Journal)
 
-    @cached_property
-    def _detections_by_frame(self) -> dict[str, list[dict]]:
-        out: dict[str, list[dict]] = {}
-        for d in self._detections:
-            out.setdefault(d["frame_id"], []).append(d)
-        return out
+    def put(self, name: str, parsed) -> None:
+        self._parsed[name] = parsed
 
-    @cached_property
-    def _detection_index(self) -> dict[str, dict]:
-        return {d["det_id"]: d for d in self._detections}
-
-    @cached_property
-    def _source_index(self) -> dict[str, str]:
-        return {name: f["frame_id"] for f in self._frames for name in f.get("source_names", ())}
-
-    # --- queries ------------------------------------------------------------------------------
-    @property
-    def name(self) -> str:
-        return self.mission.get("name", self.root.name)
-
-    def frames(self, status: str | None = None) -> list[dict]:
-        """Frames in recording order, optionally only those of one status."""
-        if status is None:
-            return list(self._frames)
-        return [f for f in self._frames if f.get("status") == status]
-
-    def page(self, offset: int = 0, limit: int = 50, status: str | None = None) -> list[dict]:
-        frames = self._frames if status is None else self.frames(status)
-        return frames[max(0, offset) : max(0, offset) + max(0, limit)]
-
-    def frame(self, frame_id: str) -> dict | None:
-        return self._frame_index.get(frame_id)
-
-    def has_frame(self, frame_id: str) -> bool:
-        return frame_id in self._frame_index
-
-    def frame_of_source(self, source_name: str) -> str | None:
-        return self._source_index.get(source_name)
-
-    def detections(self, frame_id: str | None = None, kind: str | None = None) -> list[dict]:
-        dets = self._detections if frame_id is None else self._detections_by_frame.get(frame_id, [])
-        return [d for d in dets if kind is None or d.get("kind") == kind]
-
-    def detection(self, det_id: str) -> dict | None:
-        return self._detection_index.get(det_id)
-
-    def skipped(self) -> list[dict]:
-        return [dict(d) for d in self._db.table("skipped").all()]
-
-    def events(self) -> list[dict]:
-        return [dict(d) for d in self._db.table("events").all()]
-
-    def counts(self) -> dict[str, Any]:
-        """Frames, raw / merged / human boxes, skipped inputs, reviewed frames; per class and status.
-
-        Computed once per committed state (a view never changes); a transaction recounts each time."""
-        if "_counts" not in self.__dict__:
-            self.__dict__["_counts"] = self._count()
-        return dict(self.__dict__["_counts"])
-
-    def _count(self) -> dict[str, Any]:
-        kinds = Counter(d.get("kind") for d in self._detections)
-        merged = [d for d in self._detections if d.get("kind") in (Kind.MERGED, Kind.HUMAN)]
-        return {
-            "frames": len(self._frames),
-            "raw": kinds.get(Kind.RAW, 0),
-            "merged": kinds.get(Kind.MERGED, 0),
-            "human": kinds.get(Kind.HUMAN, 0),
-            "skipped": len(self._db.table("skipped")),
-            "reviewed": sum(1 for f in self._frames if f.get("status") == FrameStatus.REVIEWED),
-            "by_class": dict(sorted(Counter(d.get("class_name") for d in merged).items())),
-            "by_status": dict(sorted(Counter(d.get("status") for d in merged).items())),
-        }
+    def keep_only(self, names: set[str]) -> None:
+        for name in [n for n in self._parsed if n not in names]:
+            del self._parsed[name]
 
 
-class Transaction(MissionView):
-    """A view that can also change the log; its changes are committed together, or not at all."""
+def named_files(manifest: dict) -> set[str]:
+    out = set()
+    for seg in manifest.get("segments", {}).values():
+        out.update((seg["file"], seg["digest"]))
+    out.update(j["file"] for j in manifest.get("journal", {}).values())
+    return out
 
-    def __init__(self, root: Path, db: TinyDB):
-        super().__init__(root, db)
-        self._new_frames: list[dict] = []
-        self._new_frame_ids: set[str] = set()
-        self._new_detections: list[dict] = []
 
-    # Indices are built on first use, from the stored records plus those added since; an index that
-    # exists is kept in step by the add_* methods. A recorder's commit never needs the detection
-    # indices, so it never pays for them.
-    @cached_property
-    def _frames(self) -> list[dict]:
-        return [dict(d) for d in self._db.table("frames").all()] + self._new_frames
+def _commit_number(manifest: dict) -> int:
+    return int(next(iter(manifest.get("log", {}).values()), {}).get("commit", 0))
 
-    @cached_property
-    def _detections(self) -> list[dict]:
-        return [dict(d) for d in self._db.table("detections").all()] + self._new_detections
 
-    def counts(self) -> dict[str, Any]:
-        return self._count()
-
-    def _built(self, name: str) -> bool:
-        return name in self.__dict__
-
-    def add_frame(self, frame: Frame) -> None:
-        doc = frame.to_doc()
-        if self.has_frame(frame.frame_id):
-            raise StoreError(f"frame {frame.frame_id} is already in the mission")
-        built = {n: self._built(n) for n in ("_frames", "_frame_index", "_source_index")}
-        self._new_frames.append(doc)
-        self._new_frame_ids.add(frame.frame_id)
-        if built["_frames"]:
-            self._frames.append(doc)
-        if built["_frame_index"]:
-            self._frame_index[frame.frame_id] = doc
-        if built["_source_index"]:
-            for name in frame.source_names:
-                self._source_index[name] = frame.frame_id
-
-    def add_detections(self, detections: Iterable[Detection]) -> None:
-        built = {n: self._built(n) for n in ("_detections", "_detections_by_frame", "_detection_index")}
-        for det in detections:
-            doc = det.to_doc()
-            self._new_detections.append(doc)
-            if built["_detections"]:
-                self._detections.append(doc)
-            if built["_detections_by_frame"]:
-                self._detections_by_frame.setdefault(det.frame_id, []).append(doc)
-            if built["_detection_index"]:
-                self._detection_index[det.det_id] = doc
-
-    def add_source_name(self, frame_id: str, source_name: str) -> bool:
-        """Record that ``source_name`` holds the same bytes as a frame we have; False if known."""
-        doc = self._frame_index[frame_id]
-        if source_name in doc.get("source_names", []):
-            return False
-        names = [*doc.get("source_names", []), source_name]
-        doc["source_names"] = names
-        self._source_index[source_name] = frame_id
-        if frame_id not in self._new_frame_ids:
-            table = self._db.table("frames")
-            table.update({"source_names": names}, doc_ids=[self._doc_id("frames", "frame_id", frame_id)])
-        return True
-
-    def record_skip(self, source: str, reason: str) -> None:
-        """Remember an input that could not be used (one record per source; the latest reason)."""
-        table = self._db.table("skipped")
-        doc = {"source": source, "reason": reason, "at": utc_now()}
-        ids = [d.doc_id for d in table.all() if d.get("source") == source]
-        if ids:
-            table.update(doc, doc_ids=ids)
-        else:
-            table.insert(doc)
-
-    def clear_skips(self, sources) -> None:
-        """Forget the skip records of inputs that have now been taken (one pass, one write)."""
-        sources = set(sources)
-        table = self._db.table("skipped")
-        ids = [d.doc_id for d in table.all() if d.get("source") in sources]
-        if ids:
-            table.remove(doc_ids=ids)
-
-    def set_frame_status(self, frame_id: str, status: str) -> None:
-        self.set_frame_fields(frame_id, status=str(status))
-
-    def set_frame_fields(self, frame_id: str, **fields: Any) -> None:
-        doc = self._frame_index[frame_id]
-        doc.update(fields)
-        if frame_id not in self._new_frame_ids:
-            self._db.table("frames").update(dict(fields), doc_ids=[self._doc_id("frames", "frame_id", frame_id)])
-
-    def add_events(self, events: Iterable[dict]) -> None:
-        events = list(events)
-        if events:
-            self._db.table("events").insert_multiple(events)
-
-    def update_mission(self, **fields: Any) -> None:
-        table = self._db.table("mission")
-        table.update(fields, doc_ids=[table.all()[0].doc_id])
-        self.mission.update(fields)
-
-    def apply_change(self, change) -> None:
-        """Write a review change (harvest.review.Change): put/remove detections, set frame fields,
-        record its event, and mark the event it undoes."""
-        self._flush_inserts()
-        dets = self._db.table("detections")
-        ids = {d["det_id"]: d.doc_id for d in dets.all()}
-        replace = {doc["det_id"]: dict(doc) for doc in change.put if doc["det_id"] in ids}
-        new = [dict(doc) for doc in change.put if doc["det_id"] not in ids]
-        if replace:
-            def swap(doc):
-                fresh = replace[doc["det_id"]]
-                doc.clear()
-                doc.update(fresh)
-
-            dets.update(swap, doc_ids=[ids[k] for k in replace])
-        if new:
-            dets.insert_multiple(new)
-        gone = [ids[k] for k in change.remove if k in ids]
-        if gone:
-            dets.remove(doc_ids=gone)
-        if change.frames:
-            frames = self._db.table("frames")
-            frame_ids = {f["frame_id"]: f.doc_id for f in frames.all()}
-            for frame_id, fields in change.frames.items():
-                if frame_id in frame_ids:
-                    frames.update(dict(fields), doc_ids=[frame_ids[frame_id]])
-        events = self._db.table("events")
-        if change.undoes:
-            target = [e.doc_id for e in events.all() if e.get("event_id") == change.undoes]
-            events.update({"undone_by": change.event["event_id"]}, doc_ids=target)
-        events.insert(change.event)
-        for name in ("_frames", "_frame_index", "_detections", "_detections_by_frame", "_detection_index",
-                     "_source_index", "mission"):
-            self.__dict__.pop(name, None)
-
-    def _doc_id(self, table: str, key: str, value: str) -> int:
-        for d in self._db.table(table).all():
-            if d.get(key) == value:
-                return d.doc_id
-        raise StoreError(f"no {table} record with {key}={value}")
-
-    def _flush_inserts(self) -> None:
-        if self._new_frames:
-            self._db.table("frames").insert_multiple(self._new_frames)
-        if self._new_detections:
-            self._db.table("detections").insert_multiple(self._new_detections)
-        self._new_frames, self._new_detections = [], []
-        self._new_frame_ids = set()
+def _layout(commit: int) -> dict:
+    return {"1": {"commit": commit, "segment_frames": SEGMENT_FRAMES, "journal_events": JOURNAL_EVENTS,
+                  "about": "frames and detections in blocks under log/; this file names the current file of each"}}
 
 
 class MissionStore:
-    """A mission folder: ``log.json``, ``originals/``, ``crops/``."""
+    """A mission folder: ``log.json`` (the manifest), ``log/``, ``originals/``, ``crops/``."""
 
     LOG_NAME = "log.json"
 
@@ -316,8 +114,8 @@ class MissionStore:
         self.log_path = self.root / self.LOG_NAME
         self.lock_timeout = lock_timeout
         self._lock = FileLock(str(self.root / ".log.lock"), timeout=lock_timeout)
+        self._files = _Files(self.root)
         self._cached: tuple[tuple | None, MissionView] | None = None
-        self._last_commit: tuple[tuple | None, dict] | None = None  # what this process last wrote
 
     @property
     def originals(self) -> Path:
@@ -334,20 +132,28 @@ class MissionStore:
         store.root.mkdir(parents=True, exist_ok=True)
         store.originals.mkdir(exist_ok=True)
         store.crops.mkdir(exist_ok=True)
+        (store.root / LOG_DIR).mkdir(exist_ok=True)
         with store._locked():
             if store.log_path.exists():
                 raise StoreError(f"{store.log_path}: a mission log already exists")
             record = {"name": store.root.name, "created": utc_now(), **mission, "schema_version": SCHEMA_VERSION}
-            log = {t: {} for t in TABLES}
-            log["mission"] = {"1": record}
-            write_log(store.log_path, log)
+            write_log(store.log_path, {"mission": {"1": record}, "log": _layout(0), "segments": {},
+                                       "journal": {}, "skipped": {}})
         return store
 
     @classmethod
     def open(cls, root: str | Path) -> MissionStore:
+        """The mission at ``root``; a log of an older layout is migrated here, once, atomically."""
         store = cls(root)
         if not store.log_path.is_file():
             raise StoreError(f"{store.log_path}: no mission log here")
+        try:
+            old = schema_version(read_log(store.log_path)) < SCHEMA_VERSION
+        except StoreError:
+            return store  # a broken log: every read and write names the problem, and it stays as it is
+        if old:
+            with store._locked():
+                store._manifest_for_write()
         return store
 
     def writer_lock(self) -> FileLock:
@@ -358,59 +164,120 @@ class MissionStore:
         self.root.parent.mkdir(parents=True, exist_ok=True)
         return FileLock(str(self.root.parent / f".{self.root.name}.writer.lock"), timeout=0)
 
-    def remove_orphans(self) -> int:
-        """Delete originals and crops that no committed record names: what a killed writer left.
-
-        Call it only while holding :meth:`writer_lock`, so no live writer's files are taken.
-        """
-        view = self.view()
-        named = {f.get("original") for f in view.frames()} | {d.get("crop") for d in view.detections()}
-        removed = 0
-        for folder in (self.originals, self.crops):
-            if not folder.is_dir():
-                continue
-            for path in folder.iterdir():
-                rel = f"{folder.name}/{path.name}"
-                if path.is_file() and rel not in named:
-                    path.unlink(missing_ok=True)
-                    removed += 1
-        return removed
-
     def exists(self) -> bool:
         return self.log_path.is_file()
 
+    # --- reading --------------------------------------------------------------------------------------
     def view(self) -> MissionView:
-        """The committed state (re-read only when the file changed since the last call)."""
+        """The committed state (the manifest is re-read only when it changed since the last call)."""
         stamp = file_stamp(self.log_path)
         if self._cached is not None and self._cached[0] == stamp:
             return self._cached[1]
-        log, _ = migrate(read_log(self.log_path), str(self.log_path))
-        view = MissionView(self.root, _tinydb(log))
+        raw = read_log(self.log_path)
+        manifest = self._manifest_in_memory(raw) if schema_version(raw) < SCHEMA_VERSION else self._checked(raw)
+        if self._cached is not None:  # parsed files neither this state nor the one before names: dropped
+            self._files.keep_only(named_files(manifest) | named_files(self._cached[1]._manifest))
+        view = MissionView(self.root, manifest, self._files)
         self._cached = (stamp, view)
         return view
 
+    def _checked(self, manifest: dict) -> dict:
+        migrate(manifest, str(self.log_path))  # refuses a newer schema
+        for table in ("mission", "segments", "journal", "skipped"):
+            manifest.setdefault(table, {})
+        return manifest
+
+    def _split(self, raw: dict) -> tuple[dict, dict[str, Any]]:
+        """An older whole log as a manifest and its parsed pieces by file name (not written yet).
+        Its commit number is past any file already in log/, so no name is ever reused."""
+        log, _ = migrate(raw, str(self.log_path))
+        blocks, journals = split_whole_log(log)
+        commit = 1 + _highest_commit(self.root / LOG_DIR)
+        pieces: dict[str, Any] = {}
+        segments, journal = {}, {}
+        for n, block in enumerate(blocks):
+            names = (frames_file(n, commit), digest_file(n, commit))
+            pieces[names[0]], pieces[names[1]] = block, Digest(block.digest())
+            segments[str(n + 1)] = {"number": n, "file": names[0], "digest": names[1], "counts": block.counts()}
+        for n, part in enumerate(journals):
+            pieces[events_file(n, commit)] = part
+            journal[str(n + 1)] = {"number": n, "file": events_file(n, commit), "events": len(part.events)}
+        mission = dict(next(iter(log.get("mission", {}).values()), {}))
+        mission["schema_version"] = SCHEMA_VERSION
+        manifest = {"mission": {"1": mission}, "log": _layout(commit), "segments": segments, "journal": journal,
+                    "skipped": {str(k + 1): d for k, d in enumerate(log.get("skipped", {}).values())}}
+        return manifest, pieces
+
+    def _manifest_in_memory(self, raw: dict) -> dict:
+        manifest, pieces = self._split(raw)
+        for name, parsed in pieces.items():
+            self._files.put(name, parsed)
+        return manifest
+
+    def _manifest_for_write(self) -> dict:
+        """The current manifest, under the lock; an older layout is migrated on disk first."""
+        raw = read_log(self.log_path)
+        if schema_version(raw) >= SCHEMA_VERSION:
+            return self._checked(raw)
+        manifest, pieces = self._split(raw)
+        for name, parsed in pieces.items():
+            atomic_write_bytes(self.root / name, encode(_payload(parsed)), fsync=False)
+            self._files.put(name, parsed)
+        os.sync()  # every block on disk before the manifest that names them
+        keep = self.log_path.with_name(self.log_path.name + ".schema2")
+        if not keep.exists():
+            os.link(self.log_path, keep)
+        write_log(self.log_path, manifest)
+        self._cached = None
+        return manifest
+
+    # --- writing --------------------------------------------------------------------------------------
     @contextmanager
     def transaction(self) -> Iterator[Transaction]:
         """Lock, read the latest state, yield it for changes, commit atomically on success.
 
-        An exception inside the block discards every change: the file is not touched.
+        An exception inside the block discards every change: no file is touched.
         """
         with self._locked():
-            stamp = file_stamp(self.log_path)
-            if self._last_commit is not None and self._last_commit[0] == stamp:
-                log, migrated = self._last_commit[1], False  # nobody wrote since our own commit
-            else:
-                log, migrated = migrate(read_log(self.log_path), str(self.log_path))
-            self._last_commit = None  # the dict is about to change: trusted again only after a commit
-            db = _tinydb(log)
-            tx = Transaction(self.root, db)
+            before = self._manifest_for_write()
+            tx = Transaction(self.root, before, self._files)
             yield tx
-            tx._flush_inserts()
-            storage = db.storage
-            if storage.dirty or migrated:
-                write_log(self.log_path, storage.data)
-                self._cached = None
-            self._last_commit = (file_stamp(self.log_path), storage.data)
+            if tx.changed:
+                self._commit(tx, before)
+
+    def _commit(self, tx: Transaction, before: dict) -> None:
+        commit = _commit_number(before) + 1
+        names, journal_names = {}, {}
+        written = []
+        for n, block in tx.changed_blocks().items():
+            names[n] = (frames_file(n, commit), digest_file(n, commit))
+            written += [(names[n][0], block, block.tables()), (names[n][1], Digest(block.digest()), None)]
+        for n, part in tx.changed_journals().items():
+            journal_names[n] = events_file(n, commit)
+            written.append((journal_names[n], part, part.tables()))
+        manifest = tx.manifest_after(names, journal_names)
+        manifest["log"] = _layout(commit)
+        (self.root / LOG_DIR).mkdir(exist_ok=True)
+        for name, parsed, tables in written:
+            payload = encode(tables if tables is not None else _payload(parsed))
+            atomic_write_bytes(self.root / name, payload, fsync=len(written) <= 4)
+        if len(written) > 4:
+            os.sync()
+        write_log(self.log_path, manifest)  # the commit
+        for name, parsed, _ in written:
+            self._files.put(name, parsed)
+        self._cached = None
+        self._collect(named_files(manifest) | named_files(before))
+
+    def _collect(self, keep: set[str]) -> None:
+        """Remove block files neither the new nor the previous manifest names (superseded, or left by
+        a killed writer); the cache keeps only what is named."""
+        folder = self.root / LOG_DIR
+        for entry in os.scandir(folder):
+            rel = f"{LOG_DIR}/{entry.name}"
+            if entry.is_file() and not entry.name.startswith(".") and rel not in keep:
+                Path(entry.path).unlink(missing_ok=True)
+        self._files.keep_only(keep)
 
     @contextmanager
     def _locked(self):
@@ -421,3 +288,19 @@ class MissionStore:
             raise StoreError(
                 f"{self.log_path}: locked by another process for over {self.lock_timeout:g} s"
             ) from None
+
+
+def _highest_commit(folder: Path) -> int:
+    """The highest commit number in the names of log/ (0 when there is none)."""
+    if not folder.is_dir():
+        return 0
+    numbers = [int(parts[1]) for parts in (e.name.split(".") for e in os.scandir(folder))
+               if len(parts) == 3 and parts[1].isdigit()]
+    return max(numbers, default=0)
+
+
+def _payload(parsed) -> Any:
+    """What a piece is on disk: a TinyDB file (tables of doc-id -> record), readable by TinyDB itself."""
+    if isinstance(parsed, Digest):
+        return {"digest": {str(k + 1): row for k, row in enumerate(parsed.rows)}}
+    return parsed.tables()

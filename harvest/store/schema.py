@@ -1,14 +1,18 @@
 """Schema version of the mission log and the migrations between versions.
 
-A migration takes the whole log (a dict of tables) at version v and returns it at version v + 1.
-``migrate`` runs them in order on open; a log from a newer harvest is refused rather than guessed at.
+Versions 1 and 2 are one whole ``log.json``. A migration takes such a log (a dict of tables) at
+version v and returns it at version v + 1; ``migrate`` runs them in order. Version 3 is the segmented
+layout (harvest.store.segments): the store cuts a version-2 log into blocks on open. A log from a
+newer harvest is refused rather than guessed at.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+WHOLE_LOG_VERSION = 2
+"""The last schema of one whole log.json: older logs are brought to it, then cut into blocks."""
 TABLES = ("mission", "frames", "detections", "skipped", "events")
 
 
@@ -35,7 +39,8 @@ def schema_version(log: dict) -> int:
 
 
 def migrate(log: dict, source: str = "log.json") -> tuple[dict, bool]:
-    """Bring ``log`` to SCHEMA_VERSION; returns it and whether anything changed."""
+    """Bring a whole log to WHOLE_LOG_VERSION; returns it and whether anything changed. A segmented
+    manifest (version 3) is returned as it is; one newer than this harvest is refused."""
     from harvest.store.log_file import StoreError
 
     version = schema_version(log)
@@ -43,8 +48,10 @@ def migrate(log: dict, source: str = "log.json") -> tuple[dict, bool]:
         raise StoreError(
             f"{source}: schema version {version} is newer than this harvest understands ({SCHEMA_VERSION}); upgrade harvest"
         )
+    if version > WHOLE_LOG_VERSION:
+        return log, False
     changed = False
-    while version < SCHEMA_VERSION:
+    while version < WHOLE_LOG_VERSION:
         step = MIGRATIONS.get(version)
         if step is None:
             raise StoreError(f"{source}: no migration from schema version {version}")

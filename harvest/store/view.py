@@ -1,0 +1,367 @@
+"""MissionView and Transaction: the queries and the changes of one state of a segmented mission log.
+
+A view holds the manifest (``log.json``: which file is the current one of every block) and reads
+blocks, digests and journal blocks lazily through the store's file cache. A query about one frame
+reads the digests (small, cached by name) to find its block, then that block only; so showing a
+frame, or changing one, costs the same at 100,000 frames as at 1,000. Whole-mission reads
+(``frames()``, ``detections()`` without a frame) read every block once.
+
+A :class:`Transaction` is a view that can change: a block it changes is copied first (its records are
+shared and replaced, never edited in place), and the store writes the changed blocks, then the
+manifest, when the transaction ends.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+from harvest.clock import utc_iso
+from harvest.store import segments as layout
+from harvest.store.log_file import StoreError
+from harvest.store.segments import Block, Digest, Journal
+from harvest.types import Detection, Frame
+
+
+def utc_now() -> str:
+    """Now, in harvest's one time format (harvest.clock)."""
+    return utc_iso()
+
+
+def table_docs(table: dict) -> list[dict]:
+    return [table[k] for k in sorted(table, key=int)]
+
+
+class MissionView:
+    """Queries over one committed state of a mission. Records are plain dicts (the stored JSON)."""
+
+    def __init__(self, root: Path, manifest: dict, files):
+        self.root = root
+        self._manifest = manifest
+        self._files = files
+
+    # --- the manifest -----------------------------------------------------------------------------
+    @cached_property
+    def mission(self) -> dict:
+        docs = table_docs(self._manifest.get("mission", {}))
+        return dict(docs[0]) if docs else {}
+
+    @cached_property
+    def _segments(self) -> list[dict]:
+        return sorted(self._manifest.get("segments", {}).values(), key=lambda s: s["number"])
+
+    @cached_property
+    def _journal(self) -> list[dict]:
+        return sorted(self._manifest.get("journal", {}).values(), key=lambda s: s["number"])
+
+    @property
+    def name(self) -> str:
+        return self.mission.get("name", self.root.name)
+
+    # --- the pieces (a transaction overrides these with its changed copies) -------------------------
+    def _block_count(self) -> int:
+        return len(self._segments)
+
+    def _block(self, n: int) -> Block:
+        return self._files.block(self._segments[n]["file"])
+
+    def _digest(self, n: int) -> Digest:
+        return self._files.digest(self._segments[n]["digest"])
+
+    def _journal_count(self) -> int:
+        return len(self._journal)
+
+    def _journal_block(self, n: int) -> Journal:
+        return self._files.journal(self._journal[n]["file"])
+
+    def _segment_counts(self, n: int) -> dict:
+        return self._segments[n]["counts"]
+
+    def _find(self, frame_id: str) -> int | None:
+        """The block that holds the frame (the digests say, newest block first)."""
+        for n in reversed(range(len(self._segments))):
+            if frame_id in self._digest(n).by_frame:
+                return n
+        return None
+
+    # --- queries ----------------------------------------------------------------------------------
+    def frames(self, status: str | None = None) -> list[dict]:
+        """Frames in recording order, optionally only those of one status."""
+        out = [f for n in range(self._block_count()) for f in self._block(n).frame_docs()]
+        return out if status is None else [f for f in out if f.get("status") == status]
+
+    def digest_rows(self) -> list[dict]:
+        """Per frame in recording order: frame_id, status, source_names and its open boxes (summaries)."""
+        return [r for n in range(self._block_count()) for r in self._digest(n).rows]
+
+    def digests(self) -> list[Digest]:
+        """The blocks' digests in order (each memoises what is computed from it: see harvest.review)."""
+        return [self._digest(n) for n in range(self._block_count())]
+
+    def page(self, offset: int = 0, limit: int = 50, status: str | None = None) -> list[dict]:
+        rows = self.digest_rows()
+        if status is not None:
+            rows = [r for r in rows if r.get("status") == status]
+        wanted = rows[max(0, offset): max(0, offset) + max(0, limit)]
+        return [f for f in (self.frame(r["frame_id"]) for r in wanted) if f is not None]
+
+    def frame(self, frame_id: str) -> dict | None:
+        n = self._find(frame_id)
+        return None if n is None else self._block(n).frame(frame_id)
+
+    def has_frame(self, frame_id: str) -> bool:
+        return self._find(frame_id) is not None
+
+    def frame_of_source(self, source_name: str) -> str | None:
+        for n in range(self._block_count()):
+            found = self._digest(n).by_source.get(source_name)
+            if found is not None:
+                return found
+        return None
+
+    def detections(self, frame_id: str | None = None, kind: str | None = None) -> list[dict]:
+        if frame_id is None:
+            dets = [d for n in range(self._block_count()) for d in self._block(n).detection_docs()]
+        else:
+            n = self._find(frame_id)
+            dets = [] if n is None else self._block(n).detections_of(frame_id)
+        return [d for d in dets if kind is None or d.get("kind") == kind]
+
+    def detection(self, det_id: str) -> dict | None:
+        """By id: an open box is found through the digests; any other (raw, rejected) by reading blocks."""
+        for n in reversed(range(self._block_count())):
+            frame_id = self._digest(n).by_open_box.get(det_id)
+            if frame_id is not None:
+                found = self._block(n).detection(det_id)
+                if found is not None:
+                    return found
+        for n in reversed(range(self._block_count())):
+            found = self._block(n).detection(det_id)
+            if found is not None:
+                return found
+        return None
+
+    def skipped(self) -> list[dict]:
+        return [dict(d) for d in table_docs(self._manifest.get("skipped", {}))]
+
+    def events(self) -> list[dict]:
+        return [e for n in range(self._journal_count()) for e in self._journal_block(n).docs()]
+
+    def events_newest_first(self) -> Iterator[dict]:
+        """The audit trail backwards, reading journal blocks only as far as the caller goes."""
+        for n in reversed(range(self._journal_count())):
+            yield from reversed(self._journal_block(n).docs())
+
+    def counts(self) -> dict[str, Any]:
+        """Frames, raw / merged / human boxes, skipped inputs, reviewed frames; per class and status.
+        Summed from the per-block counts the manifest keeps, so it reads no block."""
+        total: dict[str, Any] = {"frames": 0, "raw": 0, "merged": 0, "human": 0, "reviewed": 0}
+        by_class: Counter = Counter()
+        by_status: Counter = Counter()
+        for n in range(self._block_count()):
+            c = self._segment_counts(n)
+            for key in total:
+                total[key] += c.get(key, 0)
+            by_class.update(c.get("by_class", {}))
+            by_status.update(c.get("by_status", {}))
+        total["skipped"] = len(self._manifest.get("skipped", {}))
+        total["by_class"] = dict(sorted(by_class.items()))
+        total["by_status"] = dict(sorted(by_status.items()))
+        return total
+
+
+class Transaction(MissionView):
+    """A view that can also change the log; its changes are committed together, or not at all."""
+
+    def __init__(self, root: Path, manifest: dict, files):
+        super().__init__(root, manifest, files)
+        self._blocks: dict[int, Block] = {}  # changed (copied) blocks, by number
+        self._journals: dict[int, Journal] = {}
+        self._placed: dict[str, int] = {}  # frames added in this transaction -> block
+        self._extra_blocks = 0
+        self._extra_journals = 0
+        self._mission_fields: dict[str, Any] = {}
+        self._skipped: dict[str, dict] | None = None  # source -> record, once changed
+        self._skipped_dirty = False
+
+    # --- pieces: changed copies first ---------------------------------------------------------------
+    def _block_count(self) -> int:
+        return len(self._segments) + self._extra_blocks
+
+    def _block(self, n: int) -> Block:
+        if n in self._blocks:
+            return self._blocks[n]
+        return super()._block(n)
+
+    def _writable(self, n: int) -> Block:
+        if n not in self._blocks:
+            self._blocks[n] = super()._block(n).copy() if n < len(self._segments) else Block({})
+        return self._blocks[n]
+
+    def _digest(self, n: int) -> Digest:
+        if n in self._blocks:
+            return Digest(self._blocks[n].digest())
+        return super()._digest(n)
+
+    def _segment_counts(self, n: int) -> dict:
+        return self._blocks[n].counts() if n in self._blocks else super()._segment_counts(n)
+
+    def _journal_count(self) -> int:
+        return len(self._journal) + self._extra_journals
+
+    def _journal_block(self, n: int) -> Journal:
+        if n in self._journals:
+            return self._journals[n]
+        return super()._journal_block(n)
+
+    def _writable_journal(self, n: int) -> Journal:
+        if n not in self._journals:
+            self._journals[n] = super()._journal_block(n).copy() if n < len(self._journal) else Journal({})
+        return self._journals[n]
+
+    def _find(self, frame_id: str) -> int | None:
+        if frame_id in self._placed:
+            return self._placed[frame_id]
+        for n in reversed(range(len(self._segments))):  # blocks on disk: frames never move
+            if frame_id in super()._digest(n).by_frame:
+                return n
+        return None
+
+    @property
+    def mission(self) -> dict:  # type: ignore[override]
+        return {**super().mission, **self._mission_fields}
+
+    @property
+    def changed(self) -> bool:
+        return bool(self._blocks or self._journals or self._mission_fields or self._skipped_dirty)
+
+    # --- changes ------------------------------------------------------------------------------------
+    def add_frame(self, frame: Frame) -> None:
+        if self.has_frame(frame.frame_id):
+            raise StoreError(f"frame {frame.frame_id} is already in the mission")
+        last = self._block_count() - 1
+        if last < 0 or len(self._block(last).frames) >= layout.SEGMENT_FRAMES:
+            self._extra_blocks += 1
+            last = self._block_count() - 1
+        self._writable(last).add_frame(frame.to_doc())
+        self._placed[frame.frame_id] = last
+
+    def add_detections(self, detections: Iterable[Detection]) -> None:
+        for det in detections:
+            n = self._find(det.frame_id)
+            if n is None:  # a box of a frame the log does not have: kept, in the newest block, as before
+                if self._block_count() == 0:
+                    self._extra_blocks += 1
+                n = self._block_count() - 1
+            self._writable(n).put_detection(det.to_doc())
+
+    def add_source_name(self, frame_id: str, source_name: str) -> bool:
+        """Record that ``source_name`` holds the same bytes as a frame we have; False if known."""
+        n = self._find(frame_id)
+        if n is None:
+            raise StoreError(f"no frame {frame_id} in the mission")
+        doc = self._block(n).frame(frame_id)
+        names = list(doc.get("source_names") or [])
+        if source_name in names:
+            return False
+        self._writable(n).set_frame(frame_id, {"source_names": [*names, source_name]})
+        return True
+
+    def set_frame_status(self, frame_id: str, status: str) -> None:
+        self.set_frame_fields(frame_id, status=str(status))
+
+    def set_frame_fields(self, frame_id: str, **fields: Any) -> None:
+        n = self._find(frame_id)
+        if n is None:
+            raise StoreError(f"no frame {frame_id} in the mission")
+        self._writable(n).set_frame(frame_id, dict(fields))
+
+    def _skip_table(self) -> dict[str, dict]:
+        if self._skipped is None:
+            self._skipped = {d.get("source"): dict(d) for d in table_docs(self._manifest.get("skipped", {}))}
+        return self._skipped
+
+    def record_skip(self, source: str, reason: str) -> None:
+        """Remember an input that could not be used (one record per source; the latest reason)."""
+        self._skip_table()[source] = {"source": source, "reason": reason, "at": utc_now()}
+        self._skipped_dirty = True
+
+    def clear_skips(self, sources) -> None:
+        """Forget the skip records of inputs that have now been taken."""
+        table = self._skip_table()
+        for source in set(sources):
+            if table.pop(source, None) is not None:
+                self._skipped_dirty = True
+
+    def skipped(self) -> list[dict]:
+        return list(self._skip_table().values()) if self._skipped is not None else super().skipped()
+
+    def counts(self) -> dict[str, Any]:
+        out = super().counts()
+        out["skipped"] = len(self.skipped())
+        return out
+
+    def add_events(self, events: Iterable[dict]) -> None:
+        for event in events:
+            last = self._journal_count() - 1
+            if last < 0 or len(self._journal_block(last).events) >= layout.JOURNAL_EVENTS:
+                self._extra_journals += 1
+                last = self._journal_count() - 1
+            self._writable_journal(last).append(dict(event))
+
+    def _mark_event(self, event_id: str, fields: dict) -> None:
+        for n in reversed(range(self._journal_count())):
+            if any(e.get("event_id") == event_id for e in self._journal_block(n).events.values()):
+                self._writable_journal(n).mark(event_id, fields)
+                return
+
+    def update_mission(self, **fields: Any) -> None:
+        self._mission_fields.update(fields)
+
+    def apply_change(self, change) -> None:
+        """Write a review change (harvest.review.Change): put/remove detections, set frame fields,
+        record its event, and mark the event it undoes."""
+        for doc in change.put:
+            n = self._find(doc["frame_id"])
+            if n is None:
+                raise StoreError(f"detection {doc['det_id']}: frame {doc['frame_id']} is not in the mission")
+            self._writable(n).put_detection(dict(doc))
+        for det_id in change.remove:
+            for frame_id in change.frame_ids:
+                n = self._find(frame_id)
+                if n is not None and self._block(n).detection(det_id) is not None:
+                    self._writable(n).remove_detection(det_id)
+                    break
+        for frame_id, fields in change.frames.items():
+            if self._find(frame_id) is not None:
+                self.set_frame_fields(frame_id, **fields)
+        if change.undoes:
+            self._mark_event(change.undoes, {"undone_by": change.event["event_id"]})
+        self.add_events([change.event])
+
+    # --- what the store writes ------------------------------------------------------------------------
+    def changed_blocks(self) -> dict[int, Block]:
+        return self._blocks
+
+    def changed_journals(self) -> dict[int, Journal]:
+        return self._journals
+
+    def manifest_after(self, names: dict[int, tuple[str, str]], journal_names: dict[int, str]) -> dict:
+        """The manifest naming the new files of the changed blocks (``names``: number -> (frames, digest))."""
+        manifest = {k: dict(v) for k, v in self._manifest.items()}
+        segments = {int(v["number"]): dict(v) for v in self._manifest.get("segments", {}).values()}
+        for n, (frames_name, digest_name) in names.items():
+            segments[n] = {"number": n, "file": frames_name, "digest": digest_name, "counts": self._blocks[n].counts()}
+        manifest["segments"] = {str(n + 1): segments[n] for n in sorted(segments)}
+        journal = {int(v["number"]): dict(v) for v in self._manifest.get("journal", {}).values()}
+        for n, name in journal_names.items():
+            journal[n] = {"number": n, "file": name, "events": len(self._journals[n].events)}
+        manifest["journal"] = {str(n + 1): journal[n] for n in sorted(journal)}
+        if self._mission_fields:
+            manifest["mission"] = {"1": self.mission}
+        if self._skipped is not None:
+            manifest["skipped"] = {str(k + 1): doc for k, doc in enumerate(self._skipped.values())}
+        return manifest
