@@ -143,6 +143,19 @@ def cmd_train(args) -> int:
     return EXIT_OK
 
 
+def cmd_model_export(args) -> int:
+    from harvest.model_export import ExportError, export_model
+
+    try:
+        result = export_model(args.weights, args.format, imgsz=args.imgsz, half=args.half, device=args.device)
+    except ExportError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(result.line())
+    print(f"next: harvest record FRAMES --model {result.model}")
+    return EXIT_OK
+
+
 def cmd_evaluate(args) -> int:
     from tqdm import tqdm
 
@@ -219,7 +232,7 @@ def cmd_classes(args) -> int:
 COMMANDS = {
     "demo": cmd_demo, "merge": cmd_merge, "record": cmd_record, "ingest": cmd_ingest, "telemetry": cmd_telemetry,
     "missions": cmd_missions, "export": cmd_export, "train": cmd_train, "evaluate": cmd_evaluate, "app": cmd_app,
-    "classes": cmd_classes,
+    "classes": cmd_classes, "model-export": cmd_model_export,
 }
 """Subcommand name -> the function that runs it (the parser names them; EXIT_ERROR is for crashes)."""
 

@@ -70,10 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
         "could be, 130 when stopped by Ctrl-C or SIGTERM (what was taken is committed).",
     )
     record.add_argument("source", metavar="SOURCE")
-    record.add_argument("--model", help="YOLO weights, a local .pt (default: the bundled real-footage model "
+    record.add_argument("--model", help="YOLO weights: a local .pt, or an export of one (X.onnx, X_openvino_model/, "
+                        "X_ncnn_model/ from `harvest model export`) (default: the bundled real-footage model "
                         "models/harvest-sds.pt with its tile settings, else models/harvest-demo.pt)")
     record.add_argument("--conf", type=_unit_interval, default=REC.conf, help="detector confidence (default: %(default)s)")
-    record.add_argument("--imgsz", type=int, default=REC.imgsz, help="inference size (default: %(default)s)")
+    record.add_argument("--imgsz", type=int, help=f"inference size (default: {REC.imgsz}; an NCNN export: the size it "
+                        "was exported at, the only one it takes)")
     record.add_argument("--mission", help="mission name (default: from the source's name)")
     record.add_argument("--every", type=_positive, default=REC.every, help="video: record every k-th frame (default: %(default)s)")
     record.add_argument("--batch", type=_positive, default=REC.batch, help="frames per inference batch (default: %(default)s)")
@@ -215,10 +217,40 @@ def build_parser() -> argparse.ArgumentParser:
     _workspace_option(app)
     app.set_defaults(command_name="app")
 
+    _model_parser(sub)
+
     classes = sub.add_parser("classes", help="list the taxonomy: ids, names, aliases, protected classes")
     classes.add_argument("--json", action="store_true", help="machine-readable output")
     classes.set_defaults(command_name="classes")
     return parser
+
+
+def _model_parser(sub) -> None:
+    from harvest.model_export import FORMATS
+
+    model = sub.add_parser("model", help="model tools: export a .pt for inference on the drone (ONNX, OpenVINO, NCNN)",
+                           description="Tools for trained models.")
+    msub = model.add_subparsers(dest="model_command", metavar="ACTION", required=True)
+    exp = msub.add_parser(
+        "export",
+        help="export WEIGHTS (.pt) as ONNX, OpenVINO or NCNN next to it, with a model card, offline",
+        description="Export WEIGHTS with Ultralytics' exporter, offline, next to the weights: X.onnx, X_openvino_model/ "
+        "or X_ncnn_model/, with a card (source sha256, format, imgsz, classes, the source card's tile settings) that "
+        "`harvest record --model` reads. A format whose converter is not installed is refused before anything is "
+        "tried (Ultralytics would pip-install it): pip install -e '.[edge]'. ONNX and OpenVINO get dynamic shapes "
+        "(they record the .pt's boxes at any --imgsz); NCNN takes its export size only.",
+    )
+    exp.add_argument("weights", metavar="WEIGHTS", help="a local .pt")
+    exp.add_argument("--format", required=True, choices=FORMATS, help="onnx (ONNX Runtime), openvino (Intel CPUs), "
+                     "ncnn (ARM boards)")
+    exp.add_argument("--imgsz", type=_positive, default=640,
+                     help="trace size, a multiple of 32; NCNN runs at this size only (default: %(default)s)")
+    exp.add_argument("--half", action="store_true",
+                     help="FP16: OpenVINO (FP16 weights; OpenVINO may then compute in bf16/fp16, boxes can move "
+                     "slightly) and NCNN (fp16 storage, for ARM); refused for ONNX on a CPU, where ONNX Runtime has "
+                     "no FP16 kernels and runs slower")
+    exp.add_argument("--device", default="cpu", help="torch device for the export (default: %(default)s)")
+    exp.set_defaults(command_name="model-export")
 
 
 def _telemetry_options(p: argparse.ArgumentParser) -> None:

@@ -78,8 +78,9 @@ def cmd_record(args) -> int:
     from harvest.workspace import default_mission_name, mission_dir, workspace_dir
 
     taxonomy = taxonomy_of(args)
+    defaults = RecordOptions()
     options = RecordOptions(
-        conf=args.conf, imgsz=args.imgsz, merge_threshold=args.merge_threshold, metric="ios", merge_box=args.merge_box,
+        conf=args.conf, imgsz=args.imgsz or defaults.imgsz, merge_threshold=args.merge_threshold, metric="ios", merge_box=args.merge_box,
         every=args.every, batch=args.batch, strict=args.strict, max_frames=args.max_frames,
         tile=args.tile, tile_overlap=args.tile_overlap, full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
         tile_batch=args.tile_batch,
@@ -91,7 +92,7 @@ def cmd_record(args) -> int:
             source=args.source, mission_root=mission_dir(workspace_dir(args.workspace), name), model=args.model,
             device=args.device, class_map=args.class_map, telemetry=args.telemetry, offset=args.offset,
             start=args.start, hfov=args.hfov, camera_pitch=args.camera_pitch, live=args.live, max_fps=args.max_fps,
-            speed=args.speed, mavlink=args.mavlink, baud=args.baud,
+            speed=args.speed, mavlink=args.mavlink, baud=args.baud, imgsz_given=args.imgsz is not None,
         )
         if total is not None and args.max_frames is not None:
             total = min(total, args.max_frames)

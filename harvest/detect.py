@@ -30,6 +30,7 @@ def configure_offline(config_dir: str | Path | None = None) -> Path:
     os.environ["YOLO_OFFLINE"] = "true"
     os.environ["YOLO_AUTOINSTALL"] = "false"
     os.environ.setdefault("YOLO_VERBOSE", "false")
+    os.environ["OPENVINO_TELEMETRY_OPTOUT"] = "1"  # OpenVINO's converter would otherwise try to report usage
     return folder
 
 
@@ -83,6 +84,33 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+EXPORT_SUFFIXES = {".onnx": "onnx"}
+EXPORT_FOLDERS = {"_openvino_model": "openvino", "_ncnn_model": "ncnn"}
+
+
+def model_format(path: str | Path) -> str:
+    """"pt", "onnx", "openvino" or "ncnn", from the path Ultralytics' exporter gives each format
+    (X.pt, X.onnx, X_openvino_model/, X_ncnn_model/); "pt" for anything else."""
+    p = Path(path)
+    if p.suffix.lower() in EXPORT_SUFFIXES:
+        return EXPORT_SUFFIXES[p.suffix.lower()]
+    for ending, fmt in EXPORT_FOLDERS.items():
+        if p.name.endswith(ending):
+            return fmt
+    return "pt"
+
+
+def model_sha256(path: Path) -> str:
+    """The sha256 of a weights file; for an exported folder, of its files' names and hashes in order,
+    so a mission names the exact model whichever format recorded it."""
+    if path.is_file():
+        return file_sha256(path)
+    h = hashlib.sha256()
+    for f in sorted(q for q in path.rglob("*") if q.is_file()):
+        h.update(f"{f.relative_to(path).as_posix()}\0{file_sha256(f)}\n".encode())
+    return h.hexdigest()
+
+
 class YoloDetector:
     """An Ultralytics YOLO from a local weights file, run at a low confidence on purpose.
 
@@ -93,21 +121,48 @@ class YoloDetector:
 
     def __init__(self, weights: str | Path, *, conf: float = 0.1, imgsz: int = 640, device: str = "cpu"):
         self.path = Path(weights)
-        if not self.path.is_file():
+        self.format = model_format(self.path)
+        if not (self.path.is_file() or (self.format != "pt" and self.path.is_dir())):
             raise DetectorError(f"{self.path}: no such weights file (weights are only loaded from local paths)")
+        self.conf = float(conf)
+        self.imgsz = int(imgsz)
+        self.device = device
+        self.fixed_imgsz: int | None = None  # an export that takes one input size only (NCNN)
         import_ultralytics()
         from ultralytics import YOLO
 
         try:
             self.model = YOLO(str(self.path), task="detect")
+            if self.format != "pt":
+                self._load_export()
             names = self.model.names
         except Exception as exc:  # Ultralytics raises many kinds for a file that is not a model
             raise DetectorError(f"{self.path}: not a YOLO model ({type(exc).__name__}: {exc})") from None
         self.names = [str(names[i]) for i in sorted(names)]
-        self.conf = float(conf)
-        self.imgsz = int(imgsz)
-        self.device = device
-        self.sha256 = file_sha256(self.path)
+        self.sha256 = model_sha256(self.path)
+
+    def _load_export(self) -> None:
+        """Load an exported model now (Ultralytics would on the first frame) and pin what the .pt does.
+
+        A first call on a blank frame builds the backend. An export without dynamic shapes takes its
+        export size only (Ultralytics would silently use it whatever ``imgsz`` says, so predict checks
+        it). OpenVINO on a CPU with bf16 (AMX) computes in bf16 unless told otherwise; an FP32 export
+        is recompiled at f32, so it records the boxes the .pt records; an FP16 (``--half``) export
+        keeps OpenVINO's own choice, which is the point of asking for it.
+        """
+        self.model.predict(np.zeros((64, 64, 3), np.uint8), conf=self.conf, imgsz=self.imgsz, device=self.device,
+                           verbose=False)
+        backend = self.model.predictor.model
+        meta = backend.metadata or {}
+        if not meta.get("dynamic"):
+            self.fixed_imgsz = int(max(backend.imgsz))
+        half = (meta.get("args") or {}).get("quantize") in (16, "16", "fp16")
+        if self.format == "openvino" and not half:
+            inner = backend.backend
+            xml = self.path if self.path.is_file() else next(self.path.glob("*.xml"))
+            ov_model = inner.ov.Core().read_model(model=str(xml), weights=xml.with_suffix(".bin"))
+            inner.ov_compiled_model = inner.compile_model(
+                ov_model, config={"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": inner.ov.Type.f32})
 
     def with_imgsz(self, imgsz: int) -> YoloDetector:
         """The same loaded model, run at another input size (tiles at their own size, say)."""
@@ -120,6 +175,9 @@ class YoloDetector:
     def predict(self, images: list[np.ndarray]) -> list[RawDetections]:
         if not images:
             return []
+        if self.fixed_imgsz is not None and self.imgsz != self.fixed_imgsz:
+            raise DetectorError(f"{self.path}: exported for imgsz {self.fixed_imgsz} only, asked for {self.imgsz}; "
+                                f"export it again with --imgsz {self.imgsz}")
         bgr = [np.ascontiguousarray(img[..., ::-1]) for img in images]
         results = self.model.predict(bgr, conf=self.conf, imgsz=self.imgsz, device=self.device, verbose=False)
         out = []

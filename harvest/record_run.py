@@ -46,6 +46,7 @@ class RecordRun:
     speed: float = 1.0  # with live and a video file: play it at this many times its frame rate
     mavlink: str | None = None  # a pymavlink connection: udpin:0.0.0.0:14550, /dev/ttyACM0, tcp:host:port
     baud: int = 57600  # for a serial MAVLink link
+    imgsz_given: bool = False  # the user chose options.imgsz (a fixed-size export then refuses another size)
 
 
 REAL_WEIGHTS = bundled("models", "harvest-sds.pt")
@@ -68,8 +69,11 @@ def model_path(value: str | Path | None) -> Path:
 
 def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
     """A model card may say how its model records (``recording``: the tile settings it was trained
-    for); those apply unless ``--tile`` was given (``--tile 0``: whole frames)."""
-    card = Path(weights).with_suffix(".json")
+    for); those apply unless ``--tile`` was given (``--tile 0``: whole frames). An exported model's
+    card (harvest.model_export.card_path) carries the settings of the .pt it came from."""
+    from harvest.model_export import card_path
+
+    card = card_path(weights)
     if options.tile is not None or not card.is_file():
         return options
     try:
@@ -80,6 +84,23 @@ def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
         return options
     return replace(options, tile=int(recording["tile"]), tile_imgsz=recording.get("tile_imgsz"),
                    tile_overlap=float(recording.get("tile_overlap", options.tile_overlap)))
+
+
+def fit_fixed_size(detector, options: RecordOptions, imgsz_given: bool) -> RecordOptions:
+    """An export that takes one input size (NCNN) runs every pass at that size: the full frame and
+    the tiles. A size the user asked for that it cannot take is an error that says what to do."""
+    from harvest.detect import DetectorError
+
+    size = getattr(detector, "fixed_imgsz", None)
+    if size is None:
+        return options
+    hint = "export it again with --imgsz N, or record without --imgsz / --tile-imgsz"
+    if imgsz_given and options.imgsz != size:
+        raise DetectorError(f"{detector.path}: exported for imgsz {size} only, --imgsz {options.imgsz} asked; {hint}")
+    if options.tile and options.tile_imgsz not in (None, size):
+        raise DetectorError(f"{detector.path}: exported for imgsz {size} only, --tile-imgsz {options.tile_imgsz} "
+                            f"asked; {hint}")
+    return replace(options, imgsz=size, tile_imgsz=size if options.tile else options.tile_imgsz)
 
 
 def read_track(path: str | Path | None):
@@ -124,7 +145,9 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
         options = card_settings(weights, options)
         if options.tile:
             check_tile_settings(options.tile, options.tile_overlap)
-        detector = options.detector(YoloDetector(weights, conf=options.conf, imgsz=options.imgsz, device=run.device))
+        base = YoloDetector(weights, conf=options.conf, imgsz=options.imgsz, device=run.device)
+        options = fit_fixed_size(base, options, run.imgsz_given)
+        detector = options.detector(base.with_imgsz(options.imgsz))
         class_map = parse_class_map(run.class_map)
         taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
         track = read_track(run.telemetry)

@@ -1,0 +1,206 @@
+"""``harvest model export``: a trained .pt as ONNX, OpenVINO or NCNN for inference on the drone.
+
+Ultralytics' exporter does the conversion. Left alone it would reach the network: it pip-installs a
+missing converter (``check_requirements``) and older releases fetch a PNNX binary from GitHub for
+NCNN. With ``YOLO_AUTOINSTALL=false`` it only warns and then fails deep inside with an ImportError,
+so every format is checked here first, offline: the packages it needs are importable at the
+versions the exporter accepts, and for NCNN the ``pnnx`` executable that the ``pnnx`` wheel ships
+is on disk. A format that cannot export offline is refused with :class:`ExportError`, naming the
+format, what is missing and ``pip install -e '.[edge]'``, before Ultralytics is asked.
+
+Shapes. ONNX and OpenVINO are exported with dynamic input shapes, so the recorder letterboxes a
+frame to the same minimal rectangle as with the .pt (a 16:9 frame at 320 is 320x192, not a padded
+320x320 square) and records the same boxes; any ``--imgsz`` works at record time. NCNN (through
+PNNX) bakes the input size into the graph: it takes its export size only, and full frames are
+padded to a square, which is where its boxes can differ from the .pt's (tiles are square anyway).
+
+Half precision. ``--half`` is FP16 weights for OpenVINO (and lets OpenVINO compute in bf16/fp16
+where the CPU has it) and for NCNN (fp16 storage, the ARM norm). ONNX Runtime's CPU provider has
+no FP16 kernels for most of these layers, so an FP16 ONNX is refused: on a CPU it is slower.
+
+The card goes with the export, like ``models/*.json`` beside the .pt: the source weights' sha256,
+the format, imgsz, half, the classes, and the source card's ``recording`` tile settings, so that
+``harvest record --model`` on the export records as it would with the .pt (see :func:`card_path`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from harvest.detect import file_sha256, import_ultralytics, model_format
+
+FORMATS = ("onnx", "openvino", "ncnn")
+HALF_FORMATS = ("openvino", "ncnn")
+EDGE_HINT = "pip install -e '.[edge]'"
+
+REQUIREMENTS: dict[str, tuple[str, ...]] = {
+    # what ultralytics/engine/exporter.py (8.4) checks before each export, onnxslim and onnxruntime
+    # because simplify is on; NCNN's pnnx pin (==20260526) is Ultralytics' caution about one release,
+    # any pnnx that ships its executable converts (checked in tests/test_model_export.py)
+    "onnx": ("onnx>=1.12.0,<2.0.0", "onnxslim>=0.1.82", "onnxruntime"),
+    "openvino": ("openvino>=2024.0.0",),
+    "ncnn": ("ncnn", "pnnx"),
+}
+
+
+class ExportError(ValueError):
+    """A model that cannot be exported here (a missing package, an unknown format, bad weights)."""
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """One export: where the model and its card went, and what the card says."""
+
+    model: Path  # X.onnx, or the X_openvino_model/ / X_ncnn_model/ folder
+    card: Path
+    format: str
+    imgsz: int
+    half: bool
+    dynamic: bool
+    source: Path
+    source_sha256: str
+    classes: list[str]
+    seconds: float
+
+    def line(self) -> str:
+        shape = "dynamic shapes" if self.dynamic else f"fixed {self.imgsz}x{self.imgsz} input"
+        return (f"{self.format} model {self.model} ({'FP16' if self.half else 'FP32'}, {shape}, exported at "
+                f"imgsz {self.imgsz}, {len(self.classes)} classes) in {self.seconds:.1f} s; card {self.card}")
+
+
+def card_path(model: str | Path) -> Path:
+    """The model card of a model: ``X.json`` beside ``X.pt``, ``X.onnx.json`` beside an ONNX file
+    (``X.json`` is the .pt's), ``card.json`` inside an OpenVINO or NCNN folder."""
+    p = Path(model)
+    fmt = model_format(p)
+    if fmt == "pt":
+        return p.with_suffix(".json")
+    if p.is_dir() or fmt in ("openvino", "ncnn"):
+        return p / "card.json"
+    return p.with_name(p.name + ".json")
+
+
+def missing_requirements(fmt: str) -> list[str]:
+    """The requirements of ``fmt`` that are not installed here (empty: it exports offline)."""
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+
+    missing = []
+    for text in REQUIREMENTS[fmt]:
+        req = Requirement(text)
+        try:
+            version = metadata.version(req.name)
+        except metadata.PackageNotFoundError:
+            missing.append(text)
+            continue
+        if req.specifier and not req.specifier.contains(version, prereleases=True):
+            missing.append(f"{text} (found {version})")
+    if fmt == "ncnn" and "pnnx" not in " ".join(missing) and pnnx_executable() is None:
+        missing.append("the pnnx executable (the pnnx wheel ships it; Ultralytics would download one)")
+    return missing
+
+
+def pnnx_executable() -> Path | None:
+    """The PNNX converter the ``pnnx`` wheel carries, if it is there and runnable."""
+    try:
+        import pnnx
+    except ImportError:
+        return None
+    exe = Path(getattr(pnnx, "EXEC_PATH", ""))
+    return exe if exe.is_file() and os.access(exe, os.X_OK) else None
+
+
+def preflight(fmt: str, half: bool = False, device: str = "cpu") -> None:
+    """Raise ExportError unless ``fmt`` exports here without the network, with a reason."""
+    if fmt not in FORMATS:
+        raise ExportError(f"--format {fmt}: choose one of {', '.join(FORMATS)}")
+    if half and fmt not in HALF_FORMATS and str(device).lower() == "cpu":
+        raise ExportError(f"--format {fmt} --half: ONNX Runtime on a CPU has no FP16 kernels for this model (it "
+                          f"would run slower, not faster); export FP32, or use --format openvino --half")
+    missing = missing_requirements(fmt)
+    if missing:
+        raise ExportError(f"--format {fmt} cannot export offline: missing {', '.join(missing)}. Ultralytics would "
+                          f"try to pip-install or download it; install the edge extra first: {EDGE_HINT}")
+
+
+def source_card(weights: Path) -> dict:
+    card = card_path(weights)
+    if not card.is_file():
+        return {}
+    try:
+        data = json.loads(card.read_text())
+    except ValueError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def export_model(weights: str | Path, fmt: str, *, imgsz: int = 640, half: bool = False,
+                 device: str = "cpu") -> ExportResult:
+    """Export ``weights`` (a local .pt) to ``fmt`` beside it, with its card; see the module docstring."""
+    weights = Path(weights)
+    preflight(fmt, half, device)
+    if not weights.is_file() or model_format(weights) != "pt":
+        raise ExportError(f"{weights}: not a local .pt weights file")
+    if imgsz < 32 or imgsz % 32:
+        raise ExportError(f"--imgsz {imgsz}: the model's stride is 32; choose a multiple of 32, e.g. 320 or 640")
+    import_ultralytics()
+    from ultralytics import YOLO
+
+    dynamic = fmt in ("onnx", "openvino")
+    started = time.perf_counter()
+    try:
+        model = YOLO(str(weights), task="detect")
+        names = model.names
+        out = model.export(format=fmt, imgsz=imgsz, quantize=16 if half else None, dynamic=dynamic,
+                           simplify=True, device=device, batch=1, verbose=False)
+    except (ImportError, ModuleNotFoundError) as exc:
+        raise ExportError(f"--format {fmt}: {exc}; install the edge extra: {EDGE_HINT}") from None
+    except Exception as exc:  # the exporter raises many kinds
+        raise ExportError(f"{weights}: {fmt} export failed ({type(exc).__name__}: {exc})") from None
+    seconds = time.perf_counter() - started
+    model_out = Path(str(out).rstrip("/\\"))
+    if fmt == "ncnn":  # PNNX leaves its TorchScript trace and debug files behind
+        for junk in ("model.pt", "model_pnnx.py", "model.pnnx.param", "model.pnnx.bin", "model.pnnx.onnx"):
+            (model_out / junk).unlink(missing_ok=True)
+    classes = [str(names[i]) for i in sorted(names)]
+    result = ExportResult(model=model_out, card=card_path(model_out), format=fmt, imgsz=int(imgsz), half=bool(half),
+                          dynamic=dynamic, source=weights, source_sha256=file_sha256(weights), classes=classes,
+                          seconds=seconds)
+    write_card(result, source_card(weights))
+    return result
+
+
+def write_card(result: ExportResult, source: dict) -> None:
+    """The card, in the style of models/*.json. The source card's ``recording`` settings are kept,
+    so record tiles as with the .pt; a fixed-size export runs its tiles at its own size."""
+    recording = dict(source.get("recording") or {})
+    if recording.get("tile") and not result.dynamic:
+        recording["tile_imgsz"] = result.imgsz
+    card = {
+        "weights": result.model.name,
+        "format": result.format,
+        "imgsz": result.imgsz,
+        "half": result.half,
+        "dynamic": result.dynamic,
+        "classes": result.classes,
+        "source_weights": result.source.name,
+        "source_sha256": result.source_sha256,
+        "exported_seconds": round(result.seconds, 1),
+        "built_by": f"harvest model export {result.source.name} --format {result.format} --imgsz {result.imgsz}"
+                    + (" --half" if result.half else ""),
+    }
+    for key in ("base_model", "data", "metrics"):
+        if key in source:
+            card[key] = source[key]
+    if recording:
+        card["recording"] = recording
+    result.card.write_text(json.dumps(card, indent=2) + "\n")
+
+
+__all__ = ["EDGE_HINT", "FORMATS", "ExportError", "ExportResult", "card_path", "export_model",
+           "missing_requirements", "preflight"]

@@ -1,0 +1,135 @@
+"""harvest model export: real exports of the bundled real-footage model to ONNX, OpenVINO and NCNN,
+each recorded on the same real SeaDronesSee frames as the .pt through harvest.record_run.record.
+
+The exports are made once (module fixture, ~15 s on 2 cores) at imgsz 320, the size the model was
+trained at. ONNX and OpenVINO have dynamic shapes, so they see the very input the .pt sees and
+must record the same frames, the same number of merged boxes, each within 1 px. NCNN has a fixed
+square input: tiles (square) match the .pt within 1 px, full frames are padded to a square instead
+of the .pt's minimal rectangle, so there only the frame count is equal (asserted as such).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harvest.classes import load_taxonomy
+from harvest.detect import DetectorError, YoloDetector
+from harvest.model_export import ExportError, card_path, export_model, missing_requirements, preflight
+from harvest.record import RecordOptions
+from harvest.record_run import REAL_WEIGHTS, RecordRun, record
+
+ROOT = Path(__file__).resolve().parent.parent
+IMGSZ = 320
+FRAMES = slice(8, 32, 8)  # three 1920x1080 video frames with swimmers and a boat
+
+
+@pytest.fixture(scope="module")
+def exports(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("export")
+    weights = root / REAL_WEIGHTS.name
+    shutil.copy(REAL_WEIGHTS, weights)
+    shutil.copy(REAL_WEIGHTS.with_suffix(".json"), weights.with_suffix(".json"))
+    out = {"pt": weights}
+    for fmt in ("onnx", "openvino", "ncnn"):
+        if missing_requirements(fmt):  # `make test` installs the edge extra; a bare venv may lack it
+            pytest.skip(f"{fmt}: {', '.join(missing_requirements(fmt))} not installed (pip install -e '.[edge]')")
+        out[fmt] = export_model(weights, fmt, imgsz=IMGSZ).model
+    return out
+
+
+@pytest.fixture(scope="module")
+def frames(realdata, tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("frames")
+    images = realdata / "seadronessee" / "val" / "images"
+    for p in sorted(images.glob("*.jpg"))[FRAMES]:
+        shutil.copy(p, folder / p.name)
+    return folder
+
+
+def recorded(model: Path, frames: Path, root: Path, **options) -> dict[str, list[dict]]:
+    """Record ``frames`` with ``model``; the merged boxes of each frame by source name."""
+    run = RecordRun(source=str(frames), mission_root=root / model.name, model=model)
+    store, summary = record(run, RecordOptions(imgsz=IMGSZ, **options), load_taxonomy())
+    assert summary.frames == len(list(frames.iterdir())), summary.line()
+    view = store.view()
+    return {f["source_names"][0]: sorted(view.detections(f["frame_id"], kind="merged"), key=lambda d: d["box"])
+            for f in view.frames()}
+
+
+def assert_same_boxes(got: dict, want: dict, tol: float = 1.0) -> None:
+    assert got.keys() == want.keys()
+    for name in want:
+        assert len(got[name]) == len(want[name]), name
+        for a, b in zip(got[name], want[name], strict=True):
+            assert np.abs(np.subtract(a["box"], b["box"])).max() <= tol, (name, a["box"], b["box"])
+            assert a["class_name"] == b["class_name"], name
+
+
+def test_exports_carry_their_card(exports):
+    source = json.loads(REAL_WEIGHTS.with_suffix(".json").read_text())
+    for fmt in ("onnx", "openvino", "ncnn"):
+        card = json.loads(card_path(exports[fmt]).read_text())
+        assert card["format"] == fmt and card["imgsz"] == IMGSZ and card["half"] is False
+        assert card["source_sha256"] == source["sha256"]
+        assert card["classes"] == source["classes"]
+        assert card["recording"]["tile"] == source["recording"]["tile"]
+        assert card["dynamic"] is (fmt != "ncnn")
+    assert not (exports["ncnn"] / "model.pt").exists()  # PNNX's trace is not left beside the export
+
+
+def test_exports_record_whole_frames_as_the_pt(exports, frames, tmp_path):
+    want = recorded(exports["pt"], frames, tmp_path, tile=0)
+    assert sum(map(len, want.values())) > 5  # the frames have swimmers and a boat the model finds
+    for fmt in ("onnx", "openvino"):
+        assert_same_boxes(recorded(exports[fmt], frames, tmp_path / fmt, tile=0), want)
+    ncnn = recorded(exports["ncnn"], frames, tmp_path / "ncnn", tile=0)
+    assert ncnn.keys() == want.keys()  # padded to a square: boxes may differ (see the module docstring)
+
+
+def test_exports_record_tiles_as_the_pt(exports, frames, tmp_path):
+    """The card's tile settings (640-px tiles at 320), tiles only: square inputs for every format."""
+    want = recorded(exports["pt"], frames, tmp_path, full_frame=False)
+    assert sum(map(len, want.values())) > 5
+    for fmt in ("onnx", "openvino", "ncnn"):
+        assert_same_boxes(recorded(exports[fmt], frames, tmp_path / fmt, full_frame=False), want)
+
+
+def test_ncnn_takes_its_export_size_only(exports, frames, tmp_path):
+    run = RecordRun(source=str(frames), mission_root=tmp_path / "m", model=exports["ncnn"], imgsz_given=True)
+    with pytest.raises(DetectorError, match="exported for imgsz 320 only"):
+        record(run, RecordOptions(imgsz=640, tile=0), load_taxonomy())
+    assert not (tmp_path / "m").exists()
+    detector = YoloDetector(exports["ncnn"], imgsz=640)
+    assert detector.fixed_imgsz == IMGSZ and detector.format == "ncnn"
+    with pytest.raises(DetectorError, match="export it again with --imgsz 640"):
+        detector.predict([np.zeros((64, 64, 3), np.uint8)])
+
+
+def test_a_missing_converter_is_refused_before_ultralytics_is_asked(monkeypatch, tmp_path):
+    import harvest.model_export as me
+
+    monkeypatch.setattr(me, "missing_requirements", lambda fmt: ["openvino>=2024.0.0"])
+    with pytest.raises(ExportError, match=r"--format openvino cannot export offline: missing openvino.*\[edge\]"):
+        export_model(tmp_path / "never-read.pt", "openvino")
+    monkeypatch.undo()
+    monkeypatch.setattr(me, "pnnx_executable", lambda: None)
+    with pytest.raises(ExportError, match="the pnnx executable"):
+        preflight("ncnn")
+    with pytest.raises(ExportError, match="no FP16 kernels"):
+        preflight("onnx", half=True)
+    if not missing_requirements("onnx"):
+        preflight("onnx")  # installed: the edge extra is part of `make test`
+
+
+def test_model_export_cli_refuses_bad_input(tmp_path, capsys):
+    from harvest.cli import main
+
+    assert main(["model", "export", str(tmp_path / "missing.pt"), "--format", "onnx"]) == 2
+    assert "not a local .pt" in capsys.readouterr().err
+    assert main(["model", "export", str(REAL_WEIGHTS), "--format", "onnx", "--imgsz", "100"]) == 2
+    assert "multiple of 32" in capsys.readouterr().err
