@@ -8,8 +8,15 @@ Targets: the rest stays below 10 % of the time, and the time per frame at 10,000
 run in background threads that overlap inference, so the honest second figure is also printed: the
 whole recording against the model alone on the same (pre-decoded) frames, measured in this process.
 
+Then the formats (issue 13): the same real frames (30 SeaDronesSee frames, whole, no tiles)
+recorded with the bundled real-footage model as PyTorch, ONNX and OpenVINO (``harvest model
+export``, made here in a temporary folder), at imgsz 640 and 320, each against the model alone on the
+same decoded frames in this process. Targets: OpenVINO at least 2x PyTorch; recording adds less
+than 10 % over the model alone, for every format.
+
     make bench
     .venv/bin/python bench/record.py --sizes 1000 --imgsz 64
+    .venv/bin/python bench/record.py --sizes --formats-frames 30
 """
 
 from __future__ import annotations
@@ -29,8 +36,11 @@ from harvest.classes import load_taxonomy
 from harvest.demo_model import DEMO_WEIGHTS
 from harvest.detect import YoloDetector
 from harvest.record import Recorder, RecordOptions, iter_source
+from harvest.record_run import REAL_WEIGHTS
 from harvest.store import MissionStore
 from harvest.synth import labelled_scene
+
+REALDATA = Path(__file__).resolve().parent.parent.parent / "shared" / "realdata"
 
 
 def make_frames(folder: Path, n: int, size: tuple[int, int], names: list[str]) -> None:
@@ -80,14 +90,75 @@ def run(n: int, size, imgsz: int, batch: int, weights: Path, tmp: Path) -> dict:
     }
 
 
+def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Path, tmp: Path, batch: int,
+                repeat: int) -> list[dict]:
+    """Recording and the model alone, per format and imgsz, best of ``repeat`` (the machine is shared)."""
+    import shutil
+
+    from harvest.model_export import export_model
+
+    taxonomy = load_taxonomy()
+    rgbs = [np.asarray(Image.open(p).convert("RGB")) for p in sorted(frames.iterdir())]
+    rows = []
+    for imgsz in imgszs:
+        folder = tmp / f"models_{imgsz}"
+        folder.mkdir()
+        source = folder / weights.name
+        shutil.copy(weights, source)
+        for fmt in formats:
+            model, export_s = source, 0.0
+            if fmt != "pt":  # "openvino-half": the --half export (FP16 weights, OpenVINO picks bf16 on AMX)
+                result = export_model(source, fmt.removesuffix("-half"), imgsz=imgsz, half=fmt.endswith("-half"))
+                model, export_s = result.model, result.seconds
+            detector = YoloDetector(model, conf=0.1, imgsz=imgsz)
+            detector.predict(rgbs[:batch])  # warm up (OpenVINO compiles a shape on first sight)
+            alone, recorded, summary = [], [], None
+            for k in range(repeat):
+                t0 = time.perf_counter()
+                for i in range(0, len(rgbs), batch):
+                    detector.predict(rgbs[i : i + batch])
+                alone.append(time.perf_counter() - t0)
+                store = MissionStore.create(tmp / f"mission_{imgsz}_{fmt}_{k}")
+                summary = Recorder(store, detector, taxonomy, RecordOptions(imgsz=imgsz, batch=batch)).run(
+                    iter_source(str(frames)))
+                assert summary.frames == len(rgbs), summary.line()
+                recorded.append(summary.seconds)
+            rows.append({"format": fmt, "imgsz": imgsz, "frames": len(rgbs), "export_seconds": round(export_s, 2),
+                         "record_seconds": min(recorded), "model_alone_seconds": min(alone),
+                         "record_fps": len(rgbs) / min(recorded), "model_alone_fps": len(rgbs) / min(alone),
+                         "overhead_vs_model_alone": min(recorded) / min(alone) - 1.0,
+                         "raw": summary.raw, "merged": summary.merged})
+            print(f"{fmt:>9} @ {imgsz}: record {rows[-1]['record_fps']:5.2f} frames/s, model alone "
+                  f"{rows[-1]['model_alone_fps']:5.2f} frames/s, {summary.raw} raw -> {summary.merged} merged", flush=True)
+    for r in rows:
+        base = next(b for b in rows if b["imgsz"] == r["imgsz"] and b["format"] == "pt")
+        r["speedup_vs_pytorch"] = r["record_fps"] / base["record_fps"]
+    return rows
+
+
+def formats_table(rows: list[dict]) -> str:
+    lines = ["| format | imgsz | export s | record frames/s | model alone frames/s | recording adds | vs PyTorch | "
+             "raw -> merged |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+    for r in rows:
+        lines.append(f"| {r['format']} | {r['imgsz']} | {r['export_seconds']:.1f} | {r['record_fps']:.2f} | "
+                     f"{r['model_alone_fps']:.2f} | {r['overhead_vs_model_alone']:+.1%} | "
+                     f"{r['speedup_vs_pytorch']:.2f}x | {r['raw']} -> {r['merged']} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000])
+    p.add_argument("--sizes", type=int, nargs="*", default=[1_000, 10_000])
     p.add_argument("--frame", type=int, nargs=2, default=[128, 96], metavar=("W", "H"))
     p.add_argument("--imgsz", type=int, default=128)
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--model", type=Path, default=DEMO_WEIGHTS)
     p.add_argument("--out", default="bench/results/record.json")
+    p.add_argument("--formats-frames", type=int, default=30, help="real frames for the format runs (0: none)")
+    p.add_argument("--formats", nargs="+", default=["pt", "onnx", "openvino", "openvino-half"])
+    p.add_argument("--formats-imgsz", type=int, nargs="+", default=[640, 320])
+    p.add_argument("--formats-model", type=Path, default=REAL_WEIGHTS)
+    p.add_argument("--repeat", type=int, default=2)
     a = p.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory(prefix="harvest-bench-record-") as tmp:
@@ -104,11 +175,24 @@ def main(argv=None) -> int:
     if len(rows) >= 2:
         ratio = rows[-1]["ms_per_frame"] / rows[0]["ms_per_frame"]
         print(f"time per frame at {rows[-1]['frames']} vs {rows[0]['frames']} frames: {ratio:.2f}x (target <= 1.5x)")
-    shares = ", ".join(f"{r['rest_share']:.1%}" for r in rows)
-    print(f"non-model share: {shares} (target < 10 %)")
+    if rows:
+        shares = ", ".join(f"{r['rest_share']:.1%}" for r in rows)
+        print(f"non-model share: {shares} (target < 10 %)")
+    fmt_rows = []
+    if a.formats_frames:
+        images = sorted((REALDATA / "seadronessee" / "val" / "images").glob("*.jpg"))[: a.formats_frames]
+        with tempfile.TemporaryDirectory(prefix="harvest-bench-formats-") as tmp:
+            frames = Path(tmp) / "frames"
+            frames.mkdir()
+            for f in images:
+                (frames / f.name).write_bytes(f.read_bytes())
+            fmt_rows = run_formats(frames, a.formats_imgsz, a.formats, a.formats_model, Path(tmp), a.batch, a.repeat)
+        print(f"\n{len(images)} SeaDronesSee frames, whole, batch {a.batch}, best of {a.repeat} "
+              f"(targets: OpenVINO >= 2x PyTorch; recording adds < 10 %)\n")
+        print(formats_table(fmt_rows))
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(rows, indent=2))
+    out.write_text(json.dumps({"sizes": rows, "formats": fmt_rows}, indent=2))
     return 0
 
 
