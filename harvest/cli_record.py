@@ -108,7 +108,7 @@ def cmd_record(args) -> int:
     how = ", whole frames"
     if tiles:
         how = f", tiles of {tiles['tile']} px at imgsz {tiles['tile_imgsz']}"
-        how += f" plus the full frame at {options.imgsz}" if tiles["full_frame"] else ""
+        how += f" plus the full frame at {tiles.get('imgsz', options.imgsz)}" if tiles["full_frame"] else ""
     print(f"  model: {summary.model}{how}")
     if summary.interrupted:
         return EXIT_INTERRUPTED

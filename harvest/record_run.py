@@ -174,6 +174,7 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
         with store.transaction() as tx:  # the link as it was, for whoever reviews the mission
             tx.update_mission(links=[*tx.mission.get("links", []), summary.link])
     summary.model = weights.name
-    summary.tiles = detector.settings() if hasattr(detector, "settings") else None
+    # the full-frame size too: a fixed-size export runs at its own size, not the one asked for
+    summary.tiles = {**detector.settings(), "imgsz": options.imgsz} if hasattr(detector, "settings") else None
     note_run(store, detector, options, run.source, summary)
     return store, summary
