@@ -33,7 +33,8 @@ review shows it first.
 Speed: candidate pairs come from a uniform grid hash (cell size adapted to the box sizes, each pair
 reported once, in the cell that holds the top-left corner of the pair's intersection); components
 come from vectorised hooking with pointer jumping; after the first round only pairs that touch a
-grown box are examined. No Python loop runs over boxes or pairs.
+grown box are examined, plus those of an unchanged box that the round's guard closure newly guards
+(its pairs with other unchanged boxes may merge now). No Python loop runs over boxes or pairs.
 """
 
 from __future__ import annotations
@@ -246,17 +247,38 @@ def _as_class_ids(c_raw: np.ndarray) -> np.ndarray:
 
 
 def _allowed_pairs(boxes, guard, active, groups, threshold, metric):
-    """Index pairs of current boxes that the rule merges this round (see :func:`guard_closure`)."""
+    """Index pairs of current boxes that the rule merges this round (see :func:`guard_closure`).
+
+    Only pairs touching an ``active`` (grown) box are examined: a pair of two unchanged boxes was
+    judged in an earlier round, with the same boxes and the same guards, and did not merge, so it is
+    a guarded box next to a larger unguarded one. That stops holding when this round's guard closure
+    guards the unguarded one (it may join a guarded box that grew): its pairs with the other unchanged
+    boxes are then examined too, and the closure taken again, until no unchanged box gains a guard.
+    """
+    i, j = _overlapping_pairs(boxes, active, groups, threshold, metric)
+    if guard.any() and len(i):
+        seen = np.ones(len(boxes), dtype=bool) if active is None else active.copy()
+        while True:
+            closed = guard_closure(boxes, guard, i, j)
+            fresh = closed & ~guard & ~seen  # unchanged boxes that this round guards
+            if not fresh.any():
+                break
+            ni, nj = _overlapping_pairs(boxes, fresh, groups, threshold, metric)
+            new = ~seen[ni] & ~seen[nj]  # a pair with a box seen before is in (i, j) already
+            i, j = np.r_[i, ni[new]], np.r_[j, nj[new]]
+            seen |= fresh
+        allowed = closed[i] == closed[j]
+        i, j = i[allowed], j[allowed]
+    return i, j
+
+
+def _overlapping_pairs(boxes, active, groups, threshold, metric):
+    """Candidate pairs (at least one box ``active``) whose overlap reaches the threshold."""
     i, j = candidate_pairs(boxes, active, groups)
     if len(i) == 0:
         return i, j
     keep = paired_overlap(boxes[i], boxes[j], metric) >= threshold
-    i, j = i[keep], j[keep]
-    if guard.any() and len(i):
-        guard = guard_closure(boxes, guard, i, j)
-        allowed = guard[i] == guard[j]
-        i, j = i[allowed], j[allowed]
-    return i, j
+    return i[keep], j[keep]
 
 
 def guard_closure(boxes: np.ndarray, guard: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ import pytest
 
 from harvest.geometry import paired_overlap
 from harvest.merge import candidate_pairs, connected_components, merge_boxes
+from harvest.merge_reference import merge_reference
 
 BOAT, SHIP, BUOY, SWIMMER, DROWNING = 0, 1, 2, 3, 4
 PROTECTED = (SWIMMER, DROWNING)
@@ -84,6 +85,56 @@ def test_two_swimmers_in_one_larger_swimmer_box_merge_protected_does_not_stop_sa
     a, b = [5, 5, 40, 45], [60, 5, 95, 45]
     m = merge_boxes(np.array([big, a, b], float), [0.3, 0.5, 0.4], [SWIMMER] * 3, protected=PROTECTED)
     assert len(m) == 1
+
+
+def test_unchanged_box_guarded_by_a_grown_swimmer_takes_its_blocked_swimmer_along_in_the_same_round():
+    """An unchanged boat B blocks the small swimmer S inside it (B is larger). In round 2, B may join
+    the grown swimmer box G' (B is now the smaller), so B is guarded before the round merges, and the
+    pair (S, B), two boxes unchanged since round 1, merges in that same round. S also joins the grown
+    swimmer box X' that round, so everything is one object. Found by hypothesis: the fast filter used
+    to examine only pairs touching a grown box, left (S, B) out and returned G'+B and X'+S apart
+    (their boxes never reach the threshold again)."""
+    boxes = np.array([
+        [-40, 0, 20, 40],      # 0 swimmer G, covers 0.45 of B
+        [10, 0, 70, 30],       # 1 swimmer F, covers 0.51 of B
+        [12, 10, 18, 30],      # 2 swimmer inside G and F: round 1 joins G, F into G' = [-40, 0, 70, 40]
+        [0, 0, 40, 44],        # 3 boat B: G' covers 0.91 of it and is larger
+        [30, 38, 38, 44],      # 4 swimmer S inside B (IoS 1, IoU 0.03), only 0.33 of it in G'
+        [29, 39, 35, 70],      # 5 swimmer X1, 0.52 of S
+        [33, 39, 39, 70],      # 6 swimmer X2, 0.52 of S
+        [33.5, 50, 34.5, 60],  # 7 swimmer inside X1 and X2: round 1 joins them into X', 0.83 of S
+    ], float)
+    classes = np.array([SWIMMER, SWIMMER, SWIMMER, BOAT, SWIMMER, SWIMMER, SWIMMER, SWIMMER])
+    scores = np.linspace(0.9, 0.2, 8)
+    far = np.array([[1000.0 + 20 * k, 1000, 1010 + 20 * k, 1010] for k in range(70)])  # loners
+    for extra in (0, len(far)):  # below the small-set shortcut, and through the grid hash
+        b = np.r_[boxes, far[:extra]]
+        s, c = np.r_[scores, np.full(extra, 0.1)], np.r_[classes, np.full(extra, BOAT)]
+        m = merge_boxes(b, s, c, protected=PROTECTED)
+        assert sorted(x.tolist() for x in m.members) == [list(range(8))] + [[8 + k] for k in range(extra)]
+        assert m.rounds == 2
+        _, _, _, ref = merge_reference(b, s, c, protected=PROTECTED)
+        assert sorted(tuple(x.tolist()) for x in m.members) == sorted(ref)
+
+
+def test_shrunk_hypothesis_case_of_a_blocked_pair_unblocked_by_a_grown_neighbour():
+    """The case hypothesis found (176 boxes, shrunk by deleting boxes while it still failed)."""
+    boxes = np.array([
+        [38.82873940748264, 155.91645306369986, 49.63173113201075, 160.98900256514423],
+        [-6.624376898473055, 121.56741378679355, 32.41723901352562, 164.80958656622607],
+        [45.59873212717715, 109.96926411685526, 91.11385420280712, 159.36309901453362],
+        [-6.18678521691238, 139.23637894747606, 31.874152642657787, 152.81600548519492],
+        [20.74461506884394, 130.0371681077759, 61.94641506196909, 153.52872633029145],
+        [48.209299048094, 133.88810451390796, 57.52466583656815, 145.71528154390552],
+        [19.168061439372817, 135.65268659911996, 63.812058603773345, 160.46459062292817],
+        [-11.755453600297582, 130.14035161506158, 53.668460756885565, 151.97519577115267],
+    ])
+    scores = np.array([0.5, 0.1, 0.25, 0.1, 0.5, 0.25, 0.5, 0.25])
+    classes = np.array([4, 3, 3, 0, 4, 4, 1, 4])
+    m = merge_boxes(boxes, scores, classes, protected=PROTECTED)
+    _, _, _, ref = merge_reference(boxes, scores, classes, protected=PROTECTED)
+    assert sorted(ref) == [tuple(range(8))]
+    assert sorted(tuple(x.tolist()) for x in m.members) == sorted(ref)
 
 
 def test_growing_creates_a_new_overlap_and_merging_repeats_on_the_grown_box():
