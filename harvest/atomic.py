@@ -56,6 +56,22 @@ def _open_temp(path: Path) -> tuple[int, str]:
     raise FileExistsError(f"{path}: cannot create a temporary file beside it")
 
 
+def fsync_files(paths) -> None:
+    """Flush files written with ``fsync=False``, then each of their folders once: cheaper than one
+    fsync'd write per file when a commit writes a few files into one folder."""
+    folders = []
+    for path in paths:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        if Path(path).parent not in folders:
+            folders.append(Path(path).parent)
+    for folder in folders:
+        _fsync_dir(folder)
+
+
 def sync_all() -> None:
     """Flush every written file to disk (one call instead of one fsync per image)."""
     os.sync()

@@ -243,7 +243,7 @@ def box_risk(box: dict, protected_names: frozenset[str]) -> int:
         return RISK_PROTECTED
     if box.get("flagged"):
         return RISK_PROTECTED
-    if len(box.get("classes") or ()) > 1:
+    if len(box.get("classes") or ()) > 1:  # members disagreed (a summary lists classes only then)
         return RISK_DISAGREE
     if box.get("kind") != Kind.HUMAN and float(box.get("score", 1.0)) < LOW_SCORE:
         return RISK_SCORE

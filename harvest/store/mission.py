@@ -27,7 +27,7 @@ from typing import Any
 
 from filelock import FileLock, Timeout
 
-from harvest.atomic import atomic_write_bytes
+from harvest.atomic import atomic_write_bytes, fsync_files
 from harvest.store.log_file import StoreError, encode, file_stamp, read_log, write_log
 from harvest.store.schema import SCHEMA_VERSION, migrate, schema_version
 from harvest.store.segments import (
@@ -251,7 +251,7 @@ class MissionStore:
         written = []
         for n, block in tx.changed_blocks().items():
             names[n] = (frames_file(n, commit), digest_file(n, commit))
-            written += [(names[n][0], block, block.tables()), (names[n][1], Digest(block.digest()), None)]
+            written += [(names[n][0], block, block.tables()), (names[n][1], tx.new_digest(n), None)]
         for n, part in tx.changed_journals().items():
             journal_names[n] = events_file(n, commit)
             written.append((journal_names[n], part, part.tables()))
@@ -260,9 +260,8 @@ class MissionStore:
         (self.root / LOG_DIR).mkdir(exist_ok=True)
         for name, parsed, tables in written:
             payload = encode(tables if tables is not None else _payload(parsed))
-            atomic_write_bytes(self.root / name, payload, fsync=len(written) <= 4)
-        if len(written) > 4:
-            os.sync()
+            atomic_write_bytes(self.root / name, payload, fsync=False)
+        fsync_files([self.root / name for name, _, _ in written])  # on disk before the manifest names them
         write_log(self.log_path, manifest)  # the commit
         for name, parsed, _ in written:
             self._files.put(name, parsed)

@@ -21,7 +21,7 @@ from collections import Counter
 from functools import cached_property
 from typing import Any
 
-from harvest.types import CONFIRMED, FrameStatus, Kind, Status
+from harvest.types import FrameStatus, Kind, Status
 
 SEGMENT_FRAMES = 256
 """Frames per block: an action rewrites one block (about 600 kB at 6 boxes a frame), whatever the mission size."""
@@ -52,11 +52,17 @@ class Block:
 
     def __init__(self, tables: dict):
         self.frames: dict[str, dict] = tables.get("frames", {})
-        self.detections: dict[str, dict] = tables.get("detections", {})
+        detections: dict[str, dict] = tables.get("detections", {})
+        self._stored: dict[str, dict] = {}  # records as read from the file, while unchanged: written as they are
+        if any("frame" in d for d in detections.values()):  # as stored: the frame by its key in this block
+            self._stored = detections
+            detections = {k: _with_frame_id(d, self.frames) for k, d in detections.items()}
+        self.detections = detections
 
     def copy(self) -> Block:
         """A copy to change: the tables are new, the records shared (they are replaced, never changed)."""
         out = Block({"frames": dict(self.frames), "detections": dict(self.detections)})
+        out._stored = dict(self._stored)
         for name in ("frame_key", "dets_of", "det_key"):  # indices are copied and kept in step
             if name in self.__dict__:
                 value = self.__dict__[name]
@@ -64,7 +70,21 @@ class Block:
         return out
 
     def tables(self) -> dict:
-        return {"frames": self.frames, "detections": self.detections}
+        """As stored: a detection names its frame by the frame's key in this block ("frame": "12")
+        rather than by its 64-character id, which would be a fifth of the file."""
+        keys = self.frame_key
+        detections = {}
+        for k, d in self.detections.items():
+            stored = self._stored.get(k)
+            if stored is not None:
+                detections[k] = stored
+                continue
+            key = keys.get(d.get("frame_id"))
+            if key is None:  # a box whose frame is not in the log keeps its id
+                detections[k] = d
+            else:
+                detections[k] = {"frame": key, **{f: v for f, v in d.items() if f != "frame_id"}}
+        return {"frames": self.frames, "detections": detections}
 
     # --- indices (built on first use) -------------------------------------------------------------
     @cached_property
@@ -115,6 +135,7 @@ class Block:
         """Insert, or replace the record with the same det_id."""
         key = self.det_key.get(doc["det_id"])
         if key is not None:
+            self._stored.pop(key, None)
             old = self.detections[key]
             self.detections[key] = doc
             if old.get("frame_id") != doc.get("frame_id") and "dets_of" in self.__dict__:
@@ -137,6 +158,7 @@ class Block:
         if key is None:
             return False
         doc = self.detections.pop(key)
+        self._stored.pop(key, None)
         if "dets_of" in self.__dict__:
             self.dets_of.get(doc.get("frame_id"), []).remove(key)
         return True
@@ -155,24 +177,42 @@ class Block:
             "by_status": dict(Counter(d.get("status") for d in merged)),
         }
 
-    def digest(self) -> list[dict]:
+    def digest(self, before: Digest | None = None, changed: set[str] | frozenset = frozenset()) -> list[dict]:
         """Per frame, in order: what the queue, the lookups and a recorder's start need without reading
-        this block (a recorder skips frames it has, and adds predictions to ground truth)."""
+        this block (a recorder skips frames it has, and adds predictions to ground truth). With the
+        digest ``before`` a change, only the ``changed`` frames' rows are made again."""
         rows = []
         for doc in self.frame_docs():
+            if before is not None and doc["frame_id"] not in changed and doc["frame_id"] in before.by_frame:
+                rows.append(before.by_frame[doc["frame_id"]])
+                continue
             boxes = [box_summary(d) for d in self.detections_of(doc["frame_id"])
                      if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
-            rows.append({"frame_id": doc["frame_id"], "status": doc.get("status"),
-                         "predicted": doc.get("predicted", True),
-                         "source_names": list(doc.get("source_names") or ()), "open": boxes})
+            row = {"frame_id": doc["frame_id"], "status": doc.get("status"),
+                   "source_names": list(doc.get("source_names") or ()), "open": boxes}
+            if not doc.get("predicted", True):
+                row["predicted"] = False
+            rows.append(row)
         return rows
 
 
+def _with_frame_id(doc: dict, frames: dict[str, dict]) -> dict:
+    out = {f: v for f, v in doc.items() if f != "frame"}
+    out["frame_id"] = frames[doc["frame"]]["frame_id"]
+    return out
+
+
 def box_summary(det: dict) -> dict:
-    """An open box as the review queue ranks it (harvest.review.detection_risk reads these keys)."""
-    return {"det_id": det["det_id"], "class_name": det.get("class_name"), "score": float(det.get("score", 1.0)),
-            "kind": det.get("kind"), "flagged": bool(det.get("flagged")), "members": len(det.get("members") or ()),
-            "classes": sorted(det.get("class_scores") or {}), "confirmed": det.get("status") in CONFIRMED}
+    """An open box as the review queue ranks it (harvest.review.box_risk reads these keys); a key at
+    its usual value is left out, since 100,000 frames of digests are read when a mission opens."""
+    out = {"det_id": det["det_id"], "class_name": det.get("class_name"), "score": float(det.get("score", 1.0)),
+           "kind": det.get("kind"), "members": len(det.get("members") or ())}
+    classes = sorted(det.get("class_scores") or {})
+    if classes and classes != [det.get("class_name")]:
+        out["classes"] = classes
+    if det.get("flagged"):
+        out["flagged"] = True
+    return out
 
 
 class Digest:

@@ -179,6 +179,7 @@ class Transaction(MissionView):
     def __init__(self, root: Path, manifest: dict, files):
         super().__init__(root, manifest, files)
         self._blocks: dict[int, Block] = {}  # changed (copied) blocks, by number
+        self._touched: dict[int, set[str]] = {}  # frames of a changed block whose digest row changes
         self._journals: dict[int, Journal] = {}
         self._placed: dict[str, int] = {}  # frames added in this transaction -> block
         self._extra_blocks = 0
@@ -196,14 +197,23 @@ class Transaction(MissionView):
             return self._blocks[n]
         return super()._block(n)
 
-    def _writable(self, n: int) -> Block:
+    def _writable(self, n: int, frame_id: str | None = None) -> Block:
+        """Block ``n``, copied on first change; ``frame_id``: the frame whose digest row changes."""
         if n not in self._blocks:
             self._blocks[n] = super()._block(n).copy() if n < len(self._segments) else Block({})
+            self._touched[n] = set()
+        if frame_id is not None:
+            self._touched[n].add(frame_id)
         return self._blocks[n]
+
+    def new_digest(self, n: int) -> Digest:
+        """The digest of a changed block: its untouched frames' rows are those of the digest before."""
+        before = super()._digest(n) if n < len(self._segments) else None
+        return Digest(self._blocks[n].digest(before, self._touched[n]))
 
     def _digest(self, n: int) -> Digest:
         if n in self._blocks:
-            return Digest(self._blocks[n].digest())
+            return self.new_digest(n)
         return super()._digest(n)
 
     def _segment_counts(self, n: int) -> dict:
@@ -246,7 +256,7 @@ class Transaction(MissionView):
         if last < 0 or len(self._block(last).frames) >= layout.SEGMENT_FRAMES:
             self._extra_blocks += 1
             last = self._block_count() - 1
-        self._writable(last).add_frame(frame.to_doc())
+        self._writable(last, frame.frame_id).add_frame(frame.to_doc())
         self._placed[frame.frame_id] = last
 
     def add_detections(self, detections: Iterable[Detection]) -> None:
@@ -256,7 +266,7 @@ class Transaction(MissionView):
                 if self._block_count() == 0:
                     self._extra_blocks += 1
                 n = self._block_count() - 1
-            self._writable(n).put_detection(det.to_doc())
+            self._writable(n, det.frame_id).put_detection(det.to_doc())
 
     def add_source_name(self, frame_id: str, source_name: str) -> bool:
         """Record that ``source_name`` holds the same bytes as a frame we have; False if known."""
@@ -267,7 +277,7 @@ class Transaction(MissionView):
         names = list(doc.get("source_names") or [])
         if source_name in names:
             return False
-        self._writable(n).set_frame(frame_id, {"source_names": [*names, source_name]})
+        self._writable(n, frame_id).set_frame(frame_id, {"source_names": [*names, source_name]})
         return True
 
     def set_frame_status(self, frame_id: str, status: str) -> None:
@@ -277,7 +287,7 @@ class Transaction(MissionView):
         n = self._find(frame_id)
         if n is None:
             raise StoreError(f"no frame {frame_id} in the mission")
-        self._writable(n).set_frame(frame_id, dict(fields))
+        self._writable(n, frame_id).set_frame(frame_id, dict(fields))
 
     def _skip_table(self) -> dict[str, dict]:
         if self._skipped is None:
@@ -328,12 +338,12 @@ class Transaction(MissionView):
             n = self._find(doc["frame_id"])
             if n is None:
                 raise StoreError(f"detection {doc['det_id']}: frame {doc['frame_id']} is not in the mission")
-            self._writable(n).put_detection(dict(doc))
+            self._writable(n, doc["frame_id"]).put_detection(dict(doc))
         for det_id in change.remove:
             for frame_id in change.frame_ids:
                 n = self._find(frame_id)
                 if n is not None and self._block(n).detection(det_id) is not None:
-                    self._writable(n).remove_detection(det_id)
+                    self._writable(n, frame_id).remove_detection(det_id)
                     break
         for frame_id, fields in change.frames.items():
             if self._find(frame_id) is not None:
