@@ -9,8 +9,9 @@ each frame's original (ingest checks every original's sha256). Then, per size, w
   ``--actions`` edits on frames spread over the mission.
 * **open**: the app opens the mission and shows its first queue frame (a new store, cold caches:
   open, view, the review queue, the frame, its boxes).
-* **record**: a recorder adds 300 new frames with a constant stand-in detector; its cost per frame
-  without the detector (reading, hashing, merging, writing originals and crops, commits).
+* **record**: a recorder adds 100, then 600 new frames with a constant stand-in detector; its cost per
+  frame without the detector (reading, hashing, merging, writing originals and crops, commits) is the
+  difference of the two, and what is left is the cost of a run's start.
 * **ingest** and **export**: the whole mission imported into a new workspace mission, and exported as
   a YOLO dataset; cost per frame.
 * **disk**: bytes of the log (``log.json`` and ``log/``) per frame.
@@ -141,15 +142,23 @@ def time_actions(root: Path, det_ids: list[str], taxonomy, count: int) -> tuple[
     return statistics.median(edits), statistics.median(seen)
 
 
-def time_record(root: Path, tmp: Path, taxonomy, frames: int = 300) -> float:
-    folder = tmp / f"new-{root.name}"
-    folder.mkdir()
-    rng = np.random.default_rng(7 + len(root.name))
-    for k in range(frames):
-        (folder / f"n{k:05d}.jpg").write_bytes(tiny_jpeg(rng))
-    summary = Recorder(MissionStore.open(root), ConstantDetector(), taxonomy).run(iter_source(str(folder)))
-    assert summary.frames == frames, summary.line()
-    return (summary.seconds - summary.model_seconds) / frames
+def time_record(root: Path, tmp: Path, taxonomy, short: int = 100, long: int = 600) -> tuple[float, float]:
+    """(seconds per frame, seconds per run): two recordings of ``short`` and ``long`` new frames, the
+    model left out; the per-frame cost is their difference, the rest is what a run costs once (its
+    start reads the digests, to know which frames the mission has)."""
+    rest = []
+    for k, frames in enumerate((short, long)):
+        folder = tmp / f"new-{root.name}-{k}"
+        folder.mkdir()
+        rng = np.random.default_rng(1000 * k + len(root.name))
+        for i in range(frames):
+            (folder / f"n{i:05d}.jpg").write_bytes(tiny_jpeg(rng))
+        os.sync()  # the frames written above are not the recorder's to flush
+        summary = Recorder(MissionStore.open(root), ConstantDetector(), taxonomy).run(iter_source(str(folder)))
+        assert summary.frames == frames, summary.line()
+        rest.append(summary.seconds - summary.model_seconds)
+    per_frame = (rest[1] - rest[0]) / (long - short)
+    return per_frame, rest[0] - short * per_frame
 
 
 def time_ingest(root: Path, tmp: Path, taxonomy) -> float:
@@ -179,17 +188,19 @@ def main(argv=None) -> int:
             root = tmp / f"m{n}"
             t0 = time.perf_counter()
             pending = build(root, n)
+            os.sync()  # what the build wrote reaches the disk before anything is timed
             row = {"frames": n, "build_s": time.perf_counter() - t0, "log_bytes_per_frame": log_bytes(root) / n}
             row["open_ms"] = 1000 * time_open(root, taxonomy)
             edit, seen = time_actions(root, pending, taxonomy, args.actions)
             row["action_ms"], row["action_commit_ms"], row["action_seen_ms"] = 1000 * (edit + seen), 1000 * edit, 1000 * seen
-            row["record_ms_per_frame"] = 1000 * time_record(root, tmp, taxonomy)
+            per_frame, per_run = time_record(root, tmp, taxonomy)
+            row["record_ms_per_frame"], row["record_start_s"] = 1000 * per_frame, per_run
             row["ingest_ms_per_frame"] = 1000 * time_ingest(root, tmp, taxonomy)
             row["export_ms_per_frame"] = 1000 * time_export(root, tmp, taxonomy)
             rows.append(row)
             print(f"{n:>7} frames: action {row['action_ms']:7.1f} ms (commit {row['action_commit_ms']:.1f}, "
                   f"seen {row['action_seen_ms']:.1f}) | open {row['open_ms']:7.0f} ms | record "
-                  f"{row['record_ms_per_frame']:.2f} ms/frame | ingest {row['ingest_ms_per_frame']:.2f} | export "
+                  f"{row['record_ms_per_frame']:.2f} ms/frame + {row['record_start_s']:.2f} s a run | ingest {row['ingest_ms_per_frame']:.2f} | export "
                   f"{row['export_ms_per_frame']:.2f} ms/frame | log {row['log_bytes_per_frame']:.0f} B/frame "
                   f"(built in {row['build_s']:.0f} s)", flush=True)
     first, last = rows[0], rows[-1]

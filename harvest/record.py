@@ -182,7 +182,7 @@ class Recorder:
         known = {r["frame_id"] for r in rows if r.get("predicted", True)}
         self._ground_truth = {r["frame_id"] for r in rows if not r.get("predicted", True)}
         known_at_start = frozenset(known)
-        known_sources = {n for r in rows for n in r.get("source_names", ())}
+        known_sources: set[str] = set()  # names met in this run (the commit skips names a frame has)
         pending = _Pending()
         batch: list[tuple[SourceItem, DecodedImage]] = []
         last_commit = time.perf_counter()

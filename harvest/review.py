@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from harvest.classes import Taxonomy
 from harvest.store import MissionStore, MissionView, StoreError
 from harvest.store.mission import utc_now
-from harvest.store.segments import box_summary
+from harvest.store.segments import open_summary
 from harvest.types import FrameStatus, Kind, Status
 
 EDITABLE = (Kind.MERGED, Kind.HUMAN)
@@ -233,19 +233,18 @@ LOW_SCORE = 0.25
 
 
 def detection_risk(det: dict, protected_names: frozenset[str]) -> int:
-    """The risk of one box (a detection record, or an open-box summary from a block's digest)."""
-    return box_risk(det if isinstance(det.get("members"), int) else box_summary(det), protected_names)
+    """The risk of one box (the app flags the riskiest)."""
+    return frame_risk(open_summary([det]), protected_names)
 
 
-def box_risk(box: dict, protected_names: frozenset[str]) -> int:
-    classes = set(box.get("classes") or ()) | {box.get("class_name")}
-    if box.get("members", 0) > 1 and classes & protected_names and len(classes) > 1:
+def frame_risk(row: dict, protected_names: frozenset[str]) -> int:
+    """The risk of a frame from the summary of its open boxes (a block digest's row): the riskiest box
+    decides. A merge that joined a protected class with another, or a flagged box, comes first."""
+    if row.get("flagged") or set(row.get("mixed", ())) & protected_names:
         return RISK_PROTECTED
-    if box.get("flagged"):
-        return RISK_PROTECTED
-    if len(box.get("classes") or ()) > 1:  # members disagreed (a summary lists classes only then)
+    if row.get("disagree"):
         return RISK_DISAGREE
-    if box.get("kind") != Kind.HUMAN and float(box.get("score", 1.0)) < LOW_SCORE:
+    if row.get("low_pred", 1.0) < LOW_SCORE:
         return RISK_SCORE
     return RISK_NONE
 
@@ -273,15 +272,10 @@ def _queue_items(rows: list[dict], protected: frozenset[str], cls, status) -> tu
     for row in rows:
         if status is not None and row.get("status") != status:
             continue
-        boxes = row.get("open", ())
-        if cls is not None and not any(b.get("class_name") == cls for b in boxes):
+        if cls is not None and cls not in row.get("classes", ()):
             continue
-        if boxes:
-            risk = min(box_risk(b, protected) for b in boxes)
-            score = min(float(b.get("score", 1.0)) for b in boxes)
-        else:
-            risk, score = RISK_NONE, 1.0
-        items.append(QueueItem(row["frame_id"], risk, score, len(boxes), RISK_LABELS[risk]))
+        risk = frame_risk(row, protected)
+        items.append(QueueItem(row["frame_id"], risk, row.get("low", 1.0), len(row.get("open", ())), RISK_LABELS[risk]))
     return tuple(items)
 
 

@@ -178,18 +178,17 @@ class Block:
         }
 
     def digest(self, before: Digest | None = None, changed: set[str] | frozenset = frozenset()) -> list[dict]:
-        """Per frame, in order: what the queue, the lookups and a recorder's start need without reading
-        this block (a recorder skips frames it has, and adds predictions to ground truth). With the
-        digest ``before`` a change, only the ``changed`` frames' rows are made again."""
+        """Per frame, in order: what the review queue and the lookups need without reading this block
+        (see :func:`open_summary`). With the digest ``before`` a change, only the ``changed`` frames'
+        rows are made again."""
         rows = []
         for doc in self.frame_docs():
             if before is not None and doc["frame_id"] not in changed and doc["frame_id"] in before.by_frame:
                 rows.append(before.by_frame[doc["frame_id"]])
                 continue
-            boxes = [box_summary(d) for d in self.detections_of(doc["frame_id"])
-                     if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
-            row = {"frame_id": doc["frame_id"], "status": doc.get("status"),
-                   "source_names": list(doc.get("source_names") or ()), "open": boxes}
+            open_boxes = [d for d in self.detections_of(doc["frame_id"])
+                          if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
+            row = {"frame_id": doc["frame_id"], "status": doc.get("status"), **open_summary(open_boxes)}
             if not doc.get("predicted", True):
                 row["predicted"] = False
             rows.append(row)
@@ -202,16 +201,36 @@ def _with_frame_id(doc: dict, frames: dict[str, dict]) -> dict:
     return out
 
 
-def box_summary(det: dict) -> dict:
-    """An open box as the review queue ranks it (harvest.review.box_risk reads these keys); a key at
-    its usual value is left out, since 100,000 frames of digests are read when a mission opens."""
-    out = {"det_id": det["det_id"], "class_name": det.get("class_name"), "score": float(det.get("score", 1.0)),
-           "kind": det.get("kind"), "members": len(det.get("members") or ())}
-    classes = sorted(det.get("class_scores") or {})
-    if classes and classes != [det.get("class_name")]:
-        out["classes"] = classes
-    if det.get("flagged"):
-        out["flagged"] = True
+def open_summary(boxes: list[dict]) -> dict:
+    """A frame's open boxes as the review queue ranks them (harvest.review.frame_risk), computed once
+    when the block is written, so opening a mission of 100,000 frames reads no box. Keys at their usual
+    value are left out:
+
+    * ``open``: their det_ids (the lookup of a box by id);
+    * ``classes``: their class names; ``low``: their lowest score; ``low_pred``: the lowest score of a
+      prediction (not a human box);
+    * ``mixed``: the classes met in merges of several boxes that joined several classes;
+    * ``disagree``: a box whose members disagreed on the class; ``flagged``: a protected class met another.
+    """
+    out: dict = {"open": [d["det_id"] for d in boxes]}
+    if not boxes:
+        return out
+    out["classes"] = sorted({d.get("class_name") for d in boxes})
+    out["low"] = min(float(d.get("score", 1.0)) for d in boxes)
+    predicted = [float(d.get("score", 1.0)) for d in boxes if d.get("kind") != Kind.HUMAN]
+    if predicted:
+        out["low_pred"] = min(predicted)
+    mixed: set = set()
+    for d in boxes:
+        names = set(d.get("class_scores") or {}) | {d.get("class_name")}
+        if len(d.get("members") or ()) > 1 and len(names) > 1:
+            mixed |= names
+        if len(d.get("class_scores") or {}) > 1:
+            out["disagree"] = True
+        if d.get("flagged"):
+            out["flagged"] = True
+    if mixed:
+        out["mixed"] = sorted(mixed)
     return out
 
 
@@ -226,12 +245,8 @@ class Digest:
         return {r["frame_id"]: r for r in self.rows}
 
     @cached_property
-    def by_source(self) -> dict[str, str]:
-        return {name: r["frame_id"] for r in self.rows for name in r.get("source_names", ())}
-
-    @cached_property
     def by_open_box(self) -> dict[str, str]:
-        return {b["det_id"]: r["frame_id"] for r in self.rows for b in r.get("open", ())}
+        return {det_id: r["frame_id"] for r in self.rows for det_id in r.get("open", ())}
 
 
 class Journal:

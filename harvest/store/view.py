@@ -94,7 +94,8 @@ class MissionView:
         return out if status is None else [f for f in out if f.get("status") == status]
 
     def digest_rows(self) -> list[dict]:
-        """Per frame in recording order: frame_id, status, source_names and its open boxes (summaries)."""
+        """Per frame in recording order: frame_id, status and its open boxes, summarised
+        (harvest.store.segments.open_summary)."""
         return [r for n in range(self._block_count()) for r in self._digest(n).rows]
 
     def digests(self) -> list[Digest]:
@@ -116,10 +117,11 @@ class MissionView:
         return self._find(frame_id) is not None
 
     def frame_of_source(self, source_name: str) -> str | None:
+        """The frame read from ``source_name`` (reads the blocks: source names are not in the digests)."""
         for n in range(self._block_count()):
-            found = self._digest(n).by_source.get(source_name)
-            if found is not None:
-                return found
+            for doc in self._block(n).frame_docs():
+                if source_name in (doc.get("source_names") or ()):
+                    return doc["frame_id"]
         return None
 
     def detections(self, frame_id: str | None = None, kind: str | None = None) -> list[dict]:
