@@ -62,6 +62,7 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python bench/record.py
 	$(BIN)/python bench/tiles.py
 	$(BIN)/python bench/app.py
+	$(BIN)/python bench/store.py
 
 model: venv
 	$(BIN)/python -m harvest.demo_model

@@ -79,6 +79,19 @@ class _Files:
     def journal(self, name: str) -> Journal:
         return self._load(name, Journal)
 
+    def locate(self, segments: list[dict]) -> dict[str, int]:
+        """frame_id -> block number over all of ``segments``: one index for the process, brought up
+        to date from the digests that changed since it was last asked (frames never leave a block,
+        so an index that is ahead of an older view still points to the right block)."""
+        index, indexed = self.__dict__.setdefault("_index", {}), self.__dict__.setdefault("_indexed", {})
+        for seg in segments:
+            n, name = seg["number"], seg["digest"]
+            if indexed.get(n) != name:
+                for frame_id in self.digest(name).by_frame:
+                    index[frame_id] = n
+                indexed[n] = name
+        return index
+
     def put(self, name: str, parsed) -> None:
         self._parsed[name] = parsed
 

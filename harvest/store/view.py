@@ -80,11 +80,15 @@ class MissionView:
     def _segment_counts(self, n: int) -> dict:
         return self._segments[n]["counts"]
 
+    @cached_property
+    def _located(self) -> dict[str, int]:
+        return self._files.locate(self._segments)
+
     def _find(self, frame_id: str) -> int | None:
-        """The block that holds the frame (the digests say, newest block first)."""
-        for n in reversed(range(len(self._segments))):
-            if frame_id in self._digest(n).by_frame:
-                return n
+        """The block that holds the frame: the process's index says, this state's digest confirms."""
+        n = self._located.get(frame_id)
+        if n is not None and n < len(self._segments) and frame_id in MissionView._digest(self, n).by_frame:
+            return n
         return None
 
     # --- queries ----------------------------------------------------------------------------------
@@ -237,10 +241,7 @@ class Transaction(MissionView):
     def _find(self, frame_id: str) -> int | None:
         if frame_id in self._placed:
             return self._placed[frame_id]
-        for n in reversed(range(len(self._segments))):  # blocks on disk: frames never move
-            if frame_id in super()._digest(n).by_frame:
-                return n
-        return None
+        return super()._find(frame_id)  # blocks on disk: frames never move
 
     @property
     def mission(self) -> dict:  # type: ignore[override]

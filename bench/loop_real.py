@@ -1,0 +1,604 @@
+"""The loop on real frames, measured end to end (issue 11, part 3): ``make loop``, never part of ``make test``.
+
+On the shared SeaDronesSee frames (``../shared/realdata/seadronessee/val``, the folder
+``harvest.model_sds`` uses, with its YOLO labels; research use only), in a scratch workspace:
+
+1. **Split** the 160 frames by group into a seed set, a "new mission" and a held-out set (shares
+   ``--shares``, default 0.4 / 0.3 / 0.3 of the frames). Groups come from the COCO metadata of the
+   data (``coco/instances_val_subset.json``): a video's frames are cut where the frame number jumps
+   by more than ``harvest.export.VIDEO_GAP``, then into clips of ``--clip`` consecutive frames (the
+   101-frame North Sea video would otherwise be one group, two thirds of the data); the fixed-wing
+   stills are cut into flights where two shots (by time) are more than ``FLIGHT_GAP_S`` apart. The
+   clips of one video go to the parts in contiguous runs along its timeline (the order of the parts
+   along it drawn from the split seed), so a video crosses from one part to another at most twice
+   and near-identical neighbouring frames seldom straddle parts; flights go whole to the part that
+   lacks the most frames. The split is fixed (``--split-seed``, default 0) for every run.
+2. **Model A**: ``harvest ingest`` the seed frames with their labels (jetski -> boat,
+   life_saving_appliances -> buoy), ``harvest export --tile 640`` (the ``tiles-320`` recipe of
+   ``harvest.model_sds.RECIPES``) and ``harvest train`` from ``models/harvest-demo.pt`` at
+   ``--imgsz`` (320) for ``--epochs`` (12).
+3. **Record** the new-mission frames (no labels) with model A at conf 0.1, tiled as the recipe
+   records (tiles of 640 at ``--imgsz`` plus the whole frame at 640), merged with the default box rule,
+   through ``harvest.record_run.record``.
+4. **The operator**, simulated from the new mission's ground truth through the real
+   ``harvest.review`` actions on the recorded mission, frame by frame: open merged boxes and ground
+   truth are paired one-to-one, greedily by IoU (highest first, any class). A pair with IoU >= 0.5 of
+   the same class is accepted as it is, of another class relabelled; a pair with IoU in [0.1, 0.5) is
+   moved onto the true box (and relabelled when the class is wrong); an unpaired prediction is
+   deleted; an unpaired true box is drawn (``add_box``); then ``accept_frame``. A moved and
+   relabelled box counts one move and one relabel: corrections = relabels + moves + deletes + adds.
+   The same counts (counted only, not applied) for the raw boxes as if each were a box to review
+   (no merge) and for every merge box rule (the stored raw boxes merged again with
+   ``harvest.merge.merge_boxes(box=rule)``): the corrections the merge saves, or costs.
+5. **Model B**: ``harvest export`` the seed mission and the corrected mission together (same recipe)
+   and ``harvest train`` as for A.
+6. **Evaluate** A and B on the held-out frames with ``harvest evaluate`` (tiled as recorded): mAP50,
+   AP50 per class, the class-aware recall at conf 0.1 after the merge, the objects found (any class,
+   IoU 0.5) after the merge with the default box rule, and the merge study at conf 0.1.
+
+Seeds: ``--seeds 0 1`` are *training* seeds (Ultralytics' seed for A and B, and so the recording and
+the corrections, which depend on A). The split and the exports' train/val split stay fixed, so the
+spread across seeds is the training noise that B's gain over A must beat. The JSON has each seed's
+figures and the mean, standard deviation and range across seeds; the verdict "B beats A beyond
+seed noise" needs B - A > 0 on every seed and a mean gain larger than the range of A and of B.
+
+Output: ``bench/results/loop_real.json`` (``--out``), ``bench/results/loop_real.png`` (mAP50 of A and
+B per seed; corrections per frame with and without the merge), a Markdown table on stdout.
+
+Budget (2 CPU cores): ``harvest.model_sds`` trains the tile recipe for 12 epochs on ~75 % of the
+frames in about 15 minutes, so A (40 % of the frames) takes about 8 minutes and B (70 %) about 14;
+recording the new mission (~48 frames, tiled) and evaluating two models on the held-out frames add
+about 5 minutes: some 27 minutes per seed, **about 55 minutes** for the default two seeds. Smoke run
+(every step, a minute or two): ``--epochs 1 --seeds 0 --limit-frames 12``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("YOLO_OFFLINE", "true")
+os.environ.setdefault("YOLO_AUTOINSTALL", "false")
+os.environ.setdefault("YOLO_CONFIG_DIR", str(ROOT / ".yolo"))
+
+from harvest.export import VIDEO_GAP  # noqa: E402
+from harvest.model_sds import CLASS_MAP, NAMES, RECIPES, SDS  # noqa: E402
+
+RESULTS = ROOT / "bench" / "results"
+COCO = SDS.parent / "coco" / "instances_val_subset.json"
+RECIPE = RECIPES["tiles-320"]
+PARTS = ("seed", "new", "heldout")
+FLIGHT_GAP_S = 300.0
+"""Two stills more than this many seconds apart belong to different flights."""
+MATCH_IOU, MOVE_IOU = 0.5, 0.1
+KINDS = ("relabel", "move", "delete", "add")
+DEMO = ROOT / "models" / "harvest-demo.pt"
+
+
+# --- records: dicts today, typed records (Frame / Detection) tomorrow ---------------------------------
+
+
+def _get(rec, name, default=None):
+    """A field of a frame or detection record, whether it is a dict or a typed record."""
+    if hasattr(rec, name):
+        return getattr(rec, name)
+    try:
+        return rec[name]
+    except (KeyError, TypeError):
+        return default
+
+
+def _has(rec, name) -> bool:
+    """Whether the record has the field at all (dict key or attribute)."""
+    return hasattr(rec, name) or (isinstance(rec, dict) and name in rec)
+
+
+# --- 1. the split -----------------------------------------------------------------------------------
+
+
+def frame_groups(coco_json: Path = COCO, clip: int = 10, flight_gap_s: float = FLIGHT_GAP_S) -> dict[str, dict]:
+    """file name -> {"group", "kind" (video/stills), "source" (the video or drone), "order"} for every
+    image of the COCO file (see the module docstring for what a group is)."""
+    images = json.loads(Path(coco_json).read_text())["images"]
+    videos, stills = defaultdict(list), defaultdict(list)
+    for im in images:
+        src = im.get("source") or {}
+        if "video" in src:
+            videos[src["video"]].append((int(src["frame_no"]), im["file_name"]))
+        else:
+            meta = im.get("meta") or {}
+            when = im.get("date_time") or meta.get("date_time") or meta.get("datetime(utc)")
+            stills[str(src.get("drone", "stills"))].append((_seconds(when), im["file_name"]))
+    out: dict[str, dict] = {}
+    for video, frames in sorted(videos.items()):
+        frames.sort()
+        runs: list[list[tuple[int, str]]] = []
+        for no, name in frames:
+            if not runs or no - runs[-1][-1][0] > VIDEO_GAP:
+                runs.append([])
+            runs[-1].append((no, name))
+        for r, run in enumerate(runs):
+            n_clips = max(1, round(len(run) / clip))  # clips of about ``clip`` frames, evenly cut
+            for k, (no, name) in enumerate(run):
+                out[name] = {"group": f"video:{video}:{r}:{k * n_clips // len(run)}", "kind": "video",
+                             "source": video, "order": no}
+    for drone, shots in sorted(stills.items()):
+        shots.sort()
+        flight, prev = 0, None
+        for t, name in shots:
+            if prev is not None and t - prev > flight_gap_s:
+                flight += 1
+            out[name] = {"group": f"stills:{drone}:{flight}", "kind": "stills", "source": drone, "order": t}
+            prev = t
+    return out
+
+
+def _seconds(when) -> float:
+    if not when:
+        return math.inf
+    return datetime.fromisoformat(str(when).replace(" ", "T")).timestamp()
+
+
+def split_parts(groups: dict[str, dict], seed: int = 0, shares=(0.4, 0.3, 0.3)) -> dict[str, str]:
+    """file name -> part (seed / new / heldout), whole groups only, deterministic for a seed."""
+    total = sum(shares)
+    shares = [s / total for s in shares]
+    members = defaultdict(list)
+    for name, g in groups.items():
+        members[g["group"]].append(name)
+    part_of_group: dict[str, str] = {}
+    count = dict.fromkeys(PARTS, 0)
+    # videos: contiguous runs of clips along the timeline, the parts' order along it drawn per video
+    by_video = defaultdict(list)
+    for gid, names in members.items():
+        g = groups[names[0]]
+        if g["kind"] == "video":
+            by_video[g["source"]].append((min(groups[n]["order"] for n in names), gid))
+    for video, clips in sorted(by_video.items()):
+        clips.sort()
+        order = list(range(len(PARTS)))
+        random.Random(f"{seed}:{video}").shuffle(order)
+        edges = np.cumsum([shares[i] for i in order])
+        for k, (_, gid) in enumerate(clips):
+            pos = (k + 0.5) / len(clips)
+            part = PARTS[order[min(int(np.searchsorted(edges, pos)), len(order) - 1)]]
+            part_of_group[gid] = part
+            count[part] += len(members[gid])
+    # stills: whole flights, each to the part furthest below its share
+    flights = sorted(gid for gid in members if gid not in part_of_group)
+    random.Random(f"{seed}:stills").shuffle(flights)
+    n = len(groups)
+    for gid in flights:
+        part = max(PARTS, key=lambda p: (shares[PARTS.index(p)] * n - count[p], -PARTS.index(p)))
+        part_of_group[gid] = part
+        count[part] += len(members[gid])
+    return {name: part_of_group[g["group"]] for name, g in groups.items()}
+
+
+def limit_part(names: list[str], groups: dict[str, dict], limit: int | None) -> list[str]:
+    """The first ``limit`` frames of a part, whole groups first (in group order), for smoke runs."""
+    ordered = sorted(names, key=lambda n: (groups[n]["group"], groups[n]["order"], n))
+    return ordered if limit is None else ordered[:limit]
+
+
+def write_part(names: list[str], dest: Path, sds: Path = SDS) -> Path:
+    """The frames as an image folder with their YOLO labels (what ``harvest ingest`` takes)."""
+    for sub in ("images", "labels"):
+        (dest / sub).mkdir(parents=True, exist_ok=True)
+    for name in names:
+        stem = Path(name).stem
+        shutil.copy(sds / "images" / name, dest / "images" / name)
+        shutil.copy(sds / "labels" / f"{stem}.txt", dest / "labels" / f"{stem}.txt")
+    return dest
+
+
+# --- 4. the operator --------------------------------------------------------------------------------
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from harvest.geometry import iou_matrix
+
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    return iou_matrix(a, b)
+
+
+def plan_frame(pred_boxes, pred_classes, gt_boxes, gt_classes) -> dict:
+    """The operator's decisions for one frame: a greedy one-to-one pairing by IoU (highest first, any
+    class) of predictions and true boxes. Returns lists of indices: ``accept`` (pred), ``relabel``
+    (pred, gt), ``move`` (pred, gt), ``delete`` (pred), ``add`` (gt), and ``counts`` per kind."""
+    pb = np.asarray(pred_boxes, dtype=np.float64).reshape(-1, 4)
+    gb = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
+    pc = np.asarray(pred_classes, dtype=np.int64).reshape(-1)
+    gc = np.asarray(gt_classes, dtype=np.int64).reshape(-1)
+    iou = _iou(pb, gb)
+    ip, ig = np.nonzero(iou >= MOVE_IOU)
+    order = np.lexsort((ig, ip, -iou[ip, ig]))
+    used_p, used_g, pairs = set(), set(), []
+    for k in order:
+        p, g = int(ip[k]), int(ig[k])
+        if p not in used_p and g not in used_g:
+            used_p.add(p)
+            used_g.add(g)
+            pairs.append((p, g))
+    plan = {"accept": [], "relabel": [], "move": [], "delete": [], "add": []}
+    for p, g in pairs:
+        if pc[p] != gc[g]:
+            plan["relabel"].append((p, g))
+        if iou[p, g] >= MATCH_IOU:
+            if pc[p] == gc[g]:
+                plan["accept"].append(p)
+        else:
+            plan["move"].append((p, g))
+    plan["delete"] = [p for p in range(len(pb)) if p not in used_p]
+    plan["add"] = [g for g in range(len(gb)) if g not in used_g]
+    plan["counts"] = {k: len(plan[k]) for k in ("accept", *KINDS)}
+    return plan
+
+
+def _open(view, frame_id: str) -> list:
+    """The boxes an operator works on: merged and human, not rejected (harvest.review.open_boxes)."""
+    return [d for d in view.detections(frame_id)
+            if str(_get(d, "kind")) in ("merged", "human") and str(_get(d, "status")) != "rejected"]
+
+
+def _boxes(dets) -> tuple[np.ndarray, np.ndarray]:
+    boxes = np.array([list(_get(d, "box")) for d in dets], dtype=np.float64).reshape(-1, 4)
+    return boxes, np.array([int(_get(d, "class_id")) for d in dets], dtype=np.int64)
+
+
+def truth_of(truth_view) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """frame_id -> (boxes, class ids) of an ingested ground-truth mission (its human boxes)."""
+    out = {}
+    for f in truth_view.frames():
+        fid = _get(f, "frame_id")
+        out[fid] = _boxes([d for d in truth_view.detections(fid, kind="human")
+                           if str(_get(d, "status")) != "rejected"])
+    return out
+
+
+def review_mission(store, truth: dict, taxonomy) -> list[dict]:
+    """Review every frame of ``store`` as the operator would (see ``plan_frame``), through the real
+    ``harvest.review`` actions; per frame: frame_id and the count of each kind of correction."""
+    from harvest import review
+
+    rows = []
+    for f in store.view().frames():
+        fid = _get(f, "frame_id")
+        gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+        dets = _open(store.view(), fid)
+        boxes, classes = _boxes(dets)
+        plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
+        ids = [_get(d, "det_id") for d in dets]
+        for p, g in plan["relabel"]:
+            review.apply(store, review.relabel, ids[p], int(gt_classes[g]), taxonomy)
+        for p, g in plan["move"]:
+            review.apply(store, review.move, ids[p], gt_boxes[g].tolist())
+        if plan["delete"]:
+            review.apply(store, review.delete, [ids[p] for p in plan["delete"]])
+        for g in plan["add"]:
+            review.apply(store, review.add_box, fid, gt_boxes[g].tolist(), int(gt_classes[g]), taxonomy)
+        review.apply(store, review.accept_frame, fid)
+        rows.append({"frame_id": fid, **plan["counts"], "corrections": sum(plan["counts"][k] for k in KINDS),
+                     "boxes": len(dets), "objects": len(gt_boxes)})
+    return rows
+
+
+def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, dict]:
+    """The operator's corrections, counted only, on the raw boxes (``none``: no merge) and on the raw
+    boxes merged again with each box rule, at the recording's merge settings."""
+    from harvest.merge import merge_boxes
+    from harvest.merge_geometry import BOX_RULES
+
+    view = store.view()
+    merge = (_get(view, "mission") or {}).get("parameters", {}).get("merge", {})
+    threshold, metric = float(merge.get("threshold", 0.8)), merge.get("metric", "ios")
+    rules = list(BOX_RULES) if rules is None else list(rules)
+    totals = {k: dict.fromkeys(("frames", "boxes", "accept", *KINDS, "corrections"), 0) for k in ["none", *rules]}
+    for f in view.frames():
+        fid = _get(f, "frame_id")
+        gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+        raw = view.detections(fid, kind="raw")
+        boxes, classes = _boxes(raw)
+        scores = np.array([float(_get(d, "score")) for d in raw], dtype=np.float64)
+        candidates = {"none": (boxes, classes)}
+        for rule in rules:
+            m = merge_boxes(boxes, scores, classes, threshold=threshold, metric=metric,
+                            protected=taxonomy.protected_ids, box=rule)
+            candidates[rule] = (m.boxes, m.class_ids)
+        for key, (b, c) in candidates.items():
+            counts = plan_frame(b, c, gt_boxes, gt_classes)["counts"]
+            t = totals[key]
+            t["frames"] += 1
+            t["boxes"] += len(b)
+            for k, v in counts.items():
+                t[k] += v
+            t["corrections"] += sum(counts[k] for k in KINDS)
+    for t in totals.values():
+        t["per_frame"] = t["corrections"] / max(1, t["frames"])
+    return totals
+
+
+def check_reviewed(store, truth: dict) -> dict:
+    """After the review: open boxes that do not match a true box of their class at IoU >= 0.5, and
+    true boxes no open box covers (both should be 0)."""
+    view = store.view()
+    bad = uncovered = 0
+    for f in view.frames():
+        fid = _get(f, "frame_id")
+        gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+        boxes, classes = _boxes(_open(view, fid))
+        plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
+        bad += sum(plan["counts"][k] for k in KINDS) - plan["counts"]["add"]
+        uncovered += plan["counts"]["add"]
+    return {"unmatched_open_boxes": bad, "uncovered_objects": uncovered}
+
+
+# --- the run ----------------------------------------------------------------------------------------
+
+
+class Clock:
+    def __init__(self):
+        self.t0 = time.perf_counter()
+
+    def __call__(self, msg: str) -> None:
+        print(f"[{time.perf_counter() - self.t0:7.1f}s] {msg}", flush=True)
+
+
+def harvest(*args) -> str:
+    out = subprocess.run([sys.executable, "-m", "harvest.cli", *map(str, args)], capture_output=True, text=True,
+                         cwd=ROOT)
+    if out.returncode != 0:
+        raise SystemExit(f"harvest {' '.join(map(str, args))} failed:\n{out.stdout}\n{out.stderr}")
+    return out.stdout
+
+
+def export_and_train(ws: Path, missions: list[str], work: Path, name: str, a) -> tuple[Path, float]:
+    export = work / f"export-{name}"
+    harvest("export", "--mission", *missions, "--workspace", ws, "--out", export, "--val", "0.2",
+            "--seed", a.split_seed, "--force", "--quiet", *RECIPE["export"])
+    t0 = time.perf_counter()
+    harvest("train", export, "--model", DEMO, "--epochs", a.epochs, "--imgsz", a.imgsz, "--seed", a.train_seed,
+            "--out-dir", work / "models", "--name", name, "--quiet")
+    return work / "models" / f"{name}.pt", (time.perf_counter() - t0) / 60
+
+
+def infer_args(imgsz: int) -> list[str]:
+    """The recipe's inference settings (tiles of 640 at the training size, plus the whole frame)."""
+    args = list(RECIPE["infer"])
+    args[args.index("--tile-imgsz") + 1] = str(imgsz)
+    return args
+
+
+def model_figures(report: dict, weights: Path) -> dict:
+    from harvest.merge_geometry import DEFAULT_BOX_RULE
+
+    m = report["models"][str(weights)]
+    geometry = {g["rule"]: g for g in m["merge_geometry"] if g["size"] == "all"}
+    found = geometry[DEFAULT_BOX_RULE]["found_after"]
+    return {
+        "map50": m["map50"], "map50_95": m["map50_95"],
+        "precision": m["precision"], "recall_class_aware": m["recall"],
+        "found_after_merge": found, "recall_after_merge": found / max(1, report["objects"]),
+        "ap50": {r["name"]: {"ap50": r["ap50"], "objects": r["n_gt"]} for r in m["classes"] if r["n_gt"]},
+        "merge_geometry": {rule: {k: g[k] for k in ("found_before", "found_after", "lost", "duplicates_per_object",
+                                                      "mean_iou")} for rule, g in geometry.items()},
+        "merge_study_conf_0.1": [r for r in m["merge_study"] if r["conf"] == 0.1],
+        "best_threshold": m["best_threshold"],
+    }
+
+
+def run_seed(seed: int, ws: Path, work: Path, parts: dict[str, Path], taxonomy, a, clock) -> dict:
+    from harvest.record import RecordOptions
+    from harvest.record_run import RecordRun, record
+    from harvest.store import MissionStore
+
+    work = work / f"seed-{seed}"
+    a.train_seed = seed
+    clock(f"seed {seed}: model A: export the seed mission (tiles 640) and train {a.epochs} epochs at {a.imgsz}")
+    weights_a, minutes_a = export_and_train(ws, ["seed"], work, f"A-{seed}", a)
+    clock(f"seed {seed}: model A trained in {minutes_a:.1f} min; recording the new mission with it (tiled)")
+    mission = f"new-{seed}"
+    root = ws / "missions" / mission
+    t0 = time.perf_counter()
+    store, summary = record(RecordRun(str(parts["new"] / "images"), root, model=weights_a),
+                            RecordOptions(conf=0.1, imgsz=640, tile=640, tile_imgsz=a.imgsz), taxonomy)
+    record_s = time.perf_counter() - t0
+    clock(f"seed {seed}: recorded: {summary.line()}; the operator reviews it")
+    truth = truth_of(MissionStore.open(ws / "missions" / "new-truth").view())
+    counted = count_without_review(store, truth, taxonomy)
+    t0 = time.perf_counter()
+    rows = review_mission(store, truth, taxonomy)
+    review_s = time.perf_counter() - t0
+    applied = {k: sum(r[k] for r in rows) for k in ("accept", *KINDS, "corrections", "boxes", "objects")}
+    applied["frames"] = len(rows)
+    applied["per_frame"] = applied["corrections"] / max(1, len(rows))
+    after = check_reviewed(store, truth)
+    clock(f"seed {seed}: reviewed {len(rows)} frames in {review_s:.1f} s: {applied['corrections']} corrections "
+          f"({', '.join(f'{applied[k]} {k}' for k in KINDS)}), {counted['none']['corrections']} without the merge; "
+          f"after review {after}")
+    clock(f"seed {seed}: model B: export seed + corrected mission and train")
+    weights_b, minutes_b = export_and_train(ws, ["seed", mission], work, f"B-{seed}", a)
+    clock(f"seed {seed}: model B trained in {minutes_b:.1f} min; evaluating A and B on the held-out frames")
+    out = work / "eval"
+    harvest("evaluate", "--model", weights_a, "--model", weights_b, "--mission", "heldout", "--workspace", ws,
+            "--imgsz", "640", "--out", out, "--quiet", *infer_args(a.imgsz))
+    report = json.loads((out / "report.json").read_text())
+    res = {"seed": seed, "train_minutes": {"A": round(minutes_a, 2), "B": round(minutes_b, 2)},
+           "record_seconds": round(record_s, 1), "recorded": {"frames": summary.frames, "raw": summary.raw,
+                                                              "merged": summary.merged},
+           "review": {"applied": applied, "per_frame_rows": rows, "after": after, "counted": counted,
+                      "remerge_matches_recording": counted[store_rule(store)]["boxes"] == applied["boxes"]},
+           "heldout": {"frames": report["frames"], "objects": report["objects"]},
+           "A": model_figures(report, weights_a), "B": model_figures(report, weights_b)}
+    clock(f"seed {seed}: mAP50 A {res['A']['map50']:.3f}, B {res['B']['map50']:.3f}; recall after merge "
+          f"A {res['A']['recall_after_merge']:.3f}, B {res['B']['recall_after_merge']:.3f}")
+    return res
+
+
+def store_rule(store) -> str:
+    from harvest.merge_geometry import DEFAULT_BOX_RULE
+
+    mission = _get(store.view(), "mission") or {}
+    return mission.get("parameters", {}).get("merge", {}).get("box", DEFAULT_BOX_RULE)
+
+
+def spread(values: list[float]) -> dict:
+    return {"mean": statistics.fmean(values), "std": statistics.stdev(values) if len(values) > 1 else 0.0,
+            "min": min(values), "max": max(values), "range": max(values) - min(values), "values": values}
+
+
+def summarise(runs: list[dict]) -> dict:
+    a = [r["A"]["map50"] for r in runs]
+    b = [r["B"]["map50"] for r in runs]
+    gain = [y - x for x, y in zip(a, b, strict=True)]
+    out = {"map50_A": spread(a), "map50_B": spread(b), "map50_gain": spread(gain),
+           "recall_after_merge_A": spread([r["A"]["recall_after_merge"] for r in runs]),
+           "recall_after_merge_B": spread([r["B"]["recall_after_merge"] for r in runs]),
+           "corrections_per_frame": {k: spread([r["review"]["counted"][k]["per_frame"] for r in runs])
+                                     for k in runs[0]["review"]["counted"]}}
+    if len(runs) < 2:
+        out["b_beats_a_beyond_noise"] = None
+        out["verdict"] = "one seed: no seed-to-seed noise to compare with"
+    else:
+        noise = max(out["map50_A"]["range"], out["map50_B"]["range"])
+        beats = min(gain) > 0 and statistics.fmean(gain) > noise
+        out["b_beats_a_beyond_noise"] = beats
+        out["verdict"] = (f"B - A = {statistics.fmean(gain):+.3f} mAP50 (per seed {', '.join(f'{g:+.3f}' for g in gain)}), "
+                          f"seed-to-seed range {noise:.3f}: " + ("beyond" if beats else "within") + " the noise")
+    return out
+
+
+def plot(runs: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    x = np.arange(len(runs))
+    a1.bar(x - 0.2, [r["A"]["map50"] for r in runs], 0.4, label="A (seed set)")
+    a1.bar(x + 0.2, [r["B"]["map50"] for r in runs], 0.4, label="B (seed + corrected mission)")
+    a1.set_xticks(x, [f"seed {r['seed']}" for r in runs])
+    a1.set_ylabel("mAP50 on the held-out frames")
+    a1.legend(fontsize=8)
+    keys = list(runs[0]["review"]["counted"])
+    bottom = np.zeros(len(keys))
+    for kind in KINDS:
+        v = np.array([statistics.fmean(r["review"]["counted"][k][kind] / max(1, r["review"]["counted"][k]["frames"])
+                                       for r in runs) for k in keys])
+        a2.bar(keys, v, bottom=bottom, label=kind)
+        bottom += v
+    a2.set_xticks(range(len(keys)), ["no merge" if k == "none" else k for k in keys])
+    a2.set_ylabel("operator corrections per frame (mean over seeds)")
+    a2.legend(fontsize=8)
+    fig.suptitle("the loop on real frames (SeaDronesSee)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def table(result: dict) -> str:
+    runs = result["runs"]
+    lines = ["| seed | mAP50 A | mAP50 B | B - A | recall after merge A | B | corrections/frame merged | no merge |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in runs:
+        c = r["review"]["counted"]
+        lines.append(f"| {r['seed']} | {r['A']['map50']:.3f} | {r['B']['map50']:.3f} | "
+                     f"{r['B']['map50'] - r['A']['map50']:+.3f} | {r['A']['recall_after_merge']:.3f} | "
+                     f"{r['B']['recall_after_merge']:.3f} | {r['review']['applied']['per_frame']:.2f} | "
+                     f"{c['none']['per_frame']:.2f} |")
+    s = result["summary"]
+    lines.append(f"| mean ± sd | {s['map50_A']['mean']:.3f} ± {s['map50_A']['std']:.3f} | "
+                 f"{s['map50_B']['mean']:.3f} ± {s['map50_B']['std']:.3f} | {s['map50_gain']['mean']:+.3f} | "
+                 f"{s['recall_after_merge_A']['mean']:.3f} | {s['recall_after_merge_B']['mean']:.3f} | | |")
+    lines += ["", "| corrections (sum over seeds) | boxes | accept | relabel | move | delete | add | per frame |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for k in runs[0]["review"]["counted"]:
+        tot = {f: sum(r["review"]["counted"][k][f] for r in runs) for f in ("frames", "boxes", "accept", *KINDS,
+                                                                            "corrections")}
+        lines.append(f"| {'no merge (raw boxes)' if k == 'none' else 'merge, ' + k} | {tot['boxes']} | "
+                     f"{tot['accept']} | " + " | ".join(str(tot[f]) for f in KINDS)
+                     + f" | {tot['corrections'] / max(1, tot['frames']):.2f} |")
+    lines += ["", s["verdict"]]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--epochs", type=int, default=12)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds (default: 0 1)")
+    p.add_argument("--split-seed", type=int, default=0, help="the split's seed, fixed across --seeds")
+    p.add_argument("--shares", type=float, nargs=3, default=[0.4, 0.3, 0.3], metavar=("SEED", "NEW", "HELDOUT"))
+    p.add_argument("--clip", type=int, default=10, help="video frames per group (default: %(default)s)")
+    p.add_argument("--imgsz", type=int, default=RECIPE["imgsz"], help="training and tile inference size")
+    p.add_argument("--limit-frames", type=int, help="at most N frames per part (smoke runs)")
+    p.add_argument("--workdir", type=Path, help="scratch folder (default: a temporary one, removed unless --keep)")
+    p.add_argument("--keep", action="store_true", help="keep the scratch folder")
+    p.add_argument("--out", type=Path, default=RESULTS / "loop_real.json")
+    a = p.parse_args(argv)
+    if not SDS.is_dir() or not COCO.is_file():
+        print(f"error: {SDS} or {COCO}: the shared SeaDronesSee frames are missing", file=sys.stderr)
+        return 2
+    from harvest.classes import load_taxonomy
+
+    clock = Clock()
+    work = a.workdir or Path(tempfile.mkdtemp(prefix="harvest-loop-real-"))
+    if a.workdir is not None:
+        shutil.rmtree(work / "ws", ignore_errors=True)
+    work.mkdir(parents=True, exist_ok=True)
+    taxonomy = load_taxonomy()
+    try:
+        groups = frame_groups(clip=a.clip)
+        part_of = split_parts(groups, a.split_seed, a.shares)
+        names = {part: limit_part([n for n, q in part_of.items() if q == part], groups, a.limit_frames)
+                 for part in PARTS}
+        parts = {part: write_part(names[part], work / "parts" / part) for part in PARTS}
+        split = {part: {"frames": len(names[part]), "groups": len({groups[n]["group"] for n in names[part]}),
+                        "objects": sum(len((SDS / "labels" / f"{Path(n).stem}.txt").read_text().splitlines())
+                                       for n in names[part])} for part in PARTS}
+        clock(f"split (seed {a.split_seed}): " + ", ".join(f"{k} {v['frames']} frames / {v['groups']} groups / "
+                                                          f"{v['objects']} objects" for k, v in split.items()))
+        ws = work / "ws"
+        for mission, part in (("seed", "seed"), ("heldout", "heldout"), ("new-truth", "new")):
+            harvest("ingest", parts[part], "--mission", mission, "--workspace", ws, "--quiet", "--names", NAMES,
+                    "--class-map", CLASS_MAP)
+        clock("ingested seed, held-out and the new mission's ground truth")
+        runs = [run_seed(seed, ws, work, parts, taxonomy, a, clock) for seed in a.seeds]
+        result = {"settings": {"epochs": a.epochs, "seeds": a.seeds, "split_seed": a.split_seed, "shares": a.shares,
+                               "clip": a.clip, "imgsz": a.imgsz, "limit_frames": a.limit_frames,
+                               "recipe": "tiles-320", "export": RECIPE["export"], "infer": infer_args(a.imgsz),
+                               "start_model": DEMO.name, "data": str(SDS)},
+                  "split": {**split, "files": names}, "runs": runs, "summary": summarise(runs),
+                  "seconds": round(time.perf_counter() - clock.t0, 1)}
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps(result, indent=2) + "\n")
+        plot(runs, a.out.with_suffix(".png"))
+        clock(f"wrote {a.out} and {a.out.with_suffix('.png')}")
+        print()
+        print(table(result))
+    finally:
+        if a.workdir is None and not a.keep:
+            shutil.rmtree(work, ignore_errors=True)
+        elif a.keep or a.workdir is not None:
+            print(f"scratch kept in {work}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
