@@ -11,7 +11,7 @@ export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 
-.PHONY: venv demo test bench lint model model-sds browser app clean help
+.PHONY: venv demo test bench lint model model-sds browser app clean help loop
 
 help:
 	@echo "make demo   create .venv, install, run the merge demo on a generated scene"
@@ -73,3 +73,8 @@ model-sds: venv
 
 clean:
 	rm -rf $(VENV) .yolo .pytest_cache .ruff_cache datasets/demo
+
+# The loop on real frames, measured end to end (bench/loop_real.py): seed model -> record -> simulated
+# operator -> retrained model, on the shared SeaDronesSee; ~50 min on 2 CPU cores, never part of `make test`.
+loop: venv
+	$(BIN)/python bench/loop_real.py $(LOOP_ARGS)

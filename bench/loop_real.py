@@ -46,10 +46,11 @@ Output: ``bench/results/loop_real.json`` (``--out``), ``bench/results/loop_real.
 B per seed; corrections per frame with and without the merge), a Markdown table on stdout.
 
 Budget (2 CPU cores): ``harvest.model_sds`` trains the tile recipe for 12 epochs on ~75 % of the
-frames in about 15 minutes, so A (40 % of the frames) takes about 8 minutes and B (70 %) about 14;
-recording the new mission (~48 frames, tiled) and evaluating two models on the held-out frames add
-about 5 minutes: some 27 minutes per seed, **about 55 minutes** for the default two seeds. Smoke run
-(every step, a minute or two): ``--epochs 1 --seeds 0 --limit-frames 12``.
+frames in about 15 minutes. With split seed 0 the parts are 57 / 52 / 51 frames (383 / 323 / 250
+objects), and a measured 1-epoch run of every step took 4.5 minutes: A (57 frames) 0.8 min, B (109
+frames) 1.2 min, recording the new mission 30 s, the review 40 s, evaluating A and B 60 s. At 12 epochs
+A takes about 8 minutes and B about 13, so some 24 minutes per seed: **about 50 minutes** for the
+default two seeds. Smoke run of every step (under a minute): ``--epochs 1 --seeds 0 --limit-frames 12``.
 """
 
 from __future__ import annotations
@@ -479,8 +480,10 @@ def summarise(runs: list[dict]) -> dict:
         noise = max(out["map50_A"]["range"], out["map50_B"]["range"])
         beats = min(gain) > 0 and statistics.fmean(gain) > noise
         out["b_beats_a_beyond_noise"] = beats
+        judged = ("B beats A beyond the seed noise" if beats else "B beats A on every seed, within the seed noise"
+                  if min(gain) > 0 else "B does not beat A on every seed")
         out["verdict"] = (f"B - A = {statistics.fmean(gain):+.3f} mAP50 (per seed {', '.join(f'{g:+.3f}' for g in gain)}), "
-                          f"seed-to-seed range {noise:.3f}: " + ("beyond" if beats else "within") + " the noise")
+                          f"seed-to-seed range of A or B {noise:.3f}: {judged}")
     return out
 
 
@@ -492,8 +495,9 @@ def plot(runs: list[dict], path: Path) -> None:
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
     x = np.arange(len(runs))
-    a1.bar(x - 0.2, [r["A"]["map50"] for r in runs], 0.4, label="A (seed set)")
-    a1.bar(x + 0.2, [r["B"]["map50"] for r in runs], 0.4, label="B (seed + corrected mission)")
+    for dx, key, label in ((-0.2, "A", "A (seed set)"), (0.2, "B", "B (seed + corrected mission)")):
+        bars = a1.bar(x + dx, [r[key]["map50"] for r in runs], 0.4, label=label)
+        a1.bar_label(bars, fmt="%.3f", fontsize=8)
     a1.set_xticks(x, [f"seed {r['seed']}" for r in runs])
     a1.set_ylabel("mAP50 on the held-out frames")
     a1.legend(fontsize=8)
