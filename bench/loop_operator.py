@@ -1,0 +1,175 @@
+"""The simulated operator of bench/loop_real.py: a recorded mission reviewed from its ground truth
+through the real harvest.review actions, and the corrections counted with and without the merge.
+
+Open merged boxes and true boxes are paired one-to-one, greedily by IoU (highest first, any class):
+IoU >= MATCH_IOU of the same class is accepted as it is, of another class relabelled; IoU in
+[MOVE_IOU, MATCH_IOU) is moved onto the true box (and relabelled when the class is wrong); an unpaired
+prediction is deleted; an unpaired true box is drawn. Then the frame is accepted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MATCH_IOU, MOVE_IOU = 0.5, 0.1
+KINDS = ("relabel", "move", "delete", "add")
+
+
+# --- records: dicts today, typed records (Frame / Detection) tomorrow ---------------------------------
+
+
+def _get(rec, name, default=None):
+    """A field of a frame or detection record, whether it is a dict or a typed record."""
+    if hasattr(rec, name):
+        return getattr(rec, name)
+    try:
+        return rec[name]
+    except (KeyError, TypeError):
+        return default
+
+
+def _has(rec, name) -> bool:
+    """Whether the record has the field at all (dict key or attribute)."""
+    return hasattr(rec, name) or (isinstance(rec, dict) and name in rec)
+
+
+# --- 4. the operator --------------------------------------------------------------------------------
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from harvest.geometry import iou_matrix
+
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    return iou_matrix(a, b)
+
+
+def plan_frame(pred_boxes, pred_classes, gt_boxes, gt_classes) -> dict:
+    """The operator's decisions for one frame: a greedy one-to-one pairing by IoU (highest first, any
+    class) of predictions and true boxes. Returns lists of indices: ``accept`` (pred), ``relabel``
+    (pred, gt), ``move`` (pred, gt), ``delete`` (pred), ``add`` (gt), and ``counts`` per kind."""
+    pb = np.asarray(pred_boxes, dtype=np.float64).reshape(-1, 4)
+    gb = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
+    pc = np.asarray(pred_classes, dtype=np.int64).reshape(-1)
+    gc = np.asarray(gt_classes, dtype=np.int64).reshape(-1)
+    iou = _iou(pb, gb)
+    ip, ig = np.nonzero(iou >= MOVE_IOU)
+    order = np.lexsort((ig, ip, -iou[ip, ig]))
+    used_p, used_g, pairs = set(), set(), []
+    for k in order:
+        p, g = int(ip[k]), int(ig[k])
+        if p not in used_p and g not in used_g:
+            used_p.add(p)
+            used_g.add(g)
+            pairs.append((p, g))
+    plan = {"accept": [], "relabel": [], "move": [], "delete": [], "add": []}
+    for p, g in pairs:
+        if pc[p] != gc[g]:
+            plan["relabel"].append((p, g))
+        if iou[p, g] >= MATCH_IOU:
+            if pc[p] == gc[g]:
+                plan["accept"].append(p)
+        else:
+            plan["move"].append((p, g))
+    plan["delete"] = [p for p in range(len(pb)) if p not in used_p]
+    plan["add"] = [g for g in range(len(gb)) if g not in used_g]
+    plan["counts"] = {k: len(plan[k]) for k in ("accept", *KINDS)}
+    return plan
+
+
+def _open(view, frame_id: str) -> list:
+    """The boxes an operator works on: merged and human, not rejected (harvest.review.open_boxes)."""
+    return [d for d in view.detections(frame_id)
+            if str(_get(d, "kind")) in ("merged", "human") and str(_get(d, "status")) != "rejected"]
+
+
+def _boxes(dets) -> tuple[np.ndarray, np.ndarray]:
+    boxes = np.array([list(_get(d, "box")) for d in dets], dtype=np.float64).reshape(-1, 4)
+    return boxes, np.array([int(_get(d, "class_id")) for d in dets], dtype=np.int64)
+
+
+def truth_of(truth_view) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """frame_id -> (boxes, class ids) of an ingested ground-truth mission (its human boxes)."""
+    out = {}
+    for f in truth_view.frames():
+        fid = _get(f, "frame_id")
+        out[fid] = _boxes([d for d in truth_view.detections(fid, kind="human")
+                           if str(_get(d, "status")) != "rejected"])
+    return out
+
+
+def review_mission(store, truth: dict, taxonomy) -> list[dict]:
+    """Review every frame of ``store`` as the operator would (see ``plan_frame``), through the real
+    ``harvest.review`` actions; per frame: frame_id and the count of each kind of correction."""
+    from harvest import review
+
+    rows = []
+    for f in store.view().frames():
+        fid = _get(f, "frame_id")
+        gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+        dets = _open(store.view(), fid)
+        boxes, classes = _boxes(dets)
+        plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
+        ids = [_get(d, "det_id") for d in dets]
+        for p, g in plan["relabel"]:
+            review.apply(store, review.relabel, ids[p], int(gt_classes[g]), taxonomy)
+        for p, g in plan["move"]:
+            review.apply(store, review.move, ids[p], gt_boxes[g].tolist())
+        if plan["delete"]:
+            review.apply(store, review.delete, [ids[p] for p in plan["delete"]])
+        for g in plan["add"]:
+            review.apply(store, review.add_box, fid, gt_boxes[g].tolist(), int(gt_classes[g]), taxonomy)
+        review.apply(store, review.accept_frame, fid)
+        rows.append({"frame_id": fid, **plan["counts"], "corrections": sum(plan["counts"][k] for k in KINDS),
+                     "boxes": len(dets), "objects": len(gt_boxes)})
+    return rows
+
+
+def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, dict]:
+    """The operator's corrections, counted only, on the raw boxes (``none``: no merge) and on the raw
+    boxes merged again with each box rule, at the recording's merge settings."""
+    from harvest.merge import merge_boxes
+    from harvest.merge_geometry import BOX_RULES
+
+    view = store.view()
+    merge = (_get(view, "mission") or {}).get("parameters", {}).get("merge", {})
+    threshold, metric = float(merge.get("threshold", 0.8)), merge.get("metric", "ios")
+    rules = list(BOX_RULES) if rules is None else list(rules)
+    totals = {k: dict.fromkeys(("frames", "boxes", "accept", *KINDS, "corrections"), 0) for k in ["none", *rules]}
+    for f in view.frames():
+        fid = _get(f, "frame_id")
+        gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+        raw = view.detections(fid, kind="raw")
+        boxes, classes = _boxes(raw)
+        scores = np.array([float(_get(d, "score")) for d in raw], dtype=np.float64)
+        candidates = {"none": (boxes, classes)}
+        for rule in rules:
+            m = merge_boxes(boxes, scores, classes, threshold=threshold, metric=metric,
+                            protected=taxonomy.protected_ids, box=rule)
+            candidates[rule] = (m.boxes, m.class_ids)
+        for key, (b, c) in candidates.items():
+            counts = plan_frame(b, c, gt_boxes, gt_classes)["counts"]
+            t = totals[key]
+            t["frames"] += 1
+            t["boxes"] += len(b)
+            for k, v in counts.items():
+                t[k] += v
+            t["corrections"] += sum(counts[k] for k in KINDS)
+    for t in totals.values():
+        t["per_frame"] = t["corrections"] / max(1, t["frames"])
+    return totals
+
+
+def check_reviewed(store, truth: dict) -> dict:
+    """After the review: open boxes that do not match a true box of their class at IoU >= 0.5, and
+    true boxes no open box covers (both should be 0)."""
+    view = store.view()
+    bad = uncovered = 0
+    for f in view.frames():
+        fid = _get(f, "frame_id")
+        gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+        boxes, classes = _boxes(_open(view, fid))
+        plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
+        bad += sum(plan["counts"][k] for k in KINDS) - plan["counts"]["add"]
+        uncovered += plan["counts"]["add"]
+    return {"unmatched_open_boxes": bad, "uncovered_objects": uncovered}
