@@ -27,6 +27,13 @@ def loop(realdata):
     return _load()
 
 
+@pytest.fixture(scope="module")
+def operator(loop):
+    import loop_operator  # beside loop_real.py, which puts bench/ on the path
+
+    return loop_operator
+
+
 def test_the_split_keeps_groups_whole_and_is_deterministic(loop, realdata):
     coco = realdata / "seadronessee" / "coco" / "instances_val_subset.json"
     groups = loop.frame_groups(coco)
@@ -59,7 +66,7 @@ def test_the_split_keeps_groups_whole_and_is_deterministic(loop, realdata):
     assert other != parts  # the seed changes the split
 
 
-def test_plan_frame_rules(loop):
+def test_plan_frame_rules(operator):
     gt = [[0, 0, 10, 10], [20, 20, 30, 30], [50, 50, 60, 60], [80, 80, 90, 90]]
     gc = [3, 3, 0, 2]
     pred = [[0, 0, 10, 10],  # exact, right class: accept
@@ -68,17 +75,17 @@ def test_plan_frame_rules(loop):
             [80, 80, 86, 86],  # IoU 0.36, wrong class: move and relabel
             [200, 200, 210, 210]]  # nothing there: delete
     pc = [3, 0, 0, 3, 0]
-    plan = loop.plan_frame(pred, pc, gt + [[300, 300, 310, 310]], gc + [3])  # one more object: add
+    plan = operator.plan_frame(pred, pc, gt + [[300, 300, 310, 310]], gc + [3])  # one more object: add
     assert plan["accept"] == [0]
     assert sorted(plan["relabel"]) == [(1, 1), (3, 3)]
     assert sorted(plan["move"]) == [(2, 2), (3, 3)]
     assert plan["delete"] == [4] and plan["add"] == [4]
     assert plan["counts"] == {"accept": 1, "relabel": 2, "move": 2, "delete": 1, "add": 1}
-    empty = loop.plan_frame(np.zeros((0, 4)), [], gt, gc)
+    empty = operator.plan_frame(np.zeros((0, 4)), [], gt, gc)
     assert empty["counts"]["add"] == 4 and empty["counts"]["delete"] == 0
 
 
-def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, realdata, tmp_path):
+def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, operator, realdata, tmp_path):
     """Two real SeaDronesSee frames recorded with the bundled real-footage model, tiled; the operator
     works from their labels through harvest.review; afterwards every open box is a true box of the
     right class and every true box is covered."""
@@ -98,14 +105,14 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, realdata,
     assert summary.frames == 2 and summary.raw > summary.merged > 0
     ingest(frames, ws / "truth", taxonomy, names=loop.NAMES.split(","),
            class_map=dict(kv.split("=") for kv in loop.CLASS_MAP.split(",")))
-    truth = loop.truth_of(MissionStore.open(ws / "truth").view())
+    truth = operator.truth_of(MissionStore.open(ws / "truth").view())
     assert set(truth) == {f["frame_id"] for f in store.view().frames()}
     assert sum(len(b) for b, _ in truth.values()) == sum(
         len((frames / "labels" / f"{n}.txt").read_text().splitlines()) for n in ("13925", "774"))
 
-    counted = loop.count_without_review(store, truth, taxonomy)
-    before = loop.check_reviewed(store, truth)
-    rows = loop.review_mission(store, truth, taxonomy)
+    counted = operator.count_without_review(store, truth, taxonomy)
+    before = operator.check_reviewed(store, truth)
+    rows = operator.review_mission(store, truth, taxonomy)
     assert len(rows) == 2
     for r in rows:
         assert r["corrections"] == r["relabel"] + r["move"] + r["delete"] + r["add"]
@@ -114,7 +121,7 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, realdata,
         assert r["accept"] + r["move"] <= paired and r["accept"] + r["relabel"] <= paired
         assert paired + r["add"] == r["objects"]
     assert sum(r["corrections"] for r in rows) > 0  # the model is not perfect on these frames
-    assert loop.check_reviewed(store, truth) == {"unmatched_open_boxes": 0, "uncovered_objects": 0}
+    assert operator.check_reviewed(store, truth) == {"unmatched_open_boxes": 0, "uncovered_objects": 0}
     assert before != {"unmatched_open_boxes": 0, "uncovered_objects": 0}
 
     view = store.view()
@@ -126,7 +133,7 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, realdata,
     assert events.count("delete") == sum(1 for r in rows if r["delete"])
     # the counts of the recorded merge are the counts of its box rule, re-merged from the raw boxes
     rule = loop.store_rule(store)
-    applied = {k: sum(r[k] for r in rows) for k in ("accept", *loop.KINDS, "corrections", "boxes")}
+    applied = {k: sum(r[k] for r in rows) for k in ("accept", *operator.KINDS, "corrections", "boxes")}
     assert {k: counted[rule][k] for k in applied} == applied
     # without the merge there are more boxes to review, and the duplicates are deletions
     assert counted["none"]["boxes"] == summary.raw
