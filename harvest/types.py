@@ -6,7 +6,7 @@ Boxes are pixel ``x1, y1, x2, y2`` in the original frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field
 from enum import StrEnum
 from typing import Any
 
@@ -64,9 +64,10 @@ class Frame:
     status: str = FrameStatus.PENDING
     recorded_at: str | None = None
     predicted: bool = True  # the model has run on it (False: ingested ground truth, awaiting a record)
+    extra: dict[str, Any] = field(default_factory=dict)  # keys this harvest does not know: written back as read
 
     def to_doc(self) -> dict[str, Any]:
-        return {
+        doc = {
             "frame_id": self.frame_id,
             "original": self.original,
             "source_names": list(self.source_names),
@@ -78,12 +79,21 @@ class Frame:
             "recorded_at": self.recorded_at,
             "predicted": bool(self.predicted),
         }
+        if self.extra:
+            doc.update({k: v for k, v in self.extra.items() if k not in doc})
+        return doc
 
     @classmethod
     def from_doc(cls, doc: dict[str, Any]) -> Frame:
-        fields = {k: doc.get(k) for k in cls.__dataclass_fields__ if k in doc}
+        """The record of a stored frame; keys it does not know go to ``extra`` (a log written by a newer
+        harvest, or edited by hand, loses nothing when a record is written back)."""
+        fields = {k: v for k, v in doc.items() if k in _FRAME_FIELDS}
+        known = len(fields)
         fields["source_names"] = tuple(doc.get("source_names") or ())
-        return cls(**fields)
+        if fields.get("position"):  # a record's dicts are its own: changing one leaves the cached block alone
+            fields["position"] = dict(fields["position"])
+        fields["extra"] = {k: v for k, v in doc.items() if k not in _FRAME_FIELDS} if known < len(doc) else {}
+        return _built(cls, fields, _FRAME_REQUIRED)
 
 
 @dataclass(frozen=True)
@@ -101,8 +111,14 @@ class Detection:
     flagged: bool = False  # a protected class met another class in this merge
     crop: str | None = None  # crops/<det_id>.jpg
     tile: tuple[int, int, int, int] | None = None  # a raw box's pass: its tile's window; None: the full frame
+    moved: bool = False  # a person moved or resized the box (review.move)
+    split: bool = False  # a merge a person split into its members (review.split; it is rejected)
+    split_from: str | None = None  # the merge this box was split out of
+    extra: dict[str, Any] = field(default_factory=dict)  # keys this harvest does not know: written back as read
 
     def to_doc(self) -> dict[str, Any]:
+        """The stored JSON. A field at its default that older logs never had (tile, moved, split,
+        split_from, extra) is left out, so a log of today's records is no bigger than before."""
         doc = {
             "det_id": self.det_id,
             "frame_id": self.frame_id,
@@ -119,14 +135,51 @@ class Detection:
         }
         if self.tile is not None:  # stored only for tiled passes: untiled logs stay as small as before
             doc["tile"] = [int(v) for v in self.tile]
+        if self.moved:
+            doc["moved"] = True
+        if self.split:
+            doc["split"] = True
+        if self.split_from is not None:
+            doc["split_from"] = self.split_from
+        if self.extra:
+            doc.update({k: v for k, v in self.extra.items() if k not in doc})
         return doc
 
     @classmethod
     def from_doc(cls, doc: dict[str, Any]) -> Detection:
-        fields = {k: doc.get(k) for k in cls.__dataclass_fields__ if k in doc}
-        fields["box"] = tuple(float(v) for v in doc["box"])
-        if doc.get("tile") is not None:
-            fields["tile"] = tuple(int(v) for v in doc["tile"])
+        """The record of a stored detection; keys it does not know go to ``extra``. Cheap on purpose
+        (a whole-mission read makes 600,000 of these): one pass over the keys, no deep copies; the
+        JSON lists become tuples so a record cannot be changed in place."""
+        fields = {k: v for k, v in doc.items() if k in _DETECTION_FIELDS}
+        known = len(fields)
+        fields["box"] = tuple(doc["box"])
+        tile = doc.get("tile")
+        if tile is not None:
+            fields["tile"] = tuple(tile)
         fields["members"] = tuple(doc.get("members") or ())
         fields["class_scores"] = dict(doc.get("class_scores") or {})
-        return cls(**fields)
+        fields["extra"] = {k: v for k, v in doc.items() if k not in _DETECTION_FIELDS} if known < len(doc) else {}
+        return _built(cls, fields, _DETECTION_REQUIRED)
+
+
+def _required(cls) -> frozenset[str]:
+    return frozenset(k for k, f in cls.__dataclass_fields__.items()
+                     if f.default is MISSING and f.default_factory is MISSING)
+
+
+def _built(cls, fields: dict[str, Any], required: frozenset[str]):
+    """A record from its fields without the dataclass ``__init__``, which sets each field through
+    ``object.__setattr__`` and doubles the cost of a whole-mission read. The fields left out have a
+    class-level default (the default_factory ones, ``class_scores`` and ``extra``, are always given)."""
+    if not required <= fields.keys():
+        missing = ", ".join(sorted(required - fields.keys()))
+        raise TypeError(f"{cls.__name__} record without {missing}")
+    record = object.__new__(cls)
+    record.__dict__.update(fields)
+    return record
+
+
+_FRAME_FIELDS = frozenset(Frame.__dataclass_fields__) - {"extra"}
+_FRAME_REQUIRED = _required(Frame)
+_DETECTION_FIELDS = frozenset(Detection.__dataclass_fields__) - {"extra"}
+_DETECTION_REQUIRED = _required(Detection)
