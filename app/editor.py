@@ -14,7 +14,7 @@ import io
 import streamlit as st
 from PIL import Image
 
-from harvest.types import provenance
+from harvest.types import Detection, Frame, provenance
 from harvest.viz import BOX_STYLES
 
 EDITOR_MAX_SIDE = 2048
@@ -272,15 +272,15 @@ def _ink(hex_colour: str) -> str:
     return "#000" if 0.299 * r + 0.587 * g + 0.114 * b > 140 else "#fff"
 
 
-def box_editor(*, frame: dict, image_path: str, boxes: list[dict], raw: list[dict], classes: list[str],
+def box_editor(*, frame: Frame, image_path: str, boxes: list[Detection], raw: list[Detection], classes: list[str],
                colours: dict[str, str], current_class: int, show_raw: bool, selected: str | None, key: str,
                view_width: int = 1100):
     """Mount the editor; returns the action the operator just took (a dict) or None."""
     payload = {
         "styles": {str(k): {"width": v["width"], "dash": v["dash"]} for k, v in BOX_STYLES.items()},
-        "frame_id": frame["frame_id"],
-        "width": frame["width"],
-        "height": frame["height"],
+        "frame_id": frame.frame_id,
+        "width": frame.width,
+        "height": frame.height,
         "image": frame_data_url(image_path),
         "view_width": view_width,
         "classes": classes,
@@ -288,11 +288,11 @@ def box_editor(*, frame: dict, image_path: str, boxes: list[dict], raw: list[dic
         "show_raw": show_raw,
         "selected": selected,
         "boxes": [
-            {"id": d["det_id"], "box": list(d["box"]), "label": d["class_name"], "score": float(d.get("score", 1)),
-             "kind": d["kind"], "prov": str(provenance(d)), "colour": colours.get(d["class_name"], "#28dc50"),
-             "ink": _ink(colours.get(d["class_name"], "#28dc50")), "n": n}
+            {"id": d.det_id, "box": list(d.box), "label": d.class_name, "score": float(d.score),
+             "kind": d.kind, "prov": str(provenance(d)), "colour": colours.get(d.class_name, "#28dc50"),
+             "ink": _ink(colours.get(d.class_name, "#28dc50")), "n": n}
             for n, d in enumerate(boxes, start=1)
-        ] + [{"id": d["det_id"], "box": list(d["box"]), "label": d["class_name"], "score": float(d.get("score", 0)), "n": 0,
+        ] + [{"id": d.det_id, "box": list(d.box), "label": d.class_name, "score": float(d.score), "n": 0,
               "kind": "raw"} for d in raw],
     }
     result = _editor(data=payload, key=key, on_action_change=lambda: None)

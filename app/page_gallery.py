@@ -7,7 +7,7 @@ import streamlit as st
 from common import chosen_mission, friendly_errors, taxonomy
 
 from harvest import review
-from harvest.types import Provenance, provenance
+from harvest.types import Detection, Provenance, provenance
 
 PAGE = 48
 COLUMNS = 8
@@ -22,15 +22,15 @@ def main() -> None:
     _, s, view = chosen
     tax = taxonomy()
     dets = review.open_boxes(view)
-    by_class: dict[str, list[dict]] = {}
+    by_class: dict[str, list[Detection]] = {}
     for d in dets:
-        by_class.setdefault(d["class_name"], []).append(d)
+        by_class.setdefault(d.class_name, []).append(d)
     if not by_class:
         st.info("No boxes in this mission yet.")
         return
     names = [n for n in tax.names if n in by_class]
     cls = st.sidebar.radio("Class", names, format_func=lambda n: f"{n} ({len(by_class[n])})", key="gallery_class")
-    crops = sorted(by_class[cls], key=lambda d: float(d.get("score", 0)))  # doubtful ones first
+    crops = sorted(by_class[cls], key=lambda d: float(d.score))  # doubtful ones first
     pages = max(1, (len(crops) + PAGE - 1) // PAGE)
     page = st.sidebar.number_input("Page", 1, pages, 1, key="gallery_page") - 1
     shown = crops[page * PAGE : (page + 1) * PAGE]
@@ -41,7 +41,7 @@ def main() -> None:
 
     bar = st.columns([2, 1, 1, 2])
     target = bar[0].selectbox("Relabel selected as", tax.names, key="gallery_target")
-    picked = [d["det_id"] for d in shown if st.session_state.get(f"pick-{d['det_id']}")]
+    picked = [d.det_id for d in shown if st.session_state.get(f"pick-{d.det_id}")]
     if bar[1].button(f"Relabel {len(picked)}", disabled=not picked, key="gallery_relabel"):
         review.apply(s, review.relabel, picked, tax.resolve(target), tax)
         _clear(picked)
@@ -61,14 +61,14 @@ def main() -> None:
     for start in range(0, len(shown), COLUMNS):
         cols = st.columns(COLUMNS)
         for col, d in zip(cols, shown[start : start + COLUMNS], strict=False):
-            crop = s.root / d["crop"] if d.get("crop") else None
+            crop = s.root / d.crop if d.crop else None
             if crop is not None and crop.is_file():
                 col.image(str(crop), width="stretch")
             else:
                 col.caption("(no crop)")
             prov = provenance(d)
-            label = f"{d.get('score', 0):.2f} · {prov}" if prov == Provenance.PREDICTION else str(prov)
-            col.checkbox(label, key=f"pick-{d['det_id']}")
+            label = f"{d.score:.2f} · {prov}" if prov == Provenance.PREDICTION else str(prov)
+            col.checkbox(label, key=f"pick-{d.det_id}")
 
 
 def _clear(ids) -> None:

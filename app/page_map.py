@@ -28,7 +28,7 @@ def main() -> None:
     colours = {c.name: _rgb(c.colour) for c in tax.classes}
     camera = Camera.from_mission(view.mission)
     track = [list(p) for p in catalog.track(view)]
-    frames = [(f, open_boxes(view, f["frame_id"])) for f in view.frames() if f.get("position")]
+    frames = [(f, open_boxes(view, f.frame_id)) for f in view.frames() if f.position]
     points = [{"lon": p.lon, "lat": p.lat, "cls": p.class_name, "score": round(p.score, 2), "frame": p.frame_id,
                "colour": colours.get(p.class_name, [200, 200, 200])}
               for p in catalog.placed_detections(name, view, frames, camera) if p.lat is not None]

@@ -71,18 +71,18 @@ def main() -> None:
         act(s, review.accept_frame, item.frame_id)
         st.rerun()
 
-    boxes = sorted(review.open_boxes(view, item.frame_id), key=lambda d: -float(d.get("score", 0)))  # list order
+    boxes = sorted(review.open_boxes(view, item.frame_id), key=lambda d: -float(d.score))  # list order
     raw = view.detections(item.frame_id, kind="raw") if st.session_state.get("show_raw") else []
     left, right = st.columns([7, 3])
     with left:
         current = st.selectbox("Class for new boxes", range(len(tax.names)), format_func=lambda i: f"{i + 1} {tax.names[i]}",
                                key="draw_class")
         st.html(legend_html(tax))
-        action = box_editor(frame=frame, image_path=str(s.root / frame["original"]), boxes=boxes, raw=raw,
+        action = box_editor(frame=frame, image_path=str(s.root / frame.original), boxes=boxes, raw=raw,
                             classes=tax.names, colours={c.name: c.colour for c in tax.classes},
                             current_class=current, show_raw=bool(raw),
                             selected=st.session_state.get("selected"), key=f"editor-{item.frame_id}")
-        st.caption(f"{frame['width']}x{frame['height']} px · {', '.join(frame.get('source_names', []))[:200]}")
+        st.caption(f"{frame.width}x{frame.height} px · {', '.join(frame.source_names)[:200]}")
     if action and action.get("frame_id") == item.frame_id:
         kind = action.get("type")
         if kind == "select":
@@ -100,26 +100,26 @@ def main() -> None:
 
     with right:
         st.subheader(f"{len(boxes)} boxes")
-        if frame.get("status") == FrameStatus.REVIEWED:
+        if frame.status == FrameStatus.REVIEWED:
             st.caption("This frame is reviewed.")
         for k, d in enumerate(boxes):
-            others = " / ".join(f"{c} {v:.2f}" for c, v in (d.get("class_scores") or {}).items())
+            others = " / ".join(f"{c} {v:.2f}" for c, v in d.class_scores.items())
             flag = " :material/warning:" if review.detection_risk(d, frozenset(tax.names[i] for i in tax.protected_ids)) == 0 else ""
             row = st.columns([5, 4, 2, 2], vertical_alignment="center", gap="small")
-            score = f" {float(d.get('score', 1)):.2f}" if provenance(d) == "prediction" else ""
-            row[0].markdown(f"**{k + 1}. {d['class_name']}**{score} · {provenance(d)}{flag}",
-                            help=f"{d['kind']} · {d['status']}" + (f" · members: {others}" if others else ""))
-            if st.session_state.get(f"cls-{d['det_id']}") != int(d["class_id"]):
-                st.session_state[f"cls-{d['det_id']}"] = int(d["class_id"])  # the store is the truth
-            row[1].selectbox("class", range(len(tax.names)), key=f"cls-{d['det_id']}",
+            score = f" {float(d.score):.2f}" if provenance(d) == "prediction" else ""
+            row[0].markdown(f"**{k + 1}. {d.class_name}**{score} · {provenance(d)}{flag}",
+                            help=f"{d.kind} · {d.status}" + (f" · members: {others}" if others else ""))
+            if st.session_state.get(f"cls-{d.det_id}") != int(d.class_id):
+                st.session_state[f"cls-{d.det_id}"] = int(d.class_id)  # the store is the truth
+            row[1].selectbox("class", range(len(tax.names)), key=f"cls-{d.det_id}",
                              format_func=lambda i: tax.names[i], label_visibility="collapsed",
-                             on_change=_relabel_from_select, args=(s, d["det_id"]))
-            if row[2].button(":material/delete:", key=f"del-{d['det_id']}", help="delete (reject) this box"):
-                act(s, review.delete, d["det_id"])
+                             on_change=_relabel_from_select, args=(s, d.det_id))
+            if row[2].button(":material/delete:", key=f"del-{d.det_id}", help="delete (reject) this box"):
+                act(s, review.delete, d.det_id)
                 st.rerun()
-            if len(d.get("members") or []) > 1 and row[3].button(":material/call_split:", key=f"split-{d['det_id']}",
+            if len(d.members) > 1 and row[3].button(":material/call_split:", key=f"split-{d.det_id}",
                                                                  help="split the merge back into its raw boxes"):
-                act(s, review.split, d["det_id"])
+                act(s, review.split, d.det_id)
                 st.rerun()
 
 

@@ -112,13 +112,13 @@ def placed_detections(mission: str, view, frames_with_boxes, camera=None) -> lis
     camera = camera or Camera.from_mission(view.mission)
     out = []
     for f, dets in frames_with_boxes:
-        pos = f.get("position")
+        pos = f.position
         for d in dets:
-            where = ground_position(pos, d["box"], f["width"], f["height"], camera) if pos else None
+            where = ground_position(pos, d.box, f.width, f.height, camera) if pos else None
             out.append(PlacedDetection(
-                mission=mission, frame_id=f["frame_id"], det_id=d["det_id"], class_name=d["class_name"],
-                score=round(float(d.get("score", 1.0)), 4), kind=d["kind"], status=d["status"],
-                time=f.get("taken_at") or (pos or {}).get("time"), source=(f.get("source_names") or [""])[0],
+                mission=mission, frame_id=f.frame_id, det_id=d.det_id, class_name=d.class_name,
+                score=round(float(d.score), 4), kind=d.kind, status=d.status,
+                time=f.taken_at or (pos or {}).get("time"), source=(f.source_names or [""])[0],
                 lat=None if where is None else round(where[0], 7), lon=None if where is None else round(where[1], 7),
             ))
     return out
@@ -126,5 +126,5 @@ def placed_detections(mission: str, view, frames_with_boxes, camera=None) -> lis
 
 def track(view) -> list[tuple[float, float]]:
     """(lon, lat) of every positioned frame, in recording order."""
-    return [(f["position"]["lon"], f["position"]["lat"]) for f in view.frames()
-            if f.get("position") and f["position"].get("lat") is not None]
+    return [(f.position["lon"], f.position["lat"]) for f in view.frames()
+            if f.position and f.position.get("lat") is not None]

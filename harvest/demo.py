@@ -114,10 +114,10 @@ def draw_recorded_frame(store, out: str | Path) -> Path | None:
     frames = view.frames()
     if not frames:
         return None
-    best = max(frames, key=lambda f: len(view.detections(f["frame_id"], kind="raw")))
-    raw = [d["box"] for d in view.detections(best["frame_id"], kind="raw")]
-    merged = view.detections(best["frame_id"], kind="merged")
-    image = Image.open(store.root / best["original"])
-    drawn = draw_detections(image, np.array(raw).reshape(-1, 4), np.array([d["box"] for d in merged]).reshape(-1, 4),
-                            [f"{d['class_name']} {d['score']:.2f}" for d in merged])
+    best = max(frames, key=lambda f: len(view.detections(f.frame_id, kind="raw")))
+    raw = [d.box for d in view.detections(best.frame_id, kind="raw")]
+    merged = view.detections(best.frame_id, kind="merged")
+    image = Image.open(store.root / best.original)
+    drawn = draw_detections(image, np.array(raw).reshape(-1, 4), np.array([d.box for d in merged]).reshape(-1, 4),
+                            [f"{d.class_name} {d.score:.2f}" for d in merged])
     return save_png(drawn, out)

@@ -35,7 +35,7 @@ from harvest.metrics import ImageResult, confusion_matrix, evaluate, match_predi
 from harvest.pass_study import pass_study
 from harvest.store import MissionStore
 from harvest.tiles import TiledDetections
-from harvest.types import FrameStatus
+from harvest.types import Frame, FrameStatus
 
 CONFS = (0.05, 0.1, 0.25, 0.5)
 THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
@@ -89,13 +89,13 @@ class FramePredictions:
     windows: np.ndarray | None = None  # per raw box, its tile (NaN: full frame); None: untiled
 
 
-def ground_truth(store: MissionStore, taxonomy: Taxonomy) -> list[tuple[dict, np.ndarray, np.ndarray]]:
+def ground_truth(store: MissionStore, taxonomy: Taxonomy) -> list[tuple[Frame, np.ndarray, np.ndarray]]:
     view = store.view()
     out = []
     for frame in view.frames(FrameStatus.REVIEWED):
-        dets = label_boxes(view, frame["frame_id"])  # never a prediction nobody confirmed
-        boxes = np.array([d["box"] for d in dets], dtype=np.float64).reshape(-1, 4)
-        classes = np.array([taxonomy.resolve(d["class_name"]) for d in dets], dtype=np.int64)
+        dets = label_boxes(view, frame.frame_id)  # never a prediction nobody confirmed
+        boxes = np.array([d.box for d in dets], dtype=np.float64).reshape(-1, 4)
+        classes = np.array([taxonomy.resolve(d.class_name) for d in dets], dtype=np.int64)
         out.append((frame, boxes, classes))
     if not out:
         raise EvaluateError(f"{store.root.name}: no reviewed frames to use as ground truth")
@@ -108,7 +108,7 @@ def predict_frames(store: MissionStore, frames, detector: Detector, taxonomy: Ta
     out = []
     for start in range(0, len(frames), batch):
         chunk = frames[start : start + batch]
-        images = [read_image(store.root / f["original"]).rgb for f, _, _ in chunk]
+        images = [read_image(store.root / f.original).rgb for f, _, _ in chunk]
         for (_frame, gb, gc), raw in zip(chunk, detector.predict(images), strict=True):
             ids = [mapping[detector.names[c]] for c in raw.class_ids.tolist()]
             keep = [k for k, c in enumerate(ids) if c is not None]

@@ -42,7 +42,7 @@ from harvest.export_tiles import MIN_VISIBLE, FrameImages, plan_pieces
 from harvest.geometry import xyxy_to_xywhn
 from harvest.media import sha256_bytes
 from harvest.store import MissionStore
-from harvest.types import FrameStatus, Kind, Provenance, provenance
+from harvest.types import Detection, Frame, FrameStatus, Kind, Provenance, provenance
 from harvest.yolo_format import format_yolo_txt
 
 SIMILAR = 0.9
@@ -93,29 +93,29 @@ class ExportSummary:
 @dataclass(frozen=True)
 class _Item:
     mission: str
-    frame: dict
-    dets: list[dict]
+    frame: Frame
+    dets: list[Detection]
     pseudo: bool  # the frame was never reviewed: its boxes are pseudo-labels
     group: str
     unconfirmed: int = 0  # pending predictions of a reviewed frame, which are not labels
 
 
-def is_label(det: dict) -> bool:
+def is_label(det: Detection) -> bool:
     """A human box that is not rejected, or a merged prediction a person accepted, moved or relabelled."""
     return provenance(det) in (Provenance.HUMAN, Provenance.CONFIRMED)
 
 
-def is_unconfirmed(det: dict) -> bool:
+def is_unconfirmed(det: Detection) -> bool:
     """A merged prediction nobody has looked at yet: never a label, at most a pseudo-label."""
-    return det.get("kind") == Kind.MERGED and provenance(det) == Provenance.PREDICTION
+    return det.kind == Kind.MERGED and provenance(det) == Provenance.PREDICTION
 
 
-def label_boxes(view, frame_id: str) -> list[dict]:
+def label_boxes(view, frame_id: str) -> list[Detection]:
     """A frame's labels: what a person made or confirmed (export's labels, evaluate's ground truth)."""
     return [d for d in view.detections(frame_id) if is_label(d)]
 
 
-def pseudo_boxes(view, frame_id: str) -> list[dict]:
+def pseudo_boxes(view, frame_id: str) -> list[Detection]:
     """A frame's unconfirmed merged predictions (pseudo-labels, with ``include_unreviewed`` only)."""
     return [d for d in view.detections(frame_id) if is_unconfirmed(d)]
 
@@ -158,8 +158,8 @@ def _same_group(prev: dict | None, frame: dict, prev_sig, sig) -> bool:
         return False
     if float((sig * prev_sig).sum()) >= SIMILAR:
         return True
-    a = sequence_position((prev.get("source_names") or [""])[0])
-    b = sequence_position((frame.get("source_names") or [""])[0])
+    a = sequence_position((prev.source_names or [""])[0])
+    b = sequence_position((frame.source_names or [""])[0])
     return a is not None and b is not None and a[0] == b[0] and abs(a[1] - b[1]) <= a[2]
 
 
@@ -171,20 +171,20 @@ def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptio
         name = store.root.name
         group, last, prev, group_no = None, None, None, 0
         for frame in view.frames():
-            reviewed = frame.get("status") == FrameStatus.REVIEWED
+            reviewed = frame.status == FrameStatus.REVIEWED
             if not reviewed and not options.include_unreviewed:
                 continue
-            dets = label_boxes(view, frame["frame_id"])
-            guesses = pseudo_boxes(view, frame["frame_id"])
+            dets = label_boxes(view, frame.frame_id)
+            guesses = pseudo_boxes(view, frame.frame_id)
             if not reviewed:  # nobody finished this frame: what people did, plus the model's guesses
                 dets += guesses
             for d in dets:
-                if taxonomy.lookup(d["class_name"]) is None:
-                    unknown.add(d["class_name"])
-            sig = signature(store.root / frame["original"])
+                if taxonomy.lookup(d.class_name) is None:
+                    unknown.add(d.class_name)
+            sig = signature(store.root / frame.original)
             if not _same_group(prev, frame, last, sig):
                 group_no += 1
-                group = f"{name}/{group_no}/{frame['frame_id']}"
+                group = f"{name}/{group_no}/{frame.frame_id}"
             last, prev = sig, frame
             items.append(_Item(name, frame, dets, not reviewed, group, 0 if not reviewed else len(guesses)))
     if unknown:
@@ -216,7 +216,7 @@ def _assign_splits(items: list[_Item], options: ExportOptions) -> dict[str, str]
         pool = trains[1:] or [g for g in groups if of_group[g] != "train"]
         if pool:
             of_group[pool[-1]] = "val"
-    return {i.frame["frame_id"]: of_group[i.group] for i in items}
+    return {i.frame.frame_id: of_group[i.group] for i in items}
 
 
 def export_dataset(
@@ -267,28 +267,28 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
     summary = ExportSummary(path=out)
     summary.unconfirmed = sum(it.unconfirmed for it in items)
     images = FrameImages(roots)
-    pieces = plan_pieces(sorted(items, key=lambda i: (i.mission, i.frame["frame_id"])), options.tile,
+    pieces = plan_pieces(sorted(items, key=lambda i: (i.mission, i.frame.frame_id)), options.tile,
                          options.tile_overlap, options.background_ratio, options.seed)
     for piece in pieces:
         it, f = piece.item, piece.item.frame
-        split = splits[f["frame_id"]]
-        stem = f"{it.mission}_{f['frame_id'][:16]}"
+        split = splits[f.frame_id]
+        stem = f"{it.mission}_{f.frame_id[:16]}"
         if piece.window is not None:
             stem += "_{}_{}".format(*piece.window[:2])
         data, ext = images.piece_bytes(piece)
         image_rel = f"images/{split}/{stem}{ext}"
         atomic_write_bytes(tmp / image_rel, data, fsync=False)
         dets = [it.dets[k] for k in piece.det_index]
-        ids = [taxonomy.lookup(d["class_name"]) for d in dets]
+        ids = [taxonomy.lookup(d.class_name) for d in dets]
         text = format_yolo_txt(ids, xyxy_to_xywhn(piece.boxes, *piece.size))
-        pseudo_ids = [d["det_id"] for d in dets if is_unconfirmed(d)]
+        pseudo_ids = [d.det_id for d in dets if is_unconfirmed(d)]
         label_rel = f"labels/{split}/{stem}.txt"
         atomic_write_text(tmp / label_rel, text)
         entry = {
             "image": image_rel, "image_sha256": sha256_bytes(data),
             "label": label_rel, "label_sha256": sha256_bytes(text.encode()),
-            "mission": it.mission, "frame_id": f["frame_id"], "split": split,
-            "detections": [d["det_id"] for d in dets], "pseudo_labels": it.pseudo or bool(pseudo_ids),
+            "mission": it.mission, "frame_id": f.frame_id, "split": split,
+            "detections": [d.det_id for d in dets], "pseudo_labels": it.pseudo or bool(pseudo_ids),
             "pseudo_detections": pseudo_ids,
         }
         if piece.window is not None:  # where the tile sits in its frame
@@ -332,7 +332,7 @@ def geo_rows(stores: list[MissionStore], items) -> list[dict]:
 
     views = {s.root.name: s.view() for s in stores}
     rows = []
-    ordered = sorted(items, key=lambda i: (i.mission, i.frame["frame_id"]))
+    ordered = sorted(items, key=lambda i: (i.mission, i.frame.frame_id))
     for mission in sorted({it.mission for it in ordered}):
         pairs = [(it.frame, it.dets) for it in ordered if it.mission == mission]
         rows += [asdict(p) for p in placed_detections(mission, views[mission], pairs)]

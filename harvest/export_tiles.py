@@ -48,7 +48,7 @@ class Piece:
     @property
     def size(self) -> tuple[int, int]:
         if self.window is None:
-            return int(self.item.frame["width"]), int(self.item.frame["height"])
+            return int(self.item.frame.width), int(self.item.frame.height)
         x1, y1, x2, y2 = self.window
         return x2 - x1, y2 - y1
 
@@ -84,9 +84,9 @@ def plan_pieces(items, tile: int | None, overlap: float, background_ratio: float
     backgrounds: list[Piece] = []
     for it in items:
         f = it.frame
-        boxes = np.array([d["box"] for d in it.dets], dtype=np.float64).reshape(-1, 4)
-        boxes = np.clip(boxes, 0, [f["width"], f["height"], f["width"], f["height"]])
-        windows = tile_windows(int(f["width"]), int(f["height"]), tile, overlap) if tile else []
+        boxes = np.array([d.box for d in it.dets], dtype=np.float64).reshape(-1, 4)
+        boxes = np.clip(boxes, 0, [f.width, f.height, f.width, f.height])
+        windows = tile_windows(int(f.width), int(f.height), tile, overlap) if tile else []
         if not windows:
             pieces.append(Piece(it, None, boxes, tuple(range(len(boxes)))))
             continue
@@ -99,9 +99,9 @@ def plan_pieces(items, tile: int | None, overlap: float, background_ratio: float
                 backgrounds.append(piece)
     if tile:
         wanted = round(background_ratio * sum(1 for p in pieces if p.det_index))
-        backgrounds.sort(key=lambda p: _rank(seed, p.item.frame["frame_id"], p.window))
+        backgrounds.sort(key=lambda p: _rank(seed, p.item.frame.frame_id, p.window))
         pieces += backgrounds[:wanted]
-    pieces.sort(key=lambda p: (p.item.mission, p.item.frame["frame_id"], p.window or (0, 0, 0, 0)))
+    pieces.sort(key=lambda p: (p.item.mission, p.item.frame.frame_id, p.window or (0, 0, 0, 0)))
     return pieces
 
 
@@ -115,12 +115,12 @@ class FrameImages:
 
     def piece_bytes(self, piece: Piece) -> tuple[bytes, str]:
         it = piece.item
-        path = self.roots[it.mission] / it.frame["original"]
+        path = self.roots[it.mission] / it.frame.original
         if piece.window is None:
             return path.read_bytes(), path.suffix.lower() or ".jpg"
-        if self._last is None or self._last[0] != it.frame["frame_id"]:
+        if self._last is None or self._last[0] != it.frame.frame_id:
             with Image.open(path) as im:  # frames and boxes are in upright (EXIF-transposed) pixels
-                self._last = (it.frame["frame_id"], ImageOps.exif_transpose(im).convert("RGB"))
+                self._last = (it.frame.frame_id, ImageOps.exif_transpose(im).convert("RGB"))
         buf = io.BytesIO()
         self._last[1].crop(piece.window).save(buf, format="JPEG", quality=TILE_JPEG_QUALITY)
         return buf.getvalue(), ".jpg"

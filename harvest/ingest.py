@@ -122,7 +122,7 @@ def _known_frames(target: Path) -> dict[str, bool]:
         return {}
     view = MissionStore.open(target).view()
     return {
-        f["frame_id"]: f.get("status") == FrameStatus.REVIEWED or bool(view.detections(f["frame_id"], kind=Kind.HUMAN))
+        f.frame_id: f.status == FrameStatus.REVIEWED or bool(view.detections(f.frame_id, kind=Kind.HUMAN))
         for f in view.frames()
     }
 
@@ -139,55 +139,55 @@ def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) ->
     try:  # read as it is: the source folder is never written (an older layout is converted in memory)
         source = MissionStore(src).view()
         frames = source.frames()
-        dets_by_frame: dict[str, list[dict]] = {}
+        dets_by_frame: dict[str, list[Detection]] = {}
         for det in source.detections():
-            dets_by_frame.setdefault(det.get("frame_id"), []).append(det)
+            dets_by_frame.setdefault(det.frame_id, []).append(det)
         source_events = source.events()
     except StoreError as exc:
         raise IngestError(str(exc)) from None
     same_folder = src.resolve() == target_root.resolve()
     known = _known_frames(target_root)
-    good: list[tuple[dict, list[dict]]] = []
-    for doc in frames:
+    good: list[tuple[Frame, list[Detection]]] = []
+    for frame in frames:
         if progress is not None:
             progress.update(1)
         try:
-            frame_id = _check_frame(src, doc, dets_by_frame.get(doc.get("frame_id"), []))
+            frame_id = _check_frame(src, frame, dets_by_frame.get(frame.frame_id, []))
         except (MediaError, StoreError, KeyError, TypeError, ValueError) as exc:
-            summary.skipped.append((f"{log_path} frame {doc.get('frame_id', '?')}", str(exc)))
-            report(f"{log_path} frame {doc.get('frame_id', '?')}", str(exc))
+            summary.skipped.append((f"{log_path} frame {frame.frame_id}", str(exc)))
+            report(f"{log_path} frame {frame.frame_id}", str(exc))
             continue
         if frame_id in known:
             summary.already += 1
             continue
-        good.append((doc, dets_by_frame.get(frame_id, [])))
+        good.append((frame, dets_by_frame.get(frame_id, [])))
     if same_folder:
         summary.already += len(good)
         good = []
     if not good and not summary.skipped:
         return summary
     target = _open_target(target_root)
-    for doc, dets in good:
-        files = [doc["original"], *[d["crop"] for d in dets if d.get("crop")]]
-        note_writes(target.root, doc["frame_id"], files)
+    for frame, dets in good:
+        files = [frame.original, *[d.crop for d in dets if d.crop]]
+        note_writes(target.root, frame.frame_id, files)
         for rel in files:
             source_file = inside(src, rel)
             if source_file.is_file():
                 atomic_write_bytes(inside(target.root, rel), source_file.read_bytes(), fsync=False)
     sync_all()
     with target.transaction() as tx:
-        events = _events_to_copy(source_events, {d["frame_id"] for d, _ in good}, tx)
+        events = _events_to_copy(source_events, {f.frame_id for f, _ in good}, tx)
         if not tx.mission.get("model") and source.mission:
             keep = {k: v for k, v in source.mission.items() if k in ("model", "parameters", "vehicle", "runs")}
             if keep:
                 tx.update_mission(**keep)
-        for doc, dets in good:
-            if tx.has_frame(doc["frame_id"]):
+        for frame, dets in good:
+            if tx.has_frame(frame.frame_id):
                 continue
-            tx.add_frame(Frame.from_doc(doc))
-            tx.add_detections(Detection.from_doc(d) for d in dets)
+            tx.add_frame(frame)
+            tx.add_detections(dets)
             summary.frames += 1
-            summary.boxes += sum(1 for d in dets if d.get("kind") != Kind.RAW)
+            summary.boxes += sum(1 for d in dets if d.kind != Kind.RAW)
         if events:
             tx.add_events(events)
         for name, reason in summary.skipped:
@@ -211,21 +211,21 @@ def _events_to_copy(source_events: list[dict], imported: set[str], tx) -> list[d
     return out
 
 
-def _check_frame(src: Path, doc: dict, dets: list[dict]) -> str:
+def _check_frame(src: Path, frame: Frame, dets: list[Detection]) -> str:
     """The frame's id when its original is present, inside the folder and matches its sha256."""
-    frame_id = str(doc["frame_id"])
-    original = inside(src, doc["original"])
+    frame_id = str(frame.frame_id)
+    original = inside(src, frame.original)
     if not original.is_file():
-        raise MediaError(f"original {doc['original']} is missing")
+        raise MediaError(f"original {frame.original} is missing")
     actual = sha256_bytes(original.read_bytes())
     if actual != frame_id:
-        raise MediaError(f"original {doc['original']} does not match its sha256 (file changed or corrupt)")
+        raise MediaError(f"original {frame.original} does not match its sha256 (file changed or corrupt)")
     for det in dets:
-        if det.get("crop"):
-            inside(src, det["crop"])
-        box = det["box"]
+        if det.crop:
+            inside(src, det.crop)
+        box = det.box
         if len(box) != 4 or not np.isfinite(np.asarray(box, dtype=float)).all():
-            raise MediaError(f"detection {det.get('det_id')} has a malformed box {box}")
+            raise MediaError(f"detection {det.det_id} has a malformed box {list(box)}")
     return frame_id
 
 

@@ -231,7 +231,7 @@ def ingest_labelled(folder, target_root, taxonomy, label_format, class_map, name
             summary.frames += 1
             summary.boxes += len(by_frame.get(frame.frame_id, []))
         for sha in sorted(attach):
-            if tx.has_frame(sha) and tx.frame(sha).get("status") != FrameStatus.REVIEWED:
+            if tx.has_frame(sha) and tx.frame(sha).status != FrameStatus.REVIEWED:
                 tx.add_detections(by_frame.get(sha, []))
                 tx.set_frame_status(sha, FrameStatus.REVIEWED)
                 summary.labelled += 1

@@ -55,7 +55,7 @@ def held_out_folder(export: Path, ws: Path, dest: Path) -> Path:
     for sub in ("images", "labels"):
         (dest / sub).mkdir(parents=True, exist_ok=True)
     for fid in sorted(val):
-        src = Path(view.frame(fid)["source_names"][0])
+        src = Path(view.frame(fid).source_names[0])
         shutil.copy(src, dest / "images" / src.name)
         shutil.copy(src.parent.parent / "labels" / f"{src.stem}.txt", dest / "labels" / f"{src.stem}.txt")
     return dest

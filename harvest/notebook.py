@@ -110,9 +110,9 @@ class ReviewWidget:
             return
         frame = view.frame(self.frame_id)
         boxes = actions.open_boxes(view, self.frame_id)
-        image = Image.open(self.store.root / frame["original"])
+        image = Image.open(self.store.root / frame.original)
         if self.show_raw.value:
-            image = draw_detections(image, [d["box"] for d in view.detections(self.frame_id, kind="raw")])
+            image = draw_detections(image, [d.box for d in view.detections(self.frame_id, kind="raw")])
         self._scale = min(1.0, MAX_SIDE / max(image.size))
         if self._scale < 1:
             image = image.resize((round(image.width * self._scale), round(image.height * self._scale)))
@@ -122,13 +122,13 @@ class ReviewWidget:
         try:
             self.bbox.image = _data_url(image)
             self.bbox.bboxes = [
-                {"x": d["box"][0] * s, "y": d["box"][1] * s, "width": (d["box"][2] - d["box"][0]) * s,
-                 "height": (d["box"][3] - d["box"][1]) * s, "label": d["class_name"], "det_id": d["det_id"]}
+                {"x": d.box[0] * s, "y": d.box[1] * s, "width": (d.box[2] - d.box[0]) * s,
+                 "height": (d.box[3] - d.box[1]) * s, "label": d.class_name, "det_id": d.det_id}
                 for d in boxes
             ]
         finally:
             self._syncing = False
-        self._ids = [d["det_id"] for d in boxes]
+        self._ids = [d.det_id for d in boxes]
         self.header.value = (f"<b>{view.name}</b> · frame {self.pos + 1} of {len(self.queue)} · "
                              f"{reviewed} of {view.counts()['frames']} reviewed · {len(boxes)} boxes")
 
@@ -143,8 +143,8 @@ class ReviewWidget:
         style = BOX_STYLES[Provenance.PREDICTION]
         colours = {c.name: c.colour for c in self.taxonomy.classes}
         for d in pending:
-            x1, y1, x2, y2 = (v * scale for v in d["box"])
-            dashed_rectangle(draw, (x1 - 4, y1 - 4, x2 + 4, y2 + 4), colours.get(d["class_name"], "#28dc50"),
+            x1, y1, x2, y2 = (v * scale for v in d.box)
+            dashed_rectangle(draw, (x1 - 4, y1 - 4, x2 + 4, y2 + 4), colours.get(d.class_name, "#28dc50"),
                              style["width"], tuple(style["dash"]))
         return image
 
@@ -153,7 +153,7 @@ class ReviewWidget:
         if self._syncing or not self.frame_id:
             return
         s = self._scale
-        before = {d["det_id"]: d for d in actions.open_boxes(self.store.view(), self.frame_id)}
+        before = {d.det_id: d for d in actions.open_boxes(self.store.view(), self.frame_id)}
         seen = set()
         for b in change["new"]:
             box = [b["x"] / s, b["y"] / s, (b["x"] + b["width"]) / s, (b["y"] + b["height"]) / s]
@@ -164,9 +164,9 @@ class ReviewWidget:
                 continue
             seen.add(det_id)
             old = before[det_id]
-            if label != old["class_name"]:
+            if label != old.class_name:
                 self._do(actions.relabel, det_id, self.taxonomy.resolve(label), self.taxonomy)
-            if max(abs(a - c) for a, c in zip(box, old["box"], strict=True)) > 0.5 / s:
+            if max(abs(a - c) for a, c in zip(box, old.box, strict=True)) > 0.5 / s:
                 self._do(actions.move, det_id, box)
         gone = [d for d in before if d not in seen]
         if gone:
@@ -206,14 +206,14 @@ class GalleryWidget:
 
     def _render(self) -> None:
         view = self.store.view()
-        dets = sorted((d for d in actions.open_boxes(view) if d["class_name"] == self.cls),
-                      key=lambda d: float(d.get("score", 0)))[: self.limit]
+        dets = sorted((d for d in actions.open_boxes(view) if d.class_name == self.cls),
+                      key=lambda d: float(d.score))[: self.limit]
         cells, self.ticks = [], {}
         for d in dets:
-            crop = self.store.root / d["crop"] if d.get("crop") else None
+            crop = self.store.root / d.crop if d.crop else None
             img = w.Image(value=crop.read_bytes(), format="jpeg", width=140) if crop and crop.is_file() else w.HTML("(no crop)")
-            tick = w.Checkbox(description=f"{d.get('score', 0):.2f}", value=False, indent=False)
-            self.ticks[d["det_id"]] = tick
+            tick = w.Checkbox(description=f"{d.score:.2f}", value=False, indent=False)
+            self.ticks[d.det_id] = tick
             cells.append(w.VBox([img, tick]))
         self.grid.children = cells
         self.message.value = f"{len(dets)} {self.cls} boxes, lowest score first"

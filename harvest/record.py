@@ -364,7 +364,7 @@ class Recorder:
         with self.store.transaction() as tx:
             for frame in pending.frames:
                 if tx.has_frame(frame.frame_id):
-                    if tx.frame(frame.frame_id).get("predicted", True):
+                    if tx.frame(frame.frame_id).predicted:
                         continue  # another process recorded it meanwhile
                     tx.set_frame_fields(frame.frame_id, predicted=True)  # ingested labels get predictions
                     for name in frame.source_names:

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from harvest.classes import Taxonomy
 from harvest.store import MissionStore, MissionView, StoreError
 from harvest.store.mission import utc_now
 from harvest.store.segments import box_summary
-from harvest.types import FrameStatus, Kind, Status
+from harvest.types import Detection, FrameStatus, Kind, Status
 
 EDITABLE = (Kind.MERGED, Kind.HUMAN)
 """Review works on merged predictions and human boxes; raw predictions stay as recorded."""
@@ -32,9 +32,12 @@ class ReviewError(ValueError):
 
 @dataclass(frozen=True)
 class Change:
+    """What an action does. ``put`` holds records; ``event`` is the audit entry as it is stored
+    (its before/after are the records' ``to_doc()``: the trail on disk is JSON, whatever the types)."""
+
     action: str
     frame_ids: tuple[str, ...]
-    put: tuple[dict, ...] = ()
+    put: tuple[Detection, ...] = ()
     remove: tuple[str, ...] = ()
     frames: dict[str, dict] = field(default_factory=dict)  # frame_id -> fields to set
     event: dict = field(default_factory=dict)
@@ -44,11 +47,11 @@ class Change:
 # --- helpers --------------------------------------------------------------------------------------
 
 
-def _editable(view: MissionView, det_id: str) -> dict:
+def _editable(view: MissionView, det_id: str) -> Detection:
     det = view.detection(det_id)
     if det is None:
         raise ReviewError(f"no detection {det_id} in mission {view.name}")
-    if det.get("kind") not in EDITABLE:
+    if det.kind not in EDITABLE:
         raise ReviewError(f"detection {det_id} is a raw prediction; review the merged box it belongs to")
     return det
 
@@ -60,7 +63,7 @@ def _class(taxonomy: Taxonomy, class_id: int) -> tuple[int, str]:
         raise ReviewError(str(exc)) from None
 
 
-def _clip_box(view: MissionView, frame_id: str, box) -> list[float]:
+def _clip_box(view: MissionView, frame_id: str, box) -> tuple[float, float, float, float]:
     frame = view.frame(frame_id)
     if frame is None:
         raise ReviewError(f"no frame {frame_id} in mission {view.name}")
@@ -68,12 +71,12 @@ def _clip_box(view: MissionView, frame_id: str, box) -> list[float]:
         x1, y1, x2, y2 = (float(v) for v in box)
     except (TypeError, ValueError):
         raise ReviewError(f"a box is four numbers x1, y1, x2, y2; got {box!r}") from None
-    w, h = float(frame["width"]), float(frame["height"])
+    w, h = float(frame.width), float(frame.height)
     x1, x2 = sorted((min(max(x1, 0.0), w), min(max(x2, 0.0), w)))
     y1, y2 = sorted((min(max(y1, 0.0), h), min(max(y2, 0.0), h)))
     if x2 - x1 < 1 or y2 - y1 < 1:
         raise ReviewError(f"box {box!r} is empty inside the {int(w)}x{int(h)} frame")
-    return [x1, y1, x2, y2]
+    return (x1, y1, x2, y2)
 
 
 def _event(action: str, frame_ids, before: dict, after: dict, frames_before=None, frames_after=None, **extra) -> dict:
@@ -91,10 +94,10 @@ def _event(action: str, frame_ids, before: dict, after: dict, frames_before=None
     }
 
 
-def _changed(action: str, olds: list[dict], news: list[dict], **extra) -> Change:
-    frame_ids = tuple(dict.fromkeys(d["frame_id"] for d in olds + news))
-    before = {d["det_id"]: d for d in olds}
-    after = {d["det_id"]: d for d in news}
+def _changed(action: str, olds: list[Detection], news: list[Detection], **extra) -> Change:
+    frame_ids = tuple(dict.fromkeys(d.frame_id for d in olds + news))
+    before = {d.det_id: d.to_doc() for d in olds}
+    after = {d.det_id: d.to_doc() for d in news}
     return Change(action, frame_ids, put=tuple(news), event=_event(action, frame_ids, before, after, **extra))
 
 
@@ -106,30 +109,26 @@ def relabel(view: MissionView, det_ids, class_id: int, taxonomy: Taxonomy) -> Ch
     ids = [det_ids] if isinstance(det_ids, str) else list(det_ids)
     cid, name = _class(taxonomy, class_id)
     olds = [_editable(view, d) for d in ids]
-    news = [{**d, "class_id": cid, "class_name": name, "status": Status.RELABELLED if d["class_id"] != cid
-             else d.get("status", Status.PENDING)} for d in olds]
+    news = [replace(d, class_id=cid, class_name=name, status=Status.RELABELLED if d.class_id != cid else d.status)
+            for d in olds]
     return _changed("relabel", olds, news, class_name=name)
 
 
 def move(view: MissionView, det_id: str, box) -> Change:
     """Move or resize a box (pixel xyxy of the original frame; clipped to it)."""
     old = _editable(view, det_id)
-    new_box = _clip_box(view, old["frame_id"], box)
-    status = old.get("status", Status.PENDING)
-    new = {**old, "box": new_box, "status": Status.ACCEPTED if status == Status.PENDING else status,
-           "moved": True}
+    new_box = _clip_box(view, old.frame_id, box)
+    status = Status.ACCEPTED if old.status == Status.PENDING else old.status
+    new = replace(old, box=new_box, status=status, moved=True)
     return _changed("move", [old], [new])
 
 
 def add_box(view: MissionView, frame_id: str, box, class_id: int, taxonomy: Taxonomy) -> Change:
     """A box the model missed, drawn by the operator."""
     cid, name = _class(taxonomy, class_id)
-    new = {
-        "det_id": str(uuid.uuid4()), "frame_id": frame_id, "box": _clip_box(view, frame_id, box),
-        "class_id": cid, "class_name": name, "score": 1.0, "kind": Kind.HUMAN.value,
-        "status": Status.ACCEPTED.value, "members": [], "class_scores": {name: 1.0}, "flagged": False,
-        "crop": None,
-    }
+    new = Detection(det_id=str(uuid.uuid4()), frame_id=frame_id, box=_clip_box(view, frame_id, box),
+                    class_id=cid, class_name=name, score=1.0, kind=Kind.HUMAN.value, status=Status.ACCEPTED.value,
+                    class_scores={name: 1.0})
     return _changed("add", [], [new])
 
 
@@ -137,30 +136,28 @@ def delete(view: MissionView, det_ids) -> Change:
     """Reject boxes (a false alarm). They stay in the log as rejected, so undo and audit keep working."""
     ids = [det_ids] if isinstance(det_ids, str) else list(det_ids)
     olds = [_editable(view, d) for d in ids]
-    news = [{**d, "status": Status.REJECTED.value} for d in olds]
+    news = [replace(d, status=Status.REJECTED.value) for d in olds]
     return _changed("delete", olds, news)
 
 
 def split(view: MissionView, det_id: str) -> Change:
     """Undo the merge filter for one box: each raw member becomes a box of its own to review."""
     old = _editable(view, det_id)
-    members = [view.detection(m) for m in old.get("members") or []]
+    members = [view.detection(m) for m in old.members]
     members = [m for m in members if m is not None]
     if len(members) < 2:
         raise ReviewError(f"detection {det_id} is not a merge of several boxes")
-    news = [{
-        "det_id": str(uuid.uuid4()), "frame_id": old["frame_id"], "box": list(m["box"]),
-        "class_id": m["class_id"], "class_name": m["class_name"], "score": m["score"],
-        "kind": Kind.MERGED.value, "status": Status.PENDING.value, "members": [m["det_id"]],
-        "class_scores": {m["class_name"]: m["score"]}, "flagged": False, "crop": None, "split_from": det_id,
-    } for m in members]
-    gone = {**old, "status": Status.REJECTED.value, "split": True}
-    frame = view.frame(old["frame_id"]) or {}
-    if frame.get("status") != FrameStatus.REVIEWED:
+    news = [Detection(det_id=str(uuid.uuid4()), frame_id=old.frame_id, box=m.box, class_id=m.class_id,
+                      class_name=m.class_name, score=m.score, kind=Kind.MERGED.value, status=Status.PENDING.value,
+                      members=(m.det_id,), class_scores={m.class_name: m.score}, split_from=det_id)
+            for m in members]
+    gone = replace(old, status=Status.REJECTED.value, split=True)
+    frame = view.frame(old.frame_id)
+    if frame is None or frame.status != FrameStatus.REVIEWED:
         return _changed("split", [old], [gone, *news])
     # the split boxes are predictions nobody confirmed yet: the frame goes back to the queue
-    fid = old["frame_id"]
-    before, after = {fid: {"status": frame.get("status")}}, {fid: {"status": FrameStatus.PENDING.value}}
+    fid = old.frame_id
+    before, after = {fid: {"status": frame.status}}, {fid: {"status": FrameStatus.PENDING.value}}
     change = _changed("split", [old], [gone, *news], frames_before=before, frames_after=after)
     return Change(change.action, change.frame_ids, put=change.put, frames=after, event=change.event)
 
@@ -170,9 +167,9 @@ def accept_frame(view: MissionView, frame_id: str) -> Change:
     frame = view.frame(frame_id)
     if frame is None:
         raise ReviewError(f"no frame {frame_id} in mission {view.name}")
-    olds = [d for d in view.detections(frame_id) if d.get("kind") in EDITABLE and d.get("status") == Status.PENDING]
-    news = [{**d, "status": Status.ACCEPTED.value} for d in olds]
-    before = {frame_id: {"status": frame.get("status")}}
+    olds = [d for d in view.detections(frame_id) if d.kind in EDITABLE and d.status == Status.PENDING]
+    news = [replace(d, status=Status.ACCEPTED.value) for d in olds]
+    before = {frame_id: {"status": frame.status}}
     after = {frame_id: {"status": FrameStatus.REVIEWED.value}}
     change = _changed("accept", olds, news, frames_before=before, frames_after=after)
     return Change(change.action, (frame_id,), put=change.put, frames=after,
@@ -187,7 +184,7 @@ def undo(view: MissionView, frame_id: str | None = None) -> Change:
         if frame_id is not None and frame_id not in event.get("frame_ids", []):
             continue
         before, after = event.get("before", {}), event.get("after", {})
-        put = tuple(doc for doc in before.values() if doc is not None)
+        put = tuple(Detection.from_doc(doc) for doc in before.values() if doc is not None)
         remove = tuple(det for det in after if before.get(det) is None)
         frames = dict(event.get("frames_before") or {})
         ev = _event("undo", event.get("frame_ids", []), after, before, event.get("frames_after"), frames,
@@ -232,9 +229,10 @@ LOW_SCORE = 0.25
 """A prediction under this score is flagged "low score": at conf 0.1 these are the likeliest false alarms."""
 
 
-def detection_risk(det: dict, protected_names: frozenset[str]) -> int:
-    """The risk of one box (a detection record, or an open-box summary from a block's digest)."""
-    return box_risk(det if isinstance(det.get("members"), int) else box_summary(det), protected_names)
+def detection_risk(det: Detection | dict, protected_names: frozenset[str]) -> int:
+    """The risk of one box: a detection record, or an open-box summary from a block's digest (the
+    queue ranks summaries, so a record is ranked through the same summary)."""
+    return box_risk(box_summary(det.to_doc()) if isinstance(det, Detection) else det, protected_names)
 
 
 def box_risk(box: dict, protected_names: frozenset[str]) -> int:
@@ -285,9 +283,9 @@ def _queue_items(rows: list[dict], protected: frozenset[str], cls, status) -> tu
     return tuple(items)
 
 
-def open_boxes(view: MissionView, frame_id: str | None = None) -> list[dict]:
+def open_boxes(view: MissionView, frame_id: str | None = None) -> list[Detection]:
     """The boxes an operator works on (in one frame, or the whole mission): merged and human, not rejected."""
-    return [d for d in view.detections(frame_id) if d.get("kind") in EDITABLE and d.get("status") != Status.REJECTED]
+    return [d for d in view.detections(frame_id) if d.kind in EDITABLE and d.status != Status.REJECTED]
 
 
 __all__ = [

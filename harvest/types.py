@@ -37,12 +37,12 @@ class Provenance(StrEnum):
     REJECTED = "rejected"
 
 
-def provenance(det: dict) -> Provenance:
-    if det.get("status") == Status.REJECTED:
+def provenance(det: Detection) -> Provenance:
+    if det.status == Status.REJECTED:
         return Provenance.REJECTED
-    if det.get("kind") == Kind.HUMAN:
+    if det.kind == Kind.HUMAN:
         return Provenance.HUMAN
-    if det.get("kind") == Kind.MERGED and det.get("status") in CONFIRMED:
+    if det.kind == Kind.MERGED and det.status in CONFIRMED:
         return Provenance.CONFIRMED
     return Provenance.PREDICTION
 

@@ -52,16 +52,16 @@ def test_review_page_relabels_deletes_accepts_and_undoes(workspace):
     assert "0 of 4 frames reviewed · 4 in this queue" in at.caption[0].value
     frame_id = at.query_params["frame"]
     store = mission(workspace)
-    boxes = {d["det_id"]: d for d in store.view().detections(frame_id, kind="merged")}
-    cluster = next(k for k, d in boxes.items() if len(d["members"]) > 1)
+    boxes = {d.det_id: d for d in store.view().detections(frame_id, kind="merged")}
+    cluster = next(k for k, d in boxes.items() if len(d.members) > 1)
     at.selectbox(key=f"cls-{cluster}").set_value(TAX.resolve("ship")).run()
-    assert store.view().detection(cluster)["class_name"] == "ship"
-    lone = next(k for k, d in boxes.items() if len(d["members"]) == 1)
+    assert store.view().detection(cluster).class_name == "ship"
+    lone = next(k for k, d in boxes.items() if len(d.members) == 1)
     at.button(key=f"del-{lone}").click().run()
-    assert store.view().detection(lone)["status"] == "rejected"
+    assert store.view().detection(lone).status == "rejected"
     at.button(key="accept").click().run()
     view = store.view()
-    assert view.frame(frame_id)["status"] == "reviewed"
+    assert view.frame(frame_id).status == "reviewed"
     assert [e["action"] for e in view.events()] == ["relabel", "delete", "accept"]
     assert not at.exception
     # the accepted frame left the queue: the page moved on
@@ -75,10 +75,10 @@ def test_review_page_splits_a_merge_and_filters_by_class(workspace):
     at = run("page_review.py", mission="flight1")
     frame_id = at.query_params["frame"]
     store = mission(workspace)
-    cluster = next(d for d in store.view().detections(frame_id, kind="merged") if len(d["members"]) > 1)
-    at.button(key=f"split-{cluster['det_id']}").click().run()
-    pieces = [d for d in store.view().detections(frame_id, kind="merged") if d.get("split_from") == cluster["det_id"]]
-    assert sorted(p["members"][0] for p in pieces) == sorted(cluster["members"])
+    cluster = next(d for d in store.view().detections(frame_id, kind="merged") if len(d.members) > 1)
+    at.button(key=f"split-{cluster.det_id}").click().run()
+    pieces = [d for d in store.view().detections(frame_id, kind="merged") if d.split_from == cluster.det_id]
+    assert sorted(p.members[0] for p in pieces) == sorted(cluster.members)
     at.selectbox(key="class_filter").set_value("garbage").run()
     assert "Nothing left in this queue." in at.success[0].value
 
@@ -87,14 +87,14 @@ def test_gallery_relabels_several_crops_at_once(workspace):
     at = run("page_gallery.py", mission="flight1")
     assert not at.exception, at.exception
     store = mission(workspace)
-    buoys = [d["det_id"] for d in store.view().detections(kind="merged") if d["class_name"] == "buoy"]
+    buoys = [d.det_id for d in store.view().detections(kind="merged") if d.class_name == "buoy"]
     at.radio(key="gallery_class").set_value("buoy").run()
     for det_id in buoys[:3]:
         at.checkbox(key=f"pick-{det_id}").check()
     at.selectbox(key="gallery_target").set_value("garbage").run()
     at.button(key="gallery_relabel").click().run()
     view = store.view()
-    assert sorted(view.detection(d)["class_name"] for d in buoys) == ["buoy", "garbage", "garbage", "garbage"]
+    assert sorted(view.detection(d).class_name for d in buoys) == ["buoy", "garbage", "garbage", "garbage"]
     assert [e["action"] for e in view.events()] == ["relabel"]
 
 
@@ -134,7 +134,7 @@ def test_evaluate_page_shows_a_report(workspace, tmp_path):
 
     store = mission(workspace)
     for f in store.view().frames():
-        review.apply(store, review.accept_frame, f["frame_id"])
+        review.apply(store, review.accept_frame, f.frame_id)
     evaluate_models(store, {"stand-in": ClusterDetector()}, TAX, workspace / "evaluations" / "flight1")
     at = run("page_evaluate.py")
     assert not at.exception, at.exception
@@ -167,7 +167,7 @@ def test_export_and_evaluate_pages_take_tile_settings(workspace):
 
     store = mission(workspace)
     for f in store.view().frames():
-        review.apply(store, review.accept_frame, f["frame_id"])
+        review.apply(store, review.accept_frame, f.frame_id)
     at = run("page_export.py")
     at.toggle(key="export_tiled").set_value(True).run()
     at.number_input(key="export_tile").set_value(64).run()

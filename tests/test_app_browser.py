@@ -108,18 +108,18 @@ def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
                             what="the review page to pick a frame")
         frame = view.frame(frame_id)
         merged = view.detections(frame_id, kind="merged")
-        cluster = next(d for d in merged if len(d["members"]) > 1)
-        lone = next(d for d in merged if len(d["members"]) == 1)
+        cluster = next(d for d in merged if len(d.members) > 1)
+        lone = next(d for d in merged if len(d.members) == 1)
 
         def at(x, y):
             box = wait_for(canvas.bounding_box, what="the editor canvas")  # it redraws after each action
-            return box["x"] + x * box["width"] / frame["width"], box["y"] + y * box["height"] / frame["height"]
+            return box["x"] + x * box["width"] / frame.width, box["y"] + y * box["height"] / frame.height
 
         def events():
             return [e["action"] for e in fresh(store)["events"].values()]
 
         # relabel: click the merged boat, press 2 (ship)
-        x1, y1, x2, y2 = cluster["box"]
+        x1, y1, x2, y2 = cluster.box
         page.mouse.click(*at(x2 - 3, y1 + 3))
         page.keyboard.press("2")
         wait_for(lambda: events() == ["relabel"], what="the relabel")
@@ -135,7 +135,7 @@ def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
         page.get_by_text("boat · human").wait_for(timeout=30_000)
         canvas.wait_for(state="visible")
         # delete: select the lone box, press Delete
-        lx1, ly1, lx2, ly2 = lone["box"]
+        lx1, ly1, lx2, ly2 = lone.box
         page.mouse.click(*at((lx1 + lx2) / 2, (ly1 + ly2) / 2))
         page.keyboard.press("Delete")
         wait_for(lambda: events() == ["relabel", "add", "delete"], what="the delete")
@@ -160,8 +160,8 @@ def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
 
     log = fresh(store)
     dets = {d["det_id"]: d for d in log["detections"].values()}
-    assert dets[cluster["det_id"]]["class_name"] == "ship" and dets[cluster["det_id"]]["status"] == "relabelled"
-    assert dets[lone["det_id"]]["status"] == "rejected"
+    assert dets[cluster.det_id]["class_name"] == "ship" and dets[cluster.det_id]["status"] == "relabelled"
+    assert dets[lone.det_id]["status"] == "rejected"
     drawn = [d for d in dets.values() if d["kind"] == "human"]
     assert len(drawn) == 1 and drawn[0]["class_name"] == "boat" and drawn[0]["frame_id"] == frame_id
     bx1, by1, bx2, by2 = drawn[0]["box"]
@@ -203,9 +203,9 @@ def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, tm
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(frames)))
     frame = store.view().frames()[0]
     human_class = TAX.resolve("swimmer")
-    review.apply(store, review.add_box, frame["frame_id"], [150, 760, 450, 1000], human_class, TAX)
-    prediction = max(store.view().detections(frame["frame_id"], kind="merged"),
-                     key=lambda d: (d["box"][2] - d["box"][0]) * (d["box"][3] - d["box"][1]))
+    review.apply(store, review.add_box, frame.frame_id, [150, 760, 450, 1000], human_class, TAX)
+    prediction = max(store.view().detections(frame.frame_id, kind="merged"),
+                     key=lambda d: (d.box[2] - d.box[0]) * (d.box[3] - d.box[1]))
     colour = {c.name: c.colour for c in TAX.classes}
     with serve(tmp_path / "ws") as url, sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM),
@@ -220,10 +220,10 @@ def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, tm
         ARTIFACTS.mkdir(exist_ok=True)
         Image.fromarray(shot).save(ARTIFACTS / "review_styles.png")
         browser.close()
-    k = shot.shape[1] / frame["width"]
+    k = shot.shape[1] / frame.width
     human = _edge_coverage(shot, 150 * k, 760 * k, 1000 * k, colour["swimmer"])
-    x1, y1, _, y2 = prediction["box"]
-    predicted = _edge_coverage(shot, x1 * k, y1 * k, y2 * k, colour[prediction["class_name"]])
+    x1, y1, _, y2 = prediction.box
+    predicted = _edge_coverage(shot, x1 * k, y1 * k, y2 * k, colour[prediction.class_name])
     assert human > 0.9, human  # solid, in the swimmer colour
     assert 0.3 < predicted < 0.85, predicted  # dashed, in its class colour
 

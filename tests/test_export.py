@@ -6,6 +6,7 @@ import errno
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -36,11 +37,11 @@ def tree(root: Path) -> dict[str, bytes]:
 
 
 def test_only_reviewed_frames_by_default_and_pseudo_labels_on_request(recorded, tmp_path):
-    frames = [f["frame_id"] for f in recorded.view().frames()]
+    frames = [f.frame_id for f in recorded.view().frames()]
     for fid in frames[:2]:
         review.apply(recorded, review.accept_frame, fid)
-    lone = next(d for d in recorded.view().detections(frames[0], kind="merged") if len(d["members"]) == 1)
-    review.apply(recorded, review.delete, lone["det_id"])
+    lone = next(d for d in recorded.view().detections(frames[0], kind="merged") if len(d.members) == 1)
+    review.apply(recorded, review.delete, lone.det_id)
     s = export_dataset([recorded], tmp_path / "e1", TAX)
     assert sum(s.images.values()) == 2 and s.boxes == 3 and s.pseudo == 0  # the rejected box is out
     manifest = json.loads((tmp_path / "e1" / "manifest.json").read_text())
@@ -88,11 +89,11 @@ def test_a_write_error_mid_export_leaves_the_old_export_intact_and_no_half_folde
 def test_empty_selection_and_unknown_classes_are_clear_errors(recorded, tmp_path):
     with pytest.raises(ExportError, match="none is reviewed"):
         export_dataset([recorded], tmp_path / "x", TAX)
-    fid = recorded.view().frames()[0]["frame_id"]
+    fid = recorded.view().frames()[0].frame_id
     review.apply(recorded, review.accept_frame, fid)
     with recorded.transaction() as tx:  # a class that the taxonomy does not know (an old log, say)
         det = tx.detections(fid, kind="merged")[0]
-        tx.apply_change(review.Change("test", (fid,), put=({**det, "class_name": "jetski"},),
+        tx.apply_change(review.Change("test", (fid,), put=(replace(det, class_name="jetski"),),
                                       event={"event_id": "t", "action": "test", "frame_ids": [fid]}))
     with pytest.raises(ExportError, match="classes not in the taxonomy.*jetski"):
         export_dataset([recorded], tmp_path / "x", TAX)
@@ -107,7 +108,7 @@ def test_near_identical_consecutive_frames_stay_on_one_side(sds_store, tmp_path)
     manifest = json.loads((tmp_path / "sds" / "manifest.json").read_text())
     view = sds_store.view()
     split_of = {f["frame_id"]: f["split"] for f in manifest["files"]}
-    ordered = [(int(Path(f["source_names"][0]).stem), split_of[f["frame_id"]]) for f in view.frames()]
+    ordered = [(int(Path(f.source_names[0]).stem), split_of[f.frame_id]) for f in view.frames()]
     ordered.sort()
     video = [s for n, s in ordered if 13925 <= n <= 14100]  # one continuous DJI video
     changes = sum(a != b for a, b in zip(video, video[1:], strict=False))
@@ -166,7 +167,7 @@ def test_train_and_evaluate_refuse_a_weights_file_that_is_not_a_model(recorded, 
 
 
 def test_a_one_frame_export_still_has_a_train_split_the_trainer_can_read(recorded, tmp_path):
-    fid = recorded.view().frames()[0]["frame_id"]
+    fid = recorded.view().frames()[0].frame_id
     review.apply(recorded, review.accept_frame, fid)
     s = export_dataset([recorded], tmp_path / "one", TAX)
     assert s.images == {"train": 1}

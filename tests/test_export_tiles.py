@@ -73,10 +73,10 @@ def test_tiles_map_to_their_frames_and_no_frame_sits_in_two_splits(tiled, sds_st
         frame = view.frame(f["frame_id"])
         if "tile" in f:
             x1, y1, x2, y2 = f["tile"]["window"]
-            assert tuple(f["tile"]["window"]) in tile_windows(frame["width"], frame["height"], 640)
+            assert tuple(f["tile"]["window"]) in tile_windows(frame.width, frame.height, 640)
             assert f["tile"]["offset"] == [x1, y1]
         else:  # frames no larger than a tile are exported whole
-            assert frame["width"] <= 640 and frame["height"] <= 640
+            assert frame.width <= 640 and frame.height <= 640
     assert all(len(s) == 1 for s in splits.values())
     assert {"train", "val"} <= {s for v in splits.values() for s in v}
     with_labels = sum(1 for f in manifest["files"] if f["detections"])
@@ -107,14 +107,14 @@ def test_a_tile_that_a_dropped_sliver_touches_is_never_a_background():
 
     from harvest.export_tiles import plan_pieces
 
-    frame = {"frame_id": "f", "width": 1280, "height": 640}
+    frame = SimpleNamespace(frame_id="f", width=1280, height=640)
     # a box whose sliver (a fifth) reaches into the second tile, and open water elsewhere
-    item = SimpleNamespace(mission="m", frame=frame, dets=[{"box": [500, 100, 650, 200]}])
+    item = SimpleNamespace(mission="m", frame=frame, dets=[SimpleNamespace(box=(500, 100, 650, 200))])
     pieces = plan_pieces([item], 640, 0.0, background_ratio=10.0, seed=0)
     windows = {p.window: len(p.det_index) for p in pieces}
     assert windows == {(0, 0, 640, 640): 1}  # the touched tile is neither a positive nor a background
-    frame2 = {"frame_id": "g", "width": 1920, "height": 640}
-    item2 = SimpleNamespace(mission="m", frame=frame2, dets=[{"box": [10, 10, 50, 50]}])
+    frame2 = SimpleNamespace(frame_id="g", width=1920, height=640)
+    item2 = SimpleNamespace(mission="m", frame=frame2, dets=[SimpleNamespace(box=(10, 10, 50, 50))])
     pieces2 = plan_pieces([item2], 640, 0.0, background_ratio=10.0, seed=0)
     assert sum(1 for p in pieces2 if not p.det_index) == 2  # open water: backgrounds, up to the ratio
 
@@ -128,8 +128,8 @@ def test_unreviewed_frames_are_flagged_pseudo_even_without_predictions(tmp_path)
     write_frames(tmp_path / "frames", 2)
     store = MissionStore.create(tmp_path / "ws" / "missions" / "m")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
-    empty = store.view().frames()[0]["frame_id"]
-    review.apply(store, review.delete, [d["det_id"] for d in review.open_boxes(store.view(), empty)])
+    empty = store.view().frames()[0].frame_id
+    review.apply(store, review.delete, [d.det_id for d in review.open_boxes(store.view(), empty)])
     export_dataset([store], tmp_path / "e", TAX, ExportOptions(include_unreviewed=True))
     manifest = json.loads((tmp_path / "e" / "manifest.json").read_text())
     flags = {f["frame_id"]: (f["pseudo_labels"], len(f["detections"])) for f in manifest["files"]}

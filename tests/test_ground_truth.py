@@ -45,7 +45,7 @@ def _label_rows(export: Path) -> int:
 
 
 def _pending_predictions(store: MissionStore) -> list[dict]:
-    return [d for d in store.view().detections(kind=Kind.MERGED) if d["status"] == Status.PENDING]
+    return [d for d in store.view().detections(kind=Kind.MERGED) if d.status == Status.PENDING]
 
 
 @pytest.fixture(scope="module")
@@ -86,21 +86,21 @@ def test_record_then_ingest_exports_only_the_human_boxes(record_then_ingest, tmp
     assert f"{len(pending)} unconfirmed predictions on reviewed frames left out" in out.stdout
     manifest = json.loads((tmp_path / "export" / "manifest.json").read_text())
     labelled = {d for f in manifest["files"] for d in f["detections"]}
-    assert not labelled & {d["det_id"] for d in pending}
+    assert not labelled & {d.det_id for d in pending}
     assert not any(f["pseudo_labels"] for f in manifest["files"])
 
 
 def test_ingest_then_record_keeps_the_labels_as_the_only_truth(ingest_then_record, demo_model, tmp_path):
     store = ingest_then_record
     view = store.view()
-    assert len(view.frames()) == 160 and all(f["status"] == FrameStatus.REVIEWED for f in view.frames())
-    assert all(f["predicted"] for f in view.frames())  # the model ran on the ingested frames
+    assert len(view.frames()) == 160 and all(f.status == FrameStatus.REVIEWED for f in view.frames())
+    assert all(f.predicted for f in view.frames())  # the model ran on the ingested frames
     assert len(_pending_predictions(store)) > 100
     summary = export_dataset([store], tmp_path / "export", TAX)
     assert summary.boxes == HUMAN_BOXES and _label_rows(tmp_path / "export") == HUMAN_BOXES
     # recording again adds nothing: the frames have their predictions now
     before = len(view.detections())
-    _record(store, Path(view.frames()[0]["source_names"][0]).parent, demo_model)
+    _record(store, Path(view.frames()[0].source_names[0]).parent, demo_model)
     assert len(store.view().detections()) == before
 
 
@@ -116,10 +116,10 @@ def test_a_prediction_accepted_in_review_becomes_a_label(ingest_then_record, tmp
     store = ingest_then_record
     pending = _pending_predictions(store)
     moved, relabelled = pending[0], pending[1]
-    x1, y1, x2, y2 = moved["box"]
-    review.apply(store, review.move, moved["det_id"], [x1 + 1, y1, x2 + 1, y2])
-    other = next(i for i, n in enumerate(TAX.names) if n != relabelled["class_name"])
-    review.apply(store, review.relabel, relabelled["det_id"], other, TAX)
+    x1, y1, x2, y2 = moved.box
+    review.apply(store, review.move, moved.det_id, [x1 + 1, y1, x2 + 1, y2])
+    other = next(i for i, n in enumerate(TAX.names) if n != relabelled.class_name)
+    review.apply(store, review.relabel, relabelled.det_id, other, TAX)
     summary = export_dataset([store], tmp_path / "export", TAX)
     assert summary.boxes == HUMAN_BOXES + 2
     truth = ground_truth(store, TAX)
@@ -145,6 +145,6 @@ def test_pseudo_labels_only_on_request_and_flagged_per_detection(realdata, demo_
     assert summary.pseudo_boxes == len(pending) == summary.boxes
     manifest = json.loads((tmp_path / "pseudo" / "manifest.json").read_text())
     flagged = {d for f in manifest["files"] for d in f["pseudo_detections"]}
-    assert flagged == {d["det_id"] for d in pending}
+    assert flagged == {d.det_id for d in pending}
     with pytest.raises(EvaluateError, match="no reviewed frames"):
         ground_truth(store, TAX)  # pseudo-labels are never the truth

@@ -28,10 +28,10 @@ def boxes_by_source(store: MissionStore) -> dict[str, list]:
     view = store.view()
     out = {}
     for f in view.frames():
-        dets = view.detections(f["frame_id"], kind="human")
-        rows = [(d["class_name"], *d["box"]) for d in dets]
+        dets = view.detections(f.frame_id, kind="human")
+        rows = [(d.class_name, *d.box) for d in dets]
         # sort on whole pixels, so sub-pixel differences between formats cannot reorder boxes
-        out[Path(f["source_names"][0]).stem] = sorted(rows, key=lambda r: (r[0], *np.round(r[1:])))
+        out[Path(f.source_names[0]).stem] = sorted(rows, key=lambda r: (r[0], *np.round(r[1:])))
     return out
 
 
@@ -51,7 +51,7 @@ def test_seadronessee_yolo_and_coco_give_the_same_boxes(realdata, tmp_path, taxo
     counts = view.counts()
     assert counts["reviewed"] == 160 and counts["human"] == n_labels
     assert counts["by_class"] == {"boat": 95 + 7, "buoy": 7 + 2, "swimmer": 845}
-    assert all(d["status"] == "accepted" for d in view.detections())
+    assert all(d.status == "accepted" for d in view.detections())
 
 
 def test_unmapped_classes_are_listed_and_nothing_is_created(realdata, tmp_path, taxonomy):
@@ -129,9 +129,9 @@ def test_a_mission_folder_recorded_elsewhere_is_verified_and_merged_in(tmp_path,
     view = MissionStore(tmp_path / "ws" / "flight1").view()
     assert len(view.detections(kind="raw")) == 16
     for f in view.frames():
-        assert sha256_bytes((view.root / f["original"]).read_bytes()) == f["frame_id"]
+        assert sha256_bytes((view.root / f.original).read_bytes()) == f.frame_id
     for d in view.detections(kind="merged"):
-        assert (view.root / d["crop"]).is_file()
+        assert (view.root / d.crop).is_file()
     again = ingest(src, tmp_path / "ws" / "flight1", taxonomy)
     assert (again.frames, again.already) == (0, 4)
 
@@ -139,11 +139,11 @@ def test_a_mission_folder_recorded_elsewhere_is_verified_and_merged_in(tmp_path,
 def test_mission_folder_defects_each_skip_their_frame(tmp_path, taxonomy):
     src = _recorded_mission(tmp_path)
     frames = MissionStore.open(src).view().frames()
-    (src / frames[0]["original"]).unlink()  # a missing original
-    with open(src / frames[1]["original"], "ab") as fh:  # an original that no longer matches its sha256
+    (src / frames[0].original).unlink()  # a missing original
+    with open(src / frames[1].original, "ab") as fh:  # an original that no longer matches its sha256
         fh.write(b"tampered")
     with MissionStore.open(src).transaction() as tx:  # a path that leaves the mission folder
-        tx.set_frame_fields(frames[2]["frame_id"], original="../../../etc/passwd")
+        tx.set_frame_fields(frames[2].frame_id, original="../../../etc/passwd")
     summary = ingest(src, tmp_path / "ws" / "m", taxonomy)
     assert summary.frames == 1
     reasons = sorted(r for _, r in summary.skipped)
@@ -184,10 +184,10 @@ def test_a_bulk_action_over_several_frames_comes_along_and_can_be_undone_in_the_
     src = _recorded_mission(tmp_path)
     store = MissionStore.open(src)
     view = store.view()
-    frames = [f["frame_id"] for f in view.frames()][:2]
+    frames = [f.frame_id for f in view.frames()][:2]
     boxes = [next(d for d in view.detections(f, kind="merged")) for f in frames]
-    review.apply(store, review.relabel, [b["det_id"] for b in boxes], taxonomy.resolve("garbage"), taxonomy)
-    review.apply(store, review.delete, boxes[0]["det_id"])
+    review.apply(store, review.relabel, [b.det_id for b in boxes], taxonomy.resolve("garbage"), taxonomy)
+    review.apply(store, review.delete, boxes[0].det_id)
     target = tmp_path / "ws" / "copy"
     ingest(src, target, taxonomy)
     copy = MissionStore.open(target)
@@ -197,4 +197,4 @@ def test_a_bulk_action_over_several_frames_comes_along_and_can_be_undone_in_the_
     review.apply(copy, review.undo)  # the delete
     review.apply(copy, review.undo)  # the bulk relabel, across both frames
     after = copy.view()
-    assert [after.detection(b["det_id"])["class_name"] for b in boxes] == [b["class_name"] for b in boxes]
+    assert [after.detection(b.det_id).class_name for b in boxes] == [b.class_name for b in boxes]

@@ -107,5 +107,5 @@ def test_record_live_through_the_cli_then_sigterm_then_resume(demo_model, tmp_pa
     view = MissionStore.open(ws / "missions" / "live").view()
     assert len(view.frames()) > first
     assert written() == len(view.frames())  # every original written is named by the log
-    assert len({f["frame_id"] for f in view.frames()}) == len(view.frames())
+    assert len({f.frame_id for f in view.frames()}) == len(view.frames())
     assert len(view.mission["runs"]) == 2

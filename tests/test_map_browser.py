@@ -37,7 +37,7 @@ def test_clicking_a_detection_on_the_map_opens_its_frame(realdata, tmp_path):
         os.utime(p, (start + 60 + 40 * k, start + 60 + 40 * k))
     store = MissionStore.create(tmp_path / "ws" / "missions" / "flight")
     Recorder(store, ClusterDetector(), TAX, track=track).run(iter_source(str(tmp_path / "frames")))
-    frames = {f["frame_id"] for f in store.view().frames()}
+    frames = {f.frame_id for f in store.view().frames()}
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

@@ -74,15 +74,15 @@ def test_frames_carry_the_sent_positions_and_a_dead_link_never_stops_the_recordi
     store, summary = record(run, RecordOptions(imgsz=160), load_taxonomy())
     sender.join(timeout=5)
     frames = store.view().frames()
-    placed = [f for f in frames if f.get("position")]
+    placed = [f for f in frames if f.position]
     assert summary.frames == len(frames) > 0 and 0 < len(placed) < len(frames)  # the run went on unplaced
     for f in placed:  # what was sent, interpolated at the frame's capture time (held up to 1 s beyond either end)
-        pos = f["position"]
+        pos = f.position
         expected = LAT0 + RATE * min(max(pos["time"] - sender.t0, 0.0), sender.last)
         assert abs(pos["lat"] - expected) < RATE * 0.1 + 2e-7, (pos, expected)
         assert abs(pos["lon"] - LON0) < 1e-6 and abs(pos["alt_rel"] - 30.0) < 0.01 and abs(pos["heading"] - 90) < 0.01
-    late = [f for f in frames if not f.get("position")]
-    assert all(f["taken_at"] > placed[0]["taken_at"] for f in late[-3:])  # frames after the link died
+    late = [f for f in frames if not f.position]
+    assert all(f.taken_at > placed[0].taken_at for f in late[-3:])  # frames after the link died
     link = summary.link
     assert link["positions"] >= 10 and link["messages"] >= 3 * link["positions"] - 3
     assert "frames without a position" in summary.line()

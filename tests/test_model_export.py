@@ -22,6 +22,7 @@ from harvest.detect import DetectorError, YoloDetector
 from harvest.model_export import ExportError, card_path, export_model, missing_requirements, preflight
 from harvest.record import RecordOptions
 from harvest.record_run import REAL_WEIGHTS, RecordRun, record
+from harvest.types import Detection
 
 ROOT = Path(__file__).resolve().parent.parent
 IMGSZ = 320
@@ -51,13 +52,13 @@ def frames(realdata, tmp_path_factory) -> Path:
     return folder
 
 
-def recorded(model: Path, frames: Path, root: Path, **options) -> dict[str, list[dict]]:
+def recorded(model: Path, frames: Path, root: Path, **options) -> dict[str, list[Detection]]:
     """Record ``frames`` with ``model``; the merged boxes of each frame by source name."""
     run = RecordRun(source=str(frames), mission_root=root / model.name, model=model)
     store, summary = record(run, RecordOptions(imgsz=IMGSZ, **options), load_taxonomy())
     assert summary.frames == len(list(frames.iterdir())), summary.line()
     view = store.view()
-    return {f["source_names"][0]: sorted(view.detections(f["frame_id"], kind="merged"), key=lambda d: d["box"])
+    return {f.source_names[0]: sorted(view.detections(f.frame_id, kind="merged"), key=lambda d: d.box)
             for f in view.frames()}
 
 
@@ -66,8 +67,8 @@ def assert_same_boxes(got: dict, want: dict, tol: float = 1.0) -> None:
     for name in want:
         assert len(got[name]) == len(want[name]), name
         for a, b in zip(got[name], want[name], strict=True):
-            assert np.abs(np.subtract(a["box"], b["box"])).max() <= tol, (name, a["box"], b["box"])
-            assert a["class_name"] == b["class_name"], name
+            assert np.abs(np.subtract(a.box, b.box)).max() <= tol, (name, a.box, b.box)
+            assert a.class_name == b.class_name, name
 
 
 def test_exports_carry_their_card(exports):

@@ -40,11 +40,11 @@ def test_record_uses_the_real_footage_model_and_finds_the_swimmer_in_a_4k_frame(
     assert out.returncode == 0, out.stderr
     assert "model: harvest-sds.pt, tiles of 640 px at imgsz 320" in out.stdout  # the card's settings, by default
     view = MissionStore.open(tmp_path / "ws" / "missions" / "k4").view()
-    assert any(d.get("tile") for d in view.detections(kind="raw"))
+    assert any(d.tile for d in view.detections(kind="raw"))
     labels = [line.split() for line in (realdata / "seadronessee" / "val" / "labels" / f"{stem}.txt").open()]
     swimmers = np.array([[(float(x) - float(w) / 2) * 3840, (float(y) - float(h) / 2) * 2160,
                           (float(x) + float(w) / 2) * 3840, (float(y) + float(h) / 2) * 2160]
                          for c, x, y, w, h in labels if c == "0"])
-    merged = [d for d in view.detections(kind="merged") if d["class_name"] == "swimmer"]
+    merged = [d for d in view.detections(kind="merged") if d.class_name == "swimmer"]
     assert len(swimmers) == 1 and merged
-    assert iou_matrix(np.array([d["box"] for d in merged]), swimmers).max() >= 0.5
+    assert iou_matrix(np.array([d.box for d in merged]), swimmers).max() >= 0.5

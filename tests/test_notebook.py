@@ -38,13 +38,13 @@ def test_edits_in_the_bbox_widget_become_review_actions(ws):
     r.bbox.bboxes = edited
     view = open_store(ws).view()
     moved = view.detection(cluster["det_id"])
-    assert moved["class_name"] == "ship" and moved["box"][0] == pytest.approx(cluster["x"] + 4)
-    assert view.detection(lone["det_id"])["status"] == "rejected"
-    drawn = [d for d in view.detections(fid) if d["kind"] == "human"]
-    assert len(drawn) == 1 and drawn[0]["class_name"] == "swimmer" and drawn[0]["box"] == [120, 90, 150, 110]
+    assert moved.class_name == "ship" and moved.box[0] == pytest.approx(cluster["x"] + 4)
+    assert view.detection(lone["det_id"]).status == "rejected"
+    drawn = [d for d in view.detections(fid) if d.kind == "human"]
+    assert len(drawn) == 1 and drawn[0].class_name == "swimmer" and drawn[0].box == (120, 90, 150, 110)
     assert [e["action"] for e in view.events()] == ["relabel", "move", "add", "delete"]
     # the widget redrew from the store: the drawn box now carries its det_id
-    assert {b.get("det_id") for b in r.bbox.bboxes} == {cluster["det_id"], drawn[0]["det_id"]}
+    assert {b.get("det_id") for b in r.bbox.bboxes} == {cluster["det_id"], drawn[0].det_id}
 
 
 def test_accept_undo_next_previous_and_the_app_sees_the_same_store(ws):
@@ -52,11 +52,11 @@ def test_accept_undo_next_previous_and_the_app_sees_the_same_store(ws):
     first = r.frame_id
     assert "frame 1 of 3" in r.header.value
     r.accept()
-    assert open_store(ws).view().frame(first)["status"] == "reviewed"
+    assert open_store(ws).view().frame(first).status == "reviewed"
     assert r.frame_id != first and "frame 2 of 3" in r.header.value
     r.previous()
     r.undo()
-    assert open_store(ws).view().frame(first)["status"] == "pending"
+    assert open_store(ws).view().frame(first).status == "pending"
     r.next()
     r.next()
     r.next()  # past the end stays at the end
@@ -67,7 +67,7 @@ def test_accept_undo_next_previous_and_the_app_sees_the_same_store(ws):
     from harvest import review as actions
 
     det = actions.open_boxes(open_store(ws).view(), r.frame_id)[0]
-    actions.apply(open_store(ws), actions.relabel, det["det_id"], TAX.resolve("garbage"), TAX)
+    actions.apply(open_store(ws), actions.relabel, det.det_id, TAX.resolve("garbage"), TAX)
     r._render()
     assert any(b["label"] == "garbage" for b in r.bbox.bboxes)
 
@@ -80,11 +80,11 @@ def test_gallery_bulk_relabel_and_reject(ws):
     g.ticks[ids[1]].value = True
     g.relabel_ticked("garbage")
     view = open_store(ws).view()
-    assert sorted(view.detection(i)["class_name"] for i in ids) == ["buoy", "garbage", "garbage"]
+    assert sorted(view.detection(i).class_name for i in ids) == ["buoy", "garbage", "garbage"]
     assert len(g.ticks) == 1  # the relabelled ones left the buoy gallery
     g.ticks[ids[2]].value = True
     g.reject_ticked()
-    assert open_store(ws).view().detection(ids[2])["status"] == "rejected"
+    assert open_store(ws).view().detection(ids[2]).status == "rejected"
 
 
 def test_the_example_notebook_runs_headless_and_its_correction_is_in_the_store(tmp_path, monkeypatch):
@@ -102,7 +102,7 @@ def test_the_example_notebook_runs_headless_and_its_correction_is_in_the_store(t
     printed = "".join(o.get("text", "") for c in code_cells for o in c.get("outputs", []))
     frame_id, det_id, cls = next(line.split() for line in printed.splitlines() if "drowning_person" in line)
     view = MissionStore.open(tmp_path / "ws" / "missions" / "notebook-demo").view()
-    assert view.detection(det_id)["class_name"] == "drowning_person" == cls
-    assert view.frame(frame_id)["status"] == "reviewed"
+    assert view.detection(det_id).class_name == "drowning_person" == cls
+    assert view.frame(frame_id).status == "reviewed"
     assert (tmp_path / "ws" / "exports" / "notebook-demo" / "data.yaml").is_file()
     assert (tmp_path / "ws" / "evaluations" / "notebook-demo" / "report.md").is_file()

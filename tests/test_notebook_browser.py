@@ -88,6 +88,6 @@ def test_review_notebook_in_a_real_front_end(tmp_path, module, path):
         view = MissionStore.open(tmp_path / "ws" / "missions" / "notebook-demo").view()
         relabel = next(e for e in view.events() if e["action"] == "relabel")
         (det_id,) = relabel["after"]
-        assert view.detection(det_id)["class_name"] == "drowning_person"
+        assert view.detection(det_id).class_name == "drowning_person"
     finally:
         stop_process_group(lab)

@@ -38,16 +38,16 @@ def test_records_raw_and_merged_detections_originals_and_crops(tmp_path):
     for p in paths:
         fid = sha256_bytes(p.read_bytes())
         f = view.frame(fid)
-        assert f["source_names"] == [str(p)] and (f["width"], f["height"]) == (160, 120)
-        assert (store.root / f["original"]).read_bytes() == p.read_bytes()  # bytes as received
+        assert f.source_names == (str(p),) and (f.width, f.height) == (160, 120)
+        assert (store.root / f.original).read_bytes() == p.read_bytes()  # bytes as received
         merged = view.detections(fid, kind="merged")
         raw = view.detections(fid, kind="raw")
         assert len(raw) == 4 and len(merged) == 2
-        cluster = max(merged, key=lambda d: len(d["members"]))
-        assert sorted(cluster["members"]) == sorted(d["det_id"] for d in raw if d["class_name"] != "buoy")
-        assert cluster["class_name"] == "boat" and cluster["class_scores"] == {"boat": 0.6, "ship": 0.4}
+        cluster = max(merged, key=lambda d: len(d.members))
+        assert sorted(cluster.members) == sorted(d.det_id for d in raw if d.class_name != "buoy")
+        assert cluster.class_name == "boat" and cluster.class_scores == {"boat": 0.6, "ship": 0.4}
         for d in merged:
-            assert (store.root / d["crop"]).is_file()
+            assert (store.root / d.crop).is_file()
 
 
 def test_running_again_adds_nothing_and_does_not_rewrite_the_log(tmp_path):
@@ -69,7 +69,7 @@ def test_the_same_image_under_two_names_is_one_frame_with_two_source_names(tmp_p
     store, summary = record(tmp_path / "in", tmp_path / "m")
     assert (summary.frames, summary.already) == (1, 1)
     (f,) = store.view().frames()
-    assert sorted(Path(n).name for n in f["source_names"]) == ["copy_of_frame.jpg", "frame_0000.jpg"]
+    assert sorted(Path(n).name for n in f.source_names) == ["copy_of_frame.jpg", "frame_0000.jpg"]
     assert len(list((store.root / "originals").iterdir())) == 1
 
 
@@ -162,11 +162,11 @@ def test_sigkill_halfway_then_run_again_finishes_with_each_frame_once(tmp_path):
     done = subprocess.run([sys.executable, "-c", script], env=env, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     view = MissionStore.open(mission).view()
-    ids = [f["frame_id"] for f in view.frames()]
+    ids = [f.frame_id for f in view.frames()]
     assert len(ids) == 40 and len(set(ids)) == 40
     assert all(len(view.detections(i, kind="merged")) == 2 for i in ids)
     assert f"{40 - halfway} frames recorded ({halfway} already" in done.stdout
-    named = {f["original"] for f in view.frames()} | {d["crop"] for d in view.detections() if d.get("crop")}
+    named = {f.original for f in view.frames()} | {d.crop for d in view.detections() if d.crop}
     on_disk = {f"{p.parent.name}/{p.name}" for folder in ("originals", "crops") for p in (mission / folder).iterdir()
                if not p.name.startswith(".")}
     assert on_disk == named  # what the killed run wrote and never committed is gone, nothing else

@@ -36,9 +36,9 @@ def test_seadronessee_recorded_with_a_model_trained_here_then_its_labels_ingeste
     view = store.view()
     assert len(list((store.root / "originals").iterdir())) == 160
     for f in view.frames():
-        assert sha256_bytes((store.root / f["original"]).read_bytes()) == f["frame_id"]
-        raw = {d["det_id"] for d in view.detections(f["frame_id"], kind="raw")}
-        members = [m for d in view.detections(f["frame_id"], kind="merged") for m in d["members"]]
+        assert sha256_bytes((store.root / f.original).read_bytes()) == f.frame_id
+        raw = {d.det_id for d in view.detections(f.frame_id, kind="raw")}
+        members = [m for d in view.detections(f.frame_id, kind="merged") for m in d.members]
         assert sorted(members) == sorted(raw)  # the merged boxes partition the raw ones
 
     labelled = ingest(images.parent, store.root, taxonomy, names=SDS_NAMES.split(","),
@@ -49,8 +49,8 @@ def test_seadronessee_recorded_with_a_model_trained_here_then_its_labels_ingeste
     assert view.counts()["human"] == sum(label_lines.values()) == 956
     assert view.counts()["reviewed"] == 160
     for f in view.frames():
-        stem = Path(f["source_names"][0]).stem
-        assert len(view.detections(f["frame_id"], kind="human")) == label_lines[stem]
+        stem = Path(f.source_names[0]).stem
+        assert len(view.detections(f.frame_id, kind="human")) == label_lines[stem]
     assert view.counts()["raw"] == summary.raw  # the model's boxes are still there beside the labels
 
 

@@ -62,7 +62,7 @@ def test_an_exception_inside_a_transaction_changes_nothing(store):
         tx.add_frame(frame(2))
         raise RuntimeError("boom")
     assert store.log_path.read_bytes() == before
-    assert [f["frame_id"] for f in store.view().frames()] == [frame(1).frame_id]
+    assert [f.frame_id for f in store.view().frames()] == [frame(1).frame_id]
 
 
 def test_non_finite_numbers_are_refused_and_nothing_is_written(store):
@@ -90,10 +90,10 @@ def test_queries_the_app_needs(store):
         tx.record_skip("bad.jpg", "not an image")
     view = store.view()
     assert len(view.frames()) == 10
-    assert [f["frame_id"] for f in view.frames(FrameStatus.REVIEWED)] == [frame(k).frame_id for k in (0, 3, 6, 9)]
-    assert [f["frame_id"] for f in view.page(offset=4, limit=3)] == [frame(k).frame_id for k in (4, 5, 6)]
+    assert [f.frame_id for f in view.frames(FrameStatus.REVIEWED)] == [frame(k).frame_id for k in (0, 3, 6, 9)]
+    assert [f.frame_id for f in view.page(offset=4, limit=3)] == [frame(k).frame_id for k in (4, 5, 6)]
     assert view.page(offset=20, limit=5) == []
-    assert {d["kind"] for d in view.detections(frame(2).frame_id)} == {"raw", "merged"}
+    assert {d.kind for d in view.detections(frame(2).frame_id)} == {"raw", "merged"}
     assert len(view.detections(frame(2).frame_id, kind="merged")) == 1
     counts = view.counts()
     assert counts == {
@@ -181,8 +181,8 @@ def whole_log(view, version: int) -> dict:
     """The one-file log.json of schema 1 or 2 (what harvest wrote before the segmented layout)."""
     mission = {**view.mission, "schema_version": version}
     return {"mission": {"1": mission},
-            "frames": {str(k + 1): dict(f) for k, f in enumerate(view.frames())},
-            "detections": {str(k + 1): dict(d) for k, d in enumerate(view.detections())},
+            "frames": {str(k + 1): f.to_doc() for k, f in enumerate(view.frames())},
+            "detections": {str(k + 1): d.to_doc() for k, d in enumerate(view.detections())},
             "skipped": {str(k + 1): d for k, d in enumerate(view.skipped())},
             "events": {str(k + 1): e for k, e in enumerate(view.events())}}
 
@@ -212,11 +212,11 @@ def test_a_version_1_log_is_migrated_and_its_ingested_ground_truth_gets_predicti
                                 "members": [], "class_scores": {"boat": 1.0}, "flagged": False, "crop": None}
     store.log_path.write_text(json.dumps(log))
     view = MissionStore.open(store.root).view()
-    assert {f["frame_id"] == sha: f["predicted"] for f in view.frames()} == {True: False, False: True}
+    assert {f.frame_id == sha: f.predicted for f in view.frames()} == {True: False, False: True}
     summary = Recorder(MissionStore.open(store.root), ClusterDetector(), load_taxonomy()).run(
         iter_source(str(tmp_path / "frames")))
     assert (summary.frames, summary.already, summary.ground_truth) == (1, 1, 1)
     after = MissionStore.open(store.root).view()
-    assert len(after.detections(sha, kind="merged")) == 2 and after.frame(sha)["status"] == "reviewed"
+    assert len(after.detections(sha, kind="merged")) == 2 and after.frame(sha).status == "reviewed"
     on_disk = json.loads(store.log_path.read_text())
     assert on_disk["mission"]["1"]["schema_version"] == schema_module.SCHEMA_VERSION

@@ -40,8 +40,8 @@ def test_a_schema_2_log_is_migrated_on_open_with_everything_kept(tmp_path):
     assert manifest["mission"]["1"]["schema_version"] == 3 and "frames" not in manifest
     view = store.view()
     strip = lambda docs: sorted(json.dumps(d, sort_keys=True) for d in docs)  # noqa: E731
-    assert strip(view.frames()) == strip(old["frames"].values())
-    assert strip(view.detections()) == strip(old["detections"].values())
+    assert strip(f.to_doc() for f in view.frames()) == strip(old["frames"].values())  # the records hold it all
+    assert strip(d.to_doc() for d in view.detections()) == strip(old["detections"].values())
     assert [e["event_id"] for e in view.events()] == [e["event_id"] for e in old["events"].values()]
     assert view.skipped()[0]["source"].endswith("broken.jpg")
     assert view.mission["vehicle"] == "test-drone"
@@ -52,9 +52,9 @@ def test_a_schema_2_log_is_migrated_on_open_with_everything_kept(tmp_path):
     # the audit trail still undoes: the relabel of the old log is reverted
     relabel = next(e for e in view.events() if e["action"] == "relabel")
     (det_id,) = relabel["after"]
-    assert view.detection(det_id)["class_name"] == "swimmer"
+    assert view.detection(det_id).class_name == "swimmer"
     review.apply(store, review.undo, relabel["frame_id"])
-    assert store.view().detection(det_id)["class_name"] == relabel["before"][det_id]["class_name"]
+    assert store.view().detection(det_id).class_name == relabel["before"][det_id]["class_name"]
     # and recording the same frames again adds nothing
     frames = write_frames(tmp_path / "frames", 4)  # the generator the fixture was recorded from
     summary = Recorder(MissionStore.open(mission), ClusterDetector(), load_taxonomy()).run(
@@ -144,10 +144,10 @@ def test_two_reviewers_and_a_recorder_write_one_mission_of_many_blocks_at_once(t
     assert max(a for a, _ in spans) < min(b for _, b in spans), spans  # all three were writing at once
 
     view = MissionStore.open(mission).view()
-    assert len(view.frames()) == 96 + 30 and len({f["frame_id"] for f in view.frames()}) == 126
+    assert len(view.frames()) == 96 + 30 and len({f.frame_id for f in view.frames()}) == 126
     for k, det_id in enumerate(merged):  # every action of both reviewers landed
         d = view.detection(det_id)
-        assert (d["class_name"], d["status"]) == ("ship" if k % 2 == 0 else "buoy", Status.RELABELLED)
+        assert (d.class_name, d.status) == ("ship" if k % 2 == 0 else "buoy", Status.RELABELLED)
     assert sum(1 for e in view.events() if e["action"] == "relabel") == 96
     manifest = json.loads((mission / "log.json").read_text())
     assert len(manifest["segments"]) == 126 // 8 + 1 and len(manifest["journal"]) == 96 // 8

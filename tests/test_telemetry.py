@@ -99,7 +99,7 @@ def test_coco_meta_positions_in_all_three_shapes(realdata, tmp_path):
     summary = ingest(realdata / "seadronessee", tmp_path / "m", TAX, label_format="coco",
                      class_map={"jetski": "boat", "life_saving_appliances": "buoy"})
     assert summary.positioned == 10 + 25 + 24  # video frames, stills, stills with the coordinates in *_ref
-    shapes = {f["position"]["source"] for f in MissionStore.open(tmp_path / "m").view().frames() if f["position"]}
+    shapes = {f.position["source"] for f in MissionStore.open(tmp_path / "m").view().frames() if f.position}
     assert shapes == {"coco-meta:video", "coco-meta:still", "coco-meta:still(ref-keys)"}
 
 
@@ -114,12 +114,12 @@ def test_record_with_telemetry_joins_file_times_and_exports_geojson(realdata, tl
         tx.update_mission(camera={"hfov_deg": 84.0, "pitch_deg": -90.0})
     Recorder(store, ClusterDetector(), TAX, track=tlog).run(iter_source(str(tmp_path / "frames")))
     frames = store.view().frames()
-    assert all(f["position"] and f["position"]["source"] == "tlog:flight.tlog" for f in frames)
-    assert [f["position"]["time"] for f in frames] == [start + 30 + 2 * k for k in range(4)]
+    assert all(f.position and f.position["source"] == "tlog:flight.tlog" for f in frames)
+    assert [f.position["time"] for f in frames] == [start + 30 + 2 * k for k in range(4)]
     from harvest import review
 
     for f in frames:
-        review.apply(store, review.accept_frame, f["frame_id"])
+        review.apply(store, review.accept_frame, f.frame_id)
     export_dataset([store], tmp_path / "e", TAX, ExportOptions(geojson=True))
     geo = json.loads((tmp_path / "e" / "detections.geojson").read_text())
     assert geo["type"] == "FeatureCollection" and len(geo["features"]) == 8
@@ -186,7 +186,7 @@ def test_exif_gps_becomes_the_frame_position(tmp_path):
     store = MissionStore.create(tmp_path / "m")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "in")))
     (frame,) = store.view().frames()
-    assert frame["position"]["lat"] == pytest.approx(53.721667, abs=1e-5)
+    assert frame.position["lat"] == pytest.approx(53.721667, abs=1e-5)
 
 
 def test_ingest_with_telemetry_and_a_video_with_start_time(realdata, tlog, tmp_path):
@@ -205,7 +205,7 @@ def test_ingest_with_telemetry_and_a_video_with_start_time(realdata, tlog, tmp_p
     s = ingest(src, tmp_path / "ws" / "missions" / "lab", TAX, track=tlog)
     assert s.positioned == 3
     frames = MissionStore.open(tmp_path / "ws" / "missions" / "lab").view().frames()
-    assert all(f["position"]["source"] == "tlog:flight.tlog" for f in frames)
+    assert all(f.position["source"] == "tlog:flight.tlog" for f in frames)
     # the same frames a day late: a clear error, and --offset fixes it
     late = tmp_path / "late"
     for k, p in enumerate(write_frames(late / "images", 2, start=10)):
@@ -226,7 +226,7 @@ def test_ingest_with_telemetry_and_a_video_with_start_time(realdata, tlog, tmp_p
     writer.release()
     store = MissionStore.create(tmp_path / "ws" / "missions" / "video")
     Recorder(store, ClusterDetector(), TAX, track=tlog).run(iter_source(str(video), start=start + 200))
-    times = sorted(f["position"]["time"] for f in store.view().frames())
+    times = sorted(f.position["time"] for f in store.view().frames())
     assert times == pytest.approx([start + 200 + 0.5 * k for k in range(4)], abs=0.01)
 
 

@@ -95,17 +95,17 @@ def test_a_seam_object_is_one_box_and_a_swimmer_inside_a_boat_survives(realdata,
     Recorder(store, TiledDetector(finder, 640, 0.2, full=finder, tile_batch=8), TAX).run(iter_source(str(frames)))
     view = store.view()
     merged = view.detections(kind=Kind.MERGED)
-    by_class = {d["class_name"]: d for d in merged}
+    by_class = {d.class_name: d for d in merged}
     assert sorted(by_class) == ["boat", "swimmer"] and len(merged) == 2
-    assert by_class["boat"]["box"] == list(map(float, boat))  # the seam halves joined the whole box
-    assert by_class["swimmer"]["box"] == list(map(float, swimmer))
+    assert by_class["boat"].box == tuple(map(float, boat))  # the seam halves joined the whole box
+    assert by_class["swimmer"].box == tuple(map(float, swimmer))
     raw = view.detections(kind=Kind.RAW)
-    tiles = {tuple(d["tile"]) if d.get("tile") else None for d in raw}
+    tiles = {tuple(d.tile) if d.tile else None for d in raw}
     assert None in tiles and len(tiles) >= 3  # the full frame and at least two tiles saw the boat
     for d in raw:  # frame coordinates: every raw box lies inside the pass that found it
-        if d.get("tile"):
-            x1, y1, x2, y2 = d["tile"]
-            assert x1 <= d["box"][0] and d["box"][2] <= x2 and y1 <= d["box"][1] and d["box"][3] <= y2
+        if d.tile:
+            x1, y1, x2, y2 = d.tile
+            assert x1 <= d.box[0] and d.box[2] <= x2 and y1 <= d.box[1] and d.box[3] <= y2
     shapes = {s for call in finder.calls for s in call}
     assert (640, 640, 3) in shapes and (2160, 3840, 3) in shapes
     assert max(len(c) for c in finder.calls) == 8  # tiles go through the model in batches
@@ -140,22 +140,22 @@ def tiled_4k(realdata, demo_model, tmp_path_factory):
 def test_real_4k_frames_tiled_boxes_are_in_frame_coordinates(tiled_4k):
     view = tiled_4k.view()
     raw = view.detections(kind=Kind.RAW)
-    assert any(d.get("tile") for d in raw) and any(not d.get("tile") for d in raw)
+    assert any(d.tile for d in raw) and any(not d.tile for d in raw)
     for f in view.frames():
-        assert (f["width"], f["height"]) == (3840, 2160)
-        for d in view.detections(f["frame_id"]):
-            x1, y1, x2, y2 = d["box"]
+        assert (f.width, f.height) == (3840, 2160)
+        for d in view.detections(f.frame_id):
+            x1, y1, x2, y2 = d.box
             assert 0 <= x1 < x2 <= 3840 and 0 <= y1 < y2 <= 2160
-    assert any(d["box"][0] > 640 or d["box"][1] > 640 for d in raw)  # shifted out of the first tile
+    assert any(d.box[0] > 640 or d.box[1] > 640 for d in raw)  # shifted out of the first tile
 
 
 def test_real_4k_frames_no_two_merged_boxes_overlap_unless_a_swimmer_is_guarded(tiled_4k):
     view = tiled_4k.view()
     checked = 0
     for f in view.frames():
-        merged = view.detections(f["frame_id"], kind=Kind.MERGED)
-        boxes = np.array([d["box"] for d in merged]).reshape(-1, 4)
-        guarded = np.array([bool(set(d["class_scores"]) & PROTECTED) for d in merged])
+        merged = view.detections(f.frame_id, kind=Kind.MERGED)
+        boxes = np.array([d.box for d in merged]).reshape(-1, 4)
+        guarded = np.array([bool(set(d.class_scores) & PROTECTED) for d in merged])
         i, j = np.triu_indices(len(merged), 1)
         overlap = paired_overlap(boxes[i], boxes[j], "ios")
         for a, b in zip(i[overlap >= 0.8], j[overlap >= 0.8], strict=True):

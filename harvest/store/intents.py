@@ -50,7 +50,7 @@ def remove_unfinished(store) -> int:
     removed = 0
     for frame_id, files in noted.items():
         frame = view.frame(frame_id)
-        named = set() if frame is None else {frame.get("original")} | {d.get("crop") for d in view.detections(frame_id)}
+        named = set() if frame is None else {frame.original} | {d.crop for d in view.detections(frame_id)}
         for rel in files - named:
             target = store.root / rel
             if rel.startswith(_FOLDERS) and ".." not in Path(rel).parts and target.is_file():

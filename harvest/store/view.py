@@ -14,7 +14,7 @@ manifest, when the transaction ends.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -35,8 +35,21 @@ def table_docs(table: dict) -> list[dict]:
     return [table[k] for k in sorted(table, key=int)]
 
 
+def records(make: Callable[[dict], Any], docs: Iterable[dict]) -> list:
+    """``make`` (Frame.from_doc or Detection.from_doc) of each stored doc. A doc that is no record (a
+    hand-edited log without a box, say) is a StoreError naming it, as other defects of a log are."""
+    try:
+        return [make(d) for d in docs]
+    except (KeyError, TypeError, ValueError) as exc:
+        kind = getattr(make, "__self__", make).__name__
+        raise StoreError(f"a {kind} record in the mission log is malformed ({type(exc).__name__}: {exc})") from None
+
+
 class MissionView:
-    """Queries over one committed state of a mission. Records are plain dicts (the stored JSON)."""
+    """Queries over one committed state of a mission. Frames and detections come back as
+    :class:`~harvest.types.Frame` and :class:`~harvest.types.Detection` records, made here from the
+    blocks' stored dicts (the one place records meet the log: ``from_doc`` on the way out,
+    ``to_doc`` on the way in); the mission record, skipped inputs, digests and events stay dicts."""
 
     def __init__(self, root: Path, manifest: dict, files):
         self.root = root
@@ -88,10 +101,10 @@ class MissionView:
         return None
 
     # --- queries ----------------------------------------------------------------------------------
-    def frames(self, status: str | None = None) -> list[dict]:
+    def frames(self, status: str | None = None) -> list[Frame]:
         """Frames in recording order, optionally only those of one status."""
-        out = [f for n in range(self._block_count()) for f in self._block(n).frame_docs()]
-        return out if status is None else [f for f in out if f.get("status") == status]
+        docs = (f for n in range(self._block_count()) for f in self._block(n).frame_docs())
+        return records(Frame.from_doc, (f for f in docs if status is None or f.get("status") == status))
 
     def digest_rows(self) -> list[dict]:
         """Per frame in recording order: frame_id, status, source_names and its open boxes (summaries)."""
@@ -101,16 +114,17 @@ class MissionView:
         """The blocks' digests in order (each memoises what is computed from it: see harvest.review)."""
         return [self._digest(n) for n in range(self._block_count())]
 
-    def page(self, offset: int = 0, limit: int = 50, status: str | None = None) -> list[dict]:
+    def page(self, offset: int = 0, limit: int = 50, status: str | None = None) -> list[Frame]:
         rows = self.digest_rows()
         if status is not None:
             rows = [r for r in rows if r.get("status") == status]
         wanted = rows[max(0, offset): max(0, offset) + max(0, limit)]
         return [f for f in (self.frame(r["frame_id"]) for r in wanted) if f is not None]
 
-    def frame(self, frame_id: str) -> dict | None:
+    def frame(self, frame_id: str) -> Frame | None:
         n = self._find(frame_id)
-        return None if n is None else self._block(n).frame(frame_id)
+        doc = None if n is None else self._block(n).frame(frame_id)
+        return None if doc is None else records(Frame.from_doc, [doc])[0]
 
     def has_frame(self, frame_id: str) -> bool:
         return self._find(frame_id) is not None
@@ -122,16 +136,20 @@ class MissionView:
                 return found
         return None
 
-    def detections(self, frame_id: str | None = None, kind: str | None = None) -> list[dict]:
+    def detections(self, frame_id: str | None = None, kind: str | None = None) -> list[Detection]:
         if frame_id is None:
             dets = [d for n in range(self._block_count()) for d in self._block(n).detection_docs()]
         else:
             n = self._find(frame_id)
             dets = [] if n is None else self._block(n).detections_of(frame_id)
-        return [d for d in dets if kind is None or d.get("kind") == kind]
+        return records(Detection.from_doc, (d for d in dets if kind is None or d.get("kind") == kind))
 
-    def detection(self, det_id: str) -> dict | None:
+    def detection(self, det_id: str) -> Detection | None:
         """By id: an open box is found through the digests; any other (raw, rejected) by reading blocks."""
+        doc = self._detection_doc(det_id)
+        return None if doc is None else records(Detection.from_doc, [doc])[0]
+
+    def _detection_doc(self, det_id: str) -> dict | None:
         for n in reversed(range(self._block_count())):
             frame_id = self._digest(n).by_open_box.get(det_id)
             if frame_id is not None:
@@ -334,11 +352,11 @@ class Transaction(MissionView):
     def apply_change(self, change) -> None:
         """Write a review change (harvest.review.Change): put/remove detections, set frame fields,
         record its event, and mark the event it undoes."""
-        for doc in change.put:
-            n = self._find(doc["frame_id"])
+        for det in change.put:
+            n = self._find(det.frame_id)
             if n is None:
-                raise StoreError(f"detection {doc['det_id']}: frame {doc['frame_id']} is not in the mission")
-            self._writable(n, doc["frame_id"]).put_detection(dict(doc))
+                raise StoreError(f"detection {det.det_id}: frame {det.frame_id} is not in the mission")
+            self._writable(n, det.frame_id).put_detection(det.to_doc())
         for det_id in change.remove:
             for frame_id in change.frame_ids:
                 n = self._find(frame_id)
