@@ -86,8 +86,9 @@ def wait_for(predicate, timeout=40.0, what="the store to change"):
 def fresh(store: MissionStore):
     """The log as another process sees it: read from disk now, by a store of its own."""
     view = MissionStore(store.root).view()
-    return {table: dict(enumerate(records)) for table, records in
-            (("events", view.events()), ("detections", view.detections()), ("frames", view.frames()))}
+    return {table: dict(enumerate(docs)) for table, docs in
+            (("events", view.events()), ("detections", [d.to_doc() for d in view.detections()]),
+             ("frames", [f.to_doc() for f in view.frames()]))}
 
 
 def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):

@@ -86,5 +86,5 @@ def test_a_stored_doc_that_is_no_record_is_a_store_error(tmp_path):
     path, tables = _block_file(store.root)
     del next(iter(tables["detections"].values()))["box"]
     path.write_text(json.dumps(tables))
-    with pytest.raises(StoreError, match="Detection record in the mission log is malformed"):
+    with pytest.raises(StoreError, match="Detection d1: the record in the mission log is malformed"):
         MissionStore.open(store.root).view().detections(FID)

@@ -38,11 +38,16 @@ def table_docs(table: dict) -> list[dict]:
 def records(make: Callable[[dict], Any], docs: Iterable[dict]) -> list:
     """``make`` (Frame.from_doc or Detection.from_doc) of each stored doc. A doc that is no record (a
     hand-edited log without a box, say) is a StoreError naming it, as other defects of a log are."""
+    out, doc = [], None
     try:
-        return [make(d) for d in docs]
+        for doc in docs:
+            out.append(make(doc))
     except (KeyError, TypeError, ValueError) as exc:
         kind = getattr(make, "__self__", make).__name__
-        raise StoreError(f"a {kind} record in the mission log is malformed ({type(exc).__name__}: {exc})") from None
+        name = (doc or {}).get("det_id") or (doc or {}).get("frame_id") or "?"
+        raise StoreError(f"{kind} {name}: the record in the mission log is malformed ({type(exc).__name__}: {exc})"
+                         ) from None
+    return out
 
 
 class MissionView:
