@@ -87,13 +87,13 @@ class Frame:
     def from_doc(cls, doc: dict[str, Any]) -> Frame:
         """The record of a stored frame; keys it does not know go to ``extra`` (a log written by a newer
         harvest, or edited by hand, loses nothing when a record is written back)."""
-        fields = {k: v for k, v in doc.items() if k in _FRAME_FIELDS}
-        known = len(fields)
-        fields["source_names"] = tuple(doc.get("source_names") or ())
-        if fields.get("position"):  # a record's dicts are its own: changing one leaves the cached block alone
-            fields["position"] = dict(fields["position"])
-        fields["extra"] = {k: v for k, v in doc.items() if k not in _FRAME_FIELDS} if known < len(doc) else {}
-        return _built(cls, fields, _FRAME_REQUIRED)
+        fields, extra = _split_doc(doc, _FRAME_FIELDS, _FRAME_REQUIRED, cls)
+        fields["source_names"] = tuple(fields.get("source_names") or ())
+        position = fields.get("position")
+        if position:  # a record's dicts are its own: changing one leaves the cached block alone
+            fields["position"] = dict(position)
+        fields["extra"] = extra
+        return _built(cls, fields)
 
 
 @dataclass(frozen=True)
@@ -148,18 +148,19 @@ class Detection:
     @classmethod
     def from_doc(cls, doc: dict[str, Any]) -> Detection:
         """The record of a stored detection; keys it does not know go to ``extra``. Cheap on purpose
-        (a whole-mission read makes 600,000 of these): one pass over the keys, no deep copies; the
-        JSON lists become tuples so a record cannot be changed in place."""
-        fields = {k: v for k, v in doc.items() if k in _DETECTION_FIELDS}
-        known = len(fields)
-        fields["box"] = tuple(doc["box"])
-        tile = doc.get("tile")
+        (a whole-mission read makes 600,000 of these): one copy of the doc, no deep copies; the JSON
+        lists become tuples so a record cannot be changed in place."""
+        fields, extra = _split_doc(doc, _DETECTION_FIELDS, _DETECTION_REQUIRED, cls)
+        fields["box"] = tuple(fields["box"])
+        tile = fields.get("tile")
         if tile is not None:
             fields["tile"] = tuple(tile)
-        fields["members"] = tuple(doc.get("members") or ())
-        fields["class_scores"] = dict(doc.get("class_scores") or {})
-        fields["extra"] = {k: v for k, v in doc.items() if k not in _DETECTION_FIELDS} if known < len(doc) else {}
-        return _built(cls, fields, _DETECTION_REQUIRED)
+        members = fields.get("members")
+        fields["members"] = tuple(members) if members else ()
+        scores = fields.get("class_scores")
+        fields["class_scores"] = dict(scores) if scores else {}
+        fields["extra"] = extra
+        return _built(cls, fields)
 
 
 def _required(cls) -> frozenset[str]:
@@ -167,13 +168,22 @@ def _required(cls) -> frozenset[str]:
                      if f.default is MISSING and f.default_factory is MISSING)
 
 
-def _built(cls, fields: dict[str, Any], required: frozenset[str]):
-    """A record from its fields without the dataclass ``__init__``, which sets each field through
-    ``object.__setattr__`` and doubles the cost of a whole-mission read. The fields left out have a
-    class-level default (the default_factory ones, ``class_scores`` and ``extra``, are always given)."""
+def _split_doc(doc: dict[str, Any], known: frozenset[str], required: frozenset[str], cls) -> tuple[dict, dict]:
+    """A copy of the doc's known fields, and its unknown keys (the usual doc has none: one C-level check)."""
+    fields = dict(doc)
+    extra = {}
+    if not fields.keys() <= known:
+        extra = {k: fields.pop(k) for k in fields.keys() - known}
     if not required <= fields.keys():
         missing = ", ".join(sorted(required - fields.keys()))
         raise TypeError(f"{cls.__name__} record without {missing}")
+    return fields, extra
+
+
+def _built(cls, fields: dict[str, Any]):
+    """A record from its fields without the dataclass ``__init__``, which sets each field through
+    ``object.__setattr__`` and doubles the cost of a whole-mission read. The fields left out have a
+    class-level default (the default_factory ones, ``class_scores`` and ``extra``, are always given)."""
     record = object.__new__(cls)
     record.__dict__.update(fields)
     return record

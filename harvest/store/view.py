@@ -13,6 +13,7 @@ manifest, when the transaction ends.
 
 from __future__ import annotations
 
+import gc
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from functools import cached_property
@@ -39,6 +40,9 @@ def records(make: Callable[[dict], Any], docs: Iterable[dict]) -> list:
     """``make`` (Frame.from_doc or Detection.from_doc) of each stored doc. A doc that is no record (a
     hand-edited log without a box, say) is a StoreError naming it, as other defects of a log are."""
     out, doc = [], None
+    paused = gc.isenabled()
+    if paused:  # 600,000 new records would run the collector over the whole heap many times (half the time)
+        gc.disable()
     try:
         for doc in docs:
             out.append(make(doc))
@@ -47,6 +51,9 @@ def records(make: Callable[[dict], Any], docs: Iterable[dict]) -> list:
         name = (doc or {}).get("det_id") or (doc or {}).get("frame_id") or "?"
         raise StoreError(f"{kind} {name}: the record in the mission log is malformed ({type(exc).__name__}: {exc})"
                          ) from None
+    finally:
+        if paused:
+            gc.enable()
     return out
 
 
