@@ -15,24 +15,6 @@ MATCH_IOU, MOVE_IOU = 0.5, 0.1
 KINDS = ("relabel", "move", "delete", "add")
 
 
-# --- records: dicts today, typed records (Frame / Detection) tomorrow ---------------------------------
-
-
-def _get(rec, name, default=None):
-    """A field of a frame or detection record, whether it is a dict or a typed record."""
-    if hasattr(rec, name):
-        return getattr(rec, name)
-    try:
-        return rec[name]
-    except (KeyError, TypeError):
-        return default
-
-
-def _has(rec, name) -> bool:
-    """Whether the record has the field at all (dict key or attribute)."""
-    return hasattr(rec, name) or (isinstance(rec, dict) and name in rec)
-
-
 # --- 4. the operator --------------------------------------------------------------------------------
 
 
@@ -80,21 +62,21 @@ def plan_frame(pred_boxes, pred_classes, gt_boxes, gt_classes) -> dict:
 def _open(view, frame_id: str) -> list:
     """The boxes an operator works on: merged and human, not rejected (harvest.review.open_boxes)."""
     return [d for d in view.detections(frame_id)
-            if str(_get(d, "kind")) in ("merged", "human") and str(_get(d, "status")) != "rejected"]
+            if str(d.kind) in ("merged", "human") and str(d.status) != "rejected"]
 
 
 def _boxes(dets) -> tuple[np.ndarray, np.ndarray]:
-    boxes = np.array([list(_get(d, "box")) for d in dets], dtype=np.float64).reshape(-1, 4)
-    return boxes, np.array([int(_get(d, "class_id")) for d in dets], dtype=np.int64)
+    boxes = np.array([list(d.box) for d in dets], dtype=np.float64).reshape(-1, 4)
+    return boxes, np.array([int(d.class_id) for d in dets], dtype=np.int64)
 
 
 def truth_of(truth_view) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """frame_id -> (boxes, class ids) of an ingested ground-truth mission (its human boxes)."""
     out = {}
     for f in truth_view.frames():
-        fid = _get(f, "frame_id")
+        fid = f.frame_id
         out[fid] = _boxes([d for d in truth_view.detections(fid, kind="human")
-                           if str(_get(d, "status")) != "rejected"])
+                           if str(d.status) != "rejected"])
     return out
 
 
@@ -105,12 +87,12 @@ def review_mission(store, truth: dict, taxonomy) -> list[dict]:
 
     rows = []
     for f in store.view().frames():
-        fid = _get(f, "frame_id")
+        fid = f.frame_id
         gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
         dets = _open(store.view(), fid)
         boxes, classes = _boxes(dets)
         plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
-        ids = [_get(d, "det_id") for d in dets]
+        ids = [d.det_id for d in dets]
         for p, g in plan["relabel"]:
             review.apply(store, review.relabel, ids[p], int(gt_classes[g]), taxonomy)
         for p, g in plan["move"]:
@@ -132,16 +114,16 @@ def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, 
     from harvest.merge_geometry import BOX_RULES
 
     view = store.view()
-    merge = (_get(view, "mission") or {}).get("parameters", {}).get("merge", {})
+    merge = (view.mission or {}).get("parameters", {}).get("merge", {})
     threshold, metric = float(merge.get("threshold", 0.8)), merge.get("metric", "ios")
     rules = list(BOX_RULES) if rules is None else list(rules)
     totals = {k: dict.fromkeys(("frames", "boxes", "accept", *KINDS, "corrections"), 0) for k in ["none", *rules]}
     for f in view.frames():
-        fid = _get(f, "frame_id")
+        fid = f.frame_id
         gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
         raw = view.detections(fid, kind="raw")
         boxes, classes = _boxes(raw)
-        scores = np.array([float(_get(d, "score")) for d in raw], dtype=np.float64)
+        scores = np.array([float(d.score) for d in raw], dtype=np.float64)
         candidates = {"none": (boxes, classes)}
         for rule in rules:
             m = merge_boxes(boxes, scores, classes, threshold=threshold, metric=metric,
@@ -166,7 +148,7 @@ def check_reviewed(store, truth: dict) -> dict:
     view = store.view()
     bad = uncovered = 0
     for f in view.frames():
-        fid = _get(f, "frame_id")
+        fid = f.frame_id
         gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
         boxes, classes = _boxes(_open(view, fid))
         plan = plan_frame(boxes, classes, gt_boxes, gt_classes)

@@ -81,7 +81,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the operator, beside
 
 from loop_operator import (  # noqa: E402
     KINDS,
-    _get,
     check_reviewed,
     count_without_review,
     review_mission,
@@ -304,7 +303,7 @@ def run_seed(seed: int, ws: Path, work: Path, parts: dict[str, Path], taxonomy, 
 def store_rule(store) -> str:
     from harvest.merge_geometry import DEFAULT_BOX_RULE
 
-    mission = _get(store.view(), "mission") or {}
+    mission = store.view().mission or {}
     return mission.get("parameters", {}).get("merge", {}).get("box", DEFAULT_BOX_RULE)
 
 

@@ -46,7 +46,7 @@ def main(argv=None) -> int:
         subprocess.run([sys.executable, "-m", "harvest.cli", "record", str(frames), "--mission", "real",
                         "--workspace", str(ws), "--quiet"], check=True)
         view = MissionStore.open(ws / "missions" / "real").view()
-        by_source = {Path(f["source_names"][0]).stem: f["frame_id"] for f in view.frames()}
+        by_source = {Path(f.source_names[0]).stem: f.frame_id for f in view.frames()}
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]

@@ -67,6 +67,11 @@ class ConstantDetector:
         return [RawDetections(boxes, np.array([0.6, 0.4, 0.3, 0.2]), np.array([0, 1, 0, 2])) for _ in images]
 
 
+def field(record, name: str):
+    """A record's field: typed records today, dicts in harvest before issue 12 (for the "before" runs)."""
+    return getattr(record, name) if hasattr(record, name) else record[name]
+
+
 def tiny_jpeg(rng: np.random.Generator) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(rng.integers(0, 255, (24, 32, 3), dtype=np.uint8)).save(buf, "JPEG", quality=70)
@@ -118,8 +123,8 @@ def time_open(root: Path, taxonomy) -> float:
     view = store.view()
     queue = review.review_queue(view, taxonomy)
     frame = view.frame(queue[0].frame_id)
-    review.open_boxes(view, frame["frame_id"])
-    view.detections(frame["frame_id"], kind="raw")
+    review.open_boxes(view, field(frame, "frame_id"))
+    view.detections(field(frame, "frame_id"), kind="raw")
     view.counts()
     return time.perf_counter() - t0
 
@@ -136,7 +141,7 @@ def time_actions(root: Path, det_ids: list[str], taxonomy, count: int) -> tuple[
         t1 = time.perf_counter()
         got = other.view().detection(det_id)
         t2 = time.perf_counter()
-        assert got["class_name"] == "ship", got
+        assert field(got, "class_name") == "ship", got
         edits.append(t1 - t0)
         seen.append(t2 - t1)
     return statistics.median(edits), statistics.median(seen)

@@ -106,7 +106,7 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, operator,
     ingest(frames, ws / "truth", taxonomy, names=loop.NAMES.split(","),
            class_map=dict(kv.split("=") for kv in loop.CLASS_MAP.split(",")))
     truth = operator.truth_of(MissionStore.open(ws / "truth").view())
-    assert set(truth) == {f["frame_id"] for f in store.view().frames()}
+    assert set(truth) == {f.frame_id for f in store.view().frames()}
     assert sum(len(b) for b, _ in truth.values()) == sum(
         len((frames / "labels" / f"{n}.txt").read_text().splitlines()) for n in ("13925", "774"))
 
@@ -125,7 +125,7 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, operator,
     assert before != {"unmatched_open_boxes": 0, "uncovered_objects": 0}
 
     view = store.view()
-    assert all(f["status"] == "reviewed" for f in view.frames())
+    assert all(f.status == "reviewed" for f in view.frames())
     events = [e["action"] for e in view.events()]
     assert events.count("accept") == 2
     for action, kind in (("relabel", "relabel"), ("move", "move"), ("add", "add")):
