@@ -29,7 +29,7 @@ from harvest.atomic import atomic_write_bytes, sync_all
 from harvest.classes import Taxonomy
 from harvest.media import MediaError, inside, sha256_bytes
 from harvest.store import MissionStore, StoreError
-from harvest.store.intents import forget_writes, note_writes, remove_unfinished
+from harvest.store.intents import note_writes, remove_unfinished
 from harvest.types import Detection, Frame, FrameStatus, Kind
 
 FORMATS = ("auto", "yolo", "coco", "voc")
@@ -107,7 +107,7 @@ def ingest(
 
             summary = ingest_labelled(path, target, taxonomy, label_format, class_map or {}, names, report,
                                       progress, track, offset)
-        forget_writes(target)
+        remove_unfinished(MissionStore(target))  # noted files no committed record names (a frame taken meanwhile)
         return summary
     finally:
         lock.release()

@@ -39,7 +39,7 @@ from harvest.merge import merge_boxes
 from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.sources import RecordError, SourceItem, SourceProblem, describe_source, iter_source
 from harvest.store import MissionStore, StoreError
-from harvest.store.intents import forget_writes, note_writes, remove_unfinished
+from harvest.store.intents import note_writes, remove_unfinished
 from harvest.store.mission import utc_now
 from harvest.tiles import tile_of
 from harvest.types import Detection, Frame, Kind
@@ -166,7 +166,7 @@ class Recorder:
         try:
             summary.orphans_removed = remove_unfinished(self.store)
             self._run(items, summary, progress)
-            forget_writes(self.store.root)  # every file noted is named by a committed record now
+            remove_unfinished(self.store)  # a noted file no committed record names (a frame another process took)
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into one: what was taken is committed
             summary.interrupted = True  # (the notes stay: the next run checks them, whatever landed)
         finally:
@@ -175,14 +175,15 @@ class Recorder:
         return summary
 
     def _run(self, items, summary: RecordSummary, progress) -> None:
-        rows = self.store.view().digest_rows()  # the blocks' digests: a start costs little at 100,000 frames
+        start_view = self.store.view()
+        rows = start_view.digest_rows()  # the blocks' digests: a start costs little at 100,000 frames
         # A frame is known once the model has run on it. Frames that came in as labelled ground
         # truth (ingest) have no predictions yet: recording them adds the model's boxes as pending
         # predictions beside the labels, which stay the truth.
         known = {r["frame_id"] for r in rows if r.get("predicted", True)}
         self._ground_truth = {r["frame_id"] for r in rows if not r.get("predicted", True)}
         known_at_start = frozenset(known)
-        known_sources: set[str] = set()  # names met in this run (the commit skips names a frame has)
+        known_sources: set[str] = set()  # names met in this run
         pending = _Pending()
         batch: list[tuple[SourceItem, DecodedImage]] = []
         last_commit = time.perf_counter()
@@ -232,9 +233,11 @@ class Recorder:
                     continue
                 if sha in known:
                     summary.already += 1
-                    if item.name not in known_sources:
-                        pending.source_names.append((sha, item.name))
+                    if item.name not in known_sources:  # the same bytes under another name: note the name
                         known_sources.add(item.name)
+                        had = start_view.frame(sha) if sha in known_at_start else None  # reads its block
+                        if had is None or item.name not in had.source_names:
+                            pending.source_names.append((sha, item.name))
                     continue
                 if isinstance(decoded, SourceProblem):
                     self._problem(decoded, pending, summary)

@@ -143,8 +143,8 @@ def delete(view: MissionView, det_ids) -> Change:
 def split(view: MissionView, det_id: str) -> Change:
     """Undo the merge filter for one box: each raw member becomes a box of its own to review."""
     old = _editable(view, det_id)
-    members = [view.detection(m) for m in old.members]
-    members = [m for m in members if m is not None]
+    in_frame = {d.det_id: d for d in view.detections(old.frame_id)}  # its members are boxes of its frame
+    members = [in_frame[m] for m in old.members if m in in_frame]
     if len(members) < 2:
         raise ReviewError(f"detection {det_id} is not a merge of several boxes")
     news = [Detection(det_id=str(uuid.uuid4()), frame_id=old.frame_id, box=m.box, class_id=m.class_id,

@@ -152,12 +152,71 @@ def test_two_reviewers_and_a_recorder_write_one_mission_of_many_blocks_at_once(t
     manifest = json.loads((mission / "log.json").read_text())
     assert len(manifest["segments"]) == 126 // 8 + 1 and len(manifest["journal"]) == 96 // 8
     named = {s["file"] for s in manifest["segments"].values()} | {s["digest"] for s in manifest["segments"].values()}
-    backup = json.loads((mission / "log.json.bak").read_text())
-    named |= {s["file"] for s in backup["segments"].values()} | {s["digest"] for s in backup["segments"].values()}
-    named |= {j["file"] for m in (manifest, backup) for j in m["journal"].values()}
+    named |= {j["file"] for j in manifest["journal"].values()}
+    retired = {r["file"] for r in manifest["log"]["1"]["retired"]}
     on_disk = {f"log/{p.name}" for p in (mission / "log").iterdir()}
-    assert on_disk <= named  # superseded blocks are collected: only the current and previous state stay
+    assert named <= on_disk and on_disk <= named | retired  # nothing unnamed: superseded files wait, retired
+    assert retired & on_disk  # (superseded less than GRACE_S ago, for readers of an older state)
     # and the last of them can be undone
     last = view.events()[-1]
     review.apply(MissionStore.open(mission), review.undo)
     assert MissionStore.open(mission).view().events()[-1]["undoes"] == last["event_id"]
+
+
+def test_a_reader_of_an_older_state_still_reads_it_and_retired_files_go_after_the_grace(tmp_path, monkeypatch):
+    import harvest.store.files as files
+    import harvest.store.segments as layout
+
+    monkeypatch.setattr(layout, "SEGMENT_FRAMES", 8)
+    merged = _mission_of_many_blocks(tmp_path / "m", 40)  # 5 blocks
+    reader = MissionStore.open(tmp_path / "m").view()  # an export begins: it has read no block yet
+    app, taxonomy = MissionStore.open(tmp_path / "m"), load_taxonomy()
+    for det_id in merged[:2] + merged[:2]:  # block 0 superseded four times
+        review.apply(app, review.relabel, det_id, taxonomy.resolve("ship"), taxonomy)
+    assert len(reader.frames()) == 40 and reader.detection(merged[0]).class_name == "boat"  # its own state
+    retired = json.loads((tmp_path / "m" / "log.json").read_text())["log"]["1"]["retired"]
+    assert len(retired) >= 6 and all((tmp_path / "m" / r["file"]).is_file() for r in retired)
+    monkeypatch.setattr(files, "GRACE_S", 0.0)
+    review.apply(app, review.relabel, merged[10], taxonomy.resolve("ship"), taxonomy)
+    left = json.loads((tmp_path / "m" / "log.json").read_text())["log"]["1"]["retired"]
+    assert {r["file"] for r in left}.isdisjoint(r["file"] for r in retired)  # the old ones are gone
+    assert not any((tmp_path / "m" / r["file"]).exists() for r in retired)
+
+
+def test_a_mission_recorded_anew_in_the_same_folder_is_not_served_from_a_cache(tmp_path):
+    def one_frame_mission(name: str):
+        store = MissionStore.create(tmp_path / "m")
+        with store.transaction() as tx:
+            tx.add_frame(Frame(frame_id=name * 64, original="originals/x.jpg", source_names=(name,), width=8,
+                               height=8))
+        return store
+
+    app = one_frame_mission("a")  # the app has it open
+    assert [f.frame_id for f in app.view().frames()] == ["a" * 64]
+    shutil.rmtree(tmp_path / "m")
+    one_frame_mission("b")
+    assert [f.frame_id for f in app.view().frames()] == ["b" * 64]
+
+
+def test_a_box_of_a_frame_the_log_lacks_is_kept_and_read_by_another_process(tmp_path):
+    store = MissionStore.create(tmp_path / "m")
+    with store.transaction() as tx:
+        tx.add_frame(Frame(frame_id="f" * 64, original="originals/f.jpg", source_names=("f",), width=8, height=8))
+        tx.add_detections([Detection(det_id=d, frame_id=fid, box=(1.0, 1.0, 4.0, 4.0), class_id=0,
+                                     class_name="boat", score=0.5, kind=Kind.MERGED)
+                           for d, fid in (("known", "f" * 64), ("stray", "0" * 64))])
+    fresh = MissionStore(tmp_path / "m").view()
+    assert {d.det_id for d in fresh.detections()} == {"known", "stray"}
+    assert [d.det_id for d in fresh.detections("f" * 64)] == ["known"]
+
+
+def test_an_old_log_that_cannot_be_migrated_here_is_read_in_memory(tmp_path):
+    """As on a read-only disk: the lock file cannot be created (here a folder holds its name, which
+    stops root too), so open() leaves the old log as it is and views cut it in memory."""
+    mission = tmp_path / "m"
+    shutil.copytree(SCHEMA2, mission)
+    (mission / ".log.lock").mkdir()
+    before = (mission / "log.json").read_bytes()
+    view = MissionStore.open(mission).view()
+    assert len(view.frames()) == 4 and len(view.events()) == 5
+    assert (mission / "log.json").read_bytes() == before and not (mission / "log").exists()

@@ -5,9 +5,10 @@ A recorder or an ingest writes originals and crops first and commits the log tha
 Killed in between, it leaves files no record names. Finding those by listing ``originals/`` and
 ``crops/`` against every record costs the whole mission at each start (100,000 frames, 600,000
 crops); instead each writer appends ``[frame_id, [files]]`` lines to ``.writing`` in the mission
-folder before it writes them, and removes the file once everything it noted is committed. The next
-writer (it holds the writer lock) reads only those lines: a noted file its frame's committed records
-do not name is removed. The cost is that of the killed run, not of the mission.
+folder before it writes them. At the end of a run, and at the start of the next one (after a kill),
+the writer (it holds the writer lock) reads only those lines: a noted file its frame's committed
+records do not name is removed, then the notes. The cost is that of the run, not of the mission. The
+notes are not fsynced: after a power cut an image may be on disk without its note, and stays.
 """
 
 from __future__ import annotations

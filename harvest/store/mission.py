@@ -8,7 +8,7 @@ lazily, from a cache keyed by file name (a file never changes once written). Wri
 writes each changed block under a new name and renames the new manifest over the old one: that rename
 is the commit, so a commit is atomic however many blocks it touched, and a process killed before it
 leaves only files no manifest names (removed at the next commit). The previous manifest stays as
-``log.json.bak``, and the files it names are kept until the commit after.
+``log.json.bak``; superseded files stay for harvest.store.files.GRACE_S, for readers of an older state.
 
 A log written by an older harvest (one whole ``log.json``) is migrated on :meth:`open`, atomically:
 the blocks are written first, then the manifest replaces the old file, which stays as
@@ -18,8 +18,8 @@ memory.
 
 from __future__ import annotations
 
-import json
 import os
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -28,92 +28,37 @@ from typing import Any
 from filelock import FileLock, Timeout
 
 from harvest.atomic import atomic_write_bytes, fsync_files
+from harvest.store.files import LogFiles, collect, highest_commit, named_files, retire
 from harvest.store.log_file import StoreError, encode, file_stamp, read_log, write_log
 from harvest.store.schema import SCHEMA_VERSION, migrate, schema_version
 from harvest.store.segments import (
     JOURNAL_EVENTS,
     LOG_DIR,
     SEGMENT_FRAMES,
-    Block,
     Digest,
-    Journal,
     digest_file,
     events_file,
     frames_file,
     split_whole_log,
 )
-from harvest.store.view import MissionView, Transaction, table_docs, utc_now
+from harvest.store.transaction import Transaction
+from harvest.store.view import MissionView, utc_now
 
 LOCK_TIMEOUT_S = 60.0
 __all__ = ["MissionStore", "MissionView", "StoreError", "Transaction", "utc_now"]
 
 
-class _Files:
-    """Parsed log files by name. A name is never reused for other content, so nothing here goes stale."""
-
-    def __init__(self, root: Path):
-        self.root = root
-        self._parsed: dict[str, Any] = {}
-
-    def _load(self, name: str, make):
-        if name not in self._parsed:
-            path = self.root / name
-            try:
-                raw = path.read_bytes()
-            except FileNotFoundError:
-                raise StoreError(f"{path}: missing (the mission changed since this view was taken; "
-                                 "take a new view)") from None
-            try:
-                data = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                raise StoreError(f"{path}: not valid JSON ({exc})") from None
-            self._parsed[name] = make(data)
-        return self._parsed[name]
-
-    def block(self, name: str) -> Block:
-        return self._load(name, Block)
-
-    def digest(self, name: str) -> Digest:
-        return self._load(name, lambda data: Digest(table_docs(data.get("digest", {}))))
-
-    def journal(self, name: str) -> Journal:
-        return self._load(name, Journal)
-
-    def locate(self, segments: list[dict]) -> dict[str, int]:
-        """frame_id -> block number over all of ``segments``: one index for the process, brought up
-        to date from the digests that changed since it was last asked (frames never leave a block,
-        so an index that is ahead of an older view still points to the right block)."""
-        index, indexed = self.__dict__.setdefault("_index", {}), self.__dict__.setdefault("_indexed", {})
-        for seg in segments:
-            n, name = seg["number"], seg["digest"]
-            if indexed.get(n) != name:
-                for frame_id in self.digest(name).by_frame:
-                    index[frame_id] = n
-                indexed[n] = name
-        return index
-
-    def put(self, name: str, parsed) -> None:
-        self._parsed[name] = parsed
-
-    def keep_only(self, names: set[str]) -> None:
-        for name in [n for n in self._parsed if n not in names]:
-            del self._parsed[name]
-
-
-def named_files(manifest: dict) -> set[str]:
-    out = set()
-    for seg in manifest.get("segments", {}).values():
-        out.update((seg["file"], seg["digest"]))
-    out.update(j["file"] for j in manifest.get("journal", {}).values())
-    return out
-
-
 def _commit_number(manifest: dict) -> int:
-    return int(next(iter(manifest.get("log", {}).values()), {}).get("commit", 0))
+    return int(_log_record(manifest).get("commit", 0))
 
 
-def _layout(commit: int) -> dict:
-    return {"1": {"commit": commit, "segment_frames": SEGMENT_FRAMES, "journal_events": JOURNAL_EVENTS,
+def _log_record(manifest: dict) -> dict:
+    return next(iter(manifest.get("log", {}).values()), {})
+
+
+def _layout(commit: int, log_id: str | None = None, retired: list | None = None) -> dict:
+    return {"1": {"commit": commit, "id": log_id or uuid.uuid4().hex, "segment_frames": SEGMENT_FRAMES,
+                  "journal_events": JOURNAL_EVENTS, "retired": retired or [],
                   "about": "frames and detections in blocks under log/; this file names the current file of each"}}
 
 
@@ -127,7 +72,7 @@ class MissionStore:
         self.log_path = self.root / self.LOG_NAME
         self.lock_timeout = lock_timeout
         self._lock = FileLock(str(self.root / ".log.lock"), timeout=lock_timeout)
-        self._files = _Files(self.root)
+        self._files = LogFiles(self.root)
         self._cached: tuple[tuple | None, MissionView] | None = None
 
     @property
@@ -156,7 +101,8 @@ class MissionStore:
 
     @classmethod
     def open(cls, root: str | Path) -> MissionStore:
-        """The mission at ``root``; a log of an older layout is migrated here, once, atomically."""
+        """The mission at ``root``; a log of an older layout is migrated here, once, atomically (where
+        the folder can be written: a read-only copy is read in memory)."""
         store = cls(root)
         if not store.log_path.is_file():
             raise StoreError(f"{store.log_path}: no mission log here")
@@ -165,8 +111,11 @@ class MissionStore:
         except StoreError:
             return store  # a broken log: every read and write names the problem, and it stays as it is
         if old:
-            with store._locked():
-                store._manifest_for_write()
+            try:
+                with store._locked():
+                    store._manifest_for_write()
+            except OSError:
+                pass  # read-only, or no room: views of it are built in memory, and writes will say why
         return store
 
     def writer_lock(self) -> FileLock:
@@ -187,7 +136,11 @@ class MissionStore:
         if self._cached is not None and self._cached[0] == stamp:
             return self._cached[1]
         raw = read_log(self.log_path)
-        manifest = self._manifest_in_memory(raw) if schema_version(raw) < SCHEMA_VERSION else self._checked(raw)
+        if schema_version(raw) < SCHEMA_VERSION:
+            manifest = self._manifest_in_memory(raw)
+        else:
+            manifest = self._checked(raw)
+            self._files.bind(_log_record(manifest).get("id"))
         if self._cached is not None:  # parsed files neither this state nor the one before names: dropped
             self._files.keep_only(named_files(manifest) | named_files(self._cached[1]._manifest))
         view = MissionView(self.root, manifest, self._files)
@@ -198,6 +151,11 @@ class MissionStore:
         migrate(manifest, str(self.log_path))  # refuses a newer schema
         for table in ("mission", "segments", "journal", "skipped"):
             manifest.setdefault(table, {})
+        for table in ("segments", "journal"):
+            for doc in manifest[table].values():
+                if not (isinstance(doc, dict) and isinstance(doc.get("number"), int) and "file" in doc
+                        and (table == "journal" or "digest" in doc)):
+                    raise StoreError(f"{self.log_path}: a record of table {table!r} is not a block entry: {doc!r}")
         return manifest
 
     def _split(self, raw: dict) -> tuple[dict, dict[str, Any]]:
@@ -205,7 +163,7 @@ class MissionStore:
         Its commit number is past any file already in log/, so no name is ever reused."""
         log, _ = migrate(raw, str(self.log_path))
         blocks, journals = split_whole_log(log)
-        commit = 1 + _highest_commit(self.root / LOG_DIR)
+        commit = 1 + highest_commit(self.root / LOG_DIR)
         pieces: dict[str, Any] = {}
         segments, journal = {}, {}
         for n, block in enumerate(blocks):
@@ -219,10 +177,14 @@ class MissionStore:
         mission["schema_version"] = SCHEMA_VERSION
         manifest = {"mission": {"1": mission}, "log": _layout(commit), "segments": segments, "journal": journal,
                     "skipped": {str(k + 1): d for k, d in enumerate(log.get("skipped", {}).values())}}
+        for table, docs in log.items():  # a table this harvest does not know stays, in the manifest
+            if table not in ("mission", "frames", "detections", "skipped", "events"):
+                manifest[table] = docs
         return manifest, pieces
 
     def _manifest_in_memory(self, raw: dict) -> dict:
         manifest, pieces = self._split(raw)
+        self._files.bind(_log_record(manifest).get("id"))
         for name, parsed in pieces.items():
             self._files.put(name, parsed)
         return manifest
@@ -233,13 +195,17 @@ class MissionStore:
         if schema_version(raw) >= SCHEMA_VERSION:
             return self._checked(raw)
         manifest, pieces = self._split(raw)
+        self._files.bind(_log_record(manifest).get("id"))
         for name, parsed in pieces.items():
             atomic_write_bytes(self.root / name, encode(_payload(parsed)), fsync=False)
             self._files.put(name, parsed)
         os.sync()  # every block on disk before the manifest that names them
         keep = self.log_path.with_name(self.log_path.name + ".schema2")
         if not keep.exists():
-            os.link(self.log_path, keep)
+            try:
+                os.link(self.log_path, keep)
+            except OSError:  # no hard links on this file system
+                atomic_write_bytes(keep, self.log_path.read_bytes())
         write_log(self.log_path, manifest)
         self._cached = None
         return manifest
@@ -253,13 +219,15 @@ class MissionStore:
         """
         with self._locked():
             before = self._manifest_for_write()
+            self._files.bind(_log_record(before).get("id"))
             tx = Transaction(self.root, before, self._files)
             yield tx
             if tx.changed:
                 self._commit(tx, before)
 
     def _commit(self, tx: Transaction, before: dict) -> None:
-        commit = _commit_number(before) + 1
+        (self.root / LOG_DIR).mkdir(exist_ok=True)
+        commit = 1 + max(_commit_number(before), highest_commit(self.root / LOG_DIR))  # no name is reused
         names, journal_names = {}, {}
         written = []
         for n, block in tx.changed_blocks().items():
@@ -269,8 +237,9 @@ class MissionStore:
             journal_names[n] = events_file(n, commit)
             written.append((journal_names[n], part, part.tables()))
         manifest = tx.manifest_after(names, journal_names)
-        manifest["log"] = _layout(commit)
-        (self.root / LOG_DIR).mkdir(exist_ok=True)
+        old_log = _log_record(before)
+        retired, keep = retire(before, manifest, list(old_log.get("retired") or []))
+        manifest["log"] = _layout(commit, old_log.get("id"), retired)
         for name, parsed, tables in written:
             payload = encode(tables if tables is not None else _payload(parsed))
             atomic_write_bytes(self.root / name, payload, fsync=False)
@@ -279,16 +248,7 @@ class MissionStore:
         for name, parsed, _ in written:
             self._files.put(name, parsed)
         self._cached = None
-        self._collect(named_files(manifest) | named_files(before))
-
-    def _collect(self, keep: set[str]) -> None:
-        """Remove block files neither the new nor the previous manifest names (superseded, or left by
-        a killed writer); the cache keeps only what is named."""
-        folder = self.root / LOG_DIR
-        for entry in os.scandir(folder):
-            rel = f"{LOG_DIR}/{entry.name}"
-            if entry.is_file() and not entry.name.startswith(".") and rel not in keep:
-                Path(entry.path).unlink(missing_ok=True)
+        collect(self.root, keep)
         self._files.keep_only(keep)
 
     @contextmanager
@@ -300,15 +260,6 @@ class MissionStore:
             raise StoreError(
                 f"{self.log_path}: locked by another process for over {self.lock_timeout:g} s"
             ) from None
-
-
-def _highest_commit(folder: Path) -> int:
-    """The highest commit number in the names of log/ (0 when there is none)."""
-    if not folder.is_dir():
-        return 0
-    numbers = [int(parts[1]) for parts in (e.name.split(".") for e in os.scandir(folder))
-               if len(parts) == 3 and parts[1].isdigit()]
-    return max(numbers, default=0)
 
 
 def _payload(parsed) -> Any:

@@ -4,9 +4,10 @@ Why segments: a log that is one file costs the whole mission at every commit and
 100,000 frames one relabel took seconds. Here each block of ``SEGMENT_FRAMES`` frames (with their
 detections) is a TinyDB file of its own, ``log/frames-<block>.<commit>.json``, and beside it a digest,
 ``log/digest-<block>.<commit>.json``: per frame only what the review queue and the lookups need (its
-status, source names and open boxes). A commit rewrites the blocks it touched, then the small manifest
-``log.json`` that names the current file of every block: that rename is the commit. Files are never
-changed once written (a new commit writes a new name), so a reader can cache them by name forever.
+status and a summary of its open boxes, :func:`open_summary`). A commit rewrites the blocks it touched,
+then the small manifest ``log.json`` that names the current file of every block: that rename is the
+commit. Files are never changed once written (a new commit writes a new name), so a reader can cache
+them by name (harvest.store.files).
 
 The audit trail is a journal of the same kind: ``log/events-<block>.<commit>.json``, ``JOURNAL_EVENTS``
 events a block, appended to the newest one.
@@ -52,12 +53,10 @@ class Block:
 
     def __init__(self, tables: dict):
         self.frames: dict[str, dict] = tables.get("frames", {})
-        detections: dict[str, dict] = tables.get("detections", {})
-        self._stored: dict[str, dict] = {}  # records as read from the file, while unchanged: written as they are
-        if any("frame" in d for d in detections.values()):  # as stored: the frame by its key in this block
-            self._stored = detections
-            detections = {k: _with_frame_id(d, self.frames) for k, d in detections.items()}
-        self.detections = detections
+        stored: dict[str, dict] = tables.get("detections", {})
+        # as stored, a detection names its frame by the frame's key in this block; in memory, by its id
+        self._stored = {k: d for k, d in stored.items() if "frame" in d}  # written back as they are, while unchanged
+        self.detections = {k: _with_frame_id(d, self.frames) if "frame" in d else d for k, d in stored.items()}
 
     def copy(self) -> Block:
         """A copy to change: the tables are new, the records shared (they are replaced, never changed)."""
