@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from harvest.metrics import one_to_one
+
 MATCH_IOU, MOVE_IOU = 0.5, 0.1
 KINDS = ("relabel", "move", "delete", "add")
 
@@ -35,15 +37,8 @@ def plan_frame(pred_boxes, pred_classes, gt_boxes, gt_classes) -> dict:
     pc = np.asarray(pred_classes, dtype=np.int64).reshape(-1)
     gc = np.asarray(gt_classes, dtype=np.int64).reshape(-1)
     iou = _iou(pb, gb)
-    ip, ig = np.nonzero(iou >= MOVE_IOU)
-    order = np.lexsort((ig, ip, -iou[ip, ig]))
-    used_p, used_g, pairs = set(), set(), []
-    for k in order:
-        p, g = int(ip[k]), int(ig[k])
-        if p not in used_p and g not in used_g:
-            used_p.add(p)
-            used_g.add(g)
-            pairs.append((p, g))
+    pairs = one_to_one(pb, gb, MOVE_IOU)  # the evaluation's own greedy pairing, highest IoU first
+    used_p, used_g = {p for p, _ in pairs}, {g for _, g in pairs}
     plan = {"accept": [], "relabel": [], "move": [], "delete": [], "add": []}
     for p, g in pairs:
         if pc[p] != gc[g]:

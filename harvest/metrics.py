@@ -284,7 +284,7 @@ def confusion_matrix(images: Iterable[ImageResult], n_classes: int, *, iou: floa
     for im in images:
         keep = im.pred_scores >= conf
         pb, pc = im.pred_boxes[keep], im.pred_classes[keep]
-        pairs = _one_to_one(pb, im.gt_boxes, iou)
+        pairs = one_to_one(pb, im.gt_boxes, iou)
         matched_p = np.zeros(len(pb), dtype=bool)
         matched_g = np.zeros(len(im.gt_boxes), dtype=bool)
         for p, g in pairs:
@@ -295,7 +295,7 @@ def confusion_matrix(images: Iterable[ImageResult], n_classes: int, *, iou: floa
     return m
 
 
-def _one_to_one(a: np.ndarray, b: np.ndarray, thr: float) -> list[tuple[int, int]]:
+def one_to_one(a: np.ndarray, b: np.ndarray, thr: float) -> list[tuple[int, int]]:
     """Greedy one-to-one pairs of rows of ``a`` and ``b`` with IoU >= thr, best IoU first."""
     if len(a) == 0 or len(b) == 0:
         return []
