@@ -16,10 +16,11 @@ export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 help:
 	@echo "make demo   create .venv, install, run the merge demo on a generated scene"
 	@echo "make test   install and run the whole test suite"
-	@echo "make bench  benchmarks against SAHI and supervision (slow; installs them in .venv)"
+	@echo "make bench  benchmarks: merge vs SAHI and supervision, recording per format, tiles, the app, the mission log (slow)"
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, ~35 min on CPU)"
+	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (~50 min on CPU; LOOP_ARGS=...)"
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)

@@ -181,6 +181,11 @@ def main(argv=None) -> int:
     fmt_rows = []
     if a.formats_frames:
         images = sorted((REALDATA / "seadronessee" / "val" / "images").glob("*.jpg"))[: a.formats_frames]
+        if not images:
+            print(f"no SeaDronesSee frames under {REALDATA}: the per-format run needs ../shared/realdata "
+                  "(skipped)", file=sys.stderr)
+            a.formats_frames = 0
+    if a.formats_frames:
         with tempfile.TemporaryDirectory(prefix="harvest-bench-formats-") as tmp:
             frames = Path(tmp) / "frames"
             frames.mkdir()

@@ -243,8 +243,9 @@ def _model_parser(sub) -> None:
     exp.add_argument("weights", metavar="WEIGHTS", help="a local .pt")
     exp.add_argument("--format", required=True, choices=FORMATS, help="onnx (ONNX Runtime), openvino (Intel CPUs), "
                      "ncnn (ARM boards)")
-    exp.add_argument("--imgsz", type=_positive, default=640,
-                     help="trace size, a multiple of 32; NCNN runs at this size only (default: %(default)s)")
+    exp.add_argument("--imgsz", type=_positive, default=None,
+                     help="trace size, a multiple of 32; NCNN runs every pass at this size only (default: for NCNN "
+                     "the tile size the model's card records at, e.g. 320 for the bundled SDS model; else 640)")
     exp.add_argument("--half", action="store_true",
                      help="FP16: OpenVINO (FP16 weights; OpenVINO may then compute in bf16/fp16, boxes can move "
                      "slightly) and NCNN (fp16 storage, for ARM); refused for ONNX on a CPU, where ONNX Runtime has "

@@ -138,29 +138,28 @@ def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) ->
     log_path = src / MissionStore.LOG_NAME
     try:  # read as it is: the source folder is never written (an older layout is converted in memory)
         source = MissionStore(src).view()
-        frames = source.frames()
-        dets_by_frame: dict[str, list[Detection]] = {}
-        for det in source.detections():
-            dets_by_frame.setdefault(det.frame_id, []).append(det)
+        entries = list(source.each_frame())
         source_events = source.events()
     except StoreError as exc:
         raise IngestError(str(exc)) from None
     same_folder = src.resolve() == target_root.resolve()
     known = _known_frames(target_root)
     good: list[tuple[Frame, list[Detection]]] = []
-    for frame in frames:
+    for name, frame, dets, problem in entries:
         if progress is not None:
             progress.update(1)
         try:
-            frame_id = _check_frame(src, frame, dets_by_frame.get(frame.frame_id, []))
+            if problem is not None:
+                raise ValueError(problem)
+            frame_id = _check_frame(src, frame, dets)
         except (MediaError, StoreError, KeyError, TypeError, ValueError) as exc:
-            summary.skipped.append((f"{log_path} frame {frame.frame_id}", str(exc)))
-            report(f"{log_path} frame {frame.frame_id}", str(exc))
+            summary.skipped.append((f"{log_path} frame {name}", str(exc)))
+            report(f"{log_path} frame {name}", str(exc))
             continue
         if frame_id in known:
             summary.already += 1
             continue
-        good.append((frame, dets_by_frame.get(frame_id, [])))
+        good.append((frame, dets))
     if same_folder:
         summary.already += len(good)
         good = []

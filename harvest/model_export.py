@@ -41,9 +41,9 @@ REQUIREMENTS: dict[str, tuple[str, ...]] = {
     # what ultralytics/engine/exporter.py (8.4) checks before each export, onnxslim and onnxruntime
     # because simplify is on; NCNN's pnnx pin (==20260526) is Ultralytics' caution about one release,
     # any pnnx that ships its executable converts (checked in tests/test_model_export.py)
-    "onnx": ("onnx>=1.12.0,<2.0.0", "onnxslim>=0.1.82", "onnxruntime"),
+    "onnx": ("onnx>=1.12.0,<2.0.0", "onnxslim>=0.1.82", "onnxruntime|onnxruntime-gpu|onnxruntime-openvino"),
     "openvino": ("openvino>=2024.0.0",),
-    "ncnn": ("ncnn", "pnnx"),
+    "ncnn": ("ncnn", "pnnx!=20260704"),  # 20260704 segfaults NCNN inference (pnnx issue 293)
 }
 
 
@@ -91,15 +91,22 @@ def missing_requirements(fmt: str) -> list[str]:
     from packaging.requirements import Requirement
 
     missing = []
-    for text in REQUIREMENTS[fmt]:
-        req = Requirement(text)
-        try:
-            version = metadata.version(req.name)
-        except metadata.PackageNotFoundError:
-            missing.append(text)
-            continue
-        if req.specifier and not req.specifier.contains(version, prereleases=True):
-            missing.append(f"{text} (found {version})")
+    for text in REQUIREMENTS[fmt]:  # "a|b": any one of them (the exporter takes any onnxruntime build)
+        problems = []
+        for option in text.split("|"):
+            req = Requirement(option)
+            try:
+                version = metadata.version(req.name)
+            except metadata.PackageNotFoundError:
+                problems.append(option)
+                continue
+            if req.specifier and not req.specifier.contains(version, prereleases=True):
+                problems.append(f"{option} (found {version})")
+                continue
+            problems = []
+            break
+        if problems:
+            missing.append(" or ".join(problems))
     if fmt == "ncnn" and "pnnx" not in " ".join(missing) and pnnx_executable() is None:
         missing.append("the pnnx executable (the pnnx wheel ships it; Ultralytics would download one)")
     return missing
@@ -139,17 +146,32 @@ def source_card(weights: Path) -> dict:
     return data if isinstance(data, dict) else {}
 
 
-def export_model(weights: str | Path, fmt: str, *, imgsz: int = 640, half: bool = False,
+def default_imgsz(fmt: str, card: dict) -> int:
+    """The size to export at when none is asked: a fixed-size format (NCNN) runs every pass at it, so
+    it is the size the model's card records tiles at (the SDS model: 320), else the trace size 640."""
+    recording = card.get("recording") or {}
+    if fmt not in ("onnx", "openvino") and recording.get("tile"):
+        return int(recording.get("tile_imgsz") or recording["tile"])
+    return 640
+
+
+def export_model(weights: str | Path, fmt: str, *, imgsz: int | None = None, half: bool = False,
                  device: str = "cpu") -> ExportResult:
-    """Export ``weights`` (a local .pt) to ``fmt`` beside it, with its card; see the module docstring."""
+    """Export ``weights`` (a local .pt) to ``fmt`` beside it, with its card; see the module docstring.
+    ``imgsz`` None: :func:`default_imgsz`."""
     weights = Path(weights)
     preflight(fmt, half, device)
     if not weights.is_file() or model_format(weights) != "pt":
         raise ExportError(f"{weights}: not a local .pt weights file")
+    if imgsz is None:
+        imgsz = default_imgsz(fmt, source_card(weights))
     if imgsz < 32 or imgsz % 32:
         raise ExportError(f"--imgsz {imgsz}: the model's stride is 32; choose a multiple of 32, e.g. 320 or 640")
-    import_ultralytics()
-    from ultralytics import YOLO
+    try:
+        import_ultralytics()
+        from ultralytics import YOLO
+    except ImportError as exc:  # the edge extra alone does not bring the detector
+        raise ExportError(f"{exc}; the exporter needs Ultralytics: pip install -e '.[yolo,edge]'") from None
 
     dynamic = fmt in ("onnx", "openvino")
     started = time.perf_counter()

@@ -184,7 +184,11 @@ def undo(view: MissionView, frame_id: str | None = None) -> Change:
         if frame_id is not None and frame_id not in event.get("frame_ids", []):
             continue
         before, after = event.get("before", {}), event.get("after", {})
-        put = tuple(Detection.from_doc(doc) for doc in before.values() if doc is not None)
+        try:
+            put = tuple(Detection.from_doc(doc) for doc in before.values() if doc is not None)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ReviewError(f"event {event.get('event_id')} ({event.get('action')}) cannot be undone: a record "
+                              f"in it is malformed ({type(exc).__name__}: {exc})") from None
         remove = tuple(det for det in after if before.get(det) is None)
         frames = dict(event.get("frames_before") or {})
         ev = _event("undo", event.get("frame_ids", []), after, before, event.get("frames_after"), frames,

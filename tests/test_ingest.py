@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -152,6 +153,20 @@ def test_mission_folder_defects_each_skip_their_frame(tmp_path, taxonomy):
     assert any("does not match its sha256" in r for r in reasons)
     assert any("leaves its folder" in r for r in reasons)
     assert not (tmp_path / "etc").exists()
+
+
+def test_a_hand_broken_record_skips_its_frame_not_the_mission(tmp_path, taxonomy):
+    src = _recorded_mission(tmp_path)
+    manifest = json.loads((src / "log.json").read_text())
+    block_file = src / manifest["segments"]["1"]["file"]
+    block = json.loads(block_file.read_text())
+    first = next(iter(block["detections"].values()))
+    first["box"] = None  # a hand edit that breaks one detection
+    block_file.write_text(json.dumps(block))
+    broken = block["frames"][first["frame"]]["frame_id"]
+    summary = ingest(src, tmp_path / "ws" / "m", taxonomy)
+    assert summary.frames == 3 and [name for name, _ in summary.skipped] == [f"{src / 'log.json'} frame {broken}"]
+    assert "malformed" in summary.skipped[0][1]
 
 
 def test_a_malformed_mission_log_is_refused_and_nothing_changes(tmp_path, taxonomy):

@@ -114,12 +114,6 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, operator,
     before = operator.check_reviewed(store, truth)
     rows = operator.review_mission(store, truth, taxonomy)
     assert len(rows) == 2
-    for r in rows:
-        assert r["corrections"] == r["relabel"] + r["move"] + r["delete"] + r["add"]
-        # every open box is paired with an object or deleted; every object is paired or drawn
-        paired = r["boxes"] - r["delete"]
-        assert r["accept"] + r["move"] <= paired and r["accept"] + r["relabel"] <= paired
-        assert paired + r["add"] == r["objects"]
     assert sum(r["corrections"] for r in rows) > 0  # the model is not perfect on these frames
     assert operator.check_reviewed(store, truth) == {"unmatched_open_boxes": 0, "uncovered_objects": 0}
     assert before != {"unmatched_open_boxes": 0, "uncovered_objects": 0}

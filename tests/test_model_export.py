@@ -39,8 +39,15 @@ def exports(tmp_path_factory) -> dict[str, Path]:
     for fmt in ("onnx", "openvino", "ncnn"):
         if missing_requirements(fmt):  # `make test` installs the edge extra; a bare venv may lack it
             pytest.skip(f"{fmt}: {', '.join(missing_requirements(fmt))} not installed (pip install -e '.[edge]')")
-        out[fmt] = export_model(weights, fmt, imgsz=IMGSZ).model
+        # NCNN at its default size: the tile size the source card records at (IMGSZ for this model)
+        out[fmt] = export_model(weights, fmt, imgsz=None if fmt == "ncnn" else IMGSZ).model
     return out
+
+
+def test_a_fixed_size_export_defaults_to_the_size_its_model_records_tiles_at(exports):
+    source = json.loads(REAL_WEIGHTS.with_suffix(".json").read_text())["recording"]
+    card = json.loads(card_path(exports["ncnn"]).read_text())
+    assert card["imgsz"] == source["tile_imgsz"] == IMGSZ and card["recording"] == source
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +96,15 @@ def test_exports_record_whole_frames_as_the_pt(exports, frames, tmp_path):
     for fmt in ("onnx", "openvino"):
         assert_same_boxes(recorded(exports[fmt], frames, tmp_path / fmt, tile=0), want)
     ncnn = recorded(exports["ncnn"], frames, tmp_path / "ncnn", tile=0)
-    assert ncnn.keys() == want.keys()  # padded to a square: boxes may differ (see the module docstring)
+    # padded to a square, so its boxes may differ (see the module docstring); it still sees what the .pt sees
+    from harvest.geometry import iou_matrix
+
+    for name, boxes in want.items():
+        got = np.array([d.box for d in ncnn[name]]).reshape(-1, 4)
+        ref = np.array([d.box for d in boxes]).reshape(-1, 4)
+        assert abs(len(got) - len(ref)) <= max(2, len(ref) // 4), name
+        if len(ref) and len(got):
+            assert (iou_matrix(ref, got).max(axis=1) >= 0.5).mean() >= 0.75, name
 
 
 def test_exports_record_tiles_as_the_pt(exports, frames, tmp_path):

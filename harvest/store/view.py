@@ -148,6 +148,22 @@ class MissionView:
                     return doc["frame_id"]
         return None
 
+    def each_frame(self) -> Iterator[tuple[str, Frame | None, list[Detection], str | None]]:
+        """(frame_id, frame, its detections, problem) for every frame in order, for a copy of the
+        whole mission (ingest): a malformed record gives that frame a problem instead of records, so
+        one bad record skips one frame, not the mission."""
+        for n in range(self._block_count()):
+            block = self._block(n)
+            for doc in block.frame_docs():
+                frame_id = str(doc.get("frame_id", "?"))
+                try:
+                    frame = Frame.from_doc(doc)
+                    dets = [Detection.from_doc(d) for d in block.detections_of(frame_id)]
+                except (KeyError, TypeError, ValueError) as exc:
+                    yield frame_id, None, [], f"a record in the mission log is malformed ({type(exc).__name__}: {exc})"
+                    continue
+                yield frame_id, frame, dets, None
+
     def detections(self, frame_id: str | None = None, kind: str | None = None) -> list[Detection]:
         if frame_id is None:
             dets = [d for n in range(self._block_count()) for d in self._block(n).detection_docs()]
