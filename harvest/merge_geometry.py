@@ -24,13 +24,22 @@ import numpy as np
 from harvest.geometry import area, paired_intersection, paired_overlap
 
 BOX_RULES = ("enclose", "best", "weighted", "fuse")
-DEFAULT_BOX_RULE = "best"
+DEFAULT_BOX_RULE = "weighted"
 """What record, merge, demo and evaluate use unless told otherwise. Measured with ``harvest evaluate``
 (conf 0.1, IoS 0.8; objects found before the merge that no merged box finds at IoU 0.5), on held-out
-real SeaDronesSee frames with tile-trained models, five runs, 120 objects found before the merge
-(docs/real-data.md): enclose lost 23, fuse 13, weighted 11, best 8, at the same duplicates (the
-clusters are the same) and a mean IoU within 0.01. ``merge_boxes`` itself keeps the paper's
-enclosing rule as its default: it is the filter's definition, and its properties are stated on it."""
+real SeaDronesSee frames with tile-trained models (docs/real-data.md), nine runs:
+
+* five on boat-heavy frames (120 objects found): enclose lost 23, fuse 13, weighted 11, best 8;
+* four on swimmer-heavy frames (bench/loop_real.py, models A and B of two seeds, 626 found): enclose
+  203, fuse 172, best 165, weighted 124;
+* so over all nine: weighted 135, best 173, fuse 185, enclose 226, at the same duplicates (the
+  clusters are the same) and a mean IoU within 0.01. The simulated operator needed the fewest
+  corrections with it too (6.6 a frame, best 6.9, enclose 8.4, no merge 31.7).
+
+Its cost: a large object cut by a tile seam averages its halves with its whole, so its box shrinks
+(one 4K run lost 4 of 26 boats this way; ``best`` and ``fuse`` keep the whole box). ``merge_boxes``
+itself keeps the paper's enclosing rule as its default: it is the filter's definition, and its
+properties are stated on it."""
 COPY_IOU = 0.5
 """A member with at least this IoU with the best member is a shifted copy of it."""
 NESTED_IOS, SAME_IOU = 0.95, 0.8

@@ -11,7 +11,8 @@ from PIL import Image
 
 from harvest.classes import load_taxonomy
 from harvest.detect import RawDetections, YoloDetector
-from harvest.geometry import paired_overlap
+from harvest.geometry import iou_matrix, paired_overlap
+from harvest.merge_geometry import BOX_RULES
 from harvest.record import Recorder, RecordOptions, iter_source
 from harvest.store import MissionStore
 from harvest.tiles import TiledDetector, TileError, tile_windows
@@ -91,14 +92,20 @@ def test_a_seam_object_is_one_box_and_a_swimmer_inside_a_boat_survives(realdata,
     frames.mkdir()
     _paint(src, frames / "boat.png", [(0, boat), (1, swimmer)])
     finder = ColourFinder()
-    store = MissionStore.create(tmp_path / "m")
-    Recorder(store, TiledDetector(finder, 640, 0.2, full=finder, tile_batch=8), TAX).run(iter_source(str(frames)))
-    view = store.view()
-    merged = view.detections(kind=Kind.MERGED)
-    by_class = {d.class_name: d for d in merged}
-    assert sorted(by_class) == ["boat", "swimmer"] and len(merged) == 2
-    assert by_class["boat"].box == tuple(map(float, boat))  # the seam halves joined the whole box
-    assert by_class["swimmer"].box == tuple(map(float, swimmer))
+    for rule in BOX_RULES:
+        store = MissionStore.create(tmp_path / rule)
+        Recorder(store, TiledDetector(finder, 640, 0.2, full=finder, tile_batch=8), TAX,
+                 RecordOptions(merge_box=rule)).run(iter_source(str(frames)))
+        view = store.view()
+        merged = view.detections(kind=Kind.MERGED)
+        by_class = {d.class_name: d for d in merged}
+        assert sorted(by_class) == ["boat", "swimmer"] and len(merged) == 2, rule  # one box each, every rule
+        np.testing.assert_allclose(by_class["swimmer"].box, swimmer, atol=1e-6, err_msg=rule)
+        if rule in ("best", "fuse", "enclose"):  # the seam halves joined the whole box
+            assert by_class["boat"].box == tuple(map(float, boat)), rule
+        else:  # weighted averages the halves with the whole (docs/real-data.md): smaller, still the boat
+            iou = iou_matrix(np.array([by_class["boat"].box]), np.array([boat], float))[0, 0]
+            assert 0.5 <= iou < 1.0, (rule, by_class["boat"].box)
     raw = view.detections(kind=Kind.RAW)
     tiles = {tuple(d.tile) if d.tile else None for d in raw}
     assert None in tiles and len(tiles) >= 3  # the full frame and at least two tiles saw the boat
