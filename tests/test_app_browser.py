@@ -216,15 +216,19 @@ def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, tm
         page.get_by_text("prediction nobody confirmed: not a label").wait_for(timeout=30_000)
         canvas = page.locator("canvas.hv-canvas")
         canvas.wait_for(state="visible", timeout=30_000)
-        page.wait_for_timeout(1500)  # the frame image has loaded and the boxes are drawn
-        shot = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"))
+        x1, y1, _, y2 = prediction.box
+        deadline = time.monotonic() + 30
+        while True:  # until the frame image has loaded and the boxes are drawn (slow on a loaded machine)
+            page.wait_for_timeout(500)
+            shot = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"))
+            k = shot.shape[1] / frame.width
+            human = _edge_coverage(shot, 150 * k, 760 * k, 1000 * k, colour["swimmer"])
+            predicted = _edge_coverage(shot, x1 * k, y1 * k, y2 * k, colour[prediction.class_name])
+            if (human > 0.9 and predicted > 0.3) or time.monotonic() > deadline:
+                break
         ARTIFACTS.mkdir(exist_ok=True)
         Image.fromarray(shot).save(ARTIFACTS / "review_styles.png")
         browser.close()
-    k = shot.shape[1] / frame.width
-    human = _edge_coverage(shot, 150 * k, 760 * k, 1000 * k, colour["swimmer"])
-    x1, y1, _, y2 = prediction.box
-    predicted = _edge_coverage(shot, x1 * k, y1 * k, y2 * k, colour[prediction.class_name])
     assert human > 0.9, human  # solid, in the swimmer colour
     assert 0.3 < predicted < 0.85, predicted  # dashed, in its class colour
 

@@ -60,11 +60,19 @@ def test_clicking_a_detection_on_the_map_opens_its_frame(realdata, tmp_path):
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
             page.goto(f"{url}/map?mission=flight")
             page.get_by_text("6 positioned frames").wait_for(timeout=60_000)
-            page.wait_for_timeout(4000)  # deck.gl draws
-            shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
             boat = np.array([0x1F, 0x77, 0xB4])
-            ys, xs = np.nonzero((np.abs(shot - boat) < 14).all(axis=2))
+            deadline = time.monotonic() + 60
+            while True:  # deck.gl draws in its own time (seconds on a loaded machine)
+                page.wait_for_timeout(500)
+                shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+                ys, xs = np.nonzero((np.abs(shot - boat) < 14).all(axis=2))
+                if len(xs) > 0 or time.monotonic() > deadline:
+                    break
             assert len(xs) > 0, "no detection drawn on the map"
+            page.wait_for_timeout(1000)  # the layer has settled where it was first seen
+            shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+            ys, xs = np.nonzero((np.abs(shot - boat) < 14).all(axis=2))
+            assert len(xs) > 0, "the detections vanished from the map"
             k = int(np.argmin(xs))
             page.mouse.click(int(xs[k]) + 3, int(ys[k]))
             deadline = time.monotonic() + 30

@@ -94,7 +94,10 @@ def test_frames_carry_the_sent_positions_and_a_dead_link_never_stops_the_recordi
 def test_a_link_that_never_answers_or_cannot_open_is_a_state_not_an_error():
     silent = MavlinkLink(f"udpin:127.0.0.1:{free_udp_port()}")
     broken = MavlinkLink("tcp:127.0.0.1:1")  # refused
-    time.sleep(1.5)
+    deadline = time.monotonic() + 30
+    while broken.state()["error"] is None and time.monotonic() < deadline:  # its reader thread has tried
+        time.sleep(0.1)
+    time.sleep(1.0)  # and the silent one has listened a while
     try:
         assert silent.positions_at([time.time()]) == [None] and silent.state()["messages"] == 0
         state = broken.state()

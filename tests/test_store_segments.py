@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 import uuid
 from pathlib import Path
 
@@ -78,7 +79,17 @@ def _mission_of_many_blocks(root: Path, frames: int) -> list[str]:
     return merged
 
 
-REVIEWER = textwrap.dedent("""
+START = textwrap.dedent("""
+    import os, pathlib, time
+    def start_together(name):  # imports done: say so, then wait for the others (a loaded CI starts us apart)
+        go = pathlib.Path(os.environ["HARVEST_TEST_GO"])
+        (go.parent / f"ready-{name}").touch()
+        deadline = time.monotonic() + 120
+        while not go.exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+""")
+
+REVIEWER = START + textwrap.dedent("""
     import sys, time
     import harvest.store.segments as layout
     layout.SEGMENT_FRAMES = layout.JOURNAL_EVENTS = 8
@@ -86,6 +97,7 @@ REVIEWER = textwrap.dedent("""
     from harvest.classes import load_taxonomy
     from harvest.store import MissionStore
     store, tax = MissionStore.open(sys.argv[1]), load_taxonomy()
+    start_together(sys.argv[2])
     times = []
     for det_id in sys.argv[3:]:
         review.apply(store, review.relabel, det_id, int(sys.argv[2]), tax)
@@ -94,7 +106,7 @@ REVIEWER = textwrap.dedent("""
     print(times[0], times[-1])
 """)
 
-RECORDER = textwrap.dedent("""
+RECORDER = START + textwrap.dedent("""
     import sys, time
     import harvest.record as r
     import harvest.store.segments as layout
@@ -105,6 +117,7 @@ RECORDER = textwrap.dedent("""
     from tests.helpers import ClusterDetector
     rec = r.Recorder(MissionStore.open(sys.argv[1]), ClusterDetector(delay=0.1), load_taxonomy(),
                      r.RecordOptions(batch=1))
+    start_together("recorder")
     start = time.time()
     line = rec.run(r.iter_source(sys.argv[2])).line()
     print(start, time.time())
@@ -121,7 +134,8 @@ def test_two_reviewers_and_a_recorder_write_one_mission_of_many_blocks_at_once(t
     merged = _mission_of_many_blocks(mission, 96)  # 12 blocks
     assert len(json.loads((mission / "log.json").read_text())["segments"]) == 12
     new_frames = write_frames(tmp_path / "new", 30)
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    go = tmp_path / "go"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "HARVEST_TEST_GO": str(go)}
     ship, buoy = load_taxonomy().resolve("ship"), load_taxonomy().resolve("buoy")
     procs = [
         subprocess.Popen([sys.executable, "-c", RECORDER, str(mission), str(new_frames[0].parent)], env=env, cwd=ROOT,
@@ -132,6 +146,10 @@ def test_two_reviewers_and_a_recorder_write_one_mission_of_many_blocks_at_once(t
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True),
     ]
     try:
+        deadline = time.monotonic() + 120
+        while len(list(tmp_path.glob("ready-*"))) < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        go.touch()  # all three have imported and opened the mission: they start at once
         results = [p.communicate(timeout=240) for p in procs]
     finally:
         for p in procs:
