@@ -114,12 +114,16 @@ def named_files(manifest: dict) -> set[str]:
     return out
 
 
-def highest_commit(folder: Path) -> int:
-    """The highest commit number in the names of log/ (0 when there is none)."""
-    if not folder.is_dir():
-        return 0
-    numbers = [int(parts[1]) for parts in (e.name.split(".") for e in os.scandir(folder))
-               if len(parts) == 3 and parts[1].isdigit()]
+def log_names(root: Path) -> list[str]:
+    """The names in the mission's log/ folder (empty when there is none): a commit lists it once, for
+    :func:`highest_commit` before it writes and :func:`collect` after."""
+    folder = root / LOG_DIR
+    return [e.name for e in os.scandir(folder) if e.is_file()] if folder.is_dir() else []
+
+
+def highest_commit(names: list[str]) -> int:
+    """The highest commit number in ``names`` (of log/; 0 when there is none)."""
+    numbers = [int(parts[1]) for parts in (name.split(".") for name in names) if len(parts) == 3 and parts[1].isdigit()]
     return max(numbers, default=0)
 
 
@@ -133,13 +137,13 @@ def retire(before: dict, after: dict, retired: list[dict], now: float | None = N
     return out, named | {r["file"] for r in out}
 
 
-def collect(root: Path, keep: set[str]) -> int:
-    """Remove what log/ holds besides ``keep``: files retired long enough, a killed commit's files and
-    temp files (called under the lock, after the commit, so no writer is busy). Returns how many."""
-    folder = root / LOG_DIR
+def collect(root: Path, keep: set[str], names: list[str]) -> int:
+    """Remove from log/ the ``names`` (listed before the commit) not in ``keep``: files retired long
+    enough, a killed commit's files and temp files (called under the lock, after the commit, so no
+    writer is busy; what the commit wrote is in ``keep``). Returns how many."""
     removed = 0
-    for entry in os.scandir(folder):
-        if entry.is_file() and f"{LOG_DIR}/{entry.name}" not in keep:
-            Path(entry.path).unlink(missing_ok=True)
+    for name in names:
+        if f"{LOG_DIR}/{name}" not in keep:
+            (root / LOG_DIR / name).unlink(missing_ok=True)
             removed += 1
     return removed

@@ -28,7 +28,7 @@ from typing import Any
 from filelock import FileLock, Timeout
 
 from harvest.atomic import atomic_write_bytes, fsync_files
-from harvest.store.files import LogFiles, collect, highest_commit, named_files, retire
+from harvest.store.files import LogFiles, collect, highest_commit, log_names, named_files, retire
 from harvest.store.log_file import StoreError, encode, file_stamp, read_log, write_log
 from harvest.store.schema import SCHEMA_VERSION, migrate, schema_version
 from harvest.store.segments import (
@@ -163,7 +163,7 @@ class MissionStore:
         Its commit number is past any file already in log/, so no name is ever reused."""
         log, _ = migrate(raw, str(self.log_path))
         blocks, journals = split_whole_log(log)
-        commit = 1 + highest_commit(self.root / LOG_DIR)
+        commit = 1 + highest_commit(log_names(self.root))
         pieces: dict[str, Any] = {}
         segments, journal = {}, {}
         for n, block in enumerate(blocks):
@@ -227,7 +227,8 @@ class MissionStore:
 
     def _commit(self, tx: Transaction, before: dict) -> None:
         (self.root / LOG_DIR).mkdir(exist_ok=True)
-        commit = 1 + max(_commit_number(before), highest_commit(self.root / LOG_DIR))  # no name is reused
+        listed = log_names(self.root)
+        commit = 1 + max(_commit_number(before), highest_commit(listed))  # no name is reused
         names, journal_names = {}, {}
         written = []
         for n, block in tx.changed_blocks().items():
@@ -248,7 +249,7 @@ class MissionStore:
         for name, parsed, _ in written:
             self._files.put(name, parsed)
         self._cached = None
-        collect(self.root, keep)
+        collect(self.root, keep, listed)
         self._files.keep_only(keep)
 
     @contextmanager
