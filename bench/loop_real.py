@@ -48,9 +48,8 @@ B per seed; corrections per frame with and without the merge), a Markdown table 
 Budget (2 CPU cores): ``harvest.model_sds`` trains the tile recipe for 12 epochs on ~75 % of the
 frames in about 15 minutes. With split seed 0 the parts are 57 / 52 / 51 frames (383 / 323 / 250
 objects), and a measured 1-epoch run of every step took 4.5 minutes: A (57 frames) 0.8 min, B (109
-frames) 1.2 min, recording the new mission 30 s, the review 40 s, evaluating A and B 60 s. At 12 epochs
-A takes about 8 minutes and B about 13, so some 24 minutes per seed: **about 50 minutes** for the
-default two seeds. Smoke run of every step (under a minute): ``--epochs 1 --seeds 0 --limit-frames 12``.
+frames) 1.2 min, recording the new mission 30 s, the review 40 s, evaluating A and B 60 s. The default
+run (12 epochs, two seeds) took 34 minutes: A 6.1-6.5 min and B 8.7-10.2 min of training per seed. Smoke run of every step (under a minute): ``--epochs 1 --seeds 0 --limit-frames 12``.
 """
 
 from __future__ import annotations
