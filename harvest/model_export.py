@@ -136,6 +136,8 @@ def preflight(fmt: str, half: bool = False, device: str = "cpu") -> None:
 
 
 def source_card(weights: Path) -> dict:
+    """The card beside a model (a .pt, or an export: :func:`card_path`); {} when there is none or it
+    cannot be read, since a model without a card still records and exports."""
     card = card_path(weights)
     if not card.is_file():
         return {}

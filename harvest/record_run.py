@@ -8,7 +8,6 @@ records with the Recorder itself, on frames it has just made.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -71,15 +70,11 @@ def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
     """A model card may say how its model records (``recording``: the tile settings it was trained
     for); those apply unless ``--tile`` was given (``--tile 0``: whole frames). An exported model's
     card (harvest.model_export.card_path) carries the settings of the .pt it came from."""
-    from harvest.model_export import card_path
+    from harvest.model_export import source_card
 
-    card = card_path(weights)
-    if options.tile is not None or not card.is_file():
+    if options.tile is not None:
         return options
-    try:
-        recording = json.loads(card.read_text()).get("recording") or {}
-    except ValueError:
-        return options
+    recording = source_card(weights).get("recording") or {}
     if not recording.get("tile"):
         return options
     return replace(options, tile=int(recording["tile"]), tile_imgsz=recording.get("tile_imgsz"),
