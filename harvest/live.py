@@ -102,7 +102,7 @@ class LiveSource:
                     self._slot = None
                     self.stats.taken += 1
                 last = time.monotonic()
-                rgb = np.ascontiguousarray(bgr[..., ::-1])
+                rgb = bgr[..., ::-1]  # a view: the detector gets the camera's BGR back without a copy
                 data = encode_jpeg(rgb)
                 yield SourceItem(name=f"{self.name}#live={index:06d}", taken_at=utc_iso(when),
                                  image=DecodedImage(data=data, sha256=sha256_bytes(data), ext=".jpg", rgb=rgb))

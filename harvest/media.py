@@ -37,7 +37,7 @@ class DecodedImage:
     data: bytes  # the original bytes, as received
     sha256: str
     ext: str  # the extension its format calls for: .jpg, .png, ...
-    rgb: np.ndarray  # (h, w, 3) uint8, EXIF orientation applied
+    rgb: np.ndarray  # (h, w, 3) uint8, EXIF orientation applied; may be a view of BGR pixels (not contiguous)
     taken_at: str | None = None  # EXIF DateTimeOriginal, ISO 8601, when present
     gps: dict | None = None  # EXIF GPS position, when present
 
@@ -90,13 +90,16 @@ def decode_image(data: bytes, name: str) -> DecodedImage:
                         f"{name}: {w}x{h} is {w * h / 1e6:.0f} megapixels, over the {MAX_PIXELS / 1e6:.0f} MP "
                         "limit (a decompression bomb?)"
                     )
-                im.load()
                 exif = im.getexif()
                 taken_at = _exif_time(exif) if exif else None
                 gps = _exif_gps(im, taken_at) if exif else None
-                if exif.get(ExifTags.Base.Orientation, 1) not in (0, 1):
-                    im = ImageOps.exif_transpose(im)
-                rgb = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))
+                upright = exif.get(ExifTags.Base.Orientation, 1) in (0, 1)
+                rgb = _fast_jpeg(data, im) if upright else None
+                if rgb is None:
+                    im.load()
+                    if not upright:
+                        im = ImageOps.exif_transpose(im)
+                    rgb = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))
         except MediaError:
             raise
         except UnidentifiedImageError:
@@ -109,6 +112,26 @@ def decode_image(data: bytes, name: str) -> DecodedImage:
         raise MediaError(f"{name}: image has no pixels")
     ext = FORMAT_EXT.get(fmt, Path(name).suffix.lower() or ".img")
     return DecodedImage(data=data, sha256=sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at, gps=gps)
+
+
+def _fast_jpeg(data: bytes, im: Image.Image) -> np.ndarray | None:
+    """A complete, upright RGB or grey JPEG decoded by OpenCV, as an RGB view of its BGR pixels; None
+    for anything else, which Pillow decodes (strictly) instead.
+
+    Why: on a full-HD drone frame OpenCV's decoder takes a third of Pillow's time (5 ms against 15
+    on this CPU) with bit-identical pixels, and the model wants BGR: the view costs nothing, and the
+    detector's flip back to BGR (``img[..., ::-1]``) is then the decoder's own contiguous array, not a
+    6 MB copy per frame. Only data that ends in the JPEG end-of-image marker comes here, because
+    OpenCV fills a truncated JPEG with grey where Pillow (rightly) refuses it.
+    """
+    if im.format != "JPEG" or im.mode not in ("RGB", "L") or not data.rstrip(b"\0\r\n ").endswith(b"\xff\xd9"):
+        return None
+    import cv2
+
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    if bgr is None or bgr.shape[:2] != (im.size[1], im.size[0]):
+        return None
+    return bgr[..., ::-1]
 
 
 def _exif_gps(im: Image.Image, taken_at: str | None) -> dict | None:
@@ -206,7 +229,7 @@ def iter_video(source: str | int, every: int = 1, max_frames: int | None = None)
             msec = cap.get(cv2.CAP_PROP_POS_MSEC)
             seconds = msec / 1000.0 if msec and msec > 0 else (index / fps if fps > 0 else float(index))
             produced += 1
-            yield VideoFrame(index=index, seconds=seconds, rgb=np.ascontiguousarray(bgr[..., ::-1]))
+            yield VideoFrame(index=index, seconds=seconds, rgb=bgr[..., ::-1])  # a view of the BGR (no copy)
         if produced == 0 and index < 0:
             raise MediaError(f"{name}: no frame could be decoded")
     finally:

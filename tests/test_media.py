@@ -54,3 +54,48 @@ def test_crops_are_clipped_to_the_frame_and_paths_stay_inside(tmp_path):
     for bad in ("../x.jpg", "/etc/passwd", "originals/../../x"):
         with pytest.raises(MediaError, match="leaves its folder"):
             inside(tmp_path, bad)
+
+
+def test_jpeg_frames_decode_exactly_as_pillow_does_and_hand_the_model_bgr_without_a_copy(realdata):
+    """The fast path (OpenCV) gives Pillow's pixels bit for bit, on real drone and fixed-wing frames,
+    and the detector's flip to BGR is the decoder's own array, not a per-frame copy."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    images = sorted((realdata / "seadronessee" / "val" / "images").glob("*.jpg"))
+    for path in [images[0], images[60], images[-1]]:
+        data = path.read_bytes()
+        decoded = decode_image(data, path.name)
+        expected = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+        assert decoded.rgb.shape == expected.shape and (decoded.width, decoded.height) == Image.open(path).size
+        assert np.array_equal(decoded.rgb, expected), path.name
+        bgr = np.ascontiguousarray(decoded.rgb[..., ::-1])  # what YoloDetector.predict hands Ultralytics
+        assert np.shares_memory(bgr, decoded.rgb), "the flip to BGR copied the frame"
+
+
+def test_rotated_grey_and_trailing_bytes_jpegs_decode_upright_in_rgb():
+    """What the fast path leaves to Pillow (an EXIF-rotated frame) and what it takes with care (a grey
+    JPEG, bytes after the end marker) all come out upright, three-channel and equal to Pillow's."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    pixels = np.zeros((20, 40, 3), np.uint8)
+    pixels[:, :10] = 255  # a white left edge, to see the rotation
+    buf = io.BytesIO()
+    exif = Image.Exif()
+    exif[0x0112] = 6  # rotate 90 degrees clockwise to view
+    Image.fromarray(pixels).save(buf, format="JPEG", quality=95, exif=exif)
+    rotated = decode_image(buf.getvalue(), "rotated.jpg").rgb
+    assert rotated.shape == (40, 20, 3)
+    assert rotated[:8].mean() > 200 and rotated[-8:].mean() < 50  # the white edge is now on top
+    grey = io.BytesIO()
+    Image.fromarray(pixels[..., 0]).save(grey, format="JPEG", quality=95)
+    g = decode_image(grey.getvalue(), "grey.jpg").rgb
+    assert g.shape == (20, 40, 3) and np.array_equal(g[..., 0], g[..., 2])
+    assert np.array_equal(g, np.asarray(Image.open(io.BytesIO(grey.getvalue())).convert("RGB")))
+    padded = decode_image(grey.getvalue() + b"trailer", "padded.jpg").rgb  # left to Pillow, which reads it
+    assert np.array_equal(padded, g)
