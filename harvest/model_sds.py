@@ -2,17 +2,19 @@
 
 ``make model-sds`` runs, in a scratch workspace (seed 0 throughout):
 
-1. ``harvest ingest`` the shared SeaDronesSee frames with their labels (jetski -> boat,
-   life_saving_appliances -> buoy);
-2. ``harvest export`` with a grouped train/val split (consecutive video frames stay together) --
-   once as 640-px tiles (``--tile 640``) and once as whole frames;
-3. ``harvest train`` each recipe from the demo weights;
-4. ``harvest evaluate`` each model on the same held-out frames (the val groups), tiled or whole as
-   it was trained, and keep the one with the higher recall at conf 0.1 after the merge.
+1. split the shared SeaDronesSee frames by group with ``harvest.sds_split`` (the split ``make loop``
+   uses): the seed and new-mission parts (109 frames, 706 objects) are the training pool, the held-out
+   part (51 frames, 250 objects) is never trained on;
+2. ``harvest ingest`` both with their labels (jetski -> boat, life_saving_appliances -> buoy);
+3. ``harvest export`` the pool with a grouped train/val split (Ultralytics' val, which picks the best
+   epoch) -- once as 640-px tiles (``--tile 640``) and once as whole frames;
+4. ``harvest train`` each recipe from the demo weights;
+5. ``harvest evaluate`` each model on the held-out part, recording as its card will say (tiled or
+   whole), and keep the one that finds more objects at conf 0.1 after the merge (the default box rule).
 
 The weights, their JSON card (written by ``harvest train``) and a Markdown card naming the data's
-source and licence land in ``models/``. With the default 12 epochs it takes about 35 minutes on 2
-CPU cores (15 min for the tile recipe, 12 for the whole-frame one, the rest exports and evaluation).
+source and licence land in ``models/``. With the default 20 epochs it takes about 40 minutes on 2
+CPU cores.
 """
 
 from __future__ import annotations
@@ -25,9 +27,10 @@ import sys
 import time
 from pathlib import Path
 
+from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.resources import SOURCE_ROOT
+from harvest.sds_split import COCO, SDS, frame_groups, part_names, split_parts, write_part
 
-SDS = SOURCE_ROOT.parent / "shared" / "realdata" / "seadronessee" / "val"
 NAMES = "swimmer,boat,jetski,life_saving_appliances,buoy"
 CLASS_MAP = "jetski=boat,life_saving_appliances=buoy"
 RECIPES = {
@@ -46,24 +49,9 @@ def harvest(*args) -> str:
     return out.stdout
 
 
-def held_out_folder(export: Path, ws: Path, dest: Path) -> Path:
-    """The export's val frames as an image folder with their YOLO labels (a mission to evaluate on)."""
-    from harvest.store import MissionStore
-
-    view = MissionStore.open(ws / "missions" / "sds").view()
-    val = {f["frame_id"] for f in json.loads((export / "manifest.json").read_text())["files"] if f["split"] == "val"}
-    for sub in ("images", "labels"):
-        (dest / sub).mkdir(parents=True, exist_ok=True)
-    for fid in sorted(val):
-        src = Path(view.frame(fid).source_names[0])
-        shutil.copy(src, dest / "images" / src.name)
-        shutil.copy(src.parent.parent / "labels" / f"{src.stem}.txt", dest / "labels" / f"{src.stem}.txt")
-    return dest
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--epochs", type=int, default=12)
+    p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=list(RECIPES))
     p.add_argument("--work", type=Path, default=Path("/tmp/harvest-model-sds"))
     p.add_argument("--out", type=Path, default=SOURCE_ROOT / "models" / "harvest-sds.pt")
@@ -73,19 +61,17 @@ def main(argv=None) -> int:
         return 2
     shutil.rmtree(a.work, ignore_errors=True)
     ws = a.work / "ws"
-    harvest("ingest", SDS, "--mission", "sds", "--workspace", ws, "--quiet", "--names", NAMES, "--class-map", CLASS_MAP)
-    # the held-out frames: the val groups of a whole-frame export (a tiled export leaves out frames
-    # whose tiles are all unsampled backgrounds), the same frames for every recipe
-    split = a.work / "export-split"
-    harvest("export", "--mission", "sds", "--workspace", ws, "--out", split, "--val", "0.25", "--seed", "0", "--quiet")
-    held = held_out_folder(split, ws, a.work / "heldout")
-    harvest("ingest", held, "--mission", "heldout", "--workspace", ws, "--quiet", "--names", NAMES,
-            "--class-map", CLASS_MAP)
+    part_of = split_parts(frame_groups(COCO), seed=0)
+    pool = write_part(part_names(part_of, "seed") + part_names(part_of, "new"), a.work / "pool")
+    held = write_part(part_names(part_of, "heldout"), a.work / "heldout")
+    for mission, folder in (("sds", pool), ("heldout", held)):
+        harvest("ingest", folder, "--mission", mission, "--workspace", ws, "--quiet", "--names", NAMES,
+                "--class-map", CLASS_MAP)
     results = {}
     for name in a.recipes:
         r = RECIPES[name]
         export = a.work / f"export-{name}"
-        harvest("export", "--mission", "sds", "--workspace", ws, "--out", export, "--val", "0.25", "--seed", "0",
+        harvest("export", "--mission", "sds", "--workspace", ws, "--out", export, "--val", "0.2", "--seed", "0",
                 "--quiet", *r["export"])
         t0 = time.perf_counter()
         harvest("train", export, "--model", SOURCE_ROOT / "models" / "harvest-demo.pt", "--epochs", a.epochs,
@@ -97,11 +83,15 @@ def main(argv=None) -> int:
         report = json.loads((a.work / f"eval-{name}" / "report.json").read_text())
         m = report["models"][str(weights)]
         geometry = {g["rule"]: g for g in m["merge_geometry"] if g["size"] == "all"}
+        kept = geometry[DEFAULT_BOX_RULE]
         results[name] = {"minutes": round(minutes, 1), "frames": report["frames"], "objects": report["objects"],
                          "map50": m["map50"], "recall_class_aware": m["recall"],
-                         "found_after_merge": geometry["enclose"]["found_after"],
-                         "recall_after_merge": geometry["enclose"]["found_after"] / max(1, report["objects"]),
-                         "infer": r["infer"], "imgsz": r["imgsz"]}
+                         "found_before_merge": kept["found_before"], "found_after_merge": kept["found_after"],
+                         "recall_after_merge": kept["found_after"] / max(1, report["objects"]),
+                         "duplicates_per_object": kept["duplicates_per_object"],
+                         "lost_by_rule": {rule: g["lost"] for rule, g in geometry.items()},
+                         "box_rule": DEFAULT_BOX_RULE, "infer": r["infer"], "imgsz": r["imgsz"],
+                         "epochs": a.epochs}
         print(f"{name}: {json.dumps(results[name])}", flush=True)
     best = max(results, key=lambda k: (results[k]["recall_after_merge"], results[k]["map50"]))
     a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -111,8 +101,10 @@ def main(argv=None) -> int:
     card.update({"weights": a.out.name, "recipe": best, "recording": RECIPES[best]["recording"], "comparison": results,
                  "data": "SeaDronesSee ODv2 (Varga et al., WACV 2022), the 160 validation frames in ../shared/realdata"})
     a.out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
-    rows = "\n".join(f"| {k} | {v['minutes']} | {v['frames']} | {v['objects']} | {v['map50']:.3f} | "
-                     f"{v['recall_after_merge']:.3f} |" for k, v in results.items())
+    rows = "\n".join(f"| {k} | {v['minutes']} | {v['objects']} | {v['map50']:.3f} | {v['found_before_merge']} | "
+                     f"{v['found_after_merge']} ({v['recall_after_merge']:.3f}) | {v['duplicates_per_object']:.3f} |"
+                     for k, v in results.items())
+    held = next(iter(results.values()))
     a.out.with_suffix(".md").write_text(f"""# {a.out.name}: a model for real drone footage
 
 - **Data**: SeaDronesSee Object Detection v2 (Varga, Kiefer, Messmer, Zell, "SeaDronesSee: A Maritime
@@ -120,18 +112,22 @@ def main(argv=None) -> int:
   `../shared/realdata/seadronessee`. **No licence from the authors**: research use only.
 - **Classes**: swimmer; boat (includes jetski); buoy (includes life-saving appliances). The taxonomy's
   other classes (ship, drowning_person, garbage) have no training data here.
-- **Recipe** (`make model-sds`, seed 0): `harvest export` with a grouped split (val 0.25), then
-  `harvest train` from `models/harvest-demo.pt` for {a.epochs} epochs; kept: **{best}**.
+- **Recipe** (`make model-sds`, seed 0): the frames split by group (`harvest.sds_split`, the split of
+  `make loop`); the seed and new-mission parts are ingested, `harvest export` cuts them (a grouped
+  train/val split, val 0.2), and `harvest train` fine-tunes `models/harvest-demo.pt` for {a.epochs} epochs.
+  Kept: **{best}**, the recipe that finds more held-out objects after the merge.
 - **Record with**: `harvest record FRAMES --model models/{a.out.name} {' '.join(RECIPES[best]['infer'])}`.
 - **sha256**: `{card['sha256']}`
 
-Held-out frames: the val groups of the split, evaluated by `harvest evaluate` at conf 0.1, merged (IoS 0.8).
+Held-out: the split's held-out part ({held['frames']} frames, never trained on), evaluated by
+`harvest evaluate` at conf 0.1, recorded as the recipe records, merged at IoS 0.8 with the
+`{DEFAULT_BOX_RULE}` box. An object is found when a box overlaps it at IoU >= 0.5, whatever its class.
 
-| recipe | train minutes | held-out frames | objects | mAP50 | recall after the merge (IoU 0.5, any class) |
-| --- | --- | --- | --- | --- | --- |
+| recipe | train minutes | objects | mAP50 | found before the merge | found after (recall) | duplicates per object |
+| --- | --- | --- | --- | --- | --- | --- |
 {rows}
 
-Limits: 160 frames are few, most come from one flight, and the held-out frames are few too.
+Limits: 160 frames are few, most come from one North Sea flight, and the held-out part is 51 frames.
 """)
     print(f"kept {best}: {a.out}")
     return 0

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harvest import sds_split
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -36,12 +38,12 @@ def operator(loop):
 
 def test_the_split_keeps_groups_whole_and_is_deterministic(loop, realdata):
     coco = realdata / "seadronessee" / "coco" / "instances_val_subset.json"
-    groups = loop.frame_groups(coco)
+    groups = sds_split.frame_groups(coco)
     images = sorted(p.name for p in (realdata / "seadronessee" / "val" / "images").glob("*.jpg"))
     assert sorted(groups) == images  # every frame on disk has a group
-    parts = loop.split_parts(groups, seed=0)
-    assert parts == loop.split_parts(loop.frame_groups(coco), seed=0)  # deterministic
-    assert set(parts.values()) == set(loop.PARTS)
+    parts = sds_split.split_parts(groups, seed=0)
+    assert parts == sds_split.split_parts(sds_split.frame_groups(coco), seed=0)  # deterministic
+    assert set(parts.values()) == set(sds_split.PARTS)
     of_group = defaultdict(set)
     for name, part in parts.items():
         of_group[groups[name]["group"]].add(part)
@@ -59,10 +61,10 @@ def test_the_split_keeps_groups_whole_and_is_deterministic(loop, realdata):
     flights = {g["group"] for g in groups.values() if g["kind"] == "stills"}
     assert len(flights) >= 3
     # the 101-frame video is cut into clips, so no part is mostly one group
-    sizes = {p: sum(1 for q in parts.values() if q == p) for p in loop.PARTS}
+    sizes = {p: sum(1 for q in parts.values() if q == p) for p in sds_split.PARTS}
     assert all(30 <= n <= 80 for n in sizes.values()), sizes
     assert sum(sizes.values()) == 160
-    other = loop.split_parts(groups, seed=1)
+    other = sds_split.split_parts(groups, seed=1)
     assert other != parts  # the seed changes the split
 
 
@@ -98,7 +100,7 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, operator,
     if not REAL_WEIGHTS.is_file():
         pytest.skip(f"{REAL_WEIGHTS} is missing (make model-sds builds it)")
     taxonomy = load_taxonomy()
-    frames = loop.write_part(["13925.jpg", "774.jpg"], tmp_path / "frames", realdata / "seadronessee" / "val")
+    frames = sds_split.write_part(["13925.jpg", "774.jpg"], tmp_path / "frames", realdata / "seadronessee" / "val")
     ws = tmp_path / "ws" / "missions"
     store, summary = record(RecordRun(str(frames / "images"), ws / "new", model=REAL_WEIGHTS),
                             RecordOptions(imgsz=320, tile=640, tile_imgsz=320), taxonomy)
