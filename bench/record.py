@@ -8,11 +8,13 @@ Targets: the rest stays below 10 % of the time, and the time per frame at 10,000
 run in background threads that overlap inference, so the honest second figure is also printed: the
 whole recording against the model alone on the same (pre-decoded) frames, measured in this process.
 
-Then the formats (issue 13): the same real frames (30 SeaDronesSee frames, whole, no tiles)
-recorded with the bundled real-footage model as PyTorch, ONNX and OpenVINO (``harvest model
-export``, made here in a temporary folder), at imgsz 640 and 320, each against the model alone on the
-same decoded frames in this process. Targets: OpenVINO at least 2x PyTorch; recording adds less
-than 10 % over the model alone, for every format.
+Then the formats (issue 13): the same real frames (60 SeaDronesSee frames, whole) recorded with
+the bundled real-footage model as PyTorch, ONNX and OpenVINO (``harvest model export``, made here
+in a temporary folder), at imgsz 640 and 320; and, for PyTorch and OpenVINO, as the bundled card
+records (640-px tiles at 320 plus the whole frame) for PyTorch and OpenVINO --half. Each against two baselines in this process: the
+model alone on the same decoded frames, and the model reading its frames (read, decode, predict).
+Targets: OpenVINO at least 2x PyTorch; recording adds less than 10 % over the model alone, for every
+format.
 
     make bench
     .venv/bin/python bench/record.py --sizes 1000 --imgsz 64
@@ -35,6 +37,7 @@ from PIL import Image
 from harvest.classes import load_taxonomy
 from harvest.demo_model import DEMO_WEIGHTS
 from harvest.detect import YoloDetector
+from harvest.media import decode_image
 from harvest.record import Recorder, RecordOptions, iter_source
 from harvest.record_run import REAL_WEIGHTS
 from harvest.store import MissionStore
@@ -62,7 +65,7 @@ def run(n: int, size, imgsz: int, batch: int, weights: Path, tmp: Path) -> dict:
     detector = YoloDetector(weights, conf=0.1, imgsz=imgsz)
     detector.predict([np.zeros((size[1], size[0], 3), np.uint8)] * batch)  # warm up
     # baseline in the same process: the model alone over the same frames, already decoded
-    rgbs = [np.asarray(Image.open(p).convert("RGB")) for p in sorted(frames.iterdir())]
+    rgbs = [decode_image(p.read_bytes(), p.name).rgb for p in sorted(frames.iterdir())]  # the recorder's decoder
     t0 = time.perf_counter()
     for k in range(0, len(rgbs), batch):
         detector.predict(rgbs[k : k + batch])
@@ -91,58 +94,88 @@ def run(n: int, size, imgsz: int, batch: int, weights: Path, tmp: Path) -> dict:
 
 
 def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Path, tmp: Path, batch: int,
-                repeat: int) -> list[dict]:
-    """Recording and the model alone, per format and imgsz, best of ``repeat`` (the machine is shared)."""
+                repeat: int, tiled: bool = True) -> list[dict]:
+    """Recording against two baselines, per format and imgsz, best of ``repeat`` (the machine is shared).
+
+    - *the model alone*: ``detector.predict`` over the same frames, already decoded by the decoder the
+      recorder uses (so both hand the model the same arrays);
+    - *the model reading its frames*: read, decode and predict in turn, what ``yolo predict
+      source=frames/`` does and the least any recorder does.
+
+    With ``tiled``, the bundled model's own recording (its card: 640-px tiles at 320 plus the whole
+    frame at 640) is timed too, for PyTorch and the OpenVINO exports.
+    """
     import shutil
 
     from harvest.model_export import export_model
 
     taxonomy = load_taxonomy()
-    rgbs = [np.asarray(Image.open(p).convert("RGB")) for p in sorted(frames.iterdir())]
-    rows = []
-    for imgsz in imgszs:
-        folder = tmp / f"models_{imgsz}"
-        folder.mkdir()
-        source = folder / weights.name
-        shutil.copy(weights, source)
-        for fmt in formats:
+    paths = sorted(frames.iterdir())
+    rgbs = [decode_image(p.read_bytes(), p.name).rgb for p in paths]
+    setups = [(imgsz, fmt, None) for imgsz in imgszs for fmt in formats]
+    if tiled:
+        setups += [(640, fmt, {"tile": 640, "tile_imgsz": 320}) for fmt in formats if fmt in ("pt", "openvino-half")]
+    rows, models = [], {}
+    for imgsz, fmt, tiles in setups:
+        export_imgsz = 320 if tiles else imgsz  # a tiled run's exports are made at the tile size (dynamic shapes)
+        key = (export_imgsz, fmt)
+        if key not in models:
+            folder = tmp / f"models_{export_imgsz}_{fmt}"
+            folder.mkdir()
+            source = folder / weights.name
+            shutil.copy(weights, source)
             model, export_s = source, 0.0
             if fmt != "pt":  # "openvino-half": the --half export (FP16 weights, OpenVINO picks bf16 on AMX)
-                result = export_model(source, fmt.removesuffix("-half"), imgsz=imgsz, half=fmt.endswith("-half"))
+                result = export_model(source, fmt.removesuffix("-half"), imgsz=export_imgsz, half=fmt.endswith("-half"))
                 model, export_s = result.model, result.seconds
-            detector = YoloDetector(model, conf=0.1, imgsz=imgsz)
-            detector.predict(rgbs[:batch])  # warm up (OpenVINO compiles a shape on first sight)
-            alone, recorded, summary = [], [], None
-            for k in range(repeat):
-                t0 = time.perf_counter()
-                for i in range(0, len(rgbs), batch):
-                    detector.predict(rgbs[i : i + batch])
-                alone.append(time.perf_counter() - t0)
-                store = MissionStore.create(tmp / f"mission_{imgsz}_{fmt}_{k}")
-                summary = Recorder(store, detector, taxonomy, RecordOptions(imgsz=imgsz, batch=batch)).run(
-                    iter_source(str(frames)))
-                assert summary.frames == len(rgbs), summary.line()
-                recorded.append(summary.seconds)
-            rows.append({"format": fmt, "imgsz": imgsz, "frames": len(rgbs), "export_seconds": round(export_s, 2),
-                         "record_seconds": min(recorded), "model_alone_seconds": min(alone),
-                         "record_fps": len(rgbs) / min(recorded), "model_alone_fps": len(rgbs) / min(alone),
-                         "overhead_vs_model_alone": min(recorded) / min(alone) - 1.0,
-                         "raw": summary.raw, "merged": summary.merged})
-            print(f"{fmt:>9} @ {imgsz}: record {rows[-1]['record_fps']:5.2f} frames/s, model alone "
-                  f"{rows[-1]['model_alone_fps']:5.2f} frames/s, {summary.raw} raw -> {summary.merged} merged", flush=True)
+            models[key] = (model, export_s)
+        model, export_s = models[key]
+        options = RecordOptions(imgsz=imgsz, batch=batch, **(tiles or {}))
+        detector = options.detector(YoloDetector(model, conf=0.1, imgsz=imgsz))
+        detector.predict(rgbs[:batch])  # warm up (OpenVINO compiles a shape on first sight)
+        alone, reading, recorded, summary = [], [], [], None
+        for k in range(repeat):
+            t0 = time.perf_counter()
+            for i in range(0, len(rgbs), batch):
+                detector.predict(rgbs[i : i + batch])
+            alone.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            for i in range(0, len(paths), batch):
+                detector.predict([decode_image(p.read_bytes(), p.name).rgb for p in paths[i : i + batch]])
+            reading.append(time.perf_counter() - t0)
+            store = MissionStore.create(tmp / f"mission_{imgsz}_{fmt}_{bool(tiles)}_{k}")
+            summary = Recorder(store, detector, taxonomy, options).run(iter_source(str(frames)))
+            assert summary.frames == len(rgbs), summary.line()
+            recorded.append(summary.seconds)
+        n = len(rgbs)
+        rows.append({"format": fmt, "imgsz": imgsz, "tiles": "640 @ 320 + whole" if tiles else "whole",
+                     "frames": n, "export_seconds": round(export_s, 2),
+                     "record_seconds": min(recorded), "model_alone_seconds": min(alone),
+                     "model_reading_seconds": min(reading),
+                     "record_fps": n / min(recorded), "model_alone_fps": n / min(alone),
+                     "model_reading_fps": n / min(reading),
+                     "overhead_vs_model_alone": min(recorded) / min(alone) - 1.0,
+                     "overhead_vs_model_reading": min(recorded) / min(reading) - 1.0,
+                     "raw": summary.raw, "merged": summary.merged})
+        r = rows[-1]
+        print(f"{fmt:>13} @ {imgsz} {r['tiles']:>17}: record {r['record_fps']:5.2f} frames/s, model alone "
+              f"{r['model_alone_fps']:5.2f}, reading its frames {r['model_reading_fps']:5.2f}; "
+              f"{summary.raw} raw -> {summary.merged} merged", flush=True)
     for r in rows:
-        base = next(b for b in rows if b["imgsz"] == r["imgsz"] and b["format"] == "pt")
+        base = next(b for b in rows if (b["imgsz"], b["tiles"]) == (r["imgsz"], r["tiles"]) and b["format"] == "pt")
         r["speedup_vs_pytorch"] = r["record_fps"] / base["record_fps"]
     return rows
 
 
 def formats_table(rows: list[dict]) -> str:
-    lines = ["| format | imgsz | export s | record frames/s | model alone frames/s | recording adds | vs PyTorch | "
-             "raw -> merged |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+    lines = ["| format | imgsz | frames as | record frames/s | model alone | model reading its frames | "
+             "recording adds (vs alone) | (vs reading) | vs PyTorch | raw -> merged |",
+             "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
     for r in rows:
-        lines.append(f"| {r['format']} | {r['imgsz']} | {r['export_seconds']:.1f} | {r['record_fps']:.2f} | "
-                     f"{r['model_alone_fps']:.2f} | {r['overhead_vs_model_alone']:+.1%} | "
-                     f"{r['speedup_vs_pytorch']:.2f}x | {r['raw']} -> {r['merged']} |")
+        lines.append(f"| {r['format']} | {r['imgsz']} | {r['tiles']} | {r['record_fps']:.2f} | "
+                     f"{r['model_alone_fps']:.2f} | {r['model_reading_fps']:.2f} | {r['overhead_vs_model_alone']:+.1%} | "
+                     f"{r['overhead_vs_model_reading']:+.1%} | {r['speedup_vs_pytorch']:.2f}x | "
+                     f"{r['raw']} -> {r['merged']} |")
     return "\n".join(lines)
 
 
@@ -154,7 +187,8 @@ def main(argv=None) -> int:
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--model", type=Path, default=DEMO_WEIGHTS)
     p.add_argument("--out", default="bench/results/record.json")
-    p.add_argument("--formats-frames", type=int, default=30, help="real frames for the format runs (0: none)")
+    p.add_argument("--formats-frames", type=int, default=60, help="real frames for the format runs (0: none)")
+    p.add_argument("--no-tiled", dest="tiled", action="store_false", help="skip the tiled (bundled card) runs")
     p.add_argument("--formats", nargs="+", default=["pt", "onnx", "openvino", "openvino-half"])
     p.add_argument("--formats-imgsz", type=int, nargs="+", default=[640, 320])
     p.add_argument("--formats-model", type=Path, default=REAL_WEIGHTS)
@@ -191,8 +225,9 @@ def main(argv=None) -> int:
             frames.mkdir()
             for f in images:
                 (frames / f.name).write_bytes(f.read_bytes())
-            fmt_rows = run_formats(frames, a.formats_imgsz, a.formats, a.formats_model, Path(tmp), a.batch, a.repeat)
-        print(f"\n{len(images)} SeaDronesSee frames, whole, batch {a.batch}, best of {a.repeat} "
+            fmt_rows = run_formats(frames, a.formats_imgsz, a.formats, a.formats_model, Path(tmp), a.batch, a.repeat,
+                                   a.tiled)
+        print(f"\n{len(images)} SeaDronesSee frames, batch {a.batch}, best of {a.repeat} "
               f"(targets: OpenVINO >= 2x PyTorch; recording adds < 10 %)\n")
         print(formats_table(fmt_rows))
     out = Path(a.out)

@@ -6,7 +6,10 @@ over 96, the COCO cut-offs). Per bucket and rule:
 
 * ``duplicates_per_object``: merged boxes matched to an object (IoU >= 0.5) beyond the first;
 * ``lost``: objects some raw box found (IoU >= 0.5) that no merged box finds;
-* ``mean_iou``: the mean IoU of each found object with its best merged box (how tight labels are).
+* ``mean_iou``: the mean IoU of each found object with its best merged box (how tight labels are);
+* why each lost object was lost: ``lost_joined``, its raw boxes share a cluster with raw boxes of
+  another object (the filter made two objects one; one box cannot find both, whatever the rule), or
+  ``lost_geometry``, its cluster held only it and the rule's box missed it (what a better rule saves).
 
 The default rule is read from this table (see README).
 """
@@ -32,11 +35,29 @@ def _bucket(gt: np.ndarray) -> np.ndarray:
     return out
 
 
+def joined_objects(members, raw_boxes, gt: np.ndarray) -> np.ndarray:
+    """Per object: True when a cluster holds a raw box that finds it (IoU >= 0.5, its best match) and
+    a raw box that finds another object. The clusters are the same for every rule, so this is too."""
+    out = np.zeros(len(gt), dtype=bool)
+    raw = as_boxes(raw_boxes)
+    if not len(raw) or not len(gt):
+        return out
+    m = iou_matrix(raw, gt)
+    best = np.argmax(m, axis=1)
+    finds = np.where(m[np.arange(len(raw)), best] >= MATCH_IOU, best, -1)
+    for member in members:
+        objects = np.unique(finds[np.asarray(member, dtype=np.int64)])
+        objects = objects[objects >= 0]
+        if len(objects) > 1:
+            out[objects] = True
+    return out
+
+
 def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
     """``frames``: (gt boxes, raw boxes, scores, classes) per frame, raw boxes already at the conf
     studied. One row per rule and size bucket, plus an "all" bucket per rule."""
-    acc = {(r, k): {"objects": 0, "found_before": 0, "found_after": 0, "lost": 0, "duplicates": 0, "iou_sum": 0.0}
-           for r in BOX_RULES for k in range(len(SIZES) + 1)}
+    acc = {(r, k): {"objects": 0, "found_before": 0, "found_after": 0, "lost": 0, "lost_joined": 0, "duplicates": 0,
+                    "iou_sum": 0.0} for r in BOX_RULES for k in range(len(SIZES) + 1)}
     for gt, boxes, scores, classes in frames:
         gt = as_boxes(gt)
         if not len(gt):
@@ -46,6 +67,7 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
         for rule in BOX_RULES:
             m = merge_boxes(boxes, scores, classes, threshold=threshold, protected=protected, box=rule)
             hits = hits_per_object(m.boxes, gt, MATCH_IOU)
+            joined = joined_objects(m.members, boxes, gt)
             best_iou = iou_matrix(m.boxes, gt).max(axis=0) if len(m) else np.zeros(len(gt))
             for k in (*range(len(SIZES)), len(SIZES)):
                 sel = bucket == k if k < len(SIZES) else np.ones(len(gt), bool)
@@ -53,7 +75,9 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
                 a["objects"] += int(sel.sum())
                 a["found_before"] += int((hits_before[sel] > 0).sum())
                 a["found_after"] += int((hits[sel] > 0).sum())
-                a["lost"] += int(lost_of(hits_before, hits)[sel].sum())
+                lost = lost_of(hits_before, hits)
+                a["lost"] += int(lost[sel].sum())
+                a["lost_joined"] += int((lost & joined)[sel].sum())
                 a["duplicates"] += int(duplicates_of(hits[sel]).sum())
                 a["iou_sum"] += float(best_iou[sel & (hits > 0)].sum())
     rows = []
@@ -61,7 +85,8 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
     for (rule, k), a in acc.items():
         rows.append({
             "rule": rule, "size": names[k], "objects": a["objects"], "found_before": a["found_before"],
-            "found_after": a["found_after"], "lost": a["lost"],
+            "found_after": a["found_after"], "lost": a["lost"], "lost_joined": a["lost_joined"],
+            "lost_geometry": a["lost"] - a["lost_joined"],
             "duplicates_per_object": a["duplicates"] / a["objects"] if a["objects"] else 0.0,
             "mean_iou": a["iou_sum"] / a["found_after"] if a["found_after"] else 0.0,
             "kept_share": a["found_after"] / a["found_before"] if a["found_before"] else 0.0,

@@ -89,7 +89,8 @@ def main(argv=None) -> int:
                          "found_before_merge": kept["found_before"], "found_after_merge": kept["found_after"],
                          "recall_after_merge": kept["found_after"] / max(1, report["objects"]),
                          "duplicates_per_object": kept["duplicates_per_object"],
-                         "lost_by_rule": {rule: g["lost"] for rule, g in geometry.items()},
+                         "lost_by_rule": {rule: {k: g.get(k) for k in ("lost", "lost_joined", "lost_geometry")}
+                                          for rule, g in geometry.items()},
                          "box_rule": DEFAULT_BOX_RULE, "infer": r["infer"], "imgsz": r["imgsz"],
                          "epochs": a.epochs}
         print(f"{name}: {json.dumps(results[name])}", flush=True)

@@ -72,3 +72,23 @@ def test_geometry_study_counts_losses_and_tightness_by_size():
     assert small_best["lost"] == 0 and small_best["mean_iou"] == 1.0
     assert by[("enclose", "large >96")]["lost"] == 0
     assert by[("fuse", "all")]["objects"] == 2
+    assert small_enclose["lost_geometry"] == 1 and small_enclose["lost_joined"] == 0  # one object, a bad box
+
+
+def test_an_object_lost_because_the_filter_joined_it_with_another_is_told_apart():
+    """Two swimmers side by side and a box around both: the three form one cluster, so one merged box
+    cannot find both swimmers whatever the rule; the study says the loss was a join, not the box."""
+    from harvest.geometry_study import geometry_study, joined_objects
+    from harvest.merge import merge_boxes
+
+    gt = np.array([[100, 100, 120, 130], [121, 100, 141, 130]], float)
+    boxes = np.array([[100, 100, 120, 130], [121, 100, 141, 130], [99, 99, 142, 131]], float)
+    scores = np.array([0.5, 0.4, 0.6])
+    m = merge_boxes(boxes, scores, [3, 3, 3], threshold=0.8)
+    assert len(m) == 1
+    assert joined_objects(m.members, boxes, gt).tolist() == [True, True]
+    rows = {r["rule"]: r for r in geometry_study([(gt, boxes, scores, np.array([3, 3, 3]))], threshold=0.8)
+            if r["size"] == "all"}
+    for rule, r in rows.items():
+        assert r["found_before"] == 2 and r["lost"] >= 1, rule
+        assert r["lost_joined"] == r["lost"] and r["lost_geometry"] == 0, rule
