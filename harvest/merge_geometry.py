@@ -8,6 +8,10 @@ only the final box differs:
   40 of 143 found objects to IoU < 0.5.
 * ``best``: the best-scoring member's own box.
 * ``weighted``: the score-weighted mean of the members' coordinates, as in weighted box fusion.
+* ``anchored``: the score-weighted mean of the best member and its shifted copies (IoU >= 0.5 with
+  it) only. What else the cluster holds -- a box around a group of swimmers, a part, a neighbour the
+  filter joined -- moves nothing, so where ``weighted`` averages two swimmers into a box between them,
+  this keeps the better one, and where the members are copies of one object it is ``weighted``.
 * ``fuse``: the shifted copies of the best member (IoU >= 0.5 with it, neither nested in it nor
   holding it) are averaged by score. A member that holds that average (covers at least 0.8 of it and
   is larger: the best box was a seam half or a part of the object) is enclosed; a member that is a
@@ -23,7 +27,7 @@ import numpy as np
 
 from harvest.geometry import area, paired_intersection, paired_overlap
 
-BOX_RULES = ("enclose", "best", "weighted", "fuse")
+BOX_RULES = ("enclose", "best", "weighted", "anchored", "fuse")
 DEFAULT_BOX_RULE = "weighted"
 """What record, merge, demo and evaluate use unless told otherwise. Measured with ``harvest evaluate``
 (conf 0.1, IoS 0.8; objects found before the merge that no merged box finds at IoU 0.5), on held-out
@@ -83,6 +87,9 @@ def cluster_boxes(rule: str, boxes: np.ndarray, scores: np.ndarray, classes: np.
     best = best_members(owner, scores, classes, k)
     if rule == "best":
         return boxes[best].copy()
+    if rule == "anchored":
+        copies = paired_overlap(boxes, boxes[best[owner]], "iou") >= COPY_IOU  # the best member is its own copy
+        return _weighted_mean(boxes, np.where(copies, weights, 0.0), owner, k)
     # fuse
     ref = boxes[best[owner]]
     iou = paired_overlap(boxes, ref, "iou")

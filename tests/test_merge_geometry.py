@@ -92,3 +92,18 @@ def test_an_object_lost_because_the_filter_joined_it_with_another_is_told_apart(
     for rule, r in rows.items():
         assert r["found_before"] == 2 and r["lost"] >= 1, rule
         assert r["lost_joined"] == r["lost"] and r["lost_geometry"] == 0, rule
+
+
+def test_anchored_keeps_the_best_swimmer_of_a_joined_group_where_weighted_lands_between_them():
+    """Two swimmers side by side and a box around both form one cluster. ``weighted`` averages all
+    three into a box that finds neither; ``anchored`` averages only the best box's copies (here none
+    but itself), so one swimmer is still found."""
+    a, b, group = [100, 100, 120, 130], [121, 100, 141, 130], [99, 99, 142, 131]
+    boxes, scores = np.array([a, b, group], float), np.array([0.6, 0.4, 0.5])
+    out = {r: merge_boxes(boxes, scores, [3, 3, 3], box=r).boxes for r in ("weighted", "anchored")}
+    assert out["anchored"][0].tolist() == a
+    from harvest.geometry import iou_matrix
+
+    assert iou_matrix(out["weighted"], np.array([a, b], float)).max() < 0.5
+    shifted = {r: merge_boxes(SHIFTED, SCORES, [3, 3, 3], box=r).boxes[0] for r in ("weighted", "anchored")}
+    np.testing.assert_allclose(shifted["anchored"], shifted["weighted"])  # copies of one object: the same box
