@@ -172,10 +172,21 @@ def _exif_time(exif: Image.Exif) -> str | None:
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int = VIDEO_FRAME_QUALITY) -> bytes:
-    """JPEG bytes of an RGB array (video and camera frames have no original file of their own)."""
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb)).save(buf, format="JPEG", quality=quality)
-    return buf.getvalue()
+    """JPEG bytes of an RGB array (video and camera frames have no original file of their own; crops).
+
+    OpenCV encodes: the same bytes as Pillow at the same quality (both are libjpeg-turbo with its
+    default tables and 4:2:0; tests/test_media.py checks it on real frames, so a video recorded
+    before resumes without new frame ids), in less than half the time on a full-HD frame, from
+    the camera's or the decoder's own BGR pixels when ``rgb`` is a view of them.
+    """
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if ok:
+        return buf.tobytes()
+    out = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb)).save(out, format="JPEG", quality=quality)
+    return out.getvalue()
 
 
 def crop_jpeg(rgb: np.ndarray, box, quality: int = 90, min_side: int = 1) -> bytes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from harvest.detect import import_ultralytics
@@ -61,7 +62,6 @@ def test_jpeg_frames_decode_exactly_as_pillow_does_and_hand_the_model_bgr_withou
     and the detector's flip to BGR is the decoder's own array, not a per-frame copy."""
     import io
 
-    import numpy as np
     from PIL import Image
 
     images = sorted((realdata / "seadronessee" / "val" / "images").glob("*.jpg"))
@@ -80,7 +80,6 @@ def test_rotated_grey_and_trailing_bytes_jpegs_decode_upright_in_rgb():
     JPEG, bytes after the end marker) all come out upright, three-channel and equal to Pillow's."""
     import io
 
-    import numpy as np
     from PIL import Image
 
     pixels = np.zeros((20, 40, 3), np.uint8)
@@ -99,3 +98,22 @@ def test_rotated_grey_and_trailing_bytes_jpegs_decode_upright_in_rgb():
     assert np.array_equal(g, np.asarray(Image.open(io.BytesIO(grey.getvalue())).convert("RGB")))
     padded = decode_image(grey.getvalue() + b"trailer", "padded.jpg").rgb  # left to Pillow, which reads it
     assert np.array_equal(padded, g)
+
+
+def test_frames_are_encoded_to_the_bytes_pillow_gives_so_a_video_recorded_before_resumes(realdata):
+    """A video frame's id is the sha256 of its JPEG; the encoder must give Pillow's bytes exactly."""
+    import io
+
+    from PIL import Image
+
+    from harvest.media import VIDEO_FRAME_QUALITY, encode_jpeg
+
+    for path in sorted((realdata / "seadronessee" / "val" / "images").glob("*.jpg"))[::40]:
+        rgb = decode_image(path.read_bytes(), path.name).rgb
+        pillow = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(rgb)).save(pillow, format="JPEG", quality=VIDEO_FRAME_QUALITY)
+        assert encode_jpeg(rgb) == pillow.getvalue(), path.name
+        crop = rgb[100:180, 300:420]
+        small = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(crop)).save(small, format="JPEG", quality=90)
+        assert encode_jpeg(crop, 90) == small.getvalue()
