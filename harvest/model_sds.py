@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     for ext in (".pt", ".json"):
         shutil.copy(a.work / "models" / f"{best}{ext}", a.out.with_suffix(ext))
     card = json.loads(a.out.with_suffix(".json").read_text())
-    card.update({"weights": a.out.name, "recipe": best, "recording": RECIPES[best]["recording"], "comparison": results,
+    card.update({"weights": a.out.name, "base_model": "models/harvest-demo.pt", "recipe": best, "recording": RECIPES[best]["recording"], "comparison": results,
                  "data": "SeaDronesSee ODv2 (Varga et al., WACV 2022), the 160 validation frames in ../shared/realdata"})
     a.out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
     rows = "\n".join(f"| {k} | {v['minutes']} | {v['objects']} | {v['map50']:.3f} | {v['found_before_merge']} | "

@@ -31,7 +31,10 @@ def test_the_card_names_its_source_licence_classes_recipe_and_checksum():
 
 
 def test_record_uses_the_real_footage_model_and_finds_the_swimmer_in_a_4k_frame(realdata, tmp_path):
-    stem = "15973"  # 3840x2160, DJI M210: boats and one swimmer at the bottom edge
+    # 3840x2160, DJI M210: boats and one swimmer at the bottom edge. Its flight is in the held-out part
+    # of harvest.sds_split, so the model never trained on it (it finds that swimmer in 1 of the 7 frames;
+    # docs/real-data.md)
+    stem = "15976"
     frames = tmp_path / "frames"
     frames.mkdir()
     shutil.copy(realdata / "seadronessee" / "val" / "images" / f"{stem}.jpg", frames)
