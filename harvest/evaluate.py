@@ -182,6 +182,7 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
         report["inference"] = options.describe()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    slugs = _slugs(list(detectors))
     for name, det in detectors.items():
         preds = predict_frames(store, frames, det, taxonomy, progress=progress)
         box = options.merge_box if options is not None else DEFAULT_BOX_RULE
@@ -195,7 +196,7 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
         study = merge_study(preds, taxonomy, box)
         geometry = geometry_study([(p.gt_boxes, *_filtered(p, MISSION_CONF)) for p in preds],
                                   threshold=MISSION_THRESHOLD, protected=taxonomy.protected_ids)
-        slug = _slug(name)
+        slug = slugs[name]
         plot_geometry_study(geometry, out / f"merge_geometry_{slug}.png", name)
         _plot_confusion(cm, taxonomy.names, out / f"confusion_{slug}.png", name)
         _plot_pr(lowconf, taxonomy.names, out / f"pr_{slug}.png", name)
@@ -258,6 +259,18 @@ def _slug(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in Path(name).stem) or "model"
 
 
+def _slugs(names: list[str]) -> dict[str, str]:
+    """A plot-file name per model, unique: two exports of one model (an FP32 and an FP16 OpenVINO
+    folder, say) share a stem, and the second must not overwrite the first's plots."""
+    out: dict[str, str] = {}
+    for name in names:
+        slug, k = _slug(name), 2
+        while slug in out.values():
+            slug, k = f"{_slug(name)}-{k}", k + 1
+        out[name] = slug
+    return out
+
+
 def _markdown(report: dict, taxonomy: Taxonomy) -> str:
     lines = [f"# Evaluation of mission `{report['mission']}`", "",
              f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects "
@@ -270,9 +283,10 @@ def _markdown(report: dict, taxonomy: Taxonomy) -> str:
         m = report["models"][n]
         lines.append(f"| {n} | {m['map50']:.3f} | {m['map50_95']:.3f} | {m['precision']:.3f} | {m['recall']:.3f} "
                      f"| {m['best_threshold'][str(MISSION_CONF)]} |")
+    slugs = _slugs(names)
     for n in names:
         m = report["models"][n]
-        slug = _slug(n)
+        slug = slugs[n]
         lines += ["", f"## {n}", "", "| class | gt | pred | P | R | AP50 | AP50-95 |", "|---|---|---|---|---|---|---|"]
         for r in m["classes"]:
             lines.append(f"| {r['name']} | {r['n_gt']} | {r['n_pred']} | {r['precision']:.3f} | {r['recall']:.3f} "

@@ -67,3 +67,34 @@ def test_evaluate_tiled_on_real_4k_frames_reports_the_passes(realdata, demo_mode
     assert passes["found_full_only"] + passes["found_tiles_only"] + passes["found_both"] == row["found_before"]
     md = (tmp_path / "eval" / "report.md").read_text()
     assert "Tiles of 640 px" in md and "Where boxes come from" in md
+
+
+def test_two_models_of_one_name_keep_their_own_plots(realdata, demo_model, tmp_path):
+    """An FP32 and an FP16 export of one model share a file stem; evaluating them side by side must
+    not draw the second's plots over the first's."""
+    from harvest.classes import load_taxonomy
+    from harvest.detect import YoloDetector
+    from harvest.evaluate import evaluate_models
+
+    folder = tmp_path / "one"
+    for sub in ("images", "labels"):
+        (folder / sub).mkdir(parents=True)
+    shutil.copy(realdata / "seadronessee" / "val" / "images" / "13925.jpg", folder / "images")
+    shutil.copy(realdata / "seadronessee" / "val" / "labels" / "13925.txt", folder / "labels")
+    taxonomy = load_taxonomy()
+    ws = tmp_path / "ws"
+    harvest_cli = [sys.executable, "-m", "harvest.cli"]
+    subprocess.run([*harvest_cli, "ingest", folder, "--mission", "one", "--workspace", ws, "--quiet", "--names",
+                    "swimmer,boat,jetski,life_saving_appliances,buoy"], check=True, cwd=ROOT)
+    copies = []
+    for sub in ("fp32", "fp16"):
+        (tmp_path / sub).mkdir()
+        copies.append(Path(shutil.copy(demo_model, tmp_path / sub / "model.pt")))
+    from harvest.store import MissionStore
+
+    store = MissionStore.open(ws / "missions" / "one")
+    out = tmp_path / "eval"
+    evaluate_models(store, {str(p): YoloDetector(p, conf=0.05, imgsz=320) for p in copies}, taxonomy, out)
+    assert {p.name for p in out.glob("pr_*.png")} == {"pr_model.png", "pr_model-2.png"}
+    md = (out / "report.md").read_text()
+    assert "pr_model.png" in md and "pr_model-2.png" in md
