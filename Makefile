@@ -19,7 +19,7 @@ help:
 	@echo "make bench  benchmarks: merge vs SAHI and supervision, recording per format, tiles, the app, the mission log (slow)"
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
-	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, ~35 min on CPU)"
+	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"
 	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (34 min measured on 2 CPU cores; LOOP_ARGS=...)"
 
 $(STAMP): pyproject.toml Makefile

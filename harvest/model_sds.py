@@ -13,8 +13,8 @@
    whole), and keep the one that finds more objects at conf 0.1 after the merge (the default box rule).
 
 The weights, their JSON card (written by ``harvest train``) and a Markdown card naming the data's
-source and licence land in ``models/``. With the default 20 epochs it takes about 40 minutes on 2
-CPU cores.
+source and licence land in ``models/``. With the default 20 epochs it took 32 minutes on 2 CPU
+cores (16 min to train each recipe).
 """
 
 from __future__ import annotations
