@@ -30,20 +30,17 @@ from harvest.geometry import area, paired_intersection, paired_overlap
 BOX_RULES = ("enclose", "best", "weighted", "anchored", "fuse")
 DEFAULT_BOX_RULE = "weighted"
 """What record, merge, demo and evaluate use unless told otherwise. Measured with ``harvest evaluate``
-(conf 0.1, IoS 0.8; objects found before the merge that no merged box finds at IoU 0.5), on held-out
-real SeaDronesSee frames with tile-trained models (docs/real-data.md), nine runs:
-
-* five on boat-heavy frames (120 objects found): enclose lost 23, fuse 13, weighted 11, best 8;
-* four on swimmer-heavy frames (bench/loop_real.py, models A and B of two seeds, 626 found): enclose
-  203, fuse 172, best 165, weighted 124;
-* so over all nine: weighted 135, best 173, fuse 185, enclose 226, at the same duplicates (the
-  clusters are the same) and a mean IoU within 0.01. The simulated operator needed the fewest
-  corrections with it too (6.6 a frame, best 6.9, enclose 8.4, no merge 31.7).
+(conf 0.1, IoS 0.8; objects found before the merge that no merged box finds at IoU 0.5), on the 51
+held-out real SeaDronesSee frames of ``harvest.sds_split`` with five tile-trained models (the bundled
+one; ``make loop``'s A and B of two seeds), 841 objects found: enclose lost 258, fuse 215, best 182,
+weighted 160, anchored 157, at the same duplicates (the clusters are the same). The simulated operator
+needed the fewest corrections with it (6.64 a frame; anchored 6.75, best 6.88, enclose 8.37, no merge
+31.7). On five earlier boat-heavy runs (120 found): enclose 23, fuse 13, weighted 11, best 8.
 
 Its cost: a large object cut by a tile seam averages its halves with its whole, so its box shrinks
-(one 4K run lost 4 of 26 boats this way; ``best`` and ``fuse`` keep the whole box). ``merge_boxes``
-itself keeps the paper's enclosing rule as its default: it is the filter's definition, and its
-properties are stated on it."""
+(mean IoU 0.57 on boats over 96 px for the bundled model; ``anchored`` 0.68). ``merge_boxes`` itself
+keeps the paper's enclosing rule as its default: it is the filter's definition, and its properties
+are stated on it."""
 COPY_IOU = 0.5
 """A member with at least this IoU with the best member is a shifted copy of it."""
 NESTED_IOS, SAME_IOU = 0.95, 0.8
