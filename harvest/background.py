@@ -1,8 +1,7 @@
-"""Two small threads that let disk and decoding work overlap the model's inference.
+"""Small thread helpers that let disk and decoding work overlap the model's inference.
 
-On board, the detector is the bottleneck and it runs in native code that releases the GIL; reading,
-hashing and decoding the next frames, and writing the last frames' originals and crops, can happen
-meanwhile. Both helpers keep order and hand errors back to the caller instead of losing them.
+On board, the detector runs in native code that releases the GIL; reading, hashing and decoding the
+next frames (two at a time), and writing the last frames' originals and crops, can happen meanwhile. Both helpers keep order and hand errors back to the caller instead of losing them.
 """
 
 from __future__ import annotations
@@ -10,6 +9,7 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TypeVar
 
@@ -20,17 +20,25 @@ R = TypeVar("R")
 _DONE = object()
 
 
-def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16) -> Iterator[R]:
-    """``fn(item)`` for each item, computed up to ``depth`` items ahead in a background thread."""
+def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers: int = 1) -> Iterator[R]:
+    """``fn(item)`` for each item, in order, computed up to ``depth`` items ahead by ``workers``
+    threads; the items are drawn in a background thread too.
+
+    Why more than one worker: on a fast model (OpenVINO at imgsz 320 runs a full-HD frame in 5 ms
+    here) decoding the JPEG (7 ms) is the bottleneck, and a second decoder keeps up. Measured on 60
+    SeaDronesSee frames on 2 cores (bench/record.py): 83 -> 105 frames/s at imgsz 320, and 12.2 ->
+    13.1 with PyTorch at 640.
+    """
     q: queue.Queue = queue.Queue(maxsize=max(1, depth))
     stop = threading.Event()
+    pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="harvest-decode")
 
     def work() -> None:
         try:
             for item in items:
                 if stop.is_set():
                     return
-                q.put((True, fn(item)))
+                q.put((True, pool.submit(fn, item)))
         except BaseException as exc:  # handed to the consumer, raised there
             q.put((False, exc))
         finally:
@@ -45,7 +53,7 @@ def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16) -> Itera
                 raise value
             if value is _DONE:
                 return
-            yield value
+            yield value.result()
     finally:
         stop.set()
         while thread.is_alive():  # unblock a producer waiting on a full queue
@@ -53,6 +61,7 @@ def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16) -> Itera
                 q.get_nowait()
             except queue.Empty:
                 thread.join(timeout=0.05)
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 class BackgroundWriter:

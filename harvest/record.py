@@ -13,6 +13,7 @@ used is recorded in the mission's ``skipped`` table with the reason, and the run
 
 from __future__ import annotations
 
+import os
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -52,6 +53,8 @@ __all__ = ["RecordError", "RecordOptions", "RecordSummary", "Recorder", "SourceI
 
 MIN_COMMIT_FRAMES = 64
 MIN_COMMIT_SECONDS = 5.0
+DECODE_WORKERS = min(2, os.cpu_count() or 1)
+"""Frames hashed and decoded at once, ahead of the model (harvest.background.prefetch)."""
 
 
 @dataclass(frozen=True)
@@ -225,7 +228,7 @@ class Recorder:
             return item, sha, decoded
 
         try:
-            for item, sha, decoded in prefetch(items, prepare, depth=2 * self.options.batch):
+            for item, sha, decoded in prefetch(items, prepare, depth=2 * self.options.batch, workers=DECODE_WORKERS):
                 if progress is not None:
                     progress.update(1)
                 if isinstance(item, SourceProblem):

@@ -1,0 +1,74 @@
+"""The prefetch helper the recorder decodes with: order, errors and an early stop, with two workers."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from harvest.background import prefetch
+
+
+def test_results_come_in_input_order_though_two_workers_finish_out_of_order():
+    def slow_first(k: int) -> int:
+        time.sleep(0.02 if k % 2 == 0 else 0.0)  # even items finish after the odd ones behind them
+        return k * k
+
+    assert list(prefetch(range(20), slow_first, depth=4, workers=2)) == [k * k for k in range(20)]
+
+
+def test_two_workers_run_at_once():
+    running, peak, lock = [0], [0], threading.Lock()
+
+    def work(k: int) -> int:
+        with lock:
+            running[0] += 1
+            peak[0] = max(peak[0], running[0])
+        time.sleep(0.02)
+        with lock:
+            running[0] -= 1
+        return k
+
+    assert list(prefetch(range(8), work, depth=4, workers=2)) == list(range(8))
+    assert peak[0] == 2
+
+
+def test_an_error_in_the_work_or_in_the_items_reaches_the_consumer_after_the_results_before_it():
+    def work(k: int) -> int:
+        if k == 3:
+            raise ValueError("frame 3 is broken")
+        return k
+
+    got = []
+    with pytest.raises(ValueError, match="frame 3"):
+        for v in prefetch(range(6), work, workers=2):
+            got.append(v)
+    assert got == [0, 1, 2]
+
+    def items():
+        yield from range(3)
+        raise OSError("the camera went away")
+
+    got = []
+    with pytest.raises(OSError, match="camera"):
+        for v in prefetch(items(), lambda k: k, workers=2):
+            got.append(v)
+    assert got == [0, 1, 2]
+
+
+def test_stopping_early_stops_drawing_items():
+    drawn = []
+
+    def items():
+        for k in range(10_000):
+            drawn.append(k)
+            yield k
+
+    gen = prefetch(items(), lambda k: k, depth=4, workers=2)
+    assert [next(gen) for _ in range(3)] == [0, 1, 2]
+    gen.close()
+    time.sleep(0.05)
+    settled = len(drawn)
+    time.sleep(0.05)
+    assert len(drawn) == settled < 20  # bounded by the depth, and no more drawn after the close
