@@ -8,7 +8,7 @@ On the shared SeaDronesSee frames (``../shared/realdata/seadronessee/val``, the 
    data (``coco/instances_val_subset.json``): a video's frames are cut where the frame number jumps
    by more than ``harvest.export.VIDEO_GAP``, then into clips of ``--clip`` consecutive frames (the
    101-frame North Sea video would otherwise be one group, two thirds of the data); the fixed-wing
-   stills are cut into flights where two shots (by time) are more than ``FLIGHT_GAP_S`` apart. The
+   stills are cut into flights where two shots (by time) are more than ``harvest.sds_split.FLIGHT_GAP_S`` apart. The
    clips of one video go to the parts in contiguous runs along its timeline (the order of the parts
    along it drawn from the split seed), so a video crosses from one part to another at most twice
    and near-identical neighbouring frames seldom straddle parts; flights go whole to the part that

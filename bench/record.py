@@ -10,8 +10,8 @@ whole recording against the model alone on the same (pre-decoded) frames, measur
 
 Then the formats (issue 13): the same real frames (60 SeaDronesSee frames, whole) recorded with
 the bundled real-footage model as PyTorch, ONNX and OpenVINO (``harvest model export``, made here
-in a temporary folder), at imgsz 640 and 320; and, for PyTorch and OpenVINO, as the bundled card
-records (640-px tiles at 320 plus the whole frame) for PyTorch and OpenVINO --half. Each against two baselines in this process: the
+in a temporary folder), at imgsz 640 and 320; and, for PyTorch and OpenVINO --half, as the bundled
+card records (640-px tiles at 320 plus the whole frame). Each against two baselines in this process: the
 model alone on the same decoded frames, and the model reading its frames (read, decode, predict).
 Targets: OpenVINO at least 2x PyTorch; recording adds less than 10 % over the model alone, for every
 format.

@@ -272,7 +272,8 @@ def _merge_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--merge-box", choices=BOX_RULES, default=DEFAULT_BOX_RULE,
         help="the merged box: enclose all members (the paper), the best member's box, the score-weighted mean, "
-        "or fuse (average shifted copies, enclose seam halves into their whole) (default: %(default)s)",
+        "anchored (the weighted mean of the best box's shifted copies only: tight on boats), or fuse (average "
+        "shifted copies, enclose seam halves into their whole) (default: %(default)s)",
     )
     if p.prog.endswith("merge"):
         p.add_argument(

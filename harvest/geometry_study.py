@@ -7,9 +7,10 @@ over 96, the COCO cut-offs). Per bucket and rule:
 * ``duplicates_per_object``: merged boxes matched to an object (IoU >= 0.5) beyond the first;
 * ``lost``: objects some raw box found (IoU >= 0.5) that no merged box finds;
 * ``mean_iou``: the mean IoU of each found object with its best merged box (how tight labels are);
-* why each lost object was lost: ``lost_joined``, its raw boxes share a cluster with raw boxes of
-  another object (the filter made two objects one; one box cannot find both, whatever the rule), or
-  ``lost_geometry``, its cluster held only it and the rule's box missed it (what a better rule saves).
+* why each lost object was lost: ``lost_joined``, its cluster also holds a raw box that finds another
+  object (the filter made two found objects one; one box cannot find both, whatever the rule), or
+  ``lost_geometry``, no raw box in its cluster finds another object and the rule's box missed it
+  (what a better rule could save; boxes that find nothing, a box around a group say, may be there).
 
 The default rule is read from this table (see README).
 """
@@ -64,10 +65,12 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
             continue
         bucket = _bucket(gt)
         hits_before = hits_per_object(boxes, gt, MATCH_IOU)
+        joined = None
         for rule in BOX_RULES:
             m = merge_boxes(boxes, scores, classes, threshold=threshold, protected=protected, box=rule)
             hits = hits_per_object(m.boxes, gt, MATCH_IOU)
-            joined = joined_objects(m.members, boxes, gt)
+            if joined is None:  # the clusters are the same for every rule
+                joined = joined_objects(m.members, boxes, gt)
             best_iou = iou_matrix(m.boxes, gt).max(axis=0) if len(m) else np.zeros(len(gt))
             for k in (*range(len(SIZES)), len(SIZES)):
                 sel = bucket == k if k < len(SIZES) else np.ones(len(gt), bool)
@@ -96,9 +99,9 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
 
 def plot_geometry_study(rows: list[dict], path, title: str) -> None:
     """Two panels by size bucket: objects kept by the merge (share of those found before), mean IoU."""
-    from harvest.evaluate import _plt, _save
+    from harvest.evaluate_plots import plt_agg, save_png
 
-    plt = _plt()
+    plt = plt_agg()
     sizes = [s[0] for s in SIZES] + ["all"]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
     width = 0.8 / len(BOX_RULES)
@@ -113,5 +116,5 @@ def plot_geometry_study(rows: list[dict], path, title: str) -> None:
         ax.set_ylim(0, 1.05)
     a1.legend(fontsize=8)
     fig.suptitle(f"merged box geometry: {title}")
-    _save(fig, path)
+    save_png(fig, path)
     plt.close(fig)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import io
 import sys
+import threading
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
@@ -54,17 +55,32 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+_PILLOW_LOCK = threading.Lock()
+warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)  # MAX_PIXELS is the policy here
+
+
 @contextmanager
 def _strict_pillow():
-    """Refuse truncated images even if a library (Ultralytics does) switched Pillow to tolerate them."""
-    saved = ImageFile.LOAD_TRUNCATED_IMAGES
-    ImageFile.LOAD_TRUNCATED_IMAGES = False
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+    """Refuse truncated images even if a library (Ultralytics does) switched Pillow to tolerate them.
+
+    The switch is one global of Pillow's, and the recorder decodes two frames at once: the lock keeps
+    one thread from restoring it while another is still loading pixels under it."""
+    with _PILLOW_LOCK:
+        saved = ImageFile.LOAD_TRUNCATED_IMAGES
+        ImageFile.LOAD_TRUNCATED_IMAGES = False
+        try:
             yield
-    finally:
-        ImageFile.LOAD_TRUNCATED_IMAGES = saved
+        finally:
+            ImageFile.LOAD_TRUNCATED_IMAGES = saved
+
+
+def _cv2():
+    """OpenCV, or None: it comes with the detector (the ``yolo`` extra); without it Pillow does all."""
+    try:
+        import cv2
+    except ImportError:
+        return None
+    return cv2
 
 
 def _pil_open(fp):
@@ -80,34 +96,34 @@ def decode_image(data: bytes, name: str) -> DecodedImage:
     """Decode and verify image bytes; MediaError naming ``name`` when they are not a usable image."""
     if not data:
         raise MediaError(f"{name}: empty file (0 bytes)")
-    with _strict_pillow():
-        try:
-            with _pil_open(io.BytesIO(data)) as im:
-                fmt = im.format or ""
-                w, h = im.size
-                if w * h > MAX_PIXELS:
-                    raise MediaError(
-                        f"{name}: {w}x{h} is {w * h / 1e6:.0f} megapixels, over the {MAX_PIXELS / 1e6:.0f} MP "
-                        "limit (a decompression bomb?)"
-                    )
-                exif = im.getexif()
-                taken_at = _exif_time(exif) if exif else None
-                gps = _exif_gps(im, taken_at) if exif else None
-                upright = exif.get(ExifTags.Base.Orientation, 1) in (0, 1)
-                rgb = _fast_jpeg(data, im) if upright else None
-                if rgb is None:
+    try:
+        with _pil_open(io.BytesIO(data)) as im:  # the header only: size, format, EXIF
+            fmt = im.format or ""
+            w, h = im.size
+            if w * h > MAX_PIXELS:
+                raise MediaError(
+                    f"{name}: {w}x{h} is {w * h / 1e6:.0f} megapixels, over the {MAX_PIXELS / 1e6:.0f} MP "
+                    "limit (a decompression bomb?)"
+                )
+            exif = im.getexif()
+            taken_at = _exif_time(exif) if exif else None
+            gps = _exif_gps(im, taken_at) if exif else None
+            upright = exif.get(ExifTags.Base.Orientation, 1) in (0, 1)
+            rgb = _fast_jpeg(data, im) if upright else None
+            if rgb is None:
+                with _strict_pillow():
                     im.load()
                     if not upright:
                         im = ImageOps.exif_transpose(im)
                     rgb = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))
-        except MediaError:
-            raise
-        except UnidentifiedImageError:
-            raise MediaError(f"{name}: not an image (unrecognised format, {len(data)} bytes)") from None
-        except Image.DecompressionBombError as exc:
-            raise MediaError(f"{name}: refused as a decompression bomb ({exc})") from None
-        except (OSError, SyntaxError, ValueError) as exc:
-            raise MediaError(f"{name}: truncated or corrupt image data ({exc})") from None
+    except MediaError:
+        raise
+    except UnidentifiedImageError:
+        raise MediaError(f"{name}: not an image (unrecognised format, {len(data)} bytes)") from None
+    except Image.DecompressionBombError as exc:
+        raise MediaError(f"{name}: refused as a decompression bomb ({exc})") from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise MediaError(f"{name}: truncated or corrupt image data ({exc})") from None
     if rgb.size == 0:
         raise MediaError(f"{name}: image has no pixels")
     ext = FORMAT_EXT.get(fmt, Path(name).suffix.lower() or ".img")
@@ -121,13 +137,16 @@ def _fast_jpeg(data: bytes, im: Image.Image) -> np.ndarray | None:
     Why: on a full-HD drone frame OpenCV's decoder takes a third of Pillow's time (5 ms against 15
     on this CPU) with bit-identical pixels, and the model wants BGR: the view costs nothing, and the
     detector's flip back to BGR (``img[..., ::-1]``) is then the decoder's own contiguous array, not a
-    6 MB copy per frame. Only data that ends in the JPEG end-of-image marker comes here, because
-    OpenCV fills a truncated JPEG with grey where Pillow (rightly) refuses it.
+    6 MB copy per frame. Only data that ends in the JPEG end-of-image marker comes here: a file cut
+    short (the usual truncation: a copy or a write that stopped) lacks it, and Pillow refuses it
+    where OpenCV would fill the rest with grey. Data cut and then closed with the marker is taken by
+    both decoders alike (tests/test_media.py).
     """
-    if im.format != "JPEG" or im.mode not in ("RGB", "L") or not data.rstrip(b"\0\r\n ").endswith(b"\xff\xd9"):
+    cv2 = _cv2()
+    if cv2 is None or im.format != "JPEG" or im.mode not in ("RGB", "L"):
         return None
-    import cv2
-
+    if not data.rstrip(b"\0\r\n ").endswith(b"\xff\xd9"):
+        return None
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if bgr is None or bgr.shape[:2] != (im.size[1], im.size[0]):
         return None
@@ -179,11 +198,11 @@ def encode_jpeg(rgb: np.ndarray, quality: int = VIDEO_FRAME_QUALITY) -> bytes:
     before resumes without new frame ids), in less than half the time on a full-HD frame, from
     the camera's or the decoder's own BGR pixels when ``rgb`` is a view of them.
     """
-    import cv2
-
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if ok:
-        return buf.tobytes()
+    cv2 = _cv2()
+    if cv2 is not None and rgb.ndim == 3 and rgb.shape[2] == 3:
+        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+        if ok:
+            return buf.tobytes()
     out = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(rgb)).save(out, format="JPEG", quality=quality)
     return out.getvalue()

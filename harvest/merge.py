@@ -155,7 +155,7 @@ def merge_boxes(
             whole batch of frames in one call this way (group = frame), which costs far less than a
             call per frame. Output rows are then ordered by group first.
         box: how a cluster becomes one box (harvest.merge_geometry): ``"enclose"`` (the paper's
-            enclosing rectangle, used while merging), ``"best"``, ``"weighted"`` or ``"fuse"``. The
+            enclosing rectangle, used while merging), ``"best"``, ``"weighted"``, ``"anchored"`` or ``"fuse"``. The
             clusters, scores and classes are the same for every rule.
 
     Raises:

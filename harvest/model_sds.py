@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     rows = "\n".join(f"| {k} | {v['minutes']} | {v['objects']} | {v['map50']:.3f} | {v['found_before_merge']} | "
                      f"{v['found_after_merge']} ({v['recall_after_merge']:.3f}) | {v['duplicates_per_object']:.3f} |"
                      for k, v in results.items())
-    held = next(iter(results.values()))
+    first = next(iter(results.values()))
     a.out.with_suffix(".md").write_text(f"""# {a.out.name}: a model for real drone footage
 
 - **Data**: SeaDronesSee Object Detection v2 (Varga, Kiefer, Messmer, Zell, "SeaDronesSee: A Maritime
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
 - **Record with**: `harvest record FRAMES --model models/{a.out.name} {' '.join(RECIPES[best]['infer'])}`.
 - **sha256**: `{card['sha256']}`
 
-Held-out: the split's held-out part ({held['frames']} frames, never trained on), evaluated by
+Held-out: the split's held-out part ({first['frames']} frames, never trained on), evaluated by
 `harvest evaluate` at conf 0.1, recorded as the recipe records, merged at IoS 0.8 with the
 `{DEFAULT_BOX_RULE}` box. An object is found when a box overlaps it at IoU >= 0.5, whatever its class.
 

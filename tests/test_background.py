@@ -72,3 +72,25 @@ def test_stopping_early_stops_drawing_items():
     settled = len(drawn)
     time.sleep(0.05)
     assert len(drawn) == settled < 20  # bounded by the depth, and no more drawn after the close
+
+
+def test_closing_while_both_workers_are_busy_waits_for_them_and_returns():
+    """Ctrl-C in the recorder closes the prefetch while frames are being decoded: the close must
+    neither hang nor leave a worker running behind it."""
+    started, finished = threading.Event(), []
+
+    def slow(k: int) -> int:
+        started.set()
+        time.sleep(0.1)
+        finished.append(k)
+        return k
+
+    gen = prefetch(range(100), slow, depth=4, workers=2)
+    assert next(gen) == 0
+    t0 = time.perf_counter()
+    gen.close()
+    assert time.perf_counter() - t0 < 2.0
+    settled = len(finished)
+    time.sleep(0.3)
+    assert len(finished) == settled <= 8  # the in-flight ones finished, nothing new started
+    assert not [t for t in threading.enumerate() if t.name.startswith("harvest-decode")]

@@ -117,3 +117,60 @@ def test_frames_are_encoded_to_the_bytes_pillow_gives_so_a_video_recorded_before
         small = io.BytesIO()
         Image.fromarray(np.ascontiguousarray(crop)).save(small, format="JPEG", quality=90)
         assert encode_jpeg(crop, 90) == small.getvalue()
+
+
+def test_a_jpeg_cut_and_closed_with_its_end_marker_decodes_as_pillow_decodes_it():
+    """The fast path takes only data ending in the end-of-image marker; a file cut short and closed
+    with it is what both decoders take alike (Pillow too, strictly), grey where the data stopped."""
+    import io
+
+    from PIL import Image
+
+    data = jpeg_bytes(1)
+    cut = data[: len(data) * 2 // 3] + b"\xff\xd9"
+    pillow = Image.open(io.BytesIO(cut))
+    pillow.load()
+    assert np.array_equal(decode_image(cut, "cut.jpg").rgb, np.asarray(pillow.convert("RGB")))
+
+
+def test_two_threads_decoding_keep_pillow_strict_and_leave_its_switch_as_found():
+    """The recorder decodes two frames at once; one thread must not switch Pillow back to tolerant
+    while the other loads a truncated frame, and the caller's setting comes back afterwards."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from PIL import ImageFile
+
+    good, bad = jpeg_bytes(2), jpeg_bytes(3)[:-200]
+    ImageFile.LOAD_TRUNCATED_IMAGES = True  # what Ultralytics does
+
+    def decode(k: int) -> str:
+        try:
+            decode_image(bad if k % 2 else good + b"pad", f"f{k}.jpg")  # "pad": both take the Pillow path
+            return "ok"
+        except MediaError:
+            return "refused"
+
+    try:
+        with ThreadPoolExecutor(2) as pool:
+            results = list(pool.map(decode, range(200)))
+        assert results == ["ok", "refused"] * 100
+        assert ImageFile.LOAD_TRUNCATED_IMAGES is True
+    finally:
+        ImageFile.LOAD_TRUNCATED_IMAGES = False
+
+
+def test_encoding_gives_pillows_bytes_for_colour_and_grey_arrays():
+    """The same check as on the real frames, on a generated scene (runs without the shared data), and
+    a grey or four-channel array goes to Pillow, which handles it."""
+    import io
+
+    from PIL import Image
+
+    from harvest.media import encode_jpeg
+
+    rgb = decode_image(jpeg_bytes(4, size=(320, 240)), "scene.jpg").rgb
+    pillow = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb)).save(pillow, format="JPEG", quality=95)
+    assert encode_jpeg(rgb) == pillow.getvalue()
+    grey = np.ascontiguousarray(rgb[..., 0])
+    assert decode_image(encode_jpeg(grey), "grey.jpg").rgb.shape == (240, 320, 3)
