@@ -10,8 +10,8 @@ whole recording against the model alone on the same (pre-decoded) frames, measur
 
 Then the formats (issue 13): the same real frames (60 SeaDronesSee frames, whole) recorded with
 the bundled real-footage model as PyTorch, ONNX and OpenVINO (``harvest model export``, made here
-in a temporary folder), at imgsz 640 and 320; and, for PyTorch and OpenVINO --half, as the bundled
-card records (640-px tiles at 320 plus the whole frame). Each against two baselines in this process: the
+in a temporary folder), at imgsz 640 and 320, and as the bundled card records (640-px tiles at 320
+plus the whole frame). Each against two baselines in this process: the
 model alone on the same decoded frames, and the model reading its frames (read, decode, predict).
 Targets: OpenVINO at least 2x PyTorch; recording adds less than 10 % over the model alone, for every
 format.
@@ -103,7 +103,7 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
       source=frames/`` does and the least any recorder does.
 
     With ``tiled``, the bundled model's own recording (its card: 640-px tiles at 320 plus the whole
-    frame at 640) is timed too, for PyTorch and the OpenVINO exports.
+    frame at 640) is timed too, for every format (exported at the tile size, dynamic shapes).
     """
     import shutil
 
@@ -114,7 +114,7 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
     rgbs = [decode_image(p.read_bytes(), p.name).rgb for p in paths]
     setups = [(imgsz, fmt, None) for imgsz in imgszs for fmt in formats]
     if tiled:
-        setups += [(640, fmt, {"tile": 640, "tile_imgsz": 320}) for fmt in formats if fmt in ("pt", "openvino-half")]
+        setups += [(640, fmt, {"tile": 640, "tile_imgsz": 320}) for fmt in formats]
     rows, models = [], {}
     for imgsz, fmt, tiles in setups:
         export_imgsz = 320 if tiles else imgsz  # a tiled run's exports are made at the tile size (dynamic shapes)
@@ -190,7 +190,8 @@ def main(argv=None) -> int:
     p.add_argument("--formats-frames", type=int, default=60, help="real frames for the format runs (0: none)")
     p.add_argument("--no-tiled", dest="tiled", action="store_false", help="skip the tiled (bundled card) runs")
     p.add_argument("--formats", nargs="+", default=["pt", "onnx", "openvino", "openvino-half"])
-    p.add_argument("--formats-imgsz", type=int, nargs="+", default=[640, 320])
+    p.add_argument("--formats-imgsz", type=int, nargs="*", default=[640, 320],
+                   help="whole-frame sizes (none: only the tiled runs)")
     p.add_argument("--formats-model", type=Path, default=REAL_WEIGHTS)
     p.add_argument("--repeat", type=int, default=2)
     a = p.parse_args(argv)

@@ -25,9 +25,9 @@ def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers:
     threads; the items are drawn in a background thread too.
 
     Why more than one worker: on a fast model (OpenVINO at imgsz 320 runs a full-HD frame in 5 ms
-    here) decoding the JPEG (7 ms) is the bottleneck, and a second decoder keeps up. Measured on 60
-    SeaDronesSee frames on 2 cores (bench/record.py): 83 -> 105 frames/s at imgsz 320, and 12.2 ->
-    13.1 with PyTorch at 640.
+    here) decoding the JPEG (5-7 ms) is the bottleneck, and a second decoder keeps up. Recording the
+    same 60 SeaDronesSee frames on 2 cores with one worker and with two, in one process: 83 -> 105
+    frames/s for OpenVINO --half at imgsz 320, 12.2 -> 13.1 for PyTorch at 640 (the issue-13 note).
     """
     q: queue.Queue = queue.Queue(maxsize=max(1, depth))
     stop = threading.Event()
