@@ -159,7 +159,7 @@ def split(view: MissionView, det_id: str) -> Change:
     fid = old.frame_id
     before, after = {fid: {"status": frame.status}}, {fid: {"status": FrameStatus.PENDING.value}}
     change = _changed("split", [old], [gone, *news], frames_before=before, frames_after=after)
-    return Change(change.action, change.frame_ids, put=change.put, frames=after, event=change.event)
+    return replace(change, frames=after)
 
 
 def accept_frame(view: MissionView, frame_id: str) -> Change:
@@ -172,8 +172,8 @@ def accept_frame(view: MissionView, frame_id: str) -> Change:
     before = {frame_id: {"status": frame.status}}
     after = {frame_id: {"status": FrameStatus.REVIEWED.value}}
     change = _changed("accept", olds, news, frames_before=before, frames_after=after)
-    return Change(change.action, (frame_id,), put=change.put, frames=after,
-                  event={**change.event, "frame_id": frame_id, "frame_ids": [frame_id]})
+    return replace(change, frame_ids=(frame_id,), frames=after,
+                   event={**change.event, "frame_id": frame_id, "frame_ids": [frame_id]})
 
 
 def undo(view: MissionView, frame_id: str | None = None) -> Change:

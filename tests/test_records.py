@@ -75,7 +75,9 @@ def test_a_record_at_its_defaults_is_stored_as_before():
                                   "members", "class_scores", "flagged", "crop"]
     assert Detection.from_doc(det.to_doc()) == det
     frame = Frame(frame_id=FID, original="o.jpg", source_names=("s.jpg",), width=4, height=3)
-    assert "extra" not in frame.to_doc() and Frame.from_doc(frame.to_doc()) == frame
+    assert list(frame.to_doc()) == ["frame_id", "original", "source_names", "width", "height", "taken_at", "position",
+                                    "status", "recorded_at", "predicted"]
+    assert Frame.from_doc(frame.to_doc()) == frame
 
 
 def test_a_stored_doc_that_is_no_record_is_a_store_error(tmp_path):

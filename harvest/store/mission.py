@@ -249,8 +249,8 @@ class MissionStore:
         for name, parsed, _ in written:
             self._files.put(name, parsed)
         self._cached = None
-        collect(self.root, keep, listed)
-        self._files.keep_only(keep)
+        collect(self.root, keep, listed)  # on disk, retired files stay GRACE_S for older readers;
+        self._files.keep_only(named_files(manifest) | named_files(before))  # in memory, as view() keeps them
 
     @contextmanager
     def _locked(self):
