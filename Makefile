@@ -20,7 +20,7 @@ help:
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"
-	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (34 min measured on 2 CPU cores; LOOP_ARGS=...)"
+	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (36 min measured on 2 CPU cores; LOOP_ARGS=...)"
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -76,6 +76,6 @@ clean:
 	rm -rf $(VENV) .yolo .pytest_cache .ruff_cache datasets/demo
 
 # The loop on real frames, measured end to end (bench/loop_real.py): seed model -> record -> simulated
-# operator -> retrained model, on the shared SeaDronesSee; 34 min measured on 2 CPU cores, never part of `make test`.
+# operator -> retrained model, on the shared SeaDronesSee; 36 min measured on 2 CPU cores, never part of `make test`.
 loop: venv
 	$(BIN)/python bench/loop_real.py $(LOOP_ARGS)

@@ -54,12 +54,6 @@ def plan_frame(pred_boxes, pred_classes, gt_boxes, gt_classes) -> dict:
     return plan
 
 
-def _open(view, frame_id: str) -> list:
-    """The boxes an operator works on: merged and human, not rejected (harvest.review.open_boxes)."""
-    return [d for d in view.detections(frame_id)
-            if str(d.kind) in ("merged", "human") and str(d.status) != "rejected"]
-
-
 def _boxes(dets) -> tuple[np.ndarray, np.ndarray]:
     boxes = np.array([list(d.box) for d in dets], dtype=np.float64).reshape(-1, 4)
     return boxes, np.array([int(d.class_id) for d in dets], dtype=np.int64)
@@ -84,7 +78,7 @@ def review_mission(store, truth: dict, taxonomy) -> list[dict]:
     for f in store.view().frames():
         fid = f.frame_id
         gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
-        dets = _open(store.view(), fid)
+        dets = review.open_boxes(store.view(), fid)
         boxes, classes = _boxes(dets)
         plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
         ids = [d.det_id for d in dets]
@@ -106,7 +100,7 @@ def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, 
     """The operator's corrections, counted only, on the raw boxes (``none``: no merge) and on the raw
     boxes merged again with each box rule, at the recording's merge settings."""
     from harvest.merge import merge_boxes
-    from harvest.merge_geometry import BOX_RULES
+    from harvest.merge_geometry import BOX_RULES, cluster_boxes
 
     view = store.view()
     merge = (view.mission or {}).get("parameters", {}).get("merge", {})
@@ -120,10 +114,9 @@ def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, 
         boxes, classes = _boxes(raw)
         scores = np.array([float(d.score) for d in raw], dtype=np.float64)
         candidates = {"none": (boxes, classes)}
-        for rule in rules:
-            m = merge_boxes(boxes, scores, classes, threshold=threshold, metric=metric,
-                            protected=taxonomy.protected_ids, box=rule)
-            candidates[rule] = (m.boxes, m.class_ids)
+        m = merge_boxes(boxes, scores, classes, threshold=threshold, metric=metric, protected=taxonomy.protected_ids)
+        for rule in rules:  # the clusters are the same for every rule: one merge, each rule's box per cluster
+            candidates[rule] = (cluster_boxes(rule, boxes, scores, classes, m.owner, m.boxes), m.class_ids)
         for key, (b, c) in candidates.items():
             counts = plan_frame(b, c, gt_boxes, gt_classes)["counts"]
             t = totals[key]
@@ -140,12 +133,14 @@ def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, 
 def check_reviewed(store, truth: dict) -> dict:
     """After the review: open boxes that do not match a true box of their class at IoU >= 0.5, and
     true boxes no open box covers (both should be 0)."""
+    from harvest.review import open_boxes
+
     view = store.view()
     bad = uncovered = 0
     for f in view.frames():
         fid = f.frame_id
         gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
-        boxes, classes = _boxes(_open(view, fid))
+        boxes, classes = _boxes(open_boxes(view, fid))
         plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
         bad += sum(plan["counts"][k] for k in KINDS) - plan["counts"]["add"]
         uncovered += plan["counts"]["add"]

@@ -45,11 +45,11 @@ seed noise" needs B - A > 0 on every seed and a mean gain larger than the range 
 Output: ``bench/results/loop_real.json`` (``--out``), ``bench/results/loop_real.png`` (mAP50 of A and
 B per seed; corrections per frame with and without the merge), a Markdown table on stdout.
 
-Budget (2 CPU cores): ``harvest.model_sds`` trains the tile recipe for 12 epochs on ~75 % of the
-frames in about 15 minutes. With split seed 0 the parts are 57 / 52 / 51 frames (383 / 323 / 250
+Budget (2 CPU cores): with split seed 0 the parts are 57 / 52 / 51 frames (383 / 323 / 250
 objects), and a measured 1-epoch run of every step took 4.5 minutes: A (57 frames) 0.8 min, B (109
 frames) 1.2 min, recording the new mission 30 s, the review 40 s, evaluating A and B 60 s. The default
-run (12 epochs, two seeds) took 34 minutes: A 6.1-6.5 min and B 8.7-10.2 min of training per seed. Smoke run of every step (under a minute): ``--epochs 1 --seeds 0 --limit-frames 12``.
+run (12 epochs, two seeds) took 36 minutes (2,148 s): A 6.1-6.5 min and B 8.9-11.0 min of training
+per seed. Smoke run of every step (under a minute): ``--epochs 1 --seeds 0 --limit-frames 12``.
 """
 
 from __future__ import annotations
@@ -59,7 +59,6 @@ import json
 import os
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -82,13 +81,15 @@ from loop_operator import (  # noqa: E402
     truth_of,
 )
 
-from harvest.model_sds import CLASS_MAP, NAMES, RECIPES  # noqa: E402
+from harvest.model_sds import CLASS_MAP, NAMES, RECIPES, harvest  # noqa: E402
 from harvest.sds_split import (  # noqa: E402
     COCO,
     PARTS,
     SDS,
+    SHARES,
     frame_groups,
     limit_part,
+    part_names,
     split_parts,
     write_part,
 )
@@ -109,20 +110,12 @@ class Clock:
         print(f"[{time.perf_counter() - self.t0:7.1f}s] {msg}", flush=True)
 
 
-def harvest(*args) -> str:
-    out = subprocess.run([sys.executable, "-m", "harvest.cli", *map(str, args)], capture_output=True, text=True,
-                         cwd=ROOT)
-    if out.returncode != 0:
-        raise SystemExit(f"harvest {' '.join(map(str, args))} failed:\n{out.stdout}\n{out.stderr}")
-    return out.stdout
-
-
-def export_and_train(ws: Path, missions: list[str], work: Path, name: str, a) -> tuple[Path, float]:
+def export_and_train(ws: Path, missions: list[str], work: Path, name: str, a, seed: int) -> tuple[Path, float]:
     export = work / f"export-{name}"
     harvest("export", "--mission", *missions, "--workspace", ws, "--out", export, "--val", "0.2",
             "--seed", a.split_seed, "--force", "--quiet", *RECIPE["export"])
     t0 = time.perf_counter()
-    harvest("train", export, "--model", DEMO, "--epochs", a.epochs, "--imgsz", a.imgsz, "--seed", a.train_seed,
+    harvest("train", export, "--model", DEMO, "--epochs", a.epochs, "--imgsz", a.imgsz, "--seed", seed,
             "--out-dir", work / "models", "--name", name, "--quiet")
     return work / "models" / f"{name}.pt", (time.perf_counter() - t0) / 60
 
@@ -159,9 +152,8 @@ def run_seed(seed: int, ws: Path, work: Path, parts: dict[str, Path], taxonomy, 
     from harvest.store import MissionStore
 
     work = work / f"seed-{seed}"
-    a.train_seed = seed
     clock(f"seed {seed}: model A: export the seed mission (tiles 640) and train {a.epochs} epochs at {a.imgsz}")
-    weights_a, minutes_a = export_and_train(ws, ["seed"], work, f"A-{seed}", a)
+    weights_a, minutes_a = export_and_train(ws, ["seed"], work, f"A-{seed}", a, seed)
     clock(f"seed {seed}: model A trained in {minutes_a:.1f} min; recording the new mission with it (tiled)")
     mission = f"new-{seed}"
     root = ws / "missions" / mission
@@ -183,7 +175,7 @@ def run_seed(seed: int, ws: Path, work: Path, parts: dict[str, Path], taxonomy, 
           f"({', '.join(f'{applied[k]} {k}' for k in KINDS)}), {counted['none']['corrections']} without the merge; "
           f"after review {after}")
     clock(f"seed {seed}: model B: export seed + corrected mission and train")
-    weights_b, minutes_b = export_and_train(ws, ["seed", mission], work, f"B-{seed}", a)
+    weights_b, minutes_b = export_and_train(ws, ["seed", mission], work, f"B-{seed}", a, seed)
     clock(f"seed {seed}: model B trained in {minutes_b:.1f} min; evaluating A and B on the held-out frames")
     out = work / "eval"
     harvest("evaluate", "--model", weights_a, "--model", weights_b, "--mission", "heldout", "--workspace", ws,
@@ -237,11 +229,9 @@ def summarise(runs: list[dict]) -> dict:
 
 
 def plot(runs: list[dict], path: Path) -> None:
-    import matplotlib
+    from harvest.evaluate_plots import plt_agg, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = plt_agg()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
     x = np.arange(len(runs))
     for dx, key, label in ((-0.2, "A", "A (seed set)"), (0.2, "B", "B (seed + corrected mission)")):
@@ -262,7 +252,7 @@ def plot(runs: list[dict], path: Path) -> None:
     a2.legend(fontsize=8)
     fig.suptitle("the loop on real frames (SeaDronesSee)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -297,7 +287,7 @@ def main(argv=None) -> int:
     p.add_argument("--epochs", type=int, default=12)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds (default: 0 1)")
     p.add_argument("--split-seed", type=int, default=0, help="the split's seed, fixed across --seeds")
-    p.add_argument("--shares", type=float, nargs=3, default=[0.4, 0.3, 0.3], metavar=("SEED", "NEW", "HELDOUT"))
+    p.add_argument("--shares", type=float, nargs=3, default=list(SHARES), metavar=("SEED", "NEW", "HELDOUT"))
     p.add_argument("--clip", type=int, default=10, help="video frames per group (default: %(default)s)")
     p.add_argument("--imgsz", type=int, default=RECIPE["imgsz"], help="training and tile inference size")
     p.add_argument("--limit-frames", type=int, help="at most N frames per part (smoke runs)")
@@ -319,8 +309,7 @@ def main(argv=None) -> int:
     try:
         groups = frame_groups(clip=a.clip)
         part_of = split_parts(groups, a.split_seed, a.shares)
-        names = {part: limit_part([n for n, q in part_of.items() if q == part], groups, a.limit_frames)
-                 for part in PARTS}
+        names = {part: limit_part(part_names(part_of, part), groups, a.limit_frames) for part in PARTS}
         parts = {part: write_part(names[part], work / "parts" / part) for part in PARTS}
         split = {part: {"frames": len(names[part]), "groups": len({groups[n]["group"] for n in names[part]}),
                         "objects": sum(len((SDS / "labels" / f"{Path(n).stem}.txt").read_text().splitlines())
@@ -348,7 +337,7 @@ def main(argv=None) -> int:
     finally:
         if a.workdir is None and not a.keep:
             shutil.rmtree(work, ignore_errors=True)
-        elif a.keep or a.workdir is not None:
+        else:
             print(f"scratch kept in {work}")
     return 0
 

@@ -314,11 +314,13 @@ def _markdown(report: dict, taxonomy: Taxonomy) -> str:
             lines += ["", f"### The merged box's geometry (conf {MISSION_CONF}, IoS {MISSION_THRESHOLD}; this report "
                       f"uses `{m.get('merge_box', 'enclose')}`)", "",
                       "| rule | size | objects | found before → after | lost (joined with another object / by the box) "
-                      "| dup/object | mean IoU of the kept box |", "|---|---|---|---|---|---|---|"]
+                      "| of them near misses (IoU ≥ 0.4) | dup/object | mean IoU of the kept box |",
+                      "|---|---|---|---|---|---|---|---|"]
             for r in m["merge_geometry"]:
                 why = f" ({r['lost_joined']} / {r['lost_geometry']})" if "lost_joined" in r else ""
                 lines.append(f"| {r['rule']} | {r['size']} | {r['objects']} | {r['found_before']} → {r['found_after']} "
-                             f"| {r['lost']}{why} | {r['duplicates_per_object']:.3f} | {r['mean_iou']:.3f} |")
+                             f"| {r['lost']}{why} | {r.get('lost_near', '')} | {r['duplicates_per_object']:.3f} "
+                             f"| {r['mean_iou']:.3f} |")
             lines += ["", f"![merge geometry](merge_geometry_{slug}.png)"]
         best = ", ".join(f"conf {c}: {t}" for c, t in m["best_threshold"].items())
         lines += ["", f"Best cut-off (fewest duplicates, at most 1 % of objects lost): {best}.", "",

@@ -22,7 +22,7 @@ def plt_agg():
     return plt
 
 
-def save_png(fig, path: Path) -> None:
+def save_figure(fig, path: Path) -> None:
     import io
 
     from harvest.atomic import atomic_write_bytes
@@ -45,7 +45,7 @@ def plot_confusion(cm: np.ndarray, names: list[str], path: Path, title: str) -> 
         if v:
             ax.text(j, i, str(v), ha="center", va="center", color="white" if v > cm.max() / 2 else "black", fontsize=8)
     ax.set_title(f"confusion matrix: {title}")
-    save_png(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -70,7 +70,7 @@ def plot_pr(images: list[ImageResult], names: list[str], path: Path, title: str)
     ax.set_ylim(0, 1.02)
     ax.legend(fontsize=8)
     ax.set_title(f"precision-recall at IoU 0.5: {title}")
-    save_png(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -90,5 +90,5 @@ def plot_study(rows: list[dict], path: Path, title: str) -> None:
     a2.set_ylabel("recall at IoU 0.5 (dotted: before)")
     a1.legend(fontsize=8)
     fig.suptitle(f"merge study: {title}")
-    save_png(fig, path)
+    save_figure(fig, path)
     plt.close(fig)

@@ -10,7 +10,8 @@ over 96, the COCO cut-offs). Per bucket and rule:
 * why each lost object was lost: ``lost_joined``, its cluster also holds a raw box that finds another
   object (the filter made two found objects one; one box cannot find both, whatever the rule), or
   ``lost_geometry``, no raw box in its cluster finds another object and the rule's box missed it
-  (what a better rule could save; boxes that find nothing, a box around a group say, may be there).
+  (what a better rule could save; boxes that find nothing, a box around a group say, may be there);
+  ``lost_near``: lost objects whose best merged box still has IoU >= 0.4 with them (near misses).
 
 The default rule is read from this table (see README).
 """
@@ -21,11 +22,13 @@ import numpy as np
 
 from harvest.geometry import as_boxes, iou_matrix
 from harvest.merge import merge_boxes
-from harvest.merge_geometry import BOX_RULES
+from harvest.merge_geometry import BOX_RULES, cluster_boxes
 from harvest.metrics import duplicates_of, hits_per_object, lost_of
 
 SIZES = (("small <32", 0.0, 32.0), ("medium 32-96", 32.0, 96.0), ("large >96", 96.0, np.inf))
 MATCH_IOU = 0.5
+NEAR_IOU = 0.4
+"""A lost object whose best merged box still has this IoU with it is a near miss (``lost_near``)."""
 
 
 def _bucket(gt: np.ndarray) -> np.ndarray:
@@ -57,30 +60,33 @@ def joined_objects(members, raw_boxes, gt: np.ndarray) -> np.ndarray:
 def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
     """``frames``: (gt boxes, raw boxes, scores, classes) per frame, raw boxes already at the conf
     studied. One row per rule and size bucket, plus an "all" bucket per rule."""
-    acc = {(r, k): {"objects": 0, "found_before": 0, "found_after": 0, "lost": 0, "lost_joined": 0, "duplicates": 0,
-                    "iou_sum": 0.0} for r in BOX_RULES for k in range(len(SIZES) + 1)}
+    acc = {(r, k): {"objects": 0, "found_before": 0, "found_after": 0, "lost": 0, "lost_joined": 0, "lost_near": 0,
+                    "duplicates": 0, "iou_sum": 0.0} for r in BOX_RULES for k in range(len(SIZES) + 1)}
     for gt, boxes, scores, classes in frames:
         gt = as_boxes(gt)
         if not len(gt):
             continue
         bucket = _bucket(gt)
         hits_before = hits_per_object(boxes, gt, MATCH_IOU)
-        joined = None
+        # the clusters are the same for every rule: merge once, then make each rule's box per cluster
+        m = merge_boxes(boxes, scores, classes, threshold=threshold, protected=protected)
+        joined = joined_objects(m.members, boxes, gt)
+        raw = (as_boxes(boxes), np.asarray(scores, np.float64), np.asarray(classes, np.int64))
         for rule in BOX_RULES:
-            m = merge_boxes(boxes, scores, classes, threshold=threshold, protected=protected, box=rule)
-            hits = hits_per_object(m.boxes, gt, MATCH_IOU)
-            if joined is None:  # the clusters are the same for every rule
-                joined = joined_objects(m.members, boxes, gt)
-            best_iou = iou_matrix(m.boxes, gt).max(axis=0) if len(m) else np.zeros(len(gt))
+            kept = cluster_boxes(rule, *raw, m.owner, m.boxes)
+            hits = hits_per_object(kept, gt, MATCH_IOU)
+            best_iou = iou_matrix(kept, gt).max(axis=0) if len(kept) else np.zeros(len(gt))
+            lost = lost_of(hits_before, hits)
+            near = lost & (best_iou >= NEAR_IOU)
             for k in (*range(len(SIZES)), len(SIZES)):
                 sel = bucket == k if k < len(SIZES) else np.ones(len(gt), bool)
                 a = acc[(rule, k)]
                 a["objects"] += int(sel.sum())
                 a["found_before"] += int((hits_before[sel] > 0).sum())
                 a["found_after"] += int((hits[sel] > 0).sum())
-                lost = lost_of(hits_before, hits)
                 a["lost"] += int(lost[sel].sum())
                 a["lost_joined"] += int((lost & joined)[sel].sum())
+                a["lost_near"] += int(near[sel].sum())
                 a["duplicates"] += int(duplicates_of(hits[sel]).sum())
                 a["iou_sum"] += float(best_iou[sel & (hits > 0)].sum())
     rows = []
@@ -89,7 +95,7 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
         rows.append({
             "rule": rule, "size": names[k], "objects": a["objects"], "found_before": a["found_before"],
             "found_after": a["found_after"], "lost": a["lost"], "lost_joined": a["lost_joined"],
-            "lost_geometry": a["lost"] - a["lost_joined"],
+            "lost_geometry": a["lost"] - a["lost_joined"], "lost_near": a["lost_near"],
             "duplicates_per_object": a["duplicates"] / a["objects"] if a["objects"] else 0.0,
             "mean_iou": a["iou_sum"] / a["found_after"] if a["found_after"] else 0.0,
             "kept_share": a["found_after"] / a["found_before"] if a["found_before"] else 0.0,
@@ -99,7 +105,7 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
 
 def plot_geometry_study(rows: list[dict], path, title: str) -> None:
     """Two panels by size bucket: objects kept by the merge (share of those found before), mean IoU."""
-    from harvest.evaluate_plots import plt_agg, save_png
+    from harvest.evaluate_plots import plt_agg, save_figure
 
     plt = plt_agg()
     sizes = [s[0] for s in SIZES] + ["all"]
@@ -116,5 +122,5 @@ def plot_geometry_study(rows: list[dict], path, title: str) -> None:
         ax.set_ylim(0, 1.05)
     a1.legend(fontsize=8)
     fig.suptitle(f"merged box geometry: {title}")
-    save_png(fig, path)
+    save_figure(fig, path)
     plt.close(fig)

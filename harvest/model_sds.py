@@ -43,7 +43,8 @@ RECIPES = {
 
 
 def harvest(*args) -> str:
-    out = subprocess.run([sys.executable, "-m", "harvest.cli", *map(str, args)], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "harvest.cli", *map(str, args)], capture_output=True, text=True,
+                         cwd=SOURCE_ROOT)
     if out.returncode != 0:
         raise SystemExit(f"harvest {' '.join(map(str, args))} failed:\n{out.stdout}\n{out.stderr}")
     return out.stdout

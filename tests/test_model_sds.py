@@ -35,6 +35,9 @@ def test_record_uses_the_real_footage_model_and_finds_the_swimmer_in_a_4k_frame(
     # of harvest.sds_split, so the model never trained on it (it finds that swimmer in 1 of the 7 frames;
     # docs/real-data.md)
     stem = "15976"
+    from harvest.sds_split import COCO, frame_groups, split_parts
+
+    assert split_parts(frame_groups(COCO))[f"{stem}.jpg"] == "heldout"  # never trained on
     frames = tmp_path / "frames"
     frames.mkdir()
     shutil.copy(realdata / "seadronessee" / "val" / "images" / f"{stem}.jpg", frames)
