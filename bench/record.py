@@ -34,12 +34,13 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+import harvest.record as record_module
 from harvest.classes import load_taxonomy
 from harvest.demo_model import DEMO_WEIGHTS
 from harvest.detect import YoloDetector
 from harvest.media import decode_image
 from harvest.record import Recorder, RecordOptions, iter_source
-from harvest.record_run import REAL_WEIGHTS
+from harvest.record_run import REAL_WEIGHTS, card_settings
 from harvest.store import MissionStore
 from harvest.synth import labelled_scene
 
@@ -94,13 +95,17 @@ def run(n: int, size, imgsz: int, batch: int, weights: Path, tmp: Path) -> dict:
 
 
 def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Path, tmp: Path, batch: int,
-                repeat: int, tiled: bool = True) -> list[dict]:
+                repeat: int, tiled: bool = True, workers: tuple[int, ...] = (record_module.DECODE_WORKERS,)
+                ) -> list[dict]:
     """Recording against two baselines, per format and imgsz, best of ``repeat`` (the machine is shared).
 
     - *the model alone*: ``detector.predict`` over the same frames, already decoded by the decoder the
       recorder uses (so both hand the model the same arrays);
     - *the model reading its frames*: read, decode and predict in turn, what ``yolo predict
       source=frames/`` does and the least any recorder does.
+
+    ``workers``: decode-worker counts, recorded in turn within each repeat (an A/B in one process);
+    the first is the row's "record".
 
     With ``tiled``, the bundled model's own recording (its card: 640-px tiles at 320 plus the whole
     frame at 640) is timed too, for every format (exported at the tile size, dynamic shapes).
@@ -113,11 +118,13 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
     paths = sorted(frames.iterdir())
     rgbs = [decode_image(p.read_bytes(), p.name).rgb for p in paths]
     setups = [(imgsz, fmt, None) for imgsz in imgszs for fmt in formats]
-    if tiled:
-        setups += [(640, fmt, {"tile": 640, "tile_imgsz": 320}) for fmt in formats]
+    card = card_settings(weights, RecordOptions(imgsz=640, batch=batch))  # how the model's card records
+    if tiled and card.tile:
+        tiles = {"tile": card.tile, "tile_imgsz": card.tile_imgsz, "tile_overlap": card.tile_overlap}
+        setups += [(640, fmt, tiles) for fmt in formats]
     rows, models = [], {}
     for imgsz, fmt, tiles in setups:
-        export_imgsz = 320 if tiles else imgsz  # a tiled run's exports are made at the tile size (dynamic shapes)
+        export_imgsz = (tiles["tile_imgsz"] or tiles["tile"]) if tiles else imgsz  # tiled: exported at the tile size
         key = (export_imgsz, fmt)
         if key not in models:
             folder = tmp / f"models_{export_imgsz}_{fmt}"
@@ -133,7 +140,8 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
         options = RecordOptions(imgsz=imgsz, batch=batch, **(tiles or {}))
         detector = options.detector(YoloDetector(model, conf=0.1, imgsz=imgsz))
         detector.predict(rgbs[:batch])  # warm up (OpenVINO compiles a shape on first sight)
-        alone, reading, recorded, summary = [], [], [], None
+        alone, reading, summary = [], [], None
+        by_workers: dict[int, list[float]] = {w: [] for w in workers}
         for k in range(repeat):
             t0 = time.perf_counter()
             for i in range(0, len(rgbs), batch):
@@ -143,12 +151,17 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
             for i in range(0, len(paths), batch):
                 detector.predict([decode_image(p.read_bytes(), p.name).rgb for p in paths[i : i + batch]])
             reading.append(time.perf_counter() - t0)
-            store = MissionStore.create(tmp / f"mission_{imgsz}_{fmt}_{bool(tiles)}_{k}")
-            summary = Recorder(store, detector, taxonomy, options).run(iter_source(str(frames)))
-            assert summary.frames == len(rgbs), summary.line()
-            recorded.append(summary.seconds)
+            for w in workers:
+                record_module.DECODE_WORKERS = w
+                store = MissionStore.create(tmp / f"mission_{imgsz}_{fmt}_{bool(tiles)}_{k}_{w}")
+                summary = Recorder(store, detector, taxonomy, options).run(iter_source(str(frames)))
+                assert summary.frames == len(rgbs), summary.line()
+                by_workers[w].append(summary.seconds)
+        record_module.DECODE_WORKERS = workers[0]
+        recorded = by_workers[workers[0]]
         n = len(rgbs)
-        rows.append({"format": fmt, "imgsz": imgsz, "tiles": "640 @ 320 + whole" if tiles else "whole",
+        label = f"{tiles['tile']} @ {tiles['tile_imgsz'] or tiles['tile']} + whole" if tiles else "whole"
+        rows.append({"format": fmt, "imgsz": imgsz, "tiles": label,
                      "frames": n, "export_seconds": round(export_s, 2),
                      "record_seconds": min(recorded), "model_alone_seconds": min(alone),
                      "model_reading_seconds": min(reading),
@@ -156,15 +169,36 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
                      "model_reading_fps": n / min(reading),
                      "overhead_vs_model_alone": min(recorded) / min(alone) - 1.0,
                      "overhead_vs_model_reading": min(recorded) / min(reading) - 1.0,
-                     "raw": summary.raw, "merged": summary.merged})
+                     "raw": summary.raw, "merged": summary.merged,
+                     "record_fps_by_decode_workers": {w: n / min(v) for w, v in by_workers.items()}})
         r = rows[-1]
         print(f"{fmt:>13} @ {imgsz} {r['tiles']:>17}: record {r['record_fps']:5.2f} frames/s, model alone "
               f"{r['model_alone_fps']:5.2f}, reading its frames {r['model_reading_fps']:5.2f}; "
               f"{summary.raw} raw -> {summary.merged} merged", flush=True)
+        if len(workers) > 1:
+            print("    record frames/s by decode workers: " + ", ".join(
+                f"{w}: {fps:.2f}" for w, fps in r["record_fps_by_decode_workers"].items()), flush=True)
     for r in rows:
         base = next(b for b in rows if (b["imgsz"], b["tiles"]) == (r["imgsz"], r["tiles"]) and b["format"] == "pt")
         r["speedup_vs_pytorch"] = r["record_fps"] / base["record_fps"]
     return rows
+
+
+def decode_times(paths: list[Path], repeat: int = 3) -> dict:
+    """ms per frame to decode the frames: harvest's decoder (OpenCV for complete JPEGs) against Pillow."""
+    datas = [p.read_bytes() for p in paths]
+
+    def best(fn) -> float:
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            for d in datas:
+                fn(d)
+            times.append(time.perf_counter() - t0)
+        return 1000 * min(times) / len(datas)
+
+    return {"harvest_ms": best(lambda d: decode_image(d, "frame.jpg")),
+            "pillow_ms": best(lambda d: np.asarray(Image.open(io.BytesIO(d)).convert("RGB")))}
 
 
 def formats_table(rows: list[dict]) -> str:
@@ -194,7 +228,11 @@ def main(argv=None) -> int:
                    help="whole-frame sizes (none: only the tiled runs)")
     p.add_argument("--formats-model", type=Path, default=REAL_WEIGHTS)
     p.add_argument("--repeat", type=int, default=2)
+    p.add_argument("--decode-workers", type=int, nargs="+", default=[record_module.DECODE_WORKERS],
+                   help="frames the recorder decodes at once (default: %(default)s); several, e.g. 1 2: each "
+                   "recorded in turn within every repeat of the format runs, an A/B in one process")
     a = p.parse_args(argv)
+    record_module.DECODE_WORKERS = a.decode_workers[0]
     rows = []
     with tempfile.TemporaryDirectory(prefix="harvest-bench-record-") as tmp:
         for n in a.sizes:
@@ -226,14 +264,19 @@ def main(argv=None) -> int:
             frames.mkdir()
             for f in images:
                 (frames / f.name).write_bytes(f.read_bytes())
+            decode = decode_times(sorted(frames.iterdir()))
+            print(f"decoding a frame: {decode['harvest_ms']:.1f} ms (harvest), {decode['pillow_ms']:.1f} ms (Pillow)")
             fmt_rows = run_formats(frames, a.formats_imgsz, a.formats, a.formats_model, Path(tmp), a.batch, a.repeat,
-                                   a.tiled)
-        print(f"\n{len(images)} SeaDronesSee frames, batch {a.batch}, best of {a.repeat} "
+                                   a.tiled,
+                                   tuple(a.decode_workers))
+        print(f"\n{len(images)} SeaDronesSee frames, batch {a.batch}, best of {a.repeat}, decode workers "
+              f"{a.decode_workers[0]} "
               f"(targets: OpenVINO >= 2x PyTorch; recording adds < 10 %)\n")
         print(formats_table(fmt_rows))
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"sizes": rows, "formats": fmt_rows}, indent=2))
+    out.write_text(json.dumps({"sizes": rows, "formats": fmt_rows, "decode_workers": a.decode_workers,
+                               **({"decode": decode} if a.formats_frames else {})}, indent=2))
     return 0
 
 

@@ -24,10 +24,12 @@ def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers:
     """``fn(item)`` for each item, in order, computed up to ``depth`` items ahead by ``workers``
     threads; the items are drawn in a background thread too.
 
-    Why more than one worker: on a fast model (OpenVINO at imgsz 320 runs a full-HD frame in 5 ms
-    here) decoding the JPEG (5-7 ms) is the bottleneck, and a second decoder keeps up. Recording the
-    same 60 SeaDronesSee frames on 2 cores with one worker and with two, in one process: 83 -> 105
-    frames/s for OpenVINO --half at imgsz 320, 12.2 -> 13.1 for PyTorch at 640 (the issue-13 note).
+    Why more than one worker: on a fast model (OpenVINO --half at imgsz 320 runs a full-HD frame in
+    4-5 ms here) decoding the JPEG (about 7 ms) is the bottleneck, and a second decoder keeps up. In
+    one process, recording 60 SeaDronesSee frames with two workers and with one, in turn (``bench/
+    record.py --sizes --formats pt openvino-half --no-tiled --decode-workers 2 1``): OpenVINO --half
+    106 against 92 frames/s at 320 and 41 against 34 at 640; PyTorch, slower, 47 against 51 at 320
+    and 12.8 against 12.7 at 640.
     """
     q: queue.Queue = queue.Queue(maxsize=max(1, depth))
     stop = threading.Event()

@@ -128,7 +128,7 @@ def _known_frames(target: Path) -> dict[str, bool]:
 
 
 def _open_target(target: Path) -> MissionStore:
-    from harvest.record import open_or_create
+    from harvest.record_notes import open_or_create
 
     return open_or_create(target)
 

@@ -4,6 +4,9 @@ Everything a camera, a disk or a stranger hands us is checked here before it rea
 the log: empty files, text files named .jpg, truncated JPEGs, decompression bombs, videos OpenCV
 cannot open. Each problem is a :class:`MediaError` whose message names the file and the problem.
 Originals are kept as the bytes received (never re-encoded); their sha256 is the frame id.
+
+Importing this module silences Pillow's DecompressionBombWarning process-wide: ``MAX_PIXELS`` is the
+policy here, and a per-call ``warnings.catch_warnings`` is not thread-safe with two decode threads.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +78,7 @@ def _strict_pillow():
             ImageFile.LOAD_TRUNCATED_IMAGES = saved
 
 
+@cache
 def _cv2():
     """OpenCV, or None: it comes with the detector (the ``yolo`` extra); without it Pillow does all."""
     try:
@@ -92,8 +97,9 @@ def _pil_open(fp):
     return opener(fp)
 
 
-def decode_image(data: bytes, name: str) -> DecodedImage:
-    """Decode and verify image bytes; MediaError naming ``name`` when they are not a usable image."""
+def decode_image(data: bytes, name: str, sha256: str | None = None) -> DecodedImage:
+    """Decode and verify image bytes; MediaError naming ``name`` when they are not a usable image.
+    ``sha256``: the bytes' hash when the caller has it already (the recorder hashes before decoding)."""
     if not data:
         raise MediaError(f"{name}: empty file (0 bytes)")
     try:
@@ -127,15 +133,15 @@ def decode_image(data: bytes, name: str) -> DecodedImage:
     if rgb.size == 0:
         raise MediaError(f"{name}: image has no pixels")
     ext = FORMAT_EXT.get(fmt, Path(name).suffix.lower() or ".img")
-    return DecodedImage(data=data, sha256=sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at, gps=gps)
+    return DecodedImage(data=data, sha256=sha256 or sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at, gps=gps)
 
 
 def _fast_jpeg(data: bytes, im: Image.Image) -> np.ndarray | None:
     """A complete, upright RGB or grey JPEG decoded by OpenCV, as an RGB view of its BGR pixels; None
     for anything else, which Pillow decodes (strictly) instead.
 
-    Why: on a full-HD drone frame OpenCV's decoder takes a third of Pillow's time (5 ms against 15
-    on this CPU) with bit-identical pixels, and the model wants BGR: the view costs nothing, and the
+    Why: OpenCV's decoder is faster (on 60 SeaDronesSee frames, 6.6 ms a frame with the header and
+    hash against Pillow's 10.6 ms; ``bench/record.py`` prints it) with bit-identical pixels, and the model wants BGR: the view costs nothing, and the
     detector's flip back to BGR (``img[..., ::-1]``) is then the decoder's own contiguous array, not a
     6 MB copy per frame. Only data that ends in the JPEG end-of-image marker comes here: a file cut
     short (the usual truncation: a copy or a write that stopped) lacks it, and Pillow refuses it

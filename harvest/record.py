@@ -37,7 +37,7 @@ from harvest.media import (
 )
 from harvest.merge import merge_boxes
 from harvest.merge_geometry import DEFAULT_BOX_RULE
-from harvest.record_notes import note_model, note_run, open_or_create
+from harvest.record_notes import note_model, note_run, open_or_create  # re-exported: the notebook's API
 from harvest.sources import RecordError, SourceItem, SourceProblem, describe_source, iter_source
 from harvest.store import MissionStore
 from harvest.store.intents import note_writes, remove_unfinished
@@ -222,7 +222,7 @@ class Recorder:
             sha = decoded.sha256 if decoded is not None else sha256_bytes(item.data)
             if decoded is None and sha not in known_at_start:
                 try:
-                    decoded = decode_image(item.data, item.name)
+                    decoded = decode_image(item.data, item.name, sha)
                 except MediaError as exc:
                     return item, sha, SourceProblem(item.name, str(exc).removeprefix(f"{item.name}: "))
             return item, sha, decoded

@@ -12,15 +12,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from harvest.classes import Taxonomy, parse_class_map
-from harvest.record import (
-    Recorder,
-    RecordOptions,
-    RecordSummary,
-    iter_source,
-    note_model,
-    note_run,
-    open_or_create,
-)
+from harvest.record import Recorder, RecordOptions, RecordSummary, iter_source
+from harvest.record_notes import note_model, note_run, open_or_create
 from harvest.resources import bundled
 from harvest.sources import check_camera
 from harvest.store import MissionStore
