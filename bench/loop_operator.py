@@ -113,10 +113,11 @@ def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, 
         raw = view.detections(fid, kind="raw")
         boxes, classes = _boxes(raw)
         scores = np.array([float(d.score) for d in raw], dtype=np.float64)
+        tiled = np.array([d.tile is not None for d in raw], dtype=bool)
         candidates = {"none": (boxes, classes)}
         m = merge_boxes(boxes, scores, classes, threshold=threshold, metric=metric, protected=taxonomy.protected_ids)
         for rule in rules:  # the clusters are the same for every rule: one merge, each rule's box per cluster
-            candidates[rule] = (cluster_boxes(rule, boxes, scores, classes, m.owner, m.boxes), m.class_ids)
+            candidates[rule] = (cluster_boxes(rule, boxes, scores, classes, m.owner, m.boxes, tiled), m.class_ids)
         for key, (b, c) in candidates.items():
             counts = plan_frame(b, c, gt_boxes, gt_classes)["counts"]
             t = totals[key]

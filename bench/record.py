@@ -94,6 +94,26 @@ def run(n: int, size, imgsz: int, batch: int, weights: Path, tmp: Path) -> dict:
     }
 
 
+def calibration_export(frames: Path, out: Path, tile: int | None) -> Path:
+    """What ``harvest export --tile`` would give an INT8 export to calibrate on: the frames (or, for a
+    tiled model, their ``tile``-px tiles, as the recorder cuts them) as a YOLO train split; labels
+    empty, calibration reads pixels only."""
+    from harvest.media import encode_jpeg
+    from harvest.tiles import tile_windows
+
+    (out / "images" / "train").mkdir(parents=True)
+    (out / "labels" / "train").mkdir(parents=True)
+    for p in sorted(frames.iterdir()):
+        rgb = decode_image(p.read_bytes(), p.name).rgb
+        windows = tile_windows(rgb.shape[1], rgb.shape[0], tile) if tile else []
+        for k, (x1, y1, x2, y2) in enumerate(windows or [(0, 0, rgb.shape[1], rgb.shape[0])]):
+            (out / "images" / "train" / f"{p.stem}_{k}.jpg").write_bytes(encode_jpeg(rgb[y1:y2, x1:x2]))
+            (out / "labels" / "train" / f"{p.stem}_{k}.txt").write_text("")
+    names = "\n".join(f"  {i}: {c}" for i, c in enumerate(load_taxonomy().names))
+    (out / "data.yaml").write_text(f"path: {out}\ntrain: images/train\nval: images/train\nnames:\n{names}\n")
+    return out
+
+
 def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Path, tmp: Path, batch: int,
                 repeat: int, tiled: bool = True, workers: tuple[int, ...] = (record_module.DECODE_WORKERS,)
                 ) -> list[dict]:
@@ -125,22 +145,26 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
     rows, models = [], {}
     for imgsz, fmt, tiles in setups:
         export_imgsz = (tiles["tile_imgsz"] or tiles["tile"]) if tiles else imgsz  # tiled: exported at the tile size
-        key = (export_imgsz, fmt)
+        key = (export_imgsz, fmt, bool(tiles) and fmt.endswith("-int8"))  # INT8 calibrates on what it will see
         if key not in models:
-            folder = tmp / f"models_{export_imgsz}_{fmt}"
+            folder = tmp / f"models_{export_imgsz}_{fmt}_{key[2]}"
             folder.mkdir()
             source = folder / weights.name
             shutil.copy(weights, source)
             model, export_s = source, 0.0
-            if fmt != "pt":  # "openvino-half": the --half export (FP16 weights, OpenVINO picks bf16 on AMX)
-                result = export_model(source, fmt.removesuffix("-half"), imgsz=export_imgsz, half=fmt.endswith("-half"))
+            if fmt != "pt":  # "openvino-half": the --half export (FP16 weights, OpenVINO picks bf16 on AMX);
+                # "openvino-int8": --int8, calibrated on the frames as the model sees them (tiles when tiled)
+                data = (calibration_export(frames, folder / "calibration", card.tile if tiles else None)
+                        if fmt.endswith("-int8") else None)
+                result = export_model(source, fmt.split("-")[0], imgsz=export_imgsz, half=fmt.endswith("-half"),
+                                      int8=data is not None, data=data)
                 model, export_s = result.model, result.seconds
             models[key] = (model, export_s)
         model, export_s = models[key]
         options = RecordOptions(imgsz=imgsz, batch=batch, **(tiles or {}))
         detector = options.detector(YoloDetector(model, conf=0.1, imgsz=imgsz))
         detector.predict(rgbs[:batch])  # warm up (OpenVINO compiles a shape on first sight)
-        alone, reading, summary = [], [], None
+        alone, reading, summary, rest_share = [], [], None, 1.0
         by_workers: dict[int, list[float]] = {w: [] for w in workers}
         for k in range(repeat):
             t0 = time.perf_counter()
@@ -157,6 +181,8 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
                 summary = Recorder(store, detector, taxonomy, options).run(iter_source(str(frames)))
                 assert summary.frames == len(rgbs), summary.line()
                 by_workers[w].append(summary.seconds)
+                if w == workers[0] and summary.seconds <= min(by_workers[w]):  # of the best run
+                    rest_share = (summary.seconds - summary.model_seconds) / summary.seconds
         record_module.DECODE_WORKERS = workers[0]
         recorded = by_workers[workers[0]]
         n = len(rgbs)
@@ -169,6 +195,7 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
                      "model_reading_fps": n / min(reading),
                      "overhead_vs_model_alone": min(recorded) / min(alone) - 1.0,
                      "overhead_vs_model_reading": min(recorded) / min(reading) - 1.0,
+                     "rest_share": rest_share,
                      "raw": summary.raw, "merged": summary.merged,
                      "record_fps_by_decode_workers": {w: n / min(v) for w, v in by_workers.items()}})
         r = rows[-1]
@@ -203,12 +230,12 @@ def decode_times(paths: list[Path], repeat: int = 3) -> dict:
 
 def formats_table(rows: list[dict]) -> str:
     lines = ["| format | imgsz | frames as | record frames/s | model alone | model reading its frames | "
-             "recording adds (vs alone) | (vs reading) | vs PyTorch | raw -> merged |",
-             "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+             "recording adds (vs alone) | (vs reading) | non-model share | vs PyTorch | raw -> merged |",
+             "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
     for r in rows:
         lines.append(f"| {r['format']} | {r['imgsz']} | {r['tiles']} | {r['record_fps']:.2f} | "
                      f"{r['model_alone_fps']:.2f} | {r['model_reading_fps']:.2f} | {r['overhead_vs_model_alone']:+.1%} | "
-                     f"{r['overhead_vs_model_reading']:+.1%} | {r['speedup_vs_pytorch']:.2f}x | "
+                     f"{r['overhead_vs_model_reading']:+.1%} | {r['rest_share']:.1%} | {r['speedup_vs_pytorch']:.2f}x | "
                      f"{r['raw']} -> {r['merged']} |")
     return "\n".join(lines)
 
@@ -223,7 +250,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="bench/results/record.json")
     p.add_argument("--formats-frames", type=int, default=60, help="real frames for the format runs (0: none)")
     p.add_argument("--no-tiled", dest="tiled", action="store_false", help="skip the tiled (bundled card) runs")
-    p.add_argument("--formats", nargs="+", default=["pt", "onnx", "openvino", "openvino-half"])
+    p.add_argument("--formats", nargs="+", default=["pt", "onnx", "openvino", "openvino-half", "openvino-int8"],
+                   help="pt, onnx, openvino, openvino-half (--half), openvino-int8 (--int8, calibrated on the "
+                   "frames, tiled as the model records) (default: all)")
     p.add_argument("--formats-imgsz", type=int, nargs="*", default=[640, 320],
                    help="whole-frame sizes (none: only the tiled runs)")
     p.add_argument("--formats-model", type=Path, default=REAL_WEIGHTS)

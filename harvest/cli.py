@@ -147,7 +147,8 @@ def cmd_model_export(args) -> int:
     from harvest.model_export import ExportError, export_model
 
     try:
-        result = export_model(args.weights, args.format, imgsz=args.imgsz, half=args.half, device=args.device)
+        result = export_model(args.weights, args.format, imgsz=args.imgsz, half=args.half, device=args.device,
+                              int8=args.int8, data=args.data)
     except ExportError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     _telemetry_options(record)
     record.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(record)
-    _merge_options(record)
+    _merge_options(record, box_default=None)
     record.set_defaults(command_name="record")
 
     ing = sub.add_parser(
@@ -250,6 +250,12 @@ def _model_parser(sub) -> None:
                      help="FP16: OpenVINO (FP16 weights; OpenVINO may then compute in bf16/fp16, boxes can move "
                      "slightly) and NCNN (fp16 storage, for ARM); refused for ONNX on a CPU, where ONNX Runtime has "
                      "no FP16 kernels and runs slower")
+    exp.add_argument("--int8", action="store_true",
+                     help="INT8 (OpenVINO only): NNCF post-training quantization, calibrated on --data; the fastest "
+                     "on a CPU and the least exact (the bundled model: mAP50 0.251 against 0.304; see README)")
+    exp.add_argument("--data", metavar="EXPORT",
+                     help="with --int8: a `harvest export` (folder or data.yaml) to calibrate on, up to 300 images of "
+                     "its train split; export tiles (--tile) for a tiled model")
     exp.add_argument("--device", default="cpu", help="torch device for the export (default: %(default)s)")
     exp.set_defaults(command_name="model-export")
 
@@ -262,18 +268,23 @@ def _telemetry_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-pitch", type=float, help="camera pitch in degrees, -90 = straight down (default)")
 
 
-def _merge_options(p: argparse.ArgumentParser) -> None:
+def _merge_options(p: argparse.ArgumentParser, box_default: str | None = "") -> None:
+    """``box_default`` None: the model card's rule, else the default (record); "": the default."""
     from harvest.merge_geometry import BOX_RULES, DEFAULT_BOX_RULE
 
     p.add_argument(
         "--merge-threshold", type=_unit_interval, default=REC.merge_threshold,
         help="overlap at which two boxes are one object, in (0, 1] (default: %(default)s)",
     )
+    default = DEFAULT_BOX_RULE if box_default == "" else box_default
+    said = (f"the model card's recording.merge_box, else {DEFAULT_BOX_RULE}" if default is None
+            else "%(default)s")
     p.add_argument(
-        "--merge-box", choices=BOX_RULES, default=DEFAULT_BOX_RULE,
+        "--merge-box", choices=BOX_RULES, default=default,
         help="the merged box: enclose all members (the paper), the best member's box, the score-weighted mean, "
-        "anchored (the weighted mean of the best box's shifted copies only: tight on boats), or fuse (average "
-        "shifted copies, enclose seam halves into their whole) (default: %(default)s)",
+        "anchored (the weighted mean of the best box's shifted copies only: tight on boats), fuse (average "
+        "shifted copies, enclose seam halves into their whole), or tiles (a tiled recording: enclose what the "
+        f"tiles found, the full frame's weighted box where no tile saw it) (default: {said})",
     )
     if p.prog.endswith("merge"):
         p.add_argument(

@@ -80,7 +80,8 @@ def cmd_record(args) -> int:
     taxonomy = taxonomy_of(args)
     defaults = RecordOptions()
     options = RecordOptions(
-        conf=args.conf, imgsz=args.imgsz or defaults.imgsz, merge_threshold=args.merge_threshold, metric="ios", merge_box=args.merge_box,
+        conf=args.conf, imgsz=args.imgsz or defaults.imgsz, merge_threshold=args.merge_threshold, metric="ios",
+        merge_box=args.merge_box,
         every=args.every, batch=args.batch, strict=args.strict, max_frames=args.max_frames,
         tile=args.tile, tile_overlap=args.tile_overlap, full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
         tile_batch=args.tile_batch,
@@ -109,7 +110,7 @@ def cmd_record(args) -> int:
     if tiles:
         how = f", tiles of {tiles['tile']} px at imgsz {tiles['tile_imgsz']}"
         how += f" plus the full frame at {tiles.get('imgsz', options.imgsz)}" if tiles["full_frame"] else ""
-    print(f"  model: {summary.model}{how}")
+    print(f"  model: {summary.model}{how}; merged box: {summary.merge_box}")
     if summary.interrupted:
         return EXIT_INTERRUPTED
     print(f"  log: {store.log_path.resolve()}")

@@ -128,6 +128,7 @@ class YoloDetector:
         self.imgsz = int(imgsz)
         self.device = device
         self.fixed_imgsz: int | None = None  # an export that takes one input size only (NCNN)
+        self.precision = "fp32"  # an export's weights: "fp32", "fp16" (--half) or "int8" (--int8)
         import_ultralytics()
         from ultralytics import YOLO
 
@@ -148,7 +149,9 @@ class YoloDetector:
         export size only (Ultralytics would silently use it whatever ``imgsz`` says, so predict checks
         it). OpenVINO on a CPU with bf16 (AMX) computes in bf16 unless told otherwise; an FP32 export
         is recompiled at f32, so it records the boxes the .pt records; an FP16 (``--half``) export
-        keeps OpenVINO's own choice, which is the point of asking for it.
+        keeps OpenVINO's own choice, which is the point of asking for it, and so does an INT8 one
+        (``--int8``: Ultralytics compiles it static per input shape on AMX CPUs, where the CPU plugin
+        crashes on dynamic INT8 graphs).
         """
         self.model.predict(np.zeros((64, 64, 3), np.uint8), conf=self.conf, imgsz=self.imgsz, device=self.device,
                            verbose=False)
@@ -156,13 +159,16 @@ class YoloDetector:
         meta = backend.metadata or {}
         if not meta.get("dynamic"):
             self.fixed_imgsz = int(max(backend.imgsz))
-        half = (meta.get("args") or {}).get("quantize") in (16, "16", "fp16")
-        if self.format == "openvino" and not half:
+        quantize = str((meta.get("args") or {}).get("quantize"))
+        self.precision = {"16": "fp16", "fp16": "fp16", "8": "int8", "int8": "int8"}.get(quantize, "fp32")
+        if self.format == "openvino" and self.precision == "fp32":
             inner = backend.backend
             xml = self.path if self.path.is_file() else next(self.path.glob("*.xml"))
             ov_model = inner.ov.Core().read_model(model=str(xml), weights=xml.with_suffix(".bin"))
             inner.ov_compiled_model = inner.compile_model(
                 ov_model, config={"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": inner.ov.Type.f32})
+        if self.format == "openvino" and getattr(backend.backend, "read_model", None) is not None:
+            _compile_once_per_shape(backend.backend)
 
     def with_imgsz(self, imgsz: int) -> YoloDetector:
         """The same loaded model, run at another input size (tiles at their own size, say)."""
@@ -191,3 +197,33 @@ class YoloDetector:
                 )
             )
         return out
+
+
+STATIC_SHAPES_KEPT = 8
+"""Compiled input shapes an INT8 OpenVINO model keeps (tiles, full frames, a short last batch)."""
+
+
+def _compile_once_per_shape(inner) -> None:
+    """Ultralytics runs an INT8 OpenVINO model on an AMX CPU as a static graph and compiles it again
+    whenever the input shape changes (OpenVINO issue 37577), with no memory of earlier shapes. A tiled
+    recording alternates two shapes (the tiles, the full frame), so it would compile twice a frame:
+    measured on 60 real frames at 320, 57 frames/s against 129 for FP32. Here each shape is compiled
+    once and kept (the last ``STATIC_SHAPES_KEPT``), then handed to Ultralytics' own forward."""
+    from collections import OrderedDict
+
+    compiled: OrderedDict[tuple, object] = OrderedDict()
+    forward = inner.forward
+
+    def cached_forward(im, **kwargs):
+        shape = tuple(im.shape)
+        if shape not in compiled:
+            ov_model = inner.read_model()
+            ov_model.reshape(list(shape))
+            compiled[shape] = inner.compile_model(ov_model)
+            while len(compiled) > STATIC_SHAPES_KEPT:
+                compiled.popitem(last=False)
+        compiled.move_to_end(shape)
+        inner.ov_compiled_model = compiled[shape]
+        return forward(im, **kwargs)
+
+    inner.forward = cached_forward

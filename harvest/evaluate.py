@@ -126,9 +126,14 @@ def _filtered(p: FramePredictions, conf: float):
     return p.boxes[m], p.scores[m], p.classes[m]
 
 
+def _tiled(p: FramePredictions, conf: float) -> np.ndarray | None:
+    """Which of the boxes at ``conf`` a tile pass found (None: untiled), for the ``tiles`` box."""
+    return None if p.windows is None else ~np.isnan(p.windows[p.scores >= conf, 0])
+
+
 def _merged(p: FramePredictions, conf: float, threshold: float, taxonomy: Taxonomy, box: str = DEFAULT_BOX_RULE):
     b, s, c = _filtered(p, conf)
-    m = merge_boxes(b, s, c, threshold=threshold, protected=taxonomy.protected_ids, box=box)
+    m = merge_boxes(b, s, c, threshold=threshold, protected=taxonomy.protected_ids, box=box, tiled=_tiled(p, conf))
     return m.boxes, m.scores, m.class_ids
 
 
@@ -195,7 +200,7 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
         at_conf = evaluate(images, taxonomy.names, conf=MISSION_CONF)
         cm = confusion_matrix(images, len(taxonomy), conf=MISSION_CONF)
         study = merge_study(preds, taxonomy, box)
-        geometry = geometry_study([(p.gt_boxes, *_filtered(p, MISSION_CONF)) for p in preds],
+        geometry = geometry_study([(p.gt_boxes, *_filtered(p, MISSION_CONF), _tiled(p, MISSION_CONF)) for p in preds],
                                   threshold=MISSION_THRESHOLD, protected=taxonomy.protected_ids)
         slug = slugs[name]
         plot_geometry_study(geometry, out / f"merge_geometry_{slug}.png", name)

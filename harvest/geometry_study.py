@@ -58,11 +58,13 @@ def joined_objects(members, raw_boxes, gt: np.ndarray) -> np.ndarray:
 
 
 def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
-    """``frames``: (gt boxes, raw boxes, scores, classes) per frame, raw boxes already at the conf
-    studied. One row per rule and size bucket, plus an "all" bucket per rule."""
+    """``frames``: (gt boxes, raw boxes, scores, classes[, tiled]) per frame, raw boxes already at the
+    conf studied; ``tiled`` (bools, or None untiled): which boxes a tile pass found, for the ``tiles``
+    rule. One row per rule and size bucket, plus an "all" bucket per rule."""
     acc = {(r, k): {"objects": 0, "found_before": 0, "found_after": 0, "lost": 0, "lost_joined": 0, "lost_near": 0,
                     "duplicates": 0, "iou_sum": 0.0} for r in BOX_RULES for k in range(len(SIZES) + 1)}
-    for gt, boxes, scores, classes in frames:
+    for gt, boxes, scores, classes, *rest in frames:
+        tiled = rest[0] if rest else None
         gt = as_boxes(gt)
         if not len(gt):
             continue
@@ -73,7 +75,7 @@ def geometry_study(frames, *, threshold: float, protected=()) -> list[dict]:
         joined = joined_objects(m.members, boxes, gt)
         raw = (as_boxes(boxes), np.asarray(scores, np.float64), np.asarray(classes, np.int64))
         for rule in BOX_RULES:
-            kept = cluster_boxes(rule, *raw, m.owner, m.boxes)
+            kept = cluster_boxes(rule, *raw, m.owner, m.boxes, tiled)
             hits = hits_per_object(kept, gt, MATCH_IOU)
             best_iou = iou_matrix(kept, gt).max(axis=0) if len(kept) else np.zeros(len(gt))
             lost = lost_of(hits_before, hits)

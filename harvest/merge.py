@@ -141,6 +141,7 @@ def merge_boxes(
     protected=(),
     groups=None,
     box: str = "enclose",
+    tiled=None,
 ) -> Merged:
     """Merge overlapping predictions into one box per object (see the module docstring for the rule).
 
@@ -155,8 +156,10 @@ def merge_boxes(
             whole batch of frames in one call this way (group = frame), which costs far less than a
             call per frame. Output rows are then ordered by group first.
         box: how a cluster becomes one box (harvest.merge_geometry): ``"enclose"`` (the paper's
-            enclosing rectangle, used while merging), ``"best"``, ``"weighted"``, ``"anchored"`` or ``"fuse"``. The
-            clusters, scores and classes are the same for every rule.
+            enclosing rectangle, used while merging), ``"best"``, ``"weighted"``, ``"anchored"``,
+            ``"fuse"`` or ``"tiles"``. The clusters, scores and classes are the same for every rule.
+        tiled: optional ``(n,)`` bools, True for a box the tile pass of a tiled recording found; the
+            ``"tiles"`` rule encloses those (harvest.merge_geometry).
 
     Raises:
         ValueError: on mismatched lengths, NaN/inf, negative width or height (naming the index), a
@@ -184,7 +187,9 @@ def merge_boxes(
         owner = comp[owner]
         active = sizes > 1
 
-    cur_b = cluster_boxes(box, b, s, c, owner, cur_b)
+    if tiled is not None and len(tiled) != n:
+        raise ValueError(f"tiled has {len(tiled)} entries for {n} boxes")
+    cur_b = cluster_boxes(box, b, s, c, owner, cur_b, None if tiled is None else np.asarray(tiled, dtype=bool))
     # canonical order: best score first, then coordinates and class, so any input order gives the same arrays
     order = np.lexsort((cur_c, cur_b[:, 3], cur_b[:, 2], cur_b[:, 1], cur_b[:, 0], -cur_s, cur_g))
     rank = np.empty_like(order)

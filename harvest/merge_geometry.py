@@ -17,6 +17,13 @@ only the final box differs:
   is larger: the best box was a seam half or a part of the object) is enclosed; a member that is a
   part of it changes nothing. So it encloses where enclosing is right (a box cut by a tile seam and
   the whole box from the neighbouring tile) and averages where enclosing bloats.
+* ``tiles``: for a tiled recording, the rectangle enclosing the members the tile pass found; the
+  full-frame pass's boxes shape it only where no tile saw the object (then ``weighted`` of them).
+  On a tile the model sees an object at the scale it was trained at, so copies from overlapping tiles
+  agree and a seam half lies inside its whole: enclosing them restores the whole without bloat. The
+  full-frame pass sees a small object at a third to a sixth of that scale, and its boxes are the loose
+  ones (SeaDronesSee swimmers: median width +6 %, height +8 %, against +1 % and +5 % on tiles) that
+  bloat an enclosing box and pull a mean off. Without pass information (untiled) it is ``weighted``.
 
 Every rule is vectorised over all clusters at once (no loop over boxes or clusters).
 """
@@ -27,7 +34,7 @@ import numpy as np
 
 from harvest.geometry import area, paired_intersection, paired_overlap
 
-BOX_RULES = ("enclose", "best", "weighted", "anchored", "fuse")
+BOX_RULES = ("enclose", "best", "weighted", "anchored", "fuse", "tiles")
 DEFAULT_BOX_RULE = "weighted"
 """What record, merge, demo and evaluate use unless told otherwise. Measured with ``harvest evaluate``
 (conf 0.1, IoS 0.8; objects found before the merge that no merged box finds at IoU 0.5), on the 51
@@ -71,16 +78,33 @@ def _weighted_mean(boxes: np.ndarray, weights: np.ndarray, owner: np.ndarray, k:
     return np.column_stack([np.bincount(owner, weights=weights * boxes[:, j], minlength=k) / total for j in range(4)])
 
 
+def _enclosing(boxes: np.ndarray, members: np.ndarray, owner: np.ndarray, k: int) -> np.ndarray:
+    """Per cluster, the rectangle enclosing its boxes where ``members`` (NaN for a cluster with none)."""
+    out = np.column_stack([np.full(k, np.inf), np.full(k, np.inf), np.full(k, -np.inf), np.full(k, -np.inf)])
+    idx = np.flatnonzero(members)
+    for j, at in ((0, np.minimum), (1, np.minimum), (2, np.maximum), (3, np.maximum)):
+        at.at(out[:, j], owner[idx], boxes[idx, j])
+    out[~np.isfinite(out[:, 0])] = np.nan
+    return out
+
+
 def cluster_boxes(rule: str, boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, owner: np.ndarray,
-                  enclosed: np.ndarray) -> np.ndarray:
+                  enclosed: np.ndarray, tiled: np.ndarray | None = None) -> np.ndarray:
     """The box of each cluster under ``rule``. ``owner[i]``: the cluster of input box i; ``enclosed``:
-    the clusters' enclosing boxes (the filter's own output, returned as it is for ``enclose``)."""
+    the clusters' enclosing boxes (the filter's own output, returned as it is for ``enclose``);
+    ``tiled[i]``: box i came from the tile pass (only ``tiles`` reads it; None: no tile pass)."""
     k = len(enclosed)
     if rule == "enclose" or k == 0:
         return enclosed
     weights = np.maximum(scores, 1e-12)
     if rule == "weighted":
         return _weighted_mean(boxes, weights, owner, k)
+    if rule == "tiles":
+        mean = _weighted_mean(boxes, weights, owner, k)
+        if tiled is None:
+            return mean
+        tile_box = _enclosing(boxes, np.asarray(tiled, dtype=bool), owner, k)
+        return np.where(np.isnan(tile_box[:, :1]), mean, tile_box)
     best = best_members(owner, scores, classes, k)
     if rule == "best":
         return boxes[best].copy()

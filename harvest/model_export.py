@@ -18,6 +18,15 @@ Half precision. ``--half`` is FP16 weights for OpenVINO (and lets OpenVINO compu
 where the CPU has it) and for NCNN (fp16 storage, the ARM norm). ONNX Runtime's CPU provider has
 no FP16 kernels for most of these layers, so an FP16 ONNX is refused: on a CPU it is slower.
 
+INT8. ``--int8 --data DATA`` (OpenVINO only) quantizes weights and activations with NNCF's
+post-training quantization, calibrated on up to ``CALIBRATION_IMAGES`` images of the train split of
+DATA, a ``harvest export`` (its folder or data.yaml): frames like the ones it will see, at the size it
+is exported at (a tiled export for a tiled model). It is the fastest CPU form and the least exact one:
+on the 51 held-out real frames the bundled model's INT8 export scored mAP50 0.251 against the .pt's
+0.304 (``--half``: 0.286), recording 3.5x PyTorch tiled (``--half``: 3.0x); see README "On the drone".
+NCNN's INT8 needs its own calibration tool, and ONNX Runtime's CPU INT8 is not what Ultralytics
+exports, so both are refused.
+
 The card goes with the export, like ``models/*.json`` beside the .pt: the source weights' sha256,
 the format, imgsz, half, the classes, and the source card's ``recording`` tile settings, so that
 ``harvest record --model`` on the export records as it would with the .pt (see :func:`card_path`).
@@ -35,6 +44,10 @@ from harvest.detect import file_sha256, import_ultralytics, model_format
 
 FORMATS = ("onnx", "openvino", "ncnn")
 HALF_FORMATS = ("openvino", "ncnn")
+INT8_FORMATS = ("openvino",)
+INT8_REQUIREMENTS = ("nncf>=2.14.0",)  # what the exporter checks before an INT8 OpenVINO export
+CALIBRATION_IMAGES = 300
+"""INT8 calibration images at most: NNCF's default subset size, and what Ultralytics asks for."""
 EDGE_HINT = "pip install -e '.[edge]'"
 
 REQUIREMENTS: dict[str, tuple[str, ...]] = {
@@ -65,10 +78,17 @@ class ExportResult:
     source_sha256: str
     classes: list[str]
     seconds: float
+    int8: bool = False
+    calibration: dict | None = None  # INT8: the data.yaml and how many of its images calibrated it
+
+    @property
+    def precision(self) -> str:
+        return "INT8" if self.int8 else "FP16" if self.half else "FP32"
 
     def line(self) -> str:
         shape = "dynamic shapes" if self.dynamic else f"fixed {self.imgsz}x{self.imgsz} input"
-        return (f"{self.format} model {self.model} ({'FP16' if self.half else 'FP32'}, {shape}, exported at "
+        calibrated = f", calibrated on {self.calibration['images']} images" if self.calibration else ""
+        return (f"{self.format} model {self.model} ({self.precision}{calibrated}, {shape}, exported at "
                 f"imgsz {self.imgsz}, {len(self.classes)} classes) in {self.seconds:.1f} s; card {self.card}")
 
 
@@ -84,14 +104,15 @@ def card_path(model: str | Path) -> Path:
     return p.with_name(p.name + ".json")
 
 
-def missing_requirements(fmt: str) -> list[str]:
-    """The requirements of ``fmt`` that are not installed here (empty: it exports offline)."""
+def missing_requirements(fmt: str, int8: bool = False) -> list[str]:
+    """The requirements of ``fmt`` (and of INT8 with ``int8``) that are not installed here (empty: it
+    exports offline)."""
     from importlib import metadata
 
     from packaging.requirements import Requirement
 
     missing = []
-    for text in REQUIREMENTS[fmt]:  # "a|b": any one of them (the exporter takes any onnxruntime build)
+    for text in REQUIREMENTS[fmt] + (INT8_REQUIREMENTS if int8 else ()):  # "a|b": any one of them (the exporter takes any onnxruntime build)
         problems = []
         for option in text.split("|"):
             req = Requirement(option)
@@ -122,14 +143,19 @@ def pnnx_executable() -> Path | None:
     return exe if exe.is_file() and os.access(exe, os.X_OK) else None
 
 
-def preflight(fmt: str, half: bool = False, device: str = "cpu") -> None:
+def preflight(fmt: str, half: bool = False, device: str = "cpu", int8: bool = False) -> None:
     """Raise ExportError unless ``fmt`` exports here without the network, with a reason."""
     if fmt not in FORMATS:
         raise ExportError(f"--format {fmt}: choose one of {', '.join(FORMATS)}")
+    if int8 and half:
+        raise ExportError("--int8 and --half: choose one precision")
+    if int8 and fmt not in INT8_FORMATS:
+        raise ExportError(f"--format {fmt} --int8: INT8 is exported for OpenVINO only (NCNN calibrates with its own "
+                          f"tool); use --format openvino --int8, or --half")
     if half and fmt not in HALF_FORMATS and str(device).lower() == "cpu":
         raise ExportError(f"--format {fmt} --half: ONNX Runtime on a CPU has no FP16 kernels for this model (it "
                           f"would run slower, not faster); export FP32, or use --format openvino --half")
-    missing = missing_requirements(fmt)
+    missing = missing_requirements(fmt, int8)
     if missing:
         raise ExportError(f"--format {fmt} cannot export offline: missing {', '.join(missing)}. Ultralytics would "
                           f"try to pip-install or download it; install the edge extra first: {EDGE_HINT}")
@@ -157,12 +183,48 @@ def default_imgsz(fmt: str, card: dict) -> int:
     return 640
 
 
+def calibration_data(data: str | Path | None) -> tuple[Path, int]:
+    """The data.yaml of a ``harvest export`` (given as its folder or the yaml) and how many images its
+    train split holds; ExportError naming the path when it is not one."""
+    if data is None:
+        raise ExportError("--int8 needs --data: a `harvest export` (folder or data.yaml) of frames like the ones "
+                          "the model will see, to calibrate on")
+    path = Path(data)
+    yaml_path = path / "data.yaml" if path.is_dir() else path
+    if not yaml_path.is_file():
+        raise ExportError(f"{path}: no data.yaml (give a `harvest export` folder or its data.yaml)")
+    import yaml
+
+    try:
+        spec = yaml.safe_load(yaml_path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ExportError(f"{yaml_path}: not a readable data.yaml ({exc})") from None
+    if not isinstance(spec, dict) or "train" not in spec or "names" not in spec:
+        raise ExportError(f"{yaml_path}: not a YOLO data.yaml (it needs train: and names:)")
+    root = Path(spec.get("path") or yaml_path.parent)
+    root = root if root.is_absolute() else yaml_path.parent / root
+    train = root / str(spec["train"])
+    images = [p for p in train.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png")] if train.is_dir() else []
+    if not images:
+        raise ExportError(f"{yaml_path}: its train split {train} has no images to calibrate on")
+    return yaml_path, len(images)
+
+
 def export_model(weights: str | Path, fmt: str, *, imgsz: int | None = None, half: bool = False,
-                 device: str = "cpu") -> ExportResult:
+                 device: str = "cpu", int8: bool = False, data: str | Path | None = None) -> ExportResult:
     """Export ``weights`` (a local .pt) to ``fmt`` beside it, with its card; see the module docstring.
-    ``imgsz`` None: :func:`default_imgsz`."""
+    ``imgsz`` None: :func:`default_imgsz`. ``int8``: calibrated on ``data`` (:func:`calibration_data`)."""
     weights = Path(weights)
-    preflight(fmt, half, device)
+    preflight(fmt, half, device, int8)
+    if data is not None and not int8:
+        raise ExportError("--data is the calibration set of an --int8 export; add --int8, or leave --data out")
+    calibration, quantize, extra = None, 16 if half else None, {}
+    if int8:
+        yaml_path, count = calibration_data(data)
+        calibration = {"data": str(yaml_path.resolve()), "images": min(count, CALIBRATION_IMAGES)}
+        # the train split (an export's val is a fifth of it), CALIBRATION_IMAGES of it at most
+        quantize = 8
+        extra = {"data": calibration["data"], "split": "train", "fraction": min(1.0, CALIBRATION_IMAGES / count)}
     if not weights.is_file() or model_format(weights) != "pt":
         raise ExportError(f"{weights}: not a local .pt weights file")
     if imgsz is None:
@@ -180,8 +242,8 @@ def export_model(weights: str | Path, fmt: str, *, imgsz: int | None = None, hal
     try:
         model = YOLO(str(weights), task="detect")
         names = model.names
-        out = model.export(format=fmt, imgsz=imgsz, quantize=16 if half else None, dynamic=dynamic,
-                           simplify=True, device=device, batch=1, verbose=False)
+        out = model.export(format=fmt, imgsz=imgsz, quantize=quantize, dynamic=dynamic,
+                           simplify=True, device=device, batch=1, verbose=False, **extra)
     except (ImportError, ModuleNotFoundError) as exc:
         raise ExportError(f"--format {fmt}: {exc}; install the edge extra: {EDGE_HINT}") from None
     except Exception as exc:  # the exporter raises many kinds
@@ -194,7 +256,7 @@ def export_model(weights: str | Path, fmt: str, *, imgsz: int | None = None, hal
     classes = [str(names[i]) for i in sorted(names)]
     result = ExportResult(model=model_out, card=card_path(model_out), format=fmt, imgsz=int(imgsz), half=bool(half),
                           dynamic=dynamic, source=weights, source_sha256=file_sha256(weights), classes=classes,
-                          seconds=seconds)
+                          seconds=seconds, int8=bool(int8), calibration=calibration)
     write_card(result, source_card(weights))
     return result
 
@@ -210,21 +272,27 @@ def write_card(result: ExportResult, source: dict) -> None:
         "format": result.format,
         "imgsz": result.imgsz,
         "half": result.half,
+        "precision": result.precision.lower(),
         "dynamic": result.dynamic,
         "classes": result.classes,
         "source_weights": result.source.name,
         "source_sha256": result.source_sha256,
         "exported_seconds": round(result.seconds, 1),
         "built_by": f"harvest model export {result.source.name} --format {result.format} --imgsz {result.imgsz}"
-                    + (" --half" if result.half else ""),
+                    + (" --half" if result.half else "")
+                    + (f" --int8 --data {result.calibration['data']}" if result.calibration else ""),
     }
-    for key in ("base_model", "data", "metrics"):
+    if result.calibration:
+        card["calibration"] = result.calibration
+    for key in ("base_model", "data"):
         if key in source:
             card[key] = source[key]
+    if "metrics" in source:  # the .pt's validation: an FP16 or INT8 export scores its own (harvest evaluate)
+        card["source_metrics"] = source["metrics"]
     if recording:
         card["recording"] = recording
     result.card.write_text(json.dumps(card, indent=2) + "\n")
 
 
-__all__ = ["EDGE_HINT", "FORMATS", "ExportError", "ExportResult", "card_path", "export_model",
-           "missing_requirements", "preflight"]
+__all__ = ["CALIBRATION_IMAGES", "EDGE_HINT", "FORMATS", "INT8_FORMATS", "ExportError", "ExportResult",
+           "calibration_data", "card_path", "export_model", "missing_requirements", "preflight"]

@@ -17,7 +17,7 @@ import os
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import TYPE_CHECKING
 
@@ -42,7 +42,7 @@ from harvest.sources import RecordError, SourceItem, SourceProblem, describe_sou
 from harvest.store import MissionStore
 from harvest.store.intents import note_writes, remove_unfinished
 from harvest.store.mission import utc_now
-from harvest.tiles import tile_of
+from harvest.tiles import tile_of, tiled_mask
 from harvest.types import Detection, Frame, Kind
 
 if TYPE_CHECKING:
@@ -63,7 +63,8 @@ class RecordOptions:
     imgsz: int = 640
     merge_threshold: float = 0.8
     metric: str = "ios"
-    merge_box: str = DEFAULT_BOX_RULE  # how a cluster becomes one box (harvest.merge_geometry)
+    merge_box: str | None = None  # how a cluster becomes one box (harvest.merge_geometry); None: the model
+    # card's recording.merge_box where harvest.record_run reads one, else DEFAULT_BOX_RULE
     every: int = 1
     batch: int = 8
     strict: bool = False
@@ -100,6 +101,7 @@ class RecordSummary:
     live: LiveStats | None = None  # the counts of a live capture
     model: str = ""  # the weights file's name
     tiles: dict | None = None  # the tile settings used (harvest.tiles.TiledDetector.settings), None: whole frames
+    merge_box: str | None = None  # the merged-box rule used (harvest.merge_geometry)
 
     def line(self) -> str:
         rate = self.frames / self.seconds if self.seconds > 0 else 0.0
@@ -146,6 +148,8 @@ class Recorder:
         self.store = store
         self.detector = detector
         self.taxonomy = taxonomy
+        if options.merge_box is None:
+            options = replace(options, merge_box=DEFAULT_BOX_RULE)
         self.options = options
         self.on_problem = on_problem or (lambda p: None)
         mapping = taxonomy.map_names(detector.names, class_map)
@@ -280,10 +284,11 @@ class Recorder:
         boxes = np.concatenate([r[0].boxes for r in raws]) if raws else np.zeros((0, 4))
         scores = np.concatenate([r[0].scores for r in raws]) if raws else np.zeros(0)
         classes = np.concatenate([np.asarray(r[1], dtype=np.int64) for r in raws]) if raws else np.zeros(0, int)
+        tiled = np.concatenate([tiled_mask(r[0]) for r in raws]) if raws else np.zeros(0, bool)
         m = merge_boxes(
             boxes, scores, classes, groups=np.repeat(np.arange(len(batch)), sizes),
             threshold=self.options.merge_threshold, metric=self.options.metric, protected=self._protected,
-            box=self.options.merge_box,
+            box=self.options.merge_box, tiled=tiled,
         )
         rows_of = np.split(np.arange(len(m)), np.searchsorted(m.groups, np.arange(1, len(batch))))
         members, class_scores, flagged = m.members, m.class_scores, m.flagged

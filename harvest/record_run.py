@@ -61,14 +61,17 @@ def model_path(value: str | Path | None) -> Path:
 
 def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
     """A model card may say how its model records (``recording``: the tile settings it was trained
-    for); those apply unless ``--tile`` was given (``--tile 0``: whole frames). An exported model's
-    card (harvest.model_export.card_path) carries the settings of the .pt it came from."""
+    for, and the merged-box rule measured best for it); the tiles apply unless ``--tile`` was given
+    (``--tile 0``: whole frames), the rule unless ``options.merge_box`` names one. An exported model's card
+    (harvest.model_export.card_path) carries the settings of the .pt it came from."""
+    from harvest.merge_geometry import BOX_RULES, DEFAULT_BOX_RULE
     from harvest.model_export import source_card
 
-    if options.tile is not None:
-        return options
     recording = source_card(weights).get("recording") or {}
-    if not recording.get("tile"):
+    if options.merge_box is None:
+        box = recording.get("merge_box")
+        options = replace(options, merge_box=box if box in BOX_RULES else DEFAULT_BOX_RULE)
+    if options.tile is not None or not recording.get("tile"):
         return options
     return replace(options, tile=int(recording["tile"]), tile_imgsz=recording.get("tile_imgsz"),
                    tile_overlap=float(recording.get("tile_overlap", options.tile_overlap)))
@@ -164,5 +167,6 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     summary.model = weights.name
     # the full-frame size too: a fixed-size export runs at its own size, not the one asked for
     summary.tiles = {**detector.settings(), "imgsz": options.imgsz} if hasattr(detector, "settings") else None
+    summary.merge_box = options.merge_box
     note_run(store, detector, options, run.source, summary)
     return store, summary

@@ -151,6 +151,13 @@ class TiledDetector:
         return model.predict(images)
 
 
+def tiled_mask(raw: RawDetections) -> np.ndarray:
+    """Per box of ``raw``: True when a tile pass found it (the ``tiles`` merge box reads this)."""
+    if isinstance(raw, TiledDetections):
+        return ~np.isnan(raw.windows[:, 0])
+    return np.zeros(len(raw), dtype=bool)
+
+
 def tile_of(raw: RawDetections, i: int) -> Window | None:
     """The window box ``i`` of ``raw`` was found in; None for a full-frame (or untiled) pass."""
     return raw.window_of(i) if isinstance(raw, TiledDetections) else None

@@ -107,3 +107,24 @@ def test_anchored_keeps_the_best_swimmer_of_a_joined_group_where_weighted_lands_
     assert iou_matrix(out["weighted"], np.array([a, b], float)).max() < 0.5
     shifted = {r: merge_boxes(SHIFTED, SCORES, [3, 3, 3], box=r).boxes[0] for r in ("weighted", "anchored")}
     np.testing.assert_allclose(shifted["anchored"], shifted["weighted"])  # copies of one object: the same box
+
+
+def test_tiles_encloses_what_the_tiles_found_and_leaves_the_full_frames_loose_box_out():
+    """One swimmer: a seam half from one tile, its whole from the next, and the full-frame pass's looser
+    box around it; and an object only the full frame saw, which keeps the weighted box of its boxes."""
+    half, whole, loose = [600, 100, 640, 130], [590, 100, 650, 130], [584, 94, 658, 138]
+    far = np.array([[900, 500, 960, 560], [904, 502, 966, 564]], float)
+    boxes = np.array([half, whole, loose, *far], float)
+    scores = np.array([0.7, 0.5, 0.6, 0.4, 0.2])
+    tiled = [True, True, False, False, False]
+    m = merge_boxes(boxes, scores, [3] * 5, box="tiles", tiled=tiled)
+    assert len(m) == 2
+    got = {tuple(np.round(b).astype(int).tolist()) for b in m.boxes}
+    weighted_far = (far * scores[3:, None]).sum(0) / scores[3:].sum()
+    assert tuple(whole) in got  # the tiles' enclosing box: the whole, not the loose full-frame one
+    assert tuple(np.round(weighted_far).astype(int).tolist()) in got
+    # without pass information (an untiled recording) it is the weighted box
+    untiled = merge_boxes(boxes, scores, [3] * 5, box="tiles")
+    np.testing.assert_allclose(untiled.boxes, merge_boxes(boxes, scores, [3] * 5, box="weighted").boxes)
+    with pytest.raises(ValueError, match="tiled has 2 entries for 5 boxes"):
+        merge_boxes(boxes, scores, [3] * 5, box="tiles", tiled=[True, False])

@@ -19,7 +19,14 @@ import pytest
 
 from harvest.classes import load_taxonomy
 from harvest.detect import DetectorError, YoloDetector
-from harvest.model_export import ExportError, card_path, export_model, missing_requirements, preflight
+from harvest.model_export import (
+    ExportError,
+    calibration_data,
+    card_path,
+    export_model,
+    missing_requirements,
+    preflight,
+)
 from harvest.record import RecordOptions
 from harvest.record_run import REAL_WEIGHTS, RecordRun, record
 from harvest.types import Detection
@@ -129,7 +136,7 @@ def test_ncnn_takes_its_export_size_only(exports, frames, tmp_path):
 def test_a_missing_converter_is_refused_before_ultralytics_is_asked(monkeypatch, tmp_path):
     import harvest.model_export as me
 
-    monkeypatch.setattr(me, "missing_requirements", lambda fmt: ["openvino>=2024.0.0"])
+    monkeypatch.setattr(me, "missing_requirements", lambda fmt, int8=False: ["openvino>=2024.0.0"])
     with pytest.raises(ExportError, match=r"--format openvino cannot export offline: missing openvino.*\[edge\]"):
         export_model(tmp_path / "never-read.pt", "openvino")
     monkeypatch.undo()
@@ -149,3 +156,72 @@ def test_model_export_cli_refuses_bad_input(tmp_path, capsys):
     assert "not a local .pt" in capsys.readouterr().err
     assert main(["model", "export", str(REAL_WEIGHTS), "--format", "onnx", "--imgsz", "100"]) == 2
     assert "multiple of 32" in capsys.readouterr().err
+
+
+def calibration_set(realdata: Path, root: Path, n: int = 8) -> Path:
+    """A small YOLO dataset of real frames (images and labels of the shared SeaDronesSee), as
+    ``harvest export`` lays one out: what an INT8 export calibrates on."""
+    src = realdata / "seadronessee" / "val"
+    for split in ("train", "val"):
+        (root / "images" / split).mkdir(parents=True)
+        (root / "labels" / split).mkdir(parents=True)
+    for k, p in enumerate(sorted((src / "images").glob("*.jpg"))[40 : 40 + n]):
+        split = "val" if k == 0 else "train"
+        shutil.copy(p, root / "images" / split / p.name)
+        shutil.copy(src / "labels" / f"{p.stem}.txt", root / "labels" / split / f"{p.stem}.txt")
+    names = "\n".join(f"  {i}: {c}" for i, c in enumerate(load_taxonomy().names))
+    (root / "data.yaml").write_text(f"path: {root}\ntrain: images/train\nval: images/val\nnames:\n{names}\n")
+    return root
+
+
+def test_an_int8_openvino_export_is_calibrated_on_real_frames_and_records_what_the_pt_sees(
+        exports, frames, realdata, tmp_path):
+    if missing_requirements("openvino", int8=True):
+        pytest.skip(f"INT8: {', '.join(missing_requirements('openvino', int8=True))} not installed")
+    data = calibration_set(realdata, tmp_path / "calibration")
+    def files():  # Ultralytics adds its label cache (labels/train.cache), as it does when training
+        return sorted((p.relative_to(data), p.stat().st_mtime_ns) for p in data.rglob("*")
+                      if p.is_file() and p.suffix != ".cache")
+
+    before = files()
+    result = export_model(exports["pt"], "openvino", imgsz=IMGSZ, int8=True, data=data)
+    assert result.model.name.endswith("_int8_openvino_model") and result.precision == "INT8"
+    card = json.loads(card_path(result.model).read_text())
+    assert card["precision"] == "int8" and card["calibration"] == {"data": str(data / "data.yaml"), "images": 7}
+    assert "metrics" not in card and card["source_metrics"]  # the .pt's scores are not the export's
+    assert files() == before  # the calibration set is read, not changed
+    detector = YoloDetector(result.model, imgsz=IMGSZ)
+    assert detector.precision == "int8" and detector.format == "openvino"
+    # INT8 moves boxes (it is not the .pt within 1 px, see the module docstring), but it sees what the .pt sees
+    from harvest.geometry import iou_matrix
+
+    want = recorded(exports["pt"], frames, tmp_path, full_frame=False)
+    got = recorded(result.model, frames, tmp_path / "int8", full_frame=False)
+    assert got.keys() == want.keys()
+    ref = np.array([d.box for name in want for d in want[name]]).reshape(-1, 4)
+    assert len(ref) > 5
+    for name, boxes in want.items():
+        a = np.array([d.box for d in boxes]).reshape(-1, 4)
+        b = np.array([d.box for d in got[name]]).reshape(-1, 4)
+        assert abs(len(a) - len(b)) <= max(2, len(a) // 4), name
+        if len(a) and len(b):
+            assert (iou_matrix(a, b).max(axis=1) >= 0.5).mean() >= 0.7, name
+
+
+def test_int8_is_refused_where_it_cannot_work(tmp_path):
+    with pytest.raises(ExportError, match="OpenVINO only"):
+        preflight("ncnn", int8=True)
+    with pytest.raises(ExportError, match="choose one precision"):
+        preflight("openvino", half=True, int8=True)
+    with pytest.raises(ExportError, match="--int8 needs --data"):
+        calibration_data(None)
+    with pytest.raises(ExportError, match="no data.yaml"):
+        calibration_data(tmp_path)
+    (tmp_path / "data.yaml").write_text("train: images/train\nnames: {0: boat}\n")
+    with pytest.raises(ExportError, match="has no images to calibrate on"):
+        calibration_data(tmp_path)
+    (tmp_path / "data.yaml").write_text("just: [a, list\n")
+    with pytest.raises(ExportError, match="not a readable data.yaml"):
+        calibration_data(tmp_path / "data.yaml")
+    with pytest.raises(ExportError, match="add --int8"):
+        export_model(REAL_WEIGHTS, "openvino", data=tmp_path)

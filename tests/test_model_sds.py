@@ -23,7 +23,9 @@ def test_the_card_names_its_source_licence_classes_recipe_and_checksum():
 
     card = json.loads(SDS_WEIGHTS.with_suffix(".json").read_text())
     assert card["sha256"] == file_sha256(SDS_WEIGHTS)
-    assert card["recording"] == {"tile": 640, "tile_imgsz": 320}
+    assert card["recording"] == {"tile": 640, "tile_imgsz": 320, "merge_box": card["comparison"]["tiles-320"]["box_rule"]}
+    lost = card["comparison"]["tiles-320"]["lost_by_rule"]  # the card's rule is the one that lost the fewest
+    assert lost[card["recording"]["merge_box"]]["lost"] == min(v["lost"] for v in lost.values())
     text = SDS_WEIGHTS.with_suffix(".md").read_text()
     for words in ("SeaDronesSee", "Varga", "WACV 2022", "No licence from the authors", "research use",
                   "boat (includes jetski)", "buoy (includes life-saving appliances)", card["sha256"]):
@@ -45,6 +47,8 @@ def test_record_uses_the_real_footage_model_and_finds_the_swimmer_in_a_4k_frame(
                           str(tmp_path / "ws"), "--mission", "k4", "--quiet"], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert "model: harvest-sds.pt, tiles of 640 px at imgsz 320" in out.stdout  # the card's settings, by default
+    card = json.loads(SDS_WEIGHTS.with_suffix(".json").read_text())
+    assert f"merged box: {card['recording']['merge_box']}" in out.stdout
     view = MissionStore.open(tmp_path / "ws" / "missions" / "k4").view()
     assert any(d.tile for d in view.detections(kind="raw"))
     labels = [line.split() for line in (realdata / "seadronessee" / "val" / "labels" / f"{stem}.txt").open()]
@@ -54,3 +58,20 @@ def test_record_uses_the_real_footage_model_and_finds_the_swimmer_in_a_4k_frame(
     merged = [d for d in view.detections(kind="merged") if d.class_name == "swimmer"]
     assert len(swimmers) == 1 and merged
     assert iou_matrix(np.array([d.box for d in merged]), swimmers).max() >= 0.5
+
+
+def test_the_cards_merge_box_applies_unless_one_is_asked_for():
+    from harvest.merge_geometry import DEFAULT_BOX_RULE
+    from harvest.record import RecordOptions
+    from harvest.record_run import card_settings
+
+    card = json.loads(SDS_WEIGHTS.with_suffix(".json").read_text())
+    assert card["recording"]["merge_box"] != DEFAULT_BOX_RULE  # else this test could not fail
+    assert card_settings(SDS_WEIGHTS, RecordOptions()).merge_box == card["recording"]["merge_box"]
+    assert card_settings(SDS_WEIGHTS, RecordOptions(merge_box="best")).merge_box == "best"
+    # --tile given: the card's tiles yield, its merged box still applies (an untiled run makes it weighted)
+    assert card_settings(SDS_WEIGHTS, RecordOptions(tile=0)).merge_box == card["recording"]["merge_box"]
+    # a model whose card names no rule (the demo model) records with the default
+    from harvest.demo_model import DEMO_WEIGHTS
+
+    assert card_settings(DEMO_WEIGHTS, RecordOptions()).merge_box == DEFAULT_BOX_RULE
