@@ -26,7 +26,7 @@ $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q $(TORCH_PINS)
-	$(BIN)/python -m pip install -q -e '.[test,edge]'
+	$(BIN)/python -m pip install -q -e '.[test,edge,int8]'
 	touch $@
 
 venv: $(STAMP)

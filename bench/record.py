@@ -161,7 +161,7 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
                 model, export_s = result.model, result.seconds
             models[key] = (model, export_s)
         model, export_s = models[key]
-        options = RecordOptions(imgsz=imgsz, batch=batch, **(tiles or {}))
+        options = RecordOptions(imgsz=imgsz, batch=batch, merge_box=card.merge_box if tiles else None, **(tiles or {}))
         detector = options.detector(YoloDetector(model, conf=0.1, imgsz=imgsz))
         detector.predict(rgbs[:batch])  # warm up (OpenVINO compiles a shape on first sight)
         alone, reading, summary, rest_share = [], [], None, 1.0

@@ -201,7 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     from harvest.merge_geometry import BOX_RULES, DEFAULT_BOX_RULE
 
     ev.add_argument("--merge-box", choices=BOX_RULES, default=DEFAULT_BOX_RULE,
-                    help="the merged box the metrics use; the report compares every rule (default: %(default)s)")
+                    help="the merged box the metrics use; the report compares every rule (default: %(default)s; a "
+                    "model card may record with another, e.g. the bundled real-footage model's tiles: pass it to "
+                    "measure that)")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(ev)
     ev.set_defaults(command_name="evaluate")
@@ -251,11 +253,13 @@ def _model_parser(sub) -> None:
                      "slightly) and NCNN (fp16 storage, for ARM); refused for ONNX on a CPU, where ONNX Runtime has "
                      "no FP16 kernels and runs slower")
     exp.add_argument("--int8", action="store_true",
-                     help="INT8 (OpenVINO only): NNCF post-training quantization, calibrated on --data; the fastest "
-                     "on a CPU and the least exact (the bundled model: mAP50 0.251 against 0.304; see README)")
+                     help="INT8 (OpenVINO only; pip install -e '.[int8]'): NNCF post-training quantization, "
+                     "calibrated on --data; the least exact form (the bundled model: mAP50 0.254 against 0.304 on "
+                     "held-out frames; speed: README \"On the drone\")")
     exp.add_argument("--data", metavar="EXPORT",
                      help="with --int8: a `harvest export` (folder or data.yaml) to calibrate on, up to 300 images of "
-                     "its train split; export tiles (--tile) for a tiled model")
+                     "its train split; export tiles (--tile) for a tiled model (its full-frame pass then runs "
+                     "uncalibrated sizes)")
     exp.add_argument("--device", default="cpu", help="torch device for the export (default: %(default)s)")
     exp.set_defaults(command_name="model-export")
 
@@ -283,8 +287,9 @@ def _merge_options(p: argparse.ArgumentParser, box_default: str | None = "") -> 
         "--merge-box", choices=BOX_RULES, default=default,
         help="the merged box: enclose all members (the paper), the best member's box, the score-weighted mean, "
         "anchored (the weighted mean of the best box's shifted copies only: tight on boats), fuse (average "
-        "shifted copies, enclose seam halves into their whole), or tiles (a tiled recording: enclose what the "
-        f"tiles found, the full frame's weighted box where no tile saw it) (default: {said})",
+        "shifted copies, enclose seam halves into their whole), or tiles (for tiled recording: enclose what the "
+        "tiles found, the full frame's weighted box where no tile saw it; without a tile pass it is weighted) "
+        f"(default: {said})",
     )
     if p.prog.endswith("merge"):
         p.add_argument(

@@ -110,7 +110,10 @@ def cmd_record(args) -> int:
     if tiles:
         how = f", tiles of {tiles['tile']} px at imgsz {tiles['tile_imgsz']}"
         how += f" plus the full frame at {tiles.get('imgsz', options.imgsz)}" if tiles["full_frame"] else ""
-    print(f"  model: {summary.model}{how}; merged box: {summary.merge_box}")
+    box = summary.merge_box
+    if box == "tiles" and not tiles:
+        box += " (no tile pass: the weighted box)"
+    print(f"  model: {summary.model}{how}; merged box: {box}")
     if summary.interrupted:
         return EXIT_INTERRUPTED
     print(f"  log: {store.log_path.resolve()}")

@@ -36,11 +36,13 @@ from harvest.geometry import area, paired_intersection, paired_overlap
 
 BOX_RULES = ("enclose", "best", "weighted", "anchored", "fuse", "tiles")
 DEFAULT_BOX_RULE = "weighted"
-"""What record, merge, demo and evaluate use unless told otherwise. Measured with ``harvest evaluate``
+"""What record (for a model whose card names no rule of its own), merge, demo and evaluate use
+unless told otherwise. Measured with ``harvest evaluate``
 (conf 0.1, IoS 0.8; objects found before the merge that no merged box finds at IoU 0.5), on the 51
 held-out real SeaDronesSee frames of ``harvest.sds_split`` with five tile-trained models (the bundled
 one; ``make loop``'s A and B of two seeds), 841 objects found: enclose lost 258, fuse 215, best 182,
-weighted 160, anchored 157, at the same duplicates (the clusters are the same). The simulated operator
+tiles 170, weighted 160, anchored 157, at the same duplicates (the clusters are the same). For the
+bundled model alone ``tiles`` lost 17 against 30, so its card names ``tiles`` (``recording.merge_box``). The simulated operator
 needed the fewest corrections with it (6.64 a frame; anchored 6.75, best 6.88, enclose 8.37, no merge
 31.7). On five earlier boat-heavy runs (120 found): enclose 23, fuse 13, weighted 11, best 8.
 

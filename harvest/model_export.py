@@ -21,11 +21,13 @@ no FP16 kernels for most of these layers, so an FP16 ONNX is refused: on a CPU i
 INT8. ``--int8 --data DATA`` (OpenVINO only) quantizes weights and activations with NNCF's
 post-training quantization, calibrated on up to ``CALIBRATION_IMAGES`` images of the train split of
 DATA, a ``harvest export`` (its folder or data.yaml): frames like the ones it will see, at the size it
-is exported at (a tiled export for a tiled model). It is the fastest CPU form and the least exact one:
-on the 51 held-out real frames the bundled model's INT8 export scored mAP50 0.251 against the .pt's
-0.304 (``--half``: 0.286), recording 3.5x PyTorch tiled (``--half``: 3.0x); see README "On the drone".
-NCNN's INT8 needs its own calibration tool, and ONNX Runtime's CPU INT8 is not what Ultralytics
-exports, so both are refused.
+is exported at (a tiled export for a tiled model; the same graph then also runs the full-frame pass,
+which it was not calibrated on). NNCF comes with the ``int8`` extra (it is for the ground: the drone
+only runs the result). It is the least exact form: on the 51 held-out real frames the bundled model's
+INT8 export (300 tiles of the tiled training export) scored mAP50 0.254 against the .pt's 0.304
+(``--half``: 0.286) and found 174 objects after the merge against 184 (both ``weighted``); its speed
+is in README "On the drone". NCNN calibrates with its own tool and ONNX INT8 is not measured here,
+so both are refused.
 
 The card goes with the export, like ``models/*.json`` beside the .pt: the source weights' sha256,
 the format, imgsz, half, the classes, and the source card's ``recording`` tile settings, so that
@@ -150,15 +152,18 @@ def preflight(fmt: str, half: bool = False, device: str = "cpu", int8: bool = Fa
     if int8 and half:
         raise ExportError("--int8 and --half: choose one precision")
     if int8 and fmt not in INT8_FORMATS:
-        raise ExportError(f"--format {fmt} --int8: INT8 is exported for OpenVINO only (NCNN calibrates with its own "
-                          f"tool); use --format openvino --int8, or --half")
+        why = "NCNN calibrates with its own tool" if fmt == "ncnn" else "ONNX INT8 is not measured here"
+        raise ExportError(f"--format {fmt} --int8: INT8 is exported for OpenVINO only ({why}); use --format "
+                          f"openvino --int8, or --half")
     if half and fmt not in HALF_FORMATS and str(device).lower() == "cpu":
         raise ExportError(f"--format {fmt} --half: ONNX Runtime on a CPU has no FP16 kernels for this model (it "
                           f"would run slower, not faster); export FP32, or use --format openvino --half")
     missing = missing_requirements(fmt, int8)
     if missing:
-        raise ExportError(f"--format {fmt} cannot export offline: missing {', '.join(missing)}. Ultralytics would "
-                          f"try to pip-install or download it; install the edge extra first: {EDGE_HINT}")
+        hint = f"{EDGE_HINT} (and '.[int8]' for --int8)" if int8 else EDGE_HINT
+        raise ExportError(f"--format {fmt}{' --int8' if int8 else ''} cannot export offline: missing "
+                          f"{', '.join(missing)}. Ultralytics would try to pip-install or download it; install "
+                          f"the extra first: {hint}")
 
 
 def source_card(weights: Path) -> dict:
@@ -199,12 +204,12 @@ def calibration_data(data: str | Path | None) -> tuple[Path, int]:
         spec = yaml.safe_load(yaml_path.read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise ExportError(f"{yaml_path}: not a readable data.yaml ({exc})") from None
-    if not isinstance(spec, dict) or "train" not in spec or "names" not in spec:
-        raise ExportError(f"{yaml_path}: not a YOLO data.yaml (it needs train: and names:)")
+    if not isinstance(spec, dict) or not all(k in spec for k in ("train", "val", "names")):
+        raise ExportError(f"{yaml_path}: not a YOLO data.yaml (it needs train:, val: and names:)")
     root = Path(spec.get("path") or yaml_path.parent)
     root = root if root.is_absolute() else yaml_path.parent / root
     train = root / str(spec["train"])
-    images = [p for p in train.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png")] if train.is_dir() else []
+    images = [p for p in train.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png")] if train.is_dir() else []
     if not images:
         raise ExportError(f"{yaml_path}: its train split {train} has no images to calibrate on")
     return yaml_path, len(images)
@@ -215,9 +220,9 @@ def export_model(weights: str | Path, fmt: str, *, imgsz: int | None = None, hal
     """Export ``weights`` (a local .pt) to ``fmt`` beside it, with its card; see the module docstring.
     ``imgsz`` None: :func:`default_imgsz`. ``int8``: calibrated on ``data`` (:func:`calibration_data`)."""
     weights = Path(weights)
-    preflight(fmt, half, device, int8)
     if data is not None and not int8:
         raise ExportError("--data is the calibration set of an --int8 export; add --int8, or leave --data out")
+    preflight(fmt, half, device, int8)
     calibration, quantize, extra = None, 16 if half else None, {}
     if int8:
         yaml_path, count = calibration_data(data)

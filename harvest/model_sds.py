@@ -77,8 +77,13 @@ def main(argv=None) -> int:
         print(f"error: {SDS}: the shared SeaDronesSee frames are missing", file=sys.stderr)
         return 2
     ws = a.work / "ws"
-    previous = json.loads(a.out.with_suffix(".json").read_text()).get("comparison", {}) \
-        if a.evaluate_only and a.out.with_suffix(".json").is_file() else {}
+    previous = {}
+    if a.evaluate_only and a.out.with_suffix(".json").is_file():
+        try:  # the minutes and epochs of the run that trained these weights
+            previous = json.loads(a.out.with_suffix(".json").read_text()).get("comparison") or {}
+        except ValueError as exc:
+            print(f"warning: {a.out.with_suffix('.json')}: unreadable card ({exc}); minutes and epochs unknown",
+                  file=sys.stderr)
     if a.evaluate_only:
         missing = [n for n in a.recipes if not (a.work / "models" / f"{n}.pt").is_file()] + \
             ([] if (ws / "missions" / "heldout").is_dir() else ["the heldout mission"])
@@ -97,8 +102,10 @@ def main(argv=None) -> int:
     results = {}
     for name in a.recipes:
         r = RECIPES[name]
+        epochs = a.epochs
         if a.evaluate_only:
-            minutes = (previous.get(name) or {}).get("minutes")
+            minutes = (previous.get(name) or {}).get("minutes", "-")
+            epochs = (previous.get(name) or {}).get("epochs", "-")
         else:
             export = a.work / f"export-{name}"
             harvest("export", "--mission", "sds", "--workspace", ws, "--out", export, "--val", "0.2", "--seed", "0",
@@ -123,7 +130,7 @@ def main(argv=None) -> int:
                          "lost_by_rule": {rule: {k: g.get(k) for k in ("lost", "lost_joined", "lost_geometry")}
                                           for rule, g in geometry.items()},
                          "box_rule": rule, "infer": r["infer"], "imgsz": r["imgsz"],
-                         "epochs": a.epochs}
+                         "epochs": epochs}
         print(f"{name}: {json.dumps(results[name])}", flush=True)
     best = max(results, key=lambda k: (results[k]["recall_after_merge"], results[k]["map50"]))
     a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -149,7 +156,7 @@ def main(argv=None) -> int:
   other classes (ship, drowning_person, garbage) have no training data here.
 - **Recipe** (`make model-sds`, seed 0): the frames split by group (`harvest.sds_split`, the split of
   `make loop`); the seed and new-mission parts are ingested, `harvest export` cuts them (a grouped
-  train/val split, val 0.2), and `harvest train` fine-tunes `models/harvest-demo.pt` for {a.epochs} epochs.
+  train/val split, val 0.2), and `harvest train` fine-tunes `models/harvest-demo.pt` for {results[best]['epochs']} epochs.
   Kept: **{best}**, the recipe that finds more held-out objects after the merge.
 - **Record with**: `harvest record FRAMES --model models/{a.out.name}`: the card's `recording` says how
   (`{' '.join(RECIPES[best]['infer'])} --merge-box {results[best]['box_rule']}`).

@@ -161,7 +161,7 @@ class Recorder:
         self._joined_once = False
 
     def run(self, items: Iterator[SourceItem | SourceProblem], progress=None) -> RecordSummary:
-        summary = RecordSummary()
+        summary = RecordSummary(merge_box=self.options.merge_box)
         started = time.perf_counter()
         lock = self.store.writer_lock()
         try:

@@ -69,8 +69,14 @@ def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
 
     recording = source_card(weights).get("recording") or {}
     if options.merge_box is None:
-        box = recording.get("merge_box")
-        options = replace(options, merge_box=box if box in BOX_RULES else DEFAULT_BOX_RULE)
+        box = recording.get("merge_box", DEFAULT_BOX_RULE)
+        if box not in BOX_RULES:
+            from harvest.detect import DetectorError
+            from harvest.model_export import card_path
+
+            raise DetectorError(f"{card_path(weights)}: recording.merge_box {box!r} is not a merged-box rule "
+                                f"(one of {', '.join(BOX_RULES)}); fix the card or pass --merge-box")
+        options = replace(options, merge_box=box)
     if options.tile is not None or not recording.get("tile"):
         return options
     return replace(options, tile=int(recording["tile"]), tile_imgsz=recording.get("tile_imgsz"),
@@ -167,6 +173,5 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     summary.model = weights.name
     # the full-frame size too: a fixed-size export runs at its own size, not the one asked for
     summary.tiles = {**detector.settings(), "imgsz": options.imgsz} if hasattr(detector, "settings") else None
-    summary.merge_box = options.merge_box
     note_run(store, detector, options, run.source, summary)
     return store, summary

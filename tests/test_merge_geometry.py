@@ -1,4 +1,4 @@
-"""The merged box's geometry: enclose (the paper), best, weighted, fuse; same clusters for all."""
+"""The merged box's geometry: enclose (the paper), best, weighted, anchored, fuse, tiles; same clusters for all."""
 
 from __future__ import annotations
 

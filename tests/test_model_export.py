@@ -218,6 +218,9 @@ def test_int8_is_refused_where_it_cannot_work(tmp_path):
     with pytest.raises(ExportError, match="no data.yaml"):
         calibration_data(tmp_path)
     (tmp_path / "data.yaml").write_text("train: images/train\nnames: {0: boat}\n")
+    with pytest.raises(ExportError, match="it needs train:, val: and names:"):  # Ultralytics would fetch a val
+        calibration_data(tmp_path)
+    (tmp_path / "data.yaml").write_text("train: images/train\nval: images/val\nnames: {0: boat}\n")
     with pytest.raises(ExportError, match="has no images to calibrate on"):
         calibration_data(tmp_path)
     (tmp_path / "data.yaml").write_text("just: [a, list\n")
@@ -225,3 +228,43 @@ def test_int8_is_refused_where_it_cannot_work(tmp_path):
         calibration_data(tmp_path / "data.yaml")
     with pytest.raises(ExportError, match="add --int8"):
         export_model(REAL_WEIGHTS, "openvino", data=tmp_path)
+
+
+def test_an_int8_graph_is_compiled_once_per_input_shape_not_on_every_change():
+    """Ultralytics recompiles a static INT8 graph whenever the shape changes; a tiled recording
+    alternates two shapes. The cache compiles each once (the real INT8 export above runs through it on
+    an AMX CPU; this isolates the bookkeeping)."""
+    from harvest.detect import STATIC_SHAPES_KEPT, _compile_once_per_shape
+
+    class Graph:
+        def __init__(self):
+            self.shape = None
+
+        def reshape(self, shape):
+            self.shape = tuple(shape)
+
+    class Backend:  # what Ultralytics' OpenVINOBackend.forward relies on
+        def __init__(self):
+            self.compiles, self.ov_compiled_model = [], None
+
+        def read_model(self):
+            return Graph()
+
+        def compile_model(self, graph):
+            self.compiles.append(graph.shape)
+            return ("compiled", graph.shape)
+
+        def forward(self, im):
+            assert self.ov_compiled_model == ("compiled", tuple(im.shape))  # else it would compile again
+            return [im.shape]
+
+    inner = Backend()
+    _compile_once_per_shape(inner)
+    tile, frame = np.zeros((1, 3, 320, 320)), np.zeros((1, 3, 192, 320))
+    for _ in range(5):
+        assert inner.forward(tile) == [tile.shape] and inner.forward(frame) == [frame.shape]
+    assert inner.compiles == [tile.shape, frame.shape]
+    for k in range(STATIC_SHAPES_KEPT + 1):  # the oldest shape is dropped past the limit, then compiled again
+        inner.forward(np.zeros((1, 3, 32 * (k + 1), 64)))
+    inner.forward(tile)
+    assert inner.compiles.count(tile.shape) == 2 and inner.compiles.count(frame.shape) == 1
