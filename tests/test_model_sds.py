@@ -75,3 +75,18 @@ def test_the_cards_merge_box_applies_unless_one_is_asked_for():
     from harvest.demo_model import DEMO_WEIGHTS
 
     assert card_settings(DEMO_WEIGHTS, RecordOptions()).merge_box == DEFAULT_BOX_RULE
+
+
+def test_a_card_naming_an_unknown_merge_box_is_an_error_that_names_the_card(tmp_path):
+    import pytest
+
+    from harvest.detect import DetectorError
+    from harvest.record import RecordOptions
+    from harvest.record_run import card_settings
+
+    weights = tmp_path / "m.pt"
+    weights.write_bytes(b"never loaded")
+    (tmp_path / "m.json").write_text(json.dumps({"recording": {"tile": 640, "merge_box": "median"}}))
+    with pytest.raises(DetectorError, match=r"m\.json: recording\.merge_box 'median' is not a merged-box rule"):
+        card_settings(weights, RecordOptions())
+    assert card_settings(weights, RecordOptions(merge_box="best")).merge_box == "best"  # asked for: the card yields
