@@ -41,10 +41,11 @@ unless told otherwise. Measured with ``harvest evaluate``
 (conf 0.1, IoS 0.8; objects found before the merge that no merged box finds at IoU 0.5), on the 51
 held-out real SeaDronesSee frames of ``harvest.sds_split`` with five tile-trained models (the bundled
 one; ``make loop``'s A and B of two seeds), 841 objects found: enclose lost 258, fuse 215, best 182,
-tiles 170, weighted 160, anchored 157, at the same duplicates (the clusters are the same). For the
-bundled model alone ``tiles`` lost 17 against 30, so its card names ``tiles`` (``recording.merge_box``). The simulated operator
-needed the fewest corrections with it (6.64 a frame; anchored 6.75, best 6.88, enclose 8.37, no merge
-31.7). On five earlier boat-heavy runs (120 found): enclose 23, fuse 13, weighted 11, best 8.
+tiles 170, weighted 160, anchored 157, at the same duplicates (the clusters are the same). The
+simulated operator of ``make loop`` needed the fewest corrections with ``weighted`` (6.64 a frame;
+anchored 6.75, best 6.88, enclose 8.37, no merge 31.7). On five earlier boat-heavy runs (120 found):
+enclose 23, fuse 13, weighted 11, best 8. For the bundled model alone ``tiles`` lost 17 against 30,
+so its card names ``tiles`` (``recording.merge_box``).
 
 Its cost: a large object cut by a tile seam averages its halves with its whole, so its box shrinks
 (mean IoU 0.57 on boats over 96 px for the bundled model; ``anchored`` 0.68). ``merge_boxes`` itself
@@ -122,10 +123,5 @@ def cluster_boxes(rule: str, boxes: np.ndarray, scores: np.ndarray, classes: np.
     core_of = core[owner]
     holds = (~copies & (area(boxes) > area(core_of))
              & (paired_intersection(boxes, core_of) >= CONTAINS * np.maximum(area(core_of), 1e-12)))
-    out = core.copy()
-    idx = np.flatnonzero(holds)
-    np.minimum.at(out[:, 0], owner[idx], boxes[idx, 0])
-    np.minimum.at(out[:, 1], owner[idx], boxes[idx, 1])
-    np.maximum.at(out[:, 2], owner[idx], boxes[idx, 2])
-    np.maximum.at(out[:, 3], owner[idx], boxes[idx, 3])
-    return out
+    held = _enclosing(boxes, holds, owner, k)  # NaN where no member holds the core: fmin/fmax keep the core
+    return np.column_stack([np.fmin(core[:, :2], held[:, :2]), np.fmax(core[:, 2:], held[:, 2:])])

@@ -17,7 +17,7 @@ import os
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import partial
 from typing import TYPE_CHECKING
 
@@ -74,6 +74,11 @@ class RecordOptions:
     full_frame: bool = True  # with tiles, also a pass over the whole frame at imgsz
     tile_imgsz: int | None = None  # inference size of a tile (default: the tile size)
     tile_batch: int | None = None  # tiles per model call (default: 1 on a CPU, 16 on a GPU)
+
+    @property
+    def box_rule(self) -> str:
+        """The merged-box rule a run with these options uses: ``merge_box``, else the default."""
+        return self.merge_box or DEFAULT_BOX_RULE
 
     def detector(self, base):
         """``base`` (a YoloDetector at ``imgsz``) as these options run it: tiled or whole."""
@@ -148,8 +153,6 @@ class Recorder:
         self.store = store
         self.detector = detector
         self.taxonomy = taxonomy
-        if options.merge_box is None:
-            options = replace(options, merge_box=DEFAULT_BOX_RULE)
         self.options = options
         self.on_problem = on_problem or (lambda p: None)
         mapping = taxonomy.map_names(detector.names, class_map)
@@ -161,7 +164,7 @@ class Recorder:
         self._joined_once = False
 
     def run(self, items: Iterator[SourceItem | SourceProblem], progress=None) -> RecordSummary:
-        summary = RecordSummary(merge_box=self.options.merge_box)
+        summary = RecordSummary(merge_box=self.options.box_rule)
         started = time.perf_counter()
         lock = self.store.writer_lock()
         try:
@@ -288,7 +291,7 @@ class Recorder:
         m = merge_boxes(
             boxes, scores, classes, groups=np.repeat(np.arange(len(batch)), sizes),
             threshold=self.options.merge_threshold, metric=self.options.metric, protected=self._protected,
-            box=self.options.merge_box, tiled=tiled,
+            box=self.options.box_rule, tiled=tiled,
         )
         rows_of = np.split(np.arange(len(m)), np.searchsorted(m.groups, np.arange(1, len(batch))))
         members, class_scores, flagged = m.members, m.class_scores, m.flagged

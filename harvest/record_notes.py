@@ -10,7 +10,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.store import MissionStore, StoreError
 from harvest.store.mission import utc_now
 
@@ -28,8 +27,7 @@ def _run_info(detector, options: RecordOptions) -> dict:
         "parameters": {
             "conf": options.conf,
             "imgsz": options.imgsz,
-            "merge": {"threshold": options.merge_threshold, "metric": options.metric,
-                      "box": options.merge_box or DEFAULT_BOX_RULE},
+            "merge": {"threshold": options.merge_threshold, "metric": options.metric, "box": options.box_rule},
             "every": options.every,
             **({"tiles": {"tile": options.tile, "overlap": options.tile_overlap, "full_frame": options.full_frame,
                           "tile_imgsz": options.tile_imgsz or options.tile}} if options.tile else {}),
