@@ -100,6 +100,7 @@ def calibration_export(frames: Path, out: Path, tile: int | None) -> Path:
     empty, calibration reads pixels only."""
     from harvest.media import encode_jpeg
     from harvest.tiles import tile_windows
+    from harvest.yolo_format import data_yaml_text
 
     (out / "images" / "train").mkdir(parents=True)
     (out / "labels" / "train").mkdir(parents=True)
@@ -109,8 +110,7 @@ def calibration_export(frames: Path, out: Path, tile: int | None) -> Path:
         for k, (x1, y1, x2, y2) in enumerate(windows or [(0, 0, rgb.shape[1], rgb.shape[0])]):
             (out / "images" / "train" / f"{p.stem}_{k}.jpg").write_bytes(encode_jpeg(rgb[y1:y2, x1:x2]))
             (out / "labels" / "train" / f"{p.stem}_{k}.txt").write_text("")
-    names = "\n".join(f"  {i}: {c}" for i, c in enumerate(load_taxonomy().names))
-    (out / "data.yaml").write_text(f"path: {out}\ntrain: images/train\nval: images/train\nnames:\n{names}\n")
+    (out / "data.yaml").write_text(data_yaml_text(out, load_taxonomy().names, ["train"]))
     return out
 
 

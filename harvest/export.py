@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 from PIL import Image
 
 from harvest.atomic import atomic_write_bytes, atomic_write_text
@@ -43,7 +42,7 @@ from harvest.geometry import xyxy_to_xywhn
 from harvest.media import sha256_bytes
 from harvest.store import MissionStore
 from harvest.types import Detection, Frame, FrameStatus, Kind, Provenance, provenance
-from harvest.yolo_format import format_yolo_txt
+from harvest.yolo_format import data_yaml_text, format_yolo_txt
 
 SIMILAR = 0.9
 """Consecutive frames whose 32x18 grey thumbnails correlate at least this much are one group. Measured
@@ -302,11 +301,7 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
         if progress is not None:
             progress()
     present = [s for s in ("train", "val", "test") if s in summary.images]
-    data_yaml = {"path": str(out), "train": "images/train", "val": "images/val" if "val" in present else "images/train"}
-    if "test" in present:
-        data_yaml["test"] = "images/test"
-    data_yaml["names"] = dict(enumerate(taxonomy.names))
-    atomic_write_text(tmp / "data.yaml", yaml.safe_dump(data_yaml, sort_keys=False))
+    atomic_write_text(tmp / "data.yaml", data_yaml_text(out, taxonomy.names, present))
     if options.geojson:
         summary.placed = write_geo(tmp, stores, [i for i in items if not i.pseudo])
     parameters = {"missions": sorted(roots), "val": options.val, "test": options.test, "seed": options.seed,

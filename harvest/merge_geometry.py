@@ -21,9 +21,10 @@ only the final box differs:
   full-frame pass's boxes shape it only where no tile saw the object (then ``weighted`` of them).
   On a tile the model sees an object at the scale it was trained at, so copies from overlapping tiles
   agree and a seam half lies inside its whole: enclosing them restores the whole without bloat. The
-  full-frame pass sees a small object at a third to a sixth of that scale, and its boxes are the loose
-  ones (SeaDronesSee swimmers: median width +6 %, height +8 %, against +1 % and +5 % on tiles) that
-  bloat an enclosing box and pull a mean off. Without pass information (untiled) it is ``weighted``.
+  full-frame pass sees a small object at a third to a sixth of that scale; mixed in, its boxes bloat
+  an enclosing box and pull a mean off (the bundled model on held-out frames: tiles alone, enclosing
+  keeps 94 % of what they found; the full frame alone, ``weighted`` 95 %; both, ``weighted`` 86 %,
+  ``tiles`` 92 %). Without pass information (untiled) it is ``weighted``.
 
 Every rule is vectorised over all clusters at once (no loop over boxes or clusters).
 """

@@ -71,3 +71,16 @@ def format_yolo_txt(class_ids, xywhn, conf=None) -> str:
             fields.append(f"{float(conf[k]):.6f}")
         lines.append(" ".join(fields))
     return "\n".join(lines) + ("\n" if lines else "")
+
+
+def data_yaml_text(root, names, splits) -> str:
+    """The data.yaml Ultralytics reads for a dataset laid out as ``images/<split>/`` and
+    ``labels/<split>/`` under ``root``: the absolute ``path``, train, val (train when there is no
+    val split), test when there is one, and ``names`` 0..n-1."""
+    import yaml
+
+    spec = {"path": str(root), "train": "images/train", "val": "images/val" if "val" in splits else "images/train"}
+    if "test" in splits:
+        spec["test"] = "images/test"
+    spec["names"] = dict(enumerate(names))
+    return yaml.safe_dump(spec, sort_keys=False)

@@ -30,6 +30,7 @@ from harvest.model_export import (
 from harvest.record import RecordOptions
 from harvest.record_run import REAL_WEIGHTS, RecordRun, record
 from harvest.types import Detection
+from harvest.yolo_format import data_yaml_text
 
 ROOT = Path(__file__).resolve().parent.parent
 IMGSZ = 320
@@ -169,8 +170,7 @@ def calibration_set(realdata: Path, root: Path, n: int = 8) -> Path:
         split = "val" if k == 0 else "train"
         shutil.copy(p, root / "images" / split / p.name)
         shutil.copy(src / "labels" / f"{p.stem}.txt", root / "labels" / split / f"{p.stem}.txt")
-    names = "\n".join(f"  {i}: {c}" for i, c in enumerate(load_taxonomy().names))
-    (root / "data.yaml").write_text(f"path: {root}\ntrain: images/train\nval: images/val\nnames:\n{names}\n")
+    (root / "data.yaml").write_text(data_yaml_text(root, load_taxonomy().names, ["train", "val"]))
     return root
 
 
