@@ -23,6 +23,8 @@ help:
 	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (36 min measured on 2 CPU cores; LOOP_ARGS=...)"
 
 $(STAMP): pyproject.toml Makefile
+	@free=$$(df -Pk . | awk 'NR==2 {print int($$4 / 1048576)}'); [ "$$free" -ge 8 ] || \
+	  echo "warning: $$free GB free on this disk; .venv needs about 8 GB (pip stops with 'No space left on device')"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q $(TORCH_PINS)

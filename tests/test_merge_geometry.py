@@ -43,8 +43,9 @@ def test_a_part_inside_the_best_box_changes_nothing_under_fuse():
 def test_every_rule_keeps_the_clusters_scores_and_classes_and_stays_inside_the_enclosure(seed):
     scene = duplicate_scene(400, seed=seed)
     ref = merge_boxes(scene.boxes, scene.scores, scene.class_ids, protected=(3, 4))
-    for rule in BOX_RULES:
-        m = merge_boxes(scene.boxes, scene.scores, scene.class_ids, protected=(3, 4), box=rule)
+    some_tiled = np.random.default_rng(seed).random(len(scene.boxes)) < 0.5  # exercises the tiles rule's own path
+    for rule, tiled in [(r, None) for r in BOX_RULES] + [("tiles", some_tiled), ("tiles", ~some_tiled)]:
+        m = merge_boxes(scene.boxes, scene.scores, scene.class_ids, protected=(3, 4), box=rule, tiled=tiled)
         assert [x.tolist() for x in m.members] == [x.tolist() for x in ref.members]
         np.testing.assert_array_equal(m.scores, ref.scores)
         np.testing.assert_array_equal(m.class_ids, ref.class_ids)
