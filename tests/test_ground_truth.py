@@ -28,6 +28,7 @@ TAX = load_taxonomy()
 NAMES = "swimmer,boat,jetski,life_saving_appliances,buoy"
 CLASS_MAP = "jetski=boat,life_saving_appliances=buoy"
 HUMAN_BOXES = 956
+IMGSZ = 320  # a quarter of 640's inference time; still hundreds of predictions at conf 0.01
 
 
 def harvest(*args) -> subprocess.CompletedProcess:
@@ -36,7 +37,7 @@ def harvest(*args) -> subprocess.CompletedProcess:
 
 
 def _record(store: MissionStore, images: Path, demo_model: Path) -> None:
-    detector = YoloDetector(demo_model, conf=0.01, imgsz=640)
+    detector = YoloDetector(demo_model, conf=0.01, imgsz=IMGSZ)
     Recorder(store, detector, TAX, RecordOptions(conf=0.01)).run(iter_source(str(images)))
 
 
@@ -54,7 +55,7 @@ def record_then_ingest(realdata, demo_model, tmp_path_factory):
     ws = tmp_path_factory.mktemp("rti") / "ws"
     sds = realdata / "seadronessee" / "val"
     rec = harvest("record", sds / "images", "--mission", "sds", "--conf", "0.01", "--workspace", ws, "--quiet",
-                  "--model", demo_model)
+                  "--model", demo_model, "--imgsz", IMGSZ)
     assert rec.returncode == 0, rec.stderr
     ing = harvest("ingest", sds, "--mission", "sds", "--workspace", ws, "--quiet", "--names", NAMES,
                   "--class-map", CLASS_MAP)

@@ -38,8 +38,6 @@ def test_ingest_export_train_record_evaluate_on_seadronessee(realdata, tmp_path)
     again = harvest("record", sds / "images", "--mission", "sds", "--workspace", ws, "--model", weights,
                     "--imgsz", "160", "--quiet")
     assert "0 frames recorded (160 already in the mission)" in again
-    harvest("record", sds / "images", "--mission", "sds-pred", "--workspace", ws, "--model", weights,
-            "--imgsz", "160", "--quiet")
     out = harvest("evaluate", "--model", weights, "--mission", "sds", "--workspace", ws, "--imgsz", "160",
                   "--out", tmp_path / "eval", "--quiet")
     assert "best merge threshold at conf 0.1" in out
@@ -56,10 +54,11 @@ def test_ingest_export_train_record_evaluate_on_seadronessee(realdata, tmp_path)
     for conf in confs:
         after = [by[(conf, t)]["boxes_after"] for t in thresholds]
         assert after == sorted(after)
-    # evaluate's raw boxes at conf 0.1 are what the recorder stored for the same model and frames
+    # evaluate's raw boxes at conf 0.1 are what the recorder stored for the same model and frames (the
+    # mission's raw boxes are all the recorder's: ingested labels are human boxes)
     from harvest.store import MissionStore
 
-    recorded_raw = len(MissionStore.open(ws / "missions" / "sds-pred").view().detections(kind="raw"))
+    recorded_raw = len(MissionStore.open(ws / "missions" / "sds").view().detections(kind="raw"))
     assert by[(0.1, 0.8)]["boxes_before"] == recorded_raw
     for png in ("confusion_tiny.png", "pr_tiny.png", "merge_study_tiny.png"):
         assert (tmp_path / "eval" / png).stat().st_size > 5000
