@@ -12,8 +12,8 @@ import base64
 import io
 
 import streamlit as st
-from PIL import Image
 
+from harvest.media import open_upright
 from harvest.types import Detection, Frame, provenance
 from harvest.viz import BOX_STYLES
 
@@ -258,11 +258,10 @@ _editor = st.components.v2.component("harvest.box_editor", js=JS, css=CSS)
 @st.cache_data(max_entries=64, show_spinner=False)
 def frame_data_url(path: str, max_side: int = EDITOR_MAX_SIDE) -> str:
     """The frame as a JPEG data URL, scaled to ``max_side`` (cached: reruns do not re-encode it)."""
-    with Image.open(path) as im:
-        im = im.convert("RGB")
-        im.thumbnail((max_side, max_side))
-        buf = io.BytesIO()
-        im.save(buf, format="JPEG", quality=88)
+    im = open_upright(path)  # the boxes are in upright pixels: a rotated original must not lie sideways
+    im.thumbnail((max_side, max_side))
+    buf = io.BytesIO()
+    im.save(buf, format="JPEG", quality=88)
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 

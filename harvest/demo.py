@@ -108,7 +108,7 @@ def write_demo_frames(folder: Path, taxonomy: Taxonomy, n: int = DEMO_FRAMES, se
 
 def draw_recorded_frame(store, out: str | Path) -> Path | None:
     """The recorded frame with the most raw boxes: raw red, merged green with class and score."""
-    from PIL import Image
+    from harvest.media import open_upright
 
     view = store.view()
     frames = view.frames()
@@ -117,7 +117,7 @@ def draw_recorded_frame(store, out: str | Path) -> Path | None:
     best = max(frames, key=lambda f: len(view.detections(f.frame_id, kind="raw")))
     raw = [d.box for d in view.detections(best.frame_id, kind="raw")]
     merged = view.detections(best.frame_id, kind="merged")
-    image = Image.open(store.root / best.original)
+    image = open_upright(store.root / best.original)
     drawn = draw_detections(image, np.array(raw).reshape(-1, 4), np.array([d.box for d in merged]).reshape(-1, 4),
                             [f"{d.class_name} {d.score:.2f}" for d in merged])
     return save_png(drawn, out)

@@ -26,8 +26,9 @@ import io
 from dataclasses import dataclass
 
 import numpy as np
-from PIL import Image, ImageOps
+from PIL import Image
 
+from harvest.media import open_upright
 from harvest.tiles import Window, tile_windows
 
 MIN_VISIBLE = 0.5
@@ -119,8 +120,7 @@ class FrameImages:
         if piece.window is None:
             return path.read_bytes(), path.suffix.lower() or ".jpg"
         if self._last is None or self._last[0] != it.frame.frame_id:
-            with Image.open(path) as im:  # frames and boxes are in upright (EXIF-transposed) pixels
-                self._last = (it.frame.frame_id, ImageOps.exif_transpose(im).convert("RGB"))
+            self._last = (it.frame.frame_id, open_upright(path))  # boxes are in upright pixels
         buf = io.BytesIO()
         self._last[1].crop(piece.window).save(buf, format="JPEG", quality=TILE_JPEG_QUALITY)
         return buf.getvalue(), ".jpg"

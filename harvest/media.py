@@ -180,6 +180,18 @@ def read_image(path: Path) -> DecodedImage:
     return decode_image(data, str(path))
 
 
+def open_upright(path: Path | str) -> Image.Image:
+    """A stored original as an RGB image in the pixels its boxes are in: EXIF orientation applied.
+
+    Why: originals keep the bytes the camera wrote, EXIF included, while the recorder, ingest and
+    the model all work in upright pixels (a phone's portrait frame, Orientation 6, is stored
+    landscape). Whatever shows an original with its boxes (the review editor, the notebook, the
+    demo drawing, tiled export) opens it here, or a rotated frame's boxes land sideways."""
+    with Image.open(path) as im:
+        upright = ImageOps.exif_transpose(im)
+        return upright.convert("RGB") if upright.mode != "RGB" else upright.copy()
+
+
 def _exif_time(exif: Image.Exif) -> str | None:
     try:
         value = exif.get_ifd(ExifTags.IFD.Exif).get(ExifTags.Base.DateTimeOriginal) or exif.get(

@@ -24,6 +24,7 @@ from PIL import Image, ImageDraw
 
 from harvest import review as actions
 from harvest.classes import load_taxonomy
+from harvest.media import open_upright
 from harvest.store import MissionStore
 from harvest.types import Provenance, provenance
 from harvest.viz import BOX_STYLES, dashed_rectangle, draw_detections, legend_html
@@ -110,7 +111,7 @@ class ReviewWidget:
             return
         frame = view.frame(self.frame_id)
         boxes = actions.open_boxes(view, self.frame_id)
-        image = Image.open(self.store.root / frame.original)
+        image = open_upright(self.store.root / frame.original)
         if self.show_raw.value:
             image = draw_detections(image, [d.box for d in view.detections(self.frame_id, kind="raw")])
         self._scale = min(1.0, MAX_SIDE / max(image.size))
