@@ -39,7 +39,7 @@ from harvest.atomic import atomic_write_bytes, atomic_write_text
 from harvest.classes import Taxonomy
 from harvest.export_tiles import MIN_VISIBLE, FrameImages, plan_pieces
 from harvest.geometry import xyxy_to_xywhn
-from harvest.media import sha256_bytes
+from harvest.media import GREY16_MODES, as_rgb, sha256_bytes
 from harvest.store import MissionStore
 from harvest.types import Detection, Frame, FrameStatus, Kind, Provenance, provenance
 from harvest.yolo_format import data_yaml_text, format_yolo_txt
@@ -123,7 +123,8 @@ def signature(path: Path) -> np.ndarray:
     """A frame's look: its 32x18 grey thumbnail, zero mean, unit length (dot product = correlation)."""
     with Image.open(path) as im:
         im.draft("L", (128, 72))  # JPEG: decode at reduced size, much faster for 4K frames
-        small = np.asarray(im.convert("L").resize((32, 18), Image.Resampling.BILINEAR), dtype=np.float64)
+        seen = as_rgb(im, str(path)) if im.mode in GREY16_MODES else im  # 16-bit grey as the model sees it
+        small = np.asarray(seen.convert("L").resize((32, 18), Image.Resampling.BILINEAR), dtype=np.float64)
     small -= small.mean()
     norm = np.linalg.norm(small)
     return small / norm if norm > 0 else small

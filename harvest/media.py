@@ -121,7 +121,7 @@ def decode_image(data: bytes, name: str, sha256: str | None = None) -> DecodedIm
                     im.load()
                     if not upright:
                         im = ImageOps.exif_transpose(im)
-                    rgb = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))
+                    rgb = np.asarray(as_rgb(im, name))
     except MediaError:
         raise
     except UnidentifiedImageError:
@@ -188,8 +188,28 @@ def open_upright(path: Path | str) -> Image.Image:
     landscape). Whatever shows an original with its boxes (the review editor, the notebook, the
     demo drawing, tiled export) opens it here, or a rotated frame's boxes land sideways."""
     with Image.open(path) as im:
-        upright = ImageOps.exif_transpose(im)
-        return upright.convert("RGB") if upright.mode != "RGB" else upright.copy()
+        return as_rgb(ImageOps.exif_transpose(im), str(path))  # a new image: exif_transpose copies
+
+
+GREY16_MODES = frozenset({"I;16", "I;16L", "I;16B", "I;16N", "I"})
+"""Pillow's modes for 16-bit grey (thermal and other radiometric cameras write these as PNG or TIFF)."""
+
+
+def as_rgb(im: Image.Image, name: str) -> Image.Image:
+    """8-bit RGB of any image, 16-bit grey as OpenCV reads it: the high byte (value / 256).
+
+    Why: Pillow's own conversion clips 16-bit grey at 255, so a thermal frame turned white for the
+    model, the crops and the review, while Ultralytics' trainer (which reads through OpenCV) sees
+    value / 256 in the very file that `harvest export` copies. One rule for both keeps what the
+    model recorded on and what it trains on the same pixels. 32-bit float images are refused:
+    OpenCV, and so the trainer, cannot read them."""
+    if im.mode in GREY16_MODES:
+        high_byte = (np.asarray(im).astype(np.int64) >> 8).clip(0, 255).astype(np.uint8)
+        return Image.fromarray(high_byte, "L").convert("RGB")
+    if im.mode == "F":
+        raise MediaError(f"{name}: 32-bit floating-point pixels; save the frame as 8- or 16-bit (the trainer "
+                         "reads images through OpenCV, which cannot read these)")
+    return im if im.mode == "RGB" else im.convert("RGB")
 
 
 def _exif_time(exif: Image.Exif) -> str | None:

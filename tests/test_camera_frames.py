@@ -1,6 +1,10 @@
-"""A frame whose camera wrote it sideways (EXIF Orientation 6, as phones and some gimbals do) is shown
-upright, with its boxes where the model saw them, everywhere an original is drawn: the review
-editor, the notebook, the demo drawing. The original on disk stays the bytes the camera wrote."""
+"""Frames as cameras write them, on real SeaDronesSee pixels.
+
+* Sideways (EXIF Orientation 6, as phones and some gimbals write): shown upright, with its boxes where
+  the model saw them, everywhere an original is drawn (the review editor, the notebook, the demo
+  drawing). The original on disk stays the bytes the camera wrote.
+* 16-bit grey (thermal and radiometric cameras): the model, the crops and the trainer see the same
+  8-bit pixels (OpenCV's reading, value / 256), never Pillow's clipped white."""
 
 from __future__ import annotations
 
@@ -89,3 +93,51 @@ def test_the_demo_drawing_is_upright(rotated, tmp_path):
     with Image.open(draw_recorded_frame(store, tmp_path / "drawn.png")) as drawn:
         assert drawn.size == (frame.width, frame.height)
         assert _close(drawn, upright)  # thin box outlines aside, the picture itself
+
+
+def _record(folder: Path, store_root: Path, model: Path) -> MissionStore:
+    store = MissionStore.create(store_root)
+    Recorder(store, YoloDetector(model, conf=0.01, imgsz=640), load_taxonomy(),
+             RecordOptions(conf=0.01)).run(iter_source(str(folder)))
+    return store
+
+
+def test_a_16_bit_grey_frame_records_as_its_8_bit_self(realdata, tmp_path):
+    import cv2
+
+    source = sorted((realdata / "seadronessee" / "val" / "images").glob("*.jpg"))[1]
+    with Image.open(source) as im:
+        grey = np.asarray(im.convert("L").resize((960, 540)))
+    deep = grey.astype(np.uint16) * 257  # the same picture at 16 bits: 0..255 → 0..65535
+    for name, pixels in (("eight", grey), ("sixteen", deep)):
+        (tmp_path / name).mkdir()
+        Image.fromarray(pixels).save(tmp_path / name / "thermal.png")
+    assert Image.open(tmp_path / "sixteen" / "thermal.png").mode.startswith("I")
+    # what Ultralytics' trainer reads from the exported file (through OpenCV) is the 8-bit picture
+    trainer_sees = cv2.imread(str(tmp_path / "sixteen" / "thermal.png"), cv2.IMREAD_COLOR)
+    np.testing.assert_array_equal(trainer_sees[..., 0], grey)
+
+    model = ROOT / "models" / "harvest-sds.pt"  # the bundled real-footage model: it sees these swimmers
+    eight = _record(tmp_path / "eight", tmp_path / "ws8", model).view()
+    sixteen_store = _record(tmp_path / "sixteen", tmp_path / "ws16", model)
+    sixteen = sixteen_store.view()
+    boxes8 = sorted(d.box for d in eight.detections(kind="raw"))
+    boxes16 = sorted(d.box for d in sixteen.detections(kind="raw"))
+    assert boxes8 and boxes16 == boxes8  # the model saw the same pixels
+    frame = sixteen.frames()[0]
+    np.testing.assert_array_equal(np.asarray(open_upright(sixteen_store.root / frame.original))[..., 0], grey)
+    from harvest.export import signature  # export's near-duplicate grouping looks at the same picture
+
+    np.testing.assert_allclose(signature(tmp_path / "sixteen" / "thermal.png"),
+                               signature(tmp_path / "eight" / "thermal.png"), atol=1e-9)
+    crop = next(d.crop for d in sixteen.detections(kind="merged") if d.crop)
+    assert np.asarray(Image.open(sixteen_store.root / crop)).mean() < 250  # not Pillow's clipped white
+
+
+def test_a_floating_point_frame_is_refused_by_name_and_the_rest_recorded(tmp_path):
+    from harvest.media import MediaError, read_image
+
+    (tmp_path / "frames").mkdir()
+    Image.fromarray(np.full((48, 64), 21.5, np.float32)).save(tmp_path / "frames" / "radiometric.tif")
+    with pytest.raises(MediaError, match=r"radiometric\.tif: 32-bit floating-point pixels"):
+        read_image(tmp_path / "frames" / "radiometric.tif")
