@@ -1,6 +1,9 @@
 """YOLO label text: ``class cx cy w h [conf]`` per line, normalised to [0, 1].
 
 The format the Ultralytics trainer reads and ``predict(save_txt=True, save_conf=True)`` writes.
+A line of a segmentation dataset, ``class x1 y1 x2 y2 x3 y3 ...`` (a polygon of three points or more,
+as Roboflow and Ultralytics' segment tasks write), is read as its bounding box, which is what
+Ultralytics' detection trainer makes of it (``segments2boxes``).
 Pure functions over text, so ingest, export and ``harvest merge`` share one parser with one set of
 error messages.
 """
@@ -34,8 +37,10 @@ def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
         parts = line.split()
         if not parts:
             continue
-        if len(parts) not in (5, 6):
-            raise LabelError(f"line {lineno}: expected 'class cx cy w h [conf]', got {len(parts)} fields")
+        polygon = len(parts) >= 7
+        if not polygon and len(parts) not in (5, 6) or polygon and len(parts) % 2 == 0:
+            raise LabelError(f"line {lineno}: expected 'class cx cy w h [conf]' or a polygon 'class x1 y1 x2 y2 "
+                             f"x3 y3 ...', got {len(parts)} fields")
         try:
             cls = float(parts[0])
             values = [float(v) for v in parts[1:]]
@@ -43,6 +48,8 @@ def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
             raise LabelError(f"line {lineno}: not a number in {line.strip()!r}") from None
         if not np.isfinite([cls, *values]).all() or cls != int(cls) or cls < 0:
             raise LabelError(f"line {lineno}: class must be a non-negative integer, got {parts[0]!r}")
+        if polygon:
+            values = _polygon_box(values, lineno, tolerance)
         cx, cy, w, h = values[:4]
         if w <= 0 or h <= 0:
             raise LabelError(f"line {lineno}: width and height must be positive, got {w} x {h}")
@@ -59,6 +66,15 @@ def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
         xywhn=np.asarray(coords, dtype=np.float64).reshape(-1, 4),
         conf=conf,
     )
+
+
+def _polygon_box(values: list[float], lineno: int, tolerance: float) -> list[float]:
+    """A polygon's points as the ``cx cy w h`` of their bounding box (no confidence column)."""
+    points = np.asarray(values).reshape(-1, 2)
+    if points.min() < -tolerance or points.max() > 1 + tolerance:
+        raise LabelError(f"line {lineno}: polygon points outside [0, 1] (not normalised?)")
+    (x1, y1), (x2, y2) = points.min(axis=0), points.max(axis=0)
+    return [(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1]
 
 
 def format_yolo_txt(class_ids, xywhn, conf=None) -> str:

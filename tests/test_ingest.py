@@ -55,6 +55,36 @@ def test_seadronessee_yolo_and_coco_give_the_same_boxes(realdata, tmp_path, taxo
     assert all(d.status == "accepted" for d in view.detections())
 
 
+def test_segmentation_polygons_ingest_as_their_bounding_boxes(realdata, tmp_path, taxonomy):
+    """A Roboflow-style segmentation export: each SeaDronesSee box written as a polygon (its corners
+    and edge midpoints, in a rotated order) gives the very boxes the box labels give."""
+    sds = realdata / "seadronessee" / "val"
+    for folder in ("boxes", "polygons"):
+        (tmp_path / folder / "images").mkdir(parents=True)
+        (tmp_path / folder / "labels").mkdir()
+    for label in sorted((sds / "labels").glob("*.txt"))[:20]:
+        image = sds / "images" / f"{label.stem}.jpg"
+        for folder in ("boxes", "polygons"):
+            shutil.copy(image, tmp_path / folder / "images" / image.name)
+        shutil.copy(label, tmp_path / "boxes" / "labels" / label.name)
+        rows = []
+        for line in label.read_text().splitlines():
+            cls, cx, cy, w, h = line.split()
+            x1, y1, x2, y2 = (float(cx) - float(w) / 2, float(cy) - float(h) / 2,
+                              float(cx) + float(w) / 2, float(cy) + float(h) / 2)
+            ring = [(x2, y1), ((x1 + x2) / 2, y2), (x2, y2), (x1, y2), (x1, y1)]
+            rows.append(" ".join([cls, *(f"{max(0.0, min(1.0, v)):.6f}" for p in ring for v in p)]))
+        (tmp_path / "polygons" / "labels" / label.name).write_text("\n".join(rows) + "\n")
+    boxes = ingest(tmp_path / "boxes", tmp_path / "m-boxes", taxonomy, names=SDS_NAMES, class_map=SDS_MAP)
+    polygons = ingest(tmp_path / "polygons", tmp_path / "m-poly", taxonomy, names=SDS_NAMES, class_map=SDS_MAP)
+    assert polygons.boxes == boxes.boxes > 0 and not polygons.skipped
+    a, b = boxes_by_source(MissionStore(tmp_path / "m-boxes")), boxes_by_source(MissionStore(tmp_path / "m-poly"))
+    assert a.keys() == b.keys()
+    for stem in a:
+        assert [r[0] for r in a[stem]] == [r[0] for r in b[stem]], stem
+        np.testing.assert_allclose([r[1:] for r in a[stem]], [r[1:] for r in b[stem]], atol=0.01)
+
+
 def test_unmapped_classes_are_listed_and_nothing_is_created(realdata, tmp_path, taxonomy):
     with pytest.raises(TaxonomyError) as err:
         ingest(realdata / "seadronessee" / "val", tmp_path / "m", taxonomy, names=SDS_NAMES)

@@ -19,10 +19,20 @@ def test_round_trip_of_label_text():
     assert parse_yolo_txt("1 0.5 0.5 0.1 0.1\n").conf is None
 
 
+def test_a_segmentation_polygon_is_read_as_its_bounding_box_beside_plain_boxes():
+    text = "2 0.1 0.2 0.3 0.2 0.3 0.6 0.1 0.6\n0 0.5 0.5 0.2 0.1\n4 0.70 0.70 0.90 0.75 0.80 0.95\n"
+    labels = parse_yolo_txt(text)
+    assert labels.class_ids.tolist() == [2, 0, 4] and labels.conf is None
+    np.testing.assert_allclose(labels.xywhn, [[0.2, 0.4, 0.2, 0.4], [0.5, 0.5, 0.2, 0.1], [0.8, 0.825, 0.2, 0.25]])
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
         ("0 0.5 0.5 0.1\n", "line 1: expected"),
+        ("0 0.1 0.1 0.2 0.1 0.2 0.2 0.1\n", "line 1: expected .* or a polygon"),  # an odd coordinate count
+        ("0 0.1 0.1 0.2 0.1 0.2 1.4\n", "polygon points outside"),
+        ("0 0.1 0.1 0.1 0.1 0.1 0.1\n", "positive"),  # a polygon of one point has no area
         ("0 0.5 0.5 0.1 0.1\n0 0.5 x 0.1 0.1\n", "line 2: not a number"),
         ("0 1.2 0.5 0.1 0.1\n", "outside \\[0, 1\\]"),
         ("0 0.5 0.5 -0.1 0.1\n", "positive"),
