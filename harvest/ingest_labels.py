@@ -21,6 +21,7 @@ from harvest.clock import utc_iso
 from harvest.geometry import xywhn_to_xyxy
 from harvest.ingest import FORMATS, IngestError, IngestSummary, _known_frames, _open_target, _skip
 from harvest.label_formats import (
+    CocoSet,
     LabelFileError,
     find_class_names_file,
     find_coco_files,
@@ -45,7 +46,7 @@ class _LabelSource:
 
     fmt: str
     names: list[str] | None = None  # YOLO class names by id
-    coco: object = None  # CocoFile
+    coco: CocoSet | None = None
 
 
 def _images_under(folder: Path) -> list[Path]:
@@ -83,13 +84,11 @@ def _choose_format(folder: Path, images: list[Path], wanted: str, summary: Inges
     if fmt == "coco":
         if not coco_files:
             raise IngestError(f"{folder}: no COCO json file found")
-        if len(coco_files) > 1:
-            summary.notes.append(f"several COCO files; using {coco_files[0]}")
         try:
-            coco = read_coco(coco_files[0])
+            coco = CocoSet(tuple(read_coco(path) for path in coco_files))
         except LabelFileError as exc:
             raise IngestError(str(exc)) from None
-        summary.notes.append(f"labels from {coco_files[0]}")
+        summary.notes.append(f"labels from {', '.join(map(str, coco_files))}")
         return _LabelSource("coco", coco=coco)
     return _LabelSource("voc")
 
@@ -109,13 +108,13 @@ def _read_labels(image: Path, folder: Path, source: _LabelSource, width: int, he
         boxes = np.clip(xywhn_to_xyxy(parsed.xywhn, width, height), 0, [width, height, width, height])
         return boxes, [source.names[c] for c in parsed.class_ids]
     if source.fmt == "coco":
-        record, by_stem = source.coco.lookup(image)
+        coco, record, by_stem = source.coco.lookup(image)
         if record is None:
-            raise LabelFileError(f"{image.name}: no image record in {source.coco.path}")
+            raise LabelFileError(f"{image.name}: no image record in {source.coco.describe()}")
         if by_stem:
             summary.stem_matches += 1
-        labels = source.coco.labels(record)
-        _check_size(image, labels, width, height, source.coco.path)
+        labels = coco.labels(record)
+        _check_size(image, labels, width, height, coco.path)
         summary.meta_positions[image] = coco_meta_position(record)
         return labels.boxes, labels.names
     xml = voc_label_path(image, folder)

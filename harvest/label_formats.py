@@ -139,6 +139,39 @@ class CocoFile:
                 if a.get("category_id") in self.categories}
 
 
+@dataclass(frozen=True)
+class CocoSet:
+    """The COCO files of one import, each image looked up in the file nearest to it.
+
+    Why: Roboflow and CVAT write one file per split (``train/_annotations.coco.json`` beside the
+    train images, and so on); taking one file for the whole folder skipped every other split's
+    images as unlabelled. A file in a folder above the image comes first (the nearest first), then
+    the others in path order (``coco/instances_val.json`` beside ``val/images/`` is no ancestor);
+    the first file that names the image holds its labels."""
+
+    files: tuple[CocoFile, ...]
+
+    def lookup(self, image: Path) -> tuple[CocoFile | None, dict | None, bool]:
+        """The file, the image record and whether it matched only by stem; Nones when no file has it."""
+        def nearness(coco: CocoFile) -> int:
+            parent = coco.path.parent
+            return -len(parent.parts) if image.is_relative_to(parent) else 0
+
+        ordered = sorted(self.files, key=nearness)  # stable: path order among equals
+        for by_stem_only in (False, True):
+            for coco in ordered:
+                record, by_stem = coco.lookup(image)
+                if record is not None and by_stem == by_stem_only:
+                    return coco, record, by_stem
+        return None, None, False
+
+    def used_names(self) -> set[str]:
+        return set().union(*(coco.used_names() for coco in self.files))
+
+    def describe(self) -> str:
+        return str(self.files[0].path) if len(self.files) == 1 else f"{len(self.files)} COCO files"
+
+
 def find_coco_files(folder: Path) -> list[Path]:
     """The JSON files under ``folder`` that are COCO files (images, annotations, categories)."""
     found = []

@@ -85,6 +85,34 @@ def test_segmentation_polygons_ingest_as_their_bounding_boxes(realdata, tmp_path
         np.testing.assert_allclose([r[1:] for r in a[stem]], [r[1:] for r in b[stem]], atol=0.01)
 
 
+def test_a_coco_file_per_split_labels_each_split_from_its_own_file(realdata, tmp_path, taxonomy):
+    """Roboflow's COCO layout: train/ and valid/ each hold their images and an _annotations.coco.json
+    of their own. Every image is labelled from its own split's file, as the single file labels it."""
+    sds = realdata / "seadronessee"
+    whole = json.loads((sds / "coco" / "instances_val_subset.json").read_text())
+    export = tmp_path / "roboflow"
+    records = sorted(whole["images"], key=lambda r: r["file_name"])[:30]
+    for k, split in enumerate(("train", "valid")):
+        (export / split).mkdir(parents=True)
+        mine = records[k::2]
+        ids = {r["id"] for r in mine}
+        for r in mine:
+            shutil.copy(sds / "val" / "images" / Path(r["file_name"]).name, export / split)
+        part = {**whole, "images": mine, "annotations": [a for a in whole["annotations"] if a["image_id"] in ids]}
+        (export / split / "_annotations.coco.json").write_text(json.dumps(part))
+    (tmp_path / "single" / "images").mkdir(parents=True)
+    for r in records:
+        shutil.copy(sds / "val" / "images" / Path(r["file_name"]).name, tmp_path / "single" / "images")
+    (tmp_path / "single" / "coco.json").write_text(json.dumps(
+        {**whole, "images": records,
+         "annotations": [a for a in whole["annotations"] if a["image_id"] in {r["id"] for r in records}]}))
+    split = ingest(export, tmp_path / "m-split", taxonomy, label_format="coco", class_map=SDS_MAP)
+    single = ingest(tmp_path / "single", tmp_path / "m-single", taxonomy, label_format="coco", class_map=SDS_MAP)
+    assert split.frames == single.frames == 30 and not split.skipped
+    assert split.boxes == single.boxes > 0
+    assert boxes_by_source(MissionStore(tmp_path / "m-split")) == boxes_by_source(MissionStore(tmp_path / "m-single"))
+
+
 def test_unmapped_classes_are_listed_and_nothing_is_created(realdata, tmp_path, taxonomy):
     with pytest.raises(TaxonomyError) as err:
         ingest(realdata / "seadronessee" / "val", tmp_path / "m", taxonomy, names=SDS_NAMES)
