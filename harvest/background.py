@@ -66,13 +66,24 @@ def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+class WriteError(OSError):
+    """A file or a job of the writer failed (a full disk, most often); the message names the file."""
+
+    def __init__(self, message: str, errno: int | None = None):
+        super().__init__(message)
+        self.errno = errno
+
+
 class BackgroundWriter:
     """Writes files atomically (no fsync: the caller syncs once before committing) in a thread,
-    and runs jobs queued between them in order, so a log commit follows the files it names."""
+    and runs jobs queued between them in order, so a log commit follows the files it names.
+
+    After the first failure nothing more runs: a commit queued behind a file that could not be
+    written would name a file that is not there. Every later call raises that failure again."""
 
     def __init__(self, depth: int = 256):
         self._q: queue.Queue = queue.Queue(maxsize=depth)
-        self._errors: list[BaseException] = []
+        self._failed: WriteError | None = None
         self._thread = threading.Thread(target=self._work, name="harvest-writer", daemon=True)
         self._thread.start()
 
@@ -98,8 +109,8 @@ class BackgroundWriter:
         self._raise()
 
     def _raise(self) -> None:
-        if self._errors:
-            raise self._errors.pop(0)
+        if self._failed is not None:
+            raise WriteError(str(self._failed), self._failed.errno) from self._failed.__cause__
 
     def _work(self) -> None:
         while True:
@@ -107,12 +118,18 @@ class BackgroundWriter:
             try:
                 if job is None:
                     return
+                if self._failed is not None:
+                    continue  # drained, never run: see the class docstring
                 path, data = job
                 if path is None:
                     data()
                 else:
                     atomic_write_bytes(path, data() if callable(data) else data, fsync=False)
             except BaseException as exc:
-                self._errors.append(exc)
+                what = f"{path}: cannot write" if path is not None else "cannot commit the mission log"
+                reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else f"{type(exc).__name__}: {exc}"
+                failed = WriteError(f"{what} ({reason})", getattr(exc, "errno", None))
+                failed.__cause__ = exc
+                self._failed = failed
             finally:
                 self._q.task_done()

@@ -17,6 +17,7 @@ import os
 import time
 import uuid
 from collections.abc import Callable, Iterator
+from contextlib import suppress
 from dataclasses import dataclass, field
 from functools import partial
 from typing import TYPE_CHECKING
@@ -25,7 +26,7 @@ import numpy as np
 from filelock import Timeout
 
 from harvest.atomic import sync_all
-from harvest.background import BackgroundWriter, prefetch
+from harvest.background import BackgroundWriter, WriteError, prefetch
 from harvest.classes import Taxonomy
 from harvest.detect import Detector, RawDetections
 from harvest.media import (
@@ -179,6 +180,13 @@ class Recorder:
             remove_unfinished(self.store)  # a noted file no committed record names (a frame another process took)
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into one: what was taken is committed
             summary.interrupted = True  # (the notes stay: the next run checks them, whatever landed)
+        except WriteError as exc:  # a full disk (an SD card on board): stop, keep every commit made
+            with suppress(OSError):
+                remove_unfinished(self.store)  # the files no commit names: room for the next run
+            raise RecordError(
+                f"recording stopped: {exc}. The frames committed before it are kept; make room, then run the "
+                "same command again: it goes on where it stopped"
+            ) from exc
         finally:
             lock.release()
             summary.seconds = time.perf_counter() - started

@@ -1,4 +1,5 @@
-"""The prefetch helper the recorder decodes with: order, errors and an early stop, with two workers."""
+"""The recorder's thread helpers: prefetch (order, errors and an early stop, with two workers) and the
+background writer (a failed file stops every job behind it, so no commit names a missing file)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import time
 
 import pytest
 
-from harvest.background import prefetch
+from harvest.background import BackgroundWriter, WriteError, prefetch
 
 
 def test_results_come_in_input_order_though_two_workers_finish_out_of_order():
@@ -94,3 +95,26 @@ def test_closing_while_both_workers_are_busy_waits_for_them_and_returns():
     time.sleep(0.3)
     assert len(finished) == settled <= 8  # the in-flight ones finished, nothing new started
     assert not [t for t in threading.enumerate() if t.name.startswith("harvest-decode")]
+
+
+def test_after_a_failed_write_no_later_job_runs_and_every_call_names_the_file(tmp_path):
+    (tmp_path / "not-a-folder").write_text("a file where a folder should be")
+    writer = BackgroundWriter()
+    committed, gate = [], threading.Event()
+    writer.call(gate.wait)  # everything below is queued before anything runs
+    writer.write(tmp_path / "first.jpg", b"ok")
+    writer.call(lambda: committed.append("first"))
+    writer.write(tmp_path / "not-a-folder" / "second.jpg", b"lost")  # fails: its folder is a file
+    writer.write(tmp_path / "third.jpg", b"after")
+    writer.call(lambda: committed.append("second and third"))  # would name second.jpg: must not run
+    gate.set()
+    with pytest.raises(WriteError, match=r"not-a-folder/second\.jpg: cannot write") as first:
+        writer.flush()
+    assert committed == ["first"] and (tmp_path / "first.jpg").read_bytes() == b"ok"
+    assert not (tmp_path / "third.jpg").exists()
+    for again in (lambda: writer.write(tmp_path / "fourth.jpg", b"x"), lambda: writer.call(lambda: None),
+                  writer.close):
+        with pytest.raises(WriteError, match="second.jpg") as err:
+            again()
+        assert err.value.errno == first.value.errno
+    assert not (tmp_path / "fourth.jpg").exists() and committed == ["first"]

@@ -1,0 +1,70 @@
+"""A full disk on board (the drone's SD card), for real: a 16 MB tmpfs and 160 real SeaDronesSee frames
+(28 MB). Recording stops with an error that names the file, exit 2, no traceback; every commit made
+is kept and complete; no file is left that no commit names; and once there is room, the same command
+goes on where it stopped."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from harvest.store import MissionStore
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a small tmpfs needs root to mount")
+    mnt = tmp_path / "sd"
+    mnt.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(mnt)], capture_output=True,
+                             text=True)
+    if mounted.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def _record(images: Path, ws: Path, demo_model: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "harvest.cli", "record", str(images), "--mission", "m", "--workspace", str(ws),
+         "--model", str(demo_model), "--imgsz", "320", "--quiet"],
+        capture_output=True, text=True, cwd=ROOT, timeout=300,
+    )
+
+
+def _complete(store: MissionStore) -> int:
+    """Frames in the log, after checking that each has its original and crops and nothing else is there."""
+    view = store.view()
+    named = {f.original for f in view.frames()} | {d.crop for d in view.detections() if d.crop}
+    on_disk = {str(p.relative_to(store.root)) for sub in ("originals", "crops") for p in (store.root / sub).glob("*")}
+    assert named <= on_disk, "the log names files that are not there"
+    assert on_disk <= named, f"files no commit names: {sorted(on_disk - named)[:3]}"
+    return len(view.frames())
+
+
+def test_a_full_disk_stops_recording_cleanly_and_the_rerun_goes_on(realdata, demo_model, small_disk):
+    images = realdata / "seadronessee" / "val" / "images"
+    ws = small_disk / "ws"
+    full = _record(images, ws, demo_model)
+    assert full.returncode == 2, full.stdout + full.stderr
+    assert "Traceback" not in full.stderr
+    assert "recording stopped:" in full.stderr and "No space left on device" in full.stderr
+    assert str(ws / "missions" / "m") in full.stderr  # the file it could not write
+    store = MissionStore.open(ws / "missions" / "m")
+    kept = _complete(store)
+    assert 0 < kept < 160  # the commits made before the disk filled
+    subprocess.run(["mount", "-o", "remount,size=96m", str(small_disk)], check=True)
+    again = _record(images, ws, demo_model)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert f"{160 - kept} frames recorded ({kept} already in the mission)" in again.stdout
+    assert _complete(MissionStore.open(ws / "missions" / "m")) == 160
