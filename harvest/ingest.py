@@ -19,6 +19,7 @@ reported with its file and reason, recorded as skipped, and the rest goes on.
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -109,6 +110,15 @@ def ingest(
                                       progress, track, offset)
         remove_unfinished(MissionStore(target))  # noted files no committed record names (a frame taken meanwhile)
         return summary
+    except OSError as exc:  # a file could not be written (a full disk): an import commits once, at the end
+        with suppress(OSError):
+            if (target / MissionStore.LOG_NAME).is_file():
+                remove_unfinished(MissionStore(target))  # the files no commit names: room for the next try
+        where = f"{exc.filename}: " if exc.filename else ""
+        raise IngestError(
+            f"ingest stopped: {where}{exc.strerror or exc}. Nothing of this import was committed and its files "
+            "are removed; make room, then run it again"
+        ) from exc
     finally:
         lock.release()
 

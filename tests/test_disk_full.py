@@ -1,7 +1,10 @@
-"""A full disk on board (the drone's SD card), for real: a 16 MB tmpfs and 160 real SeaDronesSee frames
-(28 MB). Recording stops with an error that names the file, exit 2, no traceback; every commit made
-is kept and complete; no file is left that no commit names; and once there is room, the same command
-goes on where it stopped."""
+"""A full disk, for real: a 16 MB tmpfs and 160 real SeaDronesSee frames (28 MB).
+
+* record (the drone's SD card): stops with an error that names the file, exit 2, no traceback; every
+  commit made is kept and complete; no file is left that no commit names; once there is room, the
+  same command goes on where it stopped.
+* ingest (which commits once, at the end): the same error and exit code, nothing committed, its files
+  removed, and the rerun imports everything."""
 
 from __future__ import annotations
 
@@ -34,12 +37,13 @@ def small_disk(tmp_path):
         subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
+def _harvest(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "harvest.cli", *map(str, args), "--quiet"], capture_output=True,
+                          text=True, cwd=ROOT, timeout=300)
+
+
 def _record(images: Path, ws: Path, demo_model: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "harvest.cli", "record", str(images), "--mission", "m", "--workspace", str(ws),
-         "--model", str(demo_model), "--imgsz", "320", "--quiet"],
-        capture_output=True, text=True, cwd=ROOT, timeout=300,
-    )
+    return _harvest("record", images, "--mission", "m", "--workspace", ws, "--model", demo_model, "--imgsz", 320)
 
 
 def _complete(store: MissionStore) -> int:
@@ -67,4 +71,23 @@ def test_a_full_disk_stops_recording_cleanly_and_the_rerun_goes_on(realdata, dem
     again = _record(images, ws, demo_model)
     assert again.returncode == 0, again.stdout + again.stderr
     assert f"{160 - kept} frames recorded ({kept} already in the mission)" in again.stdout
+    assert _complete(MissionStore.open(ws / "missions" / "m")) == 160
+
+
+def test_a_full_disk_stops_an_ingest_with_nothing_half_done(realdata, small_disk):
+    def ingest():
+        return _harvest("ingest", realdata / "seadronessee" / "val", "--mission", "m", "--workspace", ws,
+                        "--names", "swimmer,boat,jetski,life_saving_appliances,buoy",
+                        "--class-map", "jetski=boat,life_saving_appliances=buoy")
+
+    ws = small_disk / "ws"
+    full = ingest()
+    assert full.returncode == 2 and "Traceback" not in full.stderr, full.stderr
+    assert "ingest stopped:" in full.stderr and "No space left on device" in full.stderr
+    assert str(ws / "missions" / "m") in full.stderr
+    assert _complete(MissionStore.open(ws / "missions" / "m")) == 0
+    subprocess.run(["mount", "-o", "remount,size=96m", str(small_disk)], check=True)
+    again = ingest()
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "160 frames imported" in again.stdout
     assert _complete(MissionStore.open(ws / "missions" / "m")) == 160
