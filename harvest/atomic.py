@@ -22,7 +22,12 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> 
     many images that way and calls :func:`sync_all` once before committing the log that names them.
     """
     path = Path(path)
-    fd, tmp = _open_temp(path)
+    try:
+        fd, tmp = _open_temp(path)
+    except OSError as exc:  # no inode or no room for the temp file: name the file meant, not the temp
+        if exc.errno is None:
+            raise
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -32,9 +37,10 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> 
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        if exc.filename is None:  # a write that failed (a full disk) names no file: name the target
-            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
-        raise
+        if exc.errno is None:
+            raise
+        # a write that failed (a full disk) names no file, a rename names the temp: name the file meant
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -6,6 +6,7 @@ next frames (two at a time), and writing the last frames' originals and crops, c
 
 from __future__ import annotations
 
+import errno
 import queue
 import threading
 from collections.abc import Callable, Iterable, Iterator
@@ -67,11 +68,30 @@ def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers:
 
 
 class WriteError(OSError):
-    """A file or a job of the writer failed (a full disk, most often); the message names the file."""
+    """A file or a commit of the writer could not be written (a full disk, most often); the message
+    names the file, and says what to do about it."""
 
-    def __init__(self, message: str, errno: int | None = None):
+    def __init__(self, message: str, errno: int | None = None, filename: str | None = None):
         super().__init__(message)
-        self.errno = errno
+        self.errno, self.filename = errno, filename
+
+    def __str__(self) -> str:  # the message as given (OSError's own would print "[Errno 28] None: ...")
+        return str(self.args[0])
+
+    @classmethod
+    def of(cls, exc: OSError, path: Path | str | None = None) -> WriteError:
+        """The OS error of writing ``path`` (else the file the error names), as one line."""
+        name = path if path is not None else exc.filename
+        where = f"{name}: cannot write" if name is not None else "cannot write"
+        failed = cls(f"{where} ({exc.strerror or exc})", exc.errno, None if name is None else str(name))
+        failed.__cause__ = exc
+        return failed
+
+    def advice(self) -> str:
+        """What the user does next: a full disk wants room, anything else wants its cause fixed."""
+        if self.errno in (errno.ENOSPC, errno.EDQUOT):
+            return "make room, then run the same command again"
+        return "fix that, then run the same command again"
 
 
 class BackgroundWriter:
@@ -83,7 +103,7 @@ class BackgroundWriter:
 
     def __init__(self, depth: int = 256):
         self._q: queue.Queue = queue.Queue(maxsize=depth)
-        self._failed: WriteError | None = None
+        self._failed: BaseException | None = None  # a WriteError, or a bug's own exception, unchanged
         self._thread = threading.Thread(target=self._work, name="harvest-writer", daemon=True)
         self._thread.start()
 
@@ -109,8 +129,11 @@ class BackgroundWriter:
         self._raise()
 
     def _raise(self) -> None:
-        if self._failed is not None:
-            raise WriteError(str(self._failed), self._failed.errno) from self._failed.__cause__
+        failed = self._failed
+        if isinstance(failed, WriteError):
+            raise WriteError(str(failed), failed.errno, failed.filename) from failed.__cause__
+        if failed is not None:
+            raise failed
 
     def _work(self) -> None:
         while True:
@@ -125,11 +148,9 @@ class BackgroundWriter:
                     data()
                 else:
                     atomic_write_bytes(path, data() if callable(data) else data, fsync=False)
-            except BaseException as exc:
-                what = f"{path}: cannot write" if path is not None else "cannot commit the mission log"
-                reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else f"{type(exc).__name__}: {exc}"
-                failed = WriteError(f"{what} ({reason})", getattr(exc, "errno", None))
-                failed.__cause__ = exc
-                self._failed = failed
+            except OSError as exc:  # a commit's files name themselves (harvest.atomic)
+                self._failed = WriteError.of(exc, path)
+            except BaseException as exc:  # a bug, not the disk: handed back as it is
+                self._failed = exc
             finally:
                 self._q.task_done()

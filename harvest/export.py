@@ -123,7 +123,8 @@ def signature(path: Path) -> np.ndarray:
     """A frame's look: its 32x18 grey thumbnail, zero mean, unit length (dot product = correlation)."""
     with Image.open(path) as im:
         im.draft("L", (128, 72))  # JPEG: decode at reduced size, much faster for 4K frames
-        seen = as_rgb(im, str(path)) if im.mode in GREY16_MODES else im  # 16-bit grey as the model sees it
+        # 16-bit grey as the model sees it; EXIF rotation is left out: one camera's frames all share it
+        seen = as_rgb(im, str(path)) if im.mode in GREY16_MODES else im
         small = np.asarray(seen.convert("L").resize((32, 18), Image.Resampling.BILINEAR), dtype=np.float64)
     small -= small.mean()
     norm = np.linalg.norm(small)

@@ -145,24 +145,31 @@ class CocoSet:
 
     Why: Roboflow and CVAT write one file per split (``train/_annotations.coco.json`` beside the
     train images, and so on); taking one file for the whole folder skipped every other split's
-    images as unlabelled. A file in a folder above the image comes first (the nearest first), then
-    the others in path order (``coco/instances_val.json`` beside ``val/images/`` is no ancestor);
-    the first file that names the image holds its labels."""
+    images as unlabelled. The rule: a file whose folder holds the image comes first (the nearest
+    first), then the others (``annotations/instances_val.json`` beside ``images/val/`` is no
+    ancestor); among them, a file that names the image comes before one that only has its stem. Two
+    equally near files that both have it are an error for that image, never a silent pick."""
 
     files: tuple[CocoFile, ...]
 
     def lookup(self, image: Path) -> tuple[CocoFile | None, dict | None, bool]:
-        """The file, the image record and whether it matched only by stem; Nones when no file has it."""
+        """The file, the image record and whether it matched only by stem; Nones when no file has it.
+        LabelFileError when two equally near files both have it."""
         def nearness(coco: CocoFile) -> int:
             parent = coco.path.parent
             return -len(parent.parts) if image.is_relative_to(parent) else 0
 
-        ordered = sorted(self.files, key=nearness)  # stable: path order among equals
         for by_stem_only in (False, True):
-            for coco in ordered:
-                record, by_stem = coco.lookup(image)
-                if record is not None and by_stem == by_stem_only:
-                    return coco, record, by_stem
+            found = [(nearness(coco), coco, record) for coco in self.files
+                     for record, by_stem in [coco.lookup(image)] if record is not None and by_stem == by_stem_only]
+            if not found:
+                continue
+            best = min(rank for rank, _, _ in found)
+            nearest = [(coco, record) for rank, coco, record in found if rank == best]
+            if len(nearest) > 1:
+                raise LabelFileError(f"{image.name}: has labels in both {nearest[0][0].path} and {nearest[1][0].path}; "
+                                     "import each split's folder on its own")
+            return nearest[0][0], nearest[0][1], by_stem_only
         return None, None, False
 
     def used_names(self) -> set[str]:

@@ -187,12 +187,13 @@ def open_upright(path: Path | str) -> Image.Image:
     the model all work in upright pixels (a phone's portrait frame, Orientation 6, is stored
     landscape). Whatever shows an original with its boxes (the review editor, the notebook, the
     demo drawing, tiled export) opens it here, or a rotated frame's boxes land sideways."""
-    with Image.open(path) as im:
+    with _pil_open(path) as im:
         return as_rgb(ImageOps.exif_transpose(im), str(path))  # a new image: exif_transpose copies
 
 
 GREY16_MODES = frozenset({"I;16", "I;16L", "I;16B", "I;16N", "I"})
-"""Pillow's modes for 16-bit grey (thermal and other radiometric cameras write these as PNG or TIFF)."""
+"""Pillow's modes for 16-bit grey (thermal and other radiometric cameras write these as PNG or TIFF);
+``I`` is 32-bit, which older Pillows use for 16-bit PNGs: taken only while its values fit 16 bits."""
 
 
 def as_rgb(im: Image.Image, name: str) -> Image.Image:
@@ -201,11 +202,14 @@ def as_rgb(im: Image.Image, name: str) -> Image.Image:
     Why: Pillow's own conversion clips 16-bit grey at 255, so a thermal frame turned white for the
     model, the crops and the review, while Ultralytics' trainer (which reads through OpenCV) sees
     value / 256 in the very file that `harvest export` copies. One rule for both keeps what the
-    model recorded on and what it trains on the same pixels. 32-bit float images are refused:
-    OpenCV, and so the trainer, cannot read them."""
+    model recorded on and what it trains on the same pixels. 32-bit images (float, or integers past
+    16 bits) are refused: OpenCV, and so the trainer, cannot read them."""
     if im.mode in GREY16_MODES:
-        high_byte = (np.asarray(im).astype(np.int64) >> 8).clip(0, 255).astype(np.uint8)
-        return Image.fromarray(high_byte, "L").convert("RGB")
+        values = np.asarray(im).astype(np.int64)
+        if values.size and (values.min() < 0 or values.max() > 0xFFFF):
+            raise MediaError(f"{name}: 32-bit integer pixels (up to {values.max()}); save the frame as 8- or 16-bit "
+                             "(the trainer reads images through OpenCV, which cannot read these)")
+        return Image.fromarray((values >> 8).astype(np.uint8), "L").convert("RGB")
     if im.mode == "F":
         raise MediaError(f"{name}: 32-bit floating-point pixels; save the frame as 8- or 16-bit (the trainer "
                          "reads images through OpenCV, which cannot read these)")

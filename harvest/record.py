@@ -40,7 +40,7 @@ from harvest.merge import merge_boxes
 from harvest.merge_geometry import DEFAULT_BOX_RULE
 from harvest.record_notes import note_model, note_run, open_or_create  # re-exported: the notebook's API
 from harvest.sources import RecordError, SourceItem, SourceProblem, describe_source, iter_source
-from harvest.store import MissionStore
+from harvest.store import MissionStore, StoreError
 from harvest.store.intents import note_writes, remove_unfinished
 from harvest.store.mission import utc_now
 from harvest.tiles import tile_of, tiled_mask
@@ -181,12 +181,10 @@ class Recorder:
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into one: what was taken is committed
             summary.interrupted = True  # (the notes stay: the next run checks them, whatever landed)
         except WriteError as exc:  # a full disk (an SD card on board): stop, keep every commit made
-            with suppress(OSError):
+            with suppress(OSError, StoreError):
                 remove_unfinished(self.store)  # the files no commit names: room for the next run
-            raise RecordError(
-                f"recording stopped: {exc}. The frames committed before it are kept; make room, then run the "
-                "same command again: it goes on where it stopped"
-            ) from exc
+            raise RecordError(f"recording stopped: {exc}. The frames committed before it are kept; "
+                              f"{exc.advice()}: it goes on where it stopped") from exc
         finally:
             lock.release()
             summary.seconds = time.perf_counter() - started
@@ -317,7 +315,8 @@ class Recorder:
                 for i in range(len(raw))
             ]
             merged_ids = [str(uuid.uuid4()) for _ in rows_of[k]]
-            note_writes(self.store.root, frame.frame_id, [frame.original, *(f"crops/{d}.jpg" for d in merged_ids)])
+            files = [frame.original, *(f"crops/{d}.jpg" for d in merged_ids)]
+            self._writer.call(partial(note_writes, self.store.root, frame.frame_id, files))  # before the files
             self._writer.write(self.store.root / frame.original, decoded.data)
             for det_id, row in zip(merged_ids, rows_of[k].tolist(), strict=True):
                 crop = f"crops/{det_id}.jpg"

@@ -1,9 +1,9 @@
 """YOLO label text: ``class cx cy w h [conf]`` per line, normalised to [0, 1].
 
 The format the Ultralytics trainer reads and ``predict(save_txt=True, save_conf=True)`` writes.
-A line of a segmentation dataset, ``class x1 y1 x2 y2 x3 y3 ...`` (a polygon of three points or more,
-as Roboflow and Ultralytics' segment tasks write), is read as its bounding box, which is what
-Ultralytics' detection trainer makes of it (``segments2boxes``).
+A line of a segmentation dataset, ``class x1 y1 x2 y2 x3 y3 ... [conf]`` (a polygon of three points or
+more, as Roboflow and Ultralytics' segment tasks write), is read as its bounding box: what
+Ultralytics' detection trainer makes of a segmentation label file (``segments2boxes``).
 Pure functions over text, so ingest, export and ``harvest merge`` share one parser with one set of
 error messages.
 """
@@ -38,9 +38,9 @@ def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
         if not parts:
             continue
         polygon = len(parts) >= 7
-        if not polygon and len(parts) not in (5, 6) or polygon and len(parts) % 2 == 0:
+        if len(parts) < 5:
             raise LabelError(f"line {lineno}: expected 'class cx cy w h [conf]' or a polygon 'class x1 y1 x2 y2 "
-                             f"x3 y3 ...', got {len(parts)} fields")
+                             f"x3 y3 ... [conf]', got {len(parts)} fields")
         try:
             cls = float(parts[0])
             values = [float(v) for v in parts[1:]]
@@ -48,8 +48,8 @@ def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
             raise LabelError(f"line {lineno}: not a number in {line.strip()!r}") from None
         if not np.isfinite([cls, *values]).all() or cls != int(cls) or cls < 0:
             raise LabelError(f"line {lineno}: class must be a non-negative integer, got {parts[0]!r}")
-        if polygon:
-            values = _polygon_box(values, lineno, tolerance)
+        if polygon:  # an odd count of values: the last is a confidence
+            values = _polygon_box(values[: len(values) // 2 * 2], lineno, tolerance) + values[len(values) // 2 * 2:]
         cx, cy, w, h = values[:4]
         if w <= 0 or h <= 0:
             raise LabelError(f"line {lineno}: width and height must be positive, got {w} x {h}")
@@ -69,7 +69,7 @@ def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
 
 
 def _polygon_box(values: list[float], lineno: int, tolerance: float) -> list[float]:
-    """A polygon's points as the ``cx cy w h`` of their bounding box (no confidence column)."""
+    """A polygon's points (x, y pairs) as the ``cx cy w h`` of their bounding box."""
     points = np.asarray(values).reshape(-1, 2)
     if points.min() < -tolerance or points.max() > 1 + tolerance:
         raise LabelError(f"line {lineno}: polygon points outside [0, 1] (not normalised?)")

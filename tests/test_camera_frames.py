@@ -81,9 +81,8 @@ def test_the_notebook_shows_it_upright_with_its_boxes_in_frame_pixels(rotated):
     widget = review("m1", workspace=store.root.parent.parent)
     shown = Image.open(io.BytesIO(base64.b64decode(widget.bbox.image.split(",", 1)[1])))
     assert shown.size[0] / shown.size[1] == pytest.approx(frame.width / frame.height, rel=1e-2)
-    s = widget._scale
-    assert all(b["x"] + b["width"] <= frame.width * s + 1 and b["y"] + b["height"] <= frame.height * s + 1
-               for b in widget.bbox.bboxes)
+    assert widget.bbox.bboxes and all(b["x"] + b["width"] <= shown.size[0] + 1 and b["y"] + b["height"] <= shown.size[1] + 1
+                                      for b in widget.bbox.bboxes)  # the boxes lie on the picture shown
 
 
 def test_the_demo_drawing_is_upright(rotated, tmp_path):
@@ -134,10 +133,16 @@ def test_a_16_bit_grey_frame_records_as_its_8_bit_self(realdata, tmp_path):
     assert np.asarray(Image.open(sixteen_store.root / crop)).mean() < 250  # not Pillow's clipped white
 
 
-def test_a_floating_point_frame_is_refused_by_name_and_the_rest_recorded(tmp_path):
-    from harvest.media import MediaError, read_image
+def test_32_bit_frames_are_refused_by_name_and_the_rest_recorded(tmp_path):
+    from tests.helpers import ClusterDetector, write_frames
 
-    (tmp_path / "frames").mkdir()
-    Image.fromarray(np.full((48, 64), 21.5, np.float32)).save(tmp_path / "frames" / "radiometric.tif")
-    with pytest.raises(MediaError, match=r"radiometric\.tif: 32-bit floating-point pixels"):
-        read_image(tmp_path / "frames" / "radiometric.tif")
+    folder = tmp_path / "frames"
+    write_frames(folder, 1)
+    Image.fromarray(np.full((48, 64), 21.5, np.float32)).save(folder / "radiometric.tif")
+    Image.fromarray(np.full((48, 64), 70_000, np.int32)).save(folder / "counts.tif")  # past 16 bits
+    store = MissionStore.create(tmp_path / "m")
+    summary = Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(folder)))
+    assert summary.frames == 1
+    reasons = {Path(p.name).name: p.reason for p in summary.skipped}
+    assert reasons["radiometric.tif"].startswith("32-bit floating-point pixels")
+    assert reasons["counts.tif"].startswith("32-bit integer pixels (up to 70000)")

@@ -4,10 +4,14 @@
   commit made is kept and complete; no file is left that no commit names; once there is room, the
   same command goes on where it stopped.
 * ingest (which commits once, at the end): the same error and exit code, nothing committed, its files
-  removed, and the rerun imports everything."""
+  removed, and the rerun imports everything.
+
+The same paths without root (no tmpfs): the writer's file, its commit and its note failing with ENOSPC
+after so many writes, and a bug in the writer, which is no disk error and must not be told as one."""
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import subprocess
@@ -16,7 +20,12 @@ from pathlib import Path
 
 import pytest
 
+from harvest import background, record
+from harvest.classes import load_taxonomy
+from harvest.record import Recorder, iter_source
+from harvest.sources import RecordError
 from harvest.store import MissionStore
+from tests.helpers import ClusterDetector, write_frames
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -34,7 +43,7 @@ def small_disk(tmp_path):
     try:
         yield mnt
     finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
+        subprocess.run(["umount", "-l", str(mnt)], check=True)
 
 
 def _harvest(*args) -> subprocess.CompletedProcess:
@@ -91,3 +100,60 @@ def test_a_full_disk_stops_an_ingest_with_nothing_half_done(realdata, small_disk
     assert again.returncode == 0, again.stdout + again.stderr
     assert "160 frames imported" in again.stdout
     assert _complete(MissionStore.open(ws / "missions" / "m")) == 160
+
+
+def _full_after(n_ok: int, real):
+    """``real`` (a write function) that succeeds ``n_ok`` times, then fails as a full disk does."""
+    calls = [0]
+
+    def write(*args, **kwargs):
+        calls[0] += 1
+        if calls[0] > n_ok:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # as os.write raises it: no file named
+        return real(*args, **kwargs)
+    return write
+
+
+@pytest.mark.parametrize("what", ["file", "note", "commit"])
+def test_a_write_that_fails_stops_the_run_with_its_file_named_and_every_commit_complete(what, tmp_path,
+                                                                                        monkeypatch):
+    write_frames(tmp_path / "frames", 200)
+    store = MissionStore.create(tmp_path / "m")
+    recorder = Recorder(store, ClusterDetector(), load_taxonomy())
+    if what == "file":  # an original or a crop, in the writer thread
+        monkeypatch.setattr(background, "atomic_write_bytes", _full_after(300, background.atomic_write_bytes))
+    elif what == "note":  # the note of files about to be written (before them, in the writer thread)
+        from harvest.store import intents
+
+        monkeypatch.setattr(intents, "open", _full_after(100, open), raising=False)
+    else:  # the log itself, at the second commit
+        monkeypatch.setattr(record.Recorder, "_commit", _full_after(1, record.Recorder._commit))
+    with pytest.raises(RecordError, match=r"recording stopped: .*cannot write \(No space left on device\)\. "
+                                          r"The frames committed before it are kept; make room") as stopped:
+        recorder.run(iter_source(str(tmp_path / "frames")))
+    if what == "file":
+        assert str(store.root / "originals") in str(stopped.value) or str(store.root / "crops") in str(stopped.value)
+    monkeypatch.undo()
+    kept = _complete(MissionStore.open(tmp_path / "m"))
+    assert 0 < kept < 200 if what != "note" else kept < 200
+    again = Recorder(MissionStore.open(tmp_path / "m"), ClusterDetector(), load_taxonomy()).run(
+        iter_source(str(tmp_path / "frames")))
+    assert (again.frames, again.already) == (200 - kept, kept)
+    assert _complete(MissionStore.open(tmp_path / "m")) == 200
+
+
+def test_a_bug_in_the_writer_is_no_disk_error(tmp_path, monkeypatch):
+    write_frames(tmp_path / "frames", 5)
+    store = MissionStore.create(tmp_path / "m")
+
+    def broken_crop(*args):
+        raise ValueError("a crop cut wrong")
+
+    monkeypatch.setattr(record, "crop_jpeg", broken_crop)
+    with pytest.raises(ValueError, match="a crop cut wrong"):
+        Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(tmp_path / "frames")))
+    assert not MissionStore.open(tmp_path / "m").view().frames()  # nothing committed behind the failure
+    monkeypatch.undo()  # the bug fixed: the next run removes what the broken one left, and records all
+    again = Recorder(MissionStore.open(tmp_path / "m"), ClusterDetector(), load_taxonomy()).run(
+        iter_source(str(tmp_path / "frames")))
+    assert again.frames == 5 and _complete(MissionStore.open(tmp_path / "m")) == 5

@@ -113,6 +113,30 @@ def test_a_coco_file_per_split_labels_each_split_from_its_own_file(realdata, tmp
     assert boxes_by_source(MissionStore(tmp_path / "m-split")) == boxes_by_source(MissionStore(tmp_path / "m-single"))
 
 
+def test_coco_files_beside_their_images_label_each_image_once_and_a_name_in_two_is_refused(realdata, tmp_path,
+                                                                                             taxonomy):
+    """The COCO layout annotations/instances_{train,val}.json beside images/{train,val}/: no file is an
+    ancestor of any image, so each image is labelled by the one file that names it. A file name both
+    files have (the same name in two splits) is skipped with both files named, never guessed."""
+    sds = realdata / "seadronessee"
+    whole = json.loads((sds / "coco" / "instances_val_subset.json").read_text())
+    records = sorted(whole["images"], key=lambda r: r["file_name"])[:10]
+    (tmp_path / "ds" / "annotations").mkdir(parents=True)
+    for split, mine in (("train", records[:5]), ("val", records[4:])):  # records[4] is in both
+        (tmp_path / "ds" / "images" / split).mkdir(parents=True)
+        for r in mine:
+            shutil.copy(sds / "val" / "images" / Path(r["file_name"]).name, tmp_path / "ds" / "images" / split)
+        ids = {r["id"] for r in mine}
+        part = {**whole, "images": mine, "annotations": [a for a in whole["annotations"] if a["image_id"] in ids]}
+        (tmp_path / "ds" / "annotations" / f"instances_{split}.json").write_text(json.dumps(part))
+    summary = ingest(tmp_path / "ds", tmp_path / "m", taxonomy, label_format="coco", class_map=SDS_MAP)
+    twice = Path(records[4]["file_name"]).name
+    assert summary.frames == 11 - 2  # eleven files; the name in both splits, in each of its two folders, refused
+    assert [reason for name, reason in summary.skipped] == [
+        f"{twice}: has labels in both {tmp_path / 'ds' / 'annotations' / 'instances_train.json'} and "
+        f"{tmp_path / 'ds' / 'annotations' / 'instances_val.json'}; import each split's folder on its own"] * 2
+
+
 def test_unmapped_classes_are_listed_and_nothing_is_created(realdata, tmp_path, taxonomy):
     with pytest.raises(TaxonomyError) as err:
         ingest(realdata / "seadronessee" / "val", tmp_path / "m", taxonomy, names=SDS_NAMES)

@@ -24,13 +24,16 @@ def test_a_segmentation_polygon_is_read_as_its_bounding_box_beside_plain_boxes()
     labels = parse_yolo_txt(text)
     assert labels.class_ids.tolist() == [2, 0, 4] and labels.conf is None
     np.testing.assert_allclose(labels.xywhn, [[0.2, 0.4, 0.2, 0.4], [0.5, 0.5, 0.2, 0.1], [0.8, 0.825, 0.2, 0.25]])
+    # a segment model's prediction with save_conf=True: the polygon, then its confidence
+    predicted = parse_yolo_txt("1 0.1 0.1 0.3 0.1 0.2 0.4 0.87\n")
+    np.testing.assert_allclose(predicted.xywhn, [[0.2, 0.25, 0.2, 0.3]])
+    assert predicted.conf.tolist() == [0.87]
 
 
 @pytest.mark.parametrize(
     ("text", "message"),
     [
         ("0 0.5 0.5 0.1\n", "line 1: expected"),
-        ("0 0.1 0.1 0.2 0.1 0.2 0.2 0.1\n", "line 1: expected .* or a polygon"),  # an odd coordinate count
         ("0 0.1 0.1 0.2 0.1 0.2 1.4\n", "polygon points outside"),
         ("0 0.1 0.1 0.1 0.1 0.1 0.1\n", "positive"),  # a polygon of one point has no area
         ("0 0.5 0.5 0.1 0.1\n0 0.5 x 0.1 0.1\n", "line 2: not a number"),

@@ -23,8 +23,14 @@ _FOLDERS = ("originals/", "crops/")
 
 def note_writes(root: Path, frame_id: str, files: Iterable[str]) -> None:
     """Note that ``files`` (relative to the mission folder) of ``frame_id`` are about to be written."""
-    with open(Path(root) / INTENTS_NAME, "a", encoding="utf-8") as fh:
-        fh.write(json.dumps([frame_id, list(files)]) + "\n")
+    path = Path(root) / INTENTS_NAME
+    try:
+        with open(path, "a", encoding="utf-8") as fh:
+            fh.write(json.dumps([frame_id, list(files)]) + "\n")
+    except OSError as exc:
+        if exc.filename is None:  # a full disk fails the write, which names no file: name the note
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+        raise
 
 
 def forget_writes(root: Path) -> None:
