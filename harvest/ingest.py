@@ -27,6 +27,7 @@ import numpy as np
 from filelock import Timeout
 
 from harvest.atomic import atomic_write_bytes, sync_all
+from harvest.background import WriteError
 from harvest.classes import Taxonomy
 from harvest.media import MediaError, inside, sha256_bytes
 from harvest.store import MissionStore, StoreError
@@ -111,14 +112,12 @@ def ingest(
         remove_unfinished(MissionStore(target))  # noted files no committed record names (a frame taken meanwhile)
         return summary
     except OSError as exc:  # a file could not be written (a full disk): an import commits once, at the end
-        with suppress(OSError):
+        with suppress(OSError, StoreError):
             if (target / MissionStore.LOG_NAME).is_file():
                 remove_unfinished(MissionStore(target))  # the files no commit names: room for the next try
-        where = f"{exc.filename}: " if exc.filename else ""
-        raise IngestError(
-            f"ingest stopped: {where}{exc.strerror or exc}. Nothing of this import was committed and its files "
-            "are removed; make room, then run it again"
-        ) from exc
+        failed = WriteError.of(exc)
+        raise IngestError(f"ingest stopped: {failed}. Nothing of this import was committed and its files are "
+                          f"removed; {failed.advice()}") from exc
     finally:
         lock.release()
 
