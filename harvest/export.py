@@ -37,6 +37,7 @@ from PIL import Image
 
 from harvest.atomic import atomic_write_bytes, atomic_write_text
 from harvest.classes import Taxonomy
+from harvest.export_once import once_per_frame
 from harvest.export_tiles import MIN_VISIBLE, FrameImages, plan_pieces
 from harvest.geometry import xyxy_to_xywhn
 from harvest.media import GREY16_MODES, as_rgb, sha256_bytes
@@ -77,12 +78,18 @@ class ExportSummary:
     unconfirmed: int = 0  # predictions on reviewed frames that nobody confirmed: left out
     export_hash: str = ""
     placed: int | None = None  # detections with a ground position (with geojson)
+    duplicates: int = 0  # copies of a frame left out: another mission's copy is exported (export_once)
+    conflicts: int = 0  # of them, copies whose labels differ from the exported one
 
     def line(self) -> str:
         split = ", ".join(f"{k} {v}" for k, v in self.images.items())
         pseudo = f", {self.pseudo} with pseudo-labels ({self.pseudo_boxes} boxes)" if self.pseudo else ""
         if self.unconfirmed:
             pseudo += f", {self.unconfirmed} unconfirmed predictions on reviewed frames left out (not labels)"
+        if self.duplicates:
+            pseudo += (f", {self.duplicates} frames also in another mission exported once (from the first listed"
+                       + (f"; {self.conflicts} labelled differently there: manifest 'duplicates')" if self.conflicts
+                          else ")"))
         if self.placed is not None:
             pseudo += f", {self.placed} boxes placed on the map (detections.geojson, detections.csv)"
         return (f"{sum(self.images.values())} images ({split}), {self.boxes} boxes, "
@@ -242,7 +249,7 @@ def export_dataset(
             raise ExportError(str(exc)) from None
         if options.background_ratio < 0:
             raise ExportError(f"--background-ratio {options.background_ratio}: must be 0 or more")
-    items = _select(stores, taxonomy, options)
+    items, duplicates = once_per_frame(_select(stores, taxonomy, options))
     if not items:
         total = sum(len(s.view().frames()) for s in stores)
         raise ExportError(
@@ -253,7 +260,7 @@ def export_dataset(
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        summary = _write(tmp, out, stores, items, splits, taxonomy, options, progress)
+        summary = _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplicates)
         _swap_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -262,10 +269,11 @@ def export_dataset(
     return summary
 
 
-def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> ExportSummary:
+def _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplicates) -> ExportSummary:
     roots = {s.root.name: s.root for s in stores}
     files: list[dict] = []
-    summary = ExportSummary(path=out)
+    summary = ExportSummary(path=out, duplicates=len(duplicates),
+                            conflicts=sum(d.labels_differ for d in duplicates))
     summary.unconfirmed = sum(it.unconfirmed for it in items)
     images = FrameImages(roots)
     pieces = plan_pieces(sorted(items, key=lambda i: (i.mission, i.frame.frame_id)), options.tile,
@@ -314,6 +322,8 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress) -> Expo
                                "background_ratio": options.background_ratio, "min_visible": MIN_VISIBLE}
     body = {"parameters": parameters, "files": files,
             "data_yaml_sha256": sha256_bytes((tmp / "data.yaml").read_bytes())}
+    if duplicates:  # (absent when there are none: an export's hash stays what it was)
+        body["duplicates"] = [d.record() for d in duplicates]
     export_hash = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
     summary.export_hash = export_hash
     manifest = {"export_hash": export_hash, **body}

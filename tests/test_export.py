@@ -173,3 +173,48 @@ def test_a_one_frame_export_still_has_a_train_split_the_trainer_can_read(recorde
     assert s.images == {"train": 1}
     data = __import__("yaml").safe_load((tmp_path / "one" / "data.yaml").read_text())
     assert (tmp_path / "one" / data["train"]).is_dir() and (tmp_path / "one" / data["val"]).is_dir()
+
+
+def test_a_frame_in_several_missions_is_exported_once_and_differing_labels_are_listed(realdata, tmp_path):
+    """The same six real frames ingested into two missions (one reviewer moved a box in the second) and
+    recorded unreviewed into a third: each frame is exported once, never in two splits, from the first
+    mission listed, and a reviewed copy beats pseudo-labels whatever the order."""
+    from harvest.ingest import ingest
+
+    src = tmp_path / "src"
+    (src / "images").mkdir(parents=True)
+    (src / "labels").mkdir()
+    sds = realdata / "seadronessee" / "val"
+    for label in sorted((sds / "labels").glob("*.txt"))[:6]:
+        (src / "labels" / label.name).write_bytes(label.read_bytes())
+        (src / "images" / f"{label.stem}.jpg").write_bytes((sds / "images" / f"{label.stem}.jpg").read_bytes())
+    ws = tmp_path / "ws" / "missions"
+    for name in ("first", "second"):
+        ingest(src, ws / name, TAX, **SDS)
+    second = MissionStore.open(ws / "second")
+    moved = second.view().detections(kind="human")[0]
+    review.apply(second, review.move, moved.det_id, [v + 5 for v in moved.box])
+    unreviewed = MissionStore.create(ws / "unreviewed")
+    Recorder(unreviewed, ClusterDetector(), TAX).run(iter_source(str(src / "images")))
+    stores = {n: MissionStore.open(ws / n) for n in ("first", "second", "unreviewed")}
+
+    summary = export_dataset([stores["first"], stores["second"]], tmp_path / "a", TAX)
+    manifest = json.loads((tmp_path / "a" / "manifest.json").read_text())
+    assert sum(summary.images.values()) == 6 and (summary.duplicates, summary.conflicts) == (6, 1)
+    assert len({f["frame_id"] for f in manifest["files"]}) == 6 == len(manifest["files"])
+    assert {f["mission"] for f in manifest["files"]} == {"first"}
+    differ = [d for d in manifest["duplicates"] if d["labels_differ"]]
+    assert differ == [{"frame_id": moved.frame_id, "kept": "first", "left_out": "second", "labels_differ": True}]
+    assert "6 frames also in another mission exported once" in summary.line()
+
+    swapped = export_dataset([stores["second"], stores["first"]], tmp_path / "b", TAX)
+    files = json.loads((tmp_path / "b" / "manifest.json").read_text())["files"]
+    assert {f["mission"] for f in files} == {"second"} and swapped.conflicts == 1
+    assert moved.det_id in {d for f in files for d in f["detections"]}  # the second reviewer's box
+
+    options = ExportOptions(include_unreviewed=True)
+    mixed = export_dataset([stores["unreviewed"], stores["first"]], tmp_path / "c", TAX, options)
+    files = json.loads((tmp_path / "c" / "manifest.json").read_text())["files"]
+    assert {f["mission"] for f in files} == {"first"} and mixed.pseudo == 0  # people's labels, not guesses
+    assert export_dataset([stores["first"]], tmp_path / "d", TAX).duplicates == 0
+    assert "duplicates" not in json.loads((tmp_path / "d" / "manifest.json").read_text())
