@@ -141,7 +141,7 @@ def load_taxonomy(path: str | Path | None = None) -> Taxonomy:
     """Read labels/classes.yaml (or ``path``) into a Taxonomy, with errors that name the file."""
     path = Path(path) if path is not None else DEFAULT_CLASSES_FILE
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.safe_load(path.read_text(encoding="utf-8-sig"))
     except OSError as exc:
         raise TaxonomyError(f"{path}: cannot read the classes file ({exc.strerror or exc})") from None
     except yaml.YAMLError as exc:

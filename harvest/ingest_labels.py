@@ -100,7 +100,7 @@ def _read_labels(image: Path, folder: Path, source: _LabelSource, width: int, he
         if not label.is_file():
             return np.zeros((0, 4)), []
         try:
-            parsed = parse_yolo_txt(label.read_text(encoding="utf-8"))
+            parsed = parse_yolo_txt(label.read_text(encoding="utf-8-sig"))
         except (LabelError, UnicodeDecodeError) as exc:
             raise LabelFileError(f"{label}: {exc}") from None
         if len(parsed.class_ids) and parsed.class_ids.max() >= len(source.names):
@@ -284,7 +284,7 @@ def _names_used(folder: Path, images: list[Path], source: _LabelSource) -> set[s
             if not label.is_file():
                 continue
             try:
-                used_ids.update(parse_yolo_txt(label.read_text(encoding="utf-8")).class_ids.tolist())
+                used_ids.update(parse_yolo_txt(label.read_text(encoding="utf-8-sig")).class_ids.tolist())
             except (LabelError, UnicodeDecodeError, OSError):
                 continue  # reported per image later
         return {source.names[i] for i in used_ids if i < len(source.names)}

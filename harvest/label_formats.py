@@ -49,7 +49,7 @@ def yolo_label_path(image: Path) -> Path:
 def read_class_names(path: Path) -> list[str]:
     """Class names from a data.yaml (``names`` as a list or an id -> name dict) or a classes.txt."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise LabelFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if path.suffix.lower() == ".txt":
@@ -195,7 +195,7 @@ def find_coco_files(folder: Path) -> list[Path]:
 
 def read_coco(path: Path) -> CocoFile:
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(path.read_text(encoding="utf-8-sig"))
     except OSError as exc:
         raise LabelFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:

@@ -59,7 +59,7 @@ def merge_prediction_files(
             report.problems.append(f"{path}: same file name as {written[path.name]}; skipped")
             continue
         try:
-            labels = parse_yolo_txt(path.read_text(encoding="utf-8"))
+            labels = parse_yolo_txt(path.read_text(encoding="utf-8-sig"))
         except (OSError, UnicodeDecodeError) as exc:
             report.problems.append(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})")
             continue

@@ -137,6 +137,36 @@ def test_coco_files_beside_their_images_label_each_image_once_and_a_name_in_two_
         f"{tmp_path / 'ds' / 'annotations' / 'instances_val.json'}; import each split's folder on its own"] * 2
 
 
+def test_label_files_saved_on_windows_read_as_the_originals(realdata, tmp_path, taxonomy):
+    """A UTF-8 byte-order mark and CRLF line ends (Notepad, many Windows tools) in YOLO txt, classes.txt
+    and COCO json: the same boxes as the files as published."""
+    sds = realdata / "seadronessee"
+    win = tmp_path / "win"
+    (win / "images").mkdir(parents=True)
+    (win / "labels").mkdir()
+    labels = sorted((sds / "val" / "labels").glob("*.txt"))[:8]
+    for label in labels:
+        shutil.copy(sds / "val" / "images" / f"{label.stem}.jpg", win / "images")
+        text = label.read_text().replace("\n", "\r\n")
+        (win / "labels" / label.name).write_bytes(b"\xef\xbb\xbf" + text.encode())
+    (win / "classes.txt").write_bytes(b"\xef\xbb\xbf" + "\r\n".join(SDS_NAMES).encode() + b"\r\n")
+    yolo = ingest(win, tmp_path / "m-yolo", taxonomy, class_map=SDS_MAP)
+    assert yolo.frames == 8 and not yolo.skipped and yolo.boxes == sum(len(p.read_text().splitlines()) for p in labels)
+    whole = json.loads((sds / "coco" / "instances_val_subset.json").read_text())
+    stems = {p.stem for p in labels}
+    mine = [r for r in whole["images"] if Path(r["file_name"]).stem in stems]
+    ids = {r["id"] for r in mine}
+    coco = {**whole, "images": mine, "annotations": [a for a in whole["annotations"] if a["image_id"] in ids]}
+    shutil.rmtree(win / "labels")
+    (win / "classes.txt").unlink()
+    (win / "coco.json").write_bytes(b"\xef\xbb\xbf" + json.dumps(coco).encode())
+    from_coco = ingest(win, tmp_path / "m-coco", taxonomy, class_map=SDS_MAP)
+    assert from_coco.label_format == "coco" and from_coco.frames == 8 and from_coco.boxes == yolo.boxes
+    a, b = boxes_by_source(MissionStore(tmp_path / "m-yolo")), boxes_by_source(MissionStore(tmp_path / "m-coco"))
+    for stem in a:
+        np.testing.assert_allclose([r[1:] for r in a[stem]], [r[1:] for r in b[stem]], atol=0.01)
+
+
 def test_unmapped_classes_are_listed_and_nothing_is_created(realdata, tmp_path, taxonomy):
     with pytest.raises(TaxonomyError) as err:
         ingest(realdata / "seadronessee" / "val", tmp_path / "m", taxonomy, names=SDS_NAMES)
