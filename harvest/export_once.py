@@ -48,17 +48,14 @@ def _labels(item: _Exported) -> list[tuple]:
 
 def once_per_frame(items: list[_Exported]) -> tuple[list[_Exported], list[Duplicate]]:
     """``items`` (in mission order) with each frame once, and the copies left out."""
-    kept: dict[str, int] = {}
+    copies: dict[str, list[_Exported]] = {}
+    for item in items:
+        copies.setdefault(item.frame.frame_id, []).append(item)
     out: list[_Exported] = []
     duplicates: list[Duplicate] = []
-    for item in items:
-        frame_id = item.frame.frame_id
-        if frame_id not in kept:
-            kept[frame_id] = len(out)
-            out.append(item)
-            continue
-        first = out[kept[frame_id]]
-        winner, loser = (item, first) if first.pseudo and not item.pseudo else (first, item)
-        out[kept[frame_id]] = winner
-        duplicates.append(Duplicate(frame_id, winner.mission, loser.mission, _labels(winner) != _labels(loser)))
+    for frame_id, its in copies.items():  # dicts keep the order frames were first met in
+        winner = next((c for c in its if not c.pseudo), its[0])
+        out.append(winner)
+        duplicates += [Duplicate(frame_id, winner.mission, c.mission, _labels(c) != _labels(winner))
+                       for c in its if c is not winner and c.mission != winner.mission]
     return out, duplicates
