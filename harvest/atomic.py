@@ -24,10 +24,8 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> 
     path = Path(path)
     try:
         fd, tmp = _open_temp(path)
-    except OSError as exc:  # no inode or no room for the temp file: name the file meant, not the temp
-        if exc.errno is None:
-            raise
-        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+    except OSError as exc:  # no inode or no room for the temp file
+        raise naming(exc, path) from exc
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -37,16 +35,21 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> 
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        if exc.errno is None:
-            raise
-        # a write that failed (a full disk) names no file, a rename names the temp: name the file meant
-        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+        raise naming(exc, path) from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     if fsync:
         _fsync_dir(path.parent)
     return path
+
+
+def naming(exc: OSError, path: str | Path) -> OSError:
+    """``exc`` as an error about ``path``, the file meant: a write that fails on a full disk names no
+    file, and a failed temp file or rename names the temp. Same errno, so the same OSError subclass."""
+    if exc.errno is None:
+        return exc
+    return OSError(exc.errno, exc.strerror or str(exc), str(path))
 
 
 def _open_temp(path: Path) -> tuple[int, str]:

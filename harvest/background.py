@@ -80,8 +80,9 @@ class WriteError(OSError):
 
     @classmethod
     def of(cls, exc: OSError, path: Path | str | None = None) -> WriteError:
-        """The OS error of writing ``path`` (else the file the error names), as one line."""
-        name = path if path is not None else exc.filename
+        """An OS error of writing as one line, naming the file the error names (harvest's own writes
+        name the file they meant: atomic.naming), else ``path``."""
+        name = exc.filename if exc.filename is not None else path
         where = f"{name}: cannot write" if name is not None else "cannot write"
         failed = cls(f"{where} ({exc.strerror or exc})", exc.errno, None if name is None else str(name))
         failed.__cause__ = exc
@@ -129,11 +130,8 @@ class BackgroundWriter:
         self._raise()
 
     def _raise(self) -> None:
-        failed = self._failed
-        if isinstance(failed, WriteError):
-            raise WriteError(str(failed), failed.errno, failed.filename) from failed.__cause__
-        if failed is not None:
-            raise failed
+        if self._failed is not None:
+            raise self._failed
 
     def _work(self) -> None:
         while True:

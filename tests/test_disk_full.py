@@ -135,7 +135,7 @@ def test_a_write_that_fails_stops_the_run_with_its_file_named_and_every_commit_c
         assert str(store.root / "originals") in str(stopped.value) or str(store.root / "crops") in str(stopped.value)
     monkeypatch.undo()
     kept = _complete(MissionStore.open(tmp_path / "m"))
-    assert 0 < kept < 200 if what != "note" else kept < 200
+    assert 0 < kept < 200
     again = Recorder(MissionStore.open(tmp_path / "m"), ClusterDetector(), load_taxonomy()).run(
         iter_source(str(tmp_path / "frames")))
     assert (again.frames, again.already) == (200 - kept, kept)

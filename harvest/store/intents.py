@@ -17,6 +17,8 @@ import json
 from collections.abc import Iterable
 from pathlib import Path
 
+from harvest.atomic import naming
+
 INTENTS_NAME = ".writing"
 _FOLDERS = ("originals/", "crops/")
 
@@ -27,10 +29,8 @@ def note_writes(root: Path, frame_id: str, files: Iterable[str]) -> None:
     try:
         with open(path, "a", encoding="utf-8") as fh:
             fh.write(json.dumps([frame_id, list(files)]) + "\n")
-    except OSError as exc:
-        if exc.filename is None:  # a full disk fails the write, which names no file: name the note
-            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
-        raise
+    except OSError as exc:  # a full disk fails the write, which names no file: name the note
+        raise naming(exc, path) from exc
 
 
 def forget_writes(root: Path) -> None:
