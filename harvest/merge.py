@@ -168,6 +168,8 @@ def merge_boxes(
     b, s, c = _validate(boxes, scores, class_ids, threshold, metric)
     check_box_rule(box)
     n = len(b)
+    if tiled is not None and len(tiled) != n:  # before any work: a wrong mask fails at once
+        raise ValueError(f"tiled has {len(tiled)} entries for {n} boxes")
     protected_ids = np.unique(np.asarray(list(protected), dtype=np.int64))
     g = _as_groups(groups, n)
 
@@ -187,9 +189,7 @@ def merge_boxes(
         owner = comp[owner]
         active = sizes > 1
 
-    if tiled is not None and len(tiled) != n:
-        raise ValueError(f"tiled has {len(tiled)} entries for {n} boxes")
-    cur_b = cluster_boxes(box, b, s, c, owner, cur_b, None if tiled is None else np.asarray(tiled, dtype=bool))
+    cur_b = cluster_boxes(box, b, s, c, owner, cur_b, tiled)
     # canonical order: best score first, then coordinates and class, so any input order gives the same arrays
     order = np.lexsort((cur_c, cur_b[:, 3], cur_b[:, 2], cur_b[:, 1], cur_b[:, 0], -cur_s, cur_g))
     rank = np.empty_like(order)

@@ -61,7 +61,7 @@ def fewest_lost_rule(geometry: dict[str, dict]) -> str:
     """The rule of the geometry study (``size`` "all" rows by rule) that loses the fewest found
     objects; ties: the default rule, then the order of BOX_RULES."""
     order = [DEFAULT_BOX_RULE, *(r for r in BOX_RULES if r != DEFAULT_BOX_RULE)]
-    return min((r for r in order if r in geometry), key=lambda r: (geometry[r]["lost"], order.index(r)))
+    return min((r for r in order if r in geometry), key=lambda r: geometry[r]["lost"])  # min keeps the first
 
 
 def main(argv=None) -> int:

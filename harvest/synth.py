@@ -283,11 +283,9 @@ def write_yolo_dataset(root: Path, names: list[str], *, n_train: int = 48, n_val
                        width: int = 320, height: int = 240, seed: int = 0, max_objects: int = 6,
                        object_scale: float | None = None) -> Path:
     """Procedural scenes as an Ultralytics dataset (images/, labels/, data.yaml); returns data.yaml."""
-    import yaml
-
     from harvest.atomic import atomic_write_bytes, atomic_write_text
     from harvest.geometry import xyxy_to_xywhn
-    from harvest.yolo_format import format_yolo_txt
+    from harvest.yolo_format import data_yaml_text, format_yolo_txt
 
     root = Path(root)
     for split, count, offset in (("train", n_train, 0), ("val", n_val, 1_000_000)):
@@ -300,6 +298,4 @@ def write_yolo_dataset(root: Path, names: list[str], *, n_train: int = 48, n_val
             ids = [names.index(n) for n in scene.names]
             text = format_yolo_txt(ids, xyxy_to_xywhn(scene.boxes, width, height))
             atomic_write_text(root / "labels" / split / f"scene_{k:05d}.txt", text)
-    data = {"path": str(root.resolve()), "train": "images/train", "val": "images/val",
-            "names": dict(enumerate(names))}
-    return atomic_write_text(root / "data.yaml", yaml.safe_dump(data, sort_keys=False))
+    return atomic_write_text(root / "data.yaml", data_yaml_text(root.resolve(), names, ("train", "val")))
