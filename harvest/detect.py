@@ -207,7 +207,8 @@ def _compile_once_per_shape(inner) -> None:
     """Ultralytics runs an INT8 OpenVINO model on an AMX CPU as a static graph and compiles it again
     whenever the input shape changes (OpenVINO issue 37577), with no memory of earlier shapes. A tiled
     recording alternates two shapes (the tiles, the full frame), so it would compile twice a frame:
-    measured on 60 real frames at 320, 57 frames/s against 129 for FP32. Here each shape is compiled
+    measured when this was added, on 60 real frames at 320: 57 frames/s against 129 for FP32 (there is no
+    switch to see it again). Here each shape is compiled
     once and kept (the last ``STATIC_SHAPES_KEPT``), then handed to Ultralytics' own forward."""
     from collections import OrderedDict
 
