@@ -68,11 +68,11 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python bench/store.py
 
 model: venv
-	$(BIN)/python -m harvest.demo_model
+	$(BIN)/python -m harvest.model.demo
 
-# A model for real footage, built with harvest ingest / export / train / evaluate (harvest/model_sds.py).
+# A model for real footage, built with harvest ingest / export / train / evaluate (harvest/model/sds.py).
 model-sds: venv
-	$(BIN)/python -m harvest.model_sds $(MODEL_SDS_ARGS)
+	$(BIN)/python -m harvest.model.sds $(MODEL_SDS_ARGS)
 
 clean:
 	rm -rf $(VENV) .yolo .pytest_cache .ruff_cache datasets/demo

@@ -8,10 +8,16 @@ from pathlib import Path
 import streamlit as st
 from common import friendly_errors, mission_names, store, taxonomy, workspace
 
-from harvest.detect import DetectorError
-from harvest.evaluate import EvaluateError, EvaluateOptions, evaluate_models, load_report, report_blocks
+from harvest.evaluate.report import (
+    EvaluateError,
+    EvaluateOptions,
+    evaluate_models,
+    load_report,
+    report_blocks,
+)
+from harvest.onboard.detect import DetectorError
+from harvest.onboard.tiles import TileError
 from harvest.resources import bundled
-from harvest.tiles import TileError
 
 st.title("Evaluate")
 

@@ -6,7 +6,7 @@ import streamlit as st
 from common import friendly_errors, mission_names, store, taxonomy, workspace
 
 from harvest.catalog import export_rows
-from harvest.export import ExportError, ExportOptions, export_dataset
+from harvest.dataset.export import ExportError, ExportOptions, export_dataset
 
 st.title("Export")
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harvest.metrics import one_to_one
+from harvest.evaluate.metrics import one_to_one
 
 MATCH_IOU, MOVE_IOU = 0.5, 0.1
 KINDS = ("relabel", "move", "delete", "add")
@@ -99,8 +99,8 @@ def review_mission(store, truth: dict, taxonomy) -> list[dict]:
 def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, dict]:
     """The operator's corrections, counted only, on the raw boxes (``none``: no merge) and on the raw
     boxes merged again with each box rule, at the recording's merge settings."""
-    from harvest.merge import merge_boxes
-    from harvest.merge_geometry import BOX_RULES, cluster_boxes
+    from harvest.merge.box_rules import BOX_RULES, cluster_boxes
+    from harvest.merge.filter import merge_boxes
 
     view = store.view()
     merge = (view.mission or {}).get("parameters", {}).get("merge", {})

@@ -1,25 +1,25 @@
 """The loop on real frames, measured end to end (issue 11, part 3): ``make loop``, never part of ``make test``.
 
 On the shared SeaDronesSee frames (``../shared/realdata/seadronessee/val``, the folder
-``harvest.model_sds`` uses, with its YOLO labels; research use only), in a scratch workspace:
+``harvest.model.sds`` uses, with its YOLO labels; research use only), in a scratch workspace:
 
 1. **Split** the 160 frames by group into a seed set, a "new mission" and a held-out set (shares
    ``--shares``, default 0.4 / 0.3 / 0.3 of the frames). Groups come from the COCO metadata of the
    data (``coco/instances_val_subset.json``): a video's frames are cut where the frame number jumps
-   by more than ``harvest.export.VIDEO_GAP``, then into clips of ``--clip`` consecutive frames (the
+   by more than ``harvest.dataset.export.VIDEO_GAP``, then into clips of ``--clip`` consecutive frames (the
    101-frame North Sea video would otherwise be one group, two thirds of the data); the fixed-wing
-   stills are cut into flights where two shots (by time) are more than ``harvest.sds_split.FLIGHT_GAP_S`` apart. The
+   stills are cut into flights where two shots (by time) are more than ``harvest.model.sds_split.FLIGHT_GAP_S`` apart. The
    clips of one video go to the parts in contiguous runs along its timeline (the order of the parts
    along it drawn from the split seed), so a video crosses from one part to another at most twice
    and near-identical neighbouring frames seldom straddle parts; flights go whole to the part that
    lacks the most frames. The split is fixed (``--split-seed``, default 0) for every run.
 2. **Model A**: ``harvest ingest`` the seed frames with their labels (jetski -> boat,
    life_saving_appliances -> buoy), ``harvest export --tile 640`` (the ``tiles-320`` recipe of
-   ``harvest.model_sds.RECIPES``) and ``harvest train`` from ``models/harvest-demo.pt`` at
+   ``harvest.model.sds.RECIPES``) and ``harvest train`` from ``models/harvest-demo.pt`` at
    ``--imgsz`` (320) for ``--epochs`` (12).
 3. **Record** the new-mission frames (no labels) with model A at conf 0.1, tiled as the recipe
    records (tiles of 640 at ``--imgsz`` plus the whole frame at 640), merged with the default box rule,
-   through ``harvest.record_run.record``.
+   through ``harvest.onboard.run.record``.
 4. **The operator**, simulated from the new mission's ground truth through the real
    ``harvest.review`` actions on the recorded mission, frame by frame: open merged boxes and ground
    truth are paired one-to-one, greedily by IoU (highest first, any class). A pair with IoU >= 0.5 of
@@ -29,7 +29,7 @@ On the shared SeaDronesSee frames (``../shared/realdata/seadronessee/val``, the 
    relabelled box counts one move and one relabel: corrections = relabels + moves + deletes + adds.
    The same counts (counted only, not applied) for the raw boxes as if each were a box to review
    (no merge) and for every merge box rule (the stored raw boxes merged again with
-   ``harvest.merge.merge_boxes(box=rule)``): the corrections the merge saves, or costs.
+   ``harvest.merge.filter.merge_boxes(box=rule)``): the corrections the merge saves, or costs.
 5. **Model B**: ``harvest export`` the seed mission and the corrected mission together (same recipe)
    and ``harvest train`` as for A.
 6. **Evaluate** A and B on the held-out frames with ``harvest evaluate`` (tiled as recorded): mAP50,
@@ -81,8 +81,8 @@ from loop_operator import (  # noqa: E402
     truth_of,
 )
 
-from harvest.model_sds import CLASS_MAP, NAMES, RECIPES, harvest  # noqa: E402
-from harvest.sds_split import (  # noqa: E402
+from harvest.model.sds import CLASS_MAP, NAMES, RECIPES, harvest  # noqa: E402
+from harvest.model.sds_split import (  # noqa: E402
     COCO,
     PARTS,
     SDS,
@@ -128,7 +128,7 @@ def infer_args(imgsz: int) -> list[str]:
 
 
 def model_figures(report: dict, weights: Path) -> dict:
-    from harvest.merge_geometry import DEFAULT_BOX_RULE
+    from harvest.merge.box_rules import DEFAULT_BOX_RULE
 
     m = report["models"][str(weights)]
     geometry = {g["rule"]: g for g in m["merge_geometry"] if g["size"] == "all"}
@@ -147,8 +147,8 @@ def model_figures(report: dict, weights: Path) -> dict:
 
 
 def run_seed(seed: int, ws: Path, work: Path, parts: dict[str, Path], taxonomy, a, clock) -> dict:
-    from harvest.record import RecordOptions
-    from harvest.record_run import RecordRun, record
+    from harvest.onboard.recorder import RecordOptions
+    from harvest.onboard.run import RecordRun, record
     from harvest.store import MissionStore
 
     work = work / f"seed-{seed}"
@@ -194,7 +194,7 @@ def run_seed(seed: int, ws: Path, work: Path, parts: dict[str, Path], taxonomy, 
 
 
 def store_rule(store) -> str:
-    from harvest.merge_geometry import DEFAULT_BOX_RULE
+    from harvest.merge.box_rules import DEFAULT_BOX_RULE
 
     mission = store.view().mission or {}
     return mission.get("parameters", {}).get("merge", {}).get("box", DEFAULT_BOX_RULE)
@@ -229,7 +229,7 @@ def summarise(runs: list[dict]) -> dict:
 
 
 def plot(runs: list[dict], path: Path) -> None:
-    from harvest.evaluate_plots import plt_agg, save_figure
+    from harvest.evaluate.plots import plt_agg, save_figure
 
     plt = plt_agg()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))

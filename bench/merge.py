@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harvest.merge import merge_boxes
-from harvest.merge_reference import merge_reference
+from harvest.merge.filter import merge_boxes
+from harvest.merge.reference import merge_reference
 from harvest.synth import duplicate_scene
 
 FRAMES = {"640x640": (640, 640), "4000x3000": (4000, 3000)}

@@ -1,7 +1,7 @@
 """The simulated operator of ``make loop`` on the held-out frames, recorded with one model, per merged box.
 
 ``make model-sds`` leaves a workspace with the ``heldout`` mission (the held-out part of
-``harvest.sds_split``, ingested with its labels). This records those frames with ``--model`` into a
+``harvest.model.sds_split``, ingested with its labels). This records those frames with ``--model`` into a
 copy of that mission (the labels stay ground truth, the model's boxes come beside them) and counts the
 corrections bench/loop_operator.py's operator makes per frame: with no merge, and with each box rule
 on the same clusters.
@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from loop_operator import KINDS, count_without_review  # noqa: E402
 
 from harvest.classes import load_taxonomy  # noqa: E402
-from harvest.evaluate import ground_truth  # noqa: E402
-from harvest.record_run import REAL_WEIGHTS  # noqa: E402
+from harvest.evaluate.report import ground_truth  # noqa: E402
+from harvest.onboard.run import REAL_WEIGHTS  # noqa: E402
 from harvest.store import MissionStore  # noqa: E402
 
 

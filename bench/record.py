@@ -34,13 +34,13 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-import harvest.record as record_module
+import harvest.onboard.recorder as record_module
 from harvest.classes import load_taxonomy
-from harvest.demo_model import DEMO_WEIGHTS
-from harvest.detect import YoloDetector
 from harvest.media import decode_image
-from harvest.record import Recorder, RecordOptions, iter_source
-from harvest.record_run import REAL_WEIGHTS, card_settings
+from harvest.model.demo import DEMO_WEIGHTS
+from harvest.onboard.detect import YoloDetector
+from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
+from harvest.onboard.run import REAL_WEIGHTS, card_settings
 from harvest.store import MissionStore
 from harvest.synth import labelled_scene
 
@@ -99,7 +99,7 @@ def calibration_export(frames: Path, out: Path, tile: int | None) -> Path:
     tiled model, their ``tile``-px tiles, as the recorder cuts them) as a YOLO train split; labels
     empty, calibration reads pixels only."""
     from harvest.media import encode_jpeg
-    from harvest.tiles import tile_windows
+    from harvest.onboard.tiles import tile_windows
     from harvest.yolo_format import data_yaml_text
 
     (out / "images" / "train").mkdir(parents=True)
@@ -132,7 +132,7 @@ def run_formats(frames: Path, imgszs: list[int], formats: list[str], weights: Pa
     """
     import shutil
 
-    from harvest.model_export import export_model
+    from harvest.model.export import export_model
 
     taxonomy = load_taxonomy()
     paths = sorted(frames.iterdir())

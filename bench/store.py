@@ -45,11 +45,11 @@ if not os.environ.get("PYTHONPATH"):
 
 from harvest import review  # noqa: E402
 from harvest.classes import load_taxonomy  # noqa: E402
-from harvest.detect import RawDetections  # noqa: E402
-from harvest.export import ExportOptions, export_dataset  # noqa: E402
-from harvest.ingest import ingest  # noqa: E402
+from harvest.dataset.export import ExportOptions, export_dataset  # noqa: E402
+from harvest.dataset.ingest import ingest  # noqa: E402
 from harvest.media import sha256_bytes  # noqa: E402
-from harvest.record import Recorder, iter_source  # noqa: E402
+from harvest.onboard.detect import RawDetections  # noqa: E402
+from harvest.onboard.recorder import Recorder, iter_source  # noqa: E402
 from harvest.store import MissionStore  # noqa: E402
 from harvest.types import Detection, Frame, FrameStatus, Kind, Status  # noqa: E402
 

@@ -6,7 +6,7 @@ measures, in one process and on the same frames:
 * the baseline: (tiles + 1) x the median time of one model call on one image (each tile of two
   frames called alone, and the full frame), which is what a user would pay calling the model tile
   by tile;
-* tiled recording: ``harvest.record.Recorder`` with ``--tile``, everything included (reading and
+* tiled recording: ``harvest.onboard.recorder.Recorder`` with ``--tile``, everything included (reading and
   decoding the JPEG, batching the tiles, shifting boxes into frame coordinates, the merge, crops,
   originals and the log commit).
 
@@ -33,11 +33,11 @@ import numpy as np
 from PIL import Image
 
 from harvest.classes import load_taxonomy
-from harvest.demo_model import DEMO_WEIGHTS
-from harvest.detect import YoloDetector
-from harvest.record import Recorder, RecordOptions, iter_source
+from harvest.model.demo import DEMO_WEIGHTS
+from harvest.onboard.detect import YoloDetector
+from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
+from harvest.onboard.tiles import tile_windows
 from harvest.store import MissionStore
-from harvest.tiles import tile_windows
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGES = ROOT.parent / "shared" / "realdata" / "seadronessee" / "val" / "images"

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from harvest.classes import Taxonomy
-from harvest.merge import Merged, merge_boxes
-from harvest.merge_geometry import DEFAULT_BOX_RULE
+from harvest.merge.box_rules import DEFAULT_BOX_RULE
+from harvest.merge.filter import Merged, merge_boxes
 from harvest.synth import Scene, paint_objects, simulate_detections, water_image
 from harvest.viz import draw_detections, save_png
 

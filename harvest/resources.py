@@ -28,7 +28,22 @@ def bundled(kind: str, name: str = "") -> Path:
     return Path(str(root.joinpath(name) if name else root))
 
 
+def portable_path(path: str | Path) -> str | None:
+    """How a model card names a file: repo-relative inside this clone, else nothing (the card keeps the
+    file's hash), since an absolute path names the machine that built it and nothing on another."""
+    try:
+        return Path(path).resolve().relative_to(SOURCE_ROOT).as_posix() if in_source_tree() else None
+    except ValueError:
+        return None
+
+
 def user_cache(*parts: str) -> Path:
     """A per-user folder for what an installed harvest writes for itself (Ultralytics settings)."""
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return base.joinpath("harvest", *parts)
+
+
+DEMO_WEIGHTS = bundled("models", "harvest-demo.pt")
+"""The bundled demo model (``make model`` rebuilds it from synthetic scenes)."""
+REAL_WEIGHTS = bundled("models", "harvest-sds.pt")
+"""The bundled model for real drone footage (``make model-sds``), the default when it is there."""

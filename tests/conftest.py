@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, settings
 
-from harvest.detect import configure_offline
+from harvest.onboard.detect import configure_offline
 
 ROOT = Path(__file__).resolve().parent.parent
 REALDATA = ROOT.parent / "shared" / "realdata"
@@ -33,8 +33,8 @@ def realdata() -> Path:
 def tiny_model(tmp_path_factory) -> Path:
     """A real YOLO (yolov8n.yaml) trained here for 2 epochs on 24 procedural frames (~10 s on CPU)."""
     from harvest.classes import load_taxonomy
+    from harvest.model.train import train_yolo
     from harvest.synth import write_yolo_dataset
-    from harvest.train import train_yolo
 
     root = tmp_path_factory.mktemp("tiny_model")
     data = write_yolo_dataset(root / "data", load_taxonomy().names, n_train=24, n_val=8, width=160, height=120)
@@ -43,7 +43,7 @@ def tiny_model(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def demo_model() -> Path:
-    from harvest.demo_model import DEMO_WEIGHTS
+    from harvest.model.demo import DEMO_WEIGHTS
 
     assert DEMO_WEIGHTS.is_file(), "models/harvest-demo.pt is part of the repository (make model rebuilds it)"
     return DEMO_WEIGHTS
@@ -54,7 +54,7 @@ def sds_store(realdata, tmp_path_factory):
     """The shared SeaDronesSee ingested once with its labels (160 frames, 956 boxes). Read it only:
     a test that changes a mission ingests its own."""
     from harvest.classes import load_taxonomy
-    from harvest.ingest import ingest
+    from harvest.dataset.ingest import ingest
     from harvest.store import MissionStore
 
     root = tmp_path_factory.mktemp("sds") / "ws" / "missions" / "sds"

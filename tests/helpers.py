@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from harvest.detect import RawDetections
+from harvest.onboard.detect import RawDetections
 from harvest.synth import labelled_scene
 
 

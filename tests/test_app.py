@@ -8,7 +8,7 @@ import pytest
 from streamlit.testing.v1 import AppTest
 
 from harvest.classes import load_taxonomy
-from harvest.record import Recorder, iter_source
+from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, write_frames
 
@@ -130,7 +130,7 @@ def test_export_page_writes_an_export_and_lists_it(workspace):
 
 def test_evaluate_page_shows_a_report(workspace, tmp_path):
     from harvest import review
-    from harvest.evaluate import evaluate_models
+    from harvest.evaluate.report import evaluate_models
 
     store = mission(workspace)
     for f in store.view().frames():

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from harvest.classes import load_taxonomy
-from harvest.record import Recorder, iter_source
+from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, stop_process_group, write_frames
 

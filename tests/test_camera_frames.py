@@ -18,9 +18,9 @@ import pytest
 from PIL import Image
 
 from harvest.classes import load_taxonomy
-from harvest.detect import YoloDetector
 from harvest.media import open_upright
-from harvest.record import Recorder, RecordOptions, iter_source
+from harvest.onboard.detect import YoloDetector
+from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
 from harvest.store import MissionStore
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -125,7 +125,7 @@ def test_a_16_bit_grey_frame_records_as_its_8_bit_self(realdata, tmp_path):
     assert boxes8 and boxes16 == boxes8  # the model saw the same pixels
     frame = sixteen.frames()[0]
     np.testing.assert_array_equal(np.asarray(open_upright(sixteen_store.root / frame.original))[..., 0], grey)
-    from harvest.export import signature  # export's near-duplicate grouping looks at the same picture
+    from harvest.dataset.export import signature  # export's near-duplicate grouping looks at the same picture
 
     np.testing.assert_allclose(signature(tmp_path / "sixteen" / "thermal.png"),
                                signature(tmp_path / "eight" / "thermal.png"), atol=1e-9)

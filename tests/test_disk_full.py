@@ -20,10 +20,11 @@ from pathlib import Path
 
 import pytest
 
-from harvest import background, record
+from harvest import background
 from harvest.classes import load_taxonomy
-from harvest.record import Recorder, iter_source
-from harvest.sources import RecordError
+from harvest.onboard import recorder as record
+from harvest.onboard.recorder import Recorder, iter_source
+from harvest.onboard.sources import RecordError
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, write_frames
 

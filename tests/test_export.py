@@ -13,8 +13,8 @@ import pytest
 
 from harvest import review
 from harvest.classes import load_taxonomy
-from harvest.export import ExportError, ExportOptions, export_dataset
-from harvest.record import Recorder, iter_source
+from harvest.dataset.export import ExportError, ExportOptions, export_dataset
+from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, write_frames
 
@@ -65,7 +65,7 @@ def test_same_input_gives_byte_identical_output_and_force_is_needed_to_replace(r
 
 
 def test_a_write_error_mid_export_leaves_the_old_export_intact_and_no_half_folder(recorded, tmp_path, monkeypatch):
-    import harvest.export as ex
+    import harvest.dataset.export as ex
 
     opts = ExportOptions(include_unreviewed=True, force=True)
     export_dataset([recorded], tmp_path / "e", TAX, opts)
@@ -117,7 +117,7 @@ def test_near_identical_consecutive_frames_stay_on_one_side(sds_store, tmp_path)
 
 
 def test_ultralytics_own_dataset_check_and_dataloader_accept_the_export(sds_store, tmp_path):
-    from harvest.detect import import_ultralytics
+    from harvest.onboard.detect import import_ultralytics
 
     import_ultralytics()
     from ultralytics.cfg import get_cfg
@@ -179,7 +179,7 @@ def test_a_frame_in_several_missions_is_exported_once_and_differing_labels_are_l
     """The same six real frames ingested into two missions (one reviewer moved a box in the second) and
     recorded unreviewed into a third: each frame is exported once, never in two splits, from the first
     mission listed, and a reviewed copy beats pseudo-labels whatever the order."""
-    from harvest.ingest import ingest
+    from harvest.dataset.ingest import ingest
 
     src = tmp_path / "src"
     (src / "images").mkdir(parents=True)

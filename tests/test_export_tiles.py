@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from harvest.classes import load_taxonomy
-from harvest.export import ExportError, ExportOptions, export_dataset
-from harvest.export_tiles import clip_to_window
-from harvest.tiles import tile_windows
+from harvest.dataset.export import ExportError, ExportOptions, export_dataset
+from harvest.dataset.export_tiles import clip_to_window
+from harvest.onboard.tiles import tile_windows
 
 TAX = load_taxonomy()
 TILED = ExportOptions(tile=640, val=0.3, background_ratio=0.2)
@@ -43,7 +43,7 @@ def test_a_box_cut_by_a_tile_border_is_kept_clipped_when_half_of_it_is_inside():
 
 
 def test_ultralytics_loads_the_tiled_export(tiled):
-    from harvest.detect import import_ultralytics
+    from harvest.onboard.detect import import_ultralytics
 
     import_ultralytics()
     from ultralytics.cfg import get_cfg
@@ -105,7 +105,7 @@ def test_bad_tile_settings_are_clear_errors(sds_store, tmp_path):
 def test_a_tile_that_a_dropped_sliver_touches_is_never_a_background():
     from types import SimpleNamespace
 
-    from harvest.export_tiles import plan_pieces
+    from harvest.dataset.export_tiles import plan_pieces
 
     frame = SimpleNamespace(frame_id="f", width=1280, height=640)
     # a box whose sliver (a fifth) reaches into the second tile, and open water elsewhere
@@ -121,7 +121,7 @@ def test_a_tile_that_a_dropped_sliver_touches_is_never_a_background():
 
 def test_unreviewed_frames_are_flagged_pseudo_even_without_predictions(tmp_path):
     from harvest import review
-    from harvest.record import Recorder, iter_source
+    from harvest.onboard.recorder import Recorder, iter_source
     from harvest.store import MissionStore
     from tests.helpers import ClusterDetector, write_frames
 

@@ -15,11 +15,11 @@ import pytest
 
 from harvest import review
 from harvest.classes import load_taxonomy, parse_class_map
-from harvest.detect import YoloDetector
-from harvest.evaluate import EvaluateError, ground_truth
-from harvest.export import ExportError, ExportOptions, export_dataset
-from harvest.ingest import ingest
-from harvest.record import Recorder, RecordOptions, iter_source
+from harvest.dataset.export import ExportError, ExportOptions, export_dataset
+from harvest.dataset.ingest import ingest
+from harvest.evaluate.report import EvaluateError, ground_truth
+from harvest.onboard.detect import YoloDetector
+from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
 from harvest.store import MissionStore
 from harvest.types import FrameStatus, Kind, Status
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from harvest.classes import TaxonomyError, load_taxonomy
-from harvest.ingest import IngestError, ingest
+from harvest.dataset.ingest import IngestError, ingest
 from harvest.media import sha256_bytes
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, write_frames
@@ -227,7 +227,7 @@ def test_a_label_outside_the_image_is_skipped_with_its_file_named(tmp_path, taxo
 
 
 def _recorded_mission(tmp_path: Path) -> Path:
-    from harvest.record import Recorder, iter_source
+    from harvest.onboard.recorder import Recorder, iter_source
 
     write_frames(tmp_path / "frames", 4)
     store = MissionStore.create(tmp_path / "elsewhere" / "flight1")

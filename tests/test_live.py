@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from harvest.live import LiveSource
+from harvest.onboard.live import LiveSource
 from harvest.store import MissionStore
 from tests.helpers import write_frames
 

@@ -31,6 +31,7 @@ def test_ingest_export_train_record_evaluate_on_seadronessee(realdata, tmp_path)
     card = json.loads((tmp_path / "models" / "tiny.json").read_text())
     manifest = json.loads((tmp_path / "export" / "manifest.json").read_text())
     assert card["export_hash"] == manifest["export_hash"] and card["classes"][3] == "swimmer"
+    assert card["export"] is None  # outside the clone: the hash names it, never this machine's path
     recorded = harvest("record", sds / "images", "--mission", "sds", "--workspace", ws, "--model", weights,
                        "--imgsz", "160", "--quiet")
     # the frames came in as ground truth: recording adds the model's predictions to them, once

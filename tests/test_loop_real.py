@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harvest import sds_split
+from harvest.model import sds_split
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -92,9 +92,9 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, operator,
     works from their labels through harvest.review; afterwards every open box is a true box of the
     right class and every true box is covered."""
     from harvest.classes import load_taxonomy
-    from harvest.ingest import ingest
-    from harvest.record import RecordOptions
-    from harvest.record_run import REAL_WEIGHTS, RecordRun, record
+    from harvest.dataset.ingest import ingest
+    from harvest.onboard.recorder import RecordOptions
+    from harvest.onboard.run import REAL_WEIGHTS, RecordRun, record
     from harvest.store import MissionStore
 
     if not REAL_WEIGHTS.is_file():
@@ -135,7 +135,7 @@ def test_the_simulated_operator_corrects_a_real_recorded_mission(loop, operator,
     assert counted["none"]["boxes"] == summary.raw
     assert counted["none"]["delete"] >= counted[rule]["delete"]
     # the reviewed mission exports: its labels are the true boxes
-    from harvest.export import ExportOptions, export_dataset
+    from harvest.dataset.export import ExportOptions, export_dataset
 
     exported = export_dataset([store], tmp_path / "export", taxonomy, ExportOptions())
     assert exported.boxes == sum(len(b) for b, _ in truth.values())

@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from harvest.classes import load_taxonomy
-from harvest.record import Recorder, iter_source
+from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from harvest.telemetry import read_log
 from tests.helpers import ClusterDetector, stop_process_group, write_frames

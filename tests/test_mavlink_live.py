@@ -9,9 +9,9 @@ import threading
 import time
 
 from harvest.classes import load_taxonomy
-from harvest.mavlink_live import MavlinkLink
-from harvest.record import RecordOptions
-from harvest.record_run import RecordRun, record
+from harvest.onboard.mavlink_live import MavlinkLink
+from harvest.onboard.recorder import RecordOptions
+from harvest.onboard.run import RecordRun, record
 from harvest.telemetry import read_log
 from tests.test_live import make_video
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvest.detect import import_ultralytics
 from harvest.media import MediaError, crop_jpeg, decode_image, inside
+from harvest.onboard.detect import import_ultralytics
 from tests.helpers import decompression_bomb, jpeg_bytes
 
 

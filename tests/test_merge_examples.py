@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from harvest.geometry import paired_overlap
-from harvest.merge import candidate_pairs, connected_components, merge_boxes
-from harvest.merge_reference import merge_reference
+from harvest.merge.filter import candidate_pairs, connected_components, merge_boxes
+from harvest.merge.reference import merge_reference
 
 BOAT, SHIP, BUOY, SWIMMER, DROWNING = 0, 1, 2, 3, 4
 PROTECTED = (SWIMMER, DROWNING)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvest.merge import merge_boxes
-from harvest.merge_geometry import BOX_RULES
+from harvest.merge.box_rules import BOX_RULES
+from harvest.merge.filter import merge_boxes
 from harvest.synth import duplicate_scene
 
 SHIFTED = np.array([[100, 100, 130, 130], [104, 102, 134, 132], [97, 99, 127, 129]], float)
@@ -59,7 +59,7 @@ def test_an_unknown_rule_is_refused():
 
 
 def test_geometry_study_counts_losses_and_tightness_by_size():
-    from harvest.geometry_study import geometry_study
+    from harvest.evaluate.geometry_study import geometry_study
 
     gt = np.array([[100, 100, 129, 129], [400, 400, 600, 600]], float)  # a 29-px swimmer, a 200-px boat
     boxes = np.array([[100, 100, 129, 129], [108, 106, 140, 140], [92, 96, 124, 126],   # shifted copies
@@ -79,8 +79,8 @@ def test_geometry_study_counts_losses_and_tightness_by_size():
 def test_an_object_lost_because_the_filter_joined_it_with_another_is_told_apart():
     """Two swimmers side by side and a box around both: the three form one cluster, so one merged box
     cannot find both swimmers whatever the rule; the study says the loss was a join, not the box."""
-    from harvest.geometry_study import geometry_study, joined_objects
-    from harvest.merge import merge_boxes
+    from harvest.evaluate.geometry_study import geometry_study, joined_objects
+    from harvest.merge.filter import merge_boxes
 
     gt = np.array([[100, 100, 120, 130], [121, 100, 141, 130]], float)
     boxes = np.array([[100, 100, 120, 130], [121, 100, 141, 130], [99, 99, 142, 131]], float)

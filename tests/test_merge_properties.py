@@ -7,8 +7,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from harvest.geometry import area, overlap_matrix
-from harvest.merge import SAME_EXTENT_IOU, _all_pairs, grid_pairs, merge_boxes
-from harvest.merge_reference import merge_reference
+from harvest.merge.filter import SAME_EXTENT_IOU, _all_pairs, grid_pairs, merge_boxes
+from harvest.merge.reference import merge_reference
 
 PROTECTED = (3, 4)
 

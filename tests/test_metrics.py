@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvest.metrics import (
+from harvest.evaluate.metrics import (
     IOU_THRESHOLDS,
     ImageResult,
     ap_per_class,
@@ -144,7 +144,7 @@ def _random_detections(rng, n_pred, n_gt, n_classes):
 
 @pytest.mark.parametrize("seed", range(25))
 def test_ap_per_class_agrees_with_ultralytics(seed):
-    from harvest.detect import import_ultralytics
+    from harvest.onboard.detect import import_ultralytics
 
     import_ultralytics()
     from ultralytics.utils.metrics import ap_per_class as ul_ap_per_class

@@ -1,5 +1,5 @@
 """harvest model export: real exports of the bundled real-footage model to ONNX, OpenVINO and NCNN,
-each recorded on the same real SeaDronesSee frames as the .pt through harvest.record_run.record.
+each recorded on the same real SeaDronesSee frames as the .pt through harvest.onboard.run.record.
 
 The exports are made once (module fixture, ~15 s on 2 cores) at imgsz 320, the size the model was
 trained at. ONNX and OpenVINO have dynamic shapes, so they see the very input the .pt sees and
@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 
 from harvest.classes import load_taxonomy
-from harvest.detect import DetectorError, YoloDetector
-from harvest.model_export import (
+from harvest.model.export import (
     ExportError,
     calibration_data,
     card_path,
@@ -27,8 +26,9 @@ from harvest.model_export import (
     missing_requirements,
     preflight,
 )
-from harvest.record import RecordOptions
-from harvest.record_run import REAL_WEIGHTS, RecordRun, record
+from harvest.onboard.detect import DetectorError, YoloDetector
+from harvest.onboard.recorder import RecordOptions
+from harvest.onboard.run import REAL_WEIGHTS, RecordRun, record
 from harvest.types import Detection
 from harvest.yolo_format import data_yaml_text
 
@@ -135,7 +135,7 @@ def test_ncnn_takes_its_export_size_only(exports, frames, tmp_path):
 
 
 def test_a_missing_converter_is_refused_before_ultralytics_is_asked(monkeypatch, tmp_path):
-    import harvest.model_export as me
+    import harvest.model.export as me
 
     monkeypatch.setattr(me, "missing_requirements", lambda fmt, int8=False: ["openvino>=2024.0.0"])
     with pytest.raises(ExportError, match=r"--format openvino cannot export offline: missing openvino.*\[edge\]"):
@@ -151,7 +151,7 @@ def test_a_missing_converter_is_refused_before_ultralytics_is_asked(monkeypatch,
 
 
 def test_model_export_cli_refuses_bad_input(tmp_path, capsys):
-    from harvest.cli import main
+    from harvest.cli.main import main
 
     assert main(["model", "export", str(tmp_path / "missing.pt"), "--format", "onnx"]) == 2
     assert "not a local .pt" in capsys.readouterr().err
@@ -234,7 +234,7 @@ def test_an_int8_graph_is_compiled_once_per_input_shape_not_on_every_change():
     """Ultralytics recompiles a static INT8 graph whenever the shape changes; a tiled recording
     alternates two shapes. The cache compiles each once (the real INT8 export above runs through it on
     an AMX CPU; this isolates the bookkeeping)."""
-    from harvest.detect import STATIC_SHAPES_KEPT, _compile_once_per_shape
+    from harvest.onboard.detect import STATIC_SHAPES_KEPT, _compile_once_per_shape
 
     class Graph:
         def __init__(self):

@@ -19,7 +19,7 @@ SDS_WEIGHTS = ROOT / "models" / "harvest-sds.pt"
 
 
 def test_the_card_names_its_source_licence_classes_recipe_and_checksum():
-    from harvest.detect import file_sha256
+    from harvest.onboard.detect import file_sha256
 
     card = json.loads(SDS_WEIGHTS.with_suffix(".json").read_text())
     assert card["sha256"] == file_sha256(SDS_WEIGHTS)
@@ -34,10 +34,10 @@ def test_the_card_names_its_source_licence_classes_recipe_and_checksum():
 
 def test_record_uses_the_real_footage_model_and_finds_the_swimmer_in_a_4k_frame(realdata, tmp_path):
     # 3840x2160, DJI M210: boats and one swimmer at the bottom edge. Its flight is in the held-out part
-    # of harvest.sds_split, so the model never trained on it (it finds that swimmer in 1 of the 7 frames;
+    # of harvest.model.sds_split, so the model never trained on it (it finds that swimmer in 1 of the 7 frames;
     # docs/real-data.md)
     stem = "15976"
-    from harvest.sds_split import COCO, frame_groups, split_parts
+    from harvest.model.sds_split import COCO, frame_groups, split_parts
 
     assert split_parts(frame_groups(COCO))[f"{stem}.jpg"] == "heldout"  # never trained on
     frames = tmp_path / "frames"
@@ -61,9 +61,9 @@ def test_record_uses_the_real_footage_model_and_finds_the_swimmer_in_a_4k_frame(
 
 
 def test_the_cards_merge_box_applies_unless_one_is_asked_for():
-    from harvest.merge_geometry import DEFAULT_BOX_RULE
-    from harvest.record import RecordOptions
-    from harvest.record_run import card_settings
+    from harvest.merge.box_rules import DEFAULT_BOX_RULE
+    from harvest.onboard.recorder import RecordOptions
+    from harvest.onboard.run import card_settings
 
     card = json.loads(SDS_WEIGHTS.with_suffix(".json").read_text())
     assert card["recording"]["merge_box"] != DEFAULT_BOX_RULE  # else this test could not fail
@@ -72,7 +72,7 @@ def test_the_cards_merge_box_applies_unless_one_is_asked_for():
     # --tile given: the card's tiles yield, its merged box still applies (an untiled run makes it weighted)
     assert card_settings(SDS_WEIGHTS, RecordOptions(tile=0)).merge_box == card["recording"]["merge_box"]
     # a model whose card names no rule (the demo model) records with the default
-    from harvest.demo_model import DEMO_WEIGHTS
+    from harvest.model.demo import DEMO_WEIGHTS
 
     assert card_settings(DEMO_WEIGHTS, RecordOptions()).merge_box == DEFAULT_BOX_RULE
 
@@ -80,9 +80,9 @@ def test_the_cards_merge_box_applies_unless_one_is_asked_for():
 def test_a_card_naming_an_unknown_merge_box_is_an_error_that_names_the_card(tmp_path):
     import pytest
 
-    from harvest.detect import DetectorError
-    from harvest.record import RecordOptions
-    from harvest.record_run import card_settings
+    from harvest.onboard.detect import DetectorError
+    from harvest.onboard.recorder import RecordOptions
+    from harvest.onboard.run import card_settings
 
     weights = tmp_path / "m.pt"
     weights.write_bytes(b"never loaded")

@@ -6,7 +6,7 @@ import pytest
 
 from harvest.classes import load_taxonomy
 from harvest.notebook import gallery, review
-from harvest.record import Recorder, iter_source
+from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, write_frames
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harvest.pass_study import pass_study
+from harvest.evaluate.pass_study import pass_study
 
 ROOT = Path(__file__).resolve().parent.parent
 NAN = [np.nan] * 4
@@ -73,8 +73,8 @@ def test_two_models_of_one_name_keep_their_own_plots(realdata, demo_model, tmp_p
     """An FP32 and an FP16 export of one model share a file stem; evaluating them side by side must
     not draw the second's plots over the first's."""
     from harvest.classes import load_taxonomy
-    from harvest.detect import YoloDetector
-    from harvest.evaluate import evaluate_models
+    from harvest.evaluate.report import evaluate_models
+    from harvest.onboard.detect import YoloDetector
 
     folder = tmp_path / "one"
     for sub in ("images", "labels"):

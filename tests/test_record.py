@@ -15,7 +15,7 @@ import pytest
 
 from harvest.classes import load_taxonomy
 from harvest.media import sha256_bytes
-from harvest.record import Recorder, RecordError, RecordOptions, iter_source
+from harvest.onboard.recorder import Recorder, RecordError, RecordOptions, iter_source
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, decompression_bomb, write_frames
 
@@ -136,7 +136,7 @@ def test_sigkill_halfway_then_run_again_finishes_with_each_frame_once(tmp_path):
     write_frames(tmp_path / "in", 40)
     mission = tmp_path / "m"
     script = textwrap.dedent(f"""
-        import harvest.record as r
+        import harvest.onboard.recorder as r
         from harvest.classes import load_taxonomy
         from harvest.store import MissionStore
         from tests.helpers import ClusterDetector

@@ -9,10 +9,10 @@ import sys
 from pathlib import Path
 
 from harvest.classes import load_taxonomy
-from harvest.detect import YoloDetector
-from harvest.ingest import ingest
+from harvest.dataset.ingest import ingest
 from harvest.media import sha256_bytes
-from harvest.record import Recorder, RecordOptions, iter_source
+from harvest.onboard.detect import YoloDetector
+from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
 from harvest.store import MissionStore
 from tests.helpers import write_frames
 

@@ -191,7 +191,7 @@ def test_a_version_1_log_is_migrated_and_its_ingested_ground_truth_gets_predicti
     """A log as harvest wrote it before schema 2: no ``predicted`` on frames. The frame that only has
     human boxes is ground truth the model never saw; recording it adds predictions, once."""
     from harvest.classes import load_taxonomy
-    from harvest.record import Recorder, iter_source
+    from harvest.onboard.recorder import Recorder, iter_source
     from tests.helpers import ClusterDetector, write_frames
 
     paths = write_frames(tmp_path / "frames", 2)

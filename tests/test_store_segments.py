@@ -17,7 +17,7 @@ from tinydb import TinyDB
 
 from harvest import review
 from harvest.classes import load_taxonomy
-from harvest.record import Recorder, iter_source
+from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from harvest.types import Detection, Frame, Kind, Status
 from tests.helpers import ClusterDetector, write_frames
@@ -108,7 +108,7 @@ REVIEWER = START + textwrap.dedent("""
 
 RECORDER = START + textwrap.dedent("""
     import sys, time
-    import harvest.record as r
+    import harvest.onboard.recorder as r
     import harvest.store.segments as layout
     layout.SEGMENT_FRAMES = layout.JOURNAL_EVENTS = 8
     r.MIN_COMMIT_FRAMES = 3

@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 
 from harvest.classes import load_taxonomy
-from harvest.export import ExportOptions, export_dataset
+from harvest.dataset.export import ExportOptions, export_dataset
+from harvest.dataset.ingest import ingest
 from harvest.geo import EARTH_RADIUS_M, Camera, ground_offset, ground_position
-from harvest.ingest import ingest
-from harvest.record import Recorder, iter_source
+from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from harvest.telemetry import TelemetryError, join_positions, parse_time, read_log
 from tests.helpers import ClusterDetector, write_frames

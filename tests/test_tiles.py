@@ -10,12 +10,12 @@ import pytest
 from PIL import Image
 
 from harvest.classes import load_taxonomy
-from harvest.detect import RawDetections, YoloDetector
 from harvest.geometry import iou_matrix, paired_overlap
-from harvest.merge_geometry import BOX_RULES
-from harvest.record import Recorder, RecordOptions, iter_source
+from harvest.merge.box_rules import BOX_RULES
+from harvest.onboard.detect import RawDetections, YoloDetector
+from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
+from harvest.onboard.tiles import TiledDetector, TileError, tile_windows
 from harvest.store import MissionStore
-from harvest.tiles import TiledDetector, TileError, tile_windows
 from harvest.types import Kind
 
 TAX = load_taxonomy()

@@ -35,7 +35,7 @@ def run(installed, *args):
 
 
 def test_the_installed_package_is_the_wheel_not_the_source_tree(installed):
-    out = run(installed, "-c", "import harvest, harvest.classes as c, harvest.demo_model as d; "
+    out = run(installed, "-c", "import harvest, harvest.classes as c, harvest.model.demo as d; "
                                "print(harvest.__file__); print(c.DEFAULT_CLASSES_FILE); print(d.DEMO_WEIGHTS)")
     assert out.returncode == 0, out.stderr
     site = str(installed[0])

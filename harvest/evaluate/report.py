@@ -1,0 +1,333 @@
+"""``harvest evaluate``: how good a model is on a mission's reviewed frames, and what merging does.
+
+Ground truth is what people made or confirmed on reviewed frames (human boxes, and the merged
+boxes an operator accepted, moved or relabelled: :func:`harvest.dataset.export.label_boxes`); a prediction
+nobody confirmed is never truth, so a model is never scored against its own boxes. Each model runs once per frame at the lowest confidence of the study; every
+other setting filters those predictions, so models and settings are compared on the same boxes.
+
+The report (report.md, report.json, PNG plots) holds:
+
+* per-class P / R (at the mission's conf 0.1, after the 0.8 merge), AP50, AP50-95 (harvest.evaluate.metrics);
+* a confusion matrix (with background) and precision-recall curves;
+* the merge study of the method: for conf in {0.05, 0.1, 0.25, 0.5} and merge threshold in
+  {0.5 .. 0.95}, duplicates per object, recall, precision and objects lost, before and after
+  merging, and the cut-off read from it: the threshold with the fewest duplicates that loses no
+  more than 1 % of the objects the raw predictions found.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harvest.atomic import atomic_write_text
+from harvest.classes import Taxonomy
+from harvest.dataset.export import label_boxes
+from harvest.evaluate.geometry_study import geometry_study, plot_geometry_study
+from harvest.evaluate.metrics import ImageResult, confusion_matrix, evaluate, match_predictions, merge_effect
+from harvest.evaluate.pass_study import pass_study
+from harvest.evaluate.plots import plot_confusion, plot_pr, plot_study
+from harvest.media import read_image
+from harvest.merge.box_rules import DEFAULT_BOX_RULE
+from harvest.merge.filter import merge_boxes
+from harvest.onboard.detect import Detector
+from harvest.onboard.tiles import TiledDetections
+from harvest.store import MissionStore
+from harvest.types import Frame, FrameStatus
+
+CONFS = (0.05, 0.1, 0.25, 0.5)
+THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+MISSION_CONF, MISSION_THRESHOLD = 0.1, 0.8
+MAX_LOSS = 0.01
+
+
+class EvaluateError(RuntimeError):
+    """Nothing to evaluate, or a model that cannot run; the message says why."""
+
+
+@dataclass(frozen=True)
+class EvaluateOptions:
+    """How the models run on the ground-truth frames: whole at ``imgsz``, or tiled (harvest.onboard.tiles)."""
+
+    imgsz: int = 640
+    device: str = "cpu"
+    tile: int | None = None
+    tile_overlap: float = 0.2
+    full_frame: bool = True
+    tile_imgsz: int | None = None
+    merge_box: str = DEFAULT_BOX_RULE
+    tile_batch: int | None = None
+
+    def detectors(self, models) -> dict[str, Detector]:
+        """One detector per weights file, at the study's lowest confidence, as these options run it.
+        DetectorError / TileError name what is wrong."""
+        from harvest.onboard.detect import YoloDetector
+        from harvest.onboard.tiles import check_tile_settings, make_detector
+
+        if self.tile:
+            check_tile_settings(self.tile, self.tile_overlap)
+        return {str(m): make_detector(YoloDetector(m, conf=CONFS[0], imgsz=self.imgsz, device=self.device),
+                                      tile=self.tile, overlap=self.tile_overlap, full_frame=self.full_frame,
+                                      tile_imgsz=self.tile_imgsz, tile_batch=self.tile_batch)
+                for m in models}
+
+    def describe(self) -> dict:
+        tiles = {"tile": self.tile, "overlap": self.tile_overlap, "full_frame": self.full_frame,
+                 "tile_imgsz": self.tile_imgsz or self.tile} if self.tile else None
+        return {"imgsz": self.imgsz, "tiles": tiles, "merge_box": self.merge_box}
+
+
+@dataclass(frozen=True)
+class FramePredictions:
+    gt_boxes: np.ndarray
+    gt_classes: np.ndarray
+    boxes: np.ndarray
+    scores: np.ndarray
+    classes: np.ndarray
+    windows: np.ndarray | None = None  # per raw box, its tile (NaN: full frame); None: untiled
+
+
+def ground_truth(store: MissionStore, taxonomy: Taxonomy) -> list[tuple[Frame, np.ndarray, np.ndarray]]:
+    view = store.view()
+    out = []
+    for frame in view.frames(FrameStatus.REVIEWED):
+        dets = label_boxes(view, frame.frame_id)  # never a prediction nobody confirmed
+        boxes = np.array([d.box for d in dets], dtype=np.float64).reshape(-1, 4)
+        classes = np.array([taxonomy.resolve(d.class_name) for d in dets], dtype=np.int64)
+        out.append((frame, boxes, classes))
+    if not out:
+        raise EvaluateError(f"{store.root.name}: no reviewed frames to use as ground truth")
+    return out
+
+
+def predict_frames(store: MissionStore, frames, detector: Detector, taxonomy: Taxonomy, batch: int = 8,
+                   progress=None) -> list[FramePredictions]:
+    mapping = taxonomy.map_names(detector.names)
+    out = []
+    for start in range(0, len(frames), batch):
+        chunk = frames[start : start + batch]
+        images = [read_image(store.root / f.original).rgb for f, _, _ in chunk]
+        for (_frame, gb, gc), raw in zip(chunk, detector.predict(images), strict=True):
+            ids = [mapping[detector.names[c]] for c in raw.class_ids.tolist()]
+            keep = [k for k, c in enumerate(ids) if c is not None]
+            windows = raw.windows[keep] if isinstance(raw, TiledDetections) else None
+            out.append(FramePredictions(gb, gc, raw.boxes[keep], raw.scores[keep],
+                                        np.array([ids[k] for k in keep], dtype=np.int64), windows))
+        if progress is not None:
+            progress(len(chunk))
+    return out
+
+
+def _filtered(p: FramePredictions, conf: float):
+    m = p.scores >= conf
+    return p.boxes[m], p.scores[m], p.classes[m]
+
+
+def _tiled(p: FramePredictions, conf: float) -> np.ndarray | None:
+    """Which of the boxes at ``conf`` a tile pass found (None: untiled), for the ``tiles`` box."""
+    return None if p.windows is None else ~np.isnan(p.windows[p.scores >= conf, 0])
+
+
+def _merged(p: FramePredictions, conf: float, threshold: float, taxonomy: Taxonomy, box: str = DEFAULT_BOX_RULE):
+    b, s, c = _filtered(p, conf)
+    m = merge_boxes(b, s, c, threshold=threshold, protected=taxonomy.protected_ids, box=box, tiled=_tiled(p, conf))
+    return m.boxes, m.scores, m.class_ids
+
+
+def _pr(preds: list[tuple[np.ndarray, np.ndarray, np.ndarray]], gts) -> tuple[float, float]:
+    """Class-aware precision and recall at IoU 0.5."""
+    tp = n_pred = n_gt = 0
+    for (b, s, c), (gb, gc) in zip(preds, gts, strict=True):
+        t = match_predictions(b, s, c, gb, gc, [0.5])[:, 0]
+        tp += int(t.sum())
+        n_pred += len(b)
+        n_gt += len(gb)
+    return (tp / n_pred if n_pred else 0.0), (tp / n_gt if n_gt else 0.0)
+
+
+def merge_study(preds: list[FramePredictions], taxonomy: Taxonomy, box: str = DEFAULT_BOX_RULE) -> list[dict]:
+    rows = []
+    gts = [(p.gt_boxes, p.gt_classes) for p in preds]
+    for conf in CONFS:
+        before = [_filtered(p, conf) for p in preds]
+        p_before, r_before = _pr(before, gts)
+        for thr in THRESHOLDS:
+            after = [_merged(p, conf, thr, taxonomy, box) for p in preds]
+            eff = merge_effect([(p.gt_boxes, b[0], a[0]) for p, b, a in zip(preds, before, after, strict=True)])
+            p_after, r_after = _pr(after, gts)
+            rows.append({
+                "conf": conf, "threshold": thr, "objects": eff.n_objects,
+                "boxes_before": eff.boxes_before, "boxes_after": eff.boxes_after,
+                "duplicates_per_object_before": eff.duplicates_per_object_before,
+                "duplicates_per_object_after": eff.duplicates_per_object_after,
+                "recall_before": r_before, "recall_after": r_after,
+                "precision_before": p_before, "precision_after": p_after,
+                "found_before": eff.found_before, "found_after": eff.found_after, "objects_lost": eff.lost,
+            })
+    return rows
+
+
+def best_threshold(rows: list[dict], conf: float) -> float | None:
+    """Fewest duplicates per object among thresholds that lose at most 1 % of what raw boxes found."""
+    ok = [r for r in rows if r["conf"] == conf and r["objects_lost"] <= MAX_LOSS * max(1, r["found_before"])]
+    if not ok:
+        return None
+    return min(ok, key=lambda r: (r["duplicates_per_object_after"], -r["threshold"]))["threshold"]
+
+
+def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonomy: Taxonomy, out: Path,
+                    progress=None, options: EvaluateOptions | None = None) -> dict:
+    """Run each detector over the mission's ground-truth frames and write the report (see above)."""
+    frames = ground_truth(store, taxonomy)
+    report = {"mission": store.root.name, "frames": len(frames),
+              "objects": int(sum(len(g) for _, g, _ in frames)), "models": {}}
+    if options is not None:
+        report["inference"] = options.describe()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    slugs = _slugs(list(detectors))
+    for name, det in detectors.items():
+        preds = predict_frames(store, frames, det, taxonomy, progress=progress)
+        box = options.merge_box if options is not None else DEFAULT_BOX_RULE
+        merged = [_merged(p, MISSION_CONF, MISSION_THRESHOLD, taxonomy, box) for p in preds]
+        images = [ImageResult.of(b, s, c, p.gt_boxes, p.gt_classes) for p, (b, s, c) in zip(preds, merged, strict=True)]
+        lowconf = [ImageResult.of(*_merged(p, CONFS[0], MISSION_THRESHOLD, taxonomy, box), p.gt_boxes, p.gt_classes)
+                   for p in preds]
+        table = evaluate(lowconf, taxonomy.names, conf=MISSION_CONF)
+        at_conf = evaluate(images, taxonomy.names, conf=MISSION_CONF)
+        cm = confusion_matrix(images, len(taxonomy), conf=MISSION_CONF)
+        study = merge_study(preds, taxonomy, box)
+        geometry = geometry_study([(p.gt_boxes, *_filtered(p, MISSION_CONF), _tiled(p, MISSION_CONF)) for p in preds],
+                                  threshold=MISSION_THRESHOLD, protected=taxonomy.protected_ids)
+        slug = slugs[name]
+        plot_geometry_study(geometry, out / f"merge_geometry_{slug}.png", name)
+        plot_confusion(cm, taxonomy.names, out / f"confusion_{slug}.png", name)
+        plot_pr(lowconf, taxonomy.names, out / f"pr_{slug}.png", name)
+        plot_study(study, out / f"merge_study_{slug}.png", name)
+        if all(p.windows is not None for p in preds):
+            passes = pass_study([(p.gt_boxes, p.boxes[p.scores >= MISSION_CONF], p.windows[p.scores >= MISSION_CONF])
+                                 for p in preds])
+        else:
+            passes = None
+        report["models"][name] = {
+            "passes": passes,
+            "map50": table.map50, "map50_95": table.map50_95,
+            "precision": at_conf.precision, "recall": at_conf.recall,
+            "classes": [{**r.__dict__, "precision": a.precision, "recall": a.recall}
+                        for r, a in zip(table.rows, at_conf.rows, strict=True)],
+            "confusion": cm.tolist(),
+            "merge_study": study,
+            "merge_box": box,
+            "merge_geometry": geometry,
+            "best_threshold": {str(c): best_threshold(study, c) for c in CONFS},
+        }
+    atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
+    atomic_write_text(out / "report.md", _markdown(report, taxonomy))
+    return report
+
+
+def load_report(folder: Path) -> dict:
+    """The report.json of an evaluation folder (EvaluateError if there is none or it is broken)."""
+    path = Path(folder) / "report.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise EvaluateError(f"{path}: not a readable evaluation report ({exc})") from None
+
+
+def report_blocks(report: dict, taxonomy: Taxonomy) -> list[tuple[str, object]]:
+    """The report as the app shows it: ("markdown", text) and ("images", [file names]) blocks, in
+    the order of report.md (which is the same blocks joined)."""
+    blocks: list[tuple[str, object]] = []
+    for block in _markdown(report, taxonomy).split("\n\n"):
+        if block.startswith("!["):
+            blocks.append(("images", [part.split("(")[1].rstrip(")") for part in block.split(" ") if "](" in part]))
+        elif block.strip():
+            blocks.append(("markdown", block))
+    return blocks
+
+
+def _inference_line(report: dict) -> str:
+    inf = report.get("inference")
+    if not inf:
+        return ""
+    t = inf.get("tiles")
+    if not t:
+        return f"Whole frames at imgsz {inf['imgsz']}. "
+    full = f" plus the full frame at imgsz {inf['imgsz']}" if t["full_frame"] else ""
+    return f"Tiles of {t['tile']} px (overlap {t['overlap']}, imgsz {t['tile_imgsz']}){full}. "
+
+
+def _slug(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in Path(name).stem) or "model"
+
+
+def _slugs(names: list[str]) -> dict[str, str]:
+    """A plot-file name per model, unique: two exports of one model (an FP32 and an FP16 OpenVINO
+    folder, say) share a stem, and the second must not overwrite the first's plots."""
+    out: dict[str, str] = {}
+    for name in names:
+        slug, k = _slug(name), 2
+        while slug in out.values():
+            slug, k = f"{_slug(name)}-{k}", k + 1
+        out[name] = slug
+    return out
+
+
+def _markdown(report: dict, taxonomy: Taxonomy) -> str:
+    lines = [f"# Evaluation of mission `{report['mission']}`", "",
+             f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects "
+             f"(human boxes and confirmed predictions only). {_inference_line(report)}"
+             f"P and R at conf {MISSION_CONF} after the IoS {MISSION_THRESHOLD} merge; AP over all boxes "
+             f"from conf {CONFS[0]}, merged.", ""]
+    names = list(report["models"])
+    lines += ["| model | mAP50 | mAP50-95 | P | R | best merge threshold at conf 0.1 |", "|---|---|---|---|---|---|"]
+    for n in names:
+        m = report["models"][n]
+        lines.append(f"| {n} | {m['map50']:.3f} | {m['map50_95']:.3f} | {m['precision']:.3f} | {m['recall']:.3f} "
+                     f"| {m['best_threshold'][str(MISSION_CONF)]} |")
+    slugs = _slugs(names)
+    for n in names:
+        m = report["models"][n]
+        slug = slugs[n]
+        lines += ["", f"## {n}", "", "| class | gt | pred | P | R | AP50 | AP50-95 |", "|---|---|---|---|---|---|---|"]
+        for r in m["classes"]:
+            lines.append(f"| {r['name']} | {r['n_gt']} | {r['n_pred']} | {r['precision']:.3f} | {r['recall']:.3f} "
+                         f"| {r['ap50']:.3f} | {r['ap50_95']:.3f} |")
+        lines += ["", f"![confusion](confusion_{slug}.png) ![PR](pr_{slug}.png)", "",
+                  "### Merge study", "",
+                  "| conf | threshold | boxes before → after | dup/object before → after | recall before → after "
+                  "| precision before → after | objects lost |", "|---|---|---|---|---|---|---|"]
+        for r in m["merge_study"]:
+            lines.append(
+                f"| {r['conf']} | {r['threshold']} | {r['boxes_before']} → {r['boxes_after']} "
+                f"| {r['duplicates_per_object_before']:.3f} → {r['duplicates_per_object_after']:.3f} "
+                f"| {r['recall_before']:.3f} → {r['recall_after']:.3f} "
+                f"| {r['precision_before']:.3f} → {r['precision_after']:.3f} | {r['objects_lost']} |")
+        if m.get("passes"):
+            ps = m["passes"]
+            lines += ["", f"### Where boxes come from (tiled, conf {MISSION_CONF}, before the merge)", "",
+                      "| objects | found by full frame only | tiles only | both | missed | recall full / tiles / any "
+                      "| duplicates within a pass | across passes | seam fragments |", "|---|---|---|---|---|---|---|---|---|",
+                      f"| {ps['objects']} | {ps['found_full_only']} | {ps['found_tiles_only']} | {ps['found_both']} "
+                      f"| {ps['missed']} | {ps['recall_full']:.3f} / {ps['recall_tiles']:.3f} / {ps['recall_any']:.3f} "
+                      f"| {ps['duplicates_within_pass']} | {ps['duplicates_across_passes']} | {ps['seam_fragments']} |"]
+        if m.get("merge_geometry"):  # reports written before the geometry study have none
+            lines += ["", f"### The merged box's geometry (conf {MISSION_CONF}, IoS {MISSION_THRESHOLD}; this report "
+                      f"uses `{m.get('merge_box', 'enclose')}`)", "",
+                      "| rule | size | objects | found before → after | lost (joined with another object / by the box) "
+                      "| of them near misses (IoU ≥ 0.4) | dup/object | mean IoU of the kept box |",
+                      "|---|---|---|---|---|---|---|---|"]
+            for r in m["merge_geometry"]:
+                why = f" ({r['lost_joined']} / {r['lost_geometry']})" if "lost_joined" in r else ""
+                lines.append(f"| {r['rule']} | {r['size']} | {r['objects']} | {r['found_before']} → {r['found_after']} "
+                             f"| {r['lost']}{why} | {r.get('lost_near', '')} | {r['duplicates_per_object']:.3f} "
+                             f"| {r['mean_iou']:.3f} |")
+            lines += ["", f"![merge geometry](merge_geometry_{slug}.png)"]
+        best = ", ".join(f"conf {c}: {t}" for c, t in m["best_threshold"].items())
+        lines += ["", f"Best cut-off (fewest duplicates, at most 1 % of objects lost): {best}.", "",
+                  f"![merge study](merge_study_{slug}.png)"]
+    return "\n".join(lines) + "\n"

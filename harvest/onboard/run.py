@@ -1,0 +1,173 @@
+"""One ``harvest record`` as a library call: :func:`record` takes a :class:`RecordRun` (what to
+record, into which mission, with which model, telemetry and camera) and :class:`RecordOptions`
+(how), and does what the CLI does: load the model (tiled or whole), check its classes against the
+taxonomy before creating anything, read the flight log, note the camera and the model in the
+mission, record, and note the run. The CLI calls this and only prints; the notebook's example
+records with the Recorder itself, on frames it has just made.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from harvest.classes import Taxonomy, parse_class_map
+from harvest.onboard.notes import note_model, note_run, open_or_create
+from harvest.onboard.recorder import Recorder, RecordOptions, RecordSummary, iter_source
+from harvest.onboard.sources import check_camera
+from harvest.resources import DEMO_WEIGHTS, REAL_WEIGHTS
+from harvest.store import MissionStore
+
+DEFAULT_HFOV_DEG, DEFAULT_PITCH_DEG = 82.0, -90.0
+
+
+@dataclass(frozen=True)
+class RecordRun:
+    source: str  # an image folder, a glob, a video file or a camera index
+    mission_root: Path
+    model: Path | None = None  # None: the bundled demo model
+    device: str = "cpu"
+    class_map: str | None = None  # "person=swimmer,vessel=boat"
+    telemetry: str | None = None  # a .tlog or .bin: frames get the position at their time
+    offset: float = 0.0  # seconds added to frame times before the telemetry join
+    start: str | None = None  # a video's first frame time (ISO 8601)
+    hfov: float | None = None  # camera field of view (degrees)
+    camera_pitch: float | None = None  # degrees, -90 = straight down
+    live: bool = False  # newest frame only (harvest.onboard.live): a camera or stream that may outrun the model
+    max_fps: float | None = None  # with live: at most this many frames a second are taken
+    speed: float = 1.0  # with live and a video file: play it at this many times its frame rate
+    mavlink: str | None = None  # a pymavlink connection: udpin:0.0.0.0:14550, /dev/ttyACM0, tcp:host:port
+    baud: int = 57600  # for a serial MAVLink link
+    imgsz_given: bool = False  # the user chose options.imgsz (a fixed-size export then refuses another size)
+
+
+
+
+def model_path(value: str | Path | None) -> Path:
+    """The weights to load: the given path, else the bundled real-footage model, else the demo model
+    (DetectorError if none is there)."""
+    from harvest.onboard.detect import DetectorError
+
+    if value:
+        return Path(value)
+    for weights in (REAL_WEIGHTS, DEMO_WEIGHTS):
+        if weights.is_file():
+            return weights
+    raise DetectorError(f"{DEMO_WEIGHTS}: the bundled demo model is missing; `make model` rebuilds it")
+
+
+def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
+    """A model card may say how its model records (``recording``: the tile settings it was trained
+    for, and the merged-box rule measured best for it); the tiles apply unless ``--tile`` was given
+    (``--tile 0``: whole frames), the rule unless ``options.merge_box`` names one. An exported model's card
+    (harvest.onboard.detect.card_path) carries the settings of the .pt it came from."""
+    from harvest.merge.box_rules import BOX_RULES, DEFAULT_BOX_RULE
+    from harvest.onboard.detect import source_card
+
+    recording = source_card(weights).get("recording") or {}
+    if options.merge_box is None:
+        box = recording.get("merge_box", DEFAULT_BOX_RULE)
+        if box not in BOX_RULES:
+            from harvest.onboard.detect import DetectorError, card_path
+
+            raise DetectorError(f"{card_path(weights)}: recording.merge_box {box!r} is not a merged-box rule "
+                                f"(one of {', '.join(BOX_RULES)}); fix the card or pass --merge-box")
+        options = replace(options, merge_box=box)
+    if options.tile is not None or not recording.get("tile"):
+        return options
+    return replace(options, tile=int(recording["tile"]), tile_imgsz=recording.get("tile_imgsz"),
+                   tile_overlap=float(recording.get("tile_overlap", options.tile_overlap)))
+
+
+def fit_fixed_size(detector, options: RecordOptions, imgsz_given: bool) -> RecordOptions:
+    """An export that takes one input size (NCNN) runs every pass at that size: the full frame and
+    the tiles. A size the user asked for that it cannot take is an error that says what to do."""
+    from harvest.onboard.detect import DetectorError
+
+    size = getattr(detector, "fixed_imgsz", None)
+    if size is None:
+        return options
+    hint = "export it again with --imgsz N, or record without --imgsz / --tile-imgsz"
+    if imgsz_given and options.imgsz != size:
+        raise DetectorError(f"{detector.path}: exported for imgsz {size} only, --imgsz {options.imgsz} asked; {hint}")
+    if options.tile and options.tile_imgsz not in (None, size):
+        raise DetectorError(f"{detector.path}: exported for imgsz {size} only, --tile-imgsz {options.tile_imgsz} "
+                            f"asked; {hint}")
+    return replace(options, imgsz=size, tile_imgsz=size if options.tile else options.tile_imgsz)
+
+
+def read_track(path: str | Path | None):
+    """A flight log's track (harvest.telemetry.Track), or None without a log."""
+    if not path:
+        return None
+    from harvest.telemetry import read_log
+
+    return read_log(path)
+
+
+def note_camera(store: MissionStore, hfov: float | None = None, pitch: float | None = None) -> None:
+    """The camera goes into the mission once (ground positions of detections need it); given
+    values replace what is there."""
+    if hfov is None and pitch is None and "camera" in store.view().mission:
+        return
+    camera = {"hfov_deg": DEFAULT_HFOV_DEG if hfov is None else hfov,
+              "pitch_deg": DEFAULT_PITCH_DEG if pitch is None else pitch}
+    with store.transaction() as tx:
+        tx.update_mission(camera=camera)
+
+
+def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progress=None,
+           on_problem=None) -> tuple[MissionStore, RecordSummary]:
+    """Record ``run.source`` into ``run.mission_root``. Raises RecordError, DetectorError,
+    StoreError, TelemetryError or TileError, each naming what is wrong; nothing is created before
+    the model, its classes, the tile settings and the flight log have been checked."""
+    from harvest.onboard.detect import YoloDetector
+    from harvest.onboard.tiles import check_tile_settings
+    from harvest.telemetry import parse_time
+
+    live = link = None
+    if run.live:  # opened first: a camera or stream that cannot be opened creates nothing
+        from harvest.onboard.live import LiveSource
+
+        live = LiveSource(run.source, max_fps=run.max_fps, speed=run.speed, max_frames=options.max_frames)
+        options = replace(options, batch=1)  # the newest frame goes straight to the model
+    else:
+        check_camera(run.source)  # before the model loads (it imports OpenCV) and before any mission exists
+    try:
+        weights = model_path(run.model)
+        options = card_settings(weights, options)
+        if options.tile:
+            check_tile_settings(options.tile, options.tile_overlap)
+        base = YoloDetector(weights, conf=options.conf, imgsz=options.imgsz, device=run.device)
+        options = fit_fixed_size(base, options, run.imgsz_given)
+        detector = options.detector(base.with_imgsz(options.imgsz))
+        class_map = parse_class_map(run.class_map)
+        taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
+        track = read_track(run.telemetry)
+        start = parse_time(run.start) if run.start else None
+        store = open_or_create(run.mission_root)
+        note_camera(store, run.hfov, run.camera_pitch)
+        if run.mavlink:  # positions from the flight controller, its raw stream kept beside the mission
+            from harvest.onboard.mavlink_live import MavlinkLink
+
+            track = link = MavlinkLink(run.mavlink, baud=run.baud, tlog=store.root / "mavlink.tlog")
+        recorder = Recorder(store, detector, taxonomy, options, class_map=class_map, track=track, offset=run.offset,
+                            on_problem=on_problem)
+        note_model(store, detector, options)
+        items = live.frames() if live is not None else iter_source(run.source, options.every, options.max_frames, start)
+        summary = recorder.run(items, progress=progress)
+    finally:
+        if live is not None:
+            live.close()
+        if link is not None:
+            link.close()
+    summary.live = live.stats if live is not None else None
+    if link is not None:
+        summary.link = link.state()
+        with store.transaction() as tx:  # the link as it was, for whoever reviews the mission
+            tx.update_mission(links=[*tx.mission.get("links", []), summary.link])
+    summary.model = weights.name
+    # the full-frame size too: a fixed-size export runs at its own size, not the one asked for
+    summary.tiles = {**detector.settings(), "imgsz": options.imgsz} if hasattr(detector, "settings") else None
+    note_run(store, detector, options, run.source, summary)
+    return store, summary
