@@ -5,6 +5,8 @@ Pages only render and call harvest: store queries for reading, harvest.review ac
 
 from __future__ import annotations
 
+import base64
+import mimetypes
 import os
 import sys
 import threading
@@ -17,13 +19,40 @@ ROOT = Path(__file__).resolve().parent.parent
 if (ROOT / "harvest").is_dir() and str(ROOT) not in sys.path:  # `streamlit run app/main.py` from a clone
     sys.path.insert(0, str(ROOT))
 
+from harvest.accounts import LOCAL, AccessDenied, User, authorize  # noqa: E402
 from harvest.classes import TaxonomyError, load_taxonomy  # noqa: E402
 from harvest.media import MediaError  # noqa: E402
 from harvest.review import ReviewError  # noqa: E402
 from harvest.store import MissionStore, StoreError  # noqa: E402
 from harvest.workspace import list_missions, mission_dir, workspace_dir  # noqa: E402
 
-EXPECTED = (StoreError, ReviewError, TaxonomyError, MediaError, OSError, ValueError)
+EXPECTED = (StoreError, ReviewError, TaxonomyError, MediaError, AccessDenied, OSError, ValueError)
+
+
+def current_user() -> User:
+    """Who this session is (app/main.py signed them in before any page runs)."""
+    return st.session_state.get("user") or LOCAL
+
+
+def require(work: str) -> User:
+    """The page's own check of the user's role (hiding a page is not enforcing): stops the page with a
+    message when the role does not allow ``work``."""
+    user = current_user()
+    try:
+        authorize(user, work)
+    except AccessDenied as exc:
+        st.error(str(exc))
+        st.stop()
+    return user
+
+
+def inline_image(container, path: Path, *, caption: str = "") -> None:
+    """An image sent inside the page (a data URL), never through Streamlit's media route, which serves a
+    file by its URL to anyone, logged in or not."""
+    kind = mimetypes.guess_type(path.name)[0] or "image/jpeg"
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    note = f"<div style='font-size:0.8em;color:#666'>{caption}</div>" if caption else ""
+    container.html(f"<img src='data:{kind};base64,{data}' style='width:100%;height:auto' alt=''>{note}")
 
 
 def workspace() -> Path:

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import streamlit as st
-from common import friendly_errors, mission_names, store, taxonomy, workspace
+from common import friendly_errors, inline_image, mission_names, require, store, taxonomy, workspace
 
 from harvest.evaluate.report import (
     EvaluateError,
@@ -23,6 +23,7 @@ st.title("Evaluate")
 
 
 def main() -> None:
+    require("evaluate")
     names = mission_names()
     folder = bundled("models")
     models = sorted(p.name for p in folder.glob("*.pt"))
@@ -60,7 +61,7 @@ def main() -> None:
         if kind == "images":
             for col, img in zip(st.columns(len(content)), content, strict=True):
                 if (folder / img).is_file():
-                    col.image(str(folder / Path(img).name), width="stretch")
+                    inline_image(col, folder / Path(img).name)
         else:
             st.markdown(content)
 

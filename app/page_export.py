@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import streamlit as st
-from common import friendly_errors, mission_names, store, taxonomy, workspace
+from common import friendly_errors, mission_names, require, store, taxonomy, workspace
 
 from harvest.catalog import export_rows
 from harvest.dataset.export import ExportError, ExportOptions, export_dataset
@@ -12,6 +12,7 @@ st.title("Export")
 
 
 def main() -> None:
+    require("export")
     names = mission_names()
     if not names:
         st.info("No missions yet: `harvest demo` or `harvest record FRAMES` make one.")

@@ -4,7 +4,7 @@ together -- the fastest way to fix a class the model keeps confusing."""
 from __future__ import annotations
 
 import streamlit as st
-from common import chosen_mission, friendly_errors, taxonomy
+from common import chosen_mission, current_user, friendly_errors, inline_image, taxonomy
 
 from harvest import review
 from harvest.types import Detection, Provenance, provenance
@@ -42,33 +42,42 @@ def main() -> None:
     bar = st.columns([2, 1, 1, 2])
     target = bar[0].selectbox("Relabel selected as", tax.names, key="gallery_target")
     picked = [d.det_id for d in shown if st.session_state.get(f"pick-{d.det_id}")]
+    user = current_user()
+    seen = st.session_state.get("gallery_seen", [])  # the crops as this page last showed them
+    if message := st.session_state.pop("gallery_message", None):
+        st.warning(message)
     if bar[1].button(f"Relabel {len(picked)}", disabled=not picked, key="gallery_relabel"):
-        review.apply(s, review.relabel, picked, tax.resolve(target), tax)
+        _act(s, review.relabel, picked, tax.resolve(target), tax, user=user, seen=seen)
         _clear(picked)
         st.rerun()
     if bar[2].button(f"Reject {len(picked)}", disabled=not picked, key="gallery_reject"):
-        review.apply(s, review.delete, picked)
+        _act(s, review.delete, picked, user=user, seen=seen)
         _clear(picked)
         st.rerun()
-    if bar[3].button("Undo last", key="gallery_undo"):
-        try:
-            review.apply(s, review.undo)
-        except review.ReviewError as exc:
-            st.warning(str(exc))
-        else:
-            st.rerun()
+    if bar[3].button("Undo my last", key="gallery_undo"):
+        _act(s, review.undo, user=user)
+        st.rerun()
+    st.session_state["gallery_seen"] = shown
 
     for start in range(0, len(shown), COLUMNS):
         cols = st.columns(COLUMNS)
         for col, d in zip(cols, shown[start : start + COLUMNS], strict=False):
             crop = s.root / d.crop if d.crop else None
             if crop is not None and crop.is_file():
-                col.image(str(crop), width="stretch")
+                inline_image(col, crop)
             else:
                 col.caption("(no crop)")
             prov = provenance(d)
             label = f"{d.score:.2f} · {prov}" if prov == Provenance.PREDICTION else str(prov)
             col.checkbox(label, key=f"pick-{d.det_id}")
+
+
+def _act(mission_store, action, *args, **kwargs) -> None:
+    """A review action as this user; a refusal (a role, a stale box) is a message, the page redraws."""
+    try:
+        review.apply(mission_store, action, *args, **kwargs)
+    except (review.ReviewError, review.AccessDenied) as exc:
+        st.session_state["gallery_message"] = str(exc)
 
 
 def _clear(ids) -> None:

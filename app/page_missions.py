@@ -20,6 +20,7 @@ with friendly_errors():
             "mission": m.mission, "frames": m.frames, "reviewed": f"{m.reviewed} / {m.frames}", "raw": m.raw,
             "merged": m.merged, "human": m.human, "skipped": m.skipped,
             "classes": ", ".join(f"{k} {v}" for k, v in m.by_class.items()), "model": m.model or "-",
+            "reviewed by": ", ".join(f"{u} {n}" for u, n in m.reviewers.items()) or "-",
         } for m in missions], hide_index=True, width="stretch")
         for m in missions:
             st.progress(m.reviewed_share, text=f"{m.mission}: {m.reviewed} / {m.frames} frames reviewed")

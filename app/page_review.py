@@ -1,17 +1,22 @@
 """Review: the risk-ordered queue of frames; fix each box, accept the frame, move on.
 
 Reading goes through store queries, writing through harvest.review actions (each one an audit
-event). The frame and the queue position live in the URL (?mission=&frame=), so a reload comes back
-to the same frame.
+event, naming the user). The frame and the queue position live in the URL (?mission=&frame=), so a
+reload comes back to the same frame.
+
+Several reviewers share a mission through claims (harvest.store.claims): each one's queue leaves out
+the frames others are working on, and the frame shown is claimed for this reviewer. Each action says
+which boxes this page showed, so a box someone changed meanwhile is refused, never overwritten.
 """
 
 from __future__ import annotations
 
 import streamlit as st
-from common import chosen_mission, friendly_errors, taxonomy
+from common import chosen_mission, current_user, friendly_errors, taxonomy
 from editor import box_editor
 
 from harvest import review
+from harvest.store.claims import claim_first, held_by_others, read_claims
 from harvest.types import FrameStatus, provenance
 from harvest.viz import legend_html
 
@@ -20,15 +25,21 @@ STATUS_FILTERS = {"to review": FrameStatus.PENDING.value, "reviewed": FrameStatu
 st.title("Review")
 
 
-def act(mission_store, action, *args) -> None:
-    """Run a review action; problems show as a message, and the page redraws from the store."""
+def act(mission_store, shown: tuple, action, *args) -> None:
+    """Run a review action as this user on ``shown`` (the frame id and boxes this page showed when the
+    user acted); a refusal (a role, a box someone changed meanwhile) shows as a message, and the page
+    redraws from the store."""
+    shown_frame, boxes = shown
+    frame_id = st.query_params.get("frame")
     try:
-        review.apply(mission_store, action, *args)
-    except review.ReviewError as exc:
+        review.apply(mission_store, action, *args, user=current_user(),
+                     seen=boxes if shown_frame == frame_id else [])
+    except (review.ReviewError, review.AccessDenied) as exc:
         st.session_state["review_message"] = str(exc)
 
 
 def main() -> None:
+    shown = st.session_state.get("review_seen", (None, []))  # the last run's boxes: what the user acted on
     chosen = chosen_mission()
     if chosen is None:
         return
@@ -40,8 +51,12 @@ def main() -> None:
     status = STATUS_FILTERS[st.session_state.get("status_filter", "to review")]
     cls = st.session_state.get("class_filter", "all classes")
     queue = review.review_queue(view, tax, cls=None if cls == "all classes" else cls, status=status)
+    user = current_user()
+    others = held_by_others(read_claims(s), user.name)
+    queue = [q for q in queue if q.frame_id not in others]  # frames others are working on
     counts = view.counts()
-    st.caption(f"{counts['reviewed']} of {counts['frames']} frames reviewed · {len(queue)} in this queue")
+    st.caption(f"{counts['reviewed']} of {counts['frames']} frames reviewed · {len(queue)} in this queue"
+               + (f" · {len(others)} with other reviewers" if others else ""))
     if message := st.session_state.pop("review_message", None):
         st.warning(message)
     if not queue:
@@ -51,6 +66,12 @@ def main() -> None:
     ids = [q.frame_id for q in queue]
     wanted = st.query_params.get("frame")
     pos = ids.index(wanted) if wanted in ids else min(st.session_state.get("queue_pos", 0), len(ids) - 1)
+    if user.may("review"):  # claim it; someone may have claimed it a moment ago: then the next free one
+        claimed = claim_first(s, user.name, ids[pos:] + ids[:pos])
+        if claimed is None:
+            st.info("Every frame left in this queue is with another reviewer.")
+            return
+        pos = ids.index(claimed)
     item = queue[pos]
     frame = view.frame(item.frame_id)
     st.query_params["frame"] = item.frame_id
@@ -65,13 +86,14 @@ def main() -> None:
         st.rerun()
     nav[2].progress((pos + 1) / len(ids), text=f"frame {pos + 1} of {len(ids)} · {item.reason}")
     if nav[3].button("Undo", width="stretch", key="undo"):
-        act(s, review.undo, item.frame_id)
+        act(s, shown, review.undo, item.frame_id)
         st.rerun()
     if nav[4].button("Accept frame", type="primary", width="stretch", key="accept"):
-        act(s, review.accept_frame, item.frame_id)
+        act(s, shown, review.accept_frame, item.frame_id)
         st.rerun()
 
     boxes = sorted(review.open_boxes(view, item.frame_id), key=lambda d: -float(d.score))  # list order
+    st.session_state["review_seen"] = (item.frame_id, boxes)  # what the next action was made on
     raw = view.detections(item.frame_id, kind="raw") if st.session_state.get("show_raw") else []
     left, right = st.columns([7, 3])
     with left:
@@ -88,13 +110,13 @@ def main() -> None:
         if kind == "select":
             st.session_state["selected"] = action.get("det_id")
         elif kind == "relabel":
-            act(s, review.relabel, action["det_id"], int(action["class_id"]), tax)
+            act(s, shown, review.relabel, action["det_id"], int(action["class_id"]), tax)
         elif kind == "move":
-            act(s, review.move, action["det_id"], action["box"])
+            act(s, shown, review.move, action["det_id"], action["box"])
         elif kind == "add":
-            act(s, review.add_box, item.frame_id, action["box"], int(action["class_id"]), tax)
+            act(s, shown, review.add_box, item.frame_id, action["box"], int(action["class_id"]), tax)
         elif kind == "delete":
-            act(s, review.delete, action["det_id"])
+            act(s, shown, review.delete, action["det_id"])
         if kind != "select":
             st.rerun()
 
@@ -115,16 +137,17 @@ def main() -> None:
                              format_func=lambda i: tax.names[i], label_visibility="collapsed",
                              on_change=_relabel_from_select, args=(s, d.det_id))
             if row[2].button(":material/delete:", key=f"del-{d.det_id}", help="delete (reject) this box"):
-                act(s, review.delete, d.det_id)
+                act(s, shown, review.delete, d.det_id)
                 st.rerun()
             if len(d.members) > 1 and row[3].button(":material/call_split:", key=f"split-{d.det_id}",
                                                                  help="split the merge back into its raw boxes"):
-                act(s, review.split, d.det_id)
+                act(s, shown, review.split, d.det_id)
                 st.rerun()
 
 
 def _relabel_from_select(mission_store, det_id: str) -> None:
-    act(mission_store, review.relabel, det_id, int(st.session_state[f"cls-{det_id}"]), taxonomy())
+    act(mission_store, st.session_state.get("review_seen", (None, [])), review.relabel, det_id,
+        int(st.session_state[f"cls-{det_id}"]), taxonomy())
 
 
 with friendly_errors():

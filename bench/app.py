@@ -23,6 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from harvest.accounts import LOCAL  # noqa: E402
 from harvest.store import MissionStore  # noqa: E402
 from harvest.synth import labelled_scene  # noqa: E402
 from harvest.types import Detection, Frame, Kind  # noqa: E402
@@ -79,7 +80,7 @@ def edit_times(workspace: Path, mission: str, boats: list[str], runs: int) -> li
     for k in range(runs):
         det_id = boats[(k * 7919) % len(boats)]
         t0 = time.perf_counter()
-        review.apply(store, review.relabel, det_id, ship, taxonomy)
+        review.apply(store, review.relabel, det_id, ship, taxonomy, user=LOCAL)
         at.run()
         times.append(time.perf_counter() - t0)
     assert not at.exception, at.exception

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from harvest.accounts import LOCAL
 from harvest.evaluate.metrics import one_to_one
 
 MATCH_IOU, MOVE_IOU = 0.5, 0.1
@@ -83,14 +84,14 @@ def review_mission(store, truth: dict, taxonomy) -> list[dict]:
         plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
         ids = [d.det_id for d in dets]
         for p, g in plan["relabel"]:
-            review.apply(store, review.relabel, ids[p], int(gt_classes[g]), taxonomy)
+            review.apply(store, review.relabel, ids[p], int(gt_classes[g]), taxonomy, user=LOCAL)
         for p, g in plan["move"]:
-            review.apply(store, review.move, ids[p], gt_boxes[g].tolist())
+            review.apply(store, review.move, ids[p], gt_boxes[g].tolist(), user=LOCAL)
         if plan["delete"]:
-            review.apply(store, review.delete, [ids[p] for p in plan["delete"]])
+            review.apply(store, review.delete, [ids[p] for p in plan["delete"]], user=LOCAL)
         for g in plan["add"]:
-            review.apply(store, review.add_box, fid, gt_boxes[g].tolist(), int(gt_classes[g]), taxonomy)
-        review.apply(store, review.accept_frame, fid)
+            review.apply(store, review.add_box, fid, gt_boxes[g].tolist(), int(gt_classes[g]), taxonomy, user=LOCAL)
+        review.apply(store, review.accept_frame, fid, user=LOCAL)
         rows.append({"frame_id": fid, **plan["counts"], "corrections": sum(plan["counts"][k] for k in KINDS),
                      "boxes": len(dets), "objects": len(gt_boxes)})
     return rows

@@ -44,6 +44,7 @@ if not os.environ.get("PYTHONPATH"):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from harvest import review  # noqa: E402
+from harvest.accounts import LOCAL  # noqa: E402
 from harvest.classes import load_taxonomy  # noqa: E402
 from harvest.dataset.export import ExportOptions, export_dataset  # noqa: E402
 from harvest.dataset.ingest import ingest  # noqa: E402
@@ -137,7 +138,7 @@ def time_actions(root: Path, det_ids: list[str], taxonomy, count: int) -> tuple[
     edits, seen = [], []
     for det_id in picks:
         t0 = time.perf_counter()
-        review.apply(app, review.relabel, det_id, ship, taxonomy)
+        review.apply(app, review.relabel, det_id, ship, taxonomy, user=LOCAL)
         t1 = time.perf_counter()
         got = other.view().detection(det_id)
         t2 = time.perf_counter()

@@ -6,6 +6,7 @@ on POSIX and Windows), and fsync the folder so the rename survives a power cut.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 from pathlib import Path
@@ -15,19 +16,24 @@ FILE_MODE = 0o666
 _counter = itertools.count()
 
 
-def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True) -> Path:
+def atomic_write_bytes(path: str | Path, data: bytes, *, fsync: bool = True, mode: int | None = None) -> Path:
     """Replace ``path`` with ``data`` atomically, creating the parent folder if needed.
 
     ``fsync=False`` keeps the rename atomic but leaves flushing to the caller: the recorder writes
     many images that way and calls :func:`sync_all` once before committing the log that names them.
+    ``mode`` (0o600 for the accounts) is set on the file before it takes the name, so the contents are
+    never readable by others, not even for a moment.
     """
     path = Path(path)
     try:
-        fd, tmp = _open_temp(path)
+        fd, tmp = _open_temp(path, FILE_MODE if mode is None else mode)
     except OSError as exc:  # no inode or no room for the temp file
         raise naming(exc, path) from exc
     try:
         with os.fdopen(fd, "wb") as fh:
+            if mode is not None:
+                with contextlib.suppress(OSError):  # exFAT / FAT keep no modes: the caller checks
+                    os.fchmod(fh.fileno(), mode)  # whatever the umask
             fh.write(data)
             fh.flush()
             if fsync:
@@ -52,7 +58,7 @@ def naming(exc: OSError, path: str | Path) -> OSError:
     return OSError(exc.errno, exc.strerror or str(exc), str(path))
 
 
-def _open_temp(path: Path) -> tuple[int, str]:
+def _open_temp(path: Path, mode: int = FILE_MODE) -> tuple[int, str]:
     """A new temp file beside ``path`` (same file system, so the rename is atomic), created exclusively.
 
     Cheaper than tempfile.mkstemp, which matters when a recorder writes thousands of small crops.
@@ -60,7 +66,7 @@ def _open_temp(path: Path) -> tuple[int, str]:
     for attempt in range(100):
         tmp = str(path.parent / f".{path.name}.{os.getpid()}.{next(_counter)}.tmp")
         try:
-            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, FILE_MODE), tmp
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode), tmp
         except FileExistsError:
             continue
         except FileNotFoundError:
@@ -91,8 +97,8 @@ def sync_all() -> None:
     os.sync()
 
 
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
+def atomic_write_text(path: str | Path, text: str, *, mode: int | None = None) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"), mode=mode)
 
 
 def _fsync_dir(folder: Path) -> None:

@@ -9,6 +9,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from harvest.accounts import reviewed_by
 from harvest.store import StoreError
 from harvest.workspace import list_missions
 
@@ -25,6 +26,7 @@ class MissionRow:
     skipped: int
     reviewed: int
     by_class: dict[str, int] = field(default_factory=dict)
+    reviewers: dict[str, int] = field(default_factory=dict)  # frames each user accepted (harvest.accounts)
 
     @property
     def reviewed_share(self) -> float:
@@ -49,7 +51,7 @@ def mission_rows(workspace: Path) -> tuple[list[MissionRow], list[str]]:
         rows.append(MissionRow(
             mission=store.root.name, path=str(store.root.resolve()), model=Path(model).name or None,
             frames=c["frames"], raw=c["raw"], merged=c["merged"], human=c["human"], skipped=c["skipped"],
-            reviewed=c["reviewed"], by_class=dict(c["by_class"]),
+            reviewed=c["reviewed"], by_class=dict(c["by_class"]), reviewers=reviewed_by(view.events()),
         ))
     return rows, problems
 

@@ -3,6 +3,10 @@
     from harvest.notebook import review, gallery
     review("demo", workspace="datasets")          # the risk-ordered queue, one frame at a time
     gallery("demo", cls="boat")                    # crops of one class, bulk relabel / reject
+    review("demo", user="alice")                   # a workspace with accounts: who you are
+
+The notebook reads and writes the mission files directly, so ``user`` is for attribution only (the
+events name it, and its role applies): it protects nothing from someone who has the files.
 
 The box drawing is jupyter-bbox-widget (anywidget-based: JupyterLab, Notebook 7, VS Code): select,
 move, resize, draw, delete boxes and pick their class (its number keys choose the label). Every
@@ -23,6 +27,7 @@ from jupyter_bbox_widget import BBoxWidget
 from PIL import Image, ImageDraw
 
 from harvest import review as actions
+from harvest.accounts import acting_user
 from harvest.classes import load_taxonomy
 from harvest.media import open_upright
 from harvest.store import MissionStore
@@ -43,7 +48,8 @@ class ReviewWidget:
     """The queue of a mission in a notebook; ``.widget`` is what is shown."""
 
     def __init__(self, mission: str, workspace: str | Path | None = None, *, cls: str | None = None,
-                 status: str | None = "pending", classes_file: str | Path | None = None):
+                 status: str | None = "pending", classes_file: str | Path | None = None, user: str | None = None):
+        self.user = acting_user(workspace_dir(workspace), user)
         self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
         self.taxonomy = load_taxonomy(classes_file)
         self.cls, self.status = cls, status
@@ -51,6 +57,7 @@ class ReviewWidget:
         self.pos = 0
         self._scale = 1.0
         self._ids: list[str | None] = []
+        self._seen: list = []  # the boxes as this widget last showed them (harvest.review.apply's stale check)
         self._syncing = False
         self.bbox = BBoxWidget(classes=self.taxonomy.names, colors=[c.colour for c in self.taxonomy.classes],
                                hide_buttons=False)
@@ -97,10 +104,13 @@ class ReviewWidget:
 
     def _do(self, action, *args) -> None:
         try:
-            actions.apply(self.store, action, *args)
+            change = actions.apply(self.store, action, *args, user=self.user, seen=self._seen)
             self.message.value = ""
         except actions.ReviewError as exc:
             self.message.value = f"<span style='color:#b00'>{exc}</span>"
+        else:  # what this widget changed itself is what it has seen now (a refused edit leaves it)
+            put = {d.det_id: d for d in change.put}
+            self._seen = [put.pop(d.det_id, d) for d in self._seen] + list(put.values())
 
     # --- drawing -------------------------------------------------------------------------------------
     def _render(self) -> None:
@@ -130,6 +140,7 @@ class ReviewWidget:
         finally:
             self._syncing = False
         self._ids = [d.det_id for d in boxes]
+        self._seen = boxes
         self.header.value = (f"<b>{view.name}</b> · frame {self.pos + 1} of {len(self.queue)} · "
                              f"{reviewed} of {view.counts()['frames']} reviewed · {len(boxes)} boxes")
 
@@ -189,7 +200,8 @@ class GalleryWidget:
     """Crops of one class; tick several, relabel or reject them together."""
 
     def __init__(self, mission: str, cls: str, workspace: str | Path | None = None, *, limit: int = 60,
-                 classes_file: str | Path | None = None):
+                 classes_file: str | Path | None = None, user: str | None = None):
+        self.user = acting_user(workspace_dir(workspace), user)
         self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
         self.taxonomy = load_taxonomy(classes_file)
         self.cls = self.taxonomy.name(self.taxonomy.resolve(cls))
@@ -209,7 +221,7 @@ class GalleryWidget:
         view = self.store.view()
         dets = sorted((d for d in actions.open_boxes(view) if d.class_name == self.cls),
                       key=lambda d: float(d.score))[: self.limit]
-        cells, self.ticks = [], {}
+        cells, self.ticks, self._shown = [], {}, dets
         for d in dets:
             crop = self.store.root / d.crop if d.crop else None
             img = w.Image(value=crop.read_bytes(), format="jpeg", width=140) if crop and crop.is_file() else w.HTML("(no crop)")
@@ -225,14 +237,21 @@ class GalleryWidget:
     def relabel_ticked(self, class_name: str) -> None:
         ids = self.ticked()
         if ids:
-            actions.apply(self.store, actions.relabel, ids, self.taxonomy.resolve(class_name), self.taxonomy)
+            self._do(actions.relabel, ids, self.taxonomy.resolve(class_name), self.taxonomy)
         self._render()
 
     def reject_ticked(self) -> None:
         ids = self.ticked()
         if ids:
-            actions.apply(self.store, actions.delete, ids)
+            self._do(actions.delete, ids)
         self._render()
+
+    def _do(self, action, *args) -> None:
+        try:
+            actions.apply(self.store, action, *args, user=self.user, seen=self._shown)
+            self.message.value = ""
+        except actions.ReviewError as exc:
+            self.message.value = f"<span style='color:#b00'>{exc}</span>"
 
     def _ipython_display_(self):
         from IPython.display import display

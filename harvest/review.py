@@ -6,6 +6,15 @@ audit event holding the records before and after. :func:`apply` runs one under t
 so the app, the notebook and the CLI all write the same store the same way, and any correction can
 be undone (the undo is itself an event) and audited.
 
+:func:`apply` takes the user (harvest.accounts.User) and is where the rules of a team are kept:
+
+* the role is checked (a viewer changes nothing), whatever page or script asks;
+* every event names its user, and the model and merge rule of the run that recorded its frames, so a
+  correction can be traced to the model that caused it;
+* **no silent overwrite**: given what the page showed (``seen``), an action on a box that someone
+  changed since is refused with a :class:`StaleEdit` naming who changed it;
+* undo takes back the user's own last action, through the same check.
+
 The review queue puts the riskiest frames first: merges that joined a protected class (a swimmer
 with something else) before merges whose members disagreed on the class, before low scores.
 """
@@ -13,10 +22,12 @@ with something else) before merges whose members disagreed on the class, before 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 
+from harvest.accounts import AccessDenied, User, authorize, event_user
 from harvest.classes import Taxonomy
+from harvest.onboard.notes import recorded_by
 from harvest.store import MissionStore, MissionView, StoreError
 from harvest.store.mission import utc_now
 from harvest.store.segments import open_summary
@@ -28,6 +39,11 @@ EDITABLE = (Kind.MERGED, Kind.HUMAN)
 
 class ReviewError(ValueError):
     """The action does not apply (unknown box, bad class, nothing to undo); nothing was changed."""
+
+
+class StaleEdit(ReviewError):
+    """Someone else changed a box after this page read it; nothing was changed, and the page should
+    show the box as it is now."""
 
 
 @dataclass(frozen=True)
@@ -176,14 +192,22 @@ def accept_frame(view: MissionView, frame_id: str) -> Change:
                    event={**change.event, "frame_id": frame_id, "frame_ids": [frame_id]})
 
 
-def undo(view: MissionView, frame_id: str | None = None) -> Change:
-    """Revert the latest action that is not undone yet (of one frame, when given)."""
+def undo(view: MissionView, frame_id: str | None = None, *, by: str | None = None) -> Change:
+    """Revert the latest action that is not undone yet (of one frame, when given; of user ``by``, when
+    given: :func:`apply` passes its user, so undo takes back the user's own last action). Refused with a
+    StaleEdit when someone changed one of its boxes since: undoing would overwrite their change."""
     for event in view.events_newest_first():
         if event.get("action") == "undo" or event.get("undone_by"):
             continue
         if frame_id is not None and frame_id not in event.get("frame_ids", []):
             continue
+        if by is not None and event_user(event) != by:
+            continue
         before, after = event.get("before", {}), event.get("after", {})
+        for det_id, doc in after.items():
+            now = view.detection(det_id)
+            if (now.to_doc() if now is not None else None) != doc:
+                raise _stale(view, det_id, now, "since your action, so undoing it would overwrite that")
         try:
             put = tuple(Detection.from_doc(doc) for doc in before.values() if doc is not None)
         except (KeyError, TypeError, ValueError) as exc:
@@ -195,18 +219,52 @@ def undo(view: MissionView, frame_id: str | None = None) -> Change:
                     undoes=event["event_id"])
         return Change("undo", tuple(event.get("frame_ids", [])), put=put, remove=remove, frames=frames, event=ev,
                       undoes=event["event_id"])
-    raise ReviewError("nothing to undo" + (f" on frame {frame_id}" if frame_id else ""))
+    raise ReviewError("nothing to undo" + (f" on frame {frame_id}" if frame_id else "")
+                      + (f" by {by}" if by is not None else ""))
 
 
 # --- running actions ------------------------------------------------------------------------------
 
 
-def apply(store: MissionStore, action: Callable[..., Change], *args, **kwargs) -> Change:
-    """Run ``action(view, *args)`` on the latest state under the lock and commit its change."""
+def apply(store: MissionStore, action: Callable[..., Change], *args, user: User,
+          seen: Iterable[Detection] | None = None, **kwargs) -> Change:
+    """Run ``action(view, *args)`` as ``user`` on the latest state under the lock and commit its change.
+
+    AccessDenied when the user's role may not review. ``seen``: the boxes the caller showed the user
+    (the page's, the notebook's); when one the action changes differs from what was shown, or was not
+    shown at all, nothing is changed and StaleEdit names who changed it."""
+    authorize(user, "review")
     with store.transaction() as tx:
+        if action is undo:
+            kwargs["by"] = user.name
         change = action(tx, *args, **kwargs)
+        if seen is not None and action is not undo:  # undo checks its boxes against its own event
+            _check_seen(tx, change, {d.det_id: d.to_doc() for d in seen})
+        runs = {fid: recorded_by(tx.mission, f.recorded_at) for fid in change.frame_ids
+                if (f := tx.frame(fid)) is not None and f.predicted}
+        change = replace(change, event={**change.event, "user": user.name,
+                                        "recorded_by": {fid: run for fid, run in runs.items() if run}})
         tx.apply_change(change)
     return change
+
+
+def _check_seen(view: MissionView, change: Change, seen: dict[str, dict]) -> None:
+    """Every box the change alters must be as the user saw it; accepting a frame vouches for all of its
+    boxes, so all of them must be."""
+    current = {det_id: doc for det_id, doc in change.event.get("before", {}).items() if doc is not None}
+    if change.action == "accept":
+        for fid in change.frame_ids:
+            current.update({d.det_id: d.to_doc() for d in open_boxes(view, fid)})
+    for det_id, doc in current.items():
+        if seen.get(det_id) != doc:
+            raise _stale(view, det_id, view.detection(det_id), "after this page read it")
+
+
+def _stale(view: MissionView, det_id: str, now: Detection | None, when: str) -> StaleEdit:
+    last = next((e for e in view.events_newest_first() if det_id in e.get("after", {})), None)
+    who = f"{event_user(last)} at {last.get('at', '?')}" if last else "another process"
+    what = f"{now.class_name} box {det_id[:8]}" if now is not None else f"box {det_id[:8]}"
+    return StaleEdit(f"the {what} was changed by {who} {when}; nothing was changed, and it is shown as it is now")
 
 
 # --- the queue ------------------------------------------------------------------------------------
@@ -286,6 +344,6 @@ def open_boxes(view: MissionView, frame_id: str | None = None) -> list[Detection
 
 
 __all__ = [
-    "Change", "ReviewError", "QueueItem", "StoreError", "accept_frame", "add_box", "apply", "delete",
-    "move", "open_boxes", "relabel", "review_queue", "split", "undo",
+    "AccessDenied", "Change", "ReviewError", "QueueItem", "StaleEdit", "StoreError", "accept_frame", "add_box",
+    "apply", "delete", "event_user", "move", "open_boxes", "relabel", "review_queue", "split", "undo",
 ]

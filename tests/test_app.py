@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 from streamlit.testing.v1 import AppTest
 
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
@@ -134,13 +135,14 @@ def test_evaluate_page_shows_a_report(workspace, tmp_path):
 
     store = mission(workspace)
     for f in store.view().frames():
-        review.apply(store, review.accept_frame, f.frame_id)
+        review.apply(store, review.accept_frame, f.frame_id, user=LOCAL)
     evaluate_models(store, {"stand-in": ClusterDetector()}, TAX, workspace / "evaluations" / "flight1")
     at = run("page_evaluate.py")
     assert not at.exception, at.exception
     text = "\n".join(m.value for m in at.markdown)
     assert "Evaluation of mission `flight1`" in text and "Merge study" in text
-    assert len(at.get("image")) >= 1
+    assert not at.get("image")  # never through Streamlit's media route, which serves anyone with the URL
+    assert any("data:image/png;base64," in h.proto.body for h in at.get("html"))  # the plots, inline
 
 
 def test_large_frames_go_to_the_editor_scaled_and_boxes_stay_in_frame_pixels(tmp_path):
@@ -167,7 +169,7 @@ def test_export_and_evaluate_pages_take_tile_settings(workspace):
 
     store = mission(workspace)
     for f in store.view().frames():
-        review.apply(store, review.accept_frame, f.frame_id)
+        review.apply(store, review.accept_frame, f.frame_id, user=LOCAL)
     at = run("page_export.py")
     at.toggle(key="export_tiled").set_value(True).run()
     at.number_input(key="export_tile").set_value(64).run()

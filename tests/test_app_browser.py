@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
@@ -204,7 +205,7 @@ def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, tm
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(frames)))
     frame = store.view().frames()[0]
     human_class = TAX.resolve("swimmer")
-    review.apply(store, review.add_box, frame.frame_id, [150, 760, 450, 1000], human_class, TAX)
+    review.apply(store, review.add_box, frame.frame_id, [150, 760, 450, 1000], human_class, TAX, user=LOCAL)
     prediction = max(store.view().detections(frame.frame_id, kind="merged"),
                      key=lambda d: (d.box[2] - d.box[0]) * (d.box[3] - d.box[1]))
     colour = {c.name: c.colour for c in TAX.classes}

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from harvest import review
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.dataset.export import ExportError, ExportOptions, export_dataset
 from harvest.onboard.recorder import Recorder, iter_source
@@ -39,9 +40,9 @@ def tree(root: Path) -> dict[str, bytes]:
 def test_only_reviewed_frames_by_default_and_pseudo_labels_on_request(recorded, tmp_path):
     frames = [f.frame_id for f in recorded.view().frames()]
     for fid in frames[:2]:
-        review.apply(recorded, review.accept_frame, fid)
+        review.apply(recorded, review.accept_frame, fid, user=LOCAL)
     lone = next(d for d in recorded.view().detections(frames[0], kind="merged") if len(d.members) == 1)
-    review.apply(recorded, review.delete, lone.det_id)
+    review.apply(recorded, review.delete, lone.det_id, user=LOCAL)
     s = export_dataset([recorded], tmp_path / "e1", TAX)
     assert sum(s.images.values()) == 2 and s.boxes == 3 and s.pseudo == 0  # the rejected box is out
     manifest = json.loads((tmp_path / "e1" / "manifest.json").read_text())
@@ -90,7 +91,7 @@ def test_empty_selection_and_unknown_classes_are_clear_errors(recorded, tmp_path
     with pytest.raises(ExportError, match="none is reviewed"):
         export_dataset([recorded], tmp_path / "x", TAX)
     fid = recorded.view().frames()[0].frame_id
-    review.apply(recorded, review.accept_frame, fid)
+    review.apply(recorded, review.accept_frame, fid, user=LOCAL)
     with recorded.transaction() as tx:  # a class that the taxonomy does not know (an old log, say)
         det = tx.detections(fid, kind="merged")[0]
         tx.apply_change(review.Change("test", (fid,), put=(replace(det, class_name="jetski"),),
@@ -168,7 +169,7 @@ def test_train_and_evaluate_refuse_a_weights_file_that_is_not_a_model(recorded, 
 
 def test_a_one_frame_export_still_has_a_train_split_the_trainer_can_read(recorded, tmp_path):
     fid = recorded.view().frames()[0].frame_id
-    review.apply(recorded, review.accept_frame, fid)
+    review.apply(recorded, review.accept_frame, fid, user=LOCAL)
     s = export_dataset([recorded], tmp_path / "one", TAX)
     assert s.images == {"train": 1}
     data = __import__("yaml").safe_load((tmp_path / "one" / "data.yaml").read_text())
@@ -193,7 +194,7 @@ def test_a_frame_in_several_missions_is_exported_once_and_differing_labels_are_l
         ingest(src, ws / name, TAX, **SDS)
     second = MissionStore.open(ws / "second")
     moved = second.view().detections(kind="human")[0]
-    review.apply(second, review.move, moved.det_id, [v + 5 for v in moved.box])
+    review.apply(second, review.move, moved.det_id, [v + 5 for v in moved.box], user=LOCAL)
     unreviewed = MissionStore.create(ws / "unreviewed")
     Recorder(unreviewed, ClusterDetector(), TAX).run(iter_source(str(src / "images")))
     stores = {n: MissionStore.open(ws / n) for n in ("first", "second", "unreviewed")}

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.dataset.export import ExportError, ExportOptions, export_dataset
 from harvest.dataset.export_tiles import clip_to_window
@@ -129,7 +130,7 @@ def test_unreviewed_frames_are_flagged_pseudo_even_without_predictions(tmp_path)
     store = MissionStore.create(tmp_path / "ws" / "missions" / "m")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
     empty = store.view().frames()[0].frame_id
-    review.apply(store, review.delete, [d.det_id for d in review.open_boxes(store.view(), empty)])
+    review.apply(store, review.delete, [d.det_id for d in review.open_boxes(store.view(), empty)], user=LOCAL)
     export_dataset([store], tmp_path / "e", TAX, ExportOptions(include_unreviewed=True))
     manifest = json.loads((tmp_path / "e" / "manifest.json").read_text())
     flags = {f["frame_id"]: (f["pseudo_labels"], len(f["detections"])) for f in manifest["files"]}

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from harvest import review
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy, parse_class_map
 from harvest.dataset.export import ExportError, ExportOptions, export_dataset
 from harvest.dataset.ingest import ingest
@@ -118,15 +119,15 @@ def test_a_prediction_accepted_in_review_becomes_a_label(ingest_then_record, tmp
     pending = _pending_predictions(store)
     moved, relabelled = pending[0], pending[1]
     x1, y1, x2, y2 = moved.box
-    review.apply(store, review.move, moved.det_id, [x1 + 1, y1, x2 + 1, y2])
+    review.apply(store, review.move, moved.det_id, [x1 + 1, y1, x2 + 1, y2], user=LOCAL)
     other = next(i for i, n in enumerate(TAX.names) if n != relabelled.class_name)
-    review.apply(store, review.relabel, relabelled.det_id, other, TAX)
+    review.apply(store, review.relabel, relabelled.det_id, other, TAX, user=LOCAL)
     summary = export_dataset([store], tmp_path / "export", TAX)
     assert summary.boxes == HUMAN_BOXES + 2
     truth = ground_truth(store, TAX)
     assert sum(len(boxes) for _, boxes, _ in truth) == HUMAN_BOXES + 2
-    review.apply(store, review.undo)
-    review.apply(store, review.undo)
+    review.apply(store, review.undo, user=LOCAL)
+    review.apply(store, review.undo, user=LOCAL)
     assert sum(len(b) for _, b, _ in ground_truth(store, TAX)) == HUMAN_BOXES
 
 

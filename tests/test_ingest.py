@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harvest.accounts import LOCAL
 from harvest.classes import TaxonomyError, load_taxonomy
 from harvest.dataset.ingest import IngestError, ingest
 from harvest.media import sha256_bytes
@@ -313,15 +314,15 @@ def test_a_bulk_action_over_several_frames_comes_along_and_can_be_undone_in_the_
     view = store.view()
     frames = [f.frame_id for f in view.frames()][:2]
     boxes = [next(d for d in view.detections(f, kind="merged")) for f in frames]
-    review.apply(store, review.relabel, [b.det_id for b in boxes], taxonomy.resolve("garbage"), taxonomy)
-    review.apply(store, review.delete, boxes[0].det_id)
+    review.apply(store, review.relabel, [b.det_id for b in boxes], taxonomy.resolve("garbage"), taxonomy, user=LOCAL)
+    review.apply(store, review.delete, boxes[0].det_id, user=LOCAL)
     target = tmp_path / "ws" / "copy"
     ingest(src, target, taxonomy)
     copy = MissionStore.open(target)
     assert [e["action"] for e in copy.view().events()] == ["relabel", "delete"]
     ingest(src, target, taxonomy)  # again: nothing doubles
     assert len(copy.view().events()) == 2
-    review.apply(copy, review.undo)  # the delete
-    review.apply(copy, review.undo)  # the bulk relabel, across both frames
+    review.apply(copy, review.undo, user=LOCAL)  # the delete
+    review.apply(copy, review.undo, user=LOCAL)  # the bulk relabel, across both frames
     after = copy.view()
     assert [after.detection(b.det_id).class_name for b in boxes] == [b.class_name for b in boxes]

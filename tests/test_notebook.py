@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.notebook import gallery, review
 from harvest.onboard.recorder import Recorder, iter_source
@@ -67,7 +68,7 @@ def test_accept_undo_next_previous_and_the_app_sees_the_same_store(ws):
     from harvest import review as actions
 
     det = actions.open_boxes(open_store(ws).view(), r.frame_id)[0]
-    actions.apply(open_store(ws), actions.relabel, det.det_id, TAX.resolve("garbage"), TAX)
+    actions.apply(open_store(ws), actions.relabel, det.det_id, TAX.resolve("garbage"), TAX, user=LOCAL)
     r._render()
     assert any(b["label"] == "garbage" for b in r.bbox.bboxes)
 

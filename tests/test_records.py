@@ -7,6 +7,7 @@ import json
 import pytest
 
 from harvest import review
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.store import MissionStore, StoreError
 from harvest.types import Detection, Frame, FrameStatus, Kind, Status
@@ -51,8 +52,8 @@ def test_every_field_and_unknown_keys_of_a_hand_edited_log_survive_the_store_and
     assert view.detection("d1").extra == {"note": {"by": "ops", "text": "checked"}, "reviewer_hint": [1, 2]}
 
     store = MissionStore.open(store.root)
-    review.apply(store, review.relabel, "d1", TAX.resolve("ship"), TAX)  # a review writes the record back
-    review.apply(store, review.accept_frame, FID)
+    review.apply(store, review.relabel, "d1", TAX.resolve("ship"), TAX, user=LOCAL)  # a review writes the record back
+    review.apply(store, review.accept_frame, FID, user=LOCAL)
     _, tables = _block_file(store.root)
     stored_det = next(iter(tables["detections"].values()))
     assert stored_det["reviewer_hint"] == [1, 2] and stored_det["note"] == {"by": "ops", "text": "checked"}
@@ -61,8 +62,8 @@ def test_every_field_and_unknown_keys_of_a_hand_edited_log_survive_the_store_and
     got = store.view().detection("d1")
     assert (got.class_name, got.status, got.members, got.class_scores) == (
         "ship", Status.RELABELLED, ("r1", "r2"), {"boat": 0.75, "ship": 0.5})
-    review.apply(store, review.undo)
-    review.apply(store, review.undo)  # undo rebuilds the record from the event, extra keys and all
+    review.apply(store, review.undo, user=LOCAL)
+    review.apply(store, review.undo, user=LOCAL)  # undo rebuilds the record from the event, extra keys and all
     assert store.view().detection("d1").extra == {"note": {"by": "ops", "text": "checked"}, "reviewer_hint": [1, 2]}
     assert store.view().detection("d1").class_name == "boat"
 

@@ -9,6 +9,7 @@ from dataclasses import replace
 import pytest
 
 from harvest import review
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
@@ -35,7 +36,7 @@ def first_frame(store):
 def test_relabel_writes_the_store_and_an_event_visible_to_another_process(mission):
     view, frame, boxes = first_frame(mission)
     target = max(boxes, key=lambda d: len(d.members))
-    review.apply(mission, review.relabel, target.det_id, SHIP, TAX)
+    review.apply(mission, review.relabel, target.det_id, SHIP, TAX, user=LOCAL)
     code = (f"from harvest.store import MissionStore; v = MissionStore.open({str(mission.root)!r}).view(); "
             f"d = v.detection({target.det_id!r}); print(d.class_name, d.status, v.events()[-1]['action'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
@@ -52,31 +53,31 @@ def test_each_action_and_its_undo(mission):
     lone = min(boxes, key=lambda d: len(d.members))
     snapshot = {d.det_id: d for d in mission.view().detections(fid)}
 
-    review.apply(mission, review.move, lone.det_id, [1, 2, 30, 40])
+    review.apply(mission, review.move, lone.det_id, [1, 2, 30, 40], user=LOCAL)
     assert mission.view().detection(lone.det_id).box == (1, 2, 30, 40)
-    review.apply(mission, review.delete, lone.det_id)
+    review.apply(mission, review.delete, lone.det_id, user=LOCAL)
     assert mission.view().detection(lone.det_id).status == "rejected"
-    added = review.apply(mission, review.add_box, fid, [50, 50, 80, 70], SWIMMER, TAX)
+    added = review.apply(mission, review.add_box, fid, [50, 50, 80, 70], SWIMMER, TAX, user=LOCAL)
     new_id = added.put[0].det_id
     assert mission.view().detection(new_id).kind == "human"
-    split = review.apply(mission, review.split, merged.det_id)
+    split = review.apply(mission, review.split, merged.det_id, user=LOCAL)
     pieces = [d for d in split.put if d.split_from == merged.det_id]
     assert sorted(p.members[0] for p in pieces) == sorted(merged.members)
     assert mission.view().detection(merged.det_id).status == "rejected"
-    review.apply(mission, review.accept_frame, fid)
+    review.apply(mission, review.accept_frame, fid, user=LOCAL)
     view = mission.view()
     assert view.frame(fid).status == "reviewed"
     assert all(d.status != "pending" for d in review.open_boxes(view, fid))
 
     for expected in ("accept", "split", "add", "delete", "move"):
-        change = review.apply(mission, review.undo)
+        change = review.apply(mission, review.undo, user=LOCAL)
         undone = next(e for e in mission.view().events() if e["event_id"] == change.undoes)
         assert undone["action"] == expected and undone["undone_by"] == change.event["event_id"]
     view = mission.view()
     assert view.frame(fid).status == "pending"
     assert {d.det_id: d for d in view.detections(fid)} == snapshot  # exactly as recorded
     with pytest.raises(review.ReviewError, match="nothing to undo"):
-        review.apply(mission, review.undo)
+        review.apply(mission, review.undo, user=LOCAL)
 
 
 def test_bad_actions_change_nothing(mission):
@@ -92,7 +93,7 @@ def test_bad_actions_change_nothing(mission):
         (review.accept_frame, ("f" * 64,), "no frame"),
     ]:
         with pytest.raises(review.ReviewError, match=words):
-            review.apply(mission, action, *args)
+            review.apply(mission, action, *args, user=LOCAL)
     assert mission.log_path.read_bytes() == before
 
 
@@ -100,11 +101,11 @@ def test_bulk_relabel_from_the_gallery_is_one_event(mission):
     view = mission.view()
     boats = [d.det_id for d in view.detections(kind="merged") if d.class_name == "boat"]
     assert len(boats) == 3
-    review.apply(mission, review.relabel, boats, BUOY, TAX)
+    review.apply(mission, review.relabel, boats, BUOY, TAX, user=LOCAL)
     view = mission.view()
     assert {view.detection(d).class_name for d in boats} == {"buoy"}
     assert [e["action"] for e in view.events()] == ["relabel"]
-    review.apply(mission, review.undo)
+    review.apply(mission, review.undo, user=LOCAL)
     assert {mission.view().detection(d).class_name for d in boats} == {"boat"}
 
 
@@ -120,7 +121,7 @@ def test_queue_puts_protected_merges_first_then_disagreement_then_low_scores(mis
     queue = review.review_queue(mission.view(), TAX)
     assert queue[0].frame_id == frames[2] and queue[0].reason == "protected class in a merge"
     assert {q.reason for q in queue[1:]} == {"members disagree on the class"}
-    review.apply(mission, review.accept_frame, frames[2])
+    review.apply(mission, review.accept_frame, frames[2], user=LOCAL)
     assert frames[2] not in [q.frame_id for q in review.review_queue(mission.view(), TAX)]
     assert len(review.review_queue(mission.view(), TAX, status=None)) == 3
     assert review.review_queue(mission.view(), TAX, cls="garbage") == []
@@ -133,8 +134,8 @@ def test_only_a_frame_with_a_low_scoring_prediction_is_labelled_low_score(missio
     boxes = review.open_boxes(view, frame)
     lone = next(d for d in boxes if len(d.members) == 1)
     cluster = next(d for d in boxes if len(d.members) > 1)
-    review.apply(mission, review.delete, lone.det_id)
-    review.apply(mission, review.relabel, cluster.det_id, BOAT, TAX)
+    review.apply(mission, review.delete, lone.det_id, user=LOCAL)
+    review.apply(mission, review.relabel, cluster.det_id, BOAT, TAX, user=LOCAL)
     with mission.transaction() as tx:  # the cluster's members agree now: no disagreement left
         tx.apply_change(review.Change("test", (frame,), put=(replace(tx.detection(cluster.det_id),
                                                                       class_scores={"boat": 0.6}),),
@@ -149,7 +150,7 @@ def test_only_a_frame_with_a_low_scoring_prediction_is_labelled_low_score(missio
     reasons = {q.frame_id: q.reason for q in review.review_queue(mission.view(), TAX)}
     assert reasons[second] == "low score"
     assert list(reasons.values()).count("members disagree on the class") == 1
-    review.apply(mission, review.add_box, frame, [1, 1, 20, 20], SWIMMER, TAX)  # a human box: never low score
+    review.apply(mission, review.add_box, frame, [1, 1, 20, 20], SWIMMER, TAX, user=LOCAL)  # a human box: never low score
     item = next(q for q in review.review_queue(mission.view(), TAX) if q.frame_id == frame)
     assert item.reason == "nothing flagged"
 
@@ -158,10 +159,10 @@ def test_splitting_a_merge_on_a_reviewed_frame_sends_the_frame_back_to_the_queue
     """The split boxes are predictions nobody confirmed: they are no labels until someone looks."""
     frame = mission.view().frames()[0].frame_id
     cluster = next(d for d in review.open_boxes(mission.view(), frame) if len(d.members) > 1)
-    review.apply(mission, review.accept_frame, frame)
+    review.apply(mission, review.accept_frame, frame, user=LOCAL)
     assert mission.view().frame(frame).status == "reviewed"
-    review.apply(mission, review.split, cluster.det_id)
+    review.apply(mission, review.split, cluster.det_id, user=LOCAL)
     assert mission.view().frame(frame).status == "pending"
     assert frame in [q.frame_id for q in review.review_queue(mission.view(), TAX)]
-    review.apply(mission, review.undo)
+    review.apply(mission, review.undo, user=LOCAL)
     assert mission.view().frame(frame).status == "reviewed"

@@ -16,6 +16,7 @@ from pathlib import Path
 from tinydb import TinyDB
 
 from harvest import review
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
@@ -54,7 +55,7 @@ def test_a_schema_2_log_is_migrated_on_open_with_everything_kept(tmp_path):
     relabel = next(e for e in view.events() if e["action"] == "relabel")
     (det_id,) = relabel["after"]
     assert view.detection(det_id).class_name == "swimmer"
-    review.apply(store, review.undo, relabel["frame_id"])
+    review.apply(store, review.undo, relabel["frame_id"], user=LOCAL)
     assert store.view().detection(det_id).class_name == relabel["before"][det_id]["class_name"]
     # and recording the same frames again adds nothing
     frames = write_frames(tmp_path / "frames", 4)  # the generator the fixture was recorded from
@@ -94,13 +95,14 @@ REVIEWER = START + textwrap.dedent("""
     import harvest.store.segments as layout
     layout.SEGMENT_FRAMES = layout.JOURNAL_EVENTS = 8
     from harvest import review
+    from harvest.accounts import LOCAL
     from harvest.classes import load_taxonomy
     from harvest.store import MissionStore
     store, tax = MissionStore.open(sys.argv[1]), load_taxonomy()
     start_together(sys.argv[2])
     times = []
     for det_id in sys.argv[3:]:
-        review.apply(store, review.relabel, det_id, int(sys.argv[2]), tax)
+        review.apply(store, review.relabel, det_id, int(sys.argv[2]), tax, user=LOCAL)
         times.append(time.time())
         time.sleep(0.06)  # an operator's pace, so the writers overlap for seconds
     print(times[0], times[-1])
@@ -177,7 +179,7 @@ def test_two_reviewers_and_a_recorder_write_one_mission_of_many_blocks_at_once(t
     assert retired & on_disk  # (superseded less than GRACE_S ago, for readers of an older state)
     # and the last of them can be undone
     last = view.events()[-1]
-    review.apply(MissionStore.open(mission), review.undo)
+    review.apply(MissionStore.open(mission), review.undo, user=LOCAL)
     assert MissionStore.open(mission).view().events()[-1]["undoes"] == last["event_id"]
 
 
@@ -190,12 +192,12 @@ def test_a_reader_of_an_older_state_still_reads_it_and_retired_files_go_after_th
     reader = MissionStore.open(tmp_path / "m").view()  # an export begins: it has read no block yet
     app, taxonomy = MissionStore.open(tmp_path / "m"), load_taxonomy()
     for det_id in merged[:2] + merged[:2]:  # block 0 superseded four times
-        review.apply(app, review.relabel, det_id, taxonomy.resolve("ship"), taxonomy)
+        review.apply(app, review.relabel, det_id, taxonomy.resolve("ship"), taxonomy, user=LOCAL)
     assert len(reader.frames()) == 40 and reader.detection(merged[0]).class_name == "boat"  # its own state
     retired = json.loads((tmp_path / "m" / "log.json").read_text())["log"]["1"]["retired"]
     assert len(retired) >= 6 and all((tmp_path / "m" / r["file"]).is_file() for r in retired)
     monkeypatch.setattr(files, "GRACE_S", 0.0)
-    review.apply(app, review.relabel, merged[10], taxonomy.resolve("ship"), taxonomy)
+    review.apply(app, review.relabel, merged[10], taxonomy.resolve("ship"), taxonomy, user=LOCAL)
     left = json.loads((tmp_path / "m" / "log.json").read_text())["log"]["1"]["retired"]
     assert {r["file"] for r in left}.isdisjoint(r["file"] for r in retired)  # the old ones are gone
     assert not any((tmp_path / "m" / r["file"]).exists() for r in retired)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.dataset.export import ExportOptions, export_dataset
 from harvest.dataset.ingest import ingest
@@ -119,7 +120,7 @@ def test_record_with_telemetry_joins_file_times_and_exports_geojson(realdata, tl
     from harvest import review
 
     for f in frames:
-        review.apply(store, review.accept_frame, f.frame_id)
+        review.apply(store, review.accept_frame, f.frame_id, user=LOCAL)
     export_dataset([store], tmp_path / "e", TAX, ExportOptions(geojson=True))
     geo = json.loads((tmp_path / "e" / "detections.geojson").read_text())
     assert geo["type"] == "FeatureCollection" and len(geo["features"]) == 8

@@ -13,6 +13,7 @@ from pathlib import Path
 from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, models_dir, taxonomy_of, ws_hint
 from harvest.cli.parser import build_parser
 from harvest.cli.record import cmd_demo, cmd_record, cmd_telemetry
+from harvest.cli.serve import cmd_app, cmd_users
 from harvest.onboard.run import note_camera, read_track
 
 
@@ -93,10 +94,11 @@ def cmd_missions(args) -> int:
     if not rows:
         print(f"no missions in {workspace_dir(args.workspace).resolve()}; `harvest record SOURCE` makes one")
         return EXIT_OK
-    print(f"{'mission':<28}{'frames':>8}{'raw':>8}{'merged':>8}{'human':>7}{'skipped':>9}{'reviewed':>10}  model")
+    print(f"{'mission':<28}{'frames':>8}{'raw':>8}{'merged':>8}{'human':>7}{'skipped':>9}{'reviewed':>10}  model  (reviewed by)")
     for r in rows:
         print(f"{r['mission']:<28}{r['frames']:>8}{r['raw']:>8}{r['merged']:>8}{r['human']:>7}{r['skipped']:>9}"
-              f"{r['reviewed']:>10}  {r['model'] or '-'}")
+              f"{r['reviewed']:>10}  {r['model'] or '-'}"
+              + (f"  ({', '.join(f'{u} {n}' for u, n in r['reviewers'].items())})" if r["reviewers"] else ""))
     return EXIT_OK
 
 
@@ -188,34 +190,6 @@ def cmd_evaluate(args) -> int:
     return EXIT_OK
 
 
-def cmd_app(args) -> int:
-    import os
-
-    from harvest.resources import bundled, in_source_tree
-    from harvest.workspace import workspace_dir
-
-    app = bundled("app", "main.py")
-    if not app.is_file():
-        print(f"error: {app}: the app is not installed beside harvest", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    env = {**os.environ, "HARVEST_WORKSPACE": str(workspace_dir(args.workspace).resolve())}
-    if args.classes:
-        env["HARVEST_CLASSES"] = str(Path(args.classes).resolve())
-    cmd = [
-        sys.executable, "-m", "streamlit", "run", str(app),
-        "--server.address", args.address, "--server.port", str(args.port), "--server.headless", "true",
-        "--browser.gatherUsageStats", "false", "--client.showErrorDetails", "none",
-        "--client.toolbarMode", "minimal", "--server.fileWatcherType", "none", "--global.developmentMode", "false",
-    ]
-    print(f"harvest app on http://{args.address}:{args.port}  (workspace {env['HARVEST_WORKSPACE']}; Ctrl-C stops)",
-          flush=True)
-    # exec, not a child: this process becomes the server, so SIGTERM or Ctrl-C reach Streamlit itself
-    # and nothing is left listening when `harvest app` is stopped
-    os.chdir(app.parent.parent if in_source_tree() else app.parent)  # the clone's .streamlit/config.toml
-    os.execve(sys.executable, cmd, env)
-    return EXIT_OK  # not reached
-
-
 def cmd_classes(args) -> int:
     taxonomy = taxonomy_of(args)
     if args.json:
@@ -233,7 +207,7 @@ def cmd_classes(args) -> int:
 COMMANDS = {
     "demo": cmd_demo, "merge": cmd_merge, "record": cmd_record, "ingest": cmd_ingest, "telemetry": cmd_telemetry,
     "missions": cmd_missions, "export": cmd_export, "train": cmd_train, "evaluate": cmd_evaluate, "app": cmd_app,
-    "classes": cmd_classes, "model-export": cmd_model_export,
+    "classes": cmd_classes, "model-export": cmd_model_export, "users": cmd_users,
 }
 """Subcommand name -> the function that runs it (the parser names them; EXIT_ERROR is for crashes)."""
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from harvest import __version__
+from harvest.cli.parser_team import add_team_parsers
 from harvest.dataset.export import ExportOptions
 from harvest.evaluate.report import EvaluateOptions
 from harvest.model.train import TrainOptions
@@ -208,16 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     _workspace_option(ev)
     ev.set_defaults(command_name="evaluate")
 
-    app = sub.add_parser(
-        "app",
-        help="start the review app in the browser (Streamlit on 127.0.0.1)",
-        description="Start the review app over the workspace: missions, the risk-ordered review queue with the "
-        "box editor, and the crop gallery. Local only (127.0.0.1), offline, no usage statistics.",
-    )
-    app.add_argument("--port", type=int, default=8501, help="port (default: %(default)s)")
-    app.add_argument("--address", default="127.0.0.1", help="address to bind (default: %(default)s)")
-    _workspace_option(app)
-    app.set_defaults(command_name="app")
+    add_team_parsers(sub, _workspace_option)
 
     _model_parser(sub)
 

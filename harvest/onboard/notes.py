@@ -61,3 +61,18 @@ def open_or_create(mission_root: Path, **fields) -> MissionStore:
         return MissionStore.create(mission_root, **fields)
     except StoreError:
         return MissionStore.open(mission_root)  # created by a concurrent process
+
+
+def recorded_by(mission: dict, recorded_at: str | None) -> dict | None:
+    """The model (sha256, file name) and merge rule of the run that recorded a frame at ``recorded_at``:
+    the first run that finished at or after it (a mission can hold several), else the mission's model
+    (a run still going, or killed before its note). None for a mission no model recorded (ingested)."""
+    runs = mission.get("runs") or []
+    run = next((r for r in runs if recorded_at and r.get("finished", "") >= recorded_at), None)
+    source = run or (mission if "model" in mission else None)
+    if source is None:
+        return None
+    model = source.get("model") or {}
+    merge = (source.get("parameters") or {}).get("merge") or {}
+    return {"sha256": model.get("sha256"), "model": Path(str(model.get("path", ""))).name or None,
+            "merge_box": merge.get("box")}

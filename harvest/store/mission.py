@@ -252,6 +252,10 @@ class MissionStore:
         collect(self.root, keep, listed)  # on disk, retired files stay GRACE_S for older readers;
         self._files.keep_only(named_files(manifest) | named_files(before))  # in memory, as view() keeps them
 
+    def locked(self):
+        """The log's lock, for small files that must change with it in step (harvest.store.claims)."""
+        return self._locked()
+
     @contextmanager
     def _locked(self):
         try:

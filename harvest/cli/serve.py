@@ -1,0 +1,171 @@
+"""``harvest app`` and ``harvest users``: serving the review to a team, safely.
+
+The app is refused beyond loopback while the workspace has no accounts (anyone on the network would see
+and change every mission), and its TLS files are checked before anything listens, so a refused start
+leaves no server behind.
+"""
+
+from __future__ import annotations
+
+import getpass
+import ipaddress
+import json
+import os
+import socket
+import ssl
+import sys
+from pathlib import Path
+
+from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK
+
+
+class ServeError(ValueError):
+    """The app cannot be served as asked; the message says why and what to do."""
+
+
+def is_loopback(address: str, port: int) -> bool:
+    """Whether every address ``address`` resolves to is loopback (127.0.0.0/8, ::1): a host name
+    counts by what it resolves to, so ``localhost`` is loopback and ``0.0.0.0`` is not."""
+    try:
+        infos = socket.getaddrinfo(address, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise ServeError(f"--address {address}: cannot be resolved ({exc.strerror})") from None
+    ips = {ipaddress.ip_address(info[4][0].split("%")[0]) for info in infos}
+    return bool(ips) and all(ip.is_loopback for ip in ips)
+
+
+def check_tls(cert: str | None, key: str | None) -> None:
+    """Both files or neither; each readable; the key the certificate's own (ssl loads the pair)."""
+    if bool(cert) != bool(key):
+        raise ServeError("--tls-cert and --tls-key go together: give both, or neither")
+    if not cert:
+        return
+    for flag, path in (("--tls-cert", cert), ("--tls-key", key)):
+        if not Path(path).is_file():
+            raise ServeError(f"{flag} {path}: no such file")
+    try:
+        ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(cert, key)
+    except ssl.SSLError as exc:
+        raise ServeError(f"{cert} / {key}: not a certificate and its private key ({exc.reason or exc}); "
+                         "the key must be the certificate's own, both in PEM") from None
+    except OSError as exc:
+        raise ServeError(f"{cert} / {key}: cannot be read ({exc.strerror or exc})") from None
+
+
+def cmd_app(args) -> int:
+    from harvest.accounts import Accounts, AccountsError
+    from harvest.login import trusted_proxies
+    from harvest.resources import bundled, in_source_tree
+    from harvest.workspace import workspace_dir
+
+    app = bundled("app", "main.py")
+    if not app.is_file():
+        print(f"error: {app}: the app is not installed beside harvest", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    workspace = workspace_dir(args.workspace).resolve()
+    accounts_file = _accounts_file(args, workspace)
+    try:
+        accounts = Accounts.load(accounts_file)
+        loopback = is_loopback(args.address, args.port)
+        if not loopback and not accounts:
+            raise ServeError(f"--address {args.address} is not loopback, and {accounts_file} has no accounts: "
+                             "anyone on the network could see and change every mission. Add one first: "
+                             f"harvest users add NAME --role admin{_ws(args)}")
+        check_tls(args.tls_cert, args.tls_key)
+        proxies = trusted_proxies(",".join(args.trusted_proxy))
+        if args.session_hours <= 0 or args.login_wait < 0:
+            raise ServeError("--session-hours must be above 0 and --login-wait at least 0")
+    except (AccountsError, ServeError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if not loopback and not args.tls_cert:
+        print(f"warning: serving on {args.address} without TLS: passwords and frames travel in clear; "
+              "use --tls-cert/--tls-key, or a reverse proxy with TLS (README 'Serving a team')", file=sys.stderr)
+    env = {**os.environ, "HARVEST_WORKSPACE": str(workspace), "HARVEST_ACCOUNTS": str(accounts_file),
+           "HARVEST_SESSION_HOURS": str(args.session_hours), "HARVEST_LOGIN_WAIT": str(args.login_wait),
+           "HARVEST_TRUSTED_PROXIES": ",".join(sorted(proxies))}
+    if args.classes:
+        env["HARVEST_CLASSES"] = str(Path(args.classes).resolve())
+    cmd = [
+        sys.executable, "-m", "streamlit", "run", str(app),
+        "--server.address", args.address, "--server.port", str(args.port), "--server.headless", "true",
+        "--browser.gatherUsageStats", "false", "--client.showErrorDetails", "none",
+        "--client.toolbarMode", "minimal", "--server.fileWatcherType", "none", "--global.developmentMode", "false",
+    ]
+    if args.tls_cert:
+        cmd += ["--server.sslCertFile", str(Path(args.tls_cert).resolve()),
+                "--server.sslKeyFile", str(Path(args.tls_key).resolve())]
+    scheme = "https" if args.tls_cert else "http"
+    who = f"{len(accounts.accounts())} accounts, login required" if accounts else "no accounts: one operator, loopback"
+    print(f"harvest app on {scheme}://{args.address}:{args.port}  (workspace {workspace}; {who}; Ctrl-C stops)",
+          flush=True)
+    # exec, not a child: this process becomes the server, so SIGTERM or Ctrl-C reach Streamlit itself
+    # and nothing is left listening when `harvest app` is stopped
+    os.chdir(app.parent.parent if in_source_tree() else app.parent)  # the clone's .streamlit/config.toml
+    os.execve(sys.executable, cmd, env)
+    return EXIT_OK  # not reached
+
+
+def cmd_users(args) -> int:
+    from harvest.accounts import Accounts, AccountsError
+    from harvest.workspace import workspace_dir
+
+    path = _accounts_file(args, workspace_dir(args.workspace).resolve())
+    try:
+        accounts = Accounts.load(path)
+        if args.users_command == "list":
+            rows = [{"name": a.name, "role": a.role, "created": a.created} for a in accounts.accounts()]
+            if args.json:
+                print(json.dumps(rows, indent=2))
+            elif not rows:
+                print(f"no accounts in {path}: the app serves one operator on loopback; "
+                      f"harvest users add NAME --role admin{_ws(args)} adds the first")
+            for r in rows if not args.json else []:
+                print(f"{r['name']:<20}{r['role']:<10}{r['created']}")
+            return EXIT_OK
+        if args.users_command == "add":
+            warnings = accounts.add(args.name, args.role, _password(f"password for {args.name}: "))
+            done = f"added {args.name} ({args.role}) to {path}"
+        elif args.users_command == "passwd":
+            if accounts.user(args.name) is None:  # before asking for a password
+                raise AccountsError(f"{path}: no account {args.name!r} (harvest users list shows them)")
+            warnings = accounts.set_password(args.name, _password(f"new password for {args.name}: "))
+            done = f"password of {args.name} changed"
+        elif args.users_command == "role":
+            warnings = accounts.set_role(args.name, args.new_role)
+            done = f"{args.name} is now a {args.new_role}"
+        else:
+            warnings = accounts.remove(args.name)
+            done = f"removed {args.name}"
+    except (AccountsError, _PasswordError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(done)
+    return EXIT_OK
+
+
+class _PasswordError(ValueError):
+    pass
+
+
+def _password(prompt: str) -> str:
+    """Twice on a terminal; one line from standard input otherwise (scripts, tests). Never echoed or logged."""
+    if sys.stdin.isatty():
+        first = getpass.getpass(prompt)
+        if getpass.getpass("again: ") != first:
+            raise _PasswordError("the two passwords differ; nothing was changed")
+        return first
+    line = sys.stdin.readline()
+    return line[:-1] if line.endswith("\n") else line
+
+
+def _accounts_file(args, workspace: Path) -> Path:
+    from harvest.accounts import accounts_path
+
+    return Path(args.accounts).resolve() if getattr(args, "accounts", None) else accounts_path(workspace)
+
+
+def _ws(args) -> str:
+    return f" --workspace {args.workspace}" if getattr(args, "workspace", None) else ""

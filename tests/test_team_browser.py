@@ -1,0 +1,243 @@
+"""A team in real browsers: `harvest app` with accounts on loopback, Chromium contexts driven by
+Playwright, the store read from disk by this process as another process would.
+
+* two reviewers review 20 frames of one mission at the same time: no frame twice, no edit lost, every
+  event names its user;
+* both change the same box: the second is refused with the first reviewer's name;
+* a client that has not logged in gets the login form and nothing else, and no image leaves through
+  Streamlit's media route;
+* six wrong passwords: the sixth is throttled, the right one works after the wait;
+* a session ends after its time without activity, and the cookie with it.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from harvest.accounts import Accounts
+from harvest.classes import load_taxonomy
+from harvest.onboard.recorder import Recorder, iter_source
+from harvest.store import MissionStore
+from tests.helpers import ClusterDetector, stop_process_group, write_frames
+from tests.test_app_browser import CHROMIUM, free_port, wait_for
+
+ROOT = Path(__file__).resolve().parent.parent
+TAX = load_taxonomy()
+PASSWORDS = {"ann": "ann-pw", "rita": "rita-pw", "rob": "rob-pw"}
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+
+@contextmanager
+def serve(workspace: Path, *extra: str):
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(workspace), "--port",
+                             str(port), *extra], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_for(lambda: _healthy(url), timeout=60, what="harvest app to start")
+        yield url
+    finally:
+        stop_process_group(proc)
+
+
+def _healthy(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+@pytest.fixture
+def team(tmp_path):
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+    ws = tmp_path / "ws"
+    accounts = Accounts.load(ws / "accounts.json")
+    accounts.add("ann", "admin", PASSWORDS["ann"])
+    accounts.add("rita", "reviewer", PASSWORDS["rita"])
+    accounts.add("rob", "reviewer", PASSWORDS["rob"])
+    write_frames(tmp_path / "frames", 20)
+    store = MissionStore.create(ws / "missions" / "flight1")
+    Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
+    return ws, store
+
+
+def log_in(page, url: str, name: str, password: str, path: str = "/review?mission=flight1") -> None:
+    page.goto(url + path, wait_until="domcontentloaded")
+    page.get_by_label("Name").fill(name)
+    page.get_by_label("Password").fill(password)
+    page.get_by_role("button", name="Log in").click()
+
+
+def frame_param(page) -> str | None:
+    return page.evaluate("new URLSearchParams(location.search).get('frame')")
+
+
+def review_all(url: str, name: str, done: list, errors: list) -> None:
+    """One reviewer in a browser of their own: accept frames until their queue is empty."""
+    from playwright.sync_api import sync_playwright
+
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            page = browser.new_page(viewport={"width": 1300, "height": 900})
+            log_in(page, url, name, PASSWORDS[name])
+            for _ in range(25):
+                state = wait_for(lambda: ("empty" if page.get_by_text(re.compile(
+                    "Nothing left in this queue|with another reviewer")).count() else None)
+                    or (frame_param(page) if page.locator("canvas.hv-canvas").count() else None),
+                    timeout=60, what=f"{name}'s next frame")
+                if state == "empty":
+                    break
+                done.append(state)
+                page.get_by_role("button", name="Accept frame").click()
+                wait_for(lambda s=state: frame_param(page) != s or page.get_by_text(
+                    "Nothing left in this queue").count(), timeout=60, what=f"{name}'s accept of {state[:8]}")
+            browser.close()
+    except Exception as exc:  # noqa: BLE001 - reported by the test thread
+        errors.append(f"{name}: {exc!r}")
+
+
+def test_two_reviewers_at_once_never_review_one_frame_twice_and_every_event_names_them(team):
+    ws, store = team
+    with serve(ws) as url:
+        done = {"rita": [], "rob": []}
+        errors: list[str] = []
+        threads = [threading.Thread(target=review_all, args=(url, n, done[n], errors)) for n in done]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=400)
+        assert not errors, errors
+    view = MissionStore(store.root).view()
+    accepts = [e for e in view.events() if e["action"] == "accept"]
+    by_user = {n: {e["frame_id"] for e in accepts if e["user"] == n} for n in ("rita", "rob")}
+    assert by_user["rita"] and by_user["rob"], by_user  # both worked
+    assert not by_user["rita"] & by_user["rob"]  # no frame reviewed by both
+    assert len(accepts) == 20 and {e["user"] for e in view.events()} <= {"rita", "rob"}
+    assert all(f.status == "reviewed" for f in view.frames())  # no edit lost
+    assert set(done["rita"]) >= by_user["rita"] and set(done["rob"]) >= by_user["rob"]
+
+
+def test_the_second_change_to_one_box_is_refused_naming_the_first_reviewer(team):
+    from playwright.sync_api import sync_playwright
+
+    ws, store = team
+    with serve(ws) as url, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        pages = {}
+        for name in ("rita", "rob"):
+            page = browser.new_context(viewport={"width": 1300, "height": 900}).new_page()
+            log_in(page, url, name, PASSWORDS[name], "/gallery?mission=flight1")
+            page.get_by_role("button", name="Relabel 0").wait_for(timeout=60_000)
+            page.get_by_text(re.compile(r"^0\.\d\d · prediction$")).first.click()  # tick the lowest-scored crop
+            page.get_by_role("button", name="Relabel 1").wait_for(timeout=60_000)
+            pages[name] = page
+        lowest = min((d for d in store.view().detections(kind="merged") if d.class_name == "boat"),
+                     key=lambda d: float(d.score))
+        pages["rita"].get_by_role("button", name="Reject 1").click()
+        wait_for(lambda: MissionStore(store.root).view().detection(lowest.det_id).status == "rejected",
+                 what="rita's reject")
+        pages["rob"].get_by_role("button", name="Relabel 1").click()
+        pages["rob"].get_by_text(re.compile("changed by rita")).wait_for(timeout=60_000)
+        browser.close()
+    view = MissionStore(store.root).view()
+    assert view.detection(lowest.det_id).status == "rejected"  # rita's change is what the store holds
+    assert [(e["action"], e["user"]) for e in view.events()] == [("delete", "rita")]
+
+
+def test_without_login_nothing_of_the_workspace_reaches_the_browser_and_media_urls_serve_no_image(team):
+    from playwright.sync_api import sync_playwright
+
+    ws, store = team
+    secrets = [b"flight1"] + [f.frame_id.encode() for f in store.view().frames()] + [b"data:image"]
+    with serve(ws) as url, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        received: dict[str, list[bytes]] = {"anonymous": [], "rita": []}
+
+        def listen(page, who):
+            page.on("websocket", lambda ws_: ws_.on("framereceived", lambda payload: received[who].append(
+                payload if isinstance(payload, bytes) else payload.encode())))
+
+        rita = browser.new_context().new_page()
+        listen(rita, "rita")
+        log_in(rita, url, "rita", PASSWORDS["rita"], "/gallery?mission=flight1")
+        rita.get_by_role("button", name="Relabel 0").wait_for(timeout=60_000)
+        assert b"data:image" in b"".join(received["rita"])  # crops travel inside the page
+        anonymous = browser.new_context().new_page()
+        listen(anonymous, "anonymous")
+        for path in ("/review?mission=flight1", "/gallery?mission=flight1", "/missions", "/"):
+            anonymous.goto(url + path, wait_until="domcontentloaded")
+            anonymous.get_by_role("button", name="Log in").wait_for(timeout=60_000)
+            anonymous.wait_for_timeout(500)
+            html = anonymous.content().encode()
+            for secret in secrets:
+                assert secret not in html, (path, secret)
+        seen = b"".join(received["anonymous"])
+        assert seen  # the login form itself did arrive over the websocket
+        for secret in secrets:
+            assert secret not in seen, secret
+        media = set(re.findall(rb"/media/[0-9a-f]{20,}\.\w+", b"".join(received["rita"])))
+        for m in media:  # whatever media URL a logged-in session got, it is no image without its session
+            try:
+                with urllib.request.urlopen(url + m.decode(), timeout=5) as r:
+                    assert not r.headers.get("Content-Type", "").startswith("image/"), m
+            except urllib.error.HTTPError:
+                pass
+        browser.close()
+
+
+def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_the_wait(team):
+    from playwright.sync_api import sync_playwright
+
+    ws, _ = team
+    with serve(ws, "--login-wait", "4") as url, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        page = browser.new_page()
+        for attempt in range(6):
+            log_in(page, url, "rob", "wrong")
+            expected = "Too many failed logins" if attempt == 5 else "Wrong name or password"
+            page.get_by_text(expected).wait_for(timeout=60_000)
+        log_in(page, url, "rob", PASSWORDS["rob"])  # still inside the wait: refused unchecked
+        page.get_by_text("Too many failed logins").wait_for(timeout=60_000)
+        page.wait_for_timeout(4500)
+        log_in(page, url, "rob", PASSWORDS["rob"])
+        page.get_by_text("Signed in as").wait_for(timeout=60_000)
+        browser.close()
+    log = (ws / "logins.log").read_text().splitlines()
+    assert len(log) == 7 and all("\trob\t" in line for line in log) and "throttled" in log[-1]
+    assert PASSWORDS["rob"] not in "".join(log) and "wrong" not in "".join(line.split("\t")[1] for line in log)
+
+
+def test_a_reload_keeps_the_login_until_the_session_runs_out_and_logout_ends_it(team):
+    from playwright.sync_api import sync_playwright
+
+    ws, _ = team
+    with serve(ws, "--session-hours", str(6 / 3600)) as url, sync_playwright() as p:  # a 6 s session
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        page = browser.new_page()
+        log_in(page, url, "ann", PASSWORDS["ann"], "/missions")
+        page.get_by_text("Signed in as").wait_for(timeout=60_000)
+        page.wait_for_timeout(1500)  # the cookie component has run
+        page.reload(wait_until="domcontentloaded")
+        page.get_by_text("Signed in as").wait_for(timeout=60_000)  # the cookie logged us back in
+        page.wait_for_timeout(7000)
+        page.reload(wait_until="domcontentloaded")
+        page.get_by_role("button", name="Log in").wait_for(timeout=60_000)  # ran out with the session
+        log_in(page, url, "ann", PASSWORDS["ann"], "/missions")
+        page.get_by_role("button", name="Log out").click()
+        page.get_by_role("button", name="Log in").wait_for(timeout=60_000)
+        page.reload(wait_until="domcontentloaded")
+        page.get_by_role("button", name="Log in").wait_for(timeout=60_000)
+        browser.close()
