@@ -31,10 +31,28 @@ def _throttle(wait_s: float) -> LoginThrottle:
     return LoginThrottle(wait_s=wait_s)
 
 
+@st.cache_resource
+def _logged_out() -> dict[str, float]:
+    """User -> when they last logged out: a cookie issued before that is refused, even when the browser
+    had no time to delete it (this server's memory; the deletion covers a restart)."""
+    return {}
+
+
 def _cookies(accounts: Accounts):
     from streamlit_authenticator.controllers import CookieController
 
     return CookieController(COOKIE, accounts.cookie_key, _session_s() / 86400)
+
+
+def signed_in() -> bool:
+    """Whether this session has its user already (always, without accounts)."""
+    from harvest.workspace import workspace_dir
+
+    try:
+        accounts = Accounts.load(accounts_path(workspace_dir(os.environ.get("HARVEST_WORKSPACE"))))
+    except AccountsError:
+        return False  # signed_in_user says why
+    return not accounts or bool(st.session_state.get("harvest_user"))
 
 
 def signed_in_user() -> User:
@@ -54,51 +72,71 @@ def signed_in_user() -> User:
                      "Add one with `harvest users add NAME --role admin`.")
             st.stop()
         return LOCAL
-    ss.setdefault("logout", None)  # what streamlit-authenticator's cookie reads
-    ss.setdefault("username", None)
+    ss.setdefault("logout", None)  # what streamlit-authenticator's cookie check reads
     cookies = _cookies(accounts)
     now = time.time()
-    if ss.get("harvest_user") and now - ss.get("harvest_seen", now) > _session_s():
-        _end(cookies, "your session ended after a time without activity; log in again")
+    if ss.pop("harvest_logout_requested", False):
+        _logged_out()[ss.get("harvest_user", "")] = now
+        _end("you logged out")
+    elif ss.get("harvest_user") and now - ss.get("harvest_seen", now) > _session_s():
+        _end("your session ended after a time without activity; log in again")
     if not ss.get("harvest_user") and not ss.get("logout"):
-        token = cookies.get_cookie()
-        if token and accounts.user(token.get("username", "")):
-            _begin(token["username"], cookies, now, set_cookie=False)
+        token = cookies.get_cookie()  # signed by this workspace's secret and not expired, or None
+        name = (token or {}).get("username", "")
+        if token and accounts.user(name) and token.get("iat", 0) > _logged_out().get(name, 0):
+            _begin(name, now)
     if not ss.get("harvest_user"):
-        _login_form(accounts, cookies, path, now)
+        if ss.get("logout"):  # the deletion stays on the page (same value each run) until the browser ran it
+            with contextlib.suppress(KeyError):  # its Python side forgets a cookie it never read
+                cookies.cookie_model.cookie_manager.delete(COOKIE, key="harvest_cookie_delete")
+        _login_form(accounts, path, now)
     user = accounts.user(ss["harvest_user"])  # the file is the truth: a removed account is logged out
     if user is None:
-        _end(cookies, "this account was removed")
-        st.stop()
+        _end("this account was removed")
+        st.rerun()
     ss["harvest_seen"] = now
-    if now - ss.get("harvest_cookie_at", 0) > min(600.0, _session_s() / 4):
-        cookies.set_cookie()  # renewed while the user works, so it runs out a session after the last activity
-        ss["harvest_cookie_at"] = now
+    _keep_cookie(cookies, accounts, user.name, now)
     return user
 
 
-def _begin(name: str, cookies, now: float, *, set_cookie: bool) -> None:
+def _keep_cookie(cookies, accounts: Accounts, name: str, now: float) -> None:
+    """The login cookie, on the page on every run with the same value (so its setter runs once and is
+    never removed before it ran), renewed every few minutes so it runs out a session after the last
+    activity. Its token is the one streamlit-authenticator checks: a JWT (PyJWT, HS256) of the user name
+    and the expiry, signed with the workspace's secret."""
+    import datetime
+
+    import jwt
+
+    ss = st.session_state
+    token, exp, renew = ss.get("harvest_cookie", (None, 0.0, 0.0))
+    if token is None or now > renew:
+        exp = now + _session_s()
+        token = jwt.encode({"username": name, "exp_date": exp, "iat": now}, accounts.cookie_key, algorithm="HS256")
+        ss["harvest_cookie"] = (token, exp, now + min(600.0, _session_s() / 4))
+    cookies.cookie_model.cookie_manager.set(COOKIE, token, key="harvest_cookie_set",
+                                            expires_at=datetime.datetime.fromtimestamp(exp))
+
+
+def _begin(name: str, now: float) -> None:
     ss = st.session_state
     ss["harvest_user"], ss["username"], ss["logout"], ss["harvest_seen"] = name, name, None, now
-    if set_cookie:
-        cookies.set_cookie()
-        ss["harvest_cookie_at"] = now
+    ss.pop("harvest_cookie", None)
 
 
-def _end(cookies, message: str | None = None) -> None:
+def _end(message: str | None = None) -> None:
     ss = st.session_state
     name = ss.get("harvest_user")
     if name:
         _release_claims(name)
-    cookies.delete_cookie()
-    for key in ("harvest_user", "username", "harvest_seen", "harvest_cookie_at"):
+    for key in ("harvest_user", "username", "harvest_seen", "harvest_cookie"):
         ss.pop(key, None)
     ss["logout"] = True
     if message:
         ss["login_message"] = message
 
 
-def _login_form(accounts: Accounts, cookies, path, now: float) -> None:
+def _login_form(accounts: Accounts, path, now: float) -> None:
     ss = st.session_state
     st.title("harvest")
     box = st.empty()
@@ -127,7 +165,7 @@ def _login_form(accounts: Accounts, cookies, path, now: float) -> None:
         st.stop()
     throttle.succeeded(name)
     box.empty()
-    _begin(user.name, cookies, now, set_cookie=True)
+    _begin(user.name, now)
 
 
 def _release_claims(name: str) -> None:
@@ -145,9 +183,5 @@ def logout_button(user: User) -> None:
     if user is LOCAL:
         return
     st.sidebar.caption(f"Signed in as **{user.name}** ({user.role})")
-    if st.sidebar.button("Log out", key="logout_button"):
-        from harvest.workspace import workspace_dir
-
-        accounts = Accounts.load(accounts_path(workspace_dir(os.environ.get("HARVEST_WORKSPACE"))))
-        _end(_cookies(accounts), "you logged out")
-        st.rerun()
+    st.sidebar.button("Log out", key="logout_button",
+                      on_click=lambda: st.session_state.update(harvest_logout_requested=True))

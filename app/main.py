@@ -15,20 +15,26 @@ HERE = Path(__file__).resolve().parent
 st.set_page_config(page_title="harvest", page_icon=":material/sailing:", layout="wide")
 
 import common  # noqa: E402,F401  (puts the clone on sys.path)
-from auth import logout_button, signed_in_user  # noqa: E402
+from auth import logout_button, signed_in, signed_in_user  # noqa: E402
 
-user = signed_in_user()
-st.session_state["user"] = user
-logout_button(user)
-pages = [
+PAGES = [
     st.Page(str(HERE / "page_missions.py"), title="Missions", icon=":material/folder:", default=True, url_path="missions"),
     st.Page(str(HERE / "page_review.py"), title="Review", icon=":material/edit:", url_path="review"),
     st.Page(str(HERE / "page_gallery.py"), title="Gallery", icon=":material/photo_library:", url_path="gallery"),
     st.Page(str(HERE / "page_map.py"), title="Map", icon=":material/map:", url_path="map"),
 ]
-if user.may("export"):  # the pages check again (harvest.accounts.authorize): hiding is not enforcing
-    pages += [
-        st.Page(str(HERE / "page_export.py"), title="Export", icon=":material/dataset:", url_path="export"),
-        st.Page(str(HERE / "page_evaluate.py"), title="Evaluate", icon=":material/monitoring:", url_path="evaluate"),
-    ]
-st.navigation(pages).run()
+ADMIN_PAGES = [
+    st.Page(str(HERE / "page_export.py"), title="Export", icon=":material/dataset:", url_path="export"),
+    st.Page(str(HERE / "page_evaluate.py"), title="Evaluate", icon=":material/monitoring:", url_path="evaluate"),
+]
+
+if not signed_in():
+    # the pages are known (hidden, none of them runs), so the address asked for survives the login
+    st.navigation(PAGES + ADMIN_PAGES, position="hidden")
+    signed_in_user()  # the login form; stops the script until someone has logged in
+    st.rerun()
+user = signed_in_user()
+st.session_state["user"] = user
+logout_button(user)
+# the pages check the role again (harvest.accounts.authorize): hiding a page is not enforcing
+st.navigation(PAGES + (ADMIN_PAGES if user.may("export") else [])).run()

@@ -41,9 +41,13 @@ def main() -> None:
 
     bar = st.columns([2, 1, 1, 2])
     target = bar[0].selectbox("Relabel selected as", tax.names, key="gallery_target")
-    picked = [d.det_id for d in shown if st.session_state.get(f"pick-{d.det_id}")]
-    user = current_user()
     seen = st.session_state.get("gallery_seen", [])  # the crops as this page last showed them
+    # a ticked crop someone else changed meanwhile still counts, so the action is refused with their name
+    # rather than silently dropped
+    ids = {d.det_id for d in shown}
+    gone = [d for d in seen if d.det_id not in ids and d.class_name == cls]
+    picked = [d.det_id for d in [*shown, *gone] if st.session_state.get(f"pick-{d.det_id}")]
+    user = current_user()
     if message := st.session_state.pop("gallery_message", None):
         st.warning(message)
     if bar[1].button(f"Relabel {len(picked)}", disabled=not picked, key="gallery_relabel"):

@@ -16,7 +16,6 @@ import re
 import subprocess
 import sys
 import threading
-import time
 import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
@@ -75,8 +74,8 @@ def team(tmp_path):
 
 def log_in(page, url: str, name: str, password: str, path: str = "/review?mission=flight1") -> None:
     page.goto(url + path, wait_until="domcontentloaded")
-    page.get_by_label("Name").fill(name)
-    page.get_by_label("Password").fill(password)
+    page.get_by_role("textbox", name="Name").fill(name)
+    page.get_by_role("textbox", name="Password").fill(password)
     page.get_by_role("button", name="Log in").click()
 
 
@@ -101,7 +100,9 @@ def review_all(url: str, name: str, done: list, errors: list) -> None:
                 if state == "empty":
                     break
                 done.append(state)
-                page.get_by_role("button", name="Accept frame").click()
+                accept = page.get_by_role("button", name="Accept frame")
+                wait_for(lambda a=accept: a.count() == 1, timeout=60, what="the page to settle")  # no stale copy
+                accept.click()
                 wait_for(lambda s=state: frame_param(page) != s or page.get_by_text(
                     "Nothing left in this queue").count(), timeout=60, what=f"{name}'s accept of {state[:8]}")
             browser.close()
@@ -141,8 +142,10 @@ def test_the_second_change_to_one_box_is_refused_naming_the_first_reviewer(team)
             page = browser.new_context(viewport={"width": 1300, "height": 900}).new_page()
             log_in(page, url, name, PASSWORDS[name], "/gallery?mission=flight1")
             page.get_by_role("button", name="Relabel 0").wait_for(timeout=60_000)
+            page.wait_for_timeout(2500)  # the login cookie's component reruns the page once: let it
             page.get_by_text(re.compile(r"^0\.\d\d · prediction$")).first.click()  # tick the lowest-scored crop
             page.get_by_role("button", name="Relabel 1").wait_for(timeout=60_000)
+            page.wait_for_timeout(1000)
             pages[name] = page
         lowest = min((d for d in store.view().detections(kind="merged") if d.class_name == "boat"),
                      key=lambda d: float(d.score))
@@ -154,7 +157,8 @@ def test_the_second_change_to_one_box_is_refused_naming_the_first_reviewer(team)
         browser.close()
     view = MissionStore(store.root).view()
     assert view.detection(lowest.det_id).status == "rejected"  # rita's change is what the store holds
-    assert [(e["action"], e["user"]) for e in view.events()] == [("delete", "rita")]
+    assert [(e["action"], e["user"], list(e["before"])) for e in view.events()] == [
+        ("delete", "rita", [lowest.det_id])]
 
 
 def test_without_login_nothing_of_the_workspace_reaches_the_browser_and_media_urls_serve_no_image(team):
@@ -177,7 +181,7 @@ def test_without_login_nothing_of_the_workspace_reaches_the_browser_and_media_ur
         assert b"data:image" in b"".join(received["rita"])  # crops travel inside the page
         anonymous = browser.new_context().new_page()
         listen(anonymous, "anonymous")
-        for path in ("/review?mission=flight1", "/gallery?mission=flight1", "/missions", "/"):
+        for path in ("/review?mission=flight1", "/gallery?mission=flight1", "/map?mission=flight1", "/"):
             anonymous.goto(url + path, wait_until="domcontentloaded")
             anonymous.get_by_role("button", name="Log in").wait_for(timeout=60_000)
             anonymous.wait_for_timeout(500)
@@ -224,19 +228,19 @@ def test_a_reload_keeps_the_login_until_the_session_runs_out_and_logout_ends_it(
     from playwright.sync_api import sync_playwright
 
     ws, _ = team
-    with serve(ws, "--session-hours", str(6 / 3600)) as url, sync_playwright() as p:  # a 6 s session
+    with serve(ws, "--session-hours", str(12 / 3600)) as url, sync_playwright() as p:  # a 12 s session
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
         page = browser.new_page()
-        log_in(page, url, "ann", PASSWORDS["ann"], "/missions")
+        log_in(page, url, "ann", PASSWORDS["ann"], "/")
         page.get_by_text("Signed in as").wait_for(timeout=60_000)
         page.wait_for_timeout(1500)  # the cookie component has run
         page.reload(wait_until="domcontentloaded")
         page.get_by_text("Signed in as").wait_for(timeout=60_000)  # the cookie logged us back in
-        page.wait_for_timeout(7000)
+        page.wait_for_timeout(13_000)
         page.reload(wait_until="domcontentloaded")
         page.get_by_role("button", name="Log in").wait_for(timeout=60_000)  # ran out with the session
-        log_in(page, url, "ann", PASSWORDS["ann"], "/missions")
-        page.get_by_role("button", name="Log out").click()
+        log_in(page, url, "ann", PASSWORDS["ann"], "/")
+        page.get_by_role("button", name="Log out").click(timeout=60_000)
         page.get_by_role("button", name="Log in").wait_for(timeout=60_000)
         page.reload(wait_until="domcontentloaded")
         page.get_by_role("button", name="Log in").wait_for(timeout=60_000)
