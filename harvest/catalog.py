@@ -64,6 +64,7 @@ class ExportRow:
     tile: int | None
     missions: list[str]
     export_hash: str
+    format: str = "yolo"  # yolo or coco (manifests written before COCO export name none: YOLO)
 
 
 def export_rows(workspace: Path) -> list[ExportRow]:
@@ -83,6 +84,7 @@ def export_rows(workspace: Path) -> list[ExportRow]:
             pseudo_labelled=sum(bool(f.get("pseudo_labels")) for f in m.get("files", [])),
             tile=(m.get("parameters", {}).get("tiles") or {}).get("tile"),
             missions=list(m.get("parameters", {}).get("missions", [])), export_hash=m.get("export_hash", ""),
+            format=m.get("format", "yolo"),
         ))
     return rows
 

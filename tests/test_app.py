@@ -128,6 +128,22 @@ def test_export_page_writes_an_export_and_lists_it(workspace):
     assert "--force" in at.error[0].value
 
 
+def test_export_page_writes_a_coco_export(workspace):
+    from harvest import review
+
+    store = mission(workspace)
+    review.apply(store, review.accept_frame, store.view().frames()[0].frame_id)
+    at = run("page_export.py")
+    at.radio(key="export_format").set_value("coco").run()
+    at.button(key="export_run").click().run()
+    assert not at.exception, at.exception
+    assert "RFDETR" in at.code[0].value
+    made = workspace / "exports" / "flight1"
+    assert (made / "train" / "_annotations.coco.json").is_file() and not (made / "data.yaml").exists()
+    (table,) = at.dataframe
+    assert table.value.iloc[0]["format"] == "coco"
+
+
 def test_evaluate_page_shows_a_report(workspace, tmp_path):
     from harvest import review
     from harvest.evaluate.report import evaluate_models

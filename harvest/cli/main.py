@@ -110,7 +110,7 @@ def cmd_export(args) -> int:
     taxonomy = taxonomy_of(args)
     ws = workspace_dir(args.workspace)
     out = Path(args.out) if args.out else ws / "exports" / "-".join(args.mission)
-    options = ExportOptions(val=args.val, test=args.test, include_unreviewed=args.include_unreviewed,
+    options = ExportOptions(format=args.format, val=args.val, test=args.test, include_unreviewed=args.include_unreviewed,
                             force=args.force, seed=args.seed, geojson=args.geojson, tile=args.tile,
                             tile_overlap=args.tile_overlap, background_ratio=args.background_ratio)
     try:
@@ -121,7 +121,7 @@ def cmd_export(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(f"export {summary.path}: {summary.line()}")
-    print(f"next: harvest train {summary.path} --model yolov8n.yaml --epochs 30")
+    print(f"next: {summary.next_step()}")
     return EXIT_OK
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 
 from harvest import __version__
-from harvest.dataset.export import ExportOptions
+from harvest.dataset.export import FORMATS, ExportOptions
 from harvest.evaluate.report import EvaluateOptions
 from harvest.model.train import TrainOptions
 from harvest.onboard.recorder import RecordOptions
@@ -141,13 +141,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     exp = sub.add_parser(
         "export",
-        help="write reviewed missions as a YOLO dataset (images/, labels/, data.yaml, manifest.json)",
+        help="write reviewed missions as a YOLO dataset (images/, labels/, data.yaml, manifest.json) or a COCO one",
         description="Export the reviewed frames of one or more missions as a dataset the Ultralytics trainer "
-        "takes as it is. Train/val split is deterministic and keeps near-identical consecutive frames together. "
+        "takes as it is, or (--format coco) as COCO in the layout RF-DETR and Roboflow read: train/, valid/ "
+        "(test/ with --test), each with its images and _annotations.coco.json, category ids 1..N in taxonomy order. "
+        "Train/val split is deterministic and keeps near-identical consecutive frames together. "
         "The same input gives byte-identical output; an existing export is only replaced with --force.",
     )
     exp.add_argument("--mission", nargs="+", required=True, metavar="M", help="mission name(s)")
     exp.add_argument("--out", help="target folder (default: <workspace>/exports/<missions>)")
+    exp.add_argument("--format", choices=FORMATS, default=EXP.format,
+                     help="yolo: for `harvest train` (Ultralytics); coco: for RF-DETR, MMDetection, Detectron2 "
+                     "(default: %(default)s)")
     exp.add_argument("--include-unreviewed", action="store_true",
                      help="also export unreviewed frames, with the merged predictions as pseudo-labels")
     exp.add_argument("--val", type=float, default=EXP.val, help="share of frame groups for val (default: %(default)s)")

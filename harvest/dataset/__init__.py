@@ -2,7 +2,8 @@
 
 ``ingest`` (harvest.dataset.ingest) imports a mission folder or a labelled image folder (YOLO, COCO,
 VOC; harvest.dataset.label_formats reads them); ``export_dataset`` (harvest.dataset.export) writes the
-reviewed labels as a YOLO dataset, whole frames or tiles (harvest.dataset.export_tiles), each frame once
+reviewed labels as a YOLO dataset (harvest.dataset.export_yolo) or a COCO one (``format="coco"``,
+harvest.dataset.export_coco), whole frames or tiles (harvest.dataset.export_tiles), each frame once
 (harvest.dataset.export_once). ``label_boxes`` is the label rule: what a person made or confirmed.
 """
 

@@ -1,9 +1,13 @@
-"""``harvest export``: reviewed missions -> a YOLO dataset the Ultralytics trainer takes as it is.
+"""``harvest export``: reviewed missions -> a YOLO dataset the Ultralytics trainer takes as it is, or
+(``format="coco"``, harvest.dataset.export_coco) the same images and labels as COCO for RF-DETR,
+MMDetection and Detectron2.
 
-Layout: ``images/{train,val[,test]}``, ``labels/...`` (one txt per image, empty for backgrounds),
+YOLO layout: ``images/{train,val[,test]}``, ``labels/...`` (one txt per image, empty for backgrounds),
 ``data.yaml`` (absolute ``path``, ``names`` 0..n-1 from labels/classes.yaml) and ``manifest.json``
 (every file's sha256, the frame and detection ids behind each label file, the parameters, and the
-export's own hash over all of that).
+export's own hash over all of that). Both formats share everything but the writing: the selection,
+the label rule, the split, the tiles and the manifest are computed here once; a layout (YOLO's below,
+COCO's in export_coco) only names the files and writes the labels.
 
 * Labels: a label is what a person made or confirmed, never a prediction nobody looked at. A
   frame's labels are its human boxes (drawn in review, or ingested ground truth) and the merged boxes
@@ -31,19 +35,20 @@ import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 from PIL import Image
 
 from harvest.atomic import atomic_write_bytes, atomic_write_text
 from harvest.classes import Taxonomy
+from harvest.dataset.export_coco import CocoLayout, coco_next_step
 from harvest.dataset.export_once import once_per_frame
 from harvest.dataset.export_tiles import MIN_VISIBLE, FrameImages, plan_pieces
-from harvest.geometry import xyxy_to_xywhn
+from harvest.dataset.export_yolo import YoloLayout
 from harvest.media import GREY16_MODES, as_rgb, sha256_bytes
 from harvest.store import MissionStore
 from harvest.types import Detection, Frame, FrameStatus, Kind, Provenance, provenance
-from harvest.yolo_format import data_yaml_text, format_yolo_txt
 
 SIMILAR = 0.9
 """Consecutive frames whose 32x18 grey thumbnails correlate at least this much are one group. Measured
@@ -54,8 +59,14 @@ class ExportError(RuntimeError):
     """The export cannot be made; the message says why. Nothing was written to the target."""
 
 
+FORMATS = ("yolo", "coco")
+"""What ``harvest export --format`` writes: YOLO (Ultralytics, ``harvest train``) or COCO (RF-DETR, Roboflow,
+MMDetection, Detectron2)."""
+
+
 @dataclass(frozen=True)
 class ExportOptions:
+    format: str = "yolo"  # one of FORMATS
     val: float = 0.2
     test: float = 0.0
     include_unreviewed: bool = False
@@ -80,6 +91,13 @@ class ExportSummary:
     placed: int | None = None  # detections with a ground position (with geojson)
     duplicates: int = 0  # copies of a frame left out: another mission's copy is exported (export_once)
     conflicts: int = 0  # of them, copies whose labels differ from the exported one
+    format: str = "yolo"
+
+    def next_step(self) -> str:
+        """What to run on the export (the CLI prints it, the app shows it)."""
+        if self.format == "coco":
+            return coco_next_step(self.path)
+        return f"harvest train {self.path} --model yolov8n.yaml --epochs 30"
 
     def line(self) -> str:
         split = ", ".join(f"{k} {v}" for k, v in self.images.items())
@@ -240,6 +258,8 @@ def export_dataset(
         raise ExportError(f"{out}: an export is already there; pass --force to replace it")
     if not stores:
         raise ExportError("no missions selected")
+    if options.format not in FORMATS:
+        raise ExportError(f"format {options.format!r}: must be one of {', '.join(FORMATS)}")
     if options.tile:
         from harvest.onboard.tiles import TileError, check_tile_settings
 
@@ -269,13 +289,32 @@ def export_dataset(
     return summary
 
 
+class Layout(Protocol):
+    """How one format names an export's files and writes its labels (the images are written by
+    :func:`_write`: the same frames and tiles in every format)."""
+
+    def image_path(self, split: str, name: str) -> str: ...
+
+    def add(self, tmp: Path, split: str, stem: str, image_rel: str, size: tuple[int, int], boxes: np.ndarray,
+            class_ids: list[int]) -> dict: ...  # the image's labels; returns the manifest entry's label fields
+
+    def finish(self, tmp: Path, out: Path, present: list[str]) -> dict: ...  # the manifest body's fields
+
+
+def _layout(options: ExportOptions, taxonomy: Taxonomy) -> Layout:
+    if options.format == "coco":
+        return CocoLayout(taxonomy.names, ("train", "val", "test") if options.test > 0 else ("train", "val"))
+    return YoloLayout(taxonomy.names)
+
+
 def _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplicates) -> ExportSummary:
     roots = {s.root.name: s.root for s in stores}
     files: list[dict] = []
-    summary = ExportSummary(path=out, duplicates=len(duplicates),
-                            conflicts=sum(d.labels_differ for d in duplicates))
+    summary = ExportSummary(path=out, duplicates=len(duplicates), conflicts=sum(d.labels_differ for d in duplicates),
+                            format=options.format)
     summary.unconfirmed = sum(it.unconfirmed for it in items)
     images = FrameImages(roots)
+    layout = _layout(options, taxonomy)
     pieces = plan_pieces(sorted(items, key=lambda i: (i.mission, i.frame.frame_id)), options.tile,
                          options.tile_overlap, options.background_ratio, options.seed)
     for piece in pieces:
@@ -285,17 +324,14 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplica
         if piece.window is not None:
             stem += "_{}_{}".format(*piece.window[:2])
         data, ext = images.piece_bytes(piece)
-        image_rel = f"images/{split}/{stem}{ext}"
+        image_rel = layout.image_path(split, f"{stem}{ext}")
         atomic_write_bytes(tmp / image_rel, data, fsync=False)
         dets = [it.dets[k] for k in piece.det_index]
         ids = [taxonomy.lookup(d.class_name) for d in dets]
-        text = format_yolo_txt(ids, xyxy_to_xywhn(piece.boxes, *piece.size))
+        labels = layout.add(tmp, split, stem, image_rel, piece.size, piece.boxes, ids)
         pseudo_ids = [d.det_id for d in dets if is_unconfirmed(d)]
-        label_rel = f"labels/{split}/{stem}.txt"
-        atomic_write_text(tmp / label_rel, text)
         entry = {
-            "image": image_rel, "image_sha256": sha256_bytes(data),
-            "label": label_rel, "label_sha256": sha256_bytes(text.encode()),
+            "image": image_rel, "image_sha256": sha256_bytes(data), **labels,
             "mission": it.mission, "frame_id": f.frame_id, "split": split,
             "detections": [d.det_id for d in dets], "pseudo_labels": it.pseudo or bool(pseudo_ids),
             "pseudo_detections": pseudo_ids,
@@ -311,7 +347,7 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplica
         if progress is not None:
             progress()
     present = [s for s in ("train", "val", "test") if s in summary.images]
-    atomic_write_text(tmp / "data.yaml", data_yaml_text(out, taxonomy.names, present))
+    written = layout.finish(tmp, out, present)
     if options.geojson:
         summary.placed = write_geo(tmp, stores, [i for i in items if not i.pseudo])
     parameters = {"missions": sorted(roots), "val": options.val, "test": options.test, "seed": options.seed,
@@ -320,13 +356,13 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplica
     if options.tile:
         parameters["tiles"] = {"tile": options.tile, "overlap": options.tile_overlap,
                                "background_ratio": options.background_ratio, "min_visible": MIN_VISIBLE}
-    body = {"parameters": parameters, "files": files,
-            "data_yaml_sha256": sha256_bytes((tmp / "data.yaml").read_bytes())}
+    body = {"parameters": parameters, "files": files, **written}
     if duplicates:  # (absent when there are none: an export's hash stays what it was)
         body["duplicates"] = [d.record() for d in duplicates]
     export_hash = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
     summary.export_hash = export_hash
-    manifest = {"export_hash": export_hash, **body}
+    manifest = {"export_hash": export_hash, "format": options.format, **body}  # (the format shows in the files'
+    # paths and the body's keys, so the hash covers it, and a YOLO export's hash stays what it was)
     atomic_write_text(tmp / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return summary
 

@@ -42,6 +42,9 @@ def train_export(export: str | Path, out_dir: str | Path, options: TrainOptions 
     export = Path(export)
     data = export if export.suffix in (".yaml", ".yml") else export / "data.yaml"
     if not data.is_file():
+        if (export / "train" / "_annotations.coco.json").is_file():
+            raise TrainError(f"{export}: a COCO export (for RF-DETR, MMDetection, Detectron2); harvest train takes a "
+                             "YOLO one: `harvest export` without --format coco")
         raise TrainError(f"{data}: no data.yaml (pass an export folder made by `harvest export`)")
     manifest = data.parent / "manifest.json"
     export_hash = json.loads(manifest.read_text()).get("export_hash") if manifest.is_file() else None
