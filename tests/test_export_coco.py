@@ -263,3 +263,42 @@ def test_an_unknown_format_is_refused():
     with pytest.raises(ExportError, match="format 'voc'"):
         export_dataset([object()], Path("/nonexistent/x"), TAX, ExportOptions(format="voc"))
 
+
+def test_a_sideways_or_16_bit_frame_is_written_as_pillow_should_read_it(realdata, tmp_path):
+    """COCO readers open images with Pillow alone (RF-DETR: ``Image.open(...).convert("RGB")``): no EXIF
+    rotation, 16-bit grey clipped to white. A real frame stored sideways (Orientation 6) and one as
+    16-bit grey are written as their upright 8-bit pixels, the size their record gives; the YOLO
+    export keeps the originals (OpenCV, in the trainer, reads them right)."""
+    sources = sorted((realdata / "seadronessee" / "val" / "images").glob("*.jpg"))
+    with Image.open(sources[0]) as im:
+        upright = np.asarray(im.convert("RGB").resize((960, 540)))
+    with Image.open(sources[1]) as im:
+        grey = np.asarray(im.convert("L").resize((960, 540)))
+    (tmp_path / "frames").mkdir()
+    sideways = Image.fromarray(np.ascontiguousarray(np.rot90(upright, k=1)))  # 540 wide, 960 high
+    exif = sideways.getexif()
+    exif[0x0112] = 6
+    sideways.save(tmp_path / "frames" / "portrait.jpg", quality=95, exif=exif)
+    Image.fromarray(grey.astype(np.uint16) * 257).save(tmp_path / "frames" / "thermal.png")
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "m1")
+    Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
+    for f in store.view().frames():
+        review.apply(store, review.accept_frame, f.frame_id)
+    expected = {"portrait": upright, "thermal": np.repeat(grey[..., None], 3, axis=2)}
+
+    yolo = json.loads((export_dataset([store], tmp_path / "yolo", TAX).path / "manifest.json").read_text())
+    assert {f["image_sha256"] for f in yolo["files"]} == {f.frame_id for f in store.view().frames()}
+    made = export_dataset([store], tmp_path / "coco", TAX, ExportOptions(format="coco")).path
+    records = {im["file_name"]: im for folder in ("train", "valid")
+               for im in json.loads((made / folder / "_annotations.coco.json").read_text())["images"]}
+    files = json.loads((made / "manifest.json").read_text())["files"]
+    view = store.view()
+    assert len(files) == 2
+    for f in files:
+        frame = view.frame(f["frame_id"])
+        name = Path(frame.source_names[0]).stem
+        with Image.open(made / f["image"]) as im:
+            record = records[Path(f["image"]).name]
+            assert im.size == (record["width"], record["height"]) == (frame.width, frame.height) == (960, 540)
+            seen = np.asarray(im.convert("RGB"), dtype=np.int16)
+        assert float(np.abs(seen - expected[name]).mean()) < 8, name  # the picture, up to JPEG

@@ -313,7 +313,7 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplica
     summary = ExportSummary(path=out, duplicates=len(duplicates), conflicts=sum(d.labels_differ for d in duplicates),
                             format=options.format)
     summary.unconfirmed = sum(it.unconfirmed for it in items)
-    images = FrameImages(roots)
+    images = FrameImages(roots, plain_readers=options.format == "coco")
     layout = _layout(options, taxonomy)
     pieces = plan_pieces(sorted(items, key=lambda i: (i.mission, i.frame.frame_id)), options.tile,
                          options.tile_overlap, options.background_ratio, options.seed)

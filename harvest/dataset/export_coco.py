@@ -5,7 +5,9 @@ MMDetection and Detectron2 take with a path per split).
 its images and ``_annotations.coco.json``; ``manifest.json`` beside them, as in the YOLO export. The
 images, their split, their labels (the label rule) and the tiles are the YOLO export's:
 harvest.dataset.export chooses them and writes the images; this layout only names the files and
-writes the labels.
+writes the labels. One difference in the images: COCO readers open files with Pillow alone, so a
+frame stored sideways (EXIF Orientation) or as 16-bit grey is written as its upright 8-bit pixels
+(harvest.dataset.export_tiles.FrameImages).
 
 * ``images``: ``id``, ``file_name`` (the name inside the split's folder), ``width`` and ``height`` of
   the written image (a tile's own size for ``--tile``).

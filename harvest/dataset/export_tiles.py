@@ -26,9 +26,9 @@ import io
 from dataclasses import dataclass
 
 import numpy as np
-from PIL import Image
+from PIL import ExifTags, Image
 
-from harvest.media import open_upright
+from harvest.media import GREY16_MODES, open_upright
 from harvest.onboard.tiles import Window, tile_windows
 
 MIN_VISIBLE = 0.5
@@ -108,19 +108,36 @@ def plan_pieces(items, tile: int | None, overlap: float, background_ratio: float
 
 class FrameImages:
     """The bytes of each piece: a whole frame's original file as it is, a tile cut from the decoded
-    frame and encoded once (the last frame decoded is kept, since a frame's pieces come together)."""
+    frame and encoded once (the last frame decoded is kept, since a frame's pieces come together).
 
-    def __init__(self, roots: dict):
+    ``plain_readers``: the export's readers decode files with Pillow and nothing else (COCO's: RF-DETR
+    opens images with ``Image.open(...).convert("RGB")``), which applies no EXIF rotation and clips
+    16-bit grey to white. A whole frame stored sideways (EXIF Orientation) or as 16-bit grey is then
+    written as its upright 8-bit pixels, encoded as a tile is, so that the picture read is the one its
+    boxes are in. YOLO's reader (OpenCV, in the Ultralytics trainer) does both itself and gets the
+    original as it is."""
+
+    def __init__(self, roots: dict, *, plain_readers: bool = False):
         self.roots = roots
+        self.plain_readers = plain_readers
         self._last: tuple[str, Image.Image] | None = None
 
     def piece_bytes(self, piece: Piece) -> tuple[bytes, str]:
         it = piece.item
         path = self.roots[it.mission] / it.frame.original
-        if piece.window is None:
-            return path.read_bytes(), path.suffix.lower() or ".jpg"
+        window = piece.window
+        if window is None:
+            if not (self.plain_readers and not read_as_stored(path)):
+                return path.read_bytes(), path.suffix.lower() or ".jpg"
+            window = (0, 0, int(it.frame.width), int(it.frame.height))
         if self._last is None or self._last[0] != it.frame.frame_id:
             self._last = (it.frame.frame_id, open_upright(path))  # boxes are in upright pixels
         buf = io.BytesIO()
-        self._last[1].crop(piece.window).save(buf, format="JPEG", quality=TILE_JPEG_QUALITY)
+        self._last[1].crop(window).save(buf, format="JPEG", quality=TILE_JPEG_QUALITY)
         return buf.getvalue(), ".jpg"
+
+
+def read_as_stored(path) -> bool:
+    """A plain decoder reads the file as the boxes see it: no EXIF rotation, 8 bits (the header only)."""
+    with Image.open(path) as im:
+        return im.getexif().get(ExifTags.Base.Orientation, 1) in (0, 1) and im.mode not in GREY16_MODES
