@@ -46,7 +46,11 @@ def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
             values = [float(v) for v in parts[1:]]
         except ValueError:
             raise LabelError(f"line {lineno}: not a number in {line.strip()!r}") from None
-        if not np.isfinite([cls, *values]).all() or cls != int(cls) or cls < 0:
+        not_finite = [f"{name} {raw!r}" for name, raw, value in zip(_field_names(len(parts)), parts, [cls, *values],
+                                                                     strict=True) if not np.isfinite(value)]
+        if not_finite:
+            raise LabelError(f"line {lineno}: not a finite number: {', '.join(not_finite)}")
+        if cls != int(cls) or cls < 0:
             raise LabelError(f"line {lineno}: class must be a non-negative integer, got {parts[0]!r}")
         if polygon:  # an odd count of values: the last is a confidence
             values = _polygon_box(values[: len(values) // 2 * 2], lineno, tolerance) + values[len(values) // 2 * 2:]
@@ -66,6 +70,16 @@ def parse_yolo_txt(text: str, *, tolerance: float = 1e-6) -> YoloLabels:
         xywhn=np.asarray(coords, dtype=np.float64).reshape(-1, 4),
         conf=conf,
     )
+
+
+def _field_names(count: int) -> list[str]:
+    """The names of a row's fields, for an error naming the one that is wrong: ``class cx cy w h
+    [conf]`` for a box, ``class x1 y1 x2 y2 ... [conf]`` for a polygon (seven fields or more)."""
+    if count < 7:
+        return ["class", "cx", "cy", "w", "h", "conf"][:count]
+    points = (count - 1) // 2
+    names = ["class"] + [f"{axis}{k}" for k in range(1, points + 1) for axis in ("x", "y")]
+    return names + ["conf"] * (count - len(names))
 
 
 def _polygon_box(values: list[float], lineno: int, tolerance: float) -> list[float]:

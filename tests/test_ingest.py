@@ -325,3 +325,42 @@ def test_a_bulk_action_over_several_frames_comes_along_and_can_be_undone_in_the_
     review.apply(copy, review.undo)  # the bulk relabel, across both frames
     after = copy.view()
     assert [after.detection(b.det_id).class_name for b in boxes] == [b.class_name for b in boxes]
+
+
+def test_a_nan_or_infinite_number_in_a_label_is_refused_naming_its_field(realdata, tmp_path, taxonomy):
+    """Real Shore Livecams labels with one number made NaN or infinite, in each format: that frame is
+    skipped with the field named (not 'class must be a non-negative integer'), the others come in."""
+    shore = tmp_path / "shore"
+    shutil.copytree(realdata / "shore_livecams", shore)
+    labels = shore / "shore_livecams" / "labels"
+    yolo = sorted((labels / "test").glob("*.txt"))[0]
+    rows = yolo.read_text().splitlines()
+    fields = rows[1].split()
+    rows[1] = " ".join([fields[0], "nan", fields[2], "inf", *fields[4:]])
+    yolo.write_text("\n".join(rows) + "\n")
+    coco = json.loads((labels / "test.json").read_text())
+    coco["annotations"][0]["bbox"][2] = float("inf")
+    (labels / "test.json").write_text(json.dumps(coco))  # Python writes Infinity, and reads it back
+    voc = sorted((labels / "test_voc").rglob("*.xml"))[0]
+    text = voc.read_text()
+    start = text.index("<xmin>") + len("<xmin>")
+    voc.write_text(text[:start] + "NaN" + text[text.index("</xmin>", start):])
+    expected = {"yolo": [f"{yolo}: line 2: not a finite number: cx 'nan', w 'inf'"],
+                "coco": [f"annotation {coco['annotations'][0]['id']} bbox: width inf is not a finite number"],
+                "voc": [f"{voc}: object 0 (", ") bndbox: xmin 'NaN' is not a finite number"]}
+    for fmt, fragments in expected.items():
+        summary = ingest(shore, tmp_path / fmt, taxonomy, label_format=fmt, class_map=SHORE_MAP)
+        (name, reason), = summary.skipped
+        assert summary.frames == 17 and "class must be" not in reason, (fmt, reason)
+        assert all(f in reason for f in fragments), (fmt, reason)
+
+
+def test_a_coco_bbox_holding_text_is_refused_naming_its_field(tmp_path):
+    from harvest.dataset.label_formats import LabelFileError, read_coco
+
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps({"images": [{"id": 1, "file_name": "a.jpg"}], "categories": [{"id": 1, "name": "boat"}],
+                                "annotations": [{"id": 7, "image_id": 1, "category_id": 1, "bbox": [1, "abc", 5, None]}]}))
+    coco = read_coco(path)
+    with pytest.raises(LabelFileError, match=r"annotation 7 bbox: y 'abc' is not a number; height is missing$"):
+        coco.labels(coco.lookup(Path("a.jpg"))[0])

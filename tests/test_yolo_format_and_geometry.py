@@ -41,6 +41,11 @@ def test_a_segmentation_polygon_is_read_as_its_bounding_box_beside_plain_boxes()
         ("0 0.5 0.5 -0.1 0.1\n", "positive"),
         ("1.5 0.5 0.5 0.1 0.1\n", "class must be a non-negative integer"),
         ("-1 0.5 0.5 0.1 0.1\n", "class must be"),
+        ("0 nan 0.5 0.1 0.1\n", "line 1: not a finite number: cx 'nan'$"),
+        ("0 0.5 0.5 inf 0.1\n", "line 1: not a finite number: w 'inf'$"),
+        ("0 0.5 0.5 0.1 0.1 NaN\n", "not a finite number: conf 'NaN'$"),
+        ("nan 0.5 0.5 0.1 0.1\n", "not a finite number: class 'nan'$"),
+        ("0 0.1 0.1 0.3 -inf 0.2 0.4\n", "not a finite number: y2 '-inf'$"),
     ],
 )
 def test_malformed_label_lines_are_named(text, message):

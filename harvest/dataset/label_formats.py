@@ -122,9 +122,11 @@ class CocoFile:
             bbox = ann.get("bbox")
             if not (isinstance(bbox, list) and len(bbox) == 4):
                 raise LabelFileError(f"{self.path}: annotation {ann.get('id')} has no [x, y, w, h] bbox")
-            x, y, w, h = (float(v) for v in bbox)
-            if not np.isfinite([x, y, w, h]).all() or w <= 0 or h <= 0:
-                raise LabelFileError(f"{self.path}: annotation {ann.get('id')} has a bad bbox {bbox}")
+            x, y, w, h = _finite_numbers(dict(zip(("x", "y", "width", "height"), bbox, strict=True)),
+                                         f"{self.path}: annotation {ann.get('id')} bbox")
+            if w <= 0 or h <= 0:
+                raise LabelFileError(f"{self.path}: annotation {ann.get('id')} has a bbox of no area {bbox} "
+                                     "(width and height must be positive)")
             cat = ann.get("category_id")
             if cat not in self.categories:
                 raise LabelFileError(f"{self.path}: annotation {ann.get('id')} has unknown category {cat}")
@@ -253,15 +255,31 @@ def read_voc(path: Path) -> ImageLabels:
         bb = obj.find("bndbox")
         if not name or bb is None:
             raise LabelFileError(f"{path}: object {k} has no name or bndbox")
-        try:
-            coords = [float(bb.findtext(t)) for t in ("xmin", "ymin", "xmax", "ymax")]
-        except (TypeError, ValueError):
-            raise LabelFileError(f"{path}: object {k} ({name}) has a malformed bndbox") from None
-        if not np.isfinite(coords).all() or coords[2] <= coords[0] or coords[3] <= coords[1]:
+        coords = _finite_numbers({t: bb.findtext(t) for t in ("xmin", "ymin", "xmax", "ymax")},
+                                 f"{path}: object {k} ({name}) bndbox")
+        if coords[2] <= coords[0] or coords[3] <= coords[1]:
             raise LabelFileError(f"{path}: object {k} ({name}) has an empty or inverted box {coords}")
         boxes.append(coords)
         names.append(name)
     return ImageLabels(np.array(boxes, dtype=np.float64).reshape(-1, 4), names, width, height)
+
+
+def _finite_numbers(fields: dict, where: str) -> list[float]:
+    """The fields as floats; LabelFileError naming each one that is missing, not a number, or NaN or
+    infinite (JSON as Python reads it takes ``NaN`` and ``Infinity``), so the message says which is wrong."""
+    values, wrong = [], []
+    for name, raw in fields.items():
+        try:
+            value = float(raw)
+        except (TypeError, ValueError):
+            wrong.append(f"{name} {raw!r} is not a number" if raw is not None else f"{name} is missing")
+            continue
+        if not np.isfinite(value):
+            wrong.append(f"{name} {raw!r} is not a finite number")
+        values.append(value)
+    if wrong:
+        raise LabelFileError(f"{where}: {'; '.join(wrong)}")
+    return values
 
 
 def _int(text) -> int | None:
