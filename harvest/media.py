@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 import sys
 import threading
 import warnings
@@ -268,6 +269,15 @@ def inside(root: Path, relative: str | Path) -> Path:
     if not target.is_relative_to(root.resolve()):
         raise MediaError(f"{relative}: path leaves its folder {root}")
     return target
+
+
+def link_out_of(root: Path, path: Path) -> Path | None:
+    """Where ``path`` really is, when a symbolic link (its own, or a folder's on the way) takes it out
+    of ``root``; None when it stays inside, a link within the folder included. An import reads only
+    what lies in the folder it was given: a link named frame.jpg to /etc/passwd, or to someone's
+    photo elsewhere, is not read."""
+    real = Path(os.path.realpath(path))
+    return None if real.is_relative_to(os.path.realpath(root)) else real
 
 
 @dataclass(frozen=True)

@@ -364,3 +364,54 @@ def test_a_coco_bbox_holding_text_is_refused_naming_its_field(tmp_path):
     coco = read_coco(path)
     with pytest.raises(LabelFileError, match=r"annotation 7 bbox: y 'abc' is not a number; height is missing$"):
         coco.labels(coco.lookup(Path("a.jpg"))[0])
+
+
+def test_links_out_of_the_folder_are_skipped_and_named_links_within_it_are_followed(realdata, tmp_path, taxonomy):
+    """A labelled folder of real SeaDronesSee frames holding symbolic links: one named .jpg to
+    /etc/passwd, one to a real frame elsewhere, a label file to a label elsewhere, a data.yaml elsewhere.
+    None of them is read; each is named. A link to a frame inside the folder is an ordinary frame."""
+    sds = realdata / "seadronessee" / "val"
+    src = tmp_path / "src"
+    (src / "images").mkdir(parents=True)
+    (src / "labels").mkdir()
+    labels = sorted((sds / "labels").glob("*.txt"))[:4]
+    for label in labels[:3]:
+        shutil.copy(sds / "images" / f"{label.stem}.jpg", src / "images")
+        shutil.copy(label, src / "labels")
+    (src / "labels" / "data.yaml").write_text("names: [swimmer, boat, jetski, life_saving_appliances, buoy]\n")
+    (tmp_path / "elsewhere.yaml").write_text("names: [a, b, c, d, e]\n")
+    (src / "images" / "dataset.yaml").symlink_to(tmp_path / "elsewhere.yaml")
+    (src / "images" / "passwd.jpg").symlink_to("/etc/passwd")
+    (src / "images" / "theirs.jpg").symlink_to(sds / "images" / f"{labels[3].stem}.jpg")
+    shutil.copy(labels[3], src / "labels" / "theirs.txt")
+    (src / "labels" / labels[2].name).unlink()
+    (src / "labels" / labels[2].name).symlink_to(labels[2])  # a label of this folder's frame, kept elsewhere
+    (src / "images" / "mine.jpg").symlink_to(f"{labels[0].stem}.jpg")  # inside: followed
+    (src / "labels" / "mine.txt").symlink_to(labels[0].name)
+    summary = ingest(src / "images", tmp_path / "m", taxonomy, class_map=SDS_MAP)
+    assert summary.frames == 2 and summary.already == 1  # mine.jpg is labels[0]'s frame: the same bytes
+    assert sorted(summary.skipped) == sorted([
+        (str(src / "images" / "passwd.jpg"), f"a link to /etc/passwd, outside {src / 'images'}: not followed"),
+        (str(src / "images" / "theirs.jpg"),
+         f"a link to {(sds / 'images' / f'{labels[3].stem}.jpg').resolve()}, outside {src / 'images'}: not followed"),
+        (str(src / "images" / f"{labels[2].stem}.jpg"),
+         f"{src / 'labels' / labels[2].name}: a link to {labels[2].resolve()}, outside {src}: not followed"),
+    ])
+    assert any(f"{src / 'images' / 'dataset.yaml'} (to {tmp_path / 'elsewhere.yaml'})" in n for n in summary.notes)
+    assert f"class names from {src / 'labels' / 'data.yaml'}" in summary.notes
+    view = MissionStore(tmp_path / "m").view()
+    assert {Path(n).name for f in view.frames() for n in f.source_names} == {
+        f"{labels[0].stem}.jpg", f"{labels[1].stem}.jpg", "mine.jpg"}
+
+
+def test_a_coco_file_linked_from_outside_is_not_read_and_the_error_says_so(realdata, tmp_path, taxonomy):
+    shore = tmp_path / "shore"
+    shutil.copytree(realdata / "shore_livecams", shore)
+    coco = shore / "shore_livecams" / "labels" / "test.json"
+    coco.rename(tmp_path / "theirs.json")
+    coco.symlink_to(tmp_path / "theirs.json")
+    with pytest.raises(IngestError, match=f"no COCO json file found; links out of {shore}, not followed: "
+                                          f"{coco} \\(to {tmp_path / 'theirs.json'}\\)$"):
+        ingest(shore, tmp_path / "m", taxonomy, label_format="coco", class_map=SHORE_MAP)
+    voc = ingest(shore, tmp_path / "m", taxonomy, label_format="voc", class_map=SHORE_MAP)
+    assert voc.frames == 18 and f"links out of {shore}, not followed: {coco} (to {tmp_path / 'theirs.json'})" in voc.notes

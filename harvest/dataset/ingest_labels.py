@@ -6,6 +6,8 @@ found where Ultralytics finds them (the last ``/images/`` becomes ``/labels/``).
 from a data.yaml / classes.txt (YOLO), the categories (COCO) or the xml (VOC), and are mapped onto
 labels/classes.yaml through its aliases and ``--class-map``; names that map nowhere stop the import
 before anything is written, listed in one error. Frames recorded before get their labels attached.
+Only what lies in the folder is read: a symbolic link out of it (an image, a label file, a folder) is
+not followed, and is named in the skipped list (images, labels) or the notes (other files).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from harvest.dataset.ingest_common import FORMATS, IngestError, IngestSummary, k
 from harvest.dataset.label_formats import (
     CocoSet,
     LabelFileError,
+    dataset_link_out,
     find_class_names_file,
     find_coco_files,
     read_class_names,
@@ -31,7 +34,7 @@ from harvest.dataset.label_formats import (
     yolo_label_path,
 )
 from harvest.geometry import xywhn_to_xyxy
-from harvest.media import IMAGE_EXTENSIONS, MediaError, crop_jpeg, decode_image, sha256_bytes
+from harvest.media import IMAGE_EXTENSIONS, MediaError, crop_jpeg, decode_image, link_out_of, sha256_bytes
 from harvest.store import MissionStore
 from harvest.store.intents import note_writes
 from harvest.store.mission import utc_now
@@ -49,8 +52,31 @@ class _LabelSource:
     coco: CocoSet | None = None
 
 
-def _images_under(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+def _images_under(folder: Path, summary: IngestSummary, report) -> list[Path]:
+    """The images under the folder. A symbolic link that leaves it is skipped and named: an image
+    link in the skipped list, any other (a label file, a folder) in the notes."""
+    images, others = [], []
+    for p in sorted(folder.rglob("*")):
+        real = link_out_of(folder, p) if p.is_symlink() else None
+        is_image = p.suffix.lower() in IMAGE_EXTENSIONS
+        if real is not None and is_image:
+            skip(summary, report, str(p), f"a link to {real}, outside {folder}: not followed")
+        elif real is not None:
+            others.append(f"{p} (to {real})")
+        elif is_image and p.is_file():
+            images.append(p)
+    if others:
+        summary.notes.append(f"links out of {folder}, not followed: {', '.join(others)}")
+    return images
+
+
+def _label_file(folder: Path, label: Path) -> Path:
+    """A label file, refused when a link takes it out of the dataset: the folder, or for the
+    Ultralytics layout given its images/ folder, the folder holding both images/ and labels/."""
+    out = dataset_link_out(folder, label)
+    if out is not None:
+        raise LabelFileError(f"{label}: a link to {out[1]}, outside {out[0]}: not followed")
+    return label
 
 
 def _choose_format(folder: Path, images: list[Path], wanted: str, summary: IngestSummary,
@@ -99,6 +125,7 @@ def _read_labels(image: Path, folder: Path, source: _LabelSource, width: int, he
         label = yolo_label_path(image)
         if not label.is_file():
             return np.zeros((0, 4)), []
+        _label_file(folder, label)
         try:
             parsed = parse_yolo_txt(label.read_text(encoding="utf-8-sig"))
         except (LabelError, UnicodeDecodeError) as exc:
@@ -120,7 +147,7 @@ def _read_labels(image: Path, folder: Path, source: _LabelSource, width: int, he
     xml = voc_label_path(image, folder)
     if xml is None:
         return np.zeros((0, 4)), []
-    labels = read_voc(xml)
+    labels = read_voc(_label_file(folder, xml))
     _check_size(image, labels, width, height, xml)
     return labels.boxes, labels.names
 
@@ -135,10 +162,15 @@ def _check_size(image: Path, labels, width: int, height: int, label_file: Path) 
 def ingest_labelled(folder, target_root, taxonomy, label_format, class_map, names, report, progress,
                      track=None, offset: float = 0.0) -> IngestSummary:
     summary = IngestSummary(kind="labelled")
-    images = _images_under(folder)
+    images = _images_under(folder, summary, report)
     if not images:
-        raise IngestError(f"{folder}: no images ({', '.join(sorted(IMAGE_EXTENSIONS))})")
-    source = _choose_format(folder, images, label_format, summary, names)
+        outside = f"; {len(summary.skipped)} links out of it not followed" if summary.skipped else ""
+        raise IngestError(f"{folder}: no images ({', '.join(sorted(IMAGE_EXTENSIONS))}){outside}")
+    try:
+        source = _choose_format(folder, images, label_format, summary, names)
+    except IngestError as exc:  # a label file that is a link out of the folder may be why: say so
+        links = [n for n in summary.notes if n.startswith("links out of")]
+        raise IngestError("; ".join([str(exc), *links])) from None
     summary.label_format = source.fmt
     used = _names_used(folder, images, source)
     mapping = taxonomy.map_names(sorted(used), class_map)  # TaxonomyError before anything is written
@@ -284,8 +316,8 @@ def _names_used(folder: Path, images: list[Path], source: _LabelSource) -> set[s
             if not label.is_file():
                 continue
             try:
-                used_ids.update(parse_yolo_txt(label.read_text(encoding="utf-8-sig")).class_ids.tolist())
-            except (LabelError, UnicodeDecodeError, OSError):
+                used_ids.update(parse_yolo_txt(_label_file(folder, label).read_text(encoding="utf-8-sig")).class_ids.tolist())
+            except (LabelError, LabelFileError, UnicodeDecodeError, OSError):
                 continue  # reported per image later
         return {source.names[i] for i in used_ids if i < len(source.names)}
     if source.fmt == "coco":
@@ -296,7 +328,7 @@ def _names_used(folder: Path, images: list[Path], source: _LabelSource) -> set[s
         if xml is None:
             continue
         try:
-            used.update(read_voc(xml).names)
+            used.update(read_voc(_label_file(folder, xml)).names)
         except LabelFileError:
             continue  # reported per image later
     return used

@@ -9,6 +9,7 @@ caller is told what was not.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,6 +17,8 @@ import numpy as np
 import yaml
 from defusedxml import ElementTree
 from defusedxml.common import DefusedXmlException
+
+from harvest.media import link_out_of
 
 
 class LabelFileError(ValueError):
@@ -83,9 +86,10 @@ def find_class_names_file(folder: Path, images: list[Path]) -> Path | None:
                 continue
             seen.add(sub)
             for name in ("data.yaml", "dataset.yaml", "classes.txt", "obj.names"):
-                if (sub / name).is_file():
+                if (sub / name).is_file() and not dataset_link_out(folder, sub / name):
                     return sub / name
-            candidates.extend(sorted(sub.glob("*.yaml")) + sorted(sub.glob("*.yml")))
+            candidates.extend(p for p in sorted(sub.glob("*.yaml")) + sorted(sub.glob("*.yml"))
+                              if not dataset_link_out(folder, p))
     for c in candidates:
         try:
             read_class_names(c)
@@ -185,7 +189,7 @@ def find_coco_files(folder: Path) -> list[Path]:
     """The JSON files under ``folder`` that are COCO files (images, annotations, categories)."""
     found = []
     for path in sorted(folder.rglob("*.json")):
-        if path.name == "log.json" or path.stat().st_size > 1 << 30:
+        if path.name == "log.json" or dataset_link_out(folder, path) or path.stat().st_size > 1 << 30:
             continue
         try:
             read_coco(path)
@@ -262,6 +266,15 @@ def read_voc(path: Path) -> ImageLabels:
         boxes.append(coords)
         names.append(name)
     return ImageLabels(np.array(boxes, dtype=np.float64).reshape(-1, 4), names, width, height)
+
+
+def dataset_link_out(folder: Path, path: Path) -> tuple[Path, Path] | None:
+    """(the dataset's folder, where ``path`` really is) when a link takes a label file out of the
+    dataset: the folder given, or the one holding it and ``path`` both (a labels/ folder beside the
+    images/ folder given, as Ultralytics lays them out). Such a file is not read."""
+    root = Path(os.path.commonpath([folder.absolute(), path.absolute()]))
+    real = link_out_of(root, path)
+    return None if real is None else (root, real)
 
 
 def _finite_numbers(fields: dict, where: str) -> list[float]:
