@@ -81,6 +81,7 @@ from loop_operator import (  # noqa: E402
     truth_of,
 )
 
+from harvest import children  # noqa: E402
 from harvest.model.sds import CLASS_MAP, NAMES, RECIPES, harvest  # noqa: E402
 from harvest.model.sds_split import (  # noqa: E402
     COCO,
@@ -343,4 +344,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(children.exit_code(main))  # SIGTERM or Ctrl-C: the harvest child stopped, the scratch removed

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -22,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from loop_operator import KINDS, count_without_review  # noqa: E402
 
+from harvest import children  # noqa: E402
 from harvest.classes import load_taxonomy  # noqa: E402
 from harvest.evaluate.report import ground_truth  # noqa: E402
 from harvest.onboard.run import REAL_WEIGHTS  # noqa: E402
@@ -46,8 +46,8 @@ def main(argv=None) -> int:
         view = MissionStore.open(source).view()
         for f in view.frames():
             shutil.copy(source / f.original, frames / f"{f.frame_id}{Path(f.original).suffix}")
-        out = subprocess.run([sys.executable, "-m", "harvest.cli", "record", str(frames), "--mission", "heldout",
-                              "--workspace", str(ws), "--quiet", "--model", str(a.model)], capture_output=True, text=True)
+        out = children.run([sys.executable, "-m", "harvest.cli", "record", str(frames), "--mission", "heldout",
+                            "--workspace", str(ws), "--quiet", "--model", str(a.model)])
         if out.returncode != 0:
             print(out.stderr, file=sys.stderr)
             return 1
@@ -63,4 +63,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(children.exit_code(main))

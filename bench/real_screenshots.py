@@ -11,9 +11,7 @@ screenshot per frame with Debian's Chromium (never a downloaded browser).
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -34,6 +32,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
+    from harvest import children
     from harvest.store import MissionStore
 
     a.out.mkdir(parents=True, exist_ok=True)
@@ -43,16 +42,15 @@ def main(argv=None) -> int:
         for stem in a.frames:
             shutil.copy(IMAGES / f"{stem}.jpg", frames)
         ws = Path(tmp) / "ws"
-        subprocess.run([sys.executable, "-m", "harvest.cli", "record", str(frames), "--mission", "real",
-                        "--workspace", str(ws), "--quiet"], check=True)
+        children.run([sys.executable, "-m", "harvest.cli", "record", str(frames), "--mission", "real",
+                      "--workspace", str(ws), "--quiet"], capture=False, check=True)
         view = MissionStore.open(ws / "missions" / "real").view()
         by_source = {Path(f.source_names[0]).stem: f.frame_id for f in view.frames()}
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        app = subprocess.Popen([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws), "--port",
-                                str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
-        try:
+        with children.started([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws), "--port", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT):
             url = f"http://127.0.0.1:{port}"
             for _ in range(120):
                 try:
@@ -70,11 +68,10 @@ def main(argv=None) -> int:
                     page.screenshot(path=str(a.out / f"review_{stem}.png"), full_page=True)
                     print(a.out / f"review_{stem}.png")
                 browser.close()
-        finally:
-            os.killpg(app.pid, signal.SIGTERM)
-            app.wait(timeout=10)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from harvest.children import exit_code
+
+    sys.exit(exit_code(main))

@@ -68,20 +68,6 @@ def decompression_bomb(path: Path, side: int = 12_000) -> Path:
 def stop_process_group(proc, timeout: float = 10.0) -> None:
     """Stop a server started with ``start_new_session=True`` and everything it started: SIGTERM to
     its process group, then SIGKILL if anything is still there after ``timeout``."""
-    import os
-    import signal
-    import subprocess
+    from harvest.children import stop_group
 
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            continue
-        try:  # the leader is gone; children of the group may not be
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            break
+    stop_group(proc, timeout)

@@ -244,10 +244,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command_name", None):
         parser.print_help()
         return EXIT_BAD_INPUT
+    from harvest.children import interrupts
     from harvest.classes import TaxonomyError
 
     try:
-        return COMMANDS[args.command_name](args)
+        with interrupts():  # SIGTERM ends a command as Ctrl-C does: what was done is kept, children stopped
+            return COMMANDS[args.command_name](args)
     except TaxonomyError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import sys
 
 from harvest.cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, taxonomy_of, ws_hint
@@ -97,7 +96,6 @@ def cmd_record(args) -> int:
         )
         if total is not None and args.max_frames is not None:
             total = min(total, args.max_frames)
-        signal.signal(signal.SIGTERM, _interrupt)  # a service manager's stop ends the run like Ctrl-C
         with tqdm(total=total, unit="frame", desc=f"record {name}", disable=args.quiet, dynamic_ncols=True) as bar:
             store, summary = record(run, options, taxonomy, progress=bar,
                                     on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr))
@@ -147,7 +145,3 @@ def cmd_telemetry(args) -> int:
     for note in s["notes"]:
         print(f"  note: {note}")
     return EXIT_OK
-
-
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt

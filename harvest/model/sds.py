@@ -29,11 +29,11 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
+from harvest import children
 from harvest.merge.box_rules import BOX_RULES, DEFAULT_BOX_RULE
 from harvest.model.sds_split import COCO, SDS, frame_groups, part_names, split_parts, write_part
 from harvest.resources import SOURCE_ROOT
@@ -50,8 +50,7 @@ RECIPES = {
 
 
 def harvest(*args) -> str:
-    out = subprocess.run([sys.executable, "-m", "harvest.cli.main", *map(str, args)], capture_output=True, text=True,
-                         cwd=SOURCE_ROOT)
+    out = children.run([sys.executable, "-m", "harvest.cli.main", *map(str, args)], cwd=SOURCE_ROOT)
     if out.returncode != 0:
         raise SystemExit(f"harvest {' '.join(map(str, args))} failed:\n{out.stdout}\n{out.stderr}")
     return out.stdout
@@ -179,4 +178,4 @@ Limits: 160 frames are few, most come from one North Sea flight, and the held-ou
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(children.exit_code(main))
