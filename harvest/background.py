@@ -21,9 +21,12 @@ R = TypeVar("R")
 _DONE = object()
 
 
-def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers: int = 1) -> Iterator[R]:
+def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers: int = 1,
+             stop_items: Callable[[], None] | None = None) -> Iterator[R]:
     """``fn(item)`` for each item, in order, computed up to ``depth`` items ahead by ``workers``
-    threads; the items are drawn in a background thread too.
+    threads; the items are drawn in a background thread too. ``stop_items``: called when the
+    consumer stops before the items end (Ctrl-C), so that a thread waiting in ``items`` for one that
+    may never come (a live link gone quiet) returns, and is not waited for forever.
 
     Why more than one worker: on a fast model (OpenVINO --half at imgsz 320 runs a full-HD frame in
     4-5 ms here) decoding the JPEG (about 7 ms) is the bottleneck, and a second decoder keeps up. In
@@ -59,6 +62,8 @@ def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers:
             yield value.result()
     finally:
         stop.set()
+        if stop_items is not None and thread.is_alive():
+            stop_items()
         while thread.is_alive():  # unblock a producer waiting on a full queue
             try:
                 q.get_nowait()

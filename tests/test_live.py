@@ -1,5 +1,6 @@
 """Live capture keeps only the newest frame: a real video file played as a live source faster than
-the model, the drop count, flat memory, and a run stopped by SIGTERM and resumed."""
+the model, the drop count, flat memory, and a run stopped by SIGTERM and resumed; a real MPEG-TS stream
+on loopback UDP that stops, is said to have stopped, and comes back."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 import tracemalloc
 from pathlib import Path
@@ -109,3 +111,102 @@ def test_record_live_through_the_cli_then_sigterm_then_resume(demo_model, tmp_pa
     assert written() == len(view.frames())  # every original written is named by the log
     assert len({f.frame_id for f in view.frames()}) == len(view.frames())
     assert len(view.mission["runs"]) == 2
+
+
+SENDER = """
+import sys, time
+import cv2, numpy as np
+out = cv2.VideoWriter(sys.argv[1], cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MPEG"), 25, (160, 120))
+assert out.isOpened()
+k = 0
+while True:  # until it is stopped, as a camera's encoder would
+    frame = np.full((120, 160, 3), (k * 5) % 256, np.uint8)
+    cv2.putText(frame, str(k), (20, 80), cv2.FONT_HERSHEY_SIMPLEX, 1.5, (255, 255, 255), 2)
+    out.write(frame)
+    k += 1
+    time.sleep(0.04)
+"""
+
+
+def free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def send_stream(port: int) -> subprocess.Popen:
+    """A real MPEG-TS stream (MPEG-2 video, 25 frames/s) on loopback UDP, by FFmpeg inside OpenCV,
+    until it is stopped: what `ffmpeg -f mpegts udp://...` sends."""
+    return subprocess.Popen([sys.executable, "-c", SENDER, f"udp://127.0.0.1:{port}/live.ts"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def test_a_stream_that_stops_is_said_after_a_few_seconds_and_awaited_until_it_comes_back(tmp_path):
+    port = free_udp_port()
+    url = f"udp://127.0.0.1:{port}"
+    senders = [send_stream(port)]
+    notices: list[str] = []
+
+    def notice(message: str) -> None:
+        notices.append(message)
+        if "no frame" in message and len(senders) == 1:  # the link comes back once it was said
+            senders.append(send_stream(port))
+
+    try:
+        live = LiveSource(url, stall_s=1.0, on_notice=notice)
+        after = 0
+        for k, _ in enumerate(live.frames()):
+            if k == 10:
+                senders[0].terminate()  # the stream ends; the recorder must not
+            if any("again" in n for n in notices):
+                after += 1
+                if after == 10:
+                    break
+    finally:
+        for s in senders:
+            s.kill()
+            s.wait()
+    assert re.fullmatch(rf"live: no frame from {url} for 1 s; still waiting, the link may come back "
+                        r"\(Ctrl-C stops the recording\)", notices[0]), notices
+    assert re.fullmatch(rf"live: frames from {url} again, after \d+ s without", notices[-1]), notices
+    assert live.stats.stalls == 1 and live.stats.longest_stall_s >= 1.0
+    assert "1 stall without frames (longest" in live.stats.line()
+
+
+def test_record_live_from_a_stream_that_ends_says_so_keeps_waiting_and_stops_on_sigterm(demo_model, tmp_path):
+    port = free_udp_port()
+    ws = tmp_path / "ws"
+    sender = send_stream(port)
+    proc = subprocess.Popen([sys.executable, "-m", "harvest.cli", "record", f"udp://127.0.0.1:{port}", "--live",
+                             "--stall-warning", "2", "--model", str(demo_model), "--imgsz", "160", "--mission", "link",
+                             "--workspace", str(ws), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=ROOT, start_new_session=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
+    reader.start()
+    originals = ws / "missions" / "link" / "originals"
+    try:
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline and not (
+                originals.is_dir() and sum(1 for p in originals.iterdir() if not p.name.startswith(".")) >= 3):
+            time.sleep(0.1)
+        sender.kill()  # the stream ends, with the recorder taking frames
+        sender.wait()
+        deadline = time.monotonic() + 30
+        while proc.poll() is None and time.monotonic() < deadline and not any("no frame" in n for n in lines):
+            time.sleep(0.1)
+        assert any(f"live: no frame from udp://127.0.0.1:{port} for 2 s; still waiting" in n for n in lines), lines
+        time.sleep(3)
+        assert proc.poll() is None, lines  # still waiting for the link
+        os.kill(proc.pid, signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        sender.kill()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, out + "".join(lines)
+    assert "interrupted, all taken frames committed" in out and "1 stall without frames" in out, out
+    assert len(MissionStore.open(ws / "missions" / "link").view().frames()) >= 3

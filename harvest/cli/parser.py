@@ -11,6 +11,7 @@ from harvest import __version__
 from harvest.dataset.export import ExportOptions
 from harvest.evaluate.report import EvaluateOptions
 from harvest.model.train import TrainOptions
+from harvest.onboard.live import STALL_S
 from harvest.onboard.recorder import RecordOptions
 
 # the defaults live in the options dataclasses the library takes; the parser only shows them
@@ -88,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a camera or stream (rtsp://, udp://): keep only the newest frame when the model is slower "
                         "than the camera; reports frames seen, recorded and dropped; Ctrl-C or SIGTERM ends it cleanly")
     record.add_argument("--max-fps", type=float, metavar="F", help="with --live: take at most F frames a second")
+    record.add_argument("--stall-warning", type=_positive_float, default=STALL_S, metavar="S",
+                        help="with --live: say so when a camera or stream gives no frame for S seconds, then keep "
+                        "waiting (opening it again) for the link to come back; a file ends at its end (default: "
+                        "%(default)s)")
     record.add_argument("--mavlink", metavar="URL",
                         help="live positions from the flight controller: a pymavlink connection (udpin:0.0.0.0:14550, "
                         "/dev/ttyACM0, tcp:host:port); its stream is also saved as mavlink.tlog in the mission; a "
@@ -331,6 +336,16 @@ def _whole(text: str, minimum: int) -> int:
 
 def _positive(text: str) -> int:
     return _whole(text, 1)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
 
 
 def _not_negative(text: str) -> int:

@@ -93,12 +93,14 @@ def cmd_record(args) -> int:
             device=args.device, class_map=args.class_map, telemetry=args.telemetry, offset=args.offset,
             start=args.start, hfov=args.hfov, camera_pitch=args.camera_pitch, live=args.live, max_fps=args.max_fps,
             speed=args.speed, mavlink=args.mavlink, baud=args.baud, imgsz_given=args.imgsz is not None,
+            stall_s=args.stall_warning,
         )
         if total is not None and args.max_frames is not None:
             total = min(total, args.max_frames)
         with tqdm(total=total, unit="frame", desc=f"record {name}", disable=args.quiet, dynamic_ncols=True) as bar:
             store, summary = record(run, options, taxonomy, progress=bar,
-                                    on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr))
+                                    on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr),
+                                    on_notice=lambda message: tqdm.write(message, file=sys.stderr))
     except (RecordError, DetectorError, StoreError, TelemetryError, TileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

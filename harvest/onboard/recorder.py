@@ -97,7 +97,10 @@ class Recorder:
         self.offset = offset
         self._joined_once = False
 
-    def run(self, items: Iterator[SourceItem | SourceProblem], progress=None) -> RecordSummary:
+    def run(self, items: Iterator[SourceItem | SourceProblem], progress=None,
+            stop_source: Callable[[], None] | None = None) -> RecordSummary:
+        """Record the items. ``stop_source``: tells a live source to stop waiting for its next frame
+        when the run is interrupted (harvest.onboard.live.LiveSource.stop)."""
         summary = RecordSummary(merge_box=self.options.box_rule)
         started = time.perf_counter()
         lock = self.store.writer_lock()
@@ -109,7 +112,7 @@ class Recorder:
             ) from None
         try:
             summary.orphans_removed = remove_unfinished(self.store)
-            self._run(items, summary, progress)
+            self._run(items, summary, progress, stop_source)
             remove_unfinished(self.store)  # a noted file no committed record names (a frame another process took)
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into one: what was taken is committed
             summary.interrupted = True  # (the notes stay: the next run checks them, whatever landed)
@@ -123,7 +126,7 @@ class Recorder:
             summary.seconds = time.perf_counter() - started
         return summary
 
-    def _run(self, items, summary: RecordSummary, progress) -> None:
+    def _run(self, items, summary: RecordSummary, progress, stop_source=None) -> None:
         start_view = self.store.view()
         rows = start_view.digest_rows()  # the blocks' digests: a start costs little at 100,000 frames
         # A frame is known once the model has run on it. Frames that came in as labelled ground
@@ -174,7 +177,8 @@ class Recorder:
             return item, sha, decoded
 
         try:
-            for item, sha, decoded in prefetch(items, prepare, depth=2 * self.options.batch, workers=DECODE_WORKERS):
+            for item, sha, decoded in prefetch(items, prepare, depth=2 * self.options.batch, workers=DECODE_WORKERS,
+                                                  stop_items=stop_source):
                 if progress is not None:
                     progress.update(1)
                 if isinstance(item, SourceProblem):

@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from harvest.classes import Taxonomy, parse_class_map
+from harvest.onboard.live import STALL_S
 from harvest.onboard.notes import note_model, note_run, open_or_create
 from harvest.onboard.recorder import Recorder, RecordOptions, RecordSummary, iter_source
 from harvest.onboard.sources import check_camera
@@ -36,6 +37,7 @@ class RecordRun:
     live: bool = False  # newest frame only (harvest.onboard.live): a camera or stream that may outrun the model
     max_fps: float | None = None  # with live: at most this many frames a second are taken
     speed: float = 1.0  # with live and a video file: play it at this many times its frame rate
+    stall_s: float = STALL_S  # with live: a camera or stream this many seconds without a frame is said (and awaited)
     mavlink: str | None = None  # a pymavlink connection: udpin:0.0.0.0:14550, /dev/ttyACM0, tcp:host:port
     baud: int = 57600  # for a serial MAVLink link
     imgsz_given: bool = False  # the user chose options.imgsz (a fixed-size export then refuses another size)
@@ -117,10 +119,11 @@ def note_camera(store: MissionStore, hfov: float | None = None, pitch: float | N
 
 
 def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progress=None,
-           on_problem=None) -> tuple[MissionStore, RecordSummary]:
+           on_problem=None, on_notice=None) -> tuple[MissionStore, RecordSummary]:
     """Record ``run.source`` into ``run.mission_root``. Raises RecordError, DetectorError,
     StoreError, TelemetryError or TileError, each naming what is wrong; nothing is created before
-    the model, its classes, the tile settings and the flight log have been checked."""
+    the model, its classes, the tile settings and the flight log have been checked. ``on_notice``
+    gets what a person watching should know while it runs (a live link that went quiet, and back)."""
     from harvest.onboard.detect import YoloDetector
     from harvest.onboard.tiles import check_tile_settings
     from harvest.telemetry import parse_time
@@ -129,7 +132,8 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     if run.live:  # opened first: a camera or stream that cannot be opened creates nothing
         from harvest.onboard.live import LiveSource
 
-        live = LiveSource(run.source, max_fps=run.max_fps, speed=run.speed, max_frames=options.max_frames)
+        live = LiveSource(run.source, max_fps=run.max_fps, speed=run.speed, max_frames=options.max_frames,
+                          stall_s=run.stall_s, on_notice=on_notice)
         options = replace(options, batch=1)  # the newest frame goes straight to the model
     else:
         check_camera(run.source)  # before the model loads (it imports OpenCV) and before any mission exists
@@ -155,7 +159,7 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
                             on_problem=on_problem)
         note_model(store, detector, options)
         items = live.frames() if live is not None else iter_source(run.source, options.every, options.max_frames, start)
-        summary = recorder.run(items, progress=progress)
+        summary = recorder.run(items, progress=progress, stop_source=live.stop if live is not None else None)
     finally:
         if live is not None:
             live.close()

@@ -110,16 +110,20 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None,
         yield SourceItem(name=str(path), data=data, file_time=mtime)
 
 
-def open_capture(source: str | int):
+def open_capture(source: str | int, params: list[int] | None = None):
     """An opened cv2.VideoCapture of a camera index, a stream URL or a video file; RecordError naming
-    the source when it cannot be opened. OpenCV's own warnings about it are kept quiet."""
+    the source when it cannot be opened. OpenCV's own warnings about it are kept quiet. ``params``:
+    FFmpeg capture properties (``CAP_PROP_OPEN_TIMEOUT_MSEC``, ``CAP_PROP_READ_TIMEOUT_MSEC``...)."""
     import os
 
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    # FFmpeg's own log too (read once, at its first use): joining a stream between two key frames logs
+    # "Invalid frame dimensions 0x0" a few times. OPENCV_FFMPEG_LOGLEVEL=16 shows its errors again.
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     import cv2
 
     with _quiet_opencv(cv2):
-        cap = cv2.VideoCapture(source)
+        cap = cv2.VideoCapture(source, cv2.CAP_FFMPEG, params) if params else cv2.VideoCapture(source)
         if not cap.isOpened():
             cap.release()
             what = f"camera {source}" if isinstance(source, int) else str(source)
@@ -131,6 +135,14 @@ def check_camera(source: str) -> None:
     """A camera index that cannot be opened is an error naming it, before anything is created."""
     if describe_source(source)[0] == "camera":
         open_capture(int(source)).release()
+
+
+def quiet_opencv_warnings(cv2) -> None:
+    """OpenCV's log at errors only, from now on (what OPENCV_LOG_LEVEL=ERROR, set before its import,
+    does): its FFmpeg warnings name no file and say nothing a recording does not say better."""
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    if logging is not None and logging.getLogLevel() > logging.LOG_LEVEL_ERROR:
+        logging.setLogLevel(logging.LOG_LEVEL_ERROR)
 
 
 class _quiet_opencv:
