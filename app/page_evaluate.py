@@ -1,5 +1,6 @@
 """Evaluate: the reports of `harvest evaluate` (metrics, confusion matrix, PR curves, merge study),
-and a form to run one on a mission's reviewed frames."""
+and a form to run one on a mission's reviewed frames, starting from the model and settings that
+recorded the mission (harvest.evaluate.defaults)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 import streamlit as st
 from common import friendly_errors, mission_names, store, taxonomy, workspace
 
+from harvest.evaluate.defaults import EvaluateDefault, available_models, evaluation_default
 from harvest.evaluate.report import (
     EvaluateError,
     EvaluateOptions,
@@ -15,32 +17,49 @@ from harvest.evaluate.report import (
     load_report,
     report_blocks,
 )
+from harvest.merge.box_rules import BOX_RULES
 from harvest.onboard.detect import DetectorError
 from harvest.onboard.tiles import TileError
-from harvest.resources import bundled
 
 st.title("Evaluate")
 
 
+def start_from(default: EvaluateDefault) -> None:
+    """The form's fields set to a mission's default (when the mission is picked, not at every rerun)."""
+    o = default.options
+    st.session_state.update({
+        "eval_models": [default.label], "eval_imgsz": o.imgsz, "eval_tiled": bool(o.tile),
+        "eval_tile": o.tile or 640, "eval_tile_imgsz": o.tile_imgsz or o.tile or 640, "eval_overlap": o.tile_overlap,
+        "eval_full": o.full_frame, "eval_box": o.merge_box,
+    })
+
+
 def main() -> None:
     names = mission_names()
-    folder = bundled("models")
-    models = sorted(p.name for p in folder.glob("*.pt"))
+    models = available_models(workspace())
     with st.expander("Run an evaluation", expanded=not list((workspace() / "evaluations").glob("*/report.md"))):
         mission = st.selectbox("Mission (reviewed frames are the ground truth)", names, key="eval_mission")
-        chosen = st.multiselect("Models (several: side by side)", models, default=models[:1], key="eval_models")
-        imgsz = st.number_input("imgsz (whole frame)", 64, 3840, 640, 32, key="eval_imgsz")
-        cols = st.columns(4)
+        if mission:
+            default = evaluation_default(store(mission), workspace())
+            if st.session_state.get("eval_defaults_of") != mission:
+                start_from(default)
+                st.session_state["eval_defaults_of"] = mission
+            (st.caption if default.recorded else st.warning)(default.reason)
+        chosen = st.multiselect("Models (several: side by side)", list(models), key="eval_models")
+        imgsz = st.number_input("imgsz (whole frame)", 32, 3840, step=32, key="eval_imgsz")
+        cols = st.columns(6)
         tiled = cols[0].toggle("Tiles (small objects in large frames)", key="eval_tiled")
-        tile = cols[1].number_input("tile px", 64, 3840, 640, 32, key="eval_tile", disabled=not tiled)
-        overlap = cols[2].number_input("tile overlap", 0.0, 0.9, 0.2, 0.05, key="eval_overlap", disabled=not tiled)
-        full = cols[3].toggle("plus the full frame", value=True, key="eval_full", disabled=not tiled)
+        tile = cols[1].number_input("tile px", 16, 3840, step=32, key="eval_tile", disabled=not tiled)
+        tile_imgsz = cols[2].number_input("tile imgsz", 16, 3840, step=32, key="eval_tile_imgsz", disabled=not tiled)
+        overlap = cols[3].number_input("tile overlap", 0.0, 0.9, step=0.05, key="eval_overlap", disabled=not tiled)
+        full = cols[4].toggle("plus the full frame", key="eval_full", disabled=not tiled)
+        box = cols[5].selectbox("merged box", list(BOX_RULES), key="eval_box")
         options = EvaluateOptions(imgsz=int(imgsz), tile=int(tile) if tiled else None, tile_overlap=float(overlap),
-                                  full_frame=bool(full))
+                                  full_frame=bool(full), tile_imgsz=int(tile_imgsz) if tiled else None, merge_box=box)
         if st.button("Evaluate", type="primary", disabled=not (mission and chosen), key="eval_run"):
             with st.spinner("running the models on every reviewed frame ..."):
                 try:
-                    dets = options.detectors([folder / m for m in chosen])
+                    dets = options.detectors([models[m] for m in chosen])
                     evaluate_models(store(mission), dets, taxonomy(), workspace() / "evaluations" / mission,
                                     options=options)
                 except (EvaluateError, DetectorError, TileError) as exc:

@@ -23,6 +23,14 @@ def workspace_dir(value: str | Path | None = None) -> Path:
     return Path(env) if env else DEFAULT_WORKSPACE
 
 
+def models_dir() -> Path:
+    """Where ``harvest train`` puts weights by default: models/ of the clone (beside the bundled
+    ones), else ./models of an installed harvest."""
+    from harvest.resources import bundled, in_source_tree
+
+    return bundled("models") if in_source_tree() else Path("models")
+
+
 def check_mission_name(name: str) -> str:
     if not _NAME.match(name or "") or name in (".", ".."):
         raise StoreError(

@@ -178,8 +178,44 @@ def test_export_and_evaluate_pages_take_tile_settings(workspace):
     at = run("page_evaluate.py")
     at.toggle(key="eval_tiled").set_value(True).run()
     at.number_input(key="eval_tile").set_value(96).run()
+    at.number_input(key="eval_tile_imgsz").set_value(96).run()
     at.button(key="eval_run").click().run()
     assert not at.exception, at.exception
     report = json.loads((workspace / "evaluations" / "flight1" / "report.json").read_text())
-    assert report["inference"]["tiles"]["tile"] == 96
+    assert report["inference"]["tiles"]["tile"] == report["inference"]["tiles"]["tile_imgsz"] == 96
     assert next(iter(report["models"].values()))["passes"]["objects"] == report["objects"]
+
+
+def test_evaluate_page_starts_from_the_model_and_settings_that_recorded_the_mission(workspace, tmp_path):
+    """A mission recorded with the bundled demo model at imgsz 160 starts from it; flight1 (its model
+    note names no weights) from the bundled real-footage model with its card's tiles, saying so."""
+    import json
+
+    from harvest import review
+    from harvest.onboard.recorder import RecordOptions
+    from harvest.onboard.run import RecordRun, record
+    from harvest.resources import DEMO_WEIGHTS, REAL_WEIGHTS
+
+    write_frames(tmp_path / "demo-frames", 3)
+    store, _ = record(RecordRun(source=str(tmp_path / "demo-frames"), mission_root=workspace / "missions" / "a-demo",
+                                model=DEMO_WEIGHTS), RecordOptions(imgsz=160, tile=0), TAX)
+    for f in store.view().frames():
+        review.apply(store, review.accept_frame, f.frame_id)
+    at = run("page_evaluate.py")
+    assert not at.exception, at.exception
+    assert at.selectbox(key="eval_mission").value == "a-demo"
+    assert at.multiselect(key="eval_models").value == ["harvest-demo.pt"]
+    assert (at.number_input(key="eval_imgsz").value, at.toggle(key="eval_tiled").value) == (160, False)
+    assert any("a-demo was recorded with harvest-demo.pt (found by its sha256" in c.value for c in at.caption)
+    at.selectbox(key="eval_mission").set_value("flight1").run()
+    card = json.loads(REAL_WEIGHTS.with_suffix(".json").read_text())["recording"]
+    assert at.multiselect(key="eval_models").value == ["harvest-sds.pt"] and at.toggle(key="eval_tiled").value
+    assert (at.number_input(key="eval_tile").value, at.number_input(key="eval_tile_imgsz").value,
+            at.selectbox(key="eval_box").value) == (card["tile"], card["tile_imgsz"], card["merge_box"])
+    assert "the bundled real-footage model harvest-sds.pt is chosen instead" in at.warning[0].value
+    at.selectbox(key="eval_mission").set_value("a-demo").run()
+    at.button(key="eval_run").click().run()
+    assert not at.exception, at.exception
+    report = json.loads((workspace / "evaluations" / "a-demo" / "report.json").read_text())
+    assert report["inference"] == {"imgsz": 160, "tiles": None, "merge_box": "weighted"}
+    assert list(report["models"]) == [str(DEMO_WEIGHTS)]

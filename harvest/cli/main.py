@@ -10,10 +10,11 @@ import json
 import sys
 from pathlib import Path
 
-from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, models_dir, taxonomy_of, ws_hint
+from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, ws_hint
 from harvest.cli.parser import build_parser
 from harvest.cli.record import cmd_demo, cmd_record, cmd_telemetry
 from harvest.onboard.run import note_camera, read_track
+from harvest.workspace import models_dir
 
 
 def cmd_merge(args) -> int:
