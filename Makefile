@@ -5,8 +5,15 @@ BIN    := $(VENV)/bin
 # Exact pins live here, not in pyproject (which keeps loose ranges): these wheels install offline,
 # and the CPU-only torch 2.13.0 wheel breaks torchvision (`operator torchvision::nms does not exist`).
 TORCH_PINS := torch==2.14.1 torchvision==0.29.1
+# Two installs: what `make demo` and `make app` need (torch, Ultralytics, the app: .[yolo,app]), and
+# on top of it what `make test` needs (test tools, Jupyter, Playwright, the edge exporters ONNX /
+# OpenVINO / NCNN and NNCF's INT8: .[test,edge,int8]). Sizes measured: README, Development.
 STAMP  := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
+# GB free this disk needs for each install (the venv, and pip's unpacking beside it)
+BASE_GB := 8
+TEST_GB := 2
 export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
@@ -14,21 +21,31 @@ export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 .PHONY: venv demo test bench lint model model-sds browser app clean help loop
 
 help:
-	@echo "make demo   create .venv, install, run the merge demo on a generated scene"
-	@echo "make test   install and run the whole test suite"
+	@echo "make demo   create .venv, install what the demo and the app need, run the merge demo on a generated scene"
+	@echo "make app    the review app (the same install as make demo)"
+	@echo "make test   install the test tools and edge exporters too, and run the whole test suite"
 	@echo "make bench  benchmarks: merge vs SAHI and supervision, recording per format, tiles, the app, the mission log (slow)"
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"
 	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (36 min measured on 2 CPU cores; LOOP_ARGS=...)"
 
+# $(call disk_warning,GB,what): a warning when this disk has less free than that
+disk_warning = @free=$$(df -Pk . | awk 'NR==2 {print int($$4 / 1048576)}'); [ "$$free" -ge $(1) ] || \
+	  echo "warning: $$free GB free on this disk; $(2) needs about $(1) GB (pip stops with 'No space left on device')"
+
 $(STAMP): pyproject.toml Makefile
-	@free=$$(df -Pk . | awk 'NR==2 {print int($$4 / 1048576)}'); [ "$$free" -ge 8 ] || \
-	  echo "warning: $$free GB free on this disk; .venv needs about 8 GB (pip stops with 'No space left on device')"
+	$(call disk_warning,$(BASE_GB),.venv)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q $(TORCH_PINS)
-	$(BIN)/python -m pip install -q -e '.[test,edge,int8]'
+	$(BIN)/python -m pip install -q -e '.[yolo,app]'
+	touch $@
+
+# the torch pins again, so that the resolver keeps them while it adds the exporters
+$(TEST_STAMP): $(STAMP)
+	$(call disk_warning,$(TEST_GB),the test install)
+	$(BIN)/python -m pip install -q $(TORCH_PINS) -e '.[test,edge,int8]'
 	touch $@
 
 venv: $(STAMP)
@@ -47,15 +64,15 @@ browser:
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
 	  else echo "note: chromium missing and not root; the browser test will be skipped"; fi; }
 
-test: venv browser
+test: $(TEST_STAMP) browser
 	$(BIN)/python -m pytest -q
 
-lint: venv
+lint: $(TEST_STAMP)
 	$(BIN)/ruff check harvest tests bench app
 
 # SAHI declares GUI opencv-python, which clashes with the headless OpenCV Ultralytics uses; its
 # merge code needs neither, so it goes in without its declared dependencies.
-$(BENCH_STAMP): $(STAMP)
+$(BENCH_STAMP): $(TEST_STAMP)  # bench/record.py compares the edge formats
 	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11'
 	$(BIN)/python -m pip install -q 'supervision>=0.20' shapely fire click requests
 	touch $@
