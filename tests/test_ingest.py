@@ -326,3 +326,93 @@ def test_a_bulk_action_over_several_frames_comes_along_and_can_be_undone_in_the_
     review.apply(copy, review.undo, user=LOCAL)  # the bulk relabel, across both frames
     after = copy.view()
     assert [after.detection(b.det_id).class_name for b in boxes] == [b.class_name for b in boxes]
+
+
+def test_a_nan_or_infinite_number_in_a_label_is_refused_naming_its_field(realdata, tmp_path, taxonomy):
+    """Real Shore Livecams labels with one number made NaN or infinite, in each format: that frame is
+    skipped with the field named (not 'class must be a non-negative integer'), the others come in."""
+    shore = tmp_path / "shore"
+    shutil.copytree(realdata / "shore_livecams", shore)
+    labels = shore / "shore_livecams" / "labels"
+    yolo = sorted((labels / "test").glob("*.txt"))[0]
+    rows = yolo.read_text().splitlines()
+    fields = rows[1].split()
+    rows[1] = " ".join([fields[0], "nan", fields[2], "inf", *fields[4:]])
+    yolo.write_text("\n".join(rows) + "\n")
+    coco = json.loads((labels / "test.json").read_text())
+    coco["annotations"][0]["bbox"][2] = float("inf")
+    (labels / "test.json").write_text(json.dumps(coco))  # Python writes Infinity, and reads it back
+    voc = sorted((labels / "test_voc").rglob("*.xml"))[0]
+    text = voc.read_text()
+    start = text.index("<xmin>") + len("<xmin>")
+    voc.write_text(text[:start] + "NaN" + text[text.index("</xmin>", start):])
+    expected = {"yolo": [f"{yolo}: line 2: not a finite number: cx 'nan', w 'inf'"],
+                "coco": [f"annotation {coco['annotations'][0]['id']} bbox: width inf is not a finite number"],
+                "voc": [f"{voc}: object 0 (", ") bndbox: xmin 'NaN' is not a finite number"]}
+    for fmt, fragments in expected.items():
+        summary = ingest(shore, tmp_path / fmt, taxonomy, label_format=fmt, class_map=SHORE_MAP)
+        (name, reason), = summary.skipped
+        assert summary.frames == 17 and "class must be" not in reason, (fmt, reason)
+        assert all(f in reason for f in fragments), (fmt, reason)
+
+
+def test_a_coco_bbox_holding_text_is_refused_naming_its_field(tmp_path):
+    from harvest.dataset.label_formats import LabelFileError, read_coco
+
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps({"images": [{"id": 1, "file_name": "a.jpg"}], "categories": [{"id": 1, "name": "boat"}],
+                                "annotations": [{"id": 7, "image_id": 1, "category_id": 1, "bbox": [1, "abc", 5, None]}]}))
+    coco = read_coco(path)
+    with pytest.raises(LabelFileError, match=r"annotation 7 bbox: y 'abc' is not a number; height is missing$"):
+        coco.labels(coco.lookup(Path("a.jpg"))[0])
+
+
+def test_links_out_of_the_folder_are_skipped_and_named_links_within_it_are_followed(realdata, tmp_path, taxonomy):
+    """A labelled folder of real SeaDronesSee frames holding symbolic links: one named .jpg to
+    /etc/passwd, one to a real frame elsewhere, a label file to a label elsewhere, a data.yaml elsewhere.
+    None of them is read; each is named. A link to a frame inside the folder is an ordinary frame."""
+    sds = realdata / "seadronessee" / "val"
+    src = tmp_path / "src"
+    (src / "images").mkdir(parents=True)
+    (src / "labels").mkdir()
+    labels = sorted((sds / "labels").glob("*.txt"))[:4]
+    for label in labels[:3]:
+        shutil.copy(sds / "images" / f"{label.stem}.jpg", src / "images")
+        shutil.copy(label, src / "labels")
+    (src / "labels" / "data.yaml").write_text("names: [swimmer, boat, jetski, life_saving_appliances, buoy]\n")
+    (tmp_path / "elsewhere.yaml").write_text("names: [a, b, c, d, e]\n")
+    (src / "images" / "dataset.yaml").symlink_to(tmp_path / "elsewhere.yaml")
+    (src / "images" / "passwd.jpg").symlink_to("/etc/passwd")
+    (src / "images" / "theirs.jpg").symlink_to(sds / "images" / f"{labels[3].stem}.jpg")
+    shutil.copy(labels[3], src / "labels" / "theirs.txt")
+    (src / "labels" / labels[2].name).unlink()
+    (src / "labels" / labels[2].name).symlink_to(labels[2])  # a label of this folder's frame, kept elsewhere
+    (src / "images" / "mine.jpg").symlink_to(f"{labels[0].stem}.jpg")  # inside: followed
+    (src / "labels" / "mine.txt").symlink_to(labels[0].name)
+    summary = ingest(src / "images", tmp_path / "m", taxonomy, class_map=SDS_MAP)
+    assert summary.frames == 2 and summary.already == 1  # mine.jpg is labels[0]'s frame: the same bytes
+    assert sorted(summary.skipped) == sorted([
+        (str(src / "images" / "passwd.jpg"), f"a link to /etc/passwd, outside {src / 'images'}: not followed"),
+        (str(src / "images" / "theirs.jpg"),
+         f"a link to {(sds / 'images' / f'{labels[3].stem}.jpg').resolve()}, outside {src / 'images'}: not followed"),
+        (str(src / "images" / f"{labels[2].stem}.jpg"),
+         f"{src / 'labels' / labels[2].name}: a link to {labels[2].resolve()}, outside {src}: not followed"),
+    ])
+    assert any(f"{src / 'images' / 'dataset.yaml'} (to {tmp_path / 'elsewhere.yaml'})" in n for n in summary.notes)
+    assert f"class names from {src / 'labels' / 'data.yaml'}" in summary.notes
+    view = MissionStore(tmp_path / "m").view()
+    assert {Path(n).name for f in view.frames() for n in f.source_names} == {
+        f"{labels[0].stem}.jpg", f"{labels[1].stem}.jpg", "mine.jpg"}
+
+
+def test_a_coco_file_linked_from_outside_is_not_read_and_the_error_says_so(realdata, tmp_path, taxonomy):
+    shore = tmp_path / "shore"
+    shutil.copytree(realdata / "shore_livecams", shore)
+    coco = shore / "shore_livecams" / "labels" / "test.json"
+    coco.rename(tmp_path / "theirs.json")
+    coco.symlink_to(tmp_path / "theirs.json")
+    with pytest.raises(IngestError, match=f"no COCO json file found; links out of {shore}, not followed: "
+                                          f"{coco} \\(to {tmp_path / 'theirs.json'}\\)$"):
+        ingest(shore, tmp_path / "m", taxonomy, label_format="coco", class_map=SHORE_MAP)
+    voc = ingest(shore, tmp_path / "m", taxonomy, label_format="voc", class_map=SHORE_MAP)
+    assert voc.frames == 18 and f"links out of {shore}, not followed: {coco} (to {tmp_path / 'theirs.json'})" in voc.notes

@@ -10,11 +10,12 @@ import json
 import sys
 from pathlib import Path
 
-from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, models_dir, taxonomy_of, ws_hint
+from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, ws_hint
 from harvest.cli.parser import build_parser
 from harvest.cli.record import cmd_demo, cmd_record, cmd_telemetry
 from harvest.cli.serve import cmd_app, cmd_users
 from harvest.onboard.run import note_camera, read_track
+from harvest.workspace import models_dir
 
 
 def cmd_merge(args) -> int:
@@ -218,10 +219,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command_name", None):
         parser.print_help()
         return EXIT_BAD_INPUT
+    from harvest.children import interrupts
     from harvest.classes import TaxonomyError
 
     try:
-        return COMMANDS[args.command_name](args)
+        with interrupts():  # SIGTERM ends a command as Ctrl-C does: what was done is kept, children stopped
+            return COMMANDS[args.command_name](args)
     except TaxonomyError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -9,6 +9,7 @@ caller is told what was not.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,6 +17,8 @@ import numpy as np
 import yaml
 from defusedxml import ElementTree
 from defusedxml.common import DefusedXmlException
+
+from harvest.media import link_out_of
 
 
 class LabelFileError(ValueError):
@@ -83,9 +86,10 @@ def find_class_names_file(folder: Path, images: list[Path]) -> Path | None:
                 continue
             seen.add(sub)
             for name in ("data.yaml", "dataset.yaml", "classes.txt", "obj.names"):
-                if (sub / name).is_file():
+                if (sub / name).is_file() and not dataset_link_out(folder, sub / name):
                     return sub / name
-            candidates.extend(sorted(sub.glob("*.yaml")) + sorted(sub.glob("*.yml")))
+            candidates.extend(p for p in sorted(sub.glob("*.yaml")) + sorted(sub.glob("*.yml"))
+                              if not dataset_link_out(folder, p))
     for c in candidates:
         try:
             read_class_names(c)
@@ -122,9 +126,11 @@ class CocoFile:
             bbox = ann.get("bbox")
             if not (isinstance(bbox, list) and len(bbox) == 4):
                 raise LabelFileError(f"{self.path}: annotation {ann.get('id')} has no [x, y, w, h] bbox")
-            x, y, w, h = (float(v) for v in bbox)
-            if not np.isfinite([x, y, w, h]).all() or w <= 0 or h <= 0:
-                raise LabelFileError(f"{self.path}: annotation {ann.get('id')} has a bad bbox {bbox}")
+            x, y, w, h = _finite_numbers(dict(zip(("x", "y", "width", "height"), bbox, strict=True)),
+                                         f"{self.path}: annotation {ann.get('id')} bbox")
+            if w <= 0 or h <= 0:
+                raise LabelFileError(f"{self.path}: annotation {ann.get('id')} has a bbox of no area {bbox} "
+                                     "(width and height must be positive)")
             cat = ann.get("category_id")
             if cat not in self.categories:
                 raise LabelFileError(f"{self.path}: annotation {ann.get('id')} has unknown category {cat}")
@@ -183,7 +189,7 @@ def find_coco_files(folder: Path) -> list[Path]:
     """The JSON files under ``folder`` that are COCO files (images, annotations, categories)."""
     found = []
     for path in sorted(folder.rglob("*.json")):
-        if path.name == "log.json" or path.stat().st_size > 1 << 30:
+        if path.name == "log.json" or dataset_link_out(folder, path) or path.stat().st_size > 1 << 30:
             continue
         try:
             read_coco(path)
@@ -253,15 +259,40 @@ def read_voc(path: Path) -> ImageLabels:
         bb = obj.find("bndbox")
         if not name or bb is None:
             raise LabelFileError(f"{path}: object {k} has no name or bndbox")
-        try:
-            coords = [float(bb.findtext(t)) for t in ("xmin", "ymin", "xmax", "ymax")]
-        except (TypeError, ValueError):
-            raise LabelFileError(f"{path}: object {k} ({name}) has a malformed bndbox") from None
-        if not np.isfinite(coords).all() or coords[2] <= coords[0] or coords[3] <= coords[1]:
+        coords = _finite_numbers({t: bb.findtext(t) for t in ("xmin", "ymin", "xmax", "ymax")},
+                                 f"{path}: object {k} ({name}) bndbox")
+        if coords[2] <= coords[0] or coords[3] <= coords[1]:
             raise LabelFileError(f"{path}: object {k} ({name}) has an empty or inverted box {coords}")
         boxes.append(coords)
         names.append(name)
     return ImageLabels(np.array(boxes, dtype=np.float64).reshape(-1, 4), names, width, height)
+
+
+def dataset_link_out(folder: Path, path: Path) -> tuple[Path, Path] | None:
+    """(the dataset's folder, where ``path`` really is) when a link takes a label file out of the
+    dataset: the folder given, or the one holding it and ``path`` both (a labels/ folder beside the
+    images/ folder given, as Ultralytics lays them out). Such a file is not read."""
+    root = Path(os.path.commonpath([folder.absolute(), path.absolute()]))
+    real = link_out_of(root, path)
+    return None if real is None else (root, real)
+
+
+def _finite_numbers(fields: dict, where: str) -> list[float]:
+    """The fields as floats; LabelFileError naming each one that is missing, not a number, or NaN or
+    infinite (JSON as Python reads it takes ``NaN`` and ``Infinity``), so the message says which is wrong."""
+    values, wrong = [], []
+    for name, raw in fields.items():
+        try:
+            value = float(raw)
+        except (TypeError, ValueError):
+            wrong.append(f"{name} {raw!r} is not a number" if raw is not None else f"{name} is missing")
+            continue
+        if not np.isfinite(value):
+            wrong.append(f"{name} {raw!r} is not a finite number")
+        values.append(value)
+    if wrong:
+        raise LabelFileError(f"{where}: {'; '.join(wrong)}")
+    return values
 
 
 def _int(text) -> int | None:
