@@ -133,7 +133,7 @@ def test_export_page_writes_a_coco_export(workspace):
     from harvest import review
 
     store = mission(workspace)
-    review.apply(store, review.accept_frame, store.view().frames()[0].frame_id)
+    review.apply(store, review.accept_frame, store.view().frames()[0].frame_id, user=LOCAL)
     at = run("page_export.py")
     at.radio(key="export_format").set_value("coco").run()
     at.button(key="export_run").click().run()
@@ -218,7 +218,7 @@ def test_evaluate_page_starts_from_the_model_and_settings_that_recorded_the_miss
     store, _ = record(RecordRun(source=str(tmp_path / "demo-frames"), mission_root=workspace / "missions" / "a-demo",
                                 model=DEMO_WEIGHTS), RecordOptions(imgsz=160, tile=0), TAX)
     for f in store.view().frames():
-        review.apply(store, review.accept_frame, f.frame_id)
+        review.apply(store, review.accept_frame, f.frame_id, user=LOCAL)
     at = run("page_evaluate.py")
     assert not at.exception, at.exception
     assert at.selectbox(key="eval_mission").value == "a-demo"

@@ -13,6 +13,7 @@ import pytest
 from PIL import Image
 
 from harvest import review
+from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.dataset.export import ExportError, ExportOptions, export_dataset, label_boxes
 from harvest.onboard.recorder import Recorder, iter_source
@@ -170,10 +171,10 @@ def reviewed_real(realdata, tmp_path):
     ws = tmp_path / "ws" / "missions"
     truth = ingest_some(realdata, tmp_path / "src", ws / "truth", every=14)
     first, second = truth.view().detections(kind="human")[:2]
-    review.apply(truth, review.move, first.det_id, [v + 0.37 for v in first.box])
-    review.apply(truth, review.delete, second.det_id)
+    review.apply(truth, review.move, first.det_id, [v + 0.37 for v in first.box], user=LOCAL)
+    review.apply(truth, review.delete, second.det_id, user=LOCAL)
     frame = truth.view().frames()[1]
-    review.apply(truth, review.add_box, frame.frame_id, [10.5, 20.25, 60.75, 44.0], TAX.resolve("garbage"), TAX)
+    review.apply(truth, review.add_box, frame.frame_id, [10.5, 20.25, 60.75, 44.0], TAX.resolve("garbage"), TAX, user=LOCAL)
 
     (tmp_path / "rec").mkdir()
     for label in labels[5:9]:
@@ -182,10 +183,10 @@ def reviewed_real(realdata, tmp_path):
     Recorder(recorded, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "rec")))
     frames = recorded.view().frames()
     for f in frames[:2]:
-        review.apply(recorded, review.accept_frame, f.frame_id)
+        review.apply(recorded, review.accept_frame, f.frame_id, user=LOCAL)
     emptied = frames[2].frame_id
-    review.apply(recorded, review.delete, [d.det_id for d in recorded.view().detections(emptied, kind="merged")])
-    review.apply(recorded, review.accept_frame, emptied)
+    review.apply(recorded, review.delete, [d.det_id for d in recorded.view().detections(emptied, kind="merged")], user=LOCAL)
+    review.apply(recorded, review.accept_frame, emptied, user=LOCAL)
     return [truth, MissionStore.open(ws / "recorded")], tmp_path
 
 
@@ -242,7 +243,7 @@ def test_an_empty_split_is_a_valid_file_and_nothing_reviewed_exits_2(realdata, t
     assert out.returncode == 2 and "none is reviewed" in out.stderr
     assert not (tmp_path / "ws" / "exports").exists()
 
-    review.apply(store, review.accept_frame, store.view().frames()[0].frame_id)
+    review.apply(store, review.accept_frame, store.view().frames()[0].frame_id, user=LOCAL)
     out = subprocess.run(cli, capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert "RFDETR" in out.stdout
@@ -283,7 +284,7 @@ def test_a_sideways_or_16_bit_frame_is_written_as_pillow_should_read_it(realdata
     store = MissionStore.create(tmp_path / "ws" / "missions" / "m1")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
     for f in store.view().frames():
-        review.apply(store, review.accept_frame, f.frame_id)
+        review.apply(store, review.accept_frame, f.frame_id, user=LOCAL)
     expected = {"portrait": upright, "thermal": np.repeat(grey[..., None], 3, axis=2)}
 
     yolo = json.loads((export_dataset([store], tmp_path / "yolo", TAX).path / "manifest.json").read_text())
