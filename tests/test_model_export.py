@@ -187,7 +187,11 @@ def test_an_int8_openvino_export_is_calibrated_on_real_frames_and_records_what_t
     result = export_model(exports["pt"], "openvino", imgsz=IMGSZ, int8=True, data=data)
     assert result.model.name.endswith("_int8_openvino_model") and result.precision == "INT8"
     card = json.loads(card_path(result.model).read_text())
-    assert card["precision"] == "int8" and card["calibration"] == {"data": str(data / "data.yaml"), "images": 7}
+    from harvest.onboard.detect import file_sha256
+
+    # a calibration set outside the clone is named by its hash only: a card never names this machine's paths
+    assert card["precision"] == "int8" and card["calibration"] == {
+        "data": None, "data_sha256": file_sha256(data / "data.yaml"), "images": 7}
     assert "metrics" not in card and card["source_metrics"]  # the .pt's scores are not the export's
     assert files() == before  # the calibration set is read, not changed
     detector = YoloDetector(result.model, imgsz=IMGSZ)

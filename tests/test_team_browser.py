@@ -16,6 +16,7 @@ import re
 import subprocess
 import sys
 import threading
+import time
 import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
@@ -72,8 +73,29 @@ def team(tmp_path):
     return ws, store
 
 
+def settle(page, quiet_ms: int = 600, timeout: float = 120) -> None:
+    """Until the script has stopped running and no element is stale, for ``quiet_ms`` in a row: a click
+    or a keystroke before that can land on an element a rerun is about to replace (the login cookie's
+    component reruns the page once after it loads)."""
+    script = ("!document.querySelector('[data-stale=\"true\"]')"
+              " && !document.querySelector('[data-testid=\"stStatusWidgetRunningIcon\"]')")
+    deadline = time.monotonic() + timeout
+    quiet_since = None
+    while time.monotonic() < deadline:
+        if page.evaluate(script):
+            quiet_since = quiet_since or time.monotonic()
+            if time.monotonic() - quiet_since >= quiet_ms / 1000:
+                return
+        else:
+            quiet_since = None
+        page.wait_for_timeout(100)
+    raise AssertionError("the page did not settle")
+
+
 def log_in(page, url: str, name: str, password: str, path: str = "/review?mission=flight1") -> None:
     page.goto(url + path, wait_until="domcontentloaded")
+    page.get_by_role("textbox", name="Name").wait_for(timeout=120_000)
+    settle(page)
     page.get_by_role("textbox", name="Name").fill(name)
     page.get_by_role("textbox", name="Password").fill(password)
     page.get_by_role("button", name="Log in").click()
@@ -100,11 +122,10 @@ def review_all(url: str, name: str, done: list, errors: list) -> None:
                 if state == "empty":
                     break
                 done.append(state)
-                accept = page.get_by_role("button", name="Accept frame")
-                wait_for(lambda a=accept: a.count() == 1, timeout=60, what="the page to settle")  # no stale copy
-                accept.click()
+                settle(page)
+                page.get_by_role("button", name="Accept frame").click()
                 wait_for(lambda s=state: frame_param(page) != s or page.get_by_text(
-                    "Nothing left in this queue").count(), timeout=60, what=f"{name}'s accept of {state[:8]}")
+                    "Nothing left in this queue").count(), timeout=120, what=f"{name}'s accept of {state[:8]}")
             browser.close()
     except Exception as exc:  # noqa: BLE001 - reported by the test thread
         errors.append(f"{name}: {exc!r}")
@@ -206,7 +227,7 @@ def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_th
     from playwright.sync_api import sync_playwright
 
     ws, _ = team
-    with serve(ws, "--login-wait", "4") as url, sync_playwright() as p:
+    with serve(ws, "--login-wait", "15") as url, sync_playwright() as p:  # longer than two tries take on a busy machine
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
         page = browser.new_page()
         for attempt in range(6):
@@ -215,7 +236,7 @@ def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_th
             page.get_by_text(expected).wait_for(timeout=60_000)
         log_in(page, url, "rob", PASSWORDS["rob"])  # still inside the wait: refused unchecked
         page.get_by_text("Too many failed logins").wait_for(timeout=60_000)
-        page.wait_for_timeout(4500)
+        page.wait_for_timeout(15_500)
         log_in(page, url, "rob", PASSWORDS["rob"])
         page.get_by_text("Signed in as").wait_for(timeout=60_000)
         browser.close()
