@@ -39,11 +39,12 @@ def free_port() -> int:
 
 
 @contextmanager
-def serve(workspace: Path):
-    """`harvest app` on a free loopback port, in its own process group, killed with it."""
+def serve(workspace: Path, *extra: str):
+    """`harvest app` on a free loopback port (with ``extra`` options), in its own process group, killed
+    with it."""
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "harvest.cli", "app", "--workspace", str(workspace), "--port", str(port)],
+        [sys.executable, "-m", "harvest.cli", "app", "--workspace", str(workspace), "--port", str(port), *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )
     url = f"http://127.0.0.1:{port}"

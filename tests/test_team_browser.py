@@ -13,12 +13,9 @@ Playwright, the store read from disk by this process as another process would.
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
 import threading
 import time
 import urllib.request
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -27,35 +24,13 @@ from harvest.accounts import Accounts
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
-from tests.helpers import ClusterDetector, stop_process_group, write_frames
-from tests.test_app_browser import CHROMIUM, free_port, wait_for
+from tests.helpers import ClusterDetector, write_frames
+from tests.test_app_browser import CHROMIUM, serve, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 TAX = load_taxonomy()
 PASSWORDS = {"ann": "ann-pw", "rita": "rita-pw", "rob": "rob-pw"}
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
-
-
-@contextmanager
-def serve(workspace: Path, *extra: str):
-    port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(workspace), "--port",
-                             str(port), *extra], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, start_new_session=True)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        wait_for(lambda: _healthy(url), timeout=60, what="harvest app to start")
-        yield url
-    finally:
-        stop_process_group(proc)
-
-
-def _healthy(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
-            return r.status == 200
-    except OSError:
-        return False
 
 
 @pytest.fixture
