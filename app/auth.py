@@ -19,11 +19,45 @@ import streamlit as st
 from harvest.accounts import LOCAL, Accounts, AccountsError, User, accounts_path
 from harvest.login import WAIT_S, LoginThrottle, client_address, log_login, trusted_proxies
 
-COOKIE = "harvest_login"
+
+def _cookie_name() -> str:
+    """One name per server and accounts file: cookies are not kept apart by port, so two apps on one
+    host (or one host's http and https) must not read each other's."""
+    import hashlib
+
+    where = f"{os.environ.get('HARVEST_ACCOUNTS', '')}:{os.environ.get('HARVEST_PORT', '')}"
+    return "harvest_login_" + hashlib.sha256(where.encode()).hexdigest()[:10]
 
 
 def _session_s() -> float:
     return float(os.environ.get("HARVEST_SESSION_HOURS") or 12) * 3600
+
+
+def _accounts_file():
+    from harvest.workspace import workspace_dir
+
+    return accounts_path(workspace_dir(os.environ.get("HARVEST_WORKSPACE")))
+
+
+def current_user() -> User:
+    """Who acts now, checked again from the accounts file and the session's age: a widget's callback
+    runs before the page script (and so before :func:`signed_in_user`), so an action must not trust
+    the user the last run saw. AccessDenied when there is no valid session."""
+    from harvest.accounts import AccessDenied
+
+    try:
+        accounts = Accounts.load(_accounts_file())
+    except AccountsError:
+        raise AccessDenied("the accounts file cannot be read; nothing was changed") from None
+    if not accounts:
+        return LOCAL
+    ss = st.session_state
+    name = ss.get("harvest_user")
+    user = accounts.user(name) if name else None
+    fresh = time.time() - ss.get("harvest_seen", 0) <= _session_s()
+    if user is None or not fresh or accounts.session_key(name) != ss.get("harvest_key"):
+        raise AccessDenied("your session has ended; log in again (nothing was changed)")
+    return user
 
 
 @st.cache_resource
@@ -41,15 +75,13 @@ def _logged_out() -> dict[str, float]:
 def _cookies(accounts: Accounts):
     from streamlit_authenticator.controllers import CookieController
 
-    return CookieController(COOKIE, accounts.cookie_key, _session_s() / 86400)
+    return CookieController(_cookie_name(), accounts.cookie_key, _session_s() / 86400)
 
 
 def signed_in() -> bool:
     """Whether this session has its user already (always, without accounts)."""
-    from harvest.workspace import workspace_dir
-
     try:
-        accounts = Accounts.load(accounts_path(workspace_dir(os.environ.get("HARVEST_WORKSPACE"))))
+        accounts = Accounts.load(_accounts_file())
     except AccountsError:
         return False  # signed_in_user says why
     return not accounts or bool(st.session_state.get("harvest_user"))
@@ -57,17 +89,16 @@ def signed_in() -> bool:
 
 def signed_in_user() -> User:
     """The user of this session; renders the login form and stops the script until there is one."""
-    from harvest.workspace import workspace_dir
-
-    path = accounts_path(workspace_dir(os.environ.get("HARVEST_WORKSPACE")))
+    path = _accounts_file()
     try:
         accounts = Accounts.load(path)
     except AccountsError as exc:  # never "no accounts": that would open the app to anyone
-        st.error(str(exc))
+        print(f"harvest app: error: {exc}", flush=True)  # the details for the operator, not the client
+        st.error("The app's accounts cannot be read; the server's console says why.")
         st.stop()
     ss = st.session_state
     if not accounts:
-        if st.context.ip_address is not None:  # `streamlit run` by hand on a public address
+        if not _loopback_request():
             st.error("This workspace has no accounts, so the app serves only this machine (loopback). "
                      "Add one with `harvest users add NAME --role admin`.")
             st.stop()
@@ -83,20 +114,33 @@ def signed_in_user() -> User:
     if not ss.get("harvest_user") and not ss.get("logout"):
         token = cookies.get_cookie()  # signed by this workspace's secret and not expired, or None
         name = (token or {}).get("username", "")
-        if token and accounts.user(name) and token.get("iat", 0) > _logged_out().get(name, 0):
-            _begin(name, now)
+        if (token and accounts.user(name) and token.get("key") == accounts.session_key(name)
+                and token.get("iat", 0) > _logged_out().get(name, 0)):
+            _begin(name, now, accounts.session_key(name))
     if not ss.get("harvest_user"):
         if ss.get("logout"):  # the deletion stays on the page (same value each run) until the browser ran it
             with contextlib.suppress(KeyError):  # its Python side forgets a cookie it never read
-                cookies.cookie_model.cookie_manager.delete(COOKIE, key="harvest_cookie_delete")
+                cookies.cookie_model.cookie_manager.delete(_cookie_name(), key="harvest_cookie_delete")
         _login_form(accounts, path, now)
     user = accounts.user(ss["harvest_user"])  # the file is the truth: a removed account is logged out
-    if user is None:
-        _end("this account was removed")
+    if user is None or accounts.session_key(user.name) != ss.get("harvest_key"):
+        _end("this account was removed or its password changed; log in again")
         st.rerun()
     ss["harvest_seen"] = now
     _keep_cookie(cookies, accounts, user.name, now)
     return user
+
+
+def _loopback_request() -> bool:
+    """A request from this machine itself, to this machine by name: not through a forwarding proxy
+    (which would make everyone look local) and not to another host name (DNS rebinding)."""
+    if st.context.ip_address is not None:
+        return False
+    headers = {k.lower(): v for k, v in st.context.headers.items()}
+    if any(h in headers for h in ("x-forwarded-for", "forwarded", "x-real-ip")):
+        return False
+    host = headers.get("host", "").rsplit(":", 1)[0].strip("[]").lower()
+    return host in ("localhost", "127.0.0.1", "::1") or host.startswith("127.")
 
 
 def _keep_cookie(cookies, accounts: Accounts, name: str, now: float) -> None:
@@ -112,15 +156,18 @@ def _keep_cookie(cookies, accounts: Accounts, name: str, now: float) -> None:
     token, exp, renew = ss.get("harvest_cookie", (None, 0.0, 0.0))
     if token is None or now > renew:
         exp = now + _session_s()
-        token = jwt.encode({"username": name, "exp_date": exp, "iat": now}, accounts.cookie_key, algorithm="HS256")
+        token = jwt.encode({"username": name, "exp_date": exp, "iat": now, "key": accounts.session_key(name)},
+                           accounts.cookie_key, algorithm="HS256")
         ss["harvest_cookie"] = (token, exp, now + min(600.0, _session_s() / 4))
-    cookies.cookie_model.cookie_manager.set(COOKIE, token, key="harvest_cookie_set",
-                                            expires_at=datetime.datetime.fromtimestamp(exp))
+    cookies.cookie_model.cookie_manager.set(
+        _cookie_name(), token, key="harvest_cookie_set", secure=bool(os.environ.get("HARVEST_TLS")) or None,
+        expires_at=datetime.datetime.fromtimestamp(exp, tz=datetime.UTC))  # with its zone: the browser's may differ
 
 
-def _begin(name: str, now: float) -> None:
+def _begin(name: str, now: float, key: str | None) -> None:
     ss = st.session_state
     ss["harvest_user"], ss["username"], ss["logout"], ss["harvest_seen"] = name, name, None, now
+    ss["harvest_key"] = key
     ss.pop("harvest_cookie", None)
 
 
@@ -129,7 +176,7 @@ def _end(message: str | None = None) -> None:
     name = ss.get("harvest_user")
     if name:
         _release_claims(name)
-    for key in ("harvest_user", "username", "harvest_seen", "harvest_cookie"):
+    for key in ("harvest_user", "username", "harvest_seen", "harvest_cookie", "harvest_key"):
         ss.pop(key, None)
     ss["logout"] = True
     if message:
@@ -152,20 +199,21 @@ def _login_form(accounts: Accounts, path, now: float) -> None:
     address = client_address(st.context.ip_address, st.context.headers.get("X-Forwarded-For"),
                              trusted_proxies(os.environ.get("HARVEST_TRUSTED_PROXIES")))
     throttle = _throttle(float(os.environ.get("HARVEST_LOGIN_WAIT") or WAIT_S))
-    wait = throttle.wait(name, address)
+    account = name if accounts.user(name) else "?"  # unknown names share one count: memory stays bounded
+    wait = throttle.begin(account, address)  # counted as a failure until the password is found right
     if wait > 0:
         log_login(path, name, address, f"throttled ({wait:.0f} s left)")
         st.error(f"Too many failed logins: wait {wait:.0f} s and try again.")
         st.stop()
     user = accounts.verify(name, password)
     if user is None:
-        throttle.failed(name, address)
+        throttle.failed(account, address)
         log_login(path, name, address, "wrong name or password")
         st.error("Wrong name or password.")
         st.stop()
-    throttle.succeeded(name)
+    throttle.succeeded(account, address)
     box.empty()
-    _begin(user.name, now)
+    _begin(user.name, now, accounts.session_key(user.name))
 
 
 def _release_claims(name: str) -> None:

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if (ROOT / "harvest").is_dir() and str(ROOT) not in sys.path:  # `streamlit run app/main.py` from a clone
     sys.path.insert(0, str(ROOT))
 
-from harvest.accounts import LOCAL, AccessDenied, User, authorize  # noqa: E402
+from harvest.accounts import AccessDenied, User, authorize  # noqa: E402
 from harvest.classes import TaxonomyError, load_taxonomy  # noqa: E402
 from harvest.media import MediaError  # noqa: E402
 from harvest.review import ReviewError  # noqa: E402
@@ -30,8 +30,11 @@ EXPECTED = (StoreError, ReviewError, TaxonomyError, MediaError, AccessDenied, OS
 
 
 def current_user() -> User:
-    """Who this session is (app/main.py signed them in before any page runs)."""
-    return st.session_state.get("user") or LOCAL
+    """Who acts now, checked again against the accounts file and the session's age (a widget callback
+    runs before app/main.py signs anyone in): AccessDenied when the session is over."""
+    from auth import current_user as checked
+
+    return checked()
 
 
 def require(work: str) -> User:

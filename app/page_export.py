@@ -8,6 +8,8 @@ from common import friendly_errors, mission_names, require, store, taxonomy, wor
 
 from harvest.catalog import export_rows
 from harvest.dataset.export import FORMATS, ExportError, ExportOptions, export_dataset
+from harvest.store import StoreError
+from harvest.workspace import export_dir
 
 st.title("Export")
 
@@ -36,9 +38,9 @@ def main() -> None:
     if st.button("Export", type="primary", disabled=not chosen, key="export_run"):
         options = ExportOptions(format=fmt, val=val, include_unreviewed=unreviewed, force=force, tile=int(tile) if tiled else None,
                                 tile_overlap=float(overlap), background_ratio=float(backgrounds))
-        try:
-            summary = export_dataset([store(m) for m in chosen], workspace() / "exports" / name, taxonomy(), options)
-        except ExportError as exc:
+        try:  # one name component: the page never writes or replaces anything outside the exports
+            summary = export_dataset([store(m) for m in chosen], export_dir(workspace(), name), taxonomy(), options)
+        except (ExportError, StoreError) as exc:
             st.error(str(exc))
         else:
             st.success(f"{summary.path}: {summary.line()}")

@@ -51,11 +51,11 @@ def main() -> None:
     if message := st.session_state.pop("gallery_message", None):
         st.warning(message)
     if bar[1].button(f"Relabel {len(picked)}", disabled=not picked, key="gallery_relabel"):
-        _act(s, review.relabel, picked, tax.resolve(target), tax, user=user, seen=seen)
+        _act(s, review.relabel, picked, tax.resolve(target), tax, user=user, seen=_seen(seen))
         _clear(picked)
         st.rerun()
     if bar[2].button(f"Reject {len(picked)}", disabled=not picked, key="gallery_reject"):
-        _act(s, review.delete, picked, user=user, seen=seen)
+        _act(s, review.delete, picked, user=user, seen=_seen(seen))
         _clear(picked)
         st.rerun()
     if bar[3].button("Undo my last", key="gallery_undo"):
@@ -82,6 +82,10 @@ def _act(mission_store, action, *args, **kwargs) -> None:
         review.apply(mission_store, action, *args, **kwargs)
     except (review.ReviewError, review.AccessDenied) as exc:
         st.session_state["gallery_message"] = str(exc)
+
+
+def _seen(shown) -> review.Seen:
+    return review.Seen.of({d.frame_id for d in shown}, shown)
 
 
 def _clear(ids) -> None:

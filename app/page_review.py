@@ -30,10 +30,9 @@ def act(mission_store, shown: tuple, action, *args) -> None:
     user acted); a refusal (a role, a box someone changed meanwhile) shows as a message, and the page
     redraws from the store."""
     shown_frame, boxes = shown
-    frame_id = st.query_params.get("frame")
-    try:
+    try:  # a frame other than the one shown (it left the queue meanwhile) is refused by apply
         review.apply(mission_store, action, *args, user=current_user(),
-                     seen=boxes if shown_frame == frame_id else [])
+                     seen=review.Seen.of([shown_frame] if shown_frame else [], boxes))
     except (review.ReviewError, review.AccessDenied) as exc:
         st.session_state["review_message"] = str(exc)
 

@@ -123,9 +123,9 @@ class Accounts:
         cannot be read or is not an accounts file is an AccountsError naming it: never "no accounts",
         which would open the app to anyone."""
         path = Path(path)
-        if not path.exists():
-            return cls(path, {}, "")
         try:
+            if not path.exists():
+                return cls(path, {}, "")
             data = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError) as exc:
             raise AccountsError(f"{path}: the accounts file cannot be read ({type(exc).__name__}: {exc}); "
@@ -151,6 +151,14 @@ class Accounts:
     def user(self, name: str) -> User | None:
         row = self._users.get(name)
         return User(name, row["role"]) if row else None
+
+    def session_key(self, name: str) -> str | None:
+        """A value that changes with the account's password (and when it is removed and added again): a
+        login cookie or a session carries it, so a new password ends every session of the old one."""
+        import hashlib
+
+        row = self._users.get(name)
+        return hashlib.sha256(row["hash"].encode()).hexdigest()[:16] if row else None
 
     def verify(self, name: str, password: str) -> User | None:
         """The user when ``password`` is theirs, else None (an unknown name costs a hash as well, so
@@ -180,8 +188,9 @@ class Accounts:
         return self._save({**self._users, name: {**row, "hash": _hash(password)}})
 
     def set_role(self, name: str, role: str) -> list[str]:
+        role = check_role(role)
         row = self._existing(name)
-        if row["role"] == "admin" and check_role(role) != "admin" and self._admins() == [name]:
+        if row["role"] == "admin" and role != "admin" and self._admins() == [name]:
             raise AccountsError(f"{name} is the last admin: make another admin first")
         return self._save({**self._users, name: {**row, "role": role}})
 

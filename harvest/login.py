@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import re
 import threading
 import time
 from collections import deque
@@ -44,23 +45,49 @@ class LoginThrottle:
         """Seconds before a login for ``account`` from ``address`` is checked again (0: go ahead)."""
         now = self._clock()
         with self._lock:
-            return max([self._blocked.get(k, 0.0) - now for k in self._keys(account, address)] + [0.0])
+            return self._wait(self._keys(account, address), now)
+
+    def _wait(self, keys, now: float) -> float:
+        blocked = [self._blocked.get(k, 0.0) - now for k in keys]
+        busy = [self.wait_s for k in keys if len(self._recent(k, now)) >= self.limit]  # tries still being checked
+        return max(blocked + busy + [0.0])
+
+    def _recent(self, key, now: float) -> deque[float]:
+        times = self._failures.setdefault(key, deque())
+        while times and now - times[0] > self.window_s:
+            times.popleft()
+        return times
+
+    def begin(self, account: str, address: str | None) -> float:
+        """Before a password is checked: the wait (0: go ahead), and the try counted as a failure until
+        :meth:`succeeded` takes it back, so parallel tries cannot all pass the check before any fails."""
+        now = self._clock()
+        with self._lock:
+            keys = self._keys(account, address)
+            wait = self._wait(keys, now)
+            if wait == 0:
+                for key in keys:
+                    self._recent(key, now).append(now)
+            return wait
 
     def failed(self, account: str, address: str | None) -> None:
+        """The try counted by :meth:`begin` failed: five within the window mean a wait."""
         now = self._clock()
         with self._lock:
             for key in self._keys(account, address):
-                times = self._failures.setdefault(key, deque())
-                times.append(now)
-                while times and now - times[0] > self.window_s:
-                    times.popleft()
+                times = self._recent(key, now)
                 if len(times) >= self.limit:
                     self._blocked[key] = now + self.wait_s
                     times.clear()
 
-    def succeeded(self, account: str) -> None:
+    def succeeded(self, account: str, address: str | None = None) -> None:
+        """The try counted by :meth:`begin` was right: the account's failures are forgiven, and the
+        address's count loses this try."""
         with self._lock:
             self._failures.pop(("account", account), None)
+            times = self._failures.get(("address", address)) if address else None
+            if times:
+                times.pop()
 
 
 def client_address(peer: str | None, forwarded_for: str | None, trusted: frozenset[str]) -> str | None:
@@ -87,8 +114,10 @@ def trusted_proxies(value: str | None) -> frozenset[str]:
 
 def log_login(accounts_file: Path, account: str, address: str | None, outcome: str) -> None:
     """One line in ``logins.log`` beside the accounts file; a log that cannot be written never stops a
-    login (the server's console gets the line too)."""
-    line = f"{utc_iso()}\t{account}\t{address or 'loopback'}\t{outcome}\n"
+    login (the server's console gets the line too). A name that is no account name is logged as its
+    ``repr``, cut short, so it cannot write lines of its own."""
+    shown = account if re.fullmatch(r"[a-z0-9][a-z0-9._-]{0,31}", account) else repr(account[:40])
+    line = f"{utc_iso()}\t{shown}\t{address or 'loopback'}\t{outcome}\n"
     print(f"harvest login: {line.strip()}", flush=True)
     path = accounts_file.parent / "logins.log"
     try:

@@ -104,9 +104,10 @@ class ReviewWidget:
 
     def _do(self, action, *args) -> None:
         try:
-            change = actions.apply(self.store, action, *args, user=self.user, seen=self._seen)
+            change = actions.apply(self.store, action, *args, user=self.user,
+                                   seen=actions.Seen.of([self.frame_id], self._seen))
             self.message.value = ""
-        except actions.ReviewError as exc:
+        except (actions.ReviewError, actions.AccessDenied) as exc:
             self.message.value = f"<span style='color:#b00'>{exc}</span>"
         else:  # what this widget changed itself is what it has seen now (a refused edit leaves it)
             put = {d.det_id: d for d in change.put}
@@ -248,9 +249,10 @@ class GalleryWidget:
 
     def _do(self, action, *args) -> None:
         try:
-            actions.apply(self.store, action, *args, user=self.user, seen=self._shown)
+            actions.apply(self.store, action, *args, user=self.user,
+                          seen=actions.Seen.of({d.frame_id for d in self._shown}, self._shown))
             self.message.value = ""
-        except actions.ReviewError as exc:
+        except (actions.ReviewError, actions.AccessDenied) as exc:
             self.message.value = f"<span style='color:#b00'>{exc}</span>"
 
     def _ipython_display_(self):

@@ -22,7 +22,7 @@ with something else) before merges whose members disagreed on the class, before 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from harvest.accounts import AccessDenied, User, authorize, event_user
@@ -39,6 +39,19 @@ EDITABLE = (Kind.MERGED, Kind.HUMAN)
 
 class ReviewError(ValueError):
     """The action does not apply (unknown box, bad class, nothing to undo); nothing was changed."""
+
+
+@dataclass(frozen=True)
+class Seen:
+    """What the user was shown when they acted: the frames on their page and the boxes drawn on it. An
+    action on a frame that was not shown, or on a box that differs from the one shown, is stale."""
+
+    frame_ids: tuple[str, ...]
+    boxes: tuple[Detection, ...]
+
+    @classmethod
+    def of(cls, frame_ids, boxes) -> Seen:
+        return cls(tuple(frame_ids), tuple(boxes))
 
 
 class StaleEdit(ReviewError):
@@ -227,19 +240,21 @@ def undo(view: MissionView, frame_id: str | None = None, *, by: str | None = Non
 
 
 def apply(store: MissionStore, action: Callable[..., Change], *args, user: User,
-          seen: Iterable[Detection] | None = None, **kwargs) -> Change:
+          seen: Seen | None = None, **kwargs) -> Change:
     """Run ``action(view, *args)`` as ``user`` on the latest state under the lock and commit its change.
 
-    AccessDenied when the user's role may not review. ``seen``: the boxes the caller showed the user
-    (the page's, the notebook's); when one the action changes differs from what was shown, or was not
-    shown at all, nothing is changed and StaleEdit names who changed it."""
+    AccessDenied when the user's role may not review. ``seen``: what the caller showed the user (the
+    page's frames and boxes, the notebook's); an action on a frame that was not shown, or on a box that
+    differs from the one shown, changes nothing and raises StaleEdit naming who changed it."""
     authorize(user, "review")
     with store.transaction() as tx:
         if action is undo:
             kwargs["by"] = user.name
         change = action(tx, *args, **kwargs)
-        if seen is not None and action is not undo:  # undo checks its boxes against its own event
-            _check_seen(tx, change, {d.det_id: d.to_doc() for d in seen})
+        if seen is not None:
+            _check_frames(tx, change, seen)
+            if action is not undo:  # undo checks its boxes against its own event
+                _check_seen(tx, change, seen)
         runs = {fid: recorded_by(tx.mission, f.recorded_at) for fid in change.frame_ids
                 if (f := tx.frame(fid)) is not None and f.predicted}
         change = replace(change, event={**change.event, "user": user.name,
@@ -248,15 +263,27 @@ def apply(store: MissionStore, action: Callable[..., Change], *args, user: User,
     return change
 
 
-def _check_seen(view: MissionView, change: Change, seen: dict[str, dict]) -> None:
+def _check_frames(view: MissionView, change: Change, seen: Seen) -> None:
+    unseen = [fid for fid in change.frame_ids if fid not in seen.frame_ids]
+    if unseen:
+        raise StaleEdit(f"frame {unseen[0][:12]} was not the one on your page when you acted; nothing was "
+                        "changed, and the page shows what is there now")
+
+
+def _check_seen(view: MissionView, change: Change, seen: Seen) -> None:
     """Every box the change alters must be as the user saw it; accepting a frame vouches for all of its
-    boxes, so all of them must be."""
+    boxes, so exactly the boxes shown must be its open boxes now (none added, changed or removed)."""
+    shown = {d.det_id: d.to_doc() for d in seen.boxes}
     current = {det_id: doc for det_id, doc in change.event.get("before", {}).items() if doc is not None}
     if change.action == "accept":
         for fid in change.frame_ids:
-            current.update({d.det_id: d.to_doc() for d in open_boxes(view, fid)})
+            now = {d.det_id: d.to_doc() for d in open_boxes(view, fid)}
+            gone = [det_id for det_id, doc in shown.items() if doc["frame_id"] == fid and det_id not in now]
+            if gone:
+                raise _stale(view, gone[0], view.detection(gone[0]), "after this page read it")
+            current.update(now)
     for det_id, doc in current.items():
-        if seen.get(det_id) != doc:
+        if shown.get(det_id) != doc:
             raise _stale(view, det_id, view.detection(det_id), "after this page read it")
 
 
@@ -344,6 +371,6 @@ def open_boxes(view: MissionView, frame_id: str | None = None) -> list[Detection
 
 
 __all__ = [
-    "AccessDenied", "Change", "ReviewError", "QueueItem", "StaleEdit", "StoreError", "accept_frame", "add_box",
+    "AccessDenied", "Change", "ReviewError", "QueueItem", "Seen", "StaleEdit", "StoreError", "accept_frame", "add_box",
     "apply", "delete", "event_user", "move", "open_boxes", "relabel", "review_queue", "split", "undo",
 ]

@@ -43,6 +43,12 @@ def mission_dir(workspace: Path, name: str) -> Path:
     return workspace / "missions" / check_mission_name(name)
 
 
+def export_dir(workspace: Path, name: str) -> Path:
+    """``<workspace>/exports/<name>``: a name is one path component (as a mission's), so an export asked
+    for from the app can never replace a folder outside the exports."""
+    return Path(workspace) / "exports" / check_mission_name(name)
+
+
 def list_missions(workspace: Path) -> list[MissionStore]:
     root = workspace / "missions"
     if not root.is_dir():

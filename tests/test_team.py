@@ -95,6 +95,15 @@ def test_accounts_file_is_private_holds_only_argon2_hashes_and_refuses_what_it_s
     again.add("bea", "admin", "pw2")
     again.set_role("ann", "viewer")  # now there is another admin
     assert Accounts.load(path).user("ann") == User("ann", "viewer")
+    with pytest.raises(AccountsError, match="role 'god'"):
+        again.set_role("ann", "god")
+    assert Accounts.load(path).user("ann") == User("ann", "viewer")  # nothing written
+    key = again.session_key("ann")
+    again.set_password("ann", "new one")
+    assert again.session_key("ann") != key  # a new password ends the sessions and cookies of the old one
+    again.remove("ann")
+    again.add("ann", "viewer", "new one")
+    assert again.session_key("ann") not in (key, None)
 
 
 @pytest.mark.parametrize("content", ["{not json", '{"format": "other"}', "", '{"format": "harvest-accounts", '
@@ -133,9 +142,8 @@ def test_every_event_names_its_user_and_the_model_and_merge_rule_that_recorded_t
     from harvest.onboard.detect import file_sha256
 
     view, frame, boxes = a_box(mission)
-    review.apply(mission, review.relabel, boxes[0].det_id, TAX.resolve("ship"), TAX, user=ALICE, seen=boxes)
-    review.apply(mission, review.accept_frame, frame.frame_id, user=BOB, seen=review.open_boxes(mission.view(),
-                                                                                                  frame.frame_id))
+    review.apply(mission, review.relabel, boxes[0].det_id, TAX.resolve("ship"), TAX, user=ALICE, seen=review.Seen.of([frame.frame_id], boxes))
+    review.apply(mission, review.accept_frame, frame.frame_id, user=BOB, seen=review.Seen.of([frame.frame_id], review.open_boxes(mission.view(), frame.frame_id)))
     events = mission.view().events()
     assert [e["user"] for e in events[-2:]] == ["alice", "bob"]
     run = events[-1]["recorded_by"][frame.frame_id]
@@ -148,15 +156,27 @@ def test_an_edit_on_a_box_someone_changed_since_the_page_read_it_is_refused_nami
     view, frame, boxes = a_box(mission)
     target = boxes[0]
     seen_by_bob = review.open_boxes(view, frame.frame_id)  # bob's page, read before alice's change
-    review.apply(mission, review.relabel, target.det_id, TAX.resolve("ship"), TAX, user=ALICE, seen=boxes)
+    review.apply(mission, review.relabel, target.det_id, TAX.resolve("ship"), TAX, user=ALICE, seen=review.Seen.of([frame.frame_id], boxes))
     with pytest.raises(review.StaleEdit, match="changed by alice"):
-        review.apply(mission, review.relabel, target.det_id, TAX.resolve("buoy"), TAX, user=BOB, seen=seen_by_bob)
+        review.apply(mission, review.relabel, target.det_id, TAX.resolve("buoy"), TAX, user=BOB, seen=review.Seen.of([frame.frame_id], seen_by_bob))
     assert mission.view().detection(target.det_id).class_name == "ship"  # alice's change, kept
     with pytest.raises(review.StaleEdit):  # accepting the frame would accept what bob never saw
-        review.apply(mission, review.accept_frame, frame.frame_id, user=BOB, seen=seen_by_bob)
+        review.apply(mission, review.accept_frame, frame.frame_id, user=BOB, seen=review.Seen.of([frame.frame_id], seen_by_bob))
     fresh = review.open_boxes(mission.view(), frame.frame_id)
-    review.apply(mission, review.relabel, target.det_id, TAX.resolve("buoy"), TAX, user=BOB, seen=fresh)
+    review.apply(mission, review.relabel, target.det_id, TAX.resolve("buoy"), TAX, user=BOB, seen=review.Seen.of([frame.frame_id], fresh))
     assert mission.view().detection(target.det_id).class_name == "buoy"
+
+
+def test_an_accept_of_a_frame_not_shown_or_missing_a_shown_box_is_refused(mission):
+    view, frame, boxes = a_box(mission)
+    others = [f.frame_id for f in view.frames() if f.frame_id != frame.frame_id]
+    shown = review.Seen.of([frame.frame_id], boxes)
+    with pytest.raises(review.StaleEdit, match="not the one on your page"):  # it left the queue meanwhile
+        review.apply(mission, review.accept_frame, others[0], user=ALICE, seen=shown)
+    review.apply(mission, review.delete, boxes[0].det_id, user=BOB)  # bob rejects a box alice sees
+    with pytest.raises(review.StaleEdit, match="changed by bob"):
+        review.apply(mission, review.accept_frame, frame.frame_id, user=ALICE, seen=shown)
+    assert mission.view().frame(frame.frame_id).status == "pending"
 
 
 def test_undo_takes_back_the_users_own_last_action_and_never_overwrites_another(mission):
@@ -235,19 +255,38 @@ def test_five_failures_in_a_minute_mean_a_wait_and_the_right_password_works_afte
     clock = [1000.0]
     throttle = LoginThrottle(wait_s=30, clock=lambda: clock[0])
     for _ in range(5):
-        assert throttle.wait("ann", "10.0.0.9") == 0
+        assert throttle.begin("ann", "10.0.0.9") == 0
         throttle.failed("ann", "10.0.0.9")
-    assert throttle.wait("ann", "10.0.0.9") == 30  # the sixth try is throttled
+    assert throttle.begin("ann", "10.0.0.9") == 30  # the sixth try is throttled
     assert throttle.wait("ann", "10.0.0.7") == 30  # per account, from any address
     assert throttle.wait("bea", "10.0.0.9") == 30  # and per address, for any account
     assert throttle.wait("bea", "10.0.0.7") == 0
     clock[0] += 31
-    assert throttle.wait("ann", "10.0.0.9") == 0
+    assert throttle.begin("ann", "10.0.0.9") == 0
+    throttle.succeeded("ann", "10.0.0.9")
     for _ in range(4):  # failures spread over more than a minute never add up to a wait
+        throttle.begin("cid", None)
         throttle.failed("cid", None)
         clock[0] += 20
+    throttle.begin("cid", None)
     throttle.failed("cid", None)
     assert throttle.wait("cid", None) == 0
+
+
+def test_tries_being_checked_count_so_parallel_guesses_cannot_pass_the_throttle_together():
+    throttle = LoginThrottle(wait_s=30, clock=lambda: 1000.0)
+    started = [throttle.begin("ann", f"10.0.0.{k}") for k in range(8)]  # eight at once, none answered yet
+    assert started == [0] * 5 + [30] * 3
+    throttle.succeeded("ann", "10.0.0.1")  # a right password takes its try back
+    assert throttle.begin("ann", "10.0.0.1") == 0
+
+
+def test_a_login_log_line_cannot_be_forged_by_the_name(tmp_path):
+    from harvest.login import log_login
+
+    log_login(tmp_path / "accounts.json", "ann\n2026-01-01\tadmin\tloopback\tok", None, "wrong name or password")
+    lines = (tmp_path / "logins.log").read_text().splitlines()
+    assert len(lines) == 1 and lines[0].count("\t") == 3
 
 
 def test_the_forwarded_address_counts_only_from_a_trusted_proxy():
@@ -286,6 +325,15 @@ def test_harvest_users_add_list_passwd_role_remove_from_a_pipe(tmp_path):
     assert broken.returncode == 2 and "accounts.json" in broken.stderr
 
 
+def test_harvest_users_add_refuses_a_bad_name_before_asking_for_a_password(tmp_path):
+    ws = tmp_path / "ws"
+    out = harvest("users", "add", "Bad Name", "--role", "admin", "--workspace", ws)  # nothing on stdin
+    assert out.returncode == 2 and "not allowed" in out.stderr
+    out = harvest("users", "add", "rita", "--role", "reviewer", "--workspace", ws)
+    assert out.returncode == 2 and "must be an admin" in out.stderr
+    assert not (ws / "accounts.json").exists()
+
+
 def _listening(port: int) -> bool:
     with socket.socket() as s:
         return s.connect_ex(("127.0.0.1", port)) == 0
@@ -301,6 +349,12 @@ def test_harvest_app_beyond_loopback_without_accounts_exits_2_and_leaves_nothing
     port = _port()
     out = harvest("app", "--address", "0.0.0.0", "--port", port, "--workspace", tmp_path / "ws")
     assert out.returncode == 2 and "harvest users add" in out.stderr
+    assert not _listening(port)
+    behind = harvest("app", "--trusted-proxy", "127.0.0.1", "--port", port, "--workspace", tmp_path / "ws")
+    assert behind.returncode == 2 and "harvest users add" in behind.stderr  # a proxy's clients are not local
+    harvest("users", "add", "ann", "--role", "admin", "--workspace", tmp_path / "ws", stdin="pw\n")
+    forever = harvest("app", "--session-hours", "inf", "--port", port, "--workspace", tmp_path / "ws")
+    assert forever.returncode == 2 and "--session-hours" in forever.stderr
     assert not _listening(port)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import getpass
 import ipaddress
 import json
+import math
 import os
 import socket
 import ssl
@@ -73,8 +74,12 @@ def cmd_app(args) -> int:
                              f"harvest users add NAME --role admin{_ws(args)}")
         check_tls(args.tls_cert, args.tls_key)
         proxies = trusted_proxies(",".join(args.trusted_proxy))
-        if args.session_hours <= 0 or args.login_wait < 0:
-            raise ServeError("--session-hours must be above 0 and --login-wait at least 0")
+        if proxies and not accounts:  # behind a proxy every client looks local: that is no single operator
+            raise ServeError(f"--trusted-proxy serves clients of another machine, and {accounts_file} has no "
+                             f"accounts; add one first: harvest users add NAME --role admin{_ws(args)}")
+        if not (math.isfinite(args.session_hours) and args.session_hours > 0) or not (
+                math.isfinite(args.login_wait) and args.login_wait >= 0):
+            raise ServeError("--session-hours must be a number above 0 and --login-wait a number of seconds")
     except (AccountsError, ServeError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -83,7 +88,11 @@ def cmd_app(args) -> int:
               "use --tls-cert/--tls-key, or a reverse proxy with TLS (README 'Serving a team')", file=sys.stderr)
     env = {**os.environ, "HARVEST_WORKSPACE": str(workspace), "HARVEST_ACCOUNTS": str(accounts_file),
            "HARVEST_SESSION_HOURS": str(args.session_hours), "HARVEST_LOGIN_WAIT": str(args.login_wait),
-           "HARVEST_TRUSTED_PROXIES": ",".join(sorted(proxies))}
+           "HARVEST_TRUSTED_PROXIES": ",".join(sorted(proxies)), "HARVEST_PORT": str(args.port),
+           "HARVEST_TLS": "1" if args.tls_cert else "",
+           # the server (uvicorn) takes a client's address from X-Forwarded-For only from these proxies; its
+           # default trusts any local process, which could then pose as any address
+           "FORWARDED_ALLOW_IPS": ",".join(sorted(proxies))}
     if args.classes:
         env["HARVEST_CLASSES"] = str(Path(args.classes).resolve())
     cmd = [
@@ -107,7 +116,7 @@ def cmd_app(args) -> int:
 
 
 def cmd_users(args) -> int:
-    from harvest.accounts import Accounts, AccountsError
+    from harvest.accounts import Accounts, AccountsError, check_name
     from harvest.workspace import workspace_dir
 
     path = _accounts_file(args, workspace_dir(args.workspace).resolve())
@@ -124,6 +133,12 @@ def cmd_users(args) -> int:
                 print(f"{r['name']:<20}{r['role']:<10}{r['created']}")
             return EXIT_OK
         if args.users_command == "add":
+            check_name(args.name)  # before asking for a password
+            if accounts.user(args.name) is not None:
+                raise AccountsError(f"{path}: account {args.name!r} exists already (harvest users passwd changes "
+                                    "its password)")
+            if not accounts and args.role != "admin":
+                raise AccountsError("the first account must be an admin (--role admin): someone has to manage the others")
             warnings = accounts.add(args.name, args.role, _password(f"password for {args.name}: "))
             done = f"added {args.name} ({args.role}) to {path}"
         elif args.users_command == "passwd":
@@ -139,6 +154,10 @@ def cmd_users(args) -> int:
             done = f"removed {args.name}"
     except (AccountsError, _PasswordError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:  # the folder cannot be written (read-only, full)
+        print(f"error: {exc.filename or path}: cannot write the accounts ({exc.strerror or exc}); nothing was "
+              "changed", file=sys.stderr)
         return EXIT_BAD_INPUT
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -164,7 +183,8 @@ def _password(prompt: str) -> str:
 def _accounts_file(args, workspace: Path) -> Path:
     from harvest.accounts import accounts_path
 
-    return Path(args.accounts).resolve() if getattr(args, "accounts", None) else accounts_path(workspace)
+    # resolved now: the app runs from another folder
+    return (Path(args.accounts) if getattr(args, "accounts", None) else accounts_path(workspace)).resolve()
 
 
 def _ws(args) -> str:
