@@ -1,4 +1,4 @@
-"""Review: the risk-ordered queue of frames; fix each box, accept the frame, move on.
+"""Review: the learned review order of frames (harvest.review_order: each says why); fix each box, accept the frame, move on.
 
 Reading goes through store queries, writing through harvest.review actions (each one an audit
 event, naming the user). The frame and the queue position live in the URL (?mission=&frame=), so a
@@ -12,10 +12,11 @@ which boxes this page showed, so a box someone changed meanwhile is refused, nev
 from __future__ import annotations
 
 import streamlit as st
-from common import chosen_mission, current_user, friendly_errors, taxonomy
+from common import chosen_mission, current_user, friendly_errors, mission_names, store, taxonomy
 from editor import box_editor
 
 from harvest import review
+from harvest.review_order import review_order
 from harvest.store.claims import claim_first, held_by_others, read_claims
 from harvest.types import FrameStatus, provenance
 from harvest.viz import legend_html
@@ -50,10 +51,14 @@ def main() -> None:
     st.sidebar.toggle("Show raw predictions (red)", key="show_raw", value=False)
     status = STATUS_FILTERS[st.session_state.get("status_filter", "to review")]
     cls = st.session_state.get("class_filter", "all classes")
-    queue = review.review_queue(view, tax, cls=None if cls == "all classes" else cls, status=status)
     user = current_user()
     others = held_by_others(read_claims(s), user.name)
-    queue = [q for q in queue if q.frame_id not in others]  # frames others are working on
+    if status == FrameStatus.PENDING:  # the learned order, refitted off this page's path; others' claims left out
+        queue = review_order(s, tax, others=[store(n) for n in mission_names()], user=user.name,
+                             cls=None if cls == "all classes" else cls, refit="background")
+    else:
+        queue = review.review_queue(view, tax, cls=None if cls == "all classes" else cls, status=status)
+        queue = [q for q in queue if q.frame_id not in others]  # frames others are working on
     counts = view.counts()
     st.caption(f"{counts['reviewed']} of {counts['frames']} frames reviewed · {len(queue)} in this queue"
                + (f" · {len(others)} with other reviewers" if others else ""))

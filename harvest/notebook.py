@@ -1,7 +1,7 @@
 """Review in Jupyter: the same corrections as the app, without starting a server.
 
     from harvest.notebook import review, gallery
-    review("demo", workspace="datasets")          # the risk-ordered queue, one frame at a time
+    review("demo", workspace="datasets")          # the learned review order, one frame at a time, with why
     gallery("demo", cls="boat")                    # crops of one class, bulk relabel / reject
     review("demo", user="alice")                   # a workspace with accounts: who you are
 
@@ -19,6 +19,7 @@ exactly; a box without one was drawn by the operator.
 from __future__ import annotations
 
 import base64
+import html
 import io
 from pathlib import Path
 
@@ -30,10 +31,11 @@ from harvest import review as actions
 from harvest.accounts import acting_user
 from harvest.classes import load_taxonomy
 from harvest.media import open_upright
+from harvest.review_order import review_order
 from harvest.store import MissionStore
 from harvest.types import Provenance, provenance
 from harvest.viz import BOX_STYLES, dashed_rectangle, draw_detections, legend_html
-from harvest.workspace import mission_dir, workspace_dir
+from harvest.workspace import list_missions, mission_dir, workspace_dir
 
 MAX_SIDE = 1600
 
@@ -53,7 +55,13 @@ class ReviewWidget:
         self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
         self.taxonomy = load_taxonomy(classes_file)
         self.cls, self.status = cls, status
-        self.queue = [q.frame_id for q in actions.review_queue(self.store.view(), self.taxonomy, cls=cls, status=status)]
+        ws = workspace_dir(workspace)
+        if status == "pending":  # the learned order (harvest.review_order), as the app and harvest queue give it
+            items = review_order(self.store, self.taxonomy, others=list_missions(ws), user=self.user.name, cls=cls)
+        else:
+            items = actions.review_queue(self.store.view(), self.taxonomy, cls=cls, status=status)
+        self.queue = [q.frame_id for q in items]
+        self.reasons = {q.frame_id: q.reason for q in items}  # why each frame is where it is, shown above it
         self.pos = 0
         self._scale = 1.0
         self._ids: list[str | None] = []
@@ -142,7 +150,8 @@ class ReviewWidget:
         self._ids = [d.det_id for d in boxes]
         self._seen = boxes
         self.header.value = (f"<b>{view.name}</b> · frame {self.pos + 1} of {len(self.queue)} · "
-                             f"{reviewed} of {view.counts()['frames']} reviewed · {len(boxes)} boxes")
+                             f"{reviewed} of {view.counts()['frames']} reviewed · {len(boxes)} boxes"
+                             f"<br><small>{html.escape(self.reasons.get(self.frame_id, ''))}</small>")
 
     def _mark_predictions(self, image: Image.Image, boxes: list[dict], scale: float) -> Image.Image:
         """The widget draws every box alike, solid in its class colour; a prediction nobody confirmed

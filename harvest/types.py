@@ -64,6 +64,7 @@ class Frame:
     status: str = FrameStatus.PENDING
     recorded_at: str | None = None
     predicted: bool = True  # the model has run on it (False: ingested ground truth, awaiting a record)
+    group: str | None = None  # near-identical consecutive frames share one (harvest.likeness, given when stored)
     extra: dict[str, Any] = field(default_factory=dict)  # keys this harvest does not know: written back as read
 
     def to_doc(self) -> dict[str, Any]:
@@ -79,6 +80,8 @@ class Frame:
             "recorded_at": self.recorded_at,
             "predicted": bool(self.predicted),
         }
+        if self.group is not None:
+            doc["group"] = self.group
         if self.extra:
             doc.update({k: v for k, v in self.extra.items() if k not in doc})
         return doc

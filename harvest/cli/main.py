@@ -12,6 +12,7 @@ from pathlib import Path
 
 from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, ws_hint
 from harvest.cli.parser import build_parser
+from harvest.cli.queue import cmd_queue
 from harvest.cli.record import cmd_demo, cmd_record, cmd_telemetry
 from harvest.cli.serve import cmd_app, cmd_users
 from harvest.onboard.run import note_camera, read_track
@@ -209,6 +210,7 @@ COMMANDS = {
     "demo": cmd_demo, "merge": cmd_merge, "record": cmd_record, "ingest": cmd_ingest, "telemetry": cmd_telemetry,
     "missions": cmd_missions, "export": cmd_export, "train": cmd_train, "evaluate": cmd_evaluate, "app": cmd_app,
     "classes": cmd_classes, "model-export": cmd_model_export, "users": cmd_users,
+    "queue": cmd_queue,
 }
 """Subcommand name -> the function that runs it (the parser names them; EXIT_ERROR is for crashes)."""
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from harvest import __version__
+from harvest.cli.parser_queue import add_queue_parser
 from harvest.cli.parser_team import add_team_parsers
 from harvest.dataset.export import FORMATS, ExportOptions
 from harvest.evaluate.report import EvaluateOptions
@@ -220,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(command_name="evaluate")
 
     add_team_parsers(sub, _workspace_option)
+    add_queue_parser(sub, _workspace_option, _positive)
 
     _model_parser(sub)
 

@@ -46,13 +46,17 @@ from harvest.dataset.export_coco import CocoLayout, coco_next_step
 from harvest.dataset.export_once import once_per_frame
 from harvest.dataset.export_tiles import MIN_VISIBLE, FrameImages, plan_pieces
 from harvest.dataset.export_yolo import YoloLayout
+from harvest.likeness import (  # the grouping rule lives there; its names stay importable from here
+    FILE_GAP,
+    SIMILAR,
+    VIDEO_GAP,
+    normalised,
+    same_group,
+    sequence_position,  # noqa: F401
+)
 from harvest.media import GREY16_MODES, as_rgb, sha256_bytes
 from harvest.store import MissionStore
 from harvest.types import Detection, Frame, FrameStatus, Kind, Provenance, provenance
-
-SIMILAR = 0.9
-"""Consecutive frames whose 32x18 grey thumbnails correlate at least this much are one group. Measured
-on SeaDronesSee: consecutive video frames 0.98-0.99; unrelated frames: median 0.18, 99th pct 0.8."""
 
 
 class ExportError(RuntimeError):
@@ -151,42 +155,15 @@ def signature(path: Path) -> np.ndarray:
         # 16-bit grey as the model sees it; EXIF rotation is left out: one camera's frames all share it
         seen = as_rgb(im, str(path)) if im.mode in GREY16_MODES else im
         small = np.asarray(seen.convert("L").resize((32, 18), Image.Resampling.BILINEAR), dtype=np.float64)
-    small -= small.mean()
-    norm = np.linalg.norm(small)
-    return small / norm if norm > 0 else small
-
-
-VIDEO_GAP = 30
-"""Frames of one video within this many frame numbers of each other are one sequence (--every k)."""
-FILE_GAP = 2
-"""Files numbered 1 or 2 apart in one folder (frames dumped from a video) are one sequence; stills
-numbered further apart are judged by their look alone."""
-
-
-def sequence_position(source_name: str) -> tuple[str, int, int] | None:
-    """(sequence, number, allowed gap) of a frame from its source name: a video's frame index, or the
-    number at the end of a file name (``DJI_0108_000123.jpg`` -> ("…/DJI_0108_", 123, 2))."""
-    import re
-
-    m = re.search(r"^(.*)#frame=(\d+)$", source_name)
-    if m:
-        return m.group(1), int(m.group(2)), VIDEO_GAP
-    path = Path(source_name)
-    m = re.search(r"^(.*?)(\d+)$", path.stem)
-    if m:
-        return str(path.parent / m.group(1)), int(m.group(2)), FILE_GAP
-    return None
+    return normalised(small)
 
 
 def _same_group(prev: dict | None, frame: dict, prev_sig, sig) -> bool:
-    """Consecutive frames that look alike, or that are neighbours in one numbered sequence."""
+    """Consecutive frames that look alike, or that are neighbours in one numbered sequence
+    (harvest.likeness, the rule the recorder stores each frame's group by)."""
     if prev is None:
         return False
-    if float((sig * prev_sig).sum()) >= SIMILAR:
-        return True
-    a = sequence_position((prev.source_names or [""])[0])
-    b = sequence_position((frame.source_names or [""])[0])
-    return a is not None and b is not None and a[0] == b[0] and abs(a[1] - b[1]) <= a[2]
+    return same_group((prev.source_names or [""])[0], prev_sig, (frame.source_names or [""])[0], sig)
 
 
 def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptions) -> list[_Item]:

@@ -34,6 +34,7 @@ from harvest.dataset.label_formats import (
     yolo_label_path,
 )
 from harvest.geometry import xywhn_to_xyxy
+from harvest.likeness import GroupTracker
 from harvest.media import IMAGE_EXTENSIONS, MediaError, crop_jpeg, decode_image, link_out_of, sha256_bytes
 from harvest.store import MissionStore
 from harvest.store.intents import note_writes
@@ -182,6 +183,7 @@ def ingest_labelled(folder, target_root, taxonomy, label_format, class_map, name
     frames: list[Frame] = []
     detections: list[Detection] = []
     seen: dict[str, bool] = {}
+    groups = GroupTracker()  # near-identical consecutive images share a group (the review order's)
     frame_times: list[float | None] = []
     attach: set[str] = set()  # recorded frames that get their labels now
     extra_names: list[tuple[str, str]] = []
@@ -218,7 +220,8 @@ def ingest_labelled(folder, target_root, taxonomy, label_format, class_map, name
             taken_at = decoded.taken_at or (utc_iso(position["time"]) if position and position.get("time") else None)
             frame = Frame(frame_id=sha, original=original, source_names=(str(image),), width=decoded.width,
                           height=decoded.height, taken_at=taken_at, status=FrameStatus.REVIEWED,
-                          recorded_at=recorded_at, position=position, predicted=False)
+                          recorded_at=recorded_at, position=position, predicted=False,
+                          group=groups.group_of(sha, str(image), decoded.rgb))
             frames.append(frame)
             frame_times.append(_time_of(frame, image))
         seen[sha] = True

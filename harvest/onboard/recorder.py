@@ -28,6 +28,7 @@ from filelock import Timeout
 from harvest.atomic import sync_all
 from harvest.background import BackgroundWriter, WriteError, prefetch
 from harvest.classes import Taxonomy
+from harvest.likeness import GroupTracker
 from harvest.media import (
     DecodedImage,
     MediaError,
@@ -96,6 +97,7 @@ class Recorder:
         self.track = track  # a harvest.telemetry.Track: frames get the position at their time
         self.offset = offset
         self._joined_once = False
+        self._groups = GroupTracker()  # near-identical consecutive frames share a group (the review order's)
 
     def run(self, items: Iterator[SourceItem | SourceProblem], progress=None,
             stop_source: Callable[[], None] | None = None) -> RecordSummary:
@@ -312,6 +314,7 @@ class Recorder:
         return Frame(
             frame_id=decoded.sha256, original=original, source_names=(item.name,), width=decoded.width,
             height=decoded.height, taken_at=item.taken_at or decoded.taken_at, recorded_at=now, position=position,
+            group=self._groups.group_of(decoded.sha256, item.name, decoded.rgb),
         )
 
     def _commit(self, pending: _Pending) -> None:
@@ -324,7 +327,8 @@ class Recorder:
                 if tx.has_frame(frame.frame_id):
                     if tx.frame(frame.frame_id).predicted:
                         continue  # another process recorded it meanwhile
-                    tx.set_frame_fields(frame.frame_id, predicted=True)  # ingested labels get predictions
+                    grouped = {} if tx.frame(frame.frame_id).group else {"group": frame.group}
+                    tx.set_frame_fields(frame.frame_id, predicted=True, **grouped)  # ingested labels get predictions
                     for name in frame.source_names:
                         tx.add_source_name(frame.frame_id, name)
                 else:

@@ -4,7 +4,8 @@ Why segments: a log that is one file costs the whole mission at every commit and
 100,000 frames one relabel took seconds. Here each block of ``SEGMENT_FRAMES`` frames (with their
 detections) is a TinyDB file of its own, ``log/frames-<block>.<commit>.json``, and beside it a digest,
 ``log/digest-<block>.<commit>.json``: per frame only what the review queue and the lookups need (its
-status and a summary of its open boxes, :func:`open_summary`). A commit rewrites the blocks it touched,
+status, a summary of its open boxes, :func:`open_summary`, and for the learned review order its group
+and features as recorded, harvest.store.features). A commit rewrites the blocks it touched,
 then the small manifest ``log.json`` that names the current file of every block: that rename is the
 commit. Files are never changed once written (a new commit writes a new name), so a reader can cache
 them by name (harvest.store.files).
@@ -22,6 +23,7 @@ from collections import Counter
 from functools import cached_property
 from typing import Any
 
+from harvest.store.features import frame_features
 from harvest.types import FrameStatus, Kind, Status
 
 SEGMENT_FRAMES = 256
@@ -190,6 +192,11 @@ class Block:
             row = {"frame_id": doc["frame_id"], "status": doc.get("status"), **open_summary(open_boxes)}
             if not doc.get("predicted", True):
                 row["predicted"] = False
+            else:  # what the learned review order knows of the frame as recorded (harvest.store.features)
+                row["feat"] = [round(v, 4) for v in frame_features(
+                    self.detections_of(doc["frame_id"]), doc.get("width", 1), doc.get("height", 1))]
+            if doc.get("group"):
+                row["group"] = doc["group"]
             rows.append(row)
         return rows
 

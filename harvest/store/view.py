@@ -76,6 +76,13 @@ class MissionView:
         return sorted(self._manifest.get("journal", {}).values(), key=lambda s: s["number"])
 
     @property
+    def state(self) -> tuple[str, str, int]:
+        """Which committed state this is: (folder, log id, commit number); a new commit, a new value (what
+        a fit over this state is cached by: harvest.review_order)."""
+        log = next(iter(self._manifest.get("log", {}).values()), {})
+        return str(self.root), str(log.get("id", "")), int(log.get("commit", 0))
+
+    @property
     def name(self) -> str:
         return self.mission.get("name", self.root.name)
 

@@ -1,0 +1,183 @@
+"""The learned review order on real missions: real SeaDronesSee frames recorded with the bundled
+real-footage model at imgsz 320 (the demo model, trained on synthetic scenes, finds 2 boxes in 14 of
+these frames), reviewed through harvest.review actions. The fallback to the heuristic, a refit
+changing the order, a near-identical neighbour moving back once its group is reviewed, the
+correction-counting rules, the claims, and ``harvest queue``."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from harvest import review
+from harvest.accounts import LOCAL
+from harvest.classes import load_taxonomy
+from harvest.onboard.options import RecordOptions
+from harvest.onboard.run import RecordRun, record
+from harvest.resources import REAL_WEIGHTS
+from harvest.review_order import MIN_REVIEWED, count_corrections, review_order
+from harvest.store import MissionStore
+from harvest.store.claims import claim_first
+from harvest.store.features import FEATURES
+from harvest.types import FrameStatus
+
+ROOT = Path(__file__).resolve().parent.parent
+TAX = load_taxonomy()
+FRAMES = 18
+
+
+@pytest.fixture(scope="module")
+def recorded_mission(realdata, tmp_path_factory) -> Path:
+    """18 real SeaDronesSee frames (1920x1080): the first three in name order (one video's
+    neighbours) and every tenth, recorded with models/harvest-sds.pt at imgsz 320 (about 9 s)."""
+    base = tmp_path_factory.mktemp("order")
+    src = base / "frames"
+    src.mkdir()
+    names = sorted((realdata / "seadronessee" / "val" / "images").glob("*.jpg"))
+    for p in names[:3] + names[10::10]:
+        shutil.copy(p, src)
+    root = base / "ws" / "missions" / "flight"
+    record(RecordRun(source=str(src), mission_root=root, model=REAL_WEIGHTS), RecordOptions(imgsz=320, tile=0), TAX)
+    return root
+
+
+@pytest.fixture
+def store(recorded_mission, tmp_path) -> MissionStore:
+    """A copy of the recorded mission this test may change."""
+    root = tmp_path / "ws" / "missions" / "flight"
+    shutil.copytree(recorded_mission, root)
+    return MissionStore.open(root)
+
+
+def boxes_of(store, frame_id):
+    return review.open_boxes(store.view(), frame_id)
+
+
+def review_frame(store, frame_id, *, delete: int = 0, add: int = 0) -> None:
+    """Delete the first ``delete`` boxes, draw ``add`` boxes, accept."""
+    dets = boxes_of(store, frame_id)
+    if delete and dets:
+        review.apply(store, review.delete, [d.det_id for d in dets[:delete]], user=LOCAL)
+    for k in range(add):
+        review.apply(store, review.add_box, frame_id, [10 + 40 * k, 10, 40 + 40 * k, 40], 0, TAX, user=LOCAL)
+    review.apply(store, review.accept_frame, frame_id, user=LOCAL)
+
+
+def test_frames_store_their_group_and_features_as_recorded(store):
+    rows = store.view().digest_rows()
+    assert len(rows) == FRAMES
+    assert all(len(r["feat"]) == len(FEATURES) and r.get("group") for r in rows)
+    frames = {f.frame_id: f for f in store.view().frames()}
+    assert all(frames[r["frame_id"]].group == r["group"] for r in rows)
+    assert len({r["group"] for r in rows}) < FRAMES  # one video's neighbouring frames share one
+    before = {r["frame_id"]: r["feat"] for r in rows}
+    fid = next(r["frame_id"] for r in rows if len(r["open"]) >= 2)
+    dets = boxes_of(store, fid)
+    review.apply(store, review.relabel, dets[0].det_id, 1 if dets[0].class_id != 1 else 0, TAX, user=LOCAL)
+    review.apply(store, review.move, dets[1].det_id, [5, 5, 300, 300], user=LOCAL)
+    review.apply(store, review.delete, [dets[0].det_id], user=LOCAL)
+    review_frame(store, fid)
+    assert {r["frame_id"]: r["feat"] for r in store.view().digest_rows()} == before  # review changes none of it
+
+
+def test_too_few_reviewed_frames_fall_back_to_the_heuristic_and_say_so(store):
+    items = review_order(store, TAX)
+    heuristic = review.review_queue(store.view(), TAX)
+    assert [q.frame_id for q in items] == [q.frame_id for q in heuristic]
+    assert all(q.expected_corrections is None for q in items)
+    assert items[0].reason == (f"heuristic order (0 reviewed frames; the learned order needs {MIN_REVIEWED}): "
+                               f"{heuristic[0].reason}")
+
+
+def test_corrections_count_once_per_box_and_action_and_not_accepts_or_undone_actions(store):
+    fid = next(r["frame_id"] for r in store.view().digest_rows() if len(r["open"]) >= 4)
+    a, b, c, d = boxes_of(store, fid)[:4]
+    other = 1 if a.class_id != 1 else 0
+    review.apply(store, review.relabel, a.det_id, other, TAX, user=LOCAL)
+    review.apply(store, review.relabel, a.det_id, 2 if other != 2 else 3, TAX, user=LOCAL)  # the same box again: once
+    review.apply(store, review.relabel, b.det_id, b.class_id, TAX, user=LOCAL)  # to its own class: no correction
+    review.apply(store, review.move, a.det_id, [1, 1, 200, 120], user=LOCAL)
+    review.apply(store, review.delete, [c.det_id, d.det_id], user=LOCAL)  # one event, two boxes
+    review.apply(store, review.add_box, fid, [10, 10, 60, 60], 0, TAX, user=LOCAL)
+    review.apply(store, review.undo, user=LOCAL)  # the add is taken back
+    review.apply(store, review.accept_frame, fid, user=LOCAL)
+    assert count_corrections(store.view()) == {fid: {"relabel": 1, "move": 1, "delete": 2}}
+
+
+def test_a_refit_after_new_reviews_changes_the_order(store):
+    rows = store.view().digest_rows()
+    by_boxes = sorted(rows, key=lambda r: len(r["open"]))
+    few, many = by_boxes[:3], by_boxes[-3:]
+    for r in many:  # first: the busy frames are the ones with false alarms
+        review_frame(store, r["frame_id"], delete=len(r["open"]))
+    for r in few:
+        review_frame(store, r["frame_id"])
+    first = review_order(store, TAX, min_reviewed=6)
+    assert all(q.expected_corrections is not None for q in first)
+    assert first[0].reason.startswith("expected ")
+    pending = [q.frame_id for q in first]
+    # then the quiet frames turn out to hide missed objects, and the busy ones to be right
+    middle = by_boxes[3:-3]
+    for r in middle[:2]:
+        review_frame(store, r["frame_id"], add=4)
+    for r in middle[-2:]:
+        review_frame(store, r["frame_id"])
+    second = review_order(store, TAX, min_reviewed=6)
+    still = [q.frame_id for q in second]
+    assert [f for f in pending if f in still] != still
+    assert {q.frame_id: q.expected_corrections for q in first if q.frame_id in still} != {
+        q.frame_id: q.expected_corrections for q in second}
+
+
+def test_one_frame_of_a_near_identical_group_reviewed_moves_its_neighbours_back(store):
+    rows = store.view().digest_rows()
+    groups = {}
+    for r in rows:
+        groups.setdefault(r["group"], []).append(r["frame_id"])
+    group = next(g for g, members in groups.items() if len(members) >= 2)
+    outside = [r for r in rows if r["group"] != group][:6]
+    for k, r in enumerate(outside):
+        review_frame(store, r["frame_id"], delete=k % 3, add=k % 2)
+    before = review_order(store, TAX, min_reviewed=6)
+    ahead = next(q for q in before if q.group == group)  # the group's frame queued first
+    assert ahead.priority == pytest.approx(ahead.expected_corrections)
+    neighbour = next(q for q in before if q.group == group and q.frame_id != ahead.frame_id)
+    assert neighbour.priority == pytest.approx(neighbour.expected_corrections * 0.5)  # not two of a group in a row
+    review_frame(store, neighbour.frame_id)
+    after = {q.frame_id: q for q in review_order(store, TAX, min_reviewed=6)}
+    moved = after[ahead.frame_id]
+    assert moved.priority == pytest.approx(moved.expected_corrections * 0.5)
+    assert "1 near-identical frame reviewed" in moved.reason
+    order = list(after)
+    assert order.index(ahead.frame_id) > [q.frame_id for q in before if q.frame_id in after].index(ahead.frame_id)
+
+
+def test_each_reviewer_s_queue_leaves_out_frames_others_claimed(store):
+    first = review_order(store, TAX)
+    assert claim_first(store, "alice", [first[0].frame_id]) == first[0].frame_id
+    mine = review_order(store, TAX, user="bob")
+    assert first[0].frame_id not in [q.frame_id for q in mine]
+    assert [q.frame_id for q in review_order(store, TAX, user="alice")] == [q.frame_id for q in first]
+
+
+def test_harvest_queue_lists_the_order_as_json(store):
+    for r in store.view().digest_rows()[:MIN_REVIEWED]:
+        review_frame(store, r["frame_id"], delete=1)
+    ws = store.root.parent.parent
+    out = subprocess.run([sys.executable, "-m", "harvest.cli", "queue", "--mission", "flight", "--workspace", str(ws),
+                          "--budget", "3", "--json"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr
+    items = json.loads(out.stdout)
+    pending = {f.frame_id for f in store.view().frames(FrameStatus.PENDING)}
+    assert len(items) == 3 and all(i["frame_id"] in pending for i in items)
+    assert all(isinstance(i["expected_corrections"], float) and i["reason"].startswith("expected ") for i in items)
+    assert [i["expected_corrections"] for i in items] == sorted((i["expected_corrections"] for i in items), reverse=True) \
+        or len({i["group"] for i in items}) < 3
+    bad = subprocess.run([sys.executable, "-m", "harvest.cli", "queue", "--mission", "nowhere", "--workspace", str(ws)],
+                         capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert bad.returncode == 2 and "nowhere" in bad.stderr
