@@ -1,0 +1,371 @@
+"""Does the learned review order find the corrections sooner? ``make bench-order`` (issue 21), never part
+of ``make test``.
+
+On ``make loop``'s SeaDronesSee split (harvest.model.sds_split, split seed 0: seed 57 / new 52 / held-out
+51 frames), in a scratch workspace:
+
+1. **Model A**: the seed frames ingested with their labels, exported (tiles of 640) and trained from
+   models/harvest-demo.pt at imgsz 320 for ``--epochs`` (as ``make loop``; ``--model-a`` reuses weights).
+2. **Record** the new-mission frames with A (tiles of 640 at 320 plus the whole frame at 640, conf 0.1),
+   and the seed frames too: the seed mission, reviewed by the simulated operator, is the workspace's
+   "other mission" the learned order may learn from.
+3. **The operator** (bench/loop_operator.py, the loop's) on each frame as recorded: the corrections it
+   needs (relabel, move, delete, add) and the objects it holds. These do not depend on the order, so
+   every order is scored from them; the learned order is *run*: after each frame it reviews through the
+   real harvest.review actions, ``harvest.review_order.review_order`` refits and picks the next.
+4. **Orders**: as recorded; random (three seeds); today's heuristic (harvest.review.review_queue); the
+   learned order on this mission's reviews alone at several ``MIN_REVIEWED`` thresholds (the heuristic
+   until then: how the threshold was chosen) and with the reviewed seed mission as well; the oracle (by
+   the true number of corrections).
+5. **The effort curve**: the share of all needed corrections found after 10, 25 and 50 % of the frames,
+   each with a 95 % bootstrap interval over frames (the frames resampled, each order's ranking kept).
+6. **Operator time** per confirmed label (every true object of a reviewed frame ends as a label) under
+   ``COST_S``, after 10 / 25 / 50 % of the frames.
+7. **The fit at 100,000 frames**: ``fit_order`` on 100,000 rows drawn from the reviewed frames' real
+   features and corrections (the fit samples ``MAX_FIT_ROWS`` of them), median of 3, and the prediction
+   over 100,000 frames.
+
+"The model it buys" (model B trained on seed + the first 25 % in learned vs random order, two seeds
+each) is not run here: eight training runs of B do not fit these 2 shared cores beside the rest.
+
+Output: ``bench/results/review_order.json`` and ``.png``, a Markdown table on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("YOLO_OFFLINE", "true")
+os.environ.setdefault("YOLO_AUTOINSTALL", "false")
+os.environ.setdefault("YOLO_CONFIG_DIR", str(ROOT / ".yolo"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from loop_operator import KINDS, plan_frame, review_mission, truth_of  # noqa: E402
+from loop_real import Clock, export_and_train  # noqa: E402
+
+from harvest import children  # noqa: E402
+from harvest.model.sds import CLASS_MAP, NAMES, harvest  # noqa: E402
+from harvest.model.sds_split import (  # noqa: E402
+    COCO,
+    PARTS,
+    SDS,
+    SHARES,
+    frame_groups,
+    part_names,
+    split_parts,
+    write_part,
+)
+
+RESULTS = ROOT / "bench" / "results"
+FRACTIONS = (0.10, 0.25, 0.50)
+
+COST_S = {
+    "add": 7.0,  # drawing a missed box by extreme clicking (Papadopoulos et al., "Extreme clicking for efficient
+    #              object annotation", ICCV 2017: 7 s a box; 35 s the traditional way)
+    "move": 4.0,  # moving or resizing a box
+    "relabel": 1.5,
+    "delete": 1.0,
+    "accept": 1.0,  # accepting a frame (once per frame)
+}
+"""Operator seconds per action: the one cost model of this bench (change it here)."""
+
+
+# --- the operator's needs, frame by frame -------------------------------------------------------------
+
+
+def needs(store, truth) -> dict[str, dict]:
+    """frame_id -> corrections per kind, their sum, and objects, of each frame as recorded."""
+    from harvest import review
+
+    view = store.view()
+    out = {}
+    for f in view.frames():
+        dets = review.open_boxes(view, f.frame_id)
+        boxes = np.array([list(d.box) for d in dets], dtype=np.float64).reshape(-1, 4)
+        classes = np.array([int(d.class_id) for d in dets], dtype=np.int64)
+        gt_b, gt_c = truth.get(f.frame_id, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+        counts = plan_frame(boxes, classes, gt_b, gt_c)["counts"]
+        out[f.frame_id] = {**{k: counts[k] for k in KINDS}, "corrections": sum(counts[k] for k in KINDS),
+                           "objects": len(gt_b)}
+    return out
+
+
+def review_one(store, fid: str, truth, taxonomy) -> None:
+    """The simulated operator on one frame, through the real actions (loop_operator.review_mission's steps)."""
+    from harvest import review
+    from harvest.accounts import LOCAL
+
+    dets = review.open_boxes(store.view(), fid)
+    boxes = np.array([list(d.box) for d in dets], dtype=np.float64).reshape(-1, 4)
+    classes = np.array([int(d.class_id) for d in dets], dtype=np.int64)
+    gt_b, gt_c = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+    plan = plan_frame(boxes, classes, gt_b, gt_c)
+    ids = [d.det_id for d in dets]
+    for p, g in plan["relabel"]:
+        review.apply(store, review.relabel, ids[p], int(gt_c[g]), taxonomy, user=LOCAL)
+    for p, g in plan["move"]:
+        review.apply(store, review.move, ids[p], gt_b[g].tolist(), user=LOCAL)
+    if plan["delete"]:
+        review.apply(store, review.delete, [ids[p] for p in plan["delete"]], user=LOCAL)
+    for g in plan["add"]:
+        review.apply(store, review.add_box, fid, gt_b[g].tolist(), int(gt_c[g]), taxonomy, user=LOCAL)
+    review.apply(store, review.accept_frame, fid, user=LOCAL)
+
+
+def learned_run(recorded: Path, work: Path, name: str, truth, taxonomy, others, min_reviewed: int) -> dict:
+    """Review a copy of the recorded mission in the learned order, refitting after every frame."""
+    from harvest.review_order import review_order
+    from harvest.store import MissionStore
+
+    root = work / "ws" / "missions" / name
+    shutil.rmtree(root, ignore_errors=True)
+    shutil.copytree(recorded, root)
+    store = MissionStore.open(root)
+    order, reasons, learned_from, fit_s = [], [], None, []
+    while True:
+        t0 = time.perf_counter()
+        items = review_order(store, taxonomy, others=others, min_reviewed=min_reviewed, budget=1)
+        fit_s.append(time.perf_counter() - t0)
+        if not items:
+            break
+        item = items[0]
+        if item.expected_corrections is not None and learned_from is None:
+            learned_from = len(order)
+        order.append(item.frame_id)
+        reasons.append(item.reason)
+        review_one(store, item.frame_id, truth, taxonomy)
+    return {"order": order, "reasons": reasons, "learned_from_frame": learned_from,
+            "queue_seconds_median": statistics.median(fit_s)}
+
+
+# --- scores ---------------------------------------------------------------------------------------
+
+
+def curve(order: list[str], need: dict[str, dict], fractions=FRACTIONS) -> dict[str, float]:
+    total = sum(n["corrections"] for n in need.values())
+    out = {}
+    for f in fractions:
+        k = round(f * len(order))
+        out[f"{f:.2f}"] = sum(need[fid]["corrections"] for fid in order[:k]) / max(1, total)
+    return out
+
+
+def bootstrap(order: list[str], need: dict[str, dict], reps: int, seed: int = 0) -> dict[str, list[float]]:
+    """95 % intervals of each share: frames drawn with replacement, in the order's ranking."""
+    rng = np.random.default_rng(seed)
+    rank = {fid: k for k, fid in enumerate(order)}
+    ids = list(order)
+    corr = np.array([need[f]["corrections"] for f in ids], dtype=np.float64)
+    shares = {f"{f:.2f}": [] for f in FRACTIONS}
+    for _ in range(reps):
+        pick = rng.integers(0, len(ids), len(ids))
+        pick = pick[np.argsort([rank[ids[i]] for i in pick], kind="stable")]
+        c = corr[pick]
+        total = max(1.0, c.sum())
+        for f in FRACTIONS:
+            shares[f"{f:.2f}"].append(c[:round(f * len(c))].sum() / total)
+    return {k: [float(np.percentile(v, 2.5)), float(np.percentile(v, 97.5))] for k, v in shares.items()}
+
+
+def operator_time(order: list[str], need: dict[str, dict]) -> dict[str, dict]:
+    """Seconds per confirmed label, and corrections per operator minute, after each fraction."""
+    out = {}
+    for f in FRACTIONS:
+        part = order[:round(f * len(order))]
+        seconds = sum(COST_S["accept"] + sum(COST_S[k] * need[fid][k] for k in KINDS) for fid in part)
+        labels = sum(need[fid]["objects"] for fid in part)
+        corrections = sum(need[fid]["corrections"] for fid in part)
+        out[f"{f:.2f}"] = {"seconds": seconds, "labels": labels, "seconds_per_label": seconds / max(1, labels),
+                           "corrections_per_minute": 60 * corrections / max(1e-9, seconds)}
+    return out
+
+
+def fit_at_scale(stores, rows: int = 100_000) -> dict:
+    from harvest.review_order import MAX_FIT_ROWS, fit_order, training_rows
+
+    x, y = training_rows([s.view() for s in stores])
+    rng = np.random.default_rng(0)
+    pick = rng.integers(0, len(x), rows)
+    big_x = x[pick] * rng.normal(1.0, 0.02, (rows, x.shape[1]))  # real rows, jittered: no two alike
+    big_y = y[pick]
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        model = fit_order(big_x, big_y)
+        times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    model.predict(big_x)
+    return {"rows": rows, "from_reviewed_frames": len(x), "fit_rows": min(rows, MAX_FIT_ROWS),
+            "fit_seconds_median_of_3": statistics.median(times), "fit_seconds": times,
+            "predict_seconds": time.perf_counter() - t0}
+
+
+# --- the run --------------------------------------------------------------------------------------
+
+
+def plot(result: dict, path: Path) -> None:
+    from harvest.evaluate.plots import plt_agg, save_figure
+
+    plt = plt_agg()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    need = result["needs"]
+    xs = np.linspace(0, 1, 53)
+    for name, o in result["orders"].items():
+        order = o["order"]
+        total = max(1, sum(n["corrections"] for n in need.values()))
+        cum = np.concatenate([[0], np.cumsum([need[f]["corrections"] for f in order])]) / total
+        frac = np.arange(len(order) + 1) / len(order)
+        a1.plot(frac, cum, label=name, lw=2.2 if name.startswith("learned") or name == "heuristic" else 1.2,
+                ls="--" if name.startswith("random") else "-")
+    a1.plot(xs, xs, color="grey", lw=0.6)
+    a1.set_xlabel("share of the new mission's frames reviewed")
+    a1.set_ylabel("share of all needed corrections found")
+    a1.legend(fontsize=7)
+    names = list(result["orders"])
+    a2.barh(names, [result["orders"][n]["share"]["0.25"] for n in names],
+            xerr=np.array([[result["orders"][n]["share"]["0.25"] - result["orders"][n]["interval"]["0.25"][0],
+                            result["orders"][n]["interval"]["0.25"][1] - result["orders"][n]["share"]["0.25"]]
+                           for n in names]).T)
+    a2.set_xlabel("share of corrections found in the first 25 % (95 % bootstrap interval)")
+    a2.tick_params(axis="y", labelsize=7)
+    fig.suptitle("review order on real frames (SeaDronesSee, new mission recorded with model A)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def table(result: dict) -> str:
+    lines = ["| order | 10 % | 25 % | 50 % | s per label at 25 % | corrections per minute at 25 % |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for name, o in result["orders"].items():
+        cells = [f"{o['share'][k]:.2f} [{o['interval'][k][0]:.2f}, {o['interval'][k][1]:.2f}]" for k in o["share"]]
+        t = o["operator_time"]["0.25"]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {t['seconds_per_label']:.2f} | "
+                     f"{t['corrections_per_minute']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--epochs", type=int, default=12, help="model A's epochs (as make loop)")
+    p.add_argument("--seed", type=int, default=0, help="model A's training seed")
+    p.add_argument("--model-a", type=Path, help="reuse these weights as model A (no training)")
+    p.add_argument("--imgsz", type=int, default=320)
+    p.add_argument("--thresholds", type=int, nargs="+", default=[5, 10, 20],
+                   help="MIN_REVIEWED values tried by the learned order on this mission alone")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    p.add_argument("--workdir", type=Path)
+    p.add_argument("--keep", action="store_true")
+    p.add_argument("--out", type=Path, default=RESULTS / "review_order.json")
+    a = p.parse_args(argv)
+    if not SDS.is_dir() or not COCO.is_file():
+        print(f"error: {SDS} or {COCO}: the shared SeaDronesSee frames are missing", file=sys.stderr)
+        return 2
+    from harvest import review
+    from harvest.classes import load_taxonomy
+    from harvest.onboard.options import RecordOptions
+    from harvest.onboard.run import RecordRun, record
+    from harvest.review_order import MIN_REVIEWED
+    from harvest.store import MissionStore
+
+    clock = Clock()
+    work = a.workdir or Path(tempfile.mkdtemp(prefix="harvest-bench-order-"))
+    shutil.rmtree(work / "ws", ignore_errors=True)
+    work.mkdir(parents=True, exist_ok=True)
+    taxonomy = load_taxonomy()
+    try:
+        groups = frame_groups()
+        part_of = split_parts(groups, 0, SHARES)
+        names = {part: part_names(part_of, part) for part in PARTS}
+        parts = {part: write_part(names[part], work / "parts" / part) for part in PARTS}
+        ws = work / "ws"
+        for mission, part in (("seed", "seed"), ("new-truth", "new"), ("seed-truth", "seed")):
+            harvest("ingest", parts[part], "--mission", mission, "--workspace", ws, "--quiet", "--names", NAMES,
+                    "--class-map", CLASS_MAP)
+        clock(f"split and ingested: {', '.join(f'{k} {len(v)}' for k, v in names.items())} frames")
+        if a.model_a is not None:
+            weights, train_min = a.model_a, 0.0
+        else:
+            clock(f"model A: train {a.epochs} epochs at {a.imgsz} on the seed part")
+            a.split_seed = 0
+            weights, train_min = export_and_train(ws, ["seed"], work, "A", a, a.seed)
+        clock(f"model A ready ({train_min:.1f} min); recording the new and the seed frames with it (tiled)")
+        options = RecordOptions(conf=0.1, imgsz=640, tile=640, tile_imgsz=a.imgsz)
+        rec = {}
+        for mission, part in (("new-A", "new"), ("seed-A", "seed")):
+            rec[mission], _ = record(RecordRun(str(parts[part] / "images"), work / "recorded" / mission, model=weights),
+                                     options, taxonomy)
+        truth = truth_of(MissionStore.open(ws / "missions" / "new-truth").view())
+        seed_truth = truth_of(MissionStore.open(ws / "missions" / "seed-truth").view())
+        need = needs(rec["new-A"], truth)
+        clock(f"recorded; the new mission needs {sum(n['corrections'] for n in need.values())} corrections over "
+              f"{len(need)} frames; the operator reviews the seed mission (the workspace's other mission)")
+        prior_root = ws / "missions" / "seed-reviewed"
+        shutil.copytree(work / "recorded" / "seed-A", prior_root)
+        prior = MissionStore.open(prior_root)
+        review_mission(prior, seed_truth, taxonomy)
+        view = rec["new-A"].view()
+        orders: dict[str, dict] = {"as recorded": {"order": [f.frame_id for f in view.frames()]}}
+        for s in (0, 1, 2):
+            ids = [f.frame_id for f in view.frames()]
+            np.random.default_rng(s).shuffle(ids)
+            orders[f"random (seed {s})"] = {"order": ids}
+        orders["heuristic (today's)"] = {"order": [q.frame_id for q in review.review_queue(view, taxonomy)]}
+        for t in a.thresholds:
+            clock(f"learned order on this mission alone, MIN_REVIEWED {t}, refitting after every frame")
+            orders[f"learned, this mission only (from {t} reviewed)"] = learned_run(
+                work / "recorded" / "new-A", work, f"learned-{t}", truth, taxonomy, [], t)
+        clock(f"learned order with the reviewed seed mission too (MIN_REVIEWED {MIN_REVIEWED})")
+        orders["learned, + seed mission reviewed"] = learned_run(work / "recorded" / "new-A", work, "learned-ws", truth,
+                                                                 taxonomy, [prior], MIN_REVIEWED)
+        orders["oracle"] = {"order": sorted(need, key=lambda f: -need[f]["corrections"])}
+        for o in orders.values():
+            o["share"] = curve(o["order"], need)
+            o["interval"] = bootstrap(o["order"], need, a.reps)
+            o["operator_time"] = operator_time(o["order"], need)
+        random_25 = statistics.fmean(orders[f"random (seed {s})"]["share"]["0.25"] for s in (0, 1, 2))
+        clock("the fit at 100,000 frames")
+        scale = fit_at_scale([prior, MissionStore.open(ws / "missions" / "learned-ws")])
+        targets = {}
+        for name, o in orders.items():
+            if name.startswith("learned"):
+                targets[name] = {"vs_random_mean_at_25": o["share"]["0.25"] / max(1e-9, random_25),
+                                 "beats_heuristic_at_25": o["share"]["0.25"] > orders["heuristic (today's)"]["share"]["0.25"]}
+        result = {"settings": {"epochs": a.epochs, "seed": a.seed, "model_a": str(weights), "imgsz": a.imgsz,
+                               "record": {"conf": 0.1, "imgsz": 640, "tile": 640, "tile_imgsz": a.imgsz},
+                               "thresholds": a.thresholds, "min_reviewed": MIN_REVIEWED, "reps": a.reps,
+                               "cost_s": COST_S, "split": {k: len(v) for k, v in names.items()}},
+                  "needs": need, "orders": orders, "random_mean_share_at_25": random_25, "targets": targets,
+                  "fit_at_100000": scale, "model_b": "not run: see the module docstring",
+                  "seconds": round(time.perf_counter() - clock.t0, 1)}
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps(result, indent=2) + "\n")
+        plot(result, a.out.with_suffix(".png"))
+        clock(f"wrote {a.out} and {a.out.with_suffix('.png')}")
+        print()
+        print(table(result))
+        print(f"\nrandom mean at 25 %: {random_25:.3f}; targets: {json.dumps(targets)}")
+        print(f"fit at 100,000 frames: {scale['fit_seconds_median_of_3']:.2f} s (median of 3), predict "
+              f"{scale['predict_seconds']:.2f} s")
+    finally:
+        if a.workdir is None and not a.keep:
+            shutil.rmtree(work, ignore_errors=True)
+        else:
+            print(f"scratch kept in {work}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(children.exit_code(main))
