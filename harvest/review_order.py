@@ -24,6 +24,7 @@ the last fit while a newer one is made in a thread, so the page never waits for 
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from collections import Counter
@@ -45,7 +46,7 @@ MIN_REVIEWED = 10
 """Reviewed frames (with their recorded features) a fit needs; with fewer, the heuristic queue. From
 ``make bench-order``: fitted on the new mission alone, the learned order beat the heuristic's share
 of corrections in the first 25 % of the frames once about this many frames were reviewed."""
-MAX_FIT_ROWS = 20_000
+MAX_FIT_ROWS = 10_000
 """A fit uses at most this many reviewed frames (a fixed random sample beyond): a refit stays well
 under a second however large the workspace grows."""
 NEIGHBOUR_WEIGHT = 0.5
@@ -104,6 +105,8 @@ def count_corrections(view: MissionView) -> dict[str, Counter]:
 
 # --- the model ------------------------------------------------------------------------------------
 
+_TOKENS = itertools.count(1)
+
 
 @dataclass
 class OrderModel:
@@ -112,6 +115,7 @@ class OrderModel:
     models: dict[str, object]
     reviewed: int
     fit_s: float
+    token: int = field(default_factory=lambda: next(_TOKENS))  # names this fit in memos (an id() may be reused)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """(frames, actions) expected corrections."""
@@ -158,7 +162,7 @@ def fit_order(features: np.ndarray, corrections: np.ndarray, *, seed: int = 0) -
             models[action] = float(y.mean()) if len(y) else 0.0
             continue
         model = HistGradientBoostingRegressor(
-            loss="poisson", max_iter=60, learning_rate=0.1, max_leaf_nodes=15,
+            loss="poisson", max_iter=40, learning_rate=0.1, max_leaf_nodes=15,
             min_samples_leaf=max(3, min(20, len(y) // 20)), early_stopping=False, random_state=seed)
         models[action] = model.fit(features, y)
     return OrderModel(models, n, time.perf_counter() - t0)
@@ -258,7 +262,7 @@ def _learned(view, taxonomy, rows, model: OrderModel) -> list[OrderItem]:
     protected = frozenset(taxonomy.names[i] for i in taxonomy.protected_ids)
     feats = np.asarray([r.get("feat") or _summary_features(r) for r in rows], dtype=np.float64
                        ).reshape(-1, len(FEATURES))
-    expected = model.predict(feats)
+    expected = _predicted(view, model, rows, feats)
     totals = expected.sum(axis=1)
     reviewed_in: Counter = Counter(r.get("group") for r in view.digest_rows()
                                    if r.get("status") == FrameStatus.REVIEWED and r.get("group"))
@@ -283,6 +287,27 @@ def _learned(view, taxonomy, rows, model: OrderModel) -> list[OrderItem]:
                                expected_corrections=float(totals[i]), by_action=by_action, group=row.get("group"),
                                priority=priority))
     return items
+
+
+def _predicted(view: MissionView, model: OrderModel, rows: list[dict], feats: np.ndarray) -> np.ndarray:
+    """The model's expectations for ``rows``, memoised per block digest (a digest never changes), so a
+    page shown again under the same fit predicts only the frames of blocks written since."""
+    memo: dict[str, np.ndarray] = {}
+    for digest in view.digests():
+        known = digest.__dict__.setdefault("_order_predictions", {})
+        if model.token in known:
+            memo.update(known[model.token])
+    missing = [k for k, r in enumerate(rows) if r["frame_id"] not in memo]
+    if missing:
+        fresh = model.predict(feats[missing])
+        new = {rows[k]["frame_id"]: fresh[j] for j, k in enumerate(missing)}
+        memo.update(new)
+        for digest in view.digests():
+            if any(fid in new for fid in digest.by_frame):
+                known = digest.__dict__.setdefault("_order_predictions", {})
+                known.clear()  # one fit at a time is remembered
+                known[model.token] = {fid: memo[fid] for fid in digest.by_frame if fid in memo}
+    return np.asarray([memo[r["frame_id"]] for r in rows], dtype=np.float64).reshape(-1, len(ACTIONS))
 
 
 def _summary_features(row: dict) -> list[float]:
