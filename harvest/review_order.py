@@ -49,6 +49,10 @@ of corrections in the first 25 % of the frames once about this many frames were 
 MAX_FIT_ROWS = 10_000
 """A fit uses at most this many reviewed frames (a fixed random sample beyond): a refit stays well
 under a second however large the workspace grows."""
+FIT_THREADS = 1
+"""OpenMP threads of a fit and a prediction: on shared cores (the app's server, a recording) more
+threads spin against each other; measured at 100,000 rows on 2 loaded cores, 0.7 s with one thread,
+8.5 s with the default two."""
 NEIGHBOUR_WEIGHT = 0.5
 """The priority of a frame is multiplied by this for each frame of its near-identical group reviewed
 or queued ahead of it."""
@@ -121,11 +125,14 @@ class OrderModel:
         """(frames, actions) expected corrections."""
         if len(features) == 0:
             return np.zeros((0, len(ACTIONS)))
+        from threadpoolctl import threadpool_limits
+
         cols = []
-        for action in ACTIONS:
-            model = self.models[action]
-            cols.append(np.full(len(features), float(model)) if isinstance(model, float)
-                        else np.clip(model.predict(features), 0.0, None))
+        with threadpool_limits(FIT_THREADS):
+            for action in ACTIONS:
+                model = self.models[action]
+                cols.append(np.full(len(features), float(model)) if isinstance(model, float)
+                            else np.clip(model.predict(features), 0.0, None))
         return np.stack(cols, axis=1)
 
 
@@ -148,13 +155,21 @@ def training_rows(views: Sequence[MissionView]) -> tuple[np.ndarray, np.ndarray]
 def fit_order(features: np.ndarray, corrections: np.ndarray, *, seed: int = 0) -> OrderModel:
     """Fit the per-action regressors (at most ``MAX_FIT_ROWS`` rows). An action nobody made is
     predicted as 0 without a model."""
-    from sklearn.ensemble import HistGradientBoostingRegressor
 
     t0 = time.perf_counter()
     n = len(features)
     if n > MAX_FIT_ROWS:
         keep = np.random.default_rng(seed).choice(n, MAX_FIT_ROWS, replace=False)
         features, corrections = features[keep], corrections[keep]
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(FIT_THREADS):
+        return _fit(features, corrections, seed, t0, n)
+
+
+def _fit(features, corrections, seed, t0, n) -> OrderModel:
+    from sklearn.ensemble import HistGradientBoostingRegressor
+
     models: dict[str, object] = {}
     for k, action in enumerate(ACTIONS):
         y = corrections[:, k]
