@@ -1,5 +1,5 @@
 """The screenshot of the review page with the learned order's reason (docs/img/review_order.png): 22 real
-SeaDronesSee frames recorded with models/harvest-sds.pt at imgsz 320, 12 of them reviewed, the app on
+SeaDronesSee frames recorded with models/harvest-sds.pt at imgsz 320, 20 of them reviewed, the app on
 loopback, Chromium through Playwright. Run: .venv/bin/python bench/order_screenshot.py"""
 import shutil
 import socket
@@ -30,7 +30,7 @@ for p in names[:3] + names[10::8]:
 store, _ = record(RecordRun(source=str(src), mission_root=base / "ws/missions/flight", model=REAL_WEIGHTS),
                   RecordOptions(imgsz=320, tile=0), TAX)
 rows = store.view().digest_rows()
-for k, r in enumerate(rows[:12]):
+for k, r in enumerate(rows[:20]):
     dets = review.open_boxes(store.view(), r["frame_id"])
     low = [d.det_id for d in dets if d.score < 0.3]
     if low:

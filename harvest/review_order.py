@@ -42,10 +42,13 @@ from harvest.types import FrameStatus
 
 ACTIONS = ("relabel", "move", "delete", "add")
 """The corrections counted and predicted (accepting a frame is not one)."""
-MIN_REVIEWED = 10
+MIN_REVIEWED = 20
 """Reviewed frames (with their recorded features) a fit needs; with fewer, the heuristic queue. From
-``make bench-order``: fitted on the new mission alone, the learned order beat the heuristic's share
-of corrections in the first 25 % of the frames once about this many frames were reviewed."""
+``make bench-order`` (bench/results/review_order.json): fitted on the new mission's own reviews from
+5, 10 or 20 reviewed frames, the learned order found 0.28, 0.29 and 0.31 of the corrections in the
+first 25 % of the frames, the heuristic 0.31; so below 20 it does no better than the heuristic, and
+the bench found no smaller threshold that does. With the workspace's reviewed seed mission (57
+frames) it found 0.33."""
 MAX_FIT_ROWS = 10_000
 """A fit uses at most this many reviewed frames (a fixed random sample beyond): a refit stays well
 under a second however large the workspace grows."""

@@ -28,18 +28,18 @@ from harvest.types import FrameStatus
 
 ROOT = Path(__file__).resolve().parent.parent
 TAX = load_taxonomy()
-FRAMES = 18
+FRAMES = 25
 
 
 @pytest.fixture(scope="module")
 def recorded_mission(realdata, tmp_path_factory) -> Path:
-    """18 real SeaDronesSee frames (1920x1080): the first three in name order (one video's
-    neighbours) and every tenth, recorded with models/harvest-sds.pt at imgsz 320 (about 9 s)."""
+    """25 real SeaDronesSee frames (1920x1080): the first three in name order (one video's
+    neighbours) and every seventh, recorded with models/harvest-sds.pt at imgsz 320 (about 12 s)."""
     base = tmp_path_factory.mktemp("order")
     src = base / "frames"
     src.mkdir()
     names = sorted((realdata / "seadronessee" / "val" / "images").glob("*.jpg"))
-    for p in names[:3] + names[10::10]:
+    for p in names[:3] + names[10::7]:
         shutil.copy(p, src)
     root = base / "ws" / "missions" / "flight"
     record(RecordRun(source=str(src), mission_root=root, model=REAL_WEIGHTS), RecordOptions(imgsz=320, tile=0), TAX)
