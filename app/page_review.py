@@ -1,4 +1,4 @@
-"""Review: the risk-ordered queue of frames; fix each box, accept the frame, move on.
+"""Review: the risk-ordered queue of frames; fix each box, accept the frame, move on, from the keyboard.
 
 Reading goes through store queries, writing through harvest.review actions (each one an audit
 event, naming the user). The frame and the queue position live in the URL (?mission=&frame=), so a
@@ -7,47 +7,178 @@ reload comes back to the same frame.
 Several reviewers share a mission through claims (harvest.store.claims): each one's queue leaves out
 the frames others are working on, and the frame shown is claimed for this reviewer. Each action says
 which boxes this page showed, so a box someone changed meanwhile is refused, never overwritten.
+
+At the operator's pace: the review area is a fragment, so an action reruns it alone (not the sidebar,
+not the page); each action is a callback, committed before the fragment draws the new state, so one
+run per action; the next two frames of the queue are encoded on a background thread and sent to the
+browser ahead of time (app/frame_media.py), and the browser keeps every frame and crop it got.
 """
 
 from __future__ import annotations
 
+import time
+
+import frame_media
 import streamlit as st
-from common import chosen_mission, current_user, friendly_errors, taxonomy
+from common import EXPECTED, choose_mission, current_user, friendly_errors, store, taxonomy
 from editor import box_editor
 
 from harvest import review
 from harvest.store.claims import claim_first, held_by_others, read_claims
-from harvest.types import FrameStatus, provenance
+from harvest.types import FrameStatus
 from harvest.viz import legend_html
 
 STATUS_FILTERS = {"to review": FrameStatus.PENDING.value, "reviewed": FrameStatus.REVIEWED.value, "all": None}
+EDITOR_KEY = "review_editor"
+PREFETCH = 2
 
 st.title("Review")
 
 
-def act(mission_store, shown: tuple, action, *args) -> None:
+def act(mission_store, shown: tuple, action, *args):
     """Run a review action as this user on ``shown`` (the frame id and boxes this page showed when the
     user acted); a refusal (a role, a box someone changed meanwhile) shows as a message, and the page
-    redraws from the store."""
+    redraws from the store. Returns the change, or None when it was refused."""
     shown_frame, boxes = shown
     frame_id = st.query_params.get("frame")
+    st.session_state["review_focus"] = time.time()  # the canvas takes the keys back after any action
     try:
-        review.apply(mission_store, action, *args, user=current_user(),
-                     seen=boxes if shown_frame == frame_id else [])
+        return review.apply(mission_store, action, *args, user=current_user(),
+                            seen=boxes if shown_frame == frame_id else [])
     except (review.ReviewError, review.AccessDenied) as exc:
         st.session_state["review_message"] = str(exc)
+    except EXPECTED as exc:  # the store could not commit it (a full disk, a broken log): an error, no change
+        st.session_state["review_message"] = f"not saved: {type(exc).__name__}: {exc}"
+    return None
+
+
+# --- where the operator goes: the queue, and the frames this user has seen --------------------------
+
+
+def _history() -> dict:
+    return st.session_state.setdefault("review_history", {"frames": [], "at": -1})
+
+
+def _remember(frame_id: str) -> None:
+    """Browser-like: a frame shown after going back drops the frames ahead of it."""
+    h = _history()
+    if 0 <= h["at"] < len(h["frames"]) and h["frames"][h["at"]] == frame_id:
+        return
+    h["frames"] = h["frames"][: h["at"] + 1] + [frame_id]
+    h["at"] = len(h["frames"]) - 1
+
+
+def _go(frame_id: str | None) -> None:
+    if frame_id is not None:
+        st.query_params["frame"] = frame_id
+        st.session_state["review_goto"] = frame_id  # shown even when it is not in the queue    st.session_state["review_focus"] = time.time()
+
+
+def go_previous() -> None:
+    h = _history()
+    if h["at"] > 0:
+        h["at"] -= 1
+        _go(h["frames"][h["at"]])
+
+
+def go_next(ids: list[str], current: str) -> None:
+    h = _history()
+    if h["at"] + 1 < len(h["frames"]):
+        h["at"] += 1
+        _go(h["frames"][h["at"]])
+        return
+    _go(_after(ids, current))
+
+
+def _after(ids: list[str], current: str, wrap: bool = False) -> str | None:
+    """The queue's frame after ``current`` (the one at the user's queue position when it left the queue);
+    ``wrap``: after the last one, the first."""
+    if current in ids:
+        k = ids.index(current)
+        rest = ids[k + 1:] + (ids[:k] if wrap else [])
+        return rest[0] if rest else None
+    return ids[min(st.session_state.get("queue_pos", 0), len(ids) - 1)] if ids else None
+
+
+def accept_and_next(s, shown, ids: list[str], current: str) -> None:
+    if act(s, shown, review.accept_frame, current) is not None:
+        _go(_after(ids, current, wrap=True) or current)
+
+
+def undo_last(s, shown) -> None:
+    """This user's last action, wherever it was: its frame is shown."""
+    change = act(s, shown, review.undo)
+    if change is not None and change.frame_ids:
+        _go(change.frame_ids[0])
+
+
+def on_editor_action(s, shown, ids: list[str], current: str) -> None:
+    """One action from the editor (a key, a drag), as the callback of the run that showed ``shown``."""
+    action = (st.session_state.get(EDITOR_KEY) or {}).get("action")
+    if not action or action.get("frame_id") != current:
+        return  # made on a frame this page no longer shows
+    st.session_state["review_ack"] = action.get("nonce")
+    kind, tax = action.get("type"), taxonomy()
+    if kind == "relabel":
+        act(s, shown, review.relabel, action["det_id"], int(action["class_id"]), tax)
+    elif kind == "move":
+        act(s, shown, review.move, action["det_id"], action["box"])
+    elif kind == "add":
+        act(s, shown, review.add_box, current, action["box"], int(action["class_id"]), tax)
+    elif kind == "delete":
+        act(s, shown, review.delete, action["det_id"])
+    elif kind == "accept":
+        accept_and_next(s, shown, ids, current)
+    elif kind == "next":
+        go_next(ids, current)
+    elif kind == "prev":
+        go_previous()
+    elif kind == "undo":
+        undo_last(s, shown)
+    elif kind == "need_media":
+        st.session_state["review_sent"] = set()  # the browser lost some: send everything again
+
+
+# --- the page -------------------------------------------------------------------------------------
 
 
 def main() -> None:
-    shown = st.session_state.get("review_seen", (None, []))  # the last run's boxes: what the user acted on
-    chosen = chosen_mission()
-    if chosen is None:
+    name = choose_mission()
+    if name is None:
         return
-    _, s, view = chosen
     tax = taxonomy()
     st.sidebar.radio("Frames", list(STATUS_FILTERS), key="status_filter", horizontal=True)
     st.sidebar.selectbox("Class", ["all classes", *tax.names], key="class_filter")
     st.sidebar.toggle("Show raw predictions (red)", key="show_raw", value=False)
+    review_area(name)
+
+
+@st.fragment
+def review_area(name: str) -> None:
+    with friendly_errors():
+        _review_area(name)
+
+
+def _choose_frame(s, view, ids: list[str], user) -> str | None:
+    """The frame to show: the URL's, when it is in the queue or this user went to it (previous, next,
+    undo: an accepted frame that left the queue can be gone back to), else the one at the user's queue
+    position; claimed for a reviewer (someone may have claimed it a moment ago: then the next free one)."""
+    wanted = st.query_params.get("frame")
+    pos = ids.index(wanted) if wanted in ids else min(st.session_state.get("queue_pos", 0), max(0, len(ids) - 1))
+    candidates = ids[pos:] + ids[:pos]
+    if wanted and wanted not in ids and wanted == st.session_state.get("review_goto") and view.frame(wanted):
+        candidates = [wanted, *candidates]
+    if not candidates:
+        return None
+    if not user.may("review"):
+        return candidates[0]
+    return claim_first(s, user.name, candidates)
+
+
+def _review_area(name: str) -> None:
+    s = store(name)
+    view = s.view()
+    tax = taxonomy()
     status = STATUS_FILTERS[st.session_state.get("status_filter", "to review")]
     cls = st.session_state.get("class_filter", "all classes")
     queue = review.review_queue(view, tax, cls=None if cls == "all classes" else cls, status=status)
@@ -57,92 +188,106 @@ def main() -> None:
     counts = view.counts()
     st.caption(f"{counts['reviewed']} of {counts['frames']} frames reviewed · {len(queue)} in this queue"
                + (f" · {len(others)} with other reviewers" if others else ""))
-    if message := st.session_state.pop("review_message", None):
+    message = st.session_state.pop("review_message", None)
+    if message:
         st.warning(message)
-    if not queue:
-        st.success("Nothing left in this queue.")
-        return
-
     ids = [q.frame_id for q in queue]
-    wanted = st.query_params.get("frame")
-    pos = ids.index(wanted) if wanted in ids else min(st.session_state.get("queue_pos", 0), len(ids) - 1)
-    if user.may("review"):  # claim it; someone may have claimed it a moment ago: then the next free one
-        claimed = claim_first(s, user.name, ids[pos:] + ids[:pos])
-        if claimed is None:
-            st.info("Every frame left in this queue is with another reviewer.")
-            return
-        pos = ids.index(claimed)
-    item = queue[pos]
-    frame = view.frame(item.frame_id)
-    st.query_params["frame"] = item.frame_id
-    st.session_state["queue_pos"] = pos
+    history = _history()
+    if not ids and st.query_params.get("frame") != st.session_state.get("review_goto"):
+        st.success("Nothing left in this queue.")
+        if history["frames"]:
+            st.button("Previous", key="prev", on_click=go_previous)
+        return
+    frame_id = _choose_frame(s, view, ids, user)
+    if frame_id is None:
+        st.info("Every frame left in this queue is with another reviewer.")
+        return
+    frame = view.frame(frame_id)
+    if st.query_params.get("frame") != frame_id:
+        st.query_params["frame"] = frame_id
+    pos = ids.index(frame_id) if frame_id in ids else None
+    if pos is not None:
+        st.session_state["queue_pos"] = pos
+    _remember(frame_id)
 
+    boxes = sorted(review.open_boxes(view, frame_id), key=lambda d: -float(d.score))  # list order
+    shown = (frame_id, boxes)
+    st.session_state["review_seen"] = shown  # what the next action is made on
     nav = st.columns([1, 1, 3, 1, 1])
-    if nav[0].button("Previous", disabled=pos == 0, width="stretch"):
-        st.query_params["frame"] = ids[pos - 1]
-        st.rerun()
-    if nav[1].button("Next", disabled=pos + 1 >= len(ids), width="stretch"):
-        st.query_params["frame"] = ids[pos + 1]
-        st.rerun()
-    nav[2].progress((pos + 1) / len(ids), text=f"frame {pos + 1} of {len(ids)} · {item.reason}")
-    if nav[3].button("Undo", width="stretch", key="undo"):
-        act(s, shown, review.undo, item.frame_id)
-        st.rerun()
-    if nav[4].button("Accept frame", type="primary", width="stretch", key="accept"):
-        act(s, shown, review.accept_frame, item.frame_id)
-        st.rerun()
+    nav[0].button("Previous", disabled=history["at"] <= 0, width="stretch", key="prev", on_click=go_previous)
+    nav[1].button("Next", disabled=history["at"] + 1 >= len(history["frames"]) and _after(ids, frame_id) is None,
+                  width="stretch", key="next", on_click=go_next, args=(ids, frame_id))
+    where = (f"frame {pos + 1} of {len(ids)} · {queue[pos].reason}" if pos is not None
+             else f"a {frame.status} frame you have seen (not in this queue)")
+    nav[2].progress(((pos or 0) + 1) / max(1, len(ids)), text=where)
+    nav[3].button("Undo", width="stretch", key="undo", on_click=undo_last, args=(s, shown))
+    nav[4].button("Accept frame", type="primary", width="stretch", key="accept", on_click=accept_and_next,
+                  args=(s, shown, ids, frame_id))
 
-    boxes = sorted(review.open_boxes(view, item.frame_id), key=lambda d: -float(d.score))  # list order
-    st.session_state["review_seen"] = (item.frame_id, boxes)  # what the next action was made on
-    raw = view.detections(item.frame_id, kind="raw") if st.session_state.get("show_raw") else []
-    left, right = st.columns([7, 3])
-    with left:
-        current = st.selectbox("Class for new boxes", range(len(tax.names)), format_func=lambda i: f"{i + 1} {tax.names[i]}",
-                               key="draw_class")
-        st.html(legend_html(tax))
-        action = box_editor(frame=frame, image_path=str(s.root / frame.original), boxes=boxes, raw=raw,
-                            classes=tax.names, colours={c.name: c.colour for c in tax.classes},
-                            current_class=current, show_raw=bool(raw),
-                            selected=st.session_state.get("selected"), key=f"editor-{item.frame_id}")
-        st.caption(f"{frame.width}x{frame.height} px · {', '.join(frame.source_names)[:200]}")
-    if action and action.get("frame_id") == item.frame_id:
-        kind = action.get("type")
-        if kind == "select":
-            st.session_state["selected"] = action.get("det_id")
-        elif kind == "relabel":
-            act(s, shown, review.relabel, action["det_id"], int(action["class_id"]), tax)
-        elif kind == "move":
-            act(s, shown, review.move, action["det_id"], action["box"])
-        elif kind == "add":
-            act(s, shown, review.add_box, item.frame_id, action["box"], int(action["class_id"]), tax)
-        elif kind == "delete":
-            act(s, shown, review.delete, action["det_id"])
-        if kind != "select":
-            st.rerun()
+    current = st.selectbox("Class for new boxes", range(len(tax.names)), format_func=lambda i: f"{i + 1} {tax.names[i]}",
+                           key="draw_class")
+    st.html(legend_html(tax))
+    raw = view.detections(frame_id, kind="raw") if st.session_state.get("show_raw") else []
+    _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax)
+    st.caption(f"{frame.width}x{frame.height} px · {', '.join(frame.source_names)[:200]}")
+    _mouse_controls(s, shown, boxes, tax)
 
-    with right:
-        st.subheader(f"{len(boxes)} boxes")
-        if frame.status == FrameStatus.REVIEWED:
-            st.caption("This frame is reviewed.")
+
+def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) -> None:
+    """The editor with only what the browser lacks: this frame (if it was not sent ahead), new crops, and
+    the next frames of the queue once the background thread has them ready."""
+    sent = st.session_state.setdefault("review_sent", set())
+    path = str(s.root / frame.original)
+    image, missing = frame_media.frame_image(path)
+    if frame.frame_id in sent:
+        image = None
+    keys = {d.det_id: frame_media.crop_key(d.det_id, d.box) for d in boxes}
+    crops = {k: v for k, v in frame_media.crops(path, [(d.det_id, d.box) for d in boxes]).items() if k not in sent}
+    prefetch = {}
+    upcoming = [f for f in (ids[pos + 1:] if pos is not None else ids[st.session_state.get("queue_pos", 0):])
+                if f != frame.frame_id][:PREFETCH]
+    for fid in upcoming:
+        nxt = view.frame(fid)
+        if nxt is None:
+            continue
+        npath = str(s.root / nxt.original)
+        nboxes = [(d.det_id, d.box) for d in review.open_boxes(view, fid)]
+        if not frame_media.ready(npath):
+            frame_media.warm(npath, nboxes)
+            continue
+        if fid not in sent and (got := frame_media.frame_image(npath)[0]):
+            prefetch[fid] = got
+        crops.update({k: v for k, v in frame_media.crops(npath, nboxes).items() if k not in sent})
+    protected = frozenset(tax.names[i] for i in tax.protected_ids)
+    flagged = {d.det_id for d in boxes if review.detection_risk(d, protected) == 0}
+    painted = st.session_state["review_painted"] = st.session_state.get("review_painted", 0) + 1
+    box_editor(frame=frame, image=image, missing=missing, boxes=boxes, raw=raw, crops=crops, crop_keys=keys,
+               prefetch=prefetch, classes=tax.names, colours={c.name: c.colour for c in tax.classes},
+               current_class=current, show_raw=bool(raw), flagged=flagged, painted=painted,
+               ack=st.session_state.get("review_ack"), focus=st.session_state.get("review_focus"),
+               message=message or "", key=EDITOR_KEY, on_action=lambda: on_editor_action(s, shown, ids, frame.frame_id))
+    if image:
+        sent.add(frame.frame_id)
+    sent.update(prefetch)
+    sent.update(k for k, v in crops.items() if v is not None)
+
+
+def _mouse_controls(s, shown, boxes, tax) -> None:
+    with st.expander("Class, delete and split with the mouse"):
         for k, d in enumerate(boxes):
-            others = " / ".join(f"{c} {v:.2f}" for c, v in d.class_scores.items())
-            flag = " :material/warning:" if review.detection_risk(d, frozenset(tax.names[i] for i in tax.protected_ids)) == 0 else ""
-            row = st.columns([5, 4, 2, 2], vertical_alignment="center", gap="small")
-            score = f" {float(d.score):.2f}" if provenance(d) == "prediction" else ""
-            row[0].markdown(f"**{k + 1}. {d.class_name}**{score} · {provenance(d)}{flag}",
-                            help=f"{d.kind} · {d.status}" + (f" · members: {others}" if others else ""))
+            row = st.columns([1, 5, 1, 1], vertical_alignment="center", gap="small")
+            row[0].markdown(f"#{k + 1}")
             if st.session_state.get(f"cls-{d.det_id}") != int(d.class_id):
                 st.session_state[f"cls-{d.det_id}"] = int(d.class_id)  # the store is the truth
             row[1].selectbox("class", range(len(tax.names)), key=f"cls-{d.det_id}",
                              format_func=lambda i: tax.names[i], label_visibility="collapsed",
                              on_change=_relabel_from_select, args=(s, d.det_id))
-            if row[2].button(":material/delete:", key=f"del-{d.det_id}", help="delete (reject) this box"):
-                act(s, shown, review.delete, d.det_id)
-                st.rerun()
-            if len(d.members) > 1 and row[3].button(":material/call_split:", key=f"split-{d.det_id}",
-                                                                 help="split the merge back into its raw boxes"):
-                act(s, shown, review.split, d.det_id)
-                st.rerun()
+            row[2].button(":material/delete:", key=f"del-{d.det_id}", help="delete (reject) this box",
+                          on_click=act, args=(s, shown, review.delete, d.det_id))
+            if len(d.members) > 1:
+                row[3].button(":material/call_split:", key=f"split-{d.det_id}",
+                              help="split the merge back into its raw boxes",
+                              on_click=act, args=(s, shown, review.split, d.det_id))
 
 
 def _relabel_from_select(mission_store, det_id: str) -> None:

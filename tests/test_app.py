@@ -68,8 +68,16 @@ def test_review_page_relabels_deletes_accepts_and_undoes(workspace):
     # the accepted frame left the queue: the page moved on
     assert at.query_params["frame"] != frame_id
     assert "1 of 4 frames reviewed · 3 in this queue" in at.caption[0].value
-    at.button(key="undo").click().run()  # undo on the new frame has nothing to undo there
+    # undo takes back this user's last action wherever it was (the accept), and shows its frame
+    at.button(key="undo").click().run()
+    assert at.query_params["frame"] == frame_id
+    assert MissionStore(store.root).view().frame(frame_id).status == "pending"
+    assert "0 of 4 frames reviewed · 4 in this queue" in at.caption[0].value
+    at.button(key="undo").click().run()
+    at.button(key="undo").click().run()  # the delete, the relabel; then nothing is left to undo
+    at.button(key="undo").click().run()
     assert "nothing to undo" in at.warning[0].value
+    assert [e["action"] for e in store.view().events()][-3:] == ["undo", "undo", "undo"]
 
 
 def test_review_page_splits_a_merge_and_filters_by_class(workspace):
@@ -169,11 +177,12 @@ def test_large_frames_go_to_the_editor_scaled_and_boxes_stay_in_frame_pixels(tmp
     from PIL import Image
 
     sys.path.insert(0, str(APP))
-    from editor import EDITOR_MAX_SIDE, frame_data_url
+    from frame_media import EDITOR_MAX_SIDE, frame_image
 
     big = tmp_path / "4k.jpg"
     Image.new("RGB", (3840, 2160), (20, 60, 90)).save(big, quality=80)
-    url = frame_data_url.__wrapped__(str(big)) if hasattr(frame_data_url, "__wrapped__") else frame_data_url(str(big))
+    url, missing = frame_image(str(big))
+    assert not missing
     shown = Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1])))
     assert max(shown.size) == EDITOR_MAX_SIDE and shown.size[0] / shown.size[1] == pytest.approx(3840 / 2160, rel=1e-3)
 
