@@ -102,7 +102,9 @@ def _after(ids: list[str], current: str, wrap: bool = False) -> str | None:
 
 def accept_and_next(s, shown, ids: list[str], current: str) -> None:
     if act(s, shown, review.accept_frame, current) is not None:
-        _go(_after(ids, current, wrap=True) or current)
+        _go(_after(ids, current, wrap=True))
+        if _after(ids, current, wrap=True) is None:
+            st.session_state["review_goto"] = None  # the last one: the queue is done
 
 
 def undo_last(s, shown) -> None:

@@ -71,3 +71,30 @@ def stop_process_group(proc, timeout: float = 10.0) -> None:
     from harvest.children import stop_group
 
     stop_group(proc, timeout)
+
+
+SDS_TO_HARVEST = {0: 3, 1: 0, 2: 0, 3: 2, 4: 2}
+"""SeaDronesSee's YOLO ids (swimmer, boat, jetski, life_saving_appliances, buoy) as ClusterDetector's."""
+
+
+class LabelDetector:
+    """A stand-in for YOLO on real SeaDronesSee frames: it "detects" each frame's ground-truth boxes
+    (its YOLO label file), with scores from 0.9 down, in the order the recorder reads the folder
+    (sorted names). Real pixels and real object sizes (a 25-px swimmer in a 4K frame), known boxes."""
+
+    names = ClusterDetector.names
+
+    def __init__(self, label_files: list[Path]):
+        self.labels = list(label_files)
+
+    def predict(self, images):
+        out = []
+        for img in images:
+            h, w = img.shape[:2]
+            rows = [line.split() for line in self.labels.pop(0).read_text().splitlines() if line.strip()]
+            boxes = np.array([[(float(cx) - float(bw) / 2) * w, (float(cy) - float(bh) / 2) * h,
+                               (float(cx) + float(bw) / 2) * w, (float(cy) + float(bh) / 2) * h]
+                              for _, cx, cy, bw, bh in rows]).reshape(-1, 4)
+            scores = np.array([max(0.12, 0.9 - 0.13 * k) for k in range(len(rows))])
+            out.append(RawDetections(boxes, scores, np.array([SDS_TO_HARVEST[int(c)] for c, *_ in rows])))
+        return out

@@ -1,0 +1,161 @@
+"""Keyboard-only review of real SeaDronesSee frames (1080p and 4K) in a real browser: `harvest app` on
+loopback, Debian's Chromium driven by Playwright, the store read afterwards by another process.
+
+Tab selects, 2 relabels, Delete deletes, Enter accepts and goes on, the arrows go forward and back
+(back reaches an accepted frame that left the queue), U undoes; Streamlit's own R shortcut never
+fires, and every change is in the store. Screenshots of the key map and the box list with its crops
+go to docs/img/ (review_keys.png) and tests/artifacts/.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from harvest.classes import load_taxonomy
+from harvest.onboard.recorder import Recorder, iter_source
+from harvest.store import MissionStore
+from tests.helpers import LabelDetector
+from tests.test_app_browser import CHROMIUM, serve, wait_for
+
+ROOT = Path(__file__).resolve().parent.parent
+TAX = load_taxonomy()
+FRAMES = ["12046", "13925", "13931", "13936", "13940"]  # one 4K frame, four 1080p ones
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+READ = """
+import json, sys
+from harvest.store import MissionStore
+v = MissionStore(sys.argv[1]).view()
+print(json.dumps({"events": [[e["action"], e.get("frame_id"), sorted(e.get("after", {}))] for e in v.events()],
+                  "dets": {d.det_id: [d.class_name, d.status] for d in v.detections()},
+                  "frames": {f.frame_id: f.status for f in v.frames()}}))
+"""
+
+
+def another_process(store: MissionStore) -> dict:
+    """The store as another process reads it, from disk."""
+    out = subprocess.run([sys.executable, "-c", READ, str(store.root)], cwd=ROOT, capture_output=True, text=True,
+                         check=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    return json.loads(out.stdout)
+
+
+@pytest.fixture
+def real_mission(realdata, tmp_path):
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+    sds = realdata / "seadronessee" / "val"
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for stem in FRAMES:
+        shutil.copy(sds / "images" / f"{stem}.jpg", frames / f"{stem}.jpg")
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "sea")
+    Recorder(store, LabelDetector([sds / "labels" / f"{s}.txt" for s in sorted(FRAMES)]), TAX).run(
+        iter_source(str(frames)))
+    return tmp_path / "ws", store
+
+
+def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
+    from playwright.sync_api import sync_playwright
+
+    ws, store = real_mission
+    with serve(ws) as url, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        page = browser.new_page(viewport={"width": 1500, "height": 1100})
+        page.goto(f"{url}/review?mission=sea", wait_until="domcontentloaded")
+        canvas = page.locator("canvas.hv-canvas")
+        canvas.wait_for(state="visible", timeout=60_000)
+
+        def painted() -> dict:
+            return canvas.evaluate("c => ({frame: c.dataset.frame, painted: Number(c.dataset.painted),"
+                                   " image: c.dataset.image})")
+
+        def settle(frame=None, after=None) -> dict:
+            """Until the canvas shows ``frame`` (with its image) and was painted after run ``after``."""
+            return wait_for(lambda: (lambda s: s if s["image"] == "1" and (frame is None or s["frame"] == frame)
+                                     and (after is None or s["painted"] > after) else None)(painted()),
+                            timeout=60, what=f"the canvas to show {frame and frame[:8]}")
+
+        def boxes_of(fid):
+            view = MissionStore(store.root).view()
+            return sorted((d for d in view.detections(fid, kind="merged") if d.status != "rejected"),
+                          key=lambda d: -float(d.score))
+
+        first = settle()
+        f1 = first["frame"]
+        page.wait_for_timeout(1500)  # the first runs settle (the login cookie's component, the prefetch)
+        canvas.focus()
+        b1, b2 = boxes_of(f1)[:2]
+        # Tab selects the first box (its row lights up); 2 relabels it as a ship
+        before = painted()["painted"]
+        page.keyboard.press("Tab")
+        page.locator(".hv-row.hv-selected").wait_for(timeout=10_000)
+        assert page.locator(".hv-row.hv-selected").get_attribute("data-id") == b1.det_id
+        page.keyboard.press("r")  # raw boxes on: the editor's key, never Streamlit's rerun
+        page.wait_for_timeout(800)
+        assert painted()["painted"] == before  # nothing ran on the server for Tab and R
+        page.keyboard.press("2")
+        settle(f1, before)
+        page.get_by_text("1. ship · confirmed").wait_for(timeout=30_000)
+        # Tab to the second box, Delete rejects it
+        page.keyboard.press("Tab")
+        assert page.locator(".hv-row.hv-selected").get_attribute("data-id") == b2.det_id
+        now = painted()["painted"]
+        page.keyboard.press("Delete")
+        settle(f1, now)
+        wait_for(lambda: another_process(store)["dets"][b2.det_id][1] == "rejected", what="the delete")
+        # the key map over the canvas, the box list with its crops: the screenshot for the docs
+        page.keyboard.press("?")
+        page.locator(".hv-keys").wait_for(state="visible", timeout=10_000)
+        shot = ROOT / "docs" / "img" / "review_keys.png"
+        shot.parent.mkdir(parents=True, exist_ok=True)
+        page.locator(".hv-root").screenshot(path=str(shot))
+        page.keyboard.press("Escape")  # closes the map; the canvas keeps the focus
+        assert page.locator(".hv-keys").is_hidden()
+        # Enter accepts and shows the next frame
+        now = painted()["painted"]
+        page.keyboard.press("Enter")
+        f2 = wait_for(lambda: (lambda s: s["frame"] if s["frame"] != f1 and s["image"] == "1" else None)(painted()),
+                      what="the next frame after Enter")
+        assert another_process(store)["frames"][f1] == "reviewed"
+        page.keyboard.press("ArrowRight")  # next, no action
+        f3 = wait_for(lambda: (lambda s: s["frame"] if s["frame"] not in (f1, f2) and s["image"] == "1" else None)(
+            painted()), what="the frame after ArrowRight")
+        page.keyboard.press("ArrowLeft")
+        settle(f2)
+        page.keyboard.press("p")  # back again: the accepted frame, which left the queue
+        settle(f1)
+        page.get_by_text("1. ship · confirmed").wait_for(timeout=30_000)
+        page.get_by_text("this frame is reviewed").wait_for(timeout=30_000)
+        # go on to the third frame, then U: the undo of the accept, and its frame is shown again
+        page.keyboard.press("n")
+        settle(f2)
+        page.keyboard.press("n")
+        settle(f3)
+        page.keyboard.press("u")
+        settle(f1)
+        wait_for(lambda: another_process(store)["frames"][f1] == "pending", what="the undo")
+        # Enter through all five frames: each accepted, the page moves on each time
+        accepted = []
+        for _ in range(5):
+            state = painted()
+            accepted.append(state["frame"])
+            page.keyboard.press("Enter")
+            wait_for(lambda s=state: (lambda n: n["painted"] > s["painted"] and n["frame"] != s["frame"]
+                                      or page.get_by_text("Nothing left in this queue").count())(painted()),
+                     what="the next frame")
+        page.get_by_text("Nothing left in this queue").wait_for(timeout=30_000)
+        browser.close()
+
+    log = another_process(store)
+    assert [e[0] for e in log["events"]] == ["relabel", "delete", "accept", "undo", "accept", "accept", "accept",
+                                            "accept", "accept"]
+    assert log["events"][0][2] == [b1.det_id] and log["events"][1][2] == [b2.det_id]
+    assert log["dets"][b1.det_id] == ["ship", "relabelled"] and log["dets"][b2.det_id][1] == "rejected"
+    assert sorted(accepted) == sorted(log["frames"]) and set(log["frames"].values()) == {"reviewed"}
+    assert shot.stat().st_size > 20_000
