@@ -83,6 +83,7 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python bench/tiles.py
 	$(BIN)/python bench/app.py
 	$(BIN)/python bench/store.py
+	$(BIN)/python bench/review_pace.py
 
 model: venv
 	$(BIN)/python -m harvest.model.demo

@@ -68,24 +68,28 @@ def _remember(frame_id: str) -> None:
     h["at"] = len(h["frames"]) - 1
 
 
-def _go(frame_id: str | None) -> None:
+def _go(frame_id: str | None, *, anywhere: bool = False) -> None:
+    """Show ``frame_id`` next; ``anywhere``: even when it is not in the queue (a frame from this user's
+    history, an undo's). A queue frame someone else claimed or reviewed meanwhile is not shown: the
+    queue's next free frame is."""
+    st.session_state["review_goto"] = frame_id if anywhere else None
     if frame_id is not None:
         st.query_params["frame"] = frame_id
-        st.session_state["review_goto"] = frame_id  # shown even when it is not in the queue    st.session_state["review_focus"] = time.time()
+    st.session_state["review_focus"] = time.time()
 
 
 def go_previous() -> None:
     h = _history()
     if h["at"] > 0:
         h["at"] -= 1
-        _go(h["frames"][h["at"]])
+        _go(h["frames"][h["at"]], anywhere=True)
 
 
 def go_next(ids: list[str], current: str) -> None:
     h = _history()
     if h["at"] + 1 < len(h["frames"]):
         h["at"] += 1
-        _go(h["frames"][h["at"]])
+        _go(h["frames"][h["at"]], anywhere=True)
         return
     _go(_after(ids, current))
 
@@ -103,15 +107,13 @@ def _after(ids: list[str], current: str, wrap: bool = False) -> str | None:
 def accept_and_next(s, shown, ids: list[str], current: str) -> None:
     if act(s, shown, review.accept_frame, current) is not None:
         _go(_after(ids, current, wrap=True))
-        if _after(ids, current, wrap=True) is None:
-            st.session_state["review_goto"] = None  # the last one: the queue is done
 
 
 def undo_last(s, shown) -> None:
     """This user's last action, wherever it was: its frame is shown."""
     change = act(s, shown, review.undo)
     if change is not None and change.frame_ids:
-        _go(change.frame_ids[0])
+        _go(change.frame_ids[0], anywhere=True)
 
 
 def on_editor_action(s, shown, ids: list[str], current: str) -> None:

@@ -1,0 +1,329 @@
+"""Benchmark: the operator's wait on the review page, in a real browser (issue 22).
+
+A mission of 100,000 frames whose queue starts with the real 4K and 1080p SeaDronesSee frames
+(../shared/realdata, their labels as the model's boxes); the other frames share one picture and come
+after them in the queue. `harvest app` serves it (already running, the mission opened once, as a
+team's server is); Debian's Chromium, driven by Playwright, times in the page, from the key press
+(or the click, where the old page had no key) to the change painted on the canvas:
+
+* **accept and next**: Enter (before: the "Accept frame" button) until the next frame is painted;
+* **relabel**: key 2 on the selected box until the canvas says it is a ship;
+* **undo**: U (before: the "Undo" button) until the canvas shows the class again;
+* **first frame**: a new page until its frame is painted (from the navigation's start).
+
+"Before" is commit 17a23f2 (the page before issue 22), run from a git worktree in the same run on a
+copy of the same mission; the floor is an empty Streamlit page's round trip (a button and a counter).
+Median and 95th percentile over ``--actions`` of each (at least 50). Targets: accept and next, and a
+relabel, median < 150 ms and p95 < 400 ms; first frame < 1.5 s.
+
+    make bench
+    .venv/bin/python bench/review_pace.py --actions 50 --frames 100000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+import uuid
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from harvest.children import stop_group  # noqa: E402
+from harvest.media import sha256_bytes  # noqa: E402
+from harvest.store import MissionStore  # noqa: E402
+from harvest.synth import labelled_scene  # noqa: E402
+from harvest.types import Detection, Frame, Kind  # noqa: E402
+
+BASE = "17a23f2"
+CHROMIUM = "/usr/bin/chromium"
+SDS = ROOT.parent / "shared" / "realdata" / "seadronessee" / "val"
+NAMES = {0: ("swimmer", 3), 1: ("boat", 0), 2: ("boat", 0), 3: ("buoy", 2), 4: ("buoy", 2)}
+RESULTS = ROOT / "bench" / "results"
+
+# in the page: the time of each key press or click, and a check on every animation frame
+PROBE = r"""
+(() => {
+  const deep = (sel, root = document, out = []) => {
+    out.push(...root.querySelectorAll(sel));
+    for (const el of root.querySelectorAll("*")) if (el.shadowRoot) deep(sel, el.shadowRoot, out);
+    return out;
+  };
+  const canvas = () => deep("canvas.hv-canvas").filter((c) => c.isConnected && c.width > 0).pop() || null;
+  const frameParam = () => new URLSearchParams(location.search).get("frame");
+  const imageDrawn = (c) => {  // the old canvas has no dataset: its frame's pixels must be there
+    if (c.dataset.image !== undefined) return c.dataset.image === "1";
+    const ctx = c.getContext("2d");
+    let drawn = 0;
+    for (const fx of [0.2, 0.5, 0.8]) for (const fy of [0.2, 0.5, 0.8])
+      if (ctx.getImageData(Math.floor(c.width * fx), Math.floor(c.height * fy), 1, 1).data[3] > 0) drawn++;
+    return drawn >= 8;
+  };
+  window.__pace = { t0: null, t1: null, check: null };
+  const mark = () => { if (window.__pace.check && window.__pace.t0 === null) window.__pace.t0 = performance.now(); };
+  window.addEventListener("keydown", mark, true);
+  window.addEventListener("mousedown", mark, true);
+  const tick = () => {
+    const p = window.__pace;
+    if (p.check && p.t1 === null) { try { if (p.check()) p.t1 = performance.now(); } catch (e) {} }
+    requestAnimationFrame(tick);
+  };
+  requestAnimationFrame(tick);
+  window.__arm = (kind, arg) => {
+    const c0 = canvas(), f0 = frameParam(), painted0 = c0 ? Number(c0.dataset.painted || 0) : 0;
+    const checks = {
+      first: () => { const c = canvas(); return c && imageDrawn(c); },
+      next: () => {
+        const c = canvas();
+        if (!c || !imageDrawn(c)) return false;
+        if (c.dataset.frame !== undefined) return c.dataset.frame !== arg && Number(c.dataset.painted) > painted0;
+        return c !== c0 && frameParam() !== f0;
+      },
+      label: () => {
+        const c = canvas();
+        const info = deep(".hv-info").pop();
+        return c && info && new RegExp("selected: (\\d+\\. )?" + arg + "\\b").test(info.textContent)
+          && (c.dataset.painted === undefined || Number(c.dataset.painted) > painted0);
+      },
+      text: () => document.body.innerText.includes(arg),
+    };
+    window.__pace = { ...window.__pace, t0: kind === "first" ? 0 : null, t1: null, check: checks[kind] };
+  };
+  window.__arm("first");
+})();
+"""
+
+EMPTY_PAGE = """
+import streamlit as st
+st.session_state.setdefault("n", 0)
+if st.button("go"):
+    st.session_state["n"] += 1
+st.write(f"count {st.session_state['n']}")
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def build(root: Path, n: int) -> list[str]:
+    """The mission: the real 4K and 1080p frames first in the queue (their boxes low-scored), then
+    filler frames sharing one picture (nothing flagged). Returns the real frames' ids."""
+    import numpy as np
+    from PIL import Image
+
+    store = MissionStore.create(root)
+    picture = store.root / "originals" / "shared.jpg"
+    labelled_scene(["boat", "swimmer"], 640, 480, seed=1).image.save(picture, quality=90)
+    reals = sorted((p for p in (SDS / "images").glob("*.jpg") if Image.open(p).size in ((3840, 2160), (1920, 1080))),
+                   key=lambda p: p.name)
+    fours = [p for p in reals if Image.open(p).size[0] == 3840]
+    hds = [p for p in reals if p not in fours]
+    order = []  # a 4K frame every 11th, so both kinds come along all through the timed actions
+    while fours or hds:
+        order += [fours.pop(0)] if fours and len(order) % 11 == 0 else [hds.pop(0) if hds else fours.pop(0)]
+    real_ids = []
+    with store.transaction() as tx:
+        for k, path in enumerate(order):
+            data = path.read_bytes()
+            fid = sha256_bytes(data)
+            (store.root / "originals" / f"{fid}.jpg").write_bytes(data)
+            w, h = Image.open(path).size
+            tx.add_frame(Frame(frame_id=fid, original=f"originals/{fid}.jpg", source_names=(path.name,), width=w, height=h))
+            rows = np.loadtxt(SDS / "labels" / f"{path.stem}.txt", ndmin=2)
+            dets = []
+            for j, (c, cx, cy, bw, bh) in enumerate(rows):
+                name, cid = NAMES[int(c)]
+                raw = Detection(det_id=str(uuid.uuid4()), frame_id=fid, box=((cx - bw / 2) * w, (cy - bh / 2) * h,
+                                (cx + bw / 2) * w, (cy + bh / 2) * h), class_id=cid, class_name=name,
+                                score=0.1 + 0.001 * k + 0.05 * j, kind=Kind.RAW)
+                dets += [raw, Detection(det_id=str(uuid.uuid4()), frame_id=fid, box=raw.box, class_id=cid,
+                                        class_name=name, score=raw.score, kind=Kind.MERGED, members=(raw.det_id,),
+                                        class_scores={name: raw.score})]
+            tx.add_detections(dets)
+            real_ids.append(fid)
+    for start in range(0, n - len(order), 5_000):
+        with store.transaction() as tx:
+            for k in range(start, min(n - len(order), start + 5_000)):
+                fid = f"{k:064x}"
+                tx.add_frame(Frame(frame_id=fid, original="originals/shared.jpg", source_names=(f"f{k}.jpg",),
+                                   width=640, height=480))
+                raw = Detection(det_id=str(uuid.uuid4()), frame_id=fid, box=(100.0, 100.0, 200.0, 160.0), class_id=0,
+                                class_name="boat", score=0.7, kind=Kind.RAW)
+                tx.add_detections([raw, Detection(det_id=str(uuid.uuid4()), frame_id=fid, box=raw.box, class_id=0,
+                                                  class_name="boat", score=0.7, kind=Kind.MERGED, members=(raw.det_id,),
+                                                  class_scores={"boat": 0.7})])
+    return real_ids
+
+
+def healthy(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+def start(cmd: list[str], cwd: Path) -> tuple[subprocess.Popen, str]:
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(cwd)}
+    proc = subprocess.Popen([*cmd, "--port" if "harvest.cli" in cmd else "--server.port", str(port)], cwd=cwd, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while not healthy(url):
+        if time.monotonic() > deadline or proc.poll() is not None:
+            stop_group(proc, 10)
+            raise RuntimeError(f"{cmd} did not start")
+        time.sleep(0.3)
+    return proc, url
+
+
+def timed(page, kind: str, arg, act) -> float:
+    page.evaluate("([k, a]) => window.__arm(k, a)", [kind, arg])
+    act()
+    page.wait_for_function("window.__pace.t1 !== null", timeout=120_000, polling=20)
+    return page.evaluate("window.__pace.t1 - window.__pace.t0") / 1000
+
+
+def stats(xs: list[float]) -> dict:
+    xs = sorted(xs)
+    return {"n": len(xs), "median_ms": 1000 * statistics.median(xs),
+            "p95_ms": 1000 * xs[min(len(xs) - 1, round(0.95 * (len(xs) - 1)))]}
+
+
+def new_page(browser, url: str, path: str):
+    page = browser.new_page(viewport={"width": 1500, "height": 1000})
+    page.add_init_script(PROBE)
+    t = time.monotonic()
+    page.goto(url + path, wait_until="commit")
+    page.wait_for_function("window.__pace && window.__pace.t1 !== null", timeout=180_000, polling=20)
+    return page, page.evaluate("window.__pace.t1") / 1000, time.monotonic() - t
+
+
+def review_run(browser, url: str, store: MissionStore, actions: int, opens: int, keyboard: bool) -> dict:
+    """The timed actions on one server: ``keyboard`` for this page, buttons for the old one."""
+    out = {"accept_next": [], "relabel": [], "undo": [], "first_frame": []}
+    warm, _, _ = new_page(browser, url, "/review?mission=pace")  # the server opens the mission once
+    warm.wait_for_timeout(2000)
+    warm.close()
+    for _ in range(opens):
+        page, first, _ = new_page(browser, url, "/review?mission=pace")
+        out["first_frame"].append(first)
+        page.close()
+    page, _, _ = new_page(browser, url, "/review?mission=pace")
+    page.wait_for_timeout(2000)
+    canvas = page.locator("canvas.hv-canvas").last
+    for k in range(actions):
+        fid = page.evaluate("new URLSearchParams(location.search).get('frame')")
+        view = MissionStore(store.root).view()
+        frame = view.frame(fid)
+        box = sorted((d for d in view.detections(fid, kind="merged") if d.status != "rejected"),
+                     key=lambda d: -float(d.score))[0]
+        if keyboard:
+            canvas.focus()
+            page.keyboard.press("Tab")  # selects the first box, in the browser alone
+        else:
+            rect = canvas.bounding_box()
+            cx, cy = (box.box[0] + box.box[2]) / 2, (box.box[1] + box.box[3]) / 2
+            page.mouse.click(rect["x"] + cx * rect["width"] / frame.width, rect["y"] + cy * rect["height"] / frame.height)
+            page.wait_for_timeout(600)  # the old page reruns to select
+        out["relabel"].append(timed(page, "label", "ship", lambda: page.keyboard.press("2")))
+        undo = (lambda: page.keyboard.press("u")) if keyboard else (
+            lambda: page.get_by_role("button", name="Undo").click())
+        out["undo"].append(timed(page, "label", box.class_name, undo))
+        page.wait_for_timeout(150)
+        accept = (lambda: page.keyboard.press("Enter")) if keyboard else (
+            lambda: page.get_by_role("button", name="Accept frame").click())
+        out["accept_next"].append(timed(page, "next", fid, accept))
+        page.wait_for_timeout(300)  # an operator looks at the frame before the next key
+        print(f"  {k + 1}/{actions}", end="\r", flush=True)
+    page.close()
+    return {k: stats(v) for k, v in out.items()}
+
+
+def floor_run(browser, tmp: Path, clicks: int) -> dict:
+    script = tmp / "empty_page.py"
+    script.write_text(EMPTY_PAGE)
+    proc, url = start([sys.executable, "-m", "streamlit", "run", str(script), "--server.headless", "true",
+                       "--browser.gatherUsageStats", "false"], tmp)
+    try:
+        page = browser.new_page()
+        page.add_init_script(PROBE)
+        page.goto(url, wait_until="domcontentloaded")
+        page.get_by_text("count 0").wait_for(timeout=60_000)
+        times = []
+        for k in range(clicks):
+            times.append(timed(page, "text", f"count {k + 1}", lambda: page.get_by_role("button", name="go").click()))
+            page.wait_for_timeout(100)
+        return stats(times)
+    finally:
+        stop_group(proc, 10)
+
+
+def main(argv=None) -> int:
+    from playwright.sync_api import sync_playwright
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=100_000)
+    ap.add_argument("--actions", type=int, default=50, help="timed actions of each kind (at least 50 for the report)")
+    ap.add_argument("--opens", type=int, default=10, help="page opens timed for the first frame")
+    ap.add_argument("--base", default=BASE, help="the commit 'before' runs from")
+    ap.add_argument("--out", type=Path, default=RESULTS / "review_pace.json")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="harvest-bench-pace-") as tmp_name:
+        tmp = Path(tmp_name)
+        t0 = time.perf_counter()
+        build(tmp / "now" / "missions" / "pace", args.frames)
+        shutil.copytree(tmp / "now", tmp / "before")
+        print(f"built a {args.frames:,}-frame mission (and its copy) in {time.perf_counter() - t0:.0f} s", flush=True)
+        old_tree = tmp / "old-tree"
+        subprocess.run(["git", "worktree", "add", "--detach", str(old_tree), args.base], cwd=ROOT, check=True,
+                       capture_output=True)
+        results = {"frames": args.frames, "actions": args.actions, "base": args.base, "cores": os.cpu_count(),
+                   "load_before": os.getloadavg()[0]}
+        try:
+            with sync_playwright() as p:
+                browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+                    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+                results["floor"] = floor_run(browser, tmp, max(30, args.actions // 2))
+                print(f"floor (an empty Streamlit page): {results['floor']}", flush=True)
+                for name, tree, keyboard in (("after", ROOT, True), ("before", old_tree, False)):
+                    ws = tmp / ("now" if name == "after" else "before")
+                    proc, url = start([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws)], tree)
+                    try:
+                        results[name] = review_run(browser, url, MissionStore(ws / "missions" / "pace"),
+                                                   args.actions, args.opens, keyboard)
+                    finally:
+                        stop_group(proc, 10)
+                    print(f"{name}: {json.dumps(results[name])}", flush=True)
+                browser.close()
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(old_tree)], cwd=ROOT, capture_output=True)
+    results["load_after"] = os.getloadavg()[0]
+    print("\n| action | before median / p95 | after median / p95 | target |\n|---|---|---|---|")
+    for key, target in (("accept_next", "< 150 / < 400 ms"), ("relabel", "< 150 / < 400 ms"), ("undo", "-"),
+                        ("first_frame", "< 1.5 s")):
+        b, a = results["before"][key], results["after"][key]
+        print(f"| {key} | {b['median_ms']:.0f} / {b['p95_ms']:.0f} ms | {a['median_ms']:.0f} / {a['p95_ms']:.0f} ms "
+              f"| {target} |")
+    print(f"| empty Streamlit page (floor) | {results['floor']['median_ms']:.0f} / {results['floor']['p95_ms']:.0f} ms |")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
