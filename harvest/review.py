@@ -251,10 +251,9 @@ def apply(store: MissionStore, action: Callable[..., Change], *args, user: User,
         if action is undo:
             kwargs["by"] = user.name
         change = action(tx, *args, **kwargs)
-        if seen is not None:
-            _check_frames(tx, change, seen)
-            if action is not undo:  # undo checks its boxes against its own event
-                _check_seen(tx, change, seen)
+        if seen is not None and action is not undo:  # undo checks its boxes against its own event, and
+            _check_frames(tx, change, seen)  # takes back the user's last action wherever it was
+            _check_seen(tx, change, seen)
         runs = {fid: recorded_by(tx.mission, f.recorded_at) for fid in change.frame_ids
                 if (f := tx.frame(fid)) is not None and f.predicted}
         change = replace(change, event={**change.event, "user": user.name,
