@@ -146,9 +146,9 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
             state = painted()
             accepted.append(state["frame"])
             page.keyboard.press("Enter")
-            wait_for(lambda s=state: (lambda n: n["painted"] > s["painted"] and n["frame"] != s["frame"]
-                                      or page.get_by_text("Nothing left in this queue").count())(painted()),
-                     what="the next frame")
+            wait_for(lambda s=state: page.get_by_text("Nothing left in this queue").count() or (
+                lambda n: n["painted"] > s["painted"] and n["frame"] != s["frame"])(painted()),
+                     what="the next frame")  # the last accept leaves no canvas to ask
         page.get_by_text("Nothing left in this queue").wait_for(timeout=30_000)
         browser.close()
 
