@@ -66,9 +66,10 @@ def test_the_frame_is_recorded_upright_and_its_original_kept_as_written(rotated)
 def test_the_review_editor_shows_it_upright(rotated):
     upright, store, frame = rotated
     sys.path.insert(0, str(ROOT / "app"))
-    from editor import frame_data_url
+    from frame_media import frame_image
 
-    url = getattr(frame_data_url, "__wrapped__", frame_data_url)(str(store.root / frame.original))
+    url, why = frame_image(str(store.root / frame.original))
+    assert why == ""
     shown = Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1])))
     assert shown.size[0] / shown.size[1] == pytest.approx(frame.width / frame.height, rel=1e-2)
     assert _close(shown, upright)
