@@ -124,7 +124,7 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
                       what="the next frame after Enter")
         assert another_process(store)["frames"][f1] == "reviewed"
         page.keyboard.press("ArrowRight")  # next, no action
-        f3 = wait_for(lambda: (lambda s: s["frame"] if s["frame"] not in (f1, f2) and s["image"] == "1" else None)(
+        wait_for(lambda: (lambda s: s["frame"] if s["frame"] not in (f1, f2) and s["image"] == "1" else None)(
             painted()), what="the frame after ArrowRight")
         page.keyboard.press("ArrowLeft")
         settle(f2)
@@ -132,11 +132,13 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
         settle(f1)
         page.get_by_text("1. ship · confirmed").wait_for(timeout=30_000)
         page.get_by_text("this frame is reviewed").wait_for(timeout=30_000)
-        # go on to the third frame, then U: the undo of the accept, and its frame is shown again
-        page.keyboard.press("n")
-        settle(f2)
-        page.keyboard.press("n")
-        settle(f3)
+        # go on twice (the learned order may have refitted meanwhile: whichever frames it gives), then U:
+        # the undo of the accept, and its frame is shown again
+        for _ in range(2):
+            here = painted()
+            page.keyboard.press("n")
+            wait_for(lambda h=here: (lambda s: s["frame"] != h["frame"] and s["image"] == "1")(painted()),
+                     what="the next frame after N")
         page.keyboard.press("u")
         settle(f1)
         wait_for(lambda: another_process(store)["frames"][f1] == "pending", what="the undo")
