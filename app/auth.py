@@ -39,6 +39,28 @@ def _accounts_file():
     return accounts_path(workspace_dir(os.environ.get("HARVEST_WORKSPACE")))
 
 
+_LOADED: dict = {}
+
+
+def _load_accounts() -> Accounts:
+    """The accounts file, read again only when it changed (every run and every action asks: a key press
+    should not cost a file read and a JSON parse each time). AccountsError as Accounts.load raises it."""
+    path = _accounts_file()
+    try:
+        st_ = path.stat()
+        stamp = (st_.st_mtime_ns, st_.st_size, st_.st_ino)
+    except FileNotFoundError:
+        stamp = None
+    except OSError:
+        return Accounts.load(path)  # it says what is wrong
+    cached = _LOADED.get(path)
+    if cached is None or cached[0] != stamp:
+        cached = (stamp, Accounts.load(path))
+        _LOADED.clear()
+        _LOADED[path] = cached
+    return cached[1]
+
+
 def current_user() -> User:
     """Who acts now, checked again from the accounts file and the session's age: a widget's callback
     runs before the page script (and so before :func:`signed_in_user`), so an action must not trust
@@ -46,7 +68,7 @@ def current_user() -> User:
     from harvest.accounts import AccessDenied
 
     try:
-        accounts = Accounts.load(_accounts_file())
+        accounts = _load_accounts()
     except AccountsError:
         raise AccessDenied("the accounts file cannot be read; nothing was changed") from None
     if not accounts:
@@ -81,7 +103,7 @@ def _cookies(accounts: Accounts):
 def signed_in() -> bool:
     """Whether this session has its user already (always, without accounts)."""
     try:
-        accounts = Accounts.load(_accounts_file())
+        accounts = _load_accounts()
     except AccountsError:
         return False  # signed_in_user says why
     return not accounts or bool(st.session_state.get("harvest_user"))
@@ -91,7 +113,7 @@ def signed_in_user() -> User:
     """The user of this session; renders the login form and stops the script until there is one."""
     path = _accounts_file()
     try:
-        accounts = Accounts.load(path)
+        accounts = _load_accounts()
     except AccountsError as exc:  # never "no accounts": that would open the app to anyone
         print(f"harvest app: error: {exc}", flush=True)  # the details for the operator, not the client
         st.error("The app's accounts cannot be read; the server's console says why.")

@@ -70,31 +70,40 @@ def truth_of(truth_view) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def review_mission(store, truth: dict, taxonomy) -> list[dict]:
-    """Review every frame of ``store`` as the operator would (see ``plan_frame``), through the real
-    ``harvest.review`` actions; per frame: frame_id and the count of each kind of correction."""
+def frame_plan(view, fid: str, truth: dict) -> tuple[list, dict, int]:
+    """The frame's open boxes, the operator's plan for them (``plan_frame``) and its true object count."""
     from harvest import review
 
-    rows = []
-    for f in store.view().frames():
-        fid = f.frame_id
-        gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
-        dets = review.open_boxes(store.view(), fid)
-        boxes, classes = _boxes(dets)
-        plan = plan_frame(boxes, classes, gt_boxes, gt_classes)
-        ids = [d.det_id for d in dets]
-        for p, g in plan["relabel"]:
-            review.apply(store, review.relabel, ids[p], int(gt_classes[g]), taxonomy, user=LOCAL)
-        for p, g in plan["move"]:
-            review.apply(store, review.move, ids[p], gt_boxes[g].tolist(), user=LOCAL)
-        if plan["delete"]:
-            review.apply(store, review.delete, [ids[p] for p in plan["delete"]], user=LOCAL)
-        for g in plan["add"]:
-            review.apply(store, review.add_box, fid, gt_boxes[g].tolist(), int(gt_classes[g]), taxonomy, user=LOCAL)
-        review.apply(store, review.accept_frame, fid, user=LOCAL)
-        rows.append({"frame_id": fid, **plan["counts"], "corrections": sum(plan["counts"][k] for k in KINDS),
-                     "boxes": len(dets), "objects": len(gt_boxes)})
-    return rows
+    gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+    dets = review.open_boxes(view, fid)
+    boxes, classes = _boxes(dets)
+    return dets, plan_frame(boxes, classes, gt_boxes, gt_classes), len(gt_boxes)
+
+
+def review_frame(store, fid: str, truth: dict, taxonomy) -> dict:
+    """Review one frame as the operator would, through the real ``harvest.review`` actions; the row:
+    frame_id and the count of each kind of correction."""
+    from harvest import review
+
+    gt_boxes, gt_classes = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
+    dets, plan, objects = frame_plan(store.view(), fid, truth)
+    ids = [d.det_id for d in dets]
+    for p, g in plan["relabel"]:
+        review.apply(store, review.relabel, ids[p], int(gt_classes[g]), taxonomy, user=LOCAL)
+    for p, g in plan["move"]:
+        review.apply(store, review.move, ids[p], gt_boxes[g].tolist(), user=LOCAL)
+    if plan["delete"]:
+        review.apply(store, review.delete, [ids[p] for p in plan["delete"]], user=LOCAL)
+    for g in plan["add"]:
+        review.apply(store, review.add_box, fid, gt_boxes[g].tolist(), int(gt_classes[g]), taxonomy, user=LOCAL)
+    review.apply(store, review.accept_frame, fid, user=LOCAL)
+    return {"frame_id": fid, **plan["counts"], "corrections": sum(plan["counts"][k] for k in KINDS),
+            "boxes": len(dets), "objects": objects}
+
+
+def review_mission(store, truth: dict, taxonomy) -> list[dict]:
+    """Review every frame of ``store`` as the operator would (``review_frame``), in recording order."""
+    return [review_frame(store, f.frame_id, truth, taxonomy) for f in store.view().frames()]
 
 
 def count_without_review(store, truth: dict, taxonomy, rules=None) -> dict[str, dict]:

@@ -51,7 +51,7 @@ os.environ.setdefault("YOLO_AUTOINSTALL", "false")
 os.environ.setdefault("YOLO_CONFIG_DIR", str(ROOT / ".yolo"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from loop_operator import KINDS, plan_frame, review_mission, truth_of  # noqa: E402
+from loop_operator import KINDS, frame_plan, review_frame, review_mission, truth_of  # noqa: E402
 from loop_real import Clock, export_and_train  # noqa: E402
 
 from harvest import children  # noqa: E402
@@ -86,41 +86,14 @@ COST_S = {
 
 def needs(store, truth) -> dict[str, dict]:
     """frame_id -> corrections per kind, their sum, and objects, of each frame as recorded."""
-    from harvest import review
-
     view = store.view()
     out = {}
     for f in view.frames():
-        dets = review.open_boxes(view, f.frame_id)
-        boxes = np.array([list(d.box) for d in dets], dtype=np.float64).reshape(-1, 4)
-        classes = np.array([int(d.class_id) for d in dets], dtype=np.int64)
-        gt_b, gt_c = truth.get(f.frame_id, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
-        counts = plan_frame(boxes, classes, gt_b, gt_c)["counts"]
+        _, plan, objects = frame_plan(view, f.frame_id, truth)
+        counts = plan["counts"]
         out[f.frame_id] = {**{k: counts[k] for k in KINDS}, "corrections": sum(counts[k] for k in KINDS),
-                           "objects": len(gt_b)}
+                           "objects": objects}
     return out
-
-
-def review_one(store, fid: str, truth, taxonomy) -> None:
-    """The simulated operator on one frame, through the real actions (loop_operator.review_mission's steps)."""
-    from harvest import review
-    from harvest.accounts import LOCAL
-
-    dets = review.open_boxes(store.view(), fid)
-    boxes = np.array([list(d.box) for d in dets], dtype=np.float64).reshape(-1, 4)
-    classes = np.array([int(d.class_id) for d in dets], dtype=np.int64)
-    gt_b, gt_c = truth.get(fid, (np.zeros((0, 4)), np.zeros(0, dtype=np.int64)))
-    plan = plan_frame(boxes, classes, gt_b, gt_c)
-    ids = [d.det_id for d in dets]
-    for p, g in plan["relabel"]:
-        review.apply(store, review.relabel, ids[p], int(gt_c[g]), taxonomy, user=LOCAL)
-    for p, g in plan["move"]:
-        review.apply(store, review.move, ids[p], gt_b[g].tolist(), user=LOCAL)
-    if plan["delete"]:
-        review.apply(store, review.delete, [ids[p] for p in plan["delete"]], user=LOCAL)
-    for g in plan["add"]:
-        review.apply(store, review.add_box, fid, gt_b[g].tolist(), int(gt_c[g]), taxonomy, user=LOCAL)
-    review.apply(store, review.accept_frame, fid, user=LOCAL)
 
 
 def learned_run(recorded: Path, work: Path, name: str, truth, taxonomy, others, min_reviewed: int) -> dict:
@@ -144,7 +117,7 @@ def learned_run(recorded: Path, work: Path, name: str, truth, taxonomy, others, 
             learned_from = len(order)
         order.append(item.frame_id)
         reasons.append(item.reason)
-        review_one(store, item.frame_id, truth, taxonomy)
+        review_frame(store, item.frame_id, truth, taxonomy)
     return {"order": order, "reasons": reasons, "learned_from_frame": learned_from,
             "queue_seconds_median": statistics.median(fit_s)}
 

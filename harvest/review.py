@@ -29,6 +29,7 @@ from harvest.accounts import AccessDenied, User, authorize, event_user
 from harvest.classes import Taxonomy
 from harvest.onboard.notes import recorded_by
 from harvest.store import MissionStore, MissionView, StoreError
+from harvest.store.features import LOW
 from harvest.store.mission import utc_now
 from harvest.store.segments import open_summary
 from harvest.types import Detection, FrameStatus, Kind, Status
@@ -313,8 +314,9 @@ class QueueItem:
     reason: str
 
 
-LOW_SCORE = 0.25
-"""A prediction under this score is flagged "low score": at conf 0.1 these are the likeliest false alarms."""
+LOW_SCORE = LOW
+"""A prediction under this score (0.25) is flagged "low score": at conf 0.1 these are the likeliest false
+alarms. One threshold with the learned order's features (harvest.store.features.LOW)."""
 
 
 def detection_risk(det: Detection, protected_names: frozenset[str]) -> int:

@@ -37,7 +37,7 @@ from harvest.classes import Taxonomy
 from harvest.review import QueueItem, frame_risk, review_queue
 from harvest.store import MissionStore, MissionView
 from harvest.store.claims import held_by_others, read_claims
-from harvest.store.features import FEATURES, SMALL_MARGIN
+from harvest.store.features import FEATURES, LOW, SMALL_MARGIN, vector
 from harvest.types import FrameStatus
 
 ACTIONS = ("relabel", "move", "delete", "add")
@@ -188,41 +188,38 @@ def _fit(features, corrections, seed, t0, n) -> OrderModel:
 
 # --- fits, cached by the missions' states -----------------------------------------------------------
 
-_FITS: dict[tuple, OrderModel | None] = {}
+_FITS: dict[tuple, tuple[OrderModel | None, int]] = {}  # state key -> (the fit, or None: too few; reviewed)
 _LATEST: dict[tuple, tuple] = {}  # the missions' folders -> the state key of their newest fit
 _RUNNING: set[tuple] = set()
 _LOCK = threading.Lock()
 
 
-def _fit_for(views: Sequence[MissionView], min_reviewed: int) -> OrderModel | None:
+def _fit_for(views: Sequence[MissionView], min_reviewed: int) -> tuple[OrderModel | None, int]:
     x, y = training_rows(views)
-    if len(x) < min_reviewed:
-        return None
-    return fit_order(x, y)
+    return (fit_order(x, y) if len(x) >= min_reviewed else None), len(x)
 
 
 def fitted(views: Sequence[MissionView], *, refit: str = "wait", min_reviewed: int = MIN_REVIEWED
            ) -> tuple[OrderModel | None, int]:
     """The model for these missions' states, and how many reviewed frames they hold. ``refit``:
     ``"wait"`` fits now when the states changed; ``"background"`` answers from the last fit of these
-    missions (if any) and fits the new states in a thread."""
+    missions (if any) and fits the new states in a thread. Either way a state is read for its reviewed
+    frames once, not at every page."""
     key = (tuple(v.state for v in views), min_reviewed)
     roots = tuple(v.state[0] for v in views)
     with _LOCK:
         if key in _FITS:
-            model = _FITS[key]
-            return model, _reviewed_count(views) if model is None else model.reviewed
+            return _FITS[key]
         last = _LATEST.get(roots)
         if refit == "background" and last in _FITS:
             if roots not in _RUNNING:
                 _RUNNING.add(roots)
                 threading.Thread(target=_fit_in_background, args=(key, roots, list(views), min_reviewed),
                                  daemon=True, name="harvest-review-order-fit").start()
-            model = _FITS[last]
-            return model, _reviewed_count(views) if model is None else model.reviewed
-    model = _fit_for(views, min_reviewed)
-    _remember(key, roots, model)
-    return model, _reviewed_count(views) if model is None else model.reviewed
+            return _FITS[last]
+    found = _fit_for(views, min_reviewed)
+    _remember(key, roots, found)
+    return found
 
 
 def _fit_in_background(key, roots, views, min_reviewed) -> None:
@@ -233,16 +230,12 @@ def _fit_in_background(key, roots, views, min_reviewed) -> None:
             _RUNNING.discard(roots)
 
 
-def _remember(key, roots, model) -> None:
+def _remember(key, roots, found: tuple[OrderModel | None, int]) -> None:
     with _LOCK:
-        _FITS[key] = model
+        _FITS[key] = found
         _LATEST[roots] = key
         while len(_FITS) > 32:  # old states are never asked for again
             _FITS.pop(next(iter(_FITS)))
-
-
-def _reviewed_count(views: Sequence[MissionView]) -> int:
-    return sum(1 for v in views for r in v.digest_rows() if r.get("status") == FrameStatus.REVIEWED and "feat" in r)
 
 
 # --- the queue ------------------------------------------------------------------------------------
@@ -331,10 +324,10 @@ def _predicted(view: MissionView, model: OrderModel, rows: list[dict], feats: np
 def _summary_features(row: dict) -> list[float]:
     """Features of a frame whose digest predates them (a log written before the learned order), from
     the summary of its open boxes: only what it holds, the rest at its usual value."""
-    n = float(len(row.get("open", ())))
-    low = float(row.get("low_pred", 1.0))
-    return [n, low, low, float(low < 0.25), 1.0 if not row.get("disagree") else 0.0, float(bool(row.get("disagree"))),
-            float(bool(row.get("flagged"))), 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, float(bool(row.get("disagree")))]
+    low, disagree = float(row.get("low_pred", 1.0)), bool(row.get("disagree"))
+    return vector({"boxes": len(row.get("open", ())), "min_score": low, "mean_score": low, "low_scores": low < LOW,
+                   "min_margin": 0.0 if disagree else 1.0, "small_margins": disagree, "mixed": disagree,
+                   "flagged": bool(row.get("flagged"))})
 
 
 def _plural(n: float, word: str) -> str:

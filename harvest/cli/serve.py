@@ -17,7 +17,7 @@ import ssl
 import sys
 from pathlib import Path
 
-from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK
+from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, ws_hint
 
 
 class ServeError(ValueError):
@@ -71,12 +71,12 @@ def cmd_app(args) -> int:
         if not loopback and not accounts:
             raise ServeError(f"--address {args.address} is not loopback, and {accounts_file} has no accounts: "
                              "anyone on the network could see and change every mission. Add one first: "
-                             f"harvest users add NAME --role admin{_ws(args)}")
+                             f"harvest users add NAME --role admin{ws_hint(args)}")
         check_tls(args.tls_cert, args.tls_key)
         proxies = trusted_proxies(",".join(args.trusted_proxy))
         if proxies and not accounts:  # behind a proxy every client looks local: that is no single operator
             raise ServeError(f"--trusted-proxy serves clients of another machine, and {accounts_file} has no "
-                             f"accounts; add one first: harvest users add NAME --role admin{_ws(args)}")
+                             f"accounts; add one first: harvest users add NAME --role admin{ws_hint(args)}")
         if not (math.isfinite(args.session_hours) and args.session_hours > 0) or not (
                 math.isfinite(args.login_wait) and args.login_wait >= 0):
             raise ServeError("--session-hours must be a number above 0 and --login-wait a number of seconds")
@@ -128,7 +128,7 @@ def cmd_users(args) -> int:
                 print(json.dumps(rows, indent=2))
             elif not rows:
                 print(f"no accounts in {path}: the app serves one operator on loopback; "
-                      f"harvest users add NAME --role admin{_ws(args)} adds the first")
+                      f"harvest users add NAME --role admin{ws_hint(args)} adds the first")
             for r in rows if not args.json else []:
                 print(f"{r['name']:<20}{r['role']:<10}{r['created']}")
             return EXIT_OK
@@ -185,7 +185,3 @@ def _accounts_file(args, workspace: Path) -> Path:
 
     # resolved now: the app runs from another folder
     return (Path(args.accounts) if getattr(args, "accounts", None) else accounts_path(workspace)).resolve()
-
-
-def _ws(args) -> str:
-    return f" --workspace {args.workspace}" if getattr(args, "workspace", None) else ""

@@ -23,8 +23,17 @@ FEATURES = (
     "max_members", "one_pass", "min_size", "small_boxes", "mean_size", "mixed",
 )
 """The feature vector's names, in order (a digest row's ``feat``)."""
+NEUTRAL = {"boxes": 0.0, "min_score": 1.0, "mean_score": 1.0, "low_scores": 0.0, "min_margin": 1.0,
+           "small_margins": 0.0, "flagged": 0.0, "merges": 0.0, "max_members": 0.0, "one_pass": 0.0,
+           "min_size": 1.0, "small_boxes": 0.0, "mean_size": 1.0, "mixed": 0.0}
+"""Each feature's value where nothing says otherwise: a frame with no merged box."""
+
+
+def vector(values: dict[str, float]) -> list[float]:
+    """``values`` (feature name -> value, the rest NEUTRAL) as a feature vector in FEATURES order."""
+    return [float(values.get(name, NEUTRAL[name])) for name in FEATURES]
 LOW = 0.25
-"""A score under this is low (harvest.review.LOW_SCORE)."""
+"""A score under this is low; the review queue's "low score" too (harvest.review.LOW_SCORE)."""
 SMALL_MARGIN = 0.2
 """A class margin (best class score minus the next) under this is small."""
 SMALL_SIDE = 16.0
@@ -67,10 +76,12 @@ def frame_features(detections: list[dict], width: float, height: float) -> list[
             passes = {m.get("tile") is None for m in members}
             one_pass += len(passes) == 1  # found by the tiles only, or by the full frame only
     if not merged:
-        return [0.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0]
-    return [
-        float(len(merged)), min(scores), sum(scores) / len(scores), float(sum(s < LOW for s in scores)),
-        min(margins), float(sum(m < SMALL_MARGIN for m in margins)), float(flagged), float(merges),
-        float(max_members), float(one_pass), min(sizes) / diag, float(sum(s < SMALL_SIDE for s in sizes)),
-        sum(sizes) / len(sizes) / diag, float(mixed),
-    ]
+        return vector({})
+    return vector({
+        "boxes": len(merged), "min_score": min(scores), "mean_score": sum(scores) / len(scores),
+        "low_scores": sum(s < LOW for s in scores), "min_margin": min(margins),
+        "small_margins": sum(m < SMALL_MARGIN for m in margins), "flagged": flagged, "merges": merges,
+        "max_members": max_members, "one_pass": one_pass, "min_size": min(sizes) / diag,
+        "small_boxes": sum(s < SMALL_SIDE for s in sizes), "mean_size": sum(sizes) / len(sizes) / diag,
+        "mixed": mixed,
+    })
