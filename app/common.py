@@ -52,10 +52,14 @@ def require(work: str) -> User:
 def inline_image(container, path: Path, *, caption: str = "") -> None:
     """An image sent inside the page (a data URL), never through Streamlit's media route, which serves a
     file by its URL to anyone, logged in or not."""
-    kind = mimetypes.guess_type(path.name)[0] or "image/jpeg"
-    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    inline_jpeg(container, path.read_bytes(), caption=caption, kind=mimetypes.guess_type(path.name)[0] or "image/jpeg")
+
+
+def inline_jpeg(container, data: bytes, *, caption: str = "", kind: str = "image/jpeg") -> None:
+    """Image bytes sent inside the page (see inline_image)."""
+    encoded = base64.b64encode(data).decode("ascii")
     note = f"<div style='font-size:0.8em;color:#666'>{caption}</div>" if caption else ""
-    container.html(f"<img src='data:{kind};base64,{data}' style='width:100%;height:auto' alt=''>{note}")
+    container.html(f"<img src='data:{kind};base64,{encoded}' style='width:100%;height:auto' alt=''>{note}")
 
 
 def workspace() -> Path:

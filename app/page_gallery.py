@@ -4,9 +4,10 @@ together -- the fastest way to fix a class the model keeps confusing."""
 from __future__ import annotations
 
 import streamlit as st
-from common import chosen_mission, current_user, friendly_errors, inline_image, taxonomy
+from common import chosen_mission, current_user, friendly_errors, inline_jpeg, taxonomy
 
 from harvest import review
+from harvest.crops import crop_jpegs
 from harvest.types import Detection, Provenance, provenance
 
 PAGE = 48
@@ -63,12 +64,12 @@ def main() -> None:
         st.rerun()
     st.session_state["gallery_seen"] = shown
 
+    jpegs = crop_jpegs(s, shown)  # cut from the originals on first view when the drone wrote none
     for start in range(0, len(shown), COLUMNS):
         cols = st.columns(COLUMNS)
         for col, d in zip(cols, shown[start : start + COLUMNS], strict=False):
-            crop = s.root / d.crop if d.crop else None
-            if crop is not None and crop.is_file():
-                inline_image(col, crop)
+            if jpegs.get(d.det_id):
+                inline_jpeg(col, jpegs[d.det_id])
             else:
                 col.caption("(no crop)")
             prov = provenance(d)

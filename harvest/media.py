@@ -46,14 +46,27 @@ class DecodedImage:
     rgb: np.ndarray  # (h, w, 3) uint8, EXIF orientation applied; may be a view of BGR pixels (not contiguous)
     taken_at: str | None = None  # EXIF DateTimeOriginal, ISO 8601, when present
     gps: dict | None = None  # EXIF GPS position, when present
+    size: tuple[int, int] | None = None  # the frame's (width, height) when ``rgb`` was decoded reduced
 
     @property
     def width(self) -> int:
-        return int(self.rgb.shape[1])
+        """The frame's width: the original's, also when ``rgb`` is a reduced decode."""
+        return int(self.size[0]) if self.size else int(self.rgb.shape[1])
 
     @property
     def height(self) -> int:
-        return int(self.rgb.shape[0])
+        return int(self.size[1]) if self.size else int(self.rgb.shape[0])
+
+    @property
+    def reduced(self) -> bool:
+        return (self.width, self.height) != (self.rgb.shape[1], self.rgb.shape[0])
+
+    def to_frame(self, boxes: np.ndarray) -> np.ndarray:
+        """Boxes (xyxy) in ``rgb``'s pixels as the frame's pixels (a reduced decode's boxes scaled up)."""
+        if not self.reduced:
+            return boxes
+        sx, sy = self.width / self.rgb.shape[1], self.height / self.rgb.shape[0]
+        return np.asarray(boxes, dtype=float) * np.array([sx, sy, sx, sy])
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -98,9 +111,26 @@ def _pil_open(fp):
     return opener(fp)
 
 
-def decode_image(data: bytes, name: str, sha256: str | None = None) -> DecodedImage:
+REDUCTIONS = (8, 4, 2)
+"""The scales libjpeg decodes a JPEG at directly (its DCT scaling; OpenCV's IMREAD_REDUCED_COLOR_*)."""
+
+
+def reduction(width: int, height: int, at_least: int | None) -> int:
+    """The largest of REDUCTIONS that keeps the frame's long side at least ``at_least`` px; 1: none."""
+    if not at_least:
+        return 1
+    side = max(width, height)
+    return next((f for f in REDUCTIONS if -(-side // f) >= at_least), 1)
+
+
+def decode_image(data: bytes, name: str, sha256: str | None = None, at_least: int | None = None) -> DecodedImage:
     """Decode and verify image bytes; MediaError naming ``name`` when they are not a usable image.
-    ``sha256``: the bytes' hash when the caller has it already (the recorder hashes before decoding)."""
+    ``sha256``: the bytes' hash when the caller has it already (the recorder hashes before decoding).
+
+    ``at_least``: the pixels may come reduced (by 2, 4 or 8) as long as the long side keeps this
+    many; only a complete upright 8-bit JPEG is (libjpeg scales it while decoding, which costs a
+    fraction of a whole decode); anything else comes whole. ``width``/``height`` stay the frame's
+    and ``to_frame`` scales boxes found on the reduced pixels back to them."""
     if not data:
         raise MediaError(f"{name}: empty file (0 bytes)")
     try:
@@ -116,7 +146,7 @@ def decode_image(data: bytes, name: str, sha256: str | None = None) -> DecodedIm
             taken_at = _exif_time(exif) if exif else None
             gps = _exif_gps(im, taken_at) if exif else None
             upright = exif.get(ExifTags.Base.Orientation, 1) in (0, 1)
-            rgb = _fast_jpeg(data, im) if upright else None
+            rgb = _fast_jpeg(data, im, reduction(w, h, at_least)) if upright else None
             if rgb is None:
                 with _strict_pillow():
                     im.load()
@@ -134,10 +164,15 @@ def decode_image(data: bytes, name: str, sha256: str | None = None) -> DecodedIm
     if rgb.size == 0:
         raise MediaError(f"{name}: image has no pixels")
     ext = FORMAT_EXT.get(fmt, Path(name).suffix.lower() or ".img")
-    return DecodedImage(data=data, sha256=sha256 or sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at, gps=gps)
+    size = (w, h) if rgb.shape[:2] != (h, w) and upright else None
+    return DecodedImage(data=data, sha256=sha256 or sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at, gps=gps,
+                        size=size)
 
 
-def _fast_jpeg(data: bytes, im: Image.Image) -> np.ndarray | None:
+_REDUCED_FLAGS = {2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4", 8: "IMREAD_REDUCED_COLOR_8"}
+
+
+def _fast_jpeg(data: bytes, im: Image.Image, factor: int = 1) -> np.ndarray | None:
     """A complete, upright RGB or grey JPEG decoded by OpenCV, as an RGB view of its BGR pixels; None
     for anything else, which Pillow decodes (strictly) instead.
 
@@ -154,8 +189,10 @@ def _fast_jpeg(data: bytes, im: Image.Image) -> np.ndarray | None:
         return None
     if not data.rstrip(b"\0\r\n ").endswith(b"\xff\xd9"):
         return None
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-    if bgr is None or bgr.shape[:2] != (im.size[1], im.size[0]):
+    mode = getattr(cv2, _REDUCED_FLAGS[factor]) if factor > 1 else cv2.IMREAD_COLOR
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), mode | cv2.IMREAD_IGNORE_ORIENTATION)
+    w, h = im.size
+    if bgr is None or bgr.shape[:2] != (-(-h // factor), -(-w // factor)):
         return None
     return bgr[..., ::-1]
 

@@ -30,6 +30,7 @@ from PIL import Image, ImageDraw
 from harvest import review as actions
 from harvest.accounts import acting_user
 from harvest.classes import load_taxonomy
+from harvest.crops import crop_jpegs
 from harvest.media import open_upright
 from harvest.review_order import review_order
 from harvest.store import MissionStore
@@ -232,9 +233,9 @@ class GalleryWidget:
         dets = sorted((d for d in actions.open_boxes(view) if d.class_name == self.cls),
                       key=lambda d: float(d.score))[: self.limit]
         cells, self.ticks, self._shown = [], {}, dets
+        jpegs = crop_jpegs(self.store, dets)  # cut from the originals on first view when the drone wrote none
         for d in dets:
-            crop = self.store.root / d.crop if d.crop else None
-            img = w.Image(value=crop.read_bytes(), format="jpeg", width=140) if crop and crop.is_file() else w.HTML("(no crop)")
+            img = w.Image(value=jpegs[d.det_id], format="jpeg", width=140) if jpegs.get(d.det_id) else w.HTML("(no crop)")
             tick = w.Checkbox(description=f"{d.score:.2f}", value=False, indent=False)
             self.ticks[d.det_id] = tick
             cells.append(w.VBox([img, tick]))

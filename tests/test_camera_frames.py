@@ -20,6 +20,7 @@ from PIL import Image
 from harvest.classes import load_taxonomy
 from harvest.media import open_upright
 from harvest.onboard.detect import YoloDetector
+from harvest.crops import crop_jpeg_of
 from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
 from harvest.store import MissionStore
 
@@ -130,8 +131,8 @@ def test_a_16_bit_grey_frame_records_as_its_8_bit_self(realdata, tmp_path):
 
     np.testing.assert_allclose(signature(tmp_path / "sixteen" / "thermal.png"),
                                signature(tmp_path / "eight" / "thermal.png"), atol=1e-9)
-    crop = next(d.crop for d in sixteen.detections(kind="merged") if d.crop)
-    assert np.asarray(Image.open(sixteen_store.root / crop)).mean() < 250  # not Pillow's clipped white
+    crop = crop_jpeg_of(sixteen_store, sixteen.detections(kind="merged")[0])  # cut on the ground, from the original
+    assert np.asarray(Image.open(io.BytesIO(crop))).mean() < 250  # not Pillow's clipped white
 
 
 def test_32_bit_frames_are_refused_by_name_and_the_rest_recorded(tmp_path):

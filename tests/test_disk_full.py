@@ -23,7 +23,7 @@ import pytest
 from harvest import background
 from harvest.classes import load_taxonomy
 from harvest.onboard import recorder as record
-from harvest.onboard.recorder import Recorder, iter_source
+from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
 from harvest.onboard.sources import RecordError
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, write_frames
@@ -103,6 +103,9 @@ def test_a_full_disk_stops_an_ingest_with_nothing_half_done(realdata, small_disk
     assert _complete(MissionStore.open(ws / "missions" / "m")) == 160
 
 
+ON_BOARD = RecordOptions(crops="onboard")  # the crops are writes too: a full disk may stop either
+
+
 def _full_after(n_ok: int, real):
     """``real`` (a write function) that succeeds ``n_ok`` times, then fails as a full disk does."""
     calls = [0]
@@ -120,7 +123,7 @@ def test_a_write_that_fails_stops_the_run_with_its_file_named_and_every_commit_c
                                                                                         monkeypatch):
     write_frames(tmp_path / "frames", 200)
     store = MissionStore.create(tmp_path / "m")
-    recorder = Recorder(store, ClusterDetector(), load_taxonomy())
+    recorder = Recorder(store, ClusterDetector(), load_taxonomy(), ON_BOARD)
     if what == "file":  # an original or a crop, in the writer thread
         monkeypatch.setattr(background, "atomic_write_bytes", _full_after(300, background.atomic_write_bytes))
     elif what == "note":  # the note of files about to be written (before them, in the writer thread)
@@ -137,7 +140,7 @@ def test_a_write_that_fails_stops_the_run_with_its_file_named_and_every_commit_c
     monkeypatch.undo()
     kept = _complete(MissionStore.open(tmp_path / "m"))
     assert 0 < kept < 200
-    again = Recorder(MissionStore.open(tmp_path / "m"), ClusterDetector(), load_taxonomy()).run(
+    again = Recorder(MissionStore.open(tmp_path / "m"), ClusterDetector(), load_taxonomy(), ON_BOARD).run(
         iter_source(str(tmp_path / "frames")))
     assert (again.frames, again.already) == (200 - kept, kept)
     assert _complete(MissionStore.open(tmp_path / "m")) == 200
@@ -152,9 +155,9 @@ def test_a_bug_in_the_writer_is_no_disk_error(tmp_path, monkeypatch):
 
     monkeypatch.setattr(record, "crop_jpeg", broken_crop)
     with pytest.raises(ValueError, match="a crop cut wrong"):
-        Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(tmp_path / "frames")))
+        Recorder(store, ClusterDetector(), load_taxonomy(), ON_BOARD).run(iter_source(str(tmp_path / "frames")))
     assert not MissionStore.open(tmp_path / "m").view().frames()  # nothing committed behind the failure
     monkeypatch.undo()  # the bug fixed: the next run removes what the broken one left, and records all
-    again = Recorder(MissionStore.open(tmp_path / "m"), ClusterDetector(), load_taxonomy()).run(
+    again = Recorder(MissionStore.open(tmp_path / "m"), ClusterDetector(), load_taxonomy(), ON_BOARD).run(
         iter_source(str(tmp_path / "frames")))
     assert again.frames == 5 and _complete(MissionStore.open(tmp_path / "m")) == 5

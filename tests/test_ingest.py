@@ -228,11 +228,12 @@ def test_a_label_outside_the_image_is_skipped_with_its_file_named(tmp_path, taxo
 
 
 def _recorded_mission(tmp_path: Path) -> Path:
-    from harvest.onboard.recorder import Recorder, iter_source
+    from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
 
     write_frames(tmp_path / "frames", 4)
     store = MissionStore.create(tmp_path / "elsewhere" / "flight1")
-    Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(tmp_path / "frames")))
+    Recorder(store, ClusterDetector(), load_taxonomy(), RecordOptions(crops="onboard")).run(
+        iter_source(str(tmp_path / "frames")))  # crops cut on board travel with the mission
     return store.root
 
 

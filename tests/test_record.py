@@ -32,7 +32,7 @@ def record(folder, mission_root, **opts):
 
 def test_records_raw_and_merged_detections_originals_and_crops(tmp_path):
     paths = write_frames(tmp_path / "in", 5)
-    store, summary = record(tmp_path / "in", tmp_path / "m")
+    store, summary = record(tmp_path / "in", tmp_path / "m", crops="onboard")  # ground: tests/test_crops_ground.py
     assert (summary.frames, summary.raw, summary.merged, len(summary.skipped)) == (5, 20, 10, 0)
     view = store.view()
     for p in paths:

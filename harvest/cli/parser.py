@@ -14,6 +14,7 @@ from harvest.dataset.export import FORMATS, ExportOptions
 from harvest.evaluate.report import EvaluateOptions
 from harvest.model.train import TrainOptions
 from harvest.onboard.live import STALL_S
+from harvest.onboard.options import CROPS
 from harvest.onboard.recorder import RecordOptions
 
 # the defaults live in the options dataclasses the library takes; the parser only shows them
@@ -83,6 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--every", type=_positive, default=REC.every, help="video: record every k-th frame (default: %(default)s)")
     record.add_argument("--batch", type=_positive, default=REC.batch, help="frames per inference batch (default: %(default)s)")
     record.add_argument("--max-frames", type=_positive, help="stop after this many frames")
+    record.add_argument(
+        "--crops", choices=CROPS, default=REC.crops,
+        help="where the merged boxes' crops are cut: on the ground (the gallery and the notebook cut them from the "
+        "originals on first use, and a whole-frame run decodes a large JPEG at a half, quarter or eighth of its "
+        "size while its side stays at least 2x --imgsz), or on board (full decode, crops written beside the "
+        "originals; more work per frame on the drone) (default: %(default)s, measured: README, On the drone)",
+    )
     record.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
     record.add_argument("--class-map", help="model class names onto the taxonomy: 'person=swimmer,vessel=boat'")
     record.add_argument("--strict", action="store_true", help="stop at the first input that cannot be used")

@@ -83,7 +83,7 @@ def cmd_record(args) -> int:
         merge_box=args.merge_box,
         every=args.every, batch=args.batch, strict=args.strict, max_frames=args.max_frames,
         tile=args.tile, tile_overlap=args.tile_overlap, full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
-        tile_batch=args.tile_batch,
+        tile_batch=args.tile_batch, crops=args.crops,
     )
     try:
         _, total = describe_source(args.source)

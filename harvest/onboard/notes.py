@@ -29,6 +29,8 @@ def _run_info(detector, options: RecordOptions) -> dict:
             "imgsz": options.imgsz,
             "merge": {"threshold": options.merge_threshold, "metric": options.metric, "box": options.box_rule},
             "every": options.every,
+            "crops": options.crops,
+            "decoded_at_least": options.decode_at_least,  # None: frames decoded whole
             **({"tiles": {"tile": options.tile, "overlap": options.tile_overlap, "full_frame": options.full_frame,
                           "tile_imgsz": options.tile_imgsz or options.tile}} if options.tile else {}),
         },

@@ -6,6 +6,7 @@ parser and the recorder can all name them without importing each other.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -14,6 +15,18 @@ from harvest.onboard.sources import SourceProblem
 
 if TYPE_CHECKING:
     from harvest.onboard.live import LiveStats
+
+CROPS = ("ground", "onboard")
+"""Where the merged boxes' crops are cut: on the ground (the gallery and the notebook cut them from the
+originals on first use, harvest.crops) or on board (the recorder writes them beside the originals)."""
+DEFAULT_CROPS = "ground"
+"""Measured (bench/record.py, README "On the drone"): with crops on the ground, recording stays within
++10 % of Ultralytics predict / SAHI for every format; cutting and encoding crops on board does not."""
+REDUCED_DECODE_MARGIN = 2.0
+"""With crops on the ground, a whole-frame run decodes a JPEG reduced (libjpeg's DCT scaling, by 2, 4
+or 8) while its long side stays at least this many times imgsz. Chosen on the SeaDronesSee frames of
+the split's seed and new parts so that the merged boxes match a whole decode's (>= 95 % at IoU 0.5,
+counts within 5 %); reported on the held-out part (bench/record.py --reduced)."""
 
 
 @dataclass(frozen=True)
@@ -33,6 +46,19 @@ class RecordOptions:
     full_frame: bool = True  # with tiles, also a pass over the whole frame at imgsz
     tile_imgsz: int | None = None  # inference size of a tile (default: the tile size)
     tile_batch: int | None = None  # tiles per model call (default: 1 on a CPU, 16 on a GPU)
+    crops: str = DEFAULT_CROPS  # one of CROPS
+
+    def __post_init__(self):
+        if self.crops not in CROPS:
+            raise ValueError(f"crops must be one of {', '.join(CROPS)}, not {self.crops!r}")
+
+    @property
+    def decode_at_least(self) -> int | None:
+        """The long side a frame may be decoded down to (harvest.media.decode_image ``at_least``);
+        None: whole. Only whole-frame runs with crops on the ground: tiles and crops want every pixel."""
+        if self.crops != "ground" or self.tile:
+            return None
+        return math.ceil(REDUCED_DECODE_MARGIN * self.imgsz)
 
     @property
     def box_rule(self) -> str:

@@ -2,8 +2,10 @@
 
 Resumable and idempotent: a frame is the sha256 of its bytes, so running again on the same frames
 adds nothing, and a run killed halfway (even with SIGKILL) loses at most the batch it had not
-committed yet, which the next run records. Originals and crops are written (atomically) before the
-log batch that names them is committed; the log commit is the point at which a frame exists.
+committed yet, which the next run records. Originals (and, with ``crops="onboard"``, crops) are
+written (atomically) before the log batch that names them is committed; the log commit is the point
+at which a frame exists. By default crops are cut on the ground (harvest.crops), and a whole-frame
+run decodes a large JPEG reduced (RecordOptions.decode_at_least): a Pi's seconds go to the model.
 
 A commit rewrites only the log blocks its frames fall in (harvest.store.segments), so its cost does
 not grow with the mission: commits come every MIN_COMMIT_FRAMES frames, or after MIN_COMMIT_SECONDS
@@ -18,9 +20,8 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import suppress
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
-from typing import TYPE_CHECKING
 
 import numpy as np
 from filelock import Timeout
@@ -47,9 +48,6 @@ from harvest.store.intents import note_writes, remove_unfinished
 from harvest.store.mission import utc_now
 from harvest.types import Detection, Frame, Kind
 
-if TYPE_CHECKING:
-    pass
-
 __all__ = ["RecordError", "RecordOptions", "RecordSummary", "Recorder", "SourceItem", "SourceProblem",
            "describe_source", "iter_source", "note_model", "note_run", "open_or_create"]
 
@@ -69,6 +67,11 @@ class _Pending:
 
     def __bool__(self) -> bool:
         return bool(self.frames or self.source_names or self.problems)
+
+
+def _in_frame(raw: RawDetections, decoded: DecodedImage) -> RawDetections:
+    """The detector's boxes in the frame's pixels: a reduced decode's scaled up (harvest.media)."""
+    return replace(raw, boxes=decoded.to_frame(raw.boxes)) if decoded.reduced else raw
 
 
 class Recorder:
@@ -173,7 +176,7 @@ class Recorder:
             sha = decoded.sha256 if decoded is not None else sha256_bytes(item.data)
             if decoded is None and sha not in known_at_start:
                 try:
-                    decoded = decode_image(item.data, item.name, sha)
+                    decoded = decode_image(item.data, item.name, sha, at_least=self.options.decode_at_least)
                 except MediaError as exc:
                     return item, sha, SourceProblem(item.name, str(exc).removeprefix(f"{item.name}: "))
             return item, sha, decoded
@@ -226,7 +229,7 @@ class Recorder:
         t0 = time.perf_counter()
         results = self.detector.predict([d.rgb for _, d in batch])
         summary.model_seconds += time.perf_counter() - t0
-        raws = [self._mapped(raw) for raw in results]
+        raws = [self._mapped(_in_frame(raw, d)) for raw, (_, d) in zip(results, batch, strict=True)]
         sizes = [len(r[0]) for r in raws]
         offsets = np.r_[0, np.cumsum(sizes)]
         boxes = np.concatenate([r[0].boxes for r in raws]) if raws else np.zeros((0, 4))
@@ -254,13 +257,15 @@ class Recorder:
                 for i in range(len(raw))
             ]
             merged_ids = [str(uuid.uuid4()) for _ in rows_of[k]]
-            files = [frame.original, *(f"crops/{d}.jpg" for d in merged_ids)]
+            on_board = self.options.crops == "onboard"
+            files = [frame.original, *(f"crops/{d}.jpg" for d in merged_ids if on_board)]
             self._writer.call(partial(note_writes, self.store.root, frame.frame_id, files))  # before the files
             self._writer.write(self.store.root / frame.original, decoded.data)
             for det_id, row in zip(merged_ids, rows_of[k].tolist(), strict=True):
-                crop = f"crops/{det_id}.jpg"
+                crop = f"crops/{det_id}.jpg" if on_board else None  # else cut on the ground (harvest.crops)
                 box = m.boxes[row].copy()
-                self._writer.write(self.store.root / crop, partial(crop_jpeg, decoded.rgb, box))
+                if on_board:
+                    self._writer.write(self.store.root / crop, partial(crop_jpeg, decoded.rgb, box))
                 dets.append(Detection(
                     det_id=det_id, frame_id=frame.frame_id, box=tuple(box.tolist()),
                     class_id=int(m.class_ids[row]), class_name=self._names[int(m.class_ids[row])],
