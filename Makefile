@@ -81,6 +81,8 @@ $(BENCH_STAMP): $(TEST_STAMP)  # bench/record.py compares the edge formats
 bench: $(BENCH_STAMP)
 	$(BIN)/python bench/merge.py
 	$(BIN)/python bench/record.py
+	$(BIN)/python bench/record_cost.py
+	$(BIN)/python bench/reduced_decode.py
 	$(BIN)/python bench/tiles.py
 	$(BIN)/python bench/app.py
 	$(BIN)/python bench/store.py

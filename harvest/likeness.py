@@ -38,11 +38,15 @@ def normalised(small: np.ndarray) -> np.ndarray:
 
 
 def look(rgb: np.ndarray) -> np.ndarray:
-    """A decoded frame's look (RGB or BGR pixels, either: the grey is near the same): its 32x18 grey
-    thumbnail, area-averaged, normalised. The export's ``signature`` is the same from the file."""
-    pixels = np.ascontiguousarray(rgb)
-    grey = pixels if pixels.ndim == 2 else pixels.mean(axis=2).astype(np.float32)
-    return normalised(cv2.resize(np.asarray(grey, dtype=np.float32), LOOK_SIZE, interpolation=cv2.INTER_AREA))
+    """A decoded frame's look (RGB or BGR pixels, either: the grey is the channels' mean): its 32x18
+    grey thumbnail, area-averaged, normalised. The export's ``signature`` is the same from the file.
+
+    The colour frame is area-averaged first and made grey after (averaging commutes with the channel
+    mean): a full-frame grey in floats cost 61 ms a frame on the recorder's main thread, more than a
+    third of what the model took on 4K and full-HD frames (bench/record_cost.py)."""
+    pixels = rgb[..., ::-1] if rgb.ndim == 3 and rgb.strides[-1] < 0 else rgb  # the decoder's BGR: no copy
+    small = cv2.resize(np.ascontiguousarray(pixels), LOOK_SIZE, interpolation=cv2.INTER_AREA).astype(np.float64)
+    return normalised(small if small.ndim == 2 else small.mean(axis=2))
 
 
 def sequence_position(source_name: str) -> tuple[str, int, int] | None:

@@ -18,9 +18,9 @@ import pytest
 from PIL import Image
 
 from harvest.classes import load_taxonomy
+from harvest.crops import crop_jpeg_of
 from harvest.media import open_upright
 from harvest.onboard.detect import YoloDetector
-from harvest.crops import crop_jpeg_of
 from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
 from harvest.store import MissionStore
 
