@@ -74,6 +74,13 @@ def test_record_cli_with_the_demo_model_and_missions_json(demo_model, tmp_path):
                     "--model", demo_model)
     assert again.returncode == 0 and "0 frames recorded (6 already" in again.stdout
     assert len(MissionStore.open(store.root).view().mission["runs"]) == 1  # a re-run adds nothing
+    assert mission["parameters"]["crops"] == "ground" and not any((store.root / "crops").iterdir())
+    aboard = harvest("record", frames[0].parent, "--workspace", tmp_path / "ws", "--mission", "aboard", "--quiet",
+                     "--model", demo_model, "--crops", "onboard")
+    assert aboard.returncode == 0, aboard.stderr
+    crops = MissionStore.open(tmp_path / "ws" / "missions" / "aboard").view()
+    assert crops.mission["parameters"]["crops"] == "onboard" and crops.mission["parameters"]["decoded_at_least"] is None
+    assert all((crops.root / d.crop).is_file() for d in crops.detections(kind="merged"))
 
 
 def test_exit_codes_and_the_workspace_variable(demo_model, tmp_path):
