@@ -72,14 +72,16 @@ lint: $(TEST_STAMP)
 	$(BIN)/ruff check harvest tests bench app
 
 # SAHI declares GUI opencv-python, which clashes with the headless OpenCV Ultralytics uses; its
-# merge code needs neither, so it goes in without its declared dependencies.
+# merge code needs neither, so it goes in without its declared dependencies. ensemble-boxes declares
+# numba (and pandas) for methods the study does not use: harvest.evaluate.peers loads its WBF module alone.
 $(BENCH_STAMP): $(TEST_STAMP)  # bench/record.py compares the edge formats
-	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11'
+	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11' 'ensemble-boxes>=1.0.9'
 	$(BIN)/python -m pip install -q 'supervision>=0.20' shapely fire click requests
 	touch $@
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python bench/merge.py
+	$(BIN)/python bench/merge_peers.py
 	$(BIN)/python bench/record.py
 	$(BIN)/python bench/tiles.py
 	$(BIN)/python bench/app.py

@@ -1,10 +1,7 @@
-"""The simulated operator of bench/loop_real.py: a recorded mission reviewed from its ground truth
+"""The simulated operator of bench/loop_real.py, on a recorded mission: its plan for a frame
+(``plan_frame``, in the package: harvest.evaluate.operator, which ``harvest evaluate`` uses too) applied
 through the real harvest.review actions, and the corrections counted with and without the merge.
-
-Open merged boxes and true boxes are paired one-to-one, greedily by IoU (highest first, any class):
-IoU >= MATCH_IOU of the same class is accepted as it is, of another class relabelled; IoU in
-[MOVE_IOU, MATCH_IOU) is moved onto the true box (and relabelled when the class is wrong); an unpaired
-prediction is deleted; an unpaired true box is drawn. Then the frame is accepted.
+Then the frame is accepted.
 """
 
 from __future__ import annotations
@@ -12,47 +9,10 @@ from __future__ import annotations
 import numpy as np
 
 from harvest.accounts import LOCAL
-from harvest.evaluate.metrics import one_to_one
+from harvest.evaluate.operator import KINDS, MATCH_IOU, MOVE_IOU, plan_frame
 
-MATCH_IOU, MOVE_IOU = 0.5, 0.1
-KINDS = ("relabel", "move", "delete", "add")
-
-
-# --- 4. the operator --------------------------------------------------------------------------------
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    from harvest.geometry import iou_matrix
-
-    if len(a) == 0 or len(b) == 0:
-        return np.zeros((len(a), len(b)))
-    return iou_matrix(a, b)
-
-
-def plan_frame(pred_boxes, pred_classes, gt_boxes, gt_classes) -> dict:
-    """The operator's decisions for one frame: a greedy one-to-one pairing by IoU (highest first, any
-    class) of predictions and true boxes. Returns lists of indices: ``accept`` (pred), ``relabel``
-    (pred, gt), ``move`` (pred, gt), ``delete`` (pred), ``add`` (gt), and ``counts`` per kind."""
-    pb = np.asarray(pred_boxes, dtype=np.float64).reshape(-1, 4)
-    gb = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
-    pc = np.asarray(pred_classes, dtype=np.int64).reshape(-1)
-    gc = np.asarray(gt_classes, dtype=np.int64).reshape(-1)
-    iou = _iou(pb, gb)
-    pairs = one_to_one(pb, gb, MOVE_IOU)  # the evaluation's own greedy pairing, highest IoU first
-    used_p, used_g = {p for p, _ in pairs}, {g for _, g in pairs}
-    plan = {"accept": [], "relabel": [], "move": [], "delete": [], "add": []}
-    for p, g in pairs:
-        if pc[p] != gc[g]:
-            plan["relabel"].append((p, g))
-        if iou[p, g] >= MATCH_IOU:
-            if pc[p] == gc[g]:
-                plan["accept"].append(p)
-        else:
-            plan["move"].append((p, g))
-    plan["delete"] = [p for p in range(len(pb)) if p not in used_p]
-    plan["add"] = [g for g in range(len(gb)) if g not in used_g]
-    plan["counts"] = {k: len(plan[k]) for k in ("accept", *KINDS)}
-    return plan
+__all__ = ["KINDS", "MATCH_IOU", "MOVE_IOU", "check_reviewed", "count_without_review", "frame_plan", "plan_frame",
+           "review_frame", "review_mission", "truth_of"]
 
 
 def _boxes(dets) -> tuple[np.ndarray, np.ndarray]:

@@ -27,8 +27,10 @@ from harvest.atomic import atomic_write_text
 from harvest.classes import Taxonomy
 from harvest.dataset.export import label_boxes
 from harvest.evaluate.geometry_study import geometry_study, plot_geometry_study
+from harvest.evaluate.method_study import method_study
 from harvest.evaluate.metrics import ImageResult, confusion_matrix, evaluate, match_predictions, merge_effect
 from harvest.evaluate.pass_study import pass_study
+from harvest.evaluate.peers import available_peers
 from harvest.evaluate.plots import plot_confusion, plot_pr, plot_study
 from harvest.media import read_image
 from harvest.merge.box_rules import DEFAULT_BOX_RULE
@@ -189,6 +191,7 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     slugs = _slugs(list(detectors))
+    peers, report["peers_missing"] = available_peers()
     for name, det in detectors.items():
         preds = predict_frames(store, frames, det, taxonomy, progress=progress)
         box = options.merge_box if options is not None else DEFAULT_BOX_RULE
@@ -202,6 +205,9 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
         study = merge_study(preds, taxonomy, box)
         geometry = geometry_study([(p.gt_boxes, *_filtered(p, MISSION_CONF), _tiled(p, MISSION_CONF)) for p in preds],
                                   threshold=MISSION_THRESHOLD, protected=taxonomy.protected_ids)
+        methods, _ = method_study([(p.gt_boxes, p.gt_classes, *_filtered(p, MISSION_CONF), _tiled(p, MISSION_CONF))
+                                   for p in preds], threshold=MISSION_THRESHOLD, protected=taxonomy.protected_ids,
+                                  peers=peers)
         slug = slugs[name]
         plot_geometry_study(geometry, out / f"merge_geometry_{slug}.png", name)
         plot_confusion(cm, taxonomy.names, out / f"confusion_{slug}.png", name)
@@ -222,6 +228,7 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
             "merge_study": study,
             "merge_box": box,
             "merge_geometry": geometry,
+            "methods": [r.as_dict() for r in methods],
             "best_threshold": {str(c): best_threshold(study, c) for c in CONFS},
         }
     atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
@@ -277,6 +284,13 @@ def _slugs(names: list[str]) -> dict[str, str]:
     return out
 
 
+def _methods_table(rows: list[dict]) -> list[str]:
+    out = ["| method | recall | duplicates per object | boxes per frame | operator corrections per frame |",
+           "|---|---|---|---|---|"]
+    return out + [f"| {r['method']} | {r['recall']:.3f} | {r['duplicates_per_object']:.3f} | {r['boxes_per_frame']:.1f} "
+                  f"| {r['corrections_per_frame']:.2f} |" for r in rows]
+
+
 def _markdown(report: dict, taxonomy: Taxonomy) -> str:
     lines = [f"# Evaluation of mission `{report['mission']}`", "",
              f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects "
@@ -327,6 +341,13 @@ def _markdown(report: dict, taxonomy: Taxonomy) -> str:
                              f"| {r['lost']}{why} | {r.get('lost_near', '')} | {r['duplicates_per_object']:.3f} "
                              f"| {r['mean_iou']:.3f} |")
             lines += ["", f"![merge geometry](merge_geometry_{slug}.png)"]
+        if m.get("methods"):  # reports written before the peers came have none
+            lines += ["", f"### The merge against its peers (the same raw boxes at conf {MISSION_CONF}; IoU 0.5, any "
+                      "class; corrections: the simulated operator's, harvest.evaluate.operator)", "",
+                      *_methods_table(m["methods"])]
+            missing = report.get("peers_missing") or {}
+            if missing:
+                lines += ["", "Peers missing: " + "; ".join(f"{k}: {v}" for k, v in missing.items()) + "."]
         best = ", ".join(f"conf {c}: {t}" for c, t in m["best_threshold"].items())
         lines += ["", f"Best cut-off (fewest duplicates, at most 1 % of objects lost): {best}.", "",
                   f"![merge study](merge_study_{slug}.png)"]

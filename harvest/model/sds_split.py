@@ -32,6 +32,8 @@ COCO = SDS.parent / "coco" / "instances_val_subset.json"
 PARTS = ("seed", "new", "heldout")
 SHARES = (0.4, 0.3, 0.3)
 """The parts' default shares of the frames (with split seed 0: 57 / 52 / 51 frames)."""
+HELDOUT_PARTS, HELDOUT_SHARES = ("val", "test"), (0.5, 0.5)
+"""The held-out part's halves (``heldout_parts``): where choices are made, and where they are reported."""
 FLIGHT_GAP_S = 300.0
 """Two stills more than this many seconds apart belong to different flights."""
 
@@ -79,15 +81,18 @@ def _seconds(when) -> float:
     return datetime.fromisoformat(str(when).replace(" ", "T")).timestamp()
 
 
-def split_parts(groups: dict[str, dict], seed: int = 0, shares=SHARES) -> dict[str, str]:
-    """file name -> part (seed / new / heldout), whole groups only, deterministic for a seed."""
+def split_parts(groups: dict[str, dict], seed: int = 0, shares=SHARES, parts=PARTS) -> dict[str, str]:
+    """file name -> part (seed / new / heldout, or ``parts``), whole groups only, deterministic for a seed."""
+    parts = tuple(parts)
+    if len(shares) != len(parts):
+        raise ValueError(f"{len(shares)} shares for {len(parts)} parts")
     total = sum(shares)
     shares = [s / total for s in shares]
     members = defaultdict(list)
     for name, g in groups.items():
         members[g["group"]].append(name)
     part_of_group: dict[str, str] = {}
-    count = dict.fromkeys(PARTS, 0)
+    count = dict.fromkeys(parts, 0)
     # videos: contiguous runs of clips along the timeline, the parts' order along it drawn per video
     by_video = defaultdict(list)
     for gid, names in members.items():
@@ -96,12 +101,12 @@ def split_parts(groups: dict[str, dict], seed: int = 0, shares=SHARES) -> dict[s
             by_video[g["source"]].append((min(groups[n]["order"] for n in names), gid))
     for video, clips in sorted(by_video.items()):
         clips.sort()
-        order = list(range(len(PARTS)))
+        order = list(range(len(parts)))
         random.Random(f"{seed}:{video}").shuffle(order)
         edges = np.cumsum([shares[i] for i in order])
         for k, (_, gid) in enumerate(clips):
             pos = (k + 0.5) / len(clips)
-            part = PARTS[order[min(int(np.searchsorted(edges, pos)), len(order) - 1)]]
+            part = parts[order[min(int(np.searchsorted(edges, pos)), len(order) - 1)]]
             part_of_group[gid] = part
             count[part] += len(members[gid])
     # stills: whole flights, each to the part furthest below its share
@@ -109,10 +114,21 @@ def split_parts(groups: dict[str, dict], seed: int = 0, shares=SHARES) -> dict[s
     random.Random(f"{seed}:stills").shuffle(flights)
     n = len(groups)
     for gid in flights:
-        part = max(PARTS, key=lambda p: (shares[PARTS.index(p)] * n - count[p], -PARTS.index(p)))
+        part = max(parts, key=lambda p: (shares[parts.index(p)] * n - count[p], -parts.index(p)))
         part_of_group[gid] = part
         count[part] += len(members[gid])
     return {name: part_of_group[g["group"]] for name, g in groups.items()}
+
+
+def heldout_parts(part_of: dict[str, str], groups: dict[str, dict], seed: int = 0) -> dict[str, str]:
+    """The held-out part cut again by group, in halves: file name -> ``val`` or ``test``.
+
+    The bundled model (``make model-sds``) trained on the seed and new parts only, so both halves are
+    frames it never saw: ``val`` is where the tile size and the merged-box rule are chosen, ``test``
+    is where they are reported, and no choice has seen it (the merge study, ``bench/merge_peers.py``).
+    The video clips go in two contiguous runs along the timeline, the stills' flights whole."""
+    held = {n: groups[n] for n, p in part_of.items() if p == "heldout"}
+    return split_parts(held, seed=seed, shares=HELDOUT_SHARES, parts=HELDOUT_PARTS)
 
 
 def limit_part(names: list[str], groups: dict[str, dict], limit: int | None) -> list[str]:
