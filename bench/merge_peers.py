@@ -36,8 +36,18 @@ os.environ.setdefault("YOLO_OFFLINE", "true")
 os.environ.setdefault("YOLO_AUTOINSTALL", "false")
 os.environ.setdefault("YOLO_CONFIG_DIR", str(ROOT / ".yolo"))
 
+import numpy as np  # noqa: E402
+
 from harvest import children  # noqa: E402
 from harvest.classes import load_taxonomy  # noqa: E402
+from harvest.evaluate.method_study import (  # noqa: E402
+    bootstrap,
+    markdown_table,
+    method_study,
+    paired_bootstrap,
+    rule_name,
+)
+from harvest.evaluate.peers import available_peers  # noqa: E402
 from harvest.model.sds import CLASS_MAP, NAMES  # noqa: E402
 from harvest.model.sds_split import (  # noqa: E402
     COCO,
@@ -51,6 +61,11 @@ from harvest.model.sds_split import (  # noqa: E402
 
 MODEL = ROOT / "models" / "harvest-sds.pt"
 TILE_IMGSZ = (320, 640)
+CONF, THRESHOLD, MAX_DUPLICATES = 0.1, 0.8, 0.05
+INCUMBENT = (320, "tiles")
+"""The bundled model's card before this study: tiles at imgsz 320, the ``tiles`` box. A choice on val
+replaces it only when its recall gain over it has a paired bootstrap interval above 0 (the val part
+is 23 frames: one object is 0.011 of recall)."""
 
 
 def ingest_parts(work: Path, split_seed: int) -> dict[str, list[str]]:
@@ -91,6 +106,37 @@ def recorded(work: Path, part: str, tile_imgsz: int, model: Path = MODEL):
     return preds
 
 
+def study_frames(preds) -> list[tuple]:
+    """The method study's frames at the recording's conf: gt, gt classes, raw boxes, scores, classes, tiled."""
+    out = []
+    for p in preds:
+        m = p.scores >= CONF
+        out.append((p.gt_boxes, p.gt_classes, p.boxes[m], p.scores[m], p.classes[m], ~np.isnan(p.windows[m, 0])))
+    return out
+
+
+def choose(val: dict[int, list]) -> dict:
+    """The tile imgsz and box rule on val: the most recall among rules at <= MAX_DUPLICATES duplicates
+    per object (ties: fewer corrections), kept over INCUMBENT only beyond its paired bootstrap interval."""
+    cands = [(sz, r) for sz, rows in val.items() for r in rows
+             if r.kind == "rule" and r.figures()["duplicates_per_object"] <= MAX_DUPLICATES]
+    cands.sort(key=lambda c: (-c[1].figures()["recall"], c[1].figures()["corrections_per_frame"]))
+    top_sz, top = cands[0]
+    inc = next(r for sz, r in cands if (sz, r.method) == (INCUMBENT[0], rule_name(INCUMBENT[1])))
+    gain = paired_bootstrap(top, inc, "recall")
+    keep_top = (top_sz, top.method) == (INCUMBENT[0], inc.method) or gain[0] > 0
+    sz, row = (top_sz, top) if keep_top else (INCUMBENT[0], inc)
+    return {"top_on_val": {"tile_imgsz": top_sz, "method": top.method, **top.figures(),
+                           "recall_gain_over_incumbent": top.figures()["recall"] - inc.figures()["recall"],
+                           "gain_interval": gain},
+            "chosen": {"tile_imgsz": sz, "method": row.method, **row.figures()},
+            "why": "the top of val" if keep_top else "the incumbent: the top's gain on val is within its interval"}
+
+
+def intervals(rows) -> dict:
+    return {r.method: {f: bootstrap(r, f) for f in ("recall", "corrections_per_frame")} for r in rows}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--work", type=Path, default=Path("/tmp/harvest-peers"))
@@ -102,6 +148,42 @@ def main(argv=None) -> int:
     data = {(part, s): recorded(a.work, part, s) for s in TILE_IMGSZ for part in HELDOUT_PARTS}
     if a.record_only:
         return 0
+    taxonomy = load_taxonomy()
+    peers, missing = available_peers()
+    for package, why in missing.items():
+        print(f"peer missing: {package}: {why}", file=sys.stderr)
+    rows = {key: method_study(study_frames(preds), threshold=THRESHOLD, protected=taxonomy.protected_ids,
+                              peers=peers)[0] for key, preds in data.items()}
+    choice = choose({sz: rows[("val", sz)] for sz in TILE_IMGSZ})
+    sz = choice["chosen"]["tile_imgsz"]
+    test = rows[("test", sz)]
+    chosen = next(r for r in test if r.method == choice["chosen"]["method"])
+    best_peer = max((r for r in test if r.kind == "peer" and r.figures()["duplicates_per_object"] <= MAX_DUPLICATES),
+                    key=lambda r: r.figures()["recall"], default=None)
+    fewest_peer = min((r for r in test if r.kind == "peer"), key=lambda r: r.figures()["corrections_per_frame"],
+                      default=None)
+    versus = {}
+    if best_peer is not None:
+        versus["recall_minus_best_peer"] = {"peer": best_peer.method,
+                                            "interval": paired_bootstrap(chosen, best_peer, "recall")}
+    if fewest_peer is not None:
+        versus["corrections_minus_fewest_peer"] = {"peer": fewest_peer.method, "interval": paired_bootstrap(
+            chosen, fewest_peer, "corrections_per_frame")}
+    result = {"model": str(MODEL.relative_to(ROOT)), "conf": CONF, "threshold": THRESHOLD,
+              "parts": {part: {"frames": len(data[(part, sz)]), "objects": rows[(part, sz)][0].total("objects")}
+                        for part in HELDOUT_PARTS},
+              "peers_missing": missing, "choice_on_val": choice, "test_vs_peers": versus,
+              "tables": {f"{part}-tiles{s_}": [r.as_dict() for r in rows[(part, s_)]] for part, s_ in rows},
+              "test_intervals": intervals(test)}
+    for part, s_ in rows:
+        print(f"\n### {part}, tiles at imgsz {s_} ({len(data[(part, s_)])} frames, "
+              f"{rows[(part, s_)][0].total('objects')} objects)\n")
+        print("\n".join(markdown_table(rows[(part, s_)], intervals(rows[(part, s_)]) if (part, s_) == ("test", sz)
+                                        else None)))
+    print(f"\nchosen on val: {json.dumps(choice)}\non test: {json.dumps(versus)}")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"written {a.out}")
     return 0
 
 

@@ -101,7 +101,7 @@ def test_a_seam_object_is_one_box_and_a_swimmer_inside_a_boat_survives(realdata,
         by_class = {d.class_name: d for d in merged}
         assert sorted(by_class) == ["boat", "swimmer"] and len(merged) == 2, rule  # one box each, every rule
         np.testing.assert_allclose(by_class["swimmer"].box, swimmer, atol=1e-6, err_msg=rule)
-        if rule in ("best", "fuse", "enclose", "tiles"):  # the seam halves joined the whole box
+        if rule in ("best", "fuse", "enclose", "tiles", "medoid", "tiles-small"):  # the halves joined the whole box
             assert by_class["boat"].box == tuple(map(float, boat)), rule
         else:  # weighted averages the halves with the whole (docs/real-data.md): smaller, still the boat
             iou = iou_matrix(np.array([by_class["boat"].box]), np.array([boat], float))[0, 0]

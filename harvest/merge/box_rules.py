@@ -25,6 +25,15 @@ only the final box differs:
   an enclosing box and pull a mean off (the bundled model on held-out frames: tiles alone, enclosing
   keeps 94 % of what they found; the full frame alone, ``weighted`` 95 %; both, ``weighted`` 86 %,
   ``tiles`` 92 %). Without pass information (untiled) it is ``weighted``.
+* ``medoid``: the member the others agree on most, its own box: per member, the sum over the cluster
+  of score x IoU with it; the largest wins. Where the best-scoring member is an outlier (a box around
+  two swimmers, a part) the copies outvote it; where they are copies of one object it is near ``best``.
+* ``tiles-small``: ``tiles`` where the tile pass found the object and its box is small (side under
+  ``SMALL_SIDE`` px: the full frame sees it at a third of the scale), else ``medoid``: a large object
+  the full frame sees well is not enlarged by the tiles' seam fragments and shifted copies.
+
+The two last rules come from issue 23's directions; on the held-out validation half (bench/merge_peers.py)
+neither beat ``tiles`` beyond its bootstrap interval, so the bundled model's card keeps ``tiles``.
 
 Every rule is vectorised over all clusters at once (no loop over boxes or clusters).
 """
@@ -35,7 +44,7 @@ import numpy as np
 
 from harvest.geometry import area, paired_intersection, paired_overlap
 
-BOX_RULES = ("enclose", "best", "weighted", "anchored", "fuse", "tiles")
+BOX_RULES = ("enclose", "best", "weighted", "anchored", "fuse", "tiles", "medoid", "tiles-small")
 DEFAULT_BOX_RULE = "weighted"
 """What record (for a model whose card names no rule of its own), merge, demo and evaluate use
 unless told otherwise. Measured with ``harvest evaluate``
@@ -59,6 +68,8 @@ NESTED_IOS, SAME_IOU = 0.95, 0.8
 (IoU < 0.8) is nested: a part or a whole, never a copy (a tile seam's half has IoU 0.5 with its whole)."""
 CONTAINS = 0.8
 """A member covering at least this share of the fused copies' box holds it (the copies were a part)."""
+SMALL_SIDE = 64.0
+"""``tiles-small``: a tile-pass box whose side (square root of its area) is under this is a small object."""
 
 
 def check_box_rule(rule: str) -> str:
@@ -109,6 +120,13 @@ def cluster_boxes(rule: str, boxes: np.ndarray, scores: np.ndarray, classes: np.
             return mean
         tile_box = _enclosing(boxes, np.asarray(tiled, dtype=bool), owner, k)
         return np.where(np.isnan(tile_box[:, :1]), mean, tile_box)
+    if rule in ("medoid", "tiles-small"):
+        med = boxes[medoids(boxes, scores, owner, k)]
+        if rule == "medoid" or tiled is None:
+            return med
+        tile_box = _enclosing(boxes, np.asarray(tiled, dtype=bool), owner, k)
+        small = np.sqrt(np.maximum(area(np.nan_to_num(tile_box)), 0.0)) < SMALL_SIDE
+        return np.where((small & ~np.isnan(tile_box[:, 0]))[:, None], tile_box, med)
     best = best_members(owner, scores, classes, k)
     if rule == "best":
         return boxes[best].copy()
@@ -126,3 +144,35 @@ def cluster_boxes(rule: str, boxes: np.ndarray, scores: np.ndarray, classes: np.
              & (paired_intersection(boxes, core_of) >= CONTAINS * np.maximum(area(core_of), 1e-12)))
     held = _enclosing(boxes, holds, owner, k)  # NaN where no member holds the core: fmin/fmax keep the core
     return np.column_stack([np.fmin(core[:, :2], held[:, :2]), np.fmax(core[:, 2:], held[:, 2:])])
+
+
+def within_pairs(owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every ordered pair (i, j) of input boxes in one cluster, i == j included (sum of sizes squared)."""
+    order = np.argsort(owner, kind="stable")
+    sizes = np.bincount(owner)
+    starts = np.cumsum(sizes) - sizes
+    size_of = sizes[owner[order]]  # per sorted box, its cluster's size
+    i = np.repeat(order, size_of)
+    first = np.repeat(starts[owner[order]], size_of)
+    k = np.arange(len(i)) - np.repeat(np.cumsum(size_of) - size_of, size_of)
+    return i, order[first + k]
+
+
+def medoids(boxes: np.ndarray, scores: np.ndarray, owner: np.ndarray, k: int,
+            candidates: np.ndarray | None = None) -> np.ndarray:
+    """Per cluster, the member the others agree on most: the largest sum over the members of score x
+    IoU with it (its own score included). ``candidates``: only these may be the medoid (every member
+    still votes); a cluster with no candidate falls back to all members. Ties: the better score."""
+    i, j = within_pairs(owner)
+    support = np.bincount(i, weights=np.maximum(scores[j], 1e-12) * paired_overlap(boxes[i], boxes[j], "iou"),
+                          minlength=len(boxes))
+    support = support + 1e-9 * scores  # ties: the better-scoring member
+    if candidates is not None:
+        has = np.bincount(owner, weights=candidates.astype(np.float64), minlength=k) > 0
+        allowed = candidates | ~has[owner]
+        support = np.where(allowed, support, -np.inf)
+    order = np.lexsort((-support, owner))
+    starts = np.flatnonzero(np.r_[True, owner[order][1:] != owner[order][:-1]])
+    out = np.empty(k, dtype=np.int64)
+    out[owner[order][starts]] = order[starts]
+    return out
