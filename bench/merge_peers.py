@@ -41,7 +41,9 @@ import numpy as np  # noqa: E402
 from harvest import children  # noqa: E402
 from harvest.classes import load_taxonomy  # noqa: E402
 from harvest.evaluate.method_study import (  # noqa: E402
+    MAX_DUPLICATES,
     bootstrap,
+    choose,
     markdown_table,
     method_study,
     paired_bootstrap,
@@ -61,11 +63,11 @@ from harvest.model.sds_split import (  # noqa: E402
 
 MODEL = ROOT / "models" / "harvest-sds.pt"
 TILE_IMGSZ = (320, 640)
-CONF, THRESHOLD, MAX_DUPLICATES = 0.1, 0.8, 0.05
+CONF, THRESHOLD = 0.1, 0.8
 INCUMBENT = (320, "tiles")
 """The bundled model's card before this study: tiles at imgsz 320, the ``tiles`` box. A choice on val
 replaces it only when its recall gain over it has a paired bootstrap interval above 0 (the val part
-is 23 frames: one object is 0.011 of recall)."""
+is 23 frames: one object is 0.011 of recall; harvest.evaluate.method_study.choose)."""
 
 
 def ingest_parts(work: Path, split_seed: int) -> dict[str, list[str]]:
@@ -115,24 +117,6 @@ def study_frames(preds) -> list[tuple]:
     return out
 
 
-def choose(val: dict[int, list]) -> dict:
-    """The tile imgsz and box rule on val: the most recall among rules at <= MAX_DUPLICATES duplicates
-    per object (ties: fewer corrections), kept over INCUMBENT only beyond its paired bootstrap interval."""
-    cands = [(sz, r) for sz, rows in val.items() for r in rows
-             if r.kind == "rule" and r.figures()["duplicates_per_object"] <= MAX_DUPLICATES]
-    cands.sort(key=lambda c: (-c[1].figures()["recall"], c[1].figures()["corrections_per_frame"]))
-    top_sz, top = cands[0]
-    inc = next(r for sz, r in cands if (sz, r.method) == (INCUMBENT[0], rule_name(INCUMBENT[1])))
-    gain = paired_bootstrap(top, inc, "recall")
-    keep_top = (top_sz, top.method) == (INCUMBENT[0], inc.method) or gain[0] > 0
-    sz, row = (top_sz, top) if keep_top else (INCUMBENT[0], inc)
-    return {"top_on_val": {"tile_imgsz": top_sz, "method": top.method, **top.figures(),
-                           "recall_gain_over_incumbent": top.figures()["recall"] - inc.figures()["recall"],
-                           "gain_interval": gain},
-            "chosen": {"tile_imgsz": sz, "method": row.method, **row.figures()},
-            "why": "the top of val" if keep_top else "the incumbent: the top's gain on val is within its interval"}
-
-
 def intervals(rows) -> dict:
     return {r.method: {f: bootstrap(r, f) for f in ("recall", "corrections_per_frame")} for r in rows}
 
@@ -154,10 +138,14 @@ def main(argv=None) -> int:
         print(f"peer missing: {package}: {why}", file=sys.stderr)
     rows = {key: method_study(study_frames(preds), threshold=THRESHOLD, protected=taxonomy.protected_ids,
                               peers=peers)[0] for key, preds in data.items()}
-    choice = choose({sz: rows[("val", sz)] for sz in TILE_IMGSZ})
-    sz = choice["chosen"]["tile_imgsz"]
+    picked = choose([((sz, r.method), r) for sz in TILE_IMGSZ for r in rows[("val", sz)] if r.kind == "rule"],
+                    prior=(INCUMBENT[0], rule_name(INCUMBENT[1])))
+    sz, method = picked["chosen"]
+    val_rows = {(s_, r.method): r for s_ in TILE_IMGSZ for r in rows[("val", s_)]}
+    choice = {**picked, "chosen_on_val": val_rows[picked["chosen"]].figures(),
+              "top_on_val": val_rows[picked["top"]].figures()}
     test = rows[("test", sz)]
-    chosen = next(r for r in test if r.method == choice["chosen"]["method"])
+    chosen = next(r for r in test if r.method == method)
     best_peer = max((r for r in test if r.kind == "peer" and r.figures()["duplicates_per_object"] <= MAX_DUPLICATES),
                     key=lambda r: r.figures()["recall"], default=None)
     fewest_peer = min((r for r in test if r.kind == "peer"), key=lambda r: r.figures()["corrections_per_frame"],

@@ -59,8 +59,15 @@ class MethodRow:
                 "boxes_per_frame": f["boxes"].sum() / n, "corrections_per_frame": f["corrections"].sum() / n}
 
     def as_dict(self) -> dict:
+        """The row for report.json, per-frame counts included (a bootstrap needs them)."""
         return {"method": self.method, "kind": self.kind, "frames": self.frames, "objects": self.total("objects"),
-                "found": self.total("found"), **self.figures()}
+                "found": self.total("found"), **self.figures(),
+                "per_frame": {k: v.tolist() for k, v in self.per_frame.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MethodRow:
+        """A row of report.json back (``make model-sds`` bootstraps the card's figures from it)."""
+        return cls(d["method"], d["kind"], {k: np.asarray(d["per_frame"][k], dtype=np.int64) for k in FIELDS})
 
 
 def _score(kept_boxes, kept_classes, gt, gt_classes) -> tuple[int, int, int, int, int]:
@@ -141,3 +148,30 @@ def markdown_table(rows: list[MethodRow], intervals: dict | None = None) -> list
         out.append(f"| {r.method} | {cell(r, 'recall', '.3f')} | {cell(r, 'duplicates_per_object', '.3f')} "
                    f"| {cell(r, 'boxes_per_frame', '.1f')} | {cell(r, 'corrections_per_frame', '.2f')} |")
     return out
+
+
+MAX_DUPLICATES = 0.05
+"""A method with more duplicates per object than this is not a candidate (issue 23's bar)."""
+
+
+def choose(candidates: list[tuple[object, MethodRow]], prior) -> dict:
+    """The choice on a validation part among ``candidates`` ((key, row) pairs, rows of the same frames):
+    the most recall among rows at <= MAX_DUPLICATES duplicates per object (ties: fewer corrections).
+    It replaces ``prior`` (the key chosen before; it must be a candidate) only when its recall gain over
+    it has a paired bootstrap interval above 0: a validation part of tens of frames cannot tell a few
+    objects from noise. Returns ``{"chosen", "top", "gain", "gain_interval", "why"}``."""
+    ok = [(k, r) for k, r in candidates if r.figures()["duplicates_per_object"] <= MAX_DUPLICATES]
+    if not ok:
+        raise ValueError(f"no candidate at <= {MAX_DUPLICATES} duplicates per object")
+    ok.sort(key=lambda c: (-c[1].figures()["recall"], c[1].figures()["corrections_per_frame"]))
+    top_key, top = ok[0]
+    prior_row = dict(candidates).get(prior)
+    if prior_row is None or prior_row.figures()["duplicates_per_object"] > MAX_DUPLICATES:
+        return {"chosen": top_key, "top": top_key, "gain": None, "gain_interval": None,
+                "why": "the top of the validation part (the prior is no candidate)"}
+    gain = top.figures()["recall"] - prior_row.figures()["recall"]
+    interval = paired_bootstrap(top, prior_row, "recall")
+    beyond = top_key == prior or interval[0] > 0
+    return {"chosen": top_key if beyond else prior, "top": top_key, "gain": gain, "gain_interval": interval,
+            "why": "the top of the validation part" if beyond else
+                   "the prior: the top's recall gain on the validation part is within its bootstrap interval"}
