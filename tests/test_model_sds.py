@@ -23,9 +23,14 @@ def test_the_card_names_its_source_licence_classes_recipe_and_checksum():
 
     card = json.loads(SDS_WEIGHTS.with_suffix(".json").read_text())
     assert card["sha256"] == file_sha256(SDS_WEIGHTS)
-    assert card["recording"] == {"tile": 640, "tile_imgsz": 320, "merge_box": card["comparison"]["tiles-320"]["box_rule"]}
-    lost = card["comparison"]["tiles-320"]["lost_by_rule"]  # the card's rule is the one that lost the fewest
-    assert lost[card["recording"]["merge_box"]]["lost"] == min(v["lost"] for v in lost.values())
+    chosen = card["selection"]["chosen"]  # chosen on the held-out part's val half (harvest.model.sds)
+    assert card["selection"]["on"] == "val"
+    assert card["recording"] == {"tile": 640, "tile_imgsz": int(chosen["variant"].rsplit("-", 1)[1]),
+                                 "merge_box": chosen["box_rule"]}
+    test = card["test"]  # reported on the test half, with its bootstrap interval
+    lo, hi = test["intervals"]["recall"]
+    assert lo <= test["recall"] <= hi and test["methods"][f"harvest `{chosen['box_rule']}`"]["recall"] == test["recall"]
+    assert test["duplicates_per_object"] <= 0.05
     text = SDS_WEIGHTS.with_suffix(".md").read_text()
     for words in ("SeaDronesSee", "Varga", "WACV 2022", "No licence from the authors", "research use",
                   "boat (includes jetski)", "buoy (includes life-saving appliances)", card["sha256"]):

@@ -3,21 +3,24 @@
 ``make model-sds`` runs, in a scratch workspace (seed 0 throughout):
 
 1. split the shared SeaDronesSee frames by group with ``harvest.model.sds_split`` (the split ``make loop``
-   uses): the seed and new-mission parts (109 frames, 706 objects) are the training pool, the held-out
-   part (51 frames, 250 objects) is never trained on;
-2. ``harvest ingest`` both with their labels (jetski -> boat, life_saving_appliances -> buoy);
+   uses): the seed and new-mission parts (109 frames, 706 objects) are the training pool; the held-out
+   part (51 frames, 250 objects, never trained on) is cut again by group into a validation half (23
+   frames) and a test half (28 frames), ``heldout_parts``: a three-way grouped split;
+2. ``harvest ingest`` the three with their labels (jetski -> boat, life_saving_appliances -> buoy);
 3. ``harvest export`` the pool with a grouped train/val split (Ultralytics' val, which picks the best
    epoch) -- once as 640-px tiles (``--tile 640``) and once as whole frames;
 4. ``harvest train`` each recipe from the demo weights;
-5. ``harvest evaluate`` each model on the held-out part, recording as its card will say (tiled or
-   whole); per recipe, the merged-box rule that loses the fewest found objects there (the evaluation's
-   geometry study; ties go to the default rule) is its card's ``recording.merge_box``, which
-   ``harvest record`` uses unless ``--merge-box`` is given; keep the recipe that finds more objects at
-   conf 0.1 after the merge with its rule.
+5. **choose on the validation half**: ``harvest evaluate`` each model there, a tiled one at each tile
+   imgsz of ``TILE_IMGSZ``; among every (recipe, tile imgsz, ``--merge-box`` rule) at <= 0.05
+   duplicates per object, the most recall at IoU 0.5 (ties: fewer simulated-operator corrections),
+   which replaces the earlier study's choice (``PRIOR_RULE``) only when its paired bootstrap interval
+   over frames lies above it (``harvest.evaluate.method_study.choose``);
+6. **report on the test half**, which no choice saw: ``harvest evaluate`` of the chosen model, tiles and
+   rule, every rule and peer beside it, with a 95 % bootstrap interval over frames. The card's
+   ``recording`` (tiles, tile imgsz, ``merge_box``) is what ``harvest record`` uses unless told.
 
-The rule is chosen on the frames it is then measured on: one pick among the rules of
-``harvest.merge.box_rules``, a small optimism the card states. ``--evaluate-only`` redoes steps 5 on the
-weights a previous run left in ``--work`` (after a change to the merge, say) without training again.
+``--evaluate-only`` redoes steps 5 and 6 on the weights a previous run left in ``--work`` (after a change
+to the merge, say) without training again.
 
 The weights, their JSON card (written by ``harvest train``) and a Markdown card naming the data's
 source and licence land in ``models/``. With the default 20 epochs it took 32 minutes on 2 CPU
@@ -34,8 +37,17 @@ import time
 from pathlib import Path
 
 from harvest import children
-from harvest.merge.box_rules import BOX_RULES, DEFAULT_BOX_RULE
-from harvest.model.sds_split import COCO, SDS, frame_groups, part_names, split_parts, write_part
+from harvest.evaluate.method_study import MethodRow, bootstrap, choose, rule_name
+from harvest.merge.box_rules import DEFAULT_BOX_RULE
+from harvest.model.sds_split import (
+    COCO,
+    SDS,
+    frame_groups,
+    heldout_parts,
+    part_names,
+    split_parts,
+    write_part,
+)
 from harvest.resources import SOURCE_ROOT
 
 NAMES = "swimmer,boat,jetski,life_saving_appliances,buoy"
@@ -56,11 +68,44 @@ def harvest(*args) -> str:
     return out.stdout
 
 
-def fewest_lost_rule(geometry: dict[str, dict]) -> str:
-    """The rule of the geometry study (``size`` "all" rows by rule) that loses the fewest found
-    objects; ties: the default rule, then the order of BOX_RULES."""
-    order = [DEFAULT_BOX_RULE, *(r for r in BOX_RULES if r != DEFAULT_BOX_RULE)]
-    return min((r for r in order if r in geometry), key=lambda r: geometry[r]["lost"])  # min keeps the first
+FIGURES = ("recall", "duplicates_per_object", "boxes_per_frame", "corrections_per_frame")
+TILE_IMGSZ = (320, 640)
+"""The tile imgsz a tiled recipe is evaluated at on the validation half (the card's ``tile_imgsz``)."""
+PRIOR_RULE = {"tiles-320": "tiles"}
+"""The rule the earlier study chose per recipe: a choice on val replaces it only beyond its interval."""
+
+
+def variants(recipe: dict) -> list[tuple[str, list[str]]]:
+    """(name, ``harvest evaluate`` arguments) per way the recipe may record: each tile imgsz if tiled."""
+    if recipe["recording"].get("tile"):
+        tile = str(recipe["recording"]["tile"])
+        return [(f"tiles-{tile}-at-{sz}", ["--tile", tile, "--tile-imgsz", str(sz)]) for sz in TILE_IMGSZ]
+    return [("full-640", list(recipe["infer"]))]
+
+
+def variant_recording(variant: str) -> dict:
+    return {"tile_imgsz": int(variant.rsplit("-", 1)[1])} if variant.startswith("tiles-") else {}
+
+
+def earlier_note(earlier: dict | None) -> str:
+    """The card's line on how the training run chose its recipe (before issue 23: on the whole held-out
+    part, both halves), from its comparison by recipe."""
+    if not earlier:
+        return ""
+    old = {k: v for k, v in earlier.items() if isinstance(v, dict) and "recall_after_merge" in v}
+    if not old:
+        return ""
+    parts = ", ".join(f"{k} {v['recall_after_merge']:.3f}" for k, v in old.items())
+    return (f"\n- **The recipe** was chosen by the run that trained these weights, on the whole held-out part "
+            f"(both halves, the test half included): recall after the merge {parts}.")
+
+
+def evaluate(weights: Path, ws: Path, mission: str, out: Path, infer: list[str], box: str | None = None):
+    """``harvest evaluate`` of one model on one mission; its report's model entry and the report."""
+    harvest("evaluate", "--model", weights, "--mission", mission, "--workspace", ws, "--imgsz", "640",
+            "--out", out, "--quiet", *infer, *(["--merge-box", box] if box else []))
+    report = json.loads((out / "report.json").read_text())
+    return report["models"][str(weights)], report
 
 
 def main(argv=None) -> int:
@@ -85,26 +130,30 @@ def main(argv=None) -> int:
                   file=sys.stderr)
     if a.evaluate_only:
         missing = [n for n in a.recipes if not (a.work / "models" / f"{n}.pt").is_file()] + \
-            ([] if (ws / "missions" / "heldout").is_dir() else ["the heldout mission"])
+            [f"the {m} mission" for m in ("val", "test") if not (ws / "missions" / m).is_dir()]
         if missing:
             print(f"error: --evaluate-only: {a.work} lacks {', '.join(map(str, missing))} (run without it)",
                   file=sys.stderr)
             return 2
     else:
         shutil.rmtree(a.work, ignore_errors=True)
-        part_of = split_parts(frame_groups(COCO), seed=0)
+        groups = frame_groups(COCO)
+        part_of = split_parts(groups, seed=0)
+        halves = heldout_parts(part_of, groups)
         pool = write_part(part_names(part_of, "seed") + part_names(part_of, "new"), a.work / "pool")
-        held = write_part(part_names(part_of, "heldout"), a.work / "heldout")
-        for mission, folder in (("sds", pool), ("heldout", held)):
+        val = write_part(part_names(halves, "val"), a.work / "val")
+        test = write_part(part_names(halves, "test"), a.work / "test")
+        for mission, folder in (("sds", pool), ("val", val), ("test", test)):
             harvest("ingest", folder, "--mission", mission, "--workspace", ws, "--quiet", "--names", NAMES,
                     "--class-map", CLASS_MAP)
-    results = {}
+    results, candidates, rows_of = {}, [], {}
     for name in a.recipes:
         r = RECIPES[name]
         epochs = a.epochs
-        if a.evaluate_only:
-            minutes = (previous.get(name) or {}).get("minutes", "-")
-            epochs = (previous.get(name) or {}).get("epochs", "-")
+        if a.evaluate_only:  # the card's comparison: by recipe (before issue 23) or by variant (its "recipe")
+            before = previous.get(name) or next((v for v in previous.values()
+                                                 if isinstance(v, dict) and v.get("recipe") == name), {})
+            minutes, epochs = before.get("minutes", "-"), before.get("epochs", "-")
         else:
             export = a.work / f"export-{name}"
             harvest("export", "--mission", "sds", "--workspace", ws, "--out", export, "--val", "0.2", "--seed", "0",
@@ -114,38 +163,59 @@ def main(argv=None) -> int:
                     "--imgsz", r["imgsz"], "--seed", "0", "--out-dir", a.work / "models", "--name", name, "--quiet")
             minutes = round((time.perf_counter() - t0) / 60, 1)
         weights = a.work / "models" / f"{name}.pt"
-        harvest("evaluate", "--model", weights, "--mission", "heldout", "--workspace", ws, "--imgsz", "640",
-                "--out", a.work / f"eval-{name}", "--quiet", *r["infer"])
-        report = json.loads((a.work / f"eval-{name}" / "report.json").read_text())
-        m = report["models"][str(weights)]
-        geometry = {g["rule"]: g for g in m["merge_geometry"] if g["size"] == "all"}
-        rule = fewest_lost_rule(geometry)
-        kept = geometry[rule]
-        results[name] = {"minutes": minutes, "frames": report["frames"], "objects": report["objects"],
-                         "map50": m["map50"], "recall_class_aware": m["recall"],
-                         "found_before_merge": kept["found_before"], "found_after_merge": kept["found_after"],
-                         "recall_after_merge": kept["found_after"] / max(1, report["objects"]),
-                         "duplicates_per_object": kept["duplicates_per_object"],
-                         "lost_by_rule": {rule: {k: g.get(k) for k in ("lost", "lost_joined", "lost_geometry")}
-                                          for rule, g in geometry.items()},
-                         "box_rule": rule, "infer": r["infer"], "imgsz": r["imgsz"],
-                         "epochs": epochs}
-        print(f"{name}: {json.dumps(results[name])}", flush=True)
-    best = max(results, key=lambda k: (results[k]["recall_after_merge"], results[k]["map50"]))
+        for variant, infer in variants(r):
+            m, report = evaluate(weights, ws, "val", a.work / f"eval-val-{variant}", infer)
+            for row in m["methods"]:
+                if row["kind"] == "rule":
+                    key = (name, variant, row["method"])
+                    rows_of[key] = MethodRow.from_dict(row)
+                    candidates.append((key, rows_of[key]))
+            geometry = {g["rule"]: g for g in m["merge_geometry"] if g["size"] == "all"}
+            results[variant] = {"recipe": name, "minutes": minutes, "epochs": epochs, "infer": infer,
+                                "imgsz": r["imgsz"], "val_frames": report["frames"], "val_objects": report["objects"],
+                                "val_map50": m["map50"],
+                                "val_by_rule": {row["method"]: {k: row[k] for k in FIGURES} for row in m["methods"]},
+                                "lost_by_rule": {rule: {k: g.get(k) for k in ("lost", "lost_joined", "lost_geometry")}
+                                                 for rule, g in geometry.items()}}
+            print(f"{variant} on val: {json.dumps(results[variant]['val_by_rule'])}", flush=True)
+    first_recipe = a.recipes[0]
+    prior = (first_recipe, next(v for v, _ in variants(RECIPES[first_recipe])),
+             rule_name(PRIOR_RULE.get(first_recipe, DEFAULT_BOX_RULE)))
+    picked = choose(candidates, prior)
+    best_recipe, best_variant, best_method = picked["chosen"]
+    rule = best_method.split("`")[1]
+    m, report = evaluate(a.work / "models" / f"{best_recipe}.pt", ws, "test", a.work / "eval-test",
+                         results[best_variant]["infer"], box=rule)
+    test_rows = [MethodRow.from_dict(row) for row in m["methods"]]
+    chosen_row = next(t for t in test_rows if t.method == best_method)
+    test = {"frames": report["frames"], "objects": report["objects"], "map50": m["map50"],
+            "recall_class_aware": m["recall"], **chosen_row.figures(),
+            "intervals": {f: bootstrap(chosen_row, f) for f in ("recall", "corrections_per_frame")},
+            "methods": {t.method: t.figures() for t in test_rows}, "peers_missing": report.get("peers_missing")}
+    recipes_seen = "the recipe, " if len(a.recipes) > 1 else ""
+    selection = {"on": "val", "chosen": {"recipe": best_recipe, "variant": best_variant, "box_rule": rule},
+                 "chosen_here": f"{recipes_seen}the tile imgsz and the merged box",
+                 "top_on_val": list(picked["top"]), "gain": picked["gain"], "gain_interval": picked["gain_interval"],
+                 "why": picked["why"]}
+    print(f"chosen on val: {json.dumps(selection)}\non test: {json.dumps({k: test[k] for k in FIGURES})}", flush=True)
+    best = best_recipe
     a.out.parent.mkdir(parents=True, exist_ok=True)
     for ext in (".pt", ".json"):
         shutil.copy(a.work / "models" / f"{best}{ext}", a.out.with_suffix(ext))
     card = json.loads(a.out.with_suffix(".json").read_text())
-    recording = {**RECIPES[best]["recording"], "merge_box": results[best]["box_rule"]}
+    earlier = card.get("training_run_comparison") or (card.get("comparison") if a.evaluate_only else None)
+    if earlier:  # --evaluate-only keeps what the training run measured (its recipe choice among them)
+        card["training_run_comparison"] = earlier
+    recording = {**RECIPES[best]["recording"], **variant_recording(best_variant), "merge_box": rule}
     card.update({"weights": a.out.name, "base_model": "models/harvest-demo.pt", "recipe": best, "recording": recording,
-                 "comparison": results,
+                 "comparison": results, "selection": selection, "test": test,
                  "data": "SeaDronesSee ODv2 (Varga et al., WACV 2022), the 160 validation frames in ../shared/realdata"})
     a.out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
-    rows = "\n".join(f"| {k} | {v['minutes']} | {v['objects']} | {v['map50']:.3f} | {v['found_before_merge']} | "
-                     f"`{v['box_rule']}` | {v['found_after_merge']} ({v['recall_after_merge']:.3f}) | "
-                     f"{v['lost_by_rule'].get(DEFAULT_BOX_RULE, {}).get('lost')} | {v['duplicates_per_object']:.3f} |"
-                     for k, v in results.items())
-    first = next(iter(results.values()))
+    rows = "\n".join(f"| {t.method} | {t.figures()['recall']:.3f} | {t.figures()['duplicates_per_object']:.3f} | "
+                     f"{t.figures()['boxes_per_frame']:.1f} | {t.figures()['corrections_per_frame']:.2f} |"
+                     for t in test_rows)
+    lo, hi = test["intervals"]["recall"]
+    infer = " ".join(results[best_variant]["infer"])
     a.out.with_suffix(".md").write_text(f"""# {a.out.name}: a model for real drone footage
 
 - **Data**: SeaDronesSee Object Detection v2 (Varga, Kiefer, Messmer, Zell, "SeaDronesSee: A Maritime
@@ -155,23 +225,25 @@ def main(argv=None) -> int:
   other classes (ship, drowning_person, garbage) have no training data here.
 - **Recipe** (`make model-sds`, seed 0): the frames split by group (`harvest.model.sds_split`, the split of
   `make loop`); the seed and new-mission parts are ingested, `harvest export` cuts them (a grouped
-  train/val split, val 0.2), and `harvest train` fine-tunes `models/harvest-demo.pt` for {results[best]['epochs']} epochs.
-  Kept: **{best}**, the recipe that finds more held-out objects after the merge.
+  train/val split, val 0.2), and `harvest train` fine-tunes `models/harvest-demo.pt` for {results[best_variant]['epochs']} epochs.
+- **Chosen on the validation half** of the held-out part ({results[best_variant]['val_frames']} frames, never
+  trained on): {selection['chosen_here']}: **{best_variant}** with `{rule}` ({selection['why']}).{
+  "" if recipes_seen else " The recipe was not chosen here: only it was evaluated (--recipes)."}{earlier_note(earlier)}
 - **Record with**: `harvest record FRAMES --model models/{a.out.name}`: the card's `recording` says how
-  (`{' '.join(RECIPES[best]['infer'])} --merge-box {results[best]['box_rule']}`).
+  (`{infer} --merge-box {rule}`).
 - **sha256**: `{card['sha256']}`
 
-Held-out: the split's held-out part ({first['frames']} frames, never trained on), evaluated by
-`harvest evaluate` at conf 0.1, recorded as the recipe records, merged at IoS 0.8 with the box rule
-that loses the fewest found objects there (chosen on these frames: one pick among
-{len(BOX_RULES)} rules, so slightly optimistic). An object is found when a box overlaps it at IoU >= 0.5,
-whatever its class.
+Test: the held-out part's other half ({test['frames']} frames, {test['objects']} objects), which {
+"no choice saw" if not earlier else "neither the tile imgsz nor the box choice saw (the recipe's did, above)"}, by `harvest evaluate` at conf 0.1, merged at IoS 0.8. An object is found when a box overlaps it at
+IoU >= 0.5, whatever its class. Recall after the merge **{test['recall']:.3f}** (95 % bootstrap interval over
+frames {lo:.3f}-{hi:.3f}), {test['duplicates_per_object']:.3f} duplicates per object; mAP50 {test['map50']:.3f}.
+Every rule and peer on the same raw boxes:
 
-| recipe | train minutes | objects | mAP50 (`{DEFAULT_BOX_RULE}` box) | found before the merge | merged box | found after (recall) | lost with `{DEFAULT_BOX_RULE}` | duplicates per object |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| method | recall | duplicates per object | boxes per frame | operator corrections per frame |
+| --- | --- | --- | --- | --- |
 {rows}
 
-Limits: 160 frames are few, most come from one North Sea flight, and the held-out part is 51 frames.
+Limits: 160 frames are few, most come from one North Sea flight, and each held-out half is about 25 frames.
 """)
     print(f"kept {best}: {a.out}")
     return 0
