@@ -1,7 +1,8 @@
 """The simulated operator of ``make loop`` on the held-out frames, recorded with one model, per merged box.
 
-``make model-sds`` leaves a workspace with the ``heldout`` mission (the held-out part of
-``harvest.model.sds_split``, ingested with its labels). This records those frames with ``--model`` into a
+``make model-sds`` leaves a workspace with the ``val`` and ``test`` missions (the halves of the held-out
+part of ``harvest.model.sds_split``, ingested with their labels; ``--mission``, default ``test``). This
+records one's frames with ``--model`` into a
 copy of that mission (the labels stay ground truth, the model's boxes come beside them) and counts the
 corrections bench/loop_operator.py's operator makes per frame: with no merge, and with each box rule
 on the same clusters.
@@ -32,27 +33,28 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--workspace", type=Path, default=Path("/tmp/harvest-model-sds/ws"))
     p.add_argument("--model", type=Path, default=REAL_WEIGHTS)
+    p.add_argument("--mission", default="test", help="the held-out half: val or test (make model-sds ingests both)")
     a = p.parse_args(argv)
-    source = a.workspace / "missions" / "heldout"
+    source = a.workspace / "missions" / a.mission
     if not source.is_dir():
-        print(f"error: {source}: no heldout mission (run make model-sds first)", file=sys.stderr)
+        print(f"error: {source}: no {a.mission} mission (run make model-sds first)", file=sys.stderr)
         return 2
     taxonomy = load_taxonomy()
     with tempfile.TemporaryDirectory(prefix="harvest-operator-") as tmp:
         ws = Path(tmp) / "ws"
-        shutil.copytree(source, ws / "missions" / "heldout")
+        shutil.copytree(source, ws / "missions" / a.mission)
         frames = Path(tmp) / "frames"
         frames.mkdir()
         view = MissionStore.open(source).view()
         for f in view.frames():
             shutil.copy(source / f.original, frames / f"{f.frame_id}{Path(f.original).suffix}")
-        out = children.run([sys.executable, "-m", "harvest.cli", "record", str(frames), "--mission", "heldout",
+        out = children.run([sys.executable, "-m", "harvest.cli", "record", str(frames), "--mission", a.mission,
                             "--workspace", str(ws), "--quiet", "--model", str(a.model)])
         if out.returncode != 0:
             print(out.stderr, file=sys.stderr)
             return 1
         print(out.stdout.strip())
-        store = MissionStore.open(ws / "missions" / "heldout")
+        store = MissionStore.open(ws / "missions" / a.mission)
         truth = {f.frame_id: (b, c) for f, b, c in ground_truth(store, taxonomy)}
         totals = count_without_review(store, truth, taxonomy)
     print("| merged box | corrections a frame | accepted as they are | " + " | ".join(KINDS) + " |")
