@@ -24,7 +24,7 @@ help:
 	@echo "make demo   create .venv, install what the demo and the app need, run the merge demo on a generated scene"
 	@echo "make app    the review app (the same install as make demo)"
 	@echo "make test   install the test tools and edge exporters too, and run the whole test suite"
-	@echo "make bench  benchmarks: merge vs SAHI and supervision, recording per format, tiles, the app, the mission log (slow)"
+	@echo "make bench  benchmarks: merge vs SAHI and supervision, the merge against its peers on real frames, recording per format, tiles, the app, the mission log (slow)"
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"

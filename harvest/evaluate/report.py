@@ -12,7 +12,10 @@ The report (report.md, report.json, PNG plots) holds:
 * the merge study of the method: for conf in {0.05, 0.1, 0.25, 0.5} and merge threshold in
   {0.5 .. 0.95}, duplicates per object, recall, precision and objects lost, before and after
   merging, and the cut-off read from it: the threshold with the fewest duplicates that loses no
-  more than 1 % of the objects the raw predictions found.
+  more than 1 % of the objects the raw predictions found;
+* the merged box's geometry per rule and object size (harvest.evaluate.geometry_study), and every rule
+  beside the merge's peers on the same raw boxes at conf 0.1 (harvest.evaluate.method_study: recall,
+  duplicates, boxes and the simulated operator's corrections per frame); a peer not installed is named.
 """
 
 from __future__ import annotations
