@@ -99,9 +99,8 @@ def _wbf(class_agnostic: bool) -> PeerFn:
         out_b, out_s, out_l = fuse([np.clip(boxes / scale, 0, 1).tolist()], [scores.tolist()], [labels.tolist()],
                                    iou_thr=WBF_IOU, skip_box_thr=0.0)
         out_b = np.asarray(out_b, dtype=np.float64).reshape(-1, 4) * scale
-        if class_agnostic and len(out_b):  # the class of the best-scoring raw box that overlaps it most
-            m = iou_matrix(out_b, boxes)
-            best = np.argmax(m * (m >= m.max(axis=1, keepdims=True) - 1e-9) * scores[None, :], axis=1)
+        if class_agnostic and len(out_b):  # the class of the raw box that overlaps it most (ties: better score)
+            best = np.argmax(iou_matrix(out_b, boxes) + 1e-9 * scores[None, :], axis=1)
             out_c = classes[best].astype(np.int64)
         else:
             out_c = np.asarray(out_l, dtype=np.int64)
