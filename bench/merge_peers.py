@@ -161,7 +161,8 @@ def main(argv=None) -> int:
               "parts": {part: {"frames": len(data[(part, sz)]), "objects": rows[(part, sz)][0].total("objects")}
                         for part in HELDOUT_PARTS},
               "peers_missing": missing, "choice_on_val": choice, "test_vs_peers": versus,
-              "tables": {f"{part}-tiles{s_}": [r.as_dict() for r in rows[(part, s_)]] for part, s_ in rows},
+              "tables": {f"{part}-tiles{s_}": [{k: v for k, v in r.as_dict().items() if k != "per_frame"}
+                                               for r in rows[(part, s_)]] for part, s_ in rows},
               "test_intervals": intervals(test)}
     for part, s_ in rows:
         print(f"\n### {part}, tiles at imgsz {s_} ({len(data[(part, s_)])} frames, "
