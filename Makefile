@@ -24,7 +24,7 @@ help:
 	@echo "make demo   create .venv, install what the demo and the app need, run the merge demo on a generated scene"
 	@echo "make app    the review app (the same install as make demo)"
 	@echo "make test   install the test tools and edge exporters too, and run the whole test suite"
-	@echo "make bench  benchmarks: merge vs SAHI and supervision, recording per format, tiles, the app, the mission log (slow)"
+	@echo "make bench  benchmarks: merge vs SAHI and supervision, the merge against its peers on real frames, recording per format, tiles, the app, the mission log (slow)"
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"
@@ -72,14 +72,16 @@ lint: $(TEST_STAMP)
 	$(BIN)/ruff check harvest tests bench app
 
 # SAHI declares GUI opencv-python, which clashes with the headless OpenCV Ultralytics uses; its
-# merge code needs neither, so it goes in without its declared dependencies.
+# merge code needs neither, so it goes in without its declared dependencies. ensemble-boxes declares
+# numba (and pandas) for methods the study does not use: harvest.evaluate.peers loads its WBF module alone.
 $(BENCH_STAMP): $(TEST_STAMP)  # bench/record.py compares the edge formats
-	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11'
+	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11' 'ensemble-boxes>=1.0.9'
 	$(BIN)/python -m pip install -q 'supervision>=0.20' shapely fire click requests
 	touch $@
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python bench/merge.py
+	$(BIN)/python bench/merge_peers.py
 	$(BIN)/python bench/record.py
 	$(BIN)/python bench/record_cost.py
 	$(BIN)/python bench/reduced_decode.py
