@@ -15,7 +15,8 @@ SeaDronesSee frames, in one process, best of ``--repeat``:
   run decodes large frames reduced, harvest.media.decode_image ``at_least``).
 
 Target: recording (the merge and the mission log included) within +10 % of the baseline's time for
-every format. README "On the drone" prints the table this writes.
+every format. Frames/s are wall time, best of the repeats, interleaved; CPU ms a frame is this
+process's CPU time (every thread), which a busy machine moves far less than wall time. README "On the drone" prints the table this writes.
 
     make bench
     .venv/bin/python bench/record_cost.py --frames 40 --repeat 2
@@ -97,13 +98,14 @@ def sahi_sliced(model: Path, paths: list[Path], tile: int, tile_imgsz: int, over
     return run
 
 
-def best_of(repeat: int, fn) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
+def timed(fn) -> tuple[float, float, object]:
+    """(wall seconds, CPU seconds of this process, all its threads, result) of one call.
+
+    Both are kept: wall time is what the drone feels; CPU time is the work done, which another
+    process on the same cores (a shared bench machine) barely moves."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - w0, time.process_time() - c0, out
 
 
 def row(fmt: str, imgsz: int, tiles: dict | None, frames: Path, weights: Path, tmp: Path, batch: int,
@@ -126,46 +128,59 @@ def row(fmt: str, imgsz: int, tiles: dict | None, frames: Path, weights: Path, t
         for i in range(0, len(rgbs), batch):
             detector.predict(rgbs[i : i + batch])
 
-    runs = {"baseline": [], "alone": [], "onboard": [], "ground": []}
+    runs: dict[str, list] = {"baseline": [], "alone": [], "onboard": [], "ground": []}
     summaries = {}
     for k in range(repeat):
-        runs["baseline"].append(best_of(1, baseline))
-        runs["alone"].append(best_of(1, alone))
+        runs["baseline"].append(timed(baseline))
+        runs["alone"].append(timed(alone))
         for crops in ("onboard", "ground"):
             store = MissionStore.create(tmp / f"mission_{fmt}_{imgsz}_{bool(tiles)}_{crops}_{k}")
             options = replace(base_opts, crops=crops)
-            summary = Recorder(store, detector, taxonomy, options).run(iter_source(str(frames)))
+            runs[crops].append(timed(lambda: Recorder(store, detector, taxonomy, options).run(  # noqa: B023
+                iter_source(str(frames)))))
+            summary = runs[crops][-1][2]
             assert summary.frames == len(paths), summary.line()
-            runs[crops].append((summary.seconds, summary))
             summaries[crops] = summary
-    best = {name: min(t for t, _ in v) for name, v in runs.items()}
+    best = {name: min(w for w, _, _ in v) for name, v in runs.items()}
+    cpu = {name: min(c for _, c, _ in v) for name, v in runs.items()}
     n = len(paths)
     label = f"{tiles['tile']}-px tiles + whole" if tiles else "whole"
     out = {"format": fmt, "imgsz": imgsz, "frames_as": label, "frames": n,
            "baseline": "SAHI get_sliced_prediction" if tiles else "Ultralytics predict",
-           "baseline_boxes": runs["baseline"][0][1],
+           "baseline_boxes": runs["baseline"][0][2],
            **{f"{name}_fps": n / t for name, t in best.items()},
+           **{f"{name}_cpu_ms": 1000 * t / n for name, t in cpu.items()},
            "onboard_vs_baseline": best["onboard"] / best["baseline"] - 1,
            "ground_vs_baseline": best["ground"] / best["baseline"] - 1,
+           "onboard_cpu_vs_baseline": cpu["onboard"] / cpu["baseline"] - 1,
+           "ground_cpu_vs_baseline": cpu["ground"] / cpu["baseline"] - 1,
            "raw_merged": {c: (s.raw, s.merged) for c, s in summaries.items()}}
     print(f"{fmt:>13} @ {imgsz} {label:>17}: {out['baseline']} {out['baseline_fps']:6.2f} frames/s, model alone "
           f"{out['alone_fps']:6.2f}, record crops on board {out['onboard_fps']:6.2f} "
           f"({out['onboard_vs_baseline']:+.1%}), on the ground {out['ground_fps']:6.2f} "
-          f"({out['ground_vs_baseline']:+.1%})", flush=True)
+          f"({out['ground_vs_baseline']:+.1%}); CPU ms a frame: {out['baseline_cpu_ms']:.0f} / "
+          f"{out['alone_cpu_ms']:.0f} / {out['onboard_cpu_ms']:.0f} ({out['onboard_cpu_vs_baseline']:+.1%}) / "
+          f"{out['ground_cpu_ms']:.0f} ({out['ground_cpu_vs_baseline']:+.1%})", flush=True)
     return out
+
+
+def _vs(share: float) -> str:
+    text = f"{share:+.0%}"
+    return f"**{text}**" if share <= 0.10 else text
 
 
 def table(rows: list[dict]) -> str:
     lines = ["| format | imgsz | frames as | model alone (decoded frames) | baseline: Ultralytics predict / SAHI | "
-             "record, crops on board | record, crops on the ground | vs baseline (on board / ground) |",
-             "| --- | ---: | --- | ---: | ---: | ---: | ---: | --- |"]
+             "record, crops on board | record, crops on the ground | time vs baseline (on board / ground) | "
+             "CPU ms a frame: baseline / on board / ground | CPU vs baseline (on board / ground) |",
+             "| --- | ---: | --- | ---: | ---: | ---: | ---: | --- | --- | --- |"]
     for r in rows:
         peer = "SAHI" if r["baseline"].startswith("SAHI") else "predict"
         lines.append(f"| {LABELS.get(r['format'], r['format'])} | {r['imgsz']} | {r['frames_as']} | "
                      f"{r['alone_fps']:.2f} | {r['baseline_fps']:.2f} ({peer}) | {r['onboard_fps']:.2f} | "
-                     f"{r['ground_fps']:.2f} | {r['onboard_vs_baseline']:+.0%} / "
-                     f"{'**' if r['ground_vs_baseline'] <= 0.10 else ''}{r['ground_vs_baseline']:+.0%}"
-                     f"{'**' if r['ground_vs_baseline'] <= 0.10 else ''} |")
+                     f"{r['ground_fps']:.2f} | {_vs(r['onboard_vs_baseline'])} / {_vs(r['ground_vs_baseline'])} | "
+                     f"{r['baseline_cpu_ms']:.0f} / {r['onboard_cpu_ms']:.0f} / {r['ground_cpu_ms']:.0f} | "
+                     f"{_vs(r['onboard_cpu_vs_baseline'])} / {_vs(r['ground_cpu_vs_baseline'])} |")
     return "\n".join(lines)
 
 
