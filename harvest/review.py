@@ -254,6 +254,8 @@ def apply(store: MissionStore, action: Callable[..., Change], *args, user: User,
         change = action(tx, *args, **kwargs)
         if seen is not None and action is not undo:  # undo checks its boxes against its own event, and
             _check_frames(tx, change, seen)  # takes back the user's last action wherever it was
+            if _accepted_already(tx, change, seen, user):
+                return replace(change, put=(), remove=(), frames={}, event={})  # done: nothing to commit
             _check_seen(tx, change, seen)
         runs = {fid: recorded_by(tx.mission, f.recorded_at) for fid in change.frame_ids
                 if (f := tx.frame(fid)) is not None and f.predicted}
@@ -268,6 +270,25 @@ def _check_frames(view: MissionView, change: Change, seen: Seen) -> None:
     if unseen:
         raise StaleEdit(f"frame {unseen[0][:12]} was not the one on your page when you acted; nothing was "
                         "changed, and the page shows what is there now")
+
+
+def _accepted_already(view: MissionView, change: Change, seen: Seen, user: User) -> bool:
+    """An accept the same user just made, from the same page: a double click, or a key and the button
+    at once. Its boxes are exactly the shown ones, accepted, and the frame's last action is this
+    user's accept, not undone: the frame is as they asked, so the repeat changes nothing and is no
+    error (a stale-edit message naming themselves would only alarm them)."""
+    if change.action != "accept" or len(change.frame_ids) != 1:
+        return False
+    fid = change.frame_ids[0]
+    frame = view.frame(fid)
+    if frame is None or frame.status != FrameStatus.REVIEWED:
+        return False
+    last = next((e for e in view.events_newest_first() if fid in e.get("frame_ids", [])), None)
+    if last is None or last.get("action") != "accept" or last.get("undone_by") or event_user(last) != user.name:
+        return False
+    accepted = {d.det_id: replace(d, status=Status.ACCEPTED.value if d.status == Status.PENDING else d.status).to_doc()
+                for d in seen.boxes if d.frame_id == fid}
+    return accepted == {d.det_id: d.to_doc() for d in open_boxes(view, fid)}
 
 
 def _check_seen(view: MissionView, change: Change, seen: Seen) -> None:

@@ -13,6 +13,7 @@ import stat
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -177,6 +178,23 @@ def test_an_accept_of_a_frame_not_shown_or_missing_a_shown_box_is_refused(missio
     with pytest.raises(review.StaleEdit, match="changed by bob"):
         review.apply(mission, review.accept_frame, frame.frame_id, user=ALICE, seen=shown)
     assert mission.view().frame(frame.frame_id).status == "pending"
+
+
+def test_an_accept_repeated_from_the_same_page_changes_nothing_and_is_no_error(mission):
+    view, frame, boxes = a_box(mission)
+    shown = review.Seen.of([frame.frame_id], review.open_boxes(view, frame.frame_id))
+    review.apply(mission, review.accept_frame, frame.frame_id, user=ALICE, seen=shown)
+    events = len(mission.view().events())
+    review.apply(mission, review.accept_frame, frame.frame_id, user=ALICE, seen=shown)  # a double click
+    assert len(mission.view().events()) == events and mission.view().frame(frame.frame_id).status == "reviewed"
+    with pytest.raises(review.StaleEdit, match="changed by alice"):  # bob's page showed them pending
+        review.apply(mission, review.accept_frame, frame.frame_id, user=BOB, seen=shown)
+    review.apply(mission, review.undo, user=ALICE)
+    with pytest.raises(review.StaleEdit):  # undone: accepting again needs the page as it is now
+        review.apply(mission, review.accept_frame, frame.frame_id, user=ALICE, seen=review.Seen.of(
+            [frame.frame_id], [replace(d, status="accepted") for d in shown.boxes]))
+    review.apply(mission, review.accept_frame, frame.frame_id, user=ALICE, seen=shown)
+    assert mission.view().frame(frame.frame_id).status == "reviewed"
 
 
 def test_undo_takes_back_the_users_own_last_action_and_never_overwrites_another(mission):
