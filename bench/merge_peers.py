@@ -89,7 +89,9 @@ def ingest_parts(work: Path, split_seed: int) -> dict[str, list[str]]:
 def recorded(work: Path, part: str, tile_imgsz: int, model: Path = MODEL):
     """The part's frames as ``harvest evaluate`` records them (FramePredictions), from the cache or
     recorded now and cached (pickle, under ``work/cache``)."""
-    cache = work / "cache" / f"{model.stem}-{part}-tiles{tile_imgsz}.pkl"
+    from harvest.onboard.detect import file_sha256
+
+    cache = work / "cache" / f"{model.stem}-{file_sha256(model)[:12]}-{part}-tiles{tile_imgsz}.pkl"  # retrained: anew
     if cache.is_file():
         return pickle.loads(cache.read_bytes())
     from harvest.evaluate.report import EvaluateOptions, ground_truth, predict_frames

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import re
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -27,25 +28,29 @@ from harvest.store import MissionStore
 from harvest.types import Detection
 
 log = logging.getLogger(__name__)
-CROP_QUALITY = 90
-"""The recorder's own crop quality (harvest.media.crop_jpeg), so both kinds look alike."""
+_PLAIN = re.compile(r"[0-9A-Za-z_-]{1,64}")
 
 
 def cached_name(det: Detection) -> str:
-    """Where a crop cut on the ground is kept, relative to the mission folder."""
+    """Where a crop cut on the ground is kept, relative to the mission folder. The det_id is a uuid
+    the recorder made; one that is not a plain name (a record from a foreign mission folder) is
+    hashed, so no record can name a file out of ``crops/``."""
     extent = ",".join(f"{float(v):.2f}" for v in det.box)
-    return f"crops/{det.det_id}-{hashlib.sha256(extent.encode()).hexdigest()[:10]}.jpg"
+    plain = _PLAIN.fullmatch(det.det_id) is not None
+    stem = det.det_id if plain else hashlib.sha256(det.det_id.encode()).hexdigest()[:32]
+    return f"crops/{stem}-{hashlib.sha256(extent.encode()).hexdigest()[:10]}.jpg"
 
 
 def _ready(store: MissionStore, det: Detection) -> Path | None:
-    """The crop already on disk: the recorder's, else one cut before."""
-    for name in (det.crop, cached_name(det)):
+    """The crop already on disk: the recorder's (unless the box was moved since), else one cut before;
+    an empty file (a power cut before the cache reached the disk) is none."""
+    for name in (None if det.moved else det.crop, cached_name(det)):
         if name:
             try:
                 path = inside(store.root, name)
             except MediaError:
                 continue  # a record naming a path out of the folder: never read it
-            if path.is_file():
+            if path.is_file() and path.stat().st_size > 0:
                 return path
     return None
 
@@ -77,10 +82,10 @@ def crop_jpegs(store: MissionStore, dets: Iterable[Detection]) -> dict[str, byte
             continue
         for det in todo:
             name = cached_name(det)
-            out[det.det_id] = data = crop_jpeg(rgb, det.box, quality=CROP_QUALITY)
+            out[det.det_id] = data = crop_jpeg(rgb, det.box)  # the recorder's quality: both kinds alike
             try:
-                atomic_write_bytes(store.root / name, data, fsync=False)
-            except OSError as exc:  # a read-only mission: shown all the same, cut again next time
+                atomic_write_bytes(inside(store.root, name), data, fsync=False)  # crops/ a link out: refused
+            except (OSError, MediaError) as exc:  # a read-only mission: shown all the same, cut again next time
                 log.warning("%s: cannot cache %s (%s)", store.root, name, exc)
     return out
 

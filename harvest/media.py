@@ -61,12 +61,18 @@ class DecodedImage:
     def reduced(self) -> bool:
         return (self.width, self.height) != (self.rgb.shape[1], self.rgb.shape[0])
 
+    @property
+    def reduced_by(self) -> int:
+        """The decode's scale: 1 (whole), 2, 4 or 8 (a reduced decode's side is ceil(side / factor))."""
+        return max(1, round(self.width / self.rgb.shape[1])) if self.reduced else 1
+
     def to_frame(self, boxes: np.ndarray) -> np.ndarray:
-        """Boxes (xyxy) in ``rgb``'s pixels as the frame's pixels (a reduced decode's boxes scaled up)."""
+        """Boxes (xyxy) in ``rgb``'s pixels as the frame's pixels: a reduced decode's pixel i covers the
+        frame's i*f to (i+1)*f (libjpeg's scaled IDCT), so a box scales by f, clipped to the frame."""
         if not self.reduced:
             return boxes
-        sx, sy = self.width / self.rgb.shape[1], self.height / self.rgb.shape[0]
-        return np.asarray(boxes, dtype=float) * np.array([sx, sy, sx, sy])
+        out = np.asarray(boxes, dtype=float) * self.reduced_by
+        return np.minimum(out, np.array([self.width, self.height, self.width, self.height], dtype=float))
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -177,7 +183,7 @@ def _fast_jpeg(data: bytes, im: Image.Image, factor: int = 1) -> np.ndarray | No
     for anything else, which Pillow decodes (strictly) instead.
 
     Why: OpenCV's decoder is faster (on 60 SeaDronesSee frames, 6.6 ms a frame with the header and
-    hash against Pillow's 10.6 ms; ``bench/record.py`` prints it) with bit-identical pixels, and the model wants BGR: the view costs nothing, and the
+    hash against Pillow's 10.6 ms, measured when it was added) with bit-identical pixels, and the model wants BGR: the view costs nothing, and the
     detector's flip back to BGR (``img[..., ::-1]``) is then the decoder's own contiguous array, not a
     6 MB copy per frame. Only data that ends in the JPEG end-of-image marker comes here: a file cut
     short (the usual truncation: a copy or a write that stopped) lacks it, and Pillow refuses it
@@ -288,7 +294,10 @@ def encode_jpeg(rgb: np.ndarray, quality: int = VIDEO_FRAME_QUALITY) -> bytes:
     return out.getvalue()
 
 
-def crop_jpeg(rgb: np.ndarray, box, quality: int = 90, min_side: int = 1) -> bytes:
+CROP_JPEG_QUALITY = 90
+
+
+def crop_jpeg(rgb: np.ndarray, box, quality: int = CROP_JPEG_QUALITY, min_side: int = 1) -> bytes:
     """JPEG of ``box`` (pixel xyxy) cut from ``rgb``, clipped to the frame."""
     h, w = rgb.shape[:2]
     x1, y1, x2, y2 = (float(v) for v in box)

@@ -137,3 +137,57 @@ def test_the_real_model_on_a_reduced_4k_frame_finds_what_it_found_whole(realdata
     matched = sum(any(_iou(d.box, e.box) >= 0.5 for e in a if e.frame_id == d.frame_id) for d in b)
     assert matched >= 0.8 * len(b)
     assert {f.width for f in reduced.view().frames()} == {3840}
+
+
+def test_no_record_can_make_a_viewer_write_out_of_the_mission(tmp_path):
+    write_frames(tmp_path / "in", 1)
+    store = _record(tmp_path / "in", tmp_path / "m")
+    det = replace(_merged(store)[0], det_id="../../../escaped")  # a record from a foreign mission folder
+    assert crop_jpeg_of(store, det)
+    assert not list(tmp_path.rglob("escaped*")) and cached_name(det).count("/") == 1
+    shutil.rmtree(store.root / "crops")  # the hashed crop went here
+    (store.root / "crops").symlink_to(tmp_path / "elsewhere", target_is_directory=True)
+    (tmp_path / "elsewhere").mkdir()
+    assert crop_jpeg_of(store, _merged(store)[0])  # shown, but nothing written through the link
+    assert not any((tmp_path / "elsewhere").iterdir())
+
+
+def test_a_moved_box_is_cut_again_and_an_empty_cache_file_is_none(tmp_path):
+    write_frames(tmp_path / "in", 1)
+    store = _record(tmp_path / "in", tmp_path / "m", crops="onboard")
+    det = _merged(store)[0]
+    aboard = (store.root / det.crop).read_bytes()
+    assert crop_jpeg_of(store, det) == aboard
+    moved = replace(det, box=(det.box[0] + 5, det.box[1], det.box[2], det.box[3]), moved=True)
+    assert crop_jpeg_of(store, moved) != aboard  # its current extent, not the drone's crop
+    (store.root / cached_name(moved)).write_bytes(b"")  # a power cut before the cache reached the disk
+    assert crop_jpeg_of(store, moved) and (store.root / cached_name(moved)).stat().st_size > 0
+
+
+def test_reduced_boxes_scale_by_the_decoders_factor_clipped_to_the_frame():
+    rgb = np.random.default_rng(1).integers(0, 255, (750, 1001, 3), np.uint8)
+    data = io.BytesIO()
+    Image.fromarray(rgb).save(data, format="JPEG")
+    got = decode_image(data.getvalue(), "odd.jpg", at_least=200)  # 1001 px at a quarter: 251
+    assert got.rgb.shape[1] == 251 and got.reduced_by == 4
+    np.testing.assert_allclose(got.to_frame(np.array([[10, 10, 251, 188]])), [[40, 40, 1001, 750]])
+
+
+def test_a_tiled_detector_gets_whole_frames_whatever_the_options(realdata, tmp_path):
+    from harvest.onboard.tiles import make_detector
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    shutil.copy(realdata / "seadronessee" / "val" / "images" / "12046.jpg", frames)
+    seen = []
+
+    class Watch(ClusterDetector):
+        def predict(self, images):
+            seen.extend(im.shape for im in images)
+            return super().predict(images)
+
+    tiled = make_detector(Watch(), tile=640, overlap=0.2, full_frame=True, tile_imgsz=None, tile_batch=None)
+    store = MissionStore.create(tmp_path / "m")
+    Recorder(store, tiled, load_taxonomy(), RecordOptions(imgsz=320)).run(iter_source(str(frames)))
+    assert (2160, 3840, 3) in seen  # the full-frame pass saw the whole decode
+    assert all(d.box[2] <= 3840 for d in store.view().detections())

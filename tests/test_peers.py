@@ -100,6 +100,17 @@ def test_a_missing_peer_is_reported_and_left_out(monkeypatch):
     assert any(r.method == rule_name("tiles") for r in rows) and rows[0].method == RAW
 
 
+def test_a_peer_that_breaks_on_a_frame_is_said_and_the_study_goes_on():
+    from harvest.evaluate.peers import Peer
+
+    def broken(boxes, scores, classes):
+        raise AttributeError("'PredictionList' object has no attribute 'to_xyxy'")  # another version's API
+
+    rows, missing = method_study([_frame()], threshold=0.8, peers=[Peer("SAHI, a newer one", "sahi", broken)])
+    assert "to_xyxy" in missing["sahi"] and "SAHI, a newer one failed" in missing["sahi"]
+    assert [r.method for r in rows][0] == RAW and not any(r.method.startswith("SAHI") for r in rows)
+
+
 def test_bootstrap_intervals_hold_the_figure_and_a_method_against_itself_is_zero():
     frames = [_frame(), (np.array([[10, 10, 50, 50]], float), np.array([0]), np.zeros((0, 4)), np.zeros(0),
                          np.zeros(0, dtype=np.int64), None)]
@@ -109,6 +120,9 @@ def test_bootstrap_intervals_hold_the_figure_and_a_method_against_itself_is_zero
     lo, hi = bootstrap(tiles, "recall")
     assert lo <= 2 / 3 <= hi and lo < hi
     assert paired_bootstrap(tiles, tiles, "recall") == (0.0, 0.0)
+    one, _ = method_study(frames[:1], threshold=0.8, peers=[])
+    with pytest.raises(ValueError, match="not one study's rows"):
+        paired_bootstrap(tiles, next(r for r in one if r.method == rule_name("tiles")), "recall")
 
 
 def test_the_operator_counts_relabels_moves_deletes_and_adds():

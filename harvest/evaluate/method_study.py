@@ -87,6 +87,7 @@ def method_study(frames, *, threshold: float, protected=(), peers=None, rules=BO
     names = [RAW, *(rule_name(r) for r in rules), *(p.name for p in peers)]
     kinds = ["raw", *(["rule"] * len(rules)), *(["peer"] * len(peers))]
     counts = {n: [] for n in names}
+    broken: set[str] = set()
     for gt, gt_classes, boxes, scores, classes, *rest in frames:
         tiled = rest[0] if rest else None
         gt, b = as_boxes(gt), as_boxes(boxes)
@@ -98,10 +99,19 @@ def method_study(frames, *, threshold: float, protected=(), peers=None, rules=BO
             kept = cluster_boxes(rule, b, s, c, m.owner, m.boxes, tiled)
             counts[rule_name(rule)].append(_score(kept, m.class_ids, gt, gc))
         for p in peers:
-            kb, _ks, kc = p.run(b, s, c)
+            if p.name in broken:
+                continue
+            try:
+                kb, _ks, kc = p.run(b, s, c)
+            except Exception as exc:  # an optional peer of another version: said, the study goes on
+                broken.add(p.name)
+                missing[p.package] = f"{p.name} failed: {type(exc).__name__}: {exc}"
+                continue
             counts[p.name].append(_score(kb, kc, gt, gc))
     rows = []
     for name, kind in zip(names, kinds, strict=True):
+        if name in broken:
+            continue
         arr = np.array(counts[name], dtype=np.int64).reshape(-1, len(FIELDS))
         rows.append(MethodRow(name, kind, {k: arr[:, i] for i, k in enumerate(FIELDS)}))
     return rows, missing
@@ -120,7 +130,10 @@ def bootstrap(row: MethodRow, figure: str, n: int = 2000, seed: int = 0, level: 
 
 def paired_bootstrap(a: MethodRow, b: MethodRow, figure: str, n: int = 2000, seed: int = 0,
                      level: float = 0.95) -> tuple[float, float]:
-    """Interval for ``a``'s figure minus ``b``'s, the same resampled frames for both (paired)."""
+    """Interval for ``a``'s figure minus ``b``'s, the same resampled frames for both (paired): the two
+    rows must count the same frames in the same order (one study's rows)."""
+    if a.frames != b.frames:
+        raise ValueError(f"{a.method} counts {a.frames} frames and {b.method} {b.frames}: not one study's rows")
     rng = np.random.default_rng(seed)
     k = a.frames
     if k == 0:

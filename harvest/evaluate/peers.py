@@ -8,7 +8,7 @@ every ``--merge-box`` rule:
   ``get_sliced_prediction`` does by default: a kept box grows to the union of the boxes it merges),
   ``NMM`` (transitive) and ``NMS``, per class and class-agnostic;
 * weighted box fusion from ensemble-boxes at IoU 0.55 (its default), per class and class-agnostic
-  (then a fused box takes the class of the best raw box it overlaps);
+  (then a fused box takes the class of the raw box it overlaps most);
 * class-agnostic NMS with ``torchvision.ops.nms`` at IoU 0.5 and 0.7.
 
 The peers are optional (``pip install '.[bench]'``; the Makefile's bench install: SAHI goes in with

@@ -208,9 +208,10 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
         study = merge_study(preds, taxonomy, box)
         geometry = geometry_study([(p.gt_boxes, *_filtered(p, MISSION_CONF), _tiled(p, MISSION_CONF)) for p in preds],
                                   threshold=MISSION_THRESHOLD, protected=taxonomy.protected_ids)
-        methods, _ = method_study([(p.gt_boxes, p.gt_classes, *_filtered(p, MISSION_CONF), _tiled(p, MISSION_CONF))
+        methods, failed = method_study([(p.gt_boxes, p.gt_classes, *_filtered(p, MISSION_CONF), _tiled(p, MISSION_CONF))
                                    for p in preds], threshold=MISSION_THRESHOLD, protected=taxonomy.protected_ids,
                                   peers=peers)
+        report["peers_missing"].update(failed)  # a peer that broke on these frames is said with the missing
         slug = slugs[name]
         plot_geometry_study(geometry, out / f"merge_geometry_{slug}.png", name)
         plot_confusion(cm, taxonomy.names, out / f"confusion_{slug}.png", name)

@@ -121,10 +121,12 @@ def main(argv=None) -> int:
         print(f"error: {SDS}: the shared SeaDronesSee frames are missing", file=sys.stderr)
         return 2
     ws = a.work / "ws"
-    previous = {}
+    previous, earlier = {}, None
     if a.evaluate_only and a.out.with_suffix(".json").is_file():
-        try:  # the minutes and epochs of the run that trained these weights
-            previous = json.loads(a.out.with_suffix(".json").read_text()).get("comparison") or {}
+        try:  # the minutes and epochs of the run that trained these weights, and its recipe comparison
+            old_card = json.loads(a.out.with_suffix(".json").read_text())
+            previous = old_card.get("comparison") or {}
+            earlier = old_card.get("training_run_comparison") or old_card.get("comparison")
         except ValueError as exc:
             print(f"warning: {a.out.with_suffix('.json')}: unreadable card ({exc}); minutes and epochs unknown",
                   file=sys.stderr)
@@ -202,8 +204,7 @@ def main(argv=None) -> int:
     a.out.parent.mkdir(parents=True, exist_ok=True)
     for ext in (".pt", ".json"):
         shutil.copy(a.work / "models" / f"{best}{ext}", a.out.with_suffix(ext))
-    card = json.loads(a.out.with_suffix(".json").read_text())
-    earlier = card.get("training_run_comparison") or (card.get("comparison") if a.evaluate_only else None)
+    card = json.loads(a.out.with_suffix(".json").read_text())  # the training run's card, as harvest train wrote it
     if earlier:  # --evaluate-only keeps what the training run measured (its recipe choice among them)
         card["training_run_comparison"] = earlier
     recording = {**RECIPES[best]["recording"], **variant_recording(best_variant), "merge_box": rule}

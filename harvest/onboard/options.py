@@ -20,13 +20,14 @@ CROPS = ("ground", "onboard")
 """Where the merged boxes' crops are cut: on the ground (the gallery and the notebook cut them from the
 originals on first use, harvest.crops) or on board (the recorder writes them beside the originals)."""
 DEFAULT_CROPS = "ground"
-"""Measured (bench/record.py, README "On the drone"): with crops on the ground, recording stays within
-+10 % of Ultralytics predict / SAHI for every format; cutting and encoding crops on board does not."""
+"""Measured (bench/record_cost.py, README "On the drone"): with crops on the ground, recording stayed
+within +10 % of Ultralytics predict / SAHI for every format (one row's +25 % was -37 % run again);
+cutting and encoding crops on board missed it on OpenVINO whole frames (+42 % at 640)."""
 REDUCED_DECODE_MARGIN = 2.0
 """With crops on the ground, a whole-frame run decodes a JPEG reduced (libjpeg's DCT scaling, by 2, 4
 or 8) while its long side stays at least this many times imgsz. Chosen on the SeaDronesSee frames of
 the split's seed and new parts so that the merged boxes match a whole decode's (>= 95 % at IoU 0.5,
-counts within 5 %); reported on the held-out part (bench/record.py --reduced)."""
+counts within 5 %); reported on the held-out part (bench/reduced_decode.py)."""
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ from harvest.onboard.detect import Detector, RawDetections
 from harvest.onboard.notes import note_model, note_run, open_or_create  # re-exported: the notebook's API
 from harvest.onboard.options import RecordOptions, RecordSummary
 from harvest.onboard.sources import RecordError, SourceItem, SourceProblem, describe_source, iter_source
-from harvest.onboard.tiles import tile_of, tiled_mask
+from harvest.onboard.tiles import TiledDetector, tile_of, tiled_mask
 from harvest.store import MissionStore, StoreError
 from harvest.store.intents import note_writes, remove_unfinished
 from harvest.store.mission import utc_now
@@ -101,6 +101,8 @@ class Recorder:
         self.offset = offset
         self._joined_once = False
         self._groups = GroupTracker()  # near-identical consecutive frames share a group (the review order's)
+        # a detector that tiles wants every pixel, whatever the options say (a library caller's own)
+        self._decode_at_least = None if isinstance(detector, TiledDetector) else options.decode_at_least
 
     def run(self, items: Iterator[SourceItem | SourceProblem], progress=None,
             stop_source: Callable[[], None] | None = None) -> RecordSummary:
@@ -176,7 +178,7 @@ class Recorder:
             sha = decoded.sha256 if decoded is not None else sha256_bytes(item.data)
             if decoded is None and sha not in known_at_start:
                 try:
-                    decoded = decode_image(item.data, item.name, sha, at_least=self.options.decode_at_least)
+                    decoded = decode_image(item.data, item.name, sha, at_least=self._decode_at_least)
                 except MediaError as exc:
                     return item, sha, SourceProblem(item.name, str(exc).removeprefix(f"{item.name}: "))
             return item, sha, decoded
