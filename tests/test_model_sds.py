@@ -31,6 +31,11 @@ def test_the_card_names_its_source_licence_classes_recipe_and_checksum():
     lo, hi = test["intervals"]["recall"]
     assert lo <= test["recall"] <= hi and test["methods"][f"harvest `{chosen['box_rule']}`"]["recall"] == test["recall"]
     assert test["duplicates_per_object"] <= 0.05
+    from harvest.model.sds_split import COCO, frame_groups, heldout_parts, split_parts
+
+    groups = frame_groups(COCO)
+    halves = heldout_parts(split_parts(groups, seed=0), groups)
+    assert test["frames"] == sum(h == "test" for h in halves.values()) > 0  # the test half, not the whole part
     text = SDS_WEIGHTS.with_suffix(".md").read_text()
     for words in ("SeaDronesSee", "Varga", "WACV 2022", "No licence from the authors", "research use",
                   "boat (includes jetski)", "buoy (includes life-saving appliances)", card["sha256"]):
