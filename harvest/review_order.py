@@ -34,7 +34,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harvest.classes import Taxonomy
-from harvest.review import QueueItem, frame_risk, review_queue
+from harvest.order_queue import (
+    LazyQueue,
+    Pending,
+    expectations,
+    features,
+    heuristic_order,
+    neighbour_order,
+    pending,
+    reviewed_groups,
+)
+from harvest.review import RISK_LABELS, QueueItem
 from harvest.store import MissionStore, MissionView
 from harvest.store.claims import held_by_others, read_claims
 from harvest.store.features import FEATURES, LOW, SMALL_MARGIN, vector
@@ -243,7 +253,7 @@ def _remember(key, roots, found: tuple[OrderModel | None, int]) -> None:
 
 def review_order(store: MissionStore, taxonomy: Taxonomy, *, others: Iterable[MissionStore] = (),
                  user: str | None = None, budget: int | None = None, cls: str | None = None,
-                 refit: str = "wait", min_reviewed: int = MIN_REVIEWED) -> list[OrderItem]:
+                 refit: str = "wait", min_reviewed: int = MIN_REVIEWED) -> Sequence[OrderItem]:
     """The pending frames of ``store`` to review next, in order, each with why.
 
     ``others``: the workspace's other missions, whose reviews the model learns from too; ``user``: leave
@@ -253,72 +263,49 @@ def review_order(store: MissionStore, taxonomy: Taxonomy, *, others: Iterable[Mi
     views = [view, *(o.view() for o in others if o.root != store.root)]
     model, reviewed = fitted(views, refit=refit, min_reviewed=min_reviewed)
     held = held_by_others(read_claims(store), user) if user is not None else set()
-    rows = [r for r in view.digest_rows() if r.get("status") == FrameStatus.PENDING
-            and (cls is None or cls in r.get("classes", ())) and r["frame_id"] not in held]
+    protected = frozenset(taxonomy.names[i] for i in taxonomy.protected_ids)
+    p = pending(view, protected, cls, held)
     if model is None:
-        items = _heuristic(view, taxonomy, rows, reviewed, min_reviewed, cls)
+        items = _heuristic(p, reviewed, min_reviewed)
     else:
-        items = _learned(view, taxonomy, rows, model)
+        items = _learned(view, p, cls, model)
     return items if budget is None else items[:max(0, budget)]
 
 
-def _heuristic(view, taxonomy, rows, reviewed, min_reviewed, cls) -> list[OrderItem]:
-    wanted = {r["frame_id"]: r for r in rows}
+def _heuristic(p: Pending, reviewed: int, min_reviewed: int) -> LazyQueue:
     note = f"heuristic order ({reviewed} reviewed frames; the learned order needs {min_reviewed})"
-    return [OrderItem(q.frame_id, q.risk, q.score, q.boxes, f"{note}: {q.reason}", group=wanted[q.frame_id].get("group"))
-            for q in review_queue(view, taxonomy, cls=cls) if q.frame_id in wanted]
+    order = heuristic_order(p)
+
+    def make(k: int) -> OrderItem:
+        i = int(order[k])
+        row, risk = p.rows[i], int(p.risk[i])
+        return OrderItem(row["frame_id"], risk, row.get("low", 1.0), len(row.get("open", ())),
+                         f"{note}: {RISK_LABELS[risk]}", group=row.get("group"))
+
+    return LazyQueue([p.rows[int(i)]["frame_id"] for i in order], make)
 
 
-def _learned(view, taxonomy, rows, model: OrderModel) -> list[OrderItem]:
-    protected = frozenset(taxonomy.names[i] for i in taxonomy.protected_ids)
-    feats = np.asarray([r.get("feat") or _summary_features(r) for r in rows], dtype=np.float64
-                       ).reshape(-1, len(FEATURES))
-    expected = _predicted(view, model, rows, feats)
+def _feature_of(row: dict) -> list[float]:
+    return row.get("feat") or _summary_features(row)
+
+
+def _learned(view: MissionView, p: Pending, cls, model: OrderModel) -> LazyQueue:
+    feats = features(p, cls, _feature_of)
+    expected = expectations(p, cls, model.token, model.predict, _feature_of, len(ACTIONS))
     totals = expected.sum(axis=1)
-    reviewed_in: Counter = Counter(r.get("group") for r in view.digest_rows()
-                                   if r.get("status") == FrameStatus.REVIEWED and r.get("group"))
-    order = np.argsort(-totals, kind="stable")  # within a group, the likeliest first
-    ahead: Counter = Counter()
-    placed = []
-    for i in order:
-        row = rows[i]
-        group = row.get("group")
-        done, before = (reviewed_in[group], ahead[group]) if group else (0, 0)
-        priority = float(totals[i]) * NEIGHBOUR_WEIGHT ** (done + before)
-        if group:
-            ahead[group] += 1
-        placed.append((priority, i, done, before))
-    placed.sort(key=lambda p: -p[0])
-    items = []
-    for priority, i, done, before in placed:
-        row = rows[i]
+    at, done, before, priority = neighbour_order(totals, [r.get("group") for r in p.rows], reviewed_groups(view),
+                                                 NEIGHBOUR_WEIGHT)
+
+    def make(k: int) -> OrderItem:
+        i = int(at[k])
+        row = p.rows[i]
         by_action = {a: float(v) for a, v in zip(ACTIONS, expected[i], strict=True)}
-        items.append(OrderItem(row["frame_id"], frame_risk(row, protected), row.get("low", 1.0),
-                               len(row.get("open", ())), _reason(float(totals[i]), by_action, feats[i], done, before),
-                               expected_corrections=float(totals[i]), by_action=by_action, group=row.get("group"),
-                               priority=priority))
-    return items
+        return OrderItem(row["frame_id"], int(p.risk[i]), row.get("low", 1.0), len(row.get("open", ())),
+                         _reason(float(totals[i]), by_action, feats[i], int(done[k]), int(before[k])),
+                         expected_corrections=float(totals[i]), by_action=by_action, group=row.get("group"),
+                         priority=float(priority[k]))
 
-
-def _predicted(view: MissionView, model: OrderModel, rows: list[dict], feats: np.ndarray) -> np.ndarray:
-    """The model's expectations for ``rows``, memoised per block digest (a digest never changes), so a
-    page shown again under the same fit predicts only the frames of blocks written since."""
-    memo: dict[str, np.ndarray] = {}
-    for digest in view.digests():
-        known = digest.__dict__.setdefault("_order_predictions", {})
-        if model.token in known:
-            memo.update(known[model.token])
-    missing = [k for k, r in enumerate(rows) if r["frame_id"] not in memo]
-    if missing:
-        fresh = model.predict(feats[missing])
-        new = {rows[k]["frame_id"]: fresh[j] for j, k in enumerate(missing)}
-        memo.update(new)
-        for digest in view.digests():
-            if any(fid in new for fid in digest.by_frame):
-                known = digest.__dict__.setdefault("_order_predictions", {})
-                known.clear()  # one fit at a time is remembered
-                known[model.token] = {fid: memo[fid] for fid in digest.by_frame if fid in memo}
-    return np.asarray([memo[r["frame_id"]] for r in rows], dtype=np.float64).reshape(-1, len(ACTIONS))
+    return LazyQueue([p.rows[int(i)]["frame_id"] for i in at], make)
 
 
 def _summary_features(row: dict) -> list[float]:

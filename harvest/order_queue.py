@@ -1,0 +1,185 @@
+"""The pending queue as arrays, and a queue whose entries are made only when read.
+
+Why a module of its own: the review page asks for the queue at every run (each key the operator
+presses), and at 100,000 frames making 100,000 entries (each with its reason) and sorting them in
+Python took 0.5-1.2 s a run on two cores. Here each block's pending frames are arrays memoised in the
+block's digest (a digest never changes, so after an edit only the edited block is read again), the
+order is a numpy sort, and :class:`LazyQueue` makes an entry when the page reads it: the page reads
+one. harvest.review_order orders with these; what an entry says stays there.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from harvest.review import frame_risk
+from harvest.store import MissionView
+from harvest.store.features import FEATURES
+from harvest.types import FrameStatus
+
+
+@dataclass
+class Pending:
+    """The pending frames of one state (of one class, when asked; others' claims left out), in
+    recording order: their digest rows, risk (harvest.review.frame_risk), lowest score ('low'), and
+    each block's digest with its pending rows (``blocks``), for memos per block."""
+
+    rows: list[dict]
+    risk: np.ndarray
+    low: np.ndarray
+    keep: np.ndarray | None  # positions kept out of the blocks' rows (None: all); claims left out
+    blocks: list[tuple[Any, list[dict]]]
+
+    @property
+    def frame_ids(self) -> list[str]:
+        return [r["frame_id"] for r in self.rows]
+
+
+def pending(view: MissionView, protected: frozenset[str], cls: str | None, held: set[str] | frozenset = frozenset()
+            ) -> Pending:
+    """The pending frames of ``view`` (see :class:`Pending`), ``held`` (frames others hold) left out."""
+    rows: list[dict] = []
+    risks, lows, blocks = [], [], []
+    for digest in view.digests():
+        memo = digest.__dict__.setdefault("_pending_arrays", {})
+        key = (protected, cls)
+        if key not in memo:
+            mine = [r for r in digest.rows if r.get("status") == FrameStatus.PENDING
+                    and (cls is None or cls in r.get("classes", ()))]
+            memo[key] = (mine, np.fromiter((frame_risk(r, protected) for r in mine), np.int64, len(mine)),
+                         np.fromiter((float(r.get("low", 1.0)) for r in mine), np.float64, len(mine)))
+        mine, risk, low = memo[key]
+        blocks.append((digest, mine))
+        rows.extend(mine)
+        risks.append(risk)
+        lows.append(low)
+    risk = np.concatenate(risks) if risks else np.zeros(0, np.int64)
+    low = np.concatenate(lows) if lows else np.zeros(0)
+    keep = None
+    if held:
+        keep = np.flatnonzero(np.fromiter((r["frame_id"] not in held for r in rows), bool, len(rows)))
+        rows = [rows[k] for k in keep]
+        risk, low = risk[keep], low[keep]
+    return Pending(rows, risk, low, keep, blocks)
+
+
+def heuristic_order(p: Pending) -> np.ndarray:
+    """Positions in ``p``, riskiest first, then by lowest score; ties in recording order (as
+    harvest.review.review_queue sorts)."""
+    return np.lexsort((p.low, p.risk))
+
+
+def _per_block(p: Pending, name: str, key, make: Callable[[list[dict]], np.ndarray], width: int) -> np.ndarray:
+    """One array per block of p's rows (before the claims are left out), memoised in each digest under
+    ``name``/``key``; the blocks that lack it are made in one call of ``make`` (one model call)."""
+    missing = [(digest, mine) for digest, mine in p.blocks if key not in digest.__dict__.get(name, {})]
+    if missing:
+        made = make([r for _, mine in missing for r in mine])
+        at = 0
+        for digest, mine in missing:
+            memo = digest.__dict__.setdefault(name, {})
+            if name == "_order_predictions":
+                memo.clear()  # one fit at a time is remembered
+            memo[key] = made[at: at + len(mine)]
+            at += len(mine)
+    parts = [digest.__dict__[name][key] for digest, _ in p.blocks]
+    whole = np.concatenate(parts).reshape(-1, width) if parts else np.zeros((0, width))
+    return whole if p.keep is None else whole[p.keep]
+
+
+def features(p: Pending, cls, feature_of: Callable[[dict], list[float]]) -> np.ndarray:
+    """(frames, FEATURES) of p's frames, memoised per block."""
+    return _per_block(p, "_order_features", cls,
+                      lambda rows: np.asarray([feature_of(r) for r in rows], dtype=np.float64
+                                              ).reshape(-1, len(FEATURES)), len(FEATURES))
+
+
+def expectations(p: Pending, cls, token: int, predict: Callable[[np.ndarray], np.ndarray], feature_of,
+                 width: int) -> np.ndarray:
+    """The model's (frames, actions) expectations for p's frames, memoised per block under one fit
+    (``token``): a page shown again predicts only the frames of blocks written since."""
+    def make(rows):
+        feats = np.asarray([feature_of(r) for r in rows], dtype=np.float64).reshape(-1, len(FEATURES))
+        return predict(feats)
+    return _per_block(p, "_order_predictions", (token, cls), make, width)
+
+
+def reviewed_groups(view: MissionView) -> Counter:
+    """Near-identical group -> its reviewed frames, summed from a memo per block."""
+    out: Counter = Counter()
+    for digest in view.digests():
+        memo = digest.__dict__.get("_reviewed_groups")
+        if memo is None:
+            memo = digest.__dict__["_reviewed_groups"] = Counter(
+                r.get("group") for r in digest.rows if r.get("status") == FrameStatus.REVIEWED and r.get("group"))
+        out.update(memo)
+    return out
+
+
+def neighbour_order(totals: np.ndarray, groups: list[str | None], reviewed_in: Counter, weight: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The learned order with its diversity rule, as arrays: (positions, done, before, priority) in
+    queue order. Frames by expected corrections (stable); each frame of its group reviewed (``done``)
+    and each queued ahead of it (``before``) multiplies its priority by ``weight``; then by priority,
+    stable."""
+    order = np.argsort(-totals, kind="stable")
+    n = len(order)
+    done = np.zeros(n, np.int64)
+    before = np.zeros(n, np.int64)
+    names = [groups[i] for i in order]
+    if any(names):
+        codes: dict[str, int] = {}
+        code = np.fromiter((codes.setdefault(g, len(codes)) if g else -1 for g in names), np.int64, n)
+        grouped = np.flatnonzero(code >= 0)
+        by = grouped[np.argsort(code[grouped], kind="stable")]  # grouped positions, by group, in order
+        sorted_codes = code[by]
+        starts = np.flatnonzero(np.r_[True, sorted_codes[1:] != sorted_codes[:-1]])
+        lengths = np.diff(np.r_[starts, len(by)])
+        before[by] = np.arange(len(by)) - np.repeat(starts, lengths)
+        counts = np.zeros(len(codes), np.int64)
+        for g, c in codes.items():
+            counts[c] = reviewed_in.get(g, 0)
+        done[grouped] = counts[code[grouped]]
+    priority = totals[order] * weight ** (done + before).astype(np.float64)
+    final = np.argsort(-priority, kind="stable")
+    return order[final], done[final], before[final], priority[final]
+
+
+class LazyQueue(Sequence):
+    """A queue whose entries are made when read (``make(k)``: the k-th entry); ``frame_ids`` in order
+    without making any."""
+
+    def __init__(self, frame_ids: list[str], make: Callable[[int], Any]):
+        self.frame_ids = frame_ids
+        self._make = make
+        self._made: dict[int, Any] = {}
+
+    def __len__(self) -> int:
+        return len(self.frame_ids)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        if k < 0:
+            k += len(self)
+        if not 0 <= k < len(self):
+            raise IndexError(k)
+        if k not in self._made:
+            self._made[k] = self._make(k)
+        return self._made[k]
+
+    def __iter__(self) -> Iterator[Any]:
+        return (self[k] for k in range(len(self)))
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other) if isinstance(other, Sequence) else NotImplemented
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"LazyQueue({len(self)} frames)"
