@@ -7,16 +7,24 @@ A Streamlit components v2 element with inline JS, so nothing is built or downloa
 (the canvas, and with it the keyboard focus, survive every rerun) and the browser keeps each frame and
 crop it was sent for the session, so the page sends the next frames ahead of time and a rerun after
 an action carries only boxes. Boxes travel in original pixel coordinates both ways, and every edit
-comes back to Python as one action, which the page turns into a harvest.review call; the change is
-painted when the page has committed it and sends the new state (until then the canvas says "saving").
+comes back to Python as one action, which the page turns into a harvest.review call.
+
+At the operator's pace without giving up the store as the truth: a key's change (the next frame
+after accept, next or previous, a relabelled or deleted box) is painted at once from what the browser
+holds, under a yellow "saving" mark and a dashed outline; the mark goes only when the run after the
+commit sends the store's state back (the action's nonce acknowledged), and a refused or failed commit
+paints the store's state with its error instead. One action is with the server at a time: a key that
+needs it meanwhile waits for the answer, then acts on what the store holds.
 """
 
 from __future__ import annotations
 
 import html
 
+import frame_media
 import streamlit as st
 
+from harvest.review import detection_risk
 from harvest.types import Detection, Frame, provenance
 from harvest.viz import BOX_STYLES
 
@@ -45,7 +53,7 @@ export default function (component) {
     root = document.createElement("div");
     root.className = "hv-root";
     root.innerHTML = `<div class="hv-main"><div class="hv-stage"><canvas class="hv-canvas" tabindex="0"
-      data-testid="hv-editor"></canvas><div class="hv-keys" hidden></div><div class="hv-busy" hidden>saving…</div></div>
+      data-testid="hv-editor"></canvas><div class="hv-keys" hidden></div><div class="hv-busy" hidden></div></div>
       <div class="hv-info"></div><div class="hv-caption"></div><div class="hv-message" hidden></div></div>
       <div class="hv-list" data-testid="hv-list"><div class="hv-head"></div><div class="hv-rows"></div></div>`;
     parentElement.appendChild(root);
@@ -60,77 +68,123 @@ export default function (component) {
   const message = root.querySelector(".hv-message");
   root.querySelector(".hv-caption").textContent = data.caption;
   keys.innerHTML = data.keymap;
-  root.querySelector(".hv-head").textContent = `${data.boxes.filter((b) => b.kind !== "raw").length} boxes` +
-    (data.reviewed ? " · this frame is reviewed" : "");
-  message.hidden = !data.message;
-  message.textContent = data.message || "";
+  root.__setTrigger = setTriggerValue;
+  root.__data = data;  // the latest state the server sent: what the store holds
 
-  // media the browser keeps for the whole session: frames (sent ahead of time) and crops
-  const cache = (window.__harvestMedia = window.__harvestMedia || { frames: {}, crops: {} });
-  const remember = (fid, url) => {
-    if (cache.frames[fid]) return;
+  // media and boxes the browser keeps for the whole session: frames (sent ahead of time), crops, and
+  // each frame's boxes as last sent (this one's, the next frames', the ones each key goes to)
+  const cache = (window.__harvestMedia = window.__harvestMedia || { frames: {}, crops: {}, metas: {} });
+  cache.metas = cache.metas || {};
+  const remember = (fid, url, preview) => {
+    const old = cache.frames[fid];
+    if (old && (preview || !old.__preview)) return;
     const im = new Image();
+    im.__preview = !!preview;
     im.src = url;
-    if (im.decode) im.decode().catch(() => {});
-    cache.frames[fid] = im;
+    if (!old) {
+      cache.frames[fid] = im;
+      if (im.decode) im.decode().catch(() => {});
+      return;
+    }
+    // a whole picture replaces the preview once it is decoded, without a blank canvas meanwhile
+    const swap = () => { cache.frames[fid] = im; if (root.__shown === fid && root.__draw) root.__draw(); };
+    if (im.decode) im.decode().then(swap, swap); else im.onload = swap;
   };
-  for (const [fid, url] of Object.entries(data.prefetch || {})) remember(fid, url);
-  if (data.image) remember(data.frame_id, data.image);
+  for (const [fid, url] of Object.entries(data.prefetch || {})) remember(fid, url, false);
+  if (data.image) remember(data.frame_id, data.image, data.preview);
   Object.assign(cache.crops, data.crops || {});
+  const here = { frame_id: data.frame_id, width: data.width, height: data.height, boxes: data.boxes,
+                 reviewed: data.reviewed, missing: data.missing };
+  cache.metas[data.frame_id] = here;
+  Object.assign(cache.metas, data.ahead || {});
+  const usable = (fid) => {
+    const im = fid && cache.frames[fid];
+    return !!(im && im.complete && im.naturalWidth && cache.metas[fid]);
+  };
 
+  // one action at a time goes to the server; what it changes is painted at once, marked "saving",
+  // and the mark goes only when the server's answer (the run after the commit) comes back: then the
+  // store's state is painted, with its error when the commit was refused
+  const st = (root.__st = root.__st || { pending: null, queue: [], asked: {}, more: {}, failed: null });
+  st.failed = null;
+  if (st.pending && data.ack === st.pending.nonce) { clearTimeout(st.pending.timer); st.pending = null; }
+  function send(type, payload, shown, label) {
+    const nonce = Date.now() + Math.random();
+    const quiet = type === "more" || type === "need_media";
+    const now = root.__data;
+    if (st.pending) clearTimeout(st.pending.timer);
+    st.pending = { nonce, quiet, label, shown: shown || null };
+    st.pending.timer = setTimeout(() => {
+      if (!st.pending || st.pending.nonce !== nonce) return;
+      st.pending = null;
+      if (!quiet) st.failed = "no answer from the server: this is the frame as it was last saved";
+      render(cache.metas[root.__data.frame_id]);
+    }, quiet ? 15000 : 30000);
+    root.__setTrigger("action", { type, ...payload, frame_id: now.frame_id, nonce });
+  }
+
+  function render(S) {
+  root.__shown = S.frame_id;
   const W = Math.round(stage.clientWidth || data.view_width) || data.view_width;
-  const H = Math.round((W * data.height) / data.width);
+  const H = Math.round((W * S.height) / S.width);
   if (canvas.width !== W) canvas.width = W;
   if (canvas.height !== H) canvas.height = H;
   rows.parentElement.style.maxHeight = Math.max(H, 300) + "px";
+  const saving = st.pending && !st.pending.quiet ? st.pending : null;
+  busy.hidden = !saving;
+  busy.textContent = saving ? saving.label + "\u2026" : "";
+  stage.classList.toggle("hv-saving", !!saving);
+  const said = st.failed || (saving ? "" : data.message);
+  message.hidden = !said;
+  message.textContent = said || "";
+  root.querySelector(".hv-head").textContent = `${S.boxes.filter((b) => b.kind !== "raw").length} boxes` +
+    (S.reviewed ? " · this frame is reviewed" : "");
 
   const memo = (window.__harvestView = window.__harvestView || {});
-  const view = memo[data.frame_id] || { zoom: 1, ox: 0, oy: 0, showRaw: data.show_raw, cls: data.current_class, selected: null };
-  memo[data.frame_id] = view;
+  const view = memo[S.frame_id] || { zoom: 1, ox: 0, oy: 0, showRaw: data.show_raw, cls: data.current_class, selected: null };
+  memo[S.frame_id] = view;
   view.cls = data.current_class;
-  const base = W / data.width;
+  const base = W / S.width;
   const sc = () => base * view.zoom;
   const toImg = (cx, cy) => [cx / sc() + view.ox, cy / sc() + view.oy];
   const toCan = (x, y) => [(x - view.ox) * sc(), (y - view.oy) * sc()];
-  const boxes = data.boxes.map((b) => ({ ...b, box: b.box.slice() }));
+  const boxes = S.boxes.map((b) => ({ ...b, box: b.box.slice() }));
   const editable = boxes.filter((b) => b.kind !== "raw");
   if (!editable.find((b) => b.id === view.selected)) view.selected = null;
   let hovered = null;
   let drag = null;
-  const img = cache.frames[data.frame_id];
-  let asked = root.__asked || (root.__asked = {});
-  if (img && !img.complete) img.addEventListener("load", () => draw(), { once: true });
-  if (!img && !data.missing && !asked[data.frame_id]) {  // sent, but lost on the way: ask again
-    asked[data.frame_id] = true;
-    setTimeout(() => send("need_media", {}), 0);
+  const img = cache.frames[S.frame_id];
+  if (img && !img.complete) img.addEventListener("load", () => { if (root.__shown === S.frame_id) draw(); }, { once: true });
+  if (!img && !S.missing && S.frame_id === data.frame_id && !st.asked[S.frame_id] && !st.pending) {
+    st.asked[S.frame_id] = true;  // sent, but lost on the way: ask again
+    setTimeout(() => { if (!st.pending) send("need_media", {}, null, ""); }, 0);
   }
-  const pending = (root.__pending = root.__pending || { nonce: null });
-  if (data.ack && data.ack === pending.nonce) pending.nonce = null;
-  busy.hidden = !pending.nonce;
 
-  function send(type, payload) {
-    const nonce = Date.now() + Math.random();
-    if (type !== "need_media" && type !== "select") { pending.nonce = nonce; busy.hidden = false; }
-    setTriggerValue("action", { type, ...payload, frame_id: data.frame_id, nonce });
+  // what a key changes, painted now; null: nothing to paint before the answer (the mark only)
+  function optimistic(type, payload, next, label) {
+    send(type, payload, next, label);
+    render(next || S);
   }
+  const restyled = (cls) => ({ label: data.classes[cls], colour: data.class_colours[cls], ink: data.class_inks[cls] });
 
   function clampView() {
-    const vw = data.width / view.zoom, vh = data.height / view.zoom;
-    view.ox = Math.min(Math.max(view.ox, 0), Math.max(0, data.width - vw));
-    view.oy = Math.min(Math.max(view.oy, 0), Math.max(0, data.height - vh));
+    const vw = S.width / view.zoom, vh = S.height / view.zoom;
+    view.ox = Math.min(Math.max(view.ox, 0), Math.max(0, S.width - vw));
+    view.oy = Math.min(Math.max(view.oy, 0), Math.max(0, S.height - vh));
   }
 
   function draw() {
     const ctx = canvas.getContext("2d");
+    const im = cache.frames[S.frame_id];
     ctx.clearRect(0, 0, W, H);
-    if (img && img.complete && img.naturalWidth) {
-      ctx.drawImage(img, view.ox * (img.width / data.width), view.oy * (img.height / data.height),
-        (data.width / view.zoom) * (img.width / data.width), (data.height / view.zoom) * (img.height / data.height),
+    if (im && im.complete && im.naturalWidth) {
+      ctx.drawImage(im, view.ox * (im.width / S.width), view.oy * (im.height / S.height),
+        (S.width / view.zoom) * (im.width / S.width), (S.height / view.zoom) * (im.height / S.height),
         0, 0, W, H);
     } else {
       ctx.fillStyle = "#3a3f47"; ctx.fillRect(0, 0, W, H);
       ctx.fillStyle = "#ddd"; ctx.font = "14px sans-serif";
-      ctx.fillText(data.missing || "loading the frame…", 12, 24);
+      ctx.fillText(S.missing || "loading the frame…", 12, 24);
     }
     ctx.font = "12px sans-serif";
     for (const b of boxes) {
@@ -178,10 +232,12 @@ export default function (component) {
       (sel ? `selected: ${sel.n}. ${sel.label}` : "click a box or press Tab to select one, drag on empty water to draw one") +
       ` · raw ${view.showRaw ? "on" : "off"}`;
     for (const row of rows.children) row.classList.toggle("hv-selected", row.dataset.id === view.selected);
-    canvas.dataset.frame = data.frame_id;  // what is painted (the bench and the tests read it)
-    canvas.dataset.painted = String(data.painted);
-    canvas.dataset.image = img && img.complete && img.naturalWidth ? "1" : "0";
+    canvas.dataset.frame = S.frame_id;  // what is painted (the bench and the tests read it)
+    canvas.dataset.painted = String(data.painted);  // the server's runs: one more after each commit
+    canvas.dataset.state = saving ? "saving" : "saved";  // saving: painted, not committed yet
+    canvas.dataset.image = im && im.complete && im.naturalWidth ? (im.__preview ? "preview" : "1") : "0";
   }
+  root.__draw = draw;
 
   function select(id) {
     view.selected = id;
@@ -189,7 +245,7 @@ export default function (component) {
   }
 
   // the box list: each box's crop beside its class, provenance and score; a click selects it
-  const listKey = data.frame_id + "|" + data.painted;
+  const listKey = S.frame_id + "|" + data.painted + "|" + (saving ? saving.nonce : "");
   if (rows.dataset.key !== listKey) {
     rows.dataset.key = listKey;
     rows.replaceChildren(...editable.map((b) => {
@@ -199,7 +255,7 @@ export default function (component) {
       const url = cache.crops[b.crop];
       const pic = document.createElement(url ? "img" : "div");
       pic.className = url ? "hv-crop" : "hv-crop hv-nocrop";
-      if (url) { pic.src = url; pic.alt = `crop of box ${b.n}`; } else pic.textContent = "no image";
+      if (url) { pic.src = url; pic.alt = `crop of box ${b.n}`; } else pic.textContent = b.crop in cache.crops ? "no image" : "\u2026";
       const text = document.createElement("div");
       text.className = "hv-text";
       text.title = b.help;
@@ -212,7 +268,6 @@ export default function (component) {
       return row;
     }));
   }
-
   function hit(cx, cy) {
     const sel = boxes.find((b) => b.id === view.selected);
     if (sel) {
@@ -312,35 +367,53 @@ export default function (component) {
 
   function zoomTo(b) {
     const bw = Math.max(4, b.box[2] - b.box[0]), bh = Math.max(4, b.box[3] - b.box[1]);
-    view.zoom = Math.min(16, Math.max(1, Math.min(data.width / (bw * 4), data.height / (bh * 4))));
-    view.ox = (b.box[0] + b.box[2]) / 2 - data.width / view.zoom / 2;
-    view.oy = (b.box[1] + b.box[3]) / 2 - data.height / view.zoom / 2;
+    view.zoom = Math.min(16, Math.max(1, Math.min(S.width / (bw * 4), S.height / (bh * 4))));
+    view.ox = (b.box[0] + b.box[2]) / 2 - S.width / view.zoom / 2;
+    view.oy = (b.box[1] + b.box[3]) / 2 - S.height / view.zoom / 2;
     clampView();
   }
 
   // keys work while the review area has focus, never in a text field; each key handled is stopped
-  // here, so Streamlit's own shortcuts (R reruns the page) never see it
+  // here, so Streamlit's own shortcuts (R reruns the page) never see it. A key that needs the server
+  // while an action is being saved waits for its answer (then it acts on what the store holds)
   root.onkeydown = (ev) => {
     const t = ev.target;
     if (t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA" || t.isContentEditable)) return;
     const k = ev.key;
     const ctrl = ev.ctrlKey || ev.metaKey;
     const at = editable.findIndex((b) => b.id === view.selected);
+    const isUndo = (ctrl && (k === "z" || k === "Z")) || (!ctrl && !ev.altKey && (k === "u" || k === "U"));
+    const serverKey = isUndo || (!ctrl && !ev.altKey && (
+      (/^[1-9]$/.test(k) && Number(k) <= data.classes.length && view.selected) ||
+      ((k === "Delete" || k === "Backspace") && view.selected) || k === "Enter" || k === " " ||
+      ["ArrowRight", "ArrowLeft", "n", "N", "p", "P"].includes(k)));
+    if (serverKey && saving) {
+      if (st.queue.length < 8) st.queue.push({ key: k, shiftKey: ev.shiftKey, ctrlKey: ev.ctrlKey, metaKey: ev.metaKey,
+                                               altKey: ev.altKey, target: canvas });
+      ev.preventDefault(); ev.stopPropagation();
+      return;
+    }
+    const go = (type, fid, label) => optimistic(type, {}, usable(fid) ? cache.metas[fid] : null, label);
     let handled = true;
-    if (ctrl && (k === "z" || k === "Z")) send("undo", {});
+    if (isUndo) optimistic("undo", {}, null, "undoing your last action");
     else if (ctrl || ev.altKey) handled = false;
     else if (/^[1-9]$/.test(k) && Number(k) <= data.classes.length) {
       const cls = Number(k) - 1;
-      if (view.selected) send("relabel", { det_id: view.selected, class_id: cls });
-      else { view.cls = cls; draw(); }
+      if (view.selected) {
+        const id = view.selected;
+        optimistic("relabel", { det_id: id, class_id: cls },
+          { ...S, boxes: S.boxes.map((b) => (b.id === id ? { ...b, ...restyled(cls) } : b)) },
+          `saving: box ${editable[at].n} as ${data.classes[cls]}`);
+      } else { view.cls = cls; draw(); }
     } else if ((k === "Delete" || k === "Backspace") && view.selected) {
       const next = editable[at + 1] || editable[at - 1];
-      send("delete", { det_id: view.selected });
-      view.selected = next ? next.id : null;  // the next box, once the delete is committed
-    } else if (k === "Enter" || k === " ") send("accept", {});
-    else if (k === "ArrowRight" || k === "n" || k === "N") send("next", {});
-    else if (k === "ArrowLeft" || k === "p" || k === "P") send("prev", {});
-    else if (k === "u" || k === "U") send("undo", {});
+      const id = view.selected;
+      view.selected = next ? next.id : null;  // the next box
+      optimistic("delete", { det_id: id }, { ...S, boxes: S.boxes.filter((b) => b.id !== id) },
+        `saving: box ${editable[at].n} deleted`);
+    } else if (k === "Enter" || k === " ") go("accept", data.nav && data.nav.accept, "saving: the frame before this one accepted");
+    else if (k === "ArrowRight" || k === "n" || k === "N") go("next", data.nav && data.nav.next, "opening the frame");
+    else if (k === "ArrowLeft" || k === "p" || k === "P") go("prev", data.nav && data.nav.prev, "opening the frame");
     else if (k === "Tab") {
       if (editable.length) {
         const n = editable.length;
@@ -354,17 +427,29 @@ export default function (component) {
       if (!keys.hidden) keys.hidden = true;
       else { view.selected = null; draw(); canvas.blur(); }  // release the focus: Tab is no trap
     } else handled = false;
-    if (handled) { ev.preventDefault(); ev.stopPropagation(); }
+    if (handled && ev.preventDefault) { ev.preventDefault(); ev.stopPropagation(); }
   };
+  draw();
+  }
+
   root.onkeyup = root.onkeypress = (ev) => {
     const t = ev.target;
     if (!(t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA"))) ev.stopPropagation();
   };
+  // a pending action not answered yet keeps its picture; otherwise the store's state
+  render(st.pending && st.pending.shown ? st.pending.shown : here);
+  if (!st.pending && st.queue.length) {
+    const ev = st.queue.shift();  // the key pressed while the last action was being saved
+    ev.preventDefault = ev.stopPropagation = () => {};
+    setTimeout(() => root.onkeydown(ev), 0);
+  } else if (!st.pending && data.more) {  // the whole picture or the next frames were not ready: ask again
+    const n = (st.more[data.frame_id] = (st.more[data.frame_id] || 0) + 1);
+    if (n <= 40) setTimeout(() => { if (root.__data === data && !st.pending) send("more", {}, null, ""); }, 250);
+  }
   if (data.focus && root.__focus !== data.focus) {  // after each action the canvas has the keys again
     root.__focus = data.focus;
     canvas.focus({ preventScroll: true });
   }
-  draw();
 }
 """
 
@@ -379,8 +464,9 @@ CSS = """
 .hv-keys table { border-collapse: collapse; }
 .hv-keys td { padding: 2px 10px 2px 0; vertical-align: top; }
 .hv-keys kbd { background: #eee; color: #111; border-radius: 3px; padding: 0 4px; font-family: monospace; }
-.hv-busy { position: absolute; right: 8px; top: 8px; background: rgba(0, 0, 0, 0.6); color: #fff;
-  padding: 2px 8px; border-radius: 4px; font-size: 0.8rem; }
+.hv-busy { position: absolute; left: 8px; top: 8px; background: #ffd400; color: #000; font-weight: 600;
+  padding: 2px 8px; border-radius: 4px; font-size: 0.85rem; }
+.hv-saving .hv-canvas { outline: 3px dashed #ffd400; outline-offset: -3px; }
 .hv-info, .hv-caption { font-size: 0.8rem; opacity: 0.8; margin-top: 0.25rem; }
 .hv-message { color: #b00020; font-size: 0.85rem; margin-top: 0.25rem; }
 .hv-list { flex: 3 1 0; min-width: 220px; overflow-y: auto; }
@@ -410,24 +496,50 @@ def keymap_html() -> str:
     return f"<b>Keys</b> (while the frame has focus; click it or press Tab to it)<table>{rows}</table>"
 
 
-def box_editor(*, frame: Frame, image: str | None, missing: str, boxes: list[Detection], raw: list[Detection],
-               crops: dict[str, str | None], crop_keys: dict[str, str], prefetch: dict[str, str],
-               classes: list[str], colours: dict[str, str], current_class: int, show_raw: bool,
-               flagged: set[str], painted: int, ack, focus, message: str, key: str, on_action,
-               view_width: int = 1100) -> None:
+def _box(d: Detection, n: int, colours: dict[str, str], flagged: bool) -> dict:
+    colour = colours.get(d.class_name, "#28dc50")
+    return {"id": d.det_id, "box": list(d.box), "label": d.class_name, "score": float(d.score), "kind": d.kind,
+            "prov": str(provenance(d)), "colour": colour, "ink": _ink(colour), "n": n,
+            "crop": frame_media.crop_key(d.det_id, d.box), "flag": flagged,
+            "help": f"{d.kind} \u00b7 {d.status}" + (
+                f" \u00b7 members: {' / '.join(f'{c} {v:.2f}' for c, v in d.class_scores.items())}"
+                if len(d.class_scores) > 1 else "")}
+
+
+def frame_meta(frame: Frame, boxes: list[Detection], colours: dict[str, str], protected: frozenset[str]) -> dict:
+    """What the browser paints of a frame it may go to next (its size and boxes, in list order), so a
+    key paints it at once; the run after the key sends the store's state again."""
+    return {"frame_id": frame.frame_id, "width": frame.width, "height": frame.height,
+            "reviewed": frame.status == "reviewed", "missing": "",
+            "boxes": [_box(d, n, colours, detection_risk(d, protected) == 0) for n, d in enumerate(boxes, start=1)]}
+
+
+def box_editor(*, frame: Frame, image: str | None, preview: bool, missing: str, boxes: list[Detection],
+               raw: list[Detection], crops: dict[str, str | None], prefetch: dict[str, str], ahead: dict[str, dict],
+               nav: dict[str, str | None], more: bool, classes: list[str], colours: dict[str, str],
+               current_class: int, show_raw: bool, flagged: set[str], painted: int, ack, focus, message: str,
+               key: str, on_action, view_width: int = 1100) -> None:
     """Mount the editor. ``image``/``crops``/``prefetch`` hold only what the browser was not sent yet
-    (it keeps what it got); ``on_action`` runs (a Streamlit callback) with each action the operator takes."""
+    (it keeps what it got; ``preview``: image is the small first picture); ``ahead``: frame_meta of the
+    frames ``nav`` names (where accept, next and previous go) and of the next ones; ``more``: something
+    was not ready, the browser asks again; ``on_action`` runs (a Streamlit callback) with each action."""
     payload = {
         "styles": {str(k): {"width": v["width"], "dash": v["dash"]} for k, v in BOX_STYLES.items()},
         "frame_id": frame.frame_id,
         "width": frame.width,
         "height": frame.height,
         "image": image,
+        "preview": preview,
         "missing": missing,
         "prefetch": prefetch,
+        "ahead": ahead,
+        "nav": nav,
+        "more": more,
         "crops": crops,
         "view_width": view_width,
         "classes": classes,
+        "class_colours": [colours.get(c, "#28dc50") for c in classes],
+        "class_inks": [_ink(colours.get(c, "#28dc50")) for c in classes],
         "current_class": current_class,
         "show_raw": show_raw,
         "reviewed": frame.status == "reviewed",
@@ -437,16 +549,8 @@ def box_editor(*, frame: Frame, image: str | None, missing: str, boxes: list[Det
         "message": message,
         "caption": CAPTION,
         "keymap": keymap_html(),
-        "boxes": [
-            {"id": d.det_id, "box": list(d.box), "label": d.class_name, "score": float(d.score),
-             "kind": d.kind, "prov": str(provenance(d)), "colour": colours.get(d.class_name, "#28dc50"),
-             "ink": _ink(colours.get(d.class_name, "#28dc50")), "n": n, "crop": crop_keys.get(d.det_id),
-             "flag": d.det_id in flagged,
-             "help": f"{d.kind} \u00b7 {d.status}" + (
-                 f" \u00b7 members: {' / '.join(f'{c} {v:.2f}' for c, v in d.class_scores.items())}"
-                 if len(d.class_scores) > 1 else "")}
-            for n, d in enumerate(boxes, start=1)
-        ] + [{"id": d.det_id, "box": list(d.box), "label": d.class_name, "score": float(d.score), "n": 0,
-              "kind": "raw"} for d in raw],
+        "boxes": [_box(d, n, colours, d.det_id in flagged) for n, d in enumerate(boxes, start=1)]
+        + [{"id": d.det_id, "box": list(d.box), "label": d.class_name, "score": float(d.score), "n": 0,
+            "kind": "raw"} for d in raw],
     }
     _editor(data=payload, key=key, on_action_change=on_action)

@@ -17,11 +17,15 @@ from collections import OrderedDict
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 
-from PIL import Image
+from PIL import Image, ImageOps
 
-from harvest.media import MediaError, open_upright
+from harvest.media import MediaError, as_rgb, open_upright
 
 EDITOR_MAX_SIDE = 2048
+PREVIEW_SIDE = 640
+"""The first picture of a frame the browser has not got yet: a JPEG decoded at 1/4 or 1/8 of its size
+(libjpeg's DCT scaling, a few ms for a 4K frame) while the whole one is made on the background thread,
+so the page's first frame is painted without waiting for a 4K decode and encode."""
 CROP_SIDE = 112
 """A crop's longer side in the box list: a 10-px swimmer is magnified 11x, a big boat shrunk."""
 
@@ -101,6 +105,31 @@ def frame_image(path: str) -> tuple[str | None, str]:
         got = (_data_url(small, 85), "")
     _frames.put(path, got)
     return got
+
+
+def preview(path: str) -> tuple[str | None, str]:
+    """(data URL of the frame at most PREVIEW_SIDE px, "") or (None, why it cannot be shown)."""
+    try:
+        with Image.open(path) as im:
+            im.draft("RGB", (max(1, im.width // 8), max(1, im.height // 8)))
+            small = as_rgb(ImageOps.exif_transpose(im), path)
+    except (MediaError, OSError, ValueError) as exc:
+        return None, f"the original {path} cannot be read ({exc})"
+    small.thumbnail((PREVIEW_SIDE, PREVIEW_SIDE))
+    return _data_url(small, 70), ""
+
+
+def cached_crops(boxes: Iterable[tuple[str, tuple]]) -> tuple[dict[str, str | None], bool]:
+    """The crops of (det_id, box) made already, and whether every one is."""
+    out, complete = {}, True
+    for det_id, box in boxes:
+        key = crop_key(det_id, box)
+        got = _crops.get(key)
+        if got is None:
+            complete = False
+        else:
+            out[key] = got
+    return out, complete
 
 
 def crops(path: str, boxes: Iterable[tuple[str, tuple]]) -> dict[str, str | None]:

@@ -22,7 +22,7 @@ import time
 import frame_media
 import streamlit as st
 from common import EXPECTED, choose_mission, current_user, friendly_errors, mission_names, store, taxonomy
-from editor import box_editor
+from editor import box_editor, frame_meta
 
 from harvest import review
 from harvest.review_order import review_order
@@ -120,10 +120,16 @@ def undo_last(s, shown) -> None:
 def on_editor_action(s, shown, ids: list[str], current: str) -> None:
     """One action from the editor (a key, a drag), as the callback of the run that showed ``shown``."""
     action = (st.session_state.get(EDITOR_KEY) or {}).get("action")
-    if not action or action.get("frame_id") != current:
-        return  # made on a frame this page no longer shows
-    st.session_state["review_ack"] = action.get("nonce")
+    if not action:
+        return
+    st.session_state["review_ack"] = action.get("nonce")  # the browser's "saving" ends with the run after this
     kind, tax = action.get("type"), taxonomy()
+    if kind == "more":
+        return  # the browser asks for what was not ready (the whole picture, the next frames)
+    if action.get("frame_id") != current:
+        if kind not in ("need_media", "select"):
+            st.session_state["review_message"] = "not saved: that key was pressed on a frame this page no longer shows"
+        return
     if kind == "relabel":
         act(s, shown, review.relabel, action["det_id"], int(action["class_id"]), tax)
     elif kind == "move":
@@ -200,7 +206,7 @@ def _review_area(name: str) -> None:
     message = st.session_state.pop("review_message", None)
     if message:
         st.warning(message)
-    ids = [q.frame_id for q in queue]
+    ids = list(getattr(queue, "frame_ids", None) or [q.frame_id for q in queue])
     history = _history()
     if not ids and st.query_params.get("frame") != st.session_state.get("review_goto"):
         st.success("Nothing left in this queue.")
@@ -243,42 +249,67 @@ def _review_area(name: str) -> None:
 
 
 def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) -> None:
-    """The editor with only what the browser lacks: this frame (if it was not sent ahead), new crops, and
-    the next frames of the queue once the background thread has them ready."""
+    """The editor with only what the browser lacks: this frame (a small preview first when its whole
+    picture is not made yet), new crops, and the next frames of the queue (their pictures once the
+    background thread has them, and their boxes) with the frames each key goes to, so the browser
+    paints accept, next and previous at once and shows them as saving until this page commits them."""
     sent = st.session_state.setdefault("review_sent", set())
+    protected = frozenset(tax.names[i] for i in tax.protected_ids)
+    colours = {c.name: c.colour for c in tax.classes}
     path = str(s.root / frame.original)
-    image, missing = frame_media.frame_image(path)
+    pairs = [(d.det_id, d.box) for d in boxes]
+    whole = frame.frame_id in sent or frame_media.ready(path)
+    image, missing = frame_media.frame_image(path) if whole else frame_media.preview(path)
     if frame.frame_id in sent:
         image = None
-    keys = {d.det_id: frame_media.crop_key(d.det_id, d.box) for d in boxes}
-    crops = {k: v for k, v in frame_media.crops(path, [(d.det_id, d.box) for d in boxes]).items() if k not in sent}
-    prefetch = {}
-    upcoming = [f for f in (ids[pos + 1:] if pos is not None else ids[st.session_state.get("queue_pos", 0):])
-                if f != frame.frame_id][:PREFETCH]
-    for fid in upcoming:
+    if whole:
+        crops = frame_media.crops(path, pairs)
+    else:  # the whole picture and the crops are made on the background thread; the browser asks again
+        frame_media.warm(path, pairs)
+        crops = frame_media.cached_crops(pairs)[0]
+    more = not whole
+    crops = {k: v for k, v in crops.items() if k not in sent}
+    prefetch, ahead = {}, {}
+    nav = _nav(ids, frame.frame_id)
+    upcoming = [f for f in (ids[pos + 1:pos + 1 + PREFETCH] if pos is not None
+                            else ids[st.session_state.get("queue_pos", 0):][:PREFETCH + 1]) if f != frame.frame_id]
+    for fid in dict.fromkeys([*upcoming[:PREFETCH], *(f for f in nav.values() if f)]):
         nxt = view.frame(fid)
         if nxt is None:
             continue
+        nboxes = review.open_boxes(view, fid)
+        ahead[fid] = frame_meta(nxt, sorted(nboxes, key=lambda d: -float(d.score)), colours, protected)
+        if fid not in upcoming:
+            continue  # a frame of the history: the browser has its picture when it showed it
         npath = str(s.root / nxt.original)
-        nboxes = [(d.det_id, d.box) for d in review.open_boxes(view, fid)]
+        npairs = [(d.det_id, d.box) for d in nboxes]
         if not frame_media.ready(npath):
-            frame_media.warm(npath, nboxes)
+            frame_media.warm(npath, npairs)
+            more = True
             continue
         if fid not in sent and (got := frame_media.frame_image(npath)[0]):
             prefetch[fid] = got
-        crops.update({k: v for k, v in frame_media.crops(npath, nboxes).items() if k not in sent})
-    protected = frozenset(tax.names[i] for i in tax.protected_ids)
+        crops.update({k: v for k, v in frame_media.crops(npath, npairs).items() if k not in sent})
     flagged = {d.det_id for d in boxes if review.detection_risk(d, protected) == 0}
     painted = st.session_state["review_painted"] = st.session_state.get("review_painted", 0) + 1
-    box_editor(frame=frame, image=image, missing=missing, boxes=boxes, raw=raw, crops=crops, crop_keys=keys,
-               prefetch=prefetch, classes=tax.names, colours={c.name: c.colour for c in tax.classes},
+    box_editor(frame=frame, image=image, preview=not whole, missing=missing, boxes=boxes, raw=raw, crops=crops,
+               prefetch=prefetch, ahead=ahead, nav=nav, more=more, classes=tax.names, colours=colours,
                current_class=current, show_raw=bool(raw), flagged=flagged, painted=painted,
                ack=st.session_state.get("review_ack"), focus=st.session_state.get("review_focus"),
                message=message or "", key=EDITOR_KEY, on_action=lambda: on_editor_action(s, shown, ids, frame.frame_id))
-    if image:
+    if image and whole:
         sent.add(frame.frame_id)
     sent.update(prefetch)
     sent.update(k for k, v in crops.items() if v is not None)
+
+
+def _nav(ids: list[str], current: str) -> dict[str, str | None]:
+    """The frame each key would show (accept and next, next, previous), as the callbacks choose them; the
+    browser paints it at once and the run after the commit confirms or corrects it."""
+    h = _history()
+    ahead = h["frames"][h["at"] + 1] if h["at"] + 1 < len(h["frames"]) else _after(ids, current)
+    return {"accept": _after(ids, current, wrap=True), "next": ahead,
+            "prev": h["frames"][h["at"] - 1] if h["at"] > 0 else None}
 
 
 def _mouse_controls(s, shown, boxes, tax) -> None:

@@ -3,18 +3,23 @@
 A mission of 100,000 frames whose queue starts with the real 4K and 1080p SeaDronesSee frames
 (../shared/realdata, their labels as the model's boxes); the other frames share one picture and come
 after them in the queue. `harvest app` serves it (already running, the mission opened once, as a
-team's server is); Debian's Chromium, driven by Playwright, times in the page, from the key press
-(or the click, where the old page had no key) to the change painted on the canvas:
+team's server is); Debian's Chromium, driven by Playwright, times each action from the key press
+twice: to the change **painted** on the canvas (this page paints it at once from what the browser
+holds, marked "saving") and to it painted as **committed** (the mark gone: the run after the commit
+answered; a page without the mark paints only what is committed, so there both are one time):
 
-* **accept and next**: Enter (before: the "Accept frame" button) until the next frame is painted;
+* **accept and next**: Enter until the next frame is painted;
 * **relabel**: key 2 on the selected box until the canvas says it is a ship;
-* **undo**: U (before: the "Undo" button) until the canvas shows the class again;
-* **first frame**: a new page until its frame is painted (from the navigation's start).
+* **undo**: U until the canvas shows the class again;
+* **first frame**: a new page until its frame is painted (from the navigation's start; committed:
+  until the whole picture replaced the small first one).
 
-"Before" is commit 17a23f2 (the page before issue 22), run from a git worktree in the same run on a
-copy of the same mission; the floor is an empty Streamlit page's round trip (a button and a counter).
-Median and 95th percentile over ``--actions`` of each (at least 50). Targets: accept and next, and a
-relabel, median < 150 ms and p95 < 400 ms; first frame < 1.5 s.
+The next key waits for the commit. "Before" is commit ea9be4f (the page before this change, keys
+and fragment already), run from a git worktree in the same run on a copy of the same mission; the
+floor is an empty Streamlit page's round trip (a button and a counter). Median and 95th percentile
+over ``--actions`` of each (at least 50). Targets: accept and next, and a relabel, median < 150 ms
+and p95 < 400 ms; first frame < 1.5 s. The mission is built once and kept under the temporary folder
+(harvest-bench-pace-cache/).
 
     make bench
     .venv/bin/python bench/review_pace.py --actions 50 --frames 100000
@@ -45,7 +50,7 @@ from harvest.store import MissionStore  # noqa: E402
 from harvest.synth import labelled_scene  # noqa: E402
 from harvest.types import Detection, Frame, Kind  # noqa: E402
 
-BASE = "17a23f2"
+BASE = "ea9be4f"
 CHROMIUM = "/usr/bin/chromium"
 SDS = ROOT.parent / "shared" / "realdata" / "seadronessee" / "val"
 NAMES = {0: ("swimmer", 3), 1: ("boat", 0), 2: ("boat", 0), 3: ("buoy", 2), 4: ("buoy", 2)}
@@ -62,42 +67,55 @@ PROBE = r"""
   const canvas = () => deep("canvas.hv-canvas").filter((c) => c.isConnected && c.width > 0).pop() || null;
   const frameParam = () => new URLSearchParams(location.search).get("frame");
   const imageDrawn = (c) => {  // the old canvas has no dataset: its frame's pixels must be there
-    if (c.dataset.image !== undefined) return c.dataset.image === "1";
+    if (c.dataset.image !== undefined) return c.dataset.image === "1" || c.dataset.image === "preview";
     const ctx = c.getContext("2d");
     let drawn = 0;
     for (const fx of [0.2, 0.5, 0.8]) for (const fy of [0.2, 0.5, 0.8])
       if (ctx.getImageData(Math.floor(c.width * fx), Math.floor(c.height * fy), 1, 1).data[3] > 0) drawn++;
     return drawn >= 8;
   };
-  window.__pace = { t0: null, t1: null, check: null };
+  // t1: the change painted (this page paints first and marks it "saving"); t2: painted as committed
+  // (the mark gone, a run after the key); a page without the mark paints only what is committed
+  window.__pace = { t0: null, t1: null, t2: null, check: null, done: null };
   const mark = () => { if (window.__pace.check && window.__pace.t0 === null) window.__pace.t0 = performance.now(); };
   window.addEventListener("keydown", mark, true);
   window.addEventListener("mousedown", mark, true);
   const tick = () => {
     const p = window.__pace;
-    if (p.check && p.t1 === null) { try { if (p.check()) p.t1 = performance.now(); } catch (e) {} }
+    try {
+      if (p.check && p.t1 === null && p.check()) p.t1 = performance.now();
+      if (p.done && p.t1 !== null && p.t2 === null && p.done()) p.t2 = performance.now();
+    } catch (e) {}
     requestAnimationFrame(tick);
   };
   requestAnimationFrame(tick);
   window.__arm = (kind, arg) => {
     const c0 = canvas(), f0 = frameParam(), painted0 = c0 ? Number(c0.dataset.painted || 0) : 0;
+    const saved = (c) => c.dataset.state === undefined || c.dataset.state === "saved";
+    const ran = (c) => c.dataset.painted === undefined || Number(c.dataset.painted) > painted0;
     const checks = {
       first: () => { const c = canvas(); return c && imageDrawn(c); },
       next: () => {
         const c = canvas();
         if (!c || !imageDrawn(c)) return false;
-        if (c.dataset.frame !== undefined) return c.dataset.frame !== arg && Number(c.dataset.painted) > painted0;
+        if (c.dataset.frame !== undefined) return c.dataset.frame !== arg;
         return c !== c0 && frameParam() !== f0;
       },
       label: () => {
         const c = canvas();
         const info = deep(".hv-info").pop();
-        return c && info && new RegExp("selected: (\\d+\\. )?" + arg + "\\b").test(info.textContent)
-          && (c.dataset.painted === undefined || Number(c.dataset.painted) > painted0);
+        return c && info && new RegExp("selected: (\\d+\\. )?" + arg + "\\b").test(info.textContent);
       },
       text: () => document.body.innerText.includes(arg),
     };
-    window.__pace = { ...window.__pace, t0: kind === "first" ? 0 : null, t1: null, check: checks[kind] };
+    const dones = {
+      first: () => { const c = canvas(); return c && (c.dataset.image === undefined || c.dataset.image === "1"); },
+      next: () => { const c = canvas(); return c && checks.next() && saved(c) && ran(c); },
+      label: () => { const c = canvas(); return c && checks.label() && saved(c) && ran(c); },
+      text: () => true,
+    };
+    window.__pace = { ...window.__pace, t0: kind === "first" ? 0 : null, t1: null, t2: null, check: checks[kind],
+                      done: dones[kind] };
   };
   window.__arm("first");
 })();
@@ -191,11 +209,13 @@ def start(cmd: list[str], cwd: Path) -> tuple[subprocess.Popen, str]:
     return proc, url
 
 
-def timed(page, kind: str, arg, act) -> float:
+def timed(page, kind: str, arg, act) -> tuple[float, float]:
+    """(seconds to the change painted, seconds to it painted as committed)."""
     page.evaluate("([k, a]) => window.__arm(k, a)", [kind, arg])
     act()
-    page.wait_for_function("window.__pace.t1 !== null", timeout=120_000, polling=20)
-    return page.evaluate("window.__pace.t1 - window.__pace.t0") / 1000
+    page.wait_for_function("window.__pace.t2 !== null", timeout=120_000, polling=20)
+    t0, t1, t2 = page.evaluate("[window.__pace.t0, window.__pace.t1, window.__pace.t2]")
+    return (t1 - t0) / 1000, (t2 - t0) / 1000
 
 
 def stats(xs: list[float]) -> dict:
@@ -209,49 +229,42 @@ def new_page(browser, url: str, path: str):
     page.add_init_script(PROBE)
     t = time.monotonic()
     page.goto(url + path, wait_until="commit")
-    page.wait_for_function("window.__pace && window.__pace.t1 !== null", timeout=180_000, polling=20)
-    return page, page.evaluate("window.__pace.t1") / 1000, time.monotonic() - t
+    page.wait_for_function("window.__pace && window.__pace.t2 !== null", timeout=180_000, polling=20)
+    t1, t2 = page.evaluate("[window.__pace.t1, window.__pace.t2]")
+    return page, (t1 / 1000, t2 / 1000), time.monotonic() - t
 
 
-def review_run(browser, url: str, store: MissionStore, actions: int, opens: int, keyboard: bool) -> dict:
-    """The timed actions on one server: ``keyboard`` for this page, buttons for the old one."""
-    out = {"accept_next": [], "relabel": [], "undo": [], "first_frame": []}
+def review_run(browser, url: str, store: MissionStore, actions: int, opens: int) -> dict:
+    """The timed actions on one server, from the keyboard: each is timed to its change painted and to
+    it painted as committed, and the next key waits for the commit (an operator's next look)."""
+    out = {k: [] for k in ("accept_next", "relabel", "undo", "first_frame")}
+    done = {k: [] for k in out}
     warm, _, _ = new_page(browser, url, "/review?mission=pace")  # the server opens the mission once
     warm.wait_for_timeout(2000)
     warm.close()
     for _ in range(opens):
-        page, first, _ = new_page(browser, url, "/review?mission=pace")
+        page, (first, whole), _ = new_page(browser, url, "/review?mission=pace")
         out["first_frame"].append(first)
+        done["first_frame"].append(whole)
         page.close()
     page, _, _ = new_page(browser, url, "/review?mission=pace")
     page.wait_for_timeout(2000)
     canvas = page.locator("canvas.hv-canvas").last
     for k in range(actions):
-        fid = page.evaluate("new URLSearchParams(location.search).get('frame')")
-        view = MissionStore(store.root).view()
-        frame = view.frame(fid)
-        box = sorted((d for d in view.detections(fid, kind="merged") if d.status != "rejected"),
-                     key=lambda d: -float(d.score))[0]
-        if keyboard:
-            canvas.focus()
-            page.keyboard.press("Tab")  # selects the first box, in the browser alone
-        else:
-            rect = canvas.bounding_box()
-            cx, cy = (box.box[0] + box.box[2]) / 2, (box.box[1] + box.box[3]) / 2
-            page.mouse.click(rect["x"] + cx * rect["width"] / frame.width, rect["y"] + cy * rect["height"] / frame.height)
-            page.wait_for_timeout(600)  # the old page reruns to select
-        out["relabel"].append(timed(page, "label", "ship", lambda: page.keyboard.press("2")))
-        undo = (lambda: page.keyboard.press("u")) if keyboard else (
-            lambda: page.get_by_role("button", name="Undo").click())
-        out["undo"].append(timed(page, "label", box.class_name, undo))
-        page.wait_for_timeout(150)
-        accept = (lambda: page.keyboard.press("Enter")) if keyboard else (
-            lambda: page.get_by_role("button", name="Accept frame").click())
-        out["accept_next"].append(timed(page, "next", fid, accept))
-        page.wait_for_timeout(300)  # an operator looks at the frame before the next key
+        fid = canvas.evaluate("c => c.dataset.frame")
+        box = sorted((d for d in MissionStore(store.root).view().detections(fid, kind="merged")
+                      if d.status != "rejected"), key=lambda d: -float(d.score))[0]
+        canvas.focus()
+        page.keyboard.press("Tab")  # selects the first box, in the browser alone
+        for key, kind, arg, press in (("relabel", "label", "ship", "2"), ("undo", "label", box.class_name, "u"),
+                                      ("accept_next", "next", fid, "Enter")):
+            painted, committed = timed(page, kind, arg, lambda p=press: page.keyboard.press(p))
+            out[key].append(painted)
+            done[key].append(committed)
+            page.wait_for_timeout(150 if key != "accept_next" else 300)  # an operator looks before the next key
         print(f"  {k + 1}/{actions}", end="\r", flush=True)
     page.close()
-    return {k: stats(v) for k, v in out.items()}
+    return {"painted": {k: stats(v) for k, v in out.items()}, "committed": {k: stats(v) for k, v in done.items()}}
 
 
 def floor_run(browser, tmp: Path, clicks: int) -> dict:
@@ -266,7 +279,7 @@ def floor_run(browser, tmp: Path, clicks: int) -> dict:
         page.get_by_text("count 0").wait_for(timeout=60_000)
         times = []
         for k in range(clicks):
-            times.append(timed(page, "text", f"count {k + 1}", lambda: page.get_by_role("button", name="go").click()))
+            times.append(timed(page, "text", f"count {k + 1}", lambda: page.get_by_role("button", name="go").click())[0])
             page.wait_for_timeout(100)
         return stats(times)
     finally:
@@ -286,9 +299,11 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="harvest-bench-pace-") as tmp_name:
         tmp = Path(tmp_name)
         t0 = time.perf_counter()
-        build(tmp / "now" / "missions" / "pace", args.frames)
-        shutil.copytree(tmp / "now", tmp / "before")
-        print(f"built a {args.frames:,}-frame mission (and its copy) in {time.perf_counter() - t0:.0f} s", flush=True)
+        cached = built(args.frames)
+        for name in ("now", "before"):  # each server reviews a copy of its own
+            shutil.copytree(cached, tmp / name)
+        print(f"the {args.frames:,}-frame mission ({cached}) copied twice in {time.perf_counter() - t0:.0f} s",
+              flush=True)
         old_tree = tmp / "old-tree"
         subprocess.run(["git", "worktree", "add", "--detach", str(old_tree), args.base], cwd=ROOT, check=True,
                        capture_output=True)
@@ -300,12 +315,12 @@ def main(argv=None) -> int:
                     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
                 results["floor"] = floor_run(browser, tmp, max(30, args.actions // 2))
                 print(f"floor (an empty Streamlit page): {results['floor']}", flush=True)
-                for name, tree, keyboard in (("after", ROOT, True), ("before", old_tree, False)):
+                for name, tree in (("after", ROOT), ("before", old_tree)):
                     ws = tmp / ("now" if name == "after" else "before")
                     proc, url = start([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws)], tree)
                     try:
                         results[name] = review_run(browser, url, MissionStore(ws / "missions" / "pace"),
-                                                   args.actions, args.opens, keyboard)
+                                                   args.actions, args.opens)
                     finally:
                         stop_group(proc, 10)
                     print(f"{name}: {json.dumps(results[name])}", flush=True)
@@ -313,16 +328,49 @@ def main(argv=None) -> int:
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(old_tree)], cwd=ROOT, capture_output=True)
     results["load_after"] = os.getloadavg()[0]
-    print("\n| action | before median / p95 | after median / p95 | target |\n|---|---|---|---|")
-    for key, target in (("accept_next", "< 150 / < 400 ms"), ("relabel", "< 150 / < 400 ms"), ("undo", "-"),
-                        ("first_frame", "< 1.5 s")):
-        b, a = results["before"][key], results["after"][key]
-        print(f"| {key} | {b['median_ms']:.0f} / {b['p95_ms']:.0f} ms | {a['median_ms']:.0f} / {a['p95_ms']:.0f} ms "
-              f"| {target} |")
-    print(f"| empty Streamlit page (floor) | {results['floor']['median_ms']:.0f} / {results['floor']['p95_ms']:.0f} ms |")
+    print(table(results))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))
     return 0
+
+
+def table(results: dict) -> str:
+    """The README's table: each action painted and committed, before and after."""
+    def cell(run: dict, how: str, key: str) -> str:
+        got = run[how][key]
+        return f"{got['median_ms']:,.0f} / {got['p95_ms']:,.0f}"
+
+    lines = ["| action (median / p95 ms) | before: painted = committed | after: painted | after: committed | target |",
+             "|---|---|---|---|---|"]
+    for key, name, target in (("accept_next", "accept and next", "< 150 / < 400"), ("relabel", "relabel", "< 150 / < 400"),
+                              ("undo", "undo", "-"), ("first_frame", "first frame (committed: the whole picture)",
+                                                      "< 1,500")):
+        b, a = results["before"], results["after"]
+        lines.append(f"| {name} | {cell(b, 'painted', key)} | {cell(a, 'painted', key)} | {cell(a, 'committed', key)} "
+                     f"| {target} |")
+    f = results["floor"]
+    lines.append(f"| an empty Streamlit page's round trip (the floor) | {f['median_ms']:,.0f} / {f['p95_ms']:,.0f} | | | |")
+    return "\n".join(lines)
+
+
+def built(frames: int) -> Path:
+    """The bench's workspace with its mission of ``frames`` frames, built once and kept under the
+    temporary folder (named by this build's code and the frames), so a second run starts in seconds."""
+    import hashlib
+    import inspect
+
+    tag = hashlib.sha256((inspect.getsource(build) + str(frames)).encode()).hexdigest()[:12]
+    cache = Path(tempfile.gettempdir()) / "harvest-bench-pace-cache" / f"{frames}-{tag}"
+    if not (cache / "complete").exists():
+        t0 = time.perf_counter()
+        shutil.rmtree(cache, ignore_errors=True)
+        part = cache.with_name(cache.name + f".part{os.getpid()}")
+        shutil.rmtree(part, ignore_errors=True)
+        build(part / "missions" / "pace", frames)
+        (part / "complete").write_text("")
+        part.rename(cache)
+        print(f"built a {frames:,}-frame mission in {time.perf_counter() - t0:.0f} s", flush=True)
+    return cache
 
 
 if __name__ == "__main__":

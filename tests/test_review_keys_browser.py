@@ -73,11 +73,12 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
 
         def painted() -> dict:
             return canvas.evaluate("c => ({frame: c.dataset.frame, painted: Number(c.dataset.painted),"
-                                   " image: c.dataset.image})")
+                                   " image: c.dataset.image, state: c.dataset.state})")
 
         def settle(frame=None, after=None) -> dict:
-            """Until the canvas shows ``frame`` (with its image) and was painted after run ``after``."""
-            return wait_for(lambda: (lambda s: s if s["image"] == "1" and (frame is None or s["frame"] == frame)
+            """Until the canvas shows ``frame`` (with its whole image) as saved, painted after run ``after``."""
+            return wait_for(lambda: (lambda s: s if s["image"] == "1" and s["state"] == "saved"
+                                     and (frame is None or s["frame"] == frame)
                                      and (after is None or s["painted"] > after) else None)(painted()),
                             timeout=60, what=f"the canvas to show {frame and frame[:8]}")
 
@@ -121,11 +122,13 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
         now = painted()["painted"]
         page.keyboard.press("Enter")
         f2 = wait_for(lambda: (lambda s: s["frame"] if s["frame"] != f1 and s["image"] == "1" else None)(painted()),
-                      what="the next frame after Enter")
+                      what="the next frame after Enter")  # painted at once, marked as saving
+        settle(f2, now)  # the mark goes when the accept is committed
+        assert page.locator(".hv-busy").is_hidden()
         assert another_process(store)["frames"][f1] == "reviewed"
         page.keyboard.press("ArrowRight")  # next, no action
-        wait_for(lambda: (lambda s: s["frame"] if s["frame"] not in (f1, f2) and s["image"] == "1" else None)(
-            painted()), what="the frame after ArrowRight")
+        wait_for(lambda: (lambda s: s["frame"] if s["frame"] not in (f1, f2) and s["image"] == "1"
+                          and s["state"] == "saved" else None)(painted()), what="the frame after ArrowRight")
         page.keyboard.press("ArrowLeft")
         settle(f2)
         page.keyboard.press("p")  # back again: the accepted frame, which left the queue
@@ -137,8 +140,8 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
         for _ in range(2):
             here = painted()
             page.keyboard.press("n")
-            wait_for(lambda h=here: (lambda s: s["frame"] != h["frame"] and s["image"] == "1")(painted()),
-                     what="the next frame after N")
+            wait_for(lambda h=here: (lambda s: s["frame"] != h["frame"] and s["image"] == "1"
+                                     and s["state"] == "saved")(painted()), what="the next frame after N")
         page.keyboard.press("u")
         settle(f1)
         wait_for(lambda: another_process(store)["frames"][f1] == "pending", what="the undo")
@@ -149,7 +152,7 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
             accepted.append(state["frame"])
             page.keyboard.press("Enter")
             wait_for(lambda s=state: page.get_by_text("Nothing left in this queue").count() or (
-                lambda n: n["painted"] > s["painted"] and n["frame"] != s["frame"])(painted()),
+                lambda n: n["painted"] > s["painted"] and n["frame"] != s["frame"] and n["state"] == "saved")(painted()),
                      what="the next frame")  # the last accept leaves no canvas to ask
         page.get_by_text("Nothing left in this queue").wait_for(timeout=30_000)
         browser.close()
