@@ -331,8 +331,15 @@ def _mouse_controls(s, shown, boxes, tax) -> None:
 
 
 def _relabel_from_select(mission_store, det_id: str) -> None:
-    act(mission_store, st.session_state.get("review_seen", (None, [])), review.relabel, det_id,
-        int(st.session_state[f"cls-{det_id}"]), taxonomy())
+    """A class chosen in the box's select box. Streamlit also calls this for the select boxes of a frame
+    that was shown before (the browser sends their last values with the next run, after a fragment run
+    dropped them): only a box the page shows now, changed to another class than it has, is relabelled."""
+    seen = st.session_state.get("review_seen", (None, []))
+    shown = {d.det_id: d for d in seen[1]}
+    value = int(st.session_state[f"cls-{det_id}"])
+    if det_id not in shown or int(shown[det_id].class_id) == value:
+        return
+    act(mission_store, seen, review.relabel, det_id, value, taxonomy())
 
 
 with friendly_errors():

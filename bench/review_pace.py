@@ -224,8 +224,8 @@ def stats(xs: list[float]) -> dict:
             "p95_ms": 1000 * xs[min(len(xs) - 1, round(0.95 * (len(xs) - 1)))]}
 
 
-def new_page(browser, url: str, path: str):
-    page = browser.new_page(viewport={"width": 1500, "height": 1000})
+def new_page(context, url: str, path: str):
+    page = context.new_page()
     page.add_init_script(PROBE)
     t = time.monotonic()
     page.goto(url + path, wait_until="commit")
@@ -236,7 +236,10 @@ def new_page(browser, url: str, path: str):
 
 def review_run(browser, url: str, store: MissionStore, actions: int, opens: int) -> dict:
     """The timed actions on one server, from the keyboard: each is timed to its change painted and to
-    it painted as committed, and the next key waits for the commit (an operator's next look)."""
+    it painted as committed, and the next key waits for the commit (an operator's next look). Pages
+    open in one browser context, so after the first its HTTP cache holds Streamlit's scripts, as an
+    operator's browser does."""
+    browser = browser.new_context(viewport={"width": 1500, "height": 1000})
     out = {k: [] for k in ("accept_next", "relabel", "undo", "first_frame")}
     done = {k: [] for k in out}
     warm, _, _ = new_page(browser, url, "/review?mission=pace")  # the server opens the mission once
@@ -267,13 +270,25 @@ def review_run(browser, url: str, store: MissionStore, actions: int, opens: int)
     return {"painted": {k: stats(v) for k, v in out.items()}, "committed": {k: stats(v) for k, v in done.items()}}
 
 
-def floor_run(browser, tmp: Path, clicks: int) -> dict:
+def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
+    """An empty Streamlit page: its round trip (a click until its text changes) and its first paint
+    after the page opens (the text shown, from the navigation's start)."""
     script = tmp / "empty_page.py"
     script.write_text(EMPTY_PAGE)
     proc, url = start([sys.executable, "-m", "streamlit", "run", str(script), "--server.headless", "true",
                        "--browser.gatherUsageStats", "false"], tmp)
     try:
-        page = browser.new_page()
+        context = browser.new_context(viewport={"width": 1500, "height": 1000})
+        opened = []
+        for k in range(opens + 1):  # the first open fills the browser's cache; the others are timed
+            page = context.new_page()
+            page.goto(url, wait_until="commit")
+            page.wait_for_function("document.body && document.body.innerText.includes('count 0')", polling=20,
+                                   timeout=60_000)
+            if k:
+                opened.append(page.evaluate("performance.now()") / 1000)
+            page.close()
+        page = context.new_page()
         page.add_init_script(PROBE)
         page.goto(url, wait_until="domcontentloaded")
         page.get_by_text("count 0").wait_for(timeout=60_000)
@@ -281,7 +296,7 @@ def floor_run(browser, tmp: Path, clicks: int) -> dict:
         for k in range(clicks):
             times.append(timed(page, "text", f"count {k + 1}", lambda: page.get_by_role("button", name="go").click())[0])
             page.wait_for_timeout(100)
-        return stats(times)
+        return {**stats(times), "first_paint": stats(opened)}
     finally:
         stop_group(proc, 10)
 
@@ -313,7 +328,7 @@ def main(argv=None) -> int:
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, args=[
                     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
-                results["floor"] = floor_run(browser, tmp, max(30, args.actions // 2))
+                results["floor"] = floor_run(browser, tmp, max(30, args.actions // 2), args.opens)
                 print(f"floor (an empty Streamlit page): {results['floor']}", flush=True)
                 for name, tree in (("after", ROOT), ("before", old_tree)):
                     ws = tmp / ("now" if name == "after" else "before")
@@ -350,6 +365,9 @@ def table(results: dict) -> str:
                      f"| {target} |")
     f = results["floor"]
     lines.append(f"| an empty Streamlit page's round trip (the floor) | {f['median_ms']:,.0f} / {f['p95_ms']:,.0f} | | | |")
+    g = f["first_paint"]
+    lines.append(f"| an empty Streamlit page's first paint (the floor of the first frame) | {g['median_ms']:,.0f} / "
+                 f"{g['p95_ms']:,.0f} | | | |")
     return "\n".join(lines)
 
 

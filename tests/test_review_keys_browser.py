@@ -164,3 +164,62 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
     assert log["dets"][b1.det_id] == ["ship", "relabelled"] and log["dets"][b2.det_id][1] == "rejected"
     assert sorted(accepted) == sorted(log["frames"]) and set(log["frames"].values()) == {"reviewed"}
     assert shot.stat().st_size > 20_000
+
+
+CHANGE = """
+import sys
+from harvest import review
+from harvest.accounts import User
+from harvest.classes import load_taxonomy
+from harvest.store import MissionStore
+store, action, det = MissionStore.open(sys.argv[1]), sys.argv[2], sys.argv[3]
+someone = User("ines", "reviewer")
+if action == "relabel":
+    review.apply(store, review.relabel, det, load_taxonomy().resolve("buoy"), load_taxonomy(), user=someone)
+else:
+    review.apply(store, review.delete, det, user=someone)
+"""
+
+
+def test_a_refused_key_paints_what_the_store_holds_never_the_change(real_mission):
+    """The editor paints a key's change at once, marked as saving; when the commit is refused (someone
+    changed the box, or the frame, meanwhile) the page paints the store's state and says why."""
+    from playwright.sync_api import sync_playwright
+
+    ws, store = real_mission
+    with serve(ws) as url, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        page = browser.new_page(viewport={"width": 1500, "height": 1100})
+        page.goto(f"{url}/review?mission=sea", wait_until="domcontentloaded")
+        canvas = page.locator("canvas.hv-canvas")
+        state = lambda: canvas.evaluate("c => ({frame: c.dataset.frame, state: c.dataset.state, "  # noqa: E731
+                                        "image: c.dataset.image})")
+        f1 = wait_for(lambda: canvas.count() and (lambda s: s["frame"] if s["image"] == "1" else None)(state()),
+                      timeout=60, what="the first frame")
+        page.wait_for_timeout(1500)
+        boxes = sorted((d for d in MissionStore(store.root).view().detections(f1, kind="merged")),
+                       key=lambda d: -float(d.score))
+        canvas.focus()
+        page.keyboard.press("Tab")
+        # someone else relabels the selected box meanwhile; this page's 2 (ship) is refused
+        subprocess.run([sys.executable, "-c", CHANGE, str(store.root), "relabel", boxes[0].det_id], cwd=ROOT,
+                       check=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+        page.keyboard.press("2")
+        page.get_by_text("changed by ines").wait_for(timeout=60_000)
+        wait_for(lambda: state()["state"] == "saved", what="the saving mark to go")
+        assert page.locator(".hv-busy").is_hidden()
+        page.get_by_text("1. buoy").first.wait_for(timeout=30_000)  # the store's class, not the key's
+        assert not page.get_by_text("1. ship").count()
+        # someone deletes a box of this frame; Enter paints the next frame at once, the accept is refused
+        # (the frame shown is not the one in the store any more), and the page shows this frame again
+        subprocess.run([sys.executable, "-c", CHANGE, str(store.root), "delete", boxes[1].det_id], cwd=ROOT,
+                       check=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+        page.keyboard.press("Enter")
+        page.get_by_text("changed by ines").wait_for(timeout=60_000)
+        wait_for(lambda: (lambda s: s["state"] == "saved" and s["frame"] == f1)(state()),
+                 what="the refused accept's frame again")
+        browser.close()
+    log = another_process(store)
+    assert log["frames"][f1] == "pending"
+    assert log["dets"][boxes[0].det_id] == ["buoy", "relabelled"] and log["dets"][boxes[1].det_id][1] == "rejected"
+    assert [e[0] for e in log["events"]] == ["relabel", "delete"]
