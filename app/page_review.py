@@ -267,7 +267,7 @@ def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) 
     else:  # the whole picture and the crops are made on the background thread; the browser asks again
         frame_media.warm(path, pairs)
         crops = frame_media.cached_crops(pairs)[0]
-    more = not whole
+    more = not whole  # the browser asks again for the whole picture (one more run)
     crops = {k: v for k, v in crops.items() if k not in sent}
     prefetch, ahead = {}, {}
     nav = _nav(ids, frame.frame_id)
@@ -283,9 +283,8 @@ def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) 
             continue  # a frame of the history: the browser has its picture when it showed it
         npath = str(s.root / nxt.original)
         npairs = [(d.det_id, d.box) for d in nboxes]
-        if not frame_media.ready(npath):
+        if not frame_media.ready(npath):  # sent with a later run: one is always ready a frame ahead
             frame_media.warm(npath, npairs)
-            more = True
             continue
         if fid not in sent and (got := frame_media.frame_image(npath)[0]):
             prefetch[fid] = got
@@ -317,11 +316,11 @@ def _mouse_controls(s, shown, boxes, tax) -> None:
         for k, d in enumerate(boxes):
             row = st.columns([1, 5, 1, 1], vertical_alignment="center", gap="small")
             row[0].markdown(f"#{k + 1}")
-            if st.session_state.get(f"cls-{d.det_id}") != int(d.class_id):
-                st.session_state[f"cls-{d.det_id}"] = int(d.class_id)  # the store is the truth
-            row[1].selectbox("class", range(len(tax.names)), key=f"cls-{d.det_id}",
+            # one widget per box and class (the store is the truth): a class changed elsewhere is a new
+            # widget, so no value the browser held for an older one can come back as a change
+            row[1].selectbox("class", range(len(tax.names)), index=int(d.class_id), key=_select_key(d),
                              format_func=lambda i: tax.names[i], label_visibility="collapsed",
-                             on_change=_relabel_from_select, args=(s, d.det_id))
+                             on_change=_relabel_from_select, args=(s, d))
             row[2].button(":material/delete:", key=f"del-{d.det_id}", help="delete (reject) this box",
                           on_click=act, args=(s, shown, review.delete, d.det_id))
             if len(d.members) > 1:
@@ -330,16 +329,22 @@ def _mouse_controls(s, shown, boxes, tax) -> None:
                               on_click=act, args=(s, shown, review.split, d.det_id))
 
 
-def _relabel_from_select(mission_store, det_id: str) -> None:
-    """A class chosen in the box's select box. Streamlit also calls this for the select boxes of a frame
-    that was shown before (the browser sends their last values with the next run, after a fragment run
-    dropped them): only a box the page shows now, changed to another class than it has, is relabelled."""
+def _select_key(d) -> str:
+    return f"cls-{d.det_id}-{int(d.class_id)}"
+
+
+def _relabel_from_select(mission_store, d) -> None:
+    """A class chosen in the box's select box. Streamlit also calls this with the values the browser
+    sent for select boxes of a frame shown before (after a fragment run dropped them), and a select box
+    drawn where another was may report that one's value with the next run (seen in the two-reviewers
+    test: a box relabelled to class 0 that nobody chose); so one widget per box and class, and only a
+    box the page shows now, changed to another class than it has, is relabelled."""
     seen = st.session_state.get("review_seen", (None, []))
-    shown = {d.det_id: d for d in seen[1]}
-    value = int(st.session_state[f"cls-{det_id}"])
-    if det_id not in shown or int(shown[det_id].class_id) == value:
+    shown = {b.det_id: b for b in seen[1]}
+    value = st.session_state.get(_select_key(d))
+    if value is None or d.det_id not in shown or int(shown[d.det_id].class_id) == int(value):
         return
-    act(mission_store, seen, review.relabel, det_id, value, taxonomy())
+    act(mission_store, seen, review.relabel, d.det_id, int(value), taxonomy())
 
 
 with friendly_errors():

@@ -55,7 +55,7 @@ def test_review_page_relabels_deletes_accepts_and_undoes(workspace):
     store = mission(workspace)
     boxes = {d.det_id: d for d in store.view().detections(frame_id, kind="merged")}
     cluster = next(k for k, d in boxes.items() if len(d.members) > 1)
-    at.selectbox(key=f"cls-{cluster}").set_value(TAX.resolve("ship")).run()
+    at.selectbox(key=f"cls-{cluster}-{boxes[cluster].class_id}").set_value(TAX.resolve("ship")).run()
     assert store.view().detection(cluster).class_name == "ship"
     lone = next(k for k, d in boxes.items() if len(d.members) == 1)
     at.button(key=f"del-{lone}").click().run()
