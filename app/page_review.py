@@ -312,6 +312,7 @@ def _nav(ids: list[str], current: str) -> dict[str, str | None]:
 
 
 def _mouse_controls(s, shown, boxes, tax) -> None:
+    st.session_state["review_selects"] = {_select_key(d) for d in boxes}  # what this run drew
     with st.expander("Class, delete and split with the mouse"):
         for k, d in enumerate(boxes):
             row = st.columns([1, 5, 1, 1], vertical_alignment="center", gap="small")
@@ -335,14 +336,17 @@ def _select_key(d) -> str:
 
 def _relabel_from_select(mission_store, d) -> None:
     """A class chosen in the box's select box. Streamlit also calls this with the values the browser
-    sent for select boxes of a frame shown before (after a fragment run dropped them), and a select box
-    drawn where another was may report that one's value with the next run (seen in the two-reviewers
-    test: a box relabelled to class 0 that nobody chose); so one widget per box and class, and only a
-    box the page shows now, changed to another class than it has, is relabelled."""
+    sent for select boxes the last run no longer drew (a frame shown before; the box's select box for
+    the class it had before a key relabelled or undid it), and a select box drawn where another was
+    may report that one's value: seen as relabels nobody chose (the two-reviewers test; the bench at
+    100,000 frames, where one put a box back to the class an undo had just taken back). So one widget
+    per box and class, drawn at the store's class, and only a select box the last run drew, of a box
+    the page shows, set to another class than the box has, relabels."""
     seen = st.session_state.get("review_seen", (None, []))
     shown = {b.det_id: b for b in seen[1]}
     value = st.session_state.get(_select_key(d))
-    if value is None or d.det_id not in shown or int(shown[d.det_id].class_id) == int(value):
+    if (value is None or _select_key(d) not in st.session_state.get("review_selects", ()) or d.det_id not in shown
+            or int(shown[d.det_id].class_id) == int(value)):
         return
     act(mission_store, seen, review.relabel, d.det_id, int(value), taxonomy())
 

@@ -211,9 +211,17 @@ def start(cmd: list[str], cwd: Path) -> tuple[subprocess.Popen, str]:
 
 def timed(page, kind: str, arg, act) -> tuple[float, float]:
     """(seconds to the change painted, seconds to it painted as committed)."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
     page.evaluate("([k, a]) => window.__arm(k, a)", [kind, arg])
     act()
-    page.wait_for_function("window.__pace.t2 !== null", timeout=120_000, polling=20)
+    try:
+        page.wait_for_function("window.__pace.t2 !== null", timeout=120_000, polling=20)
+    except PlaywrightTimeout:
+        seen = page.locator("canvas.hv-canvas").last.evaluate(
+            "c => { const r = c.closest('.hv-root'); return {...c.dataset, info: r.querySelector('.hv-info').textContent,"
+            " message: r.querySelector('.hv-message').textContent, busy: r.querySelector('.hv-busy').textContent} }")
+        raise RuntimeError(f"{kind} {arg!r}: never painted as committed; the editor shows {seen}") from None
     t0, t1, t2 = page.evaluate("[window.__pace.t0, window.__pace.t1, window.__pace.t2]")
     return (t1 - t0) / 1000, (t2 - t0) / 1000
 
@@ -250,24 +258,37 @@ def review_run(browser, url: str, store: MissionStore, actions: int, opens: int)
         out["first_frame"].append(first)
         done["first_frame"].append(whole)
         page.close()
-    page, _, _ = new_page(browser, url, "/review?mission=pace")
-    page.wait_for_timeout(2000)
-    canvas = page.locator("canvas.hv-canvas").last
+    failures: list[str] = []
+    page = None
     for k in range(actions):
+        if page is None:  # at the start, and after an action that never came back as committed
+            page, _, _ = new_page(browser, url, "/review?mission=pace")
+            page.wait_for_timeout(2000)
+            canvas = page.locator("canvas.hv-canvas").last
         fid = canvas.evaluate("c => c.dataset.frame")
         box = sorted((d for d in MissionStore(store.root).view().detections(fid, kind="merged")
                       if d.status != "rejected"), key=lambda d: -float(d.score))[0]
         canvas.focus()
         page.keyboard.press("Tab")  # selects the first box, in the browser alone
-        for key, kind, arg, press in (("relabel", "label", "ship", "2"), ("undo", "label", box.class_name, "u"),
-                                      ("accept_next", "next", fid, "Enter")):
-            painted, committed = timed(page, kind, arg, lambda p=press: page.keyboard.press(p))
-            out[key].append(painted)
-            done[key].append(committed)
-            page.wait_for_timeout(150 if key != "accept_next" else 300)  # an operator looks before the next key
+        try:
+            for key, kind, arg, press in (("relabel", "label", "ship", "2"), ("undo", "label", box.class_name, "u"),
+                                          ("accept_next", "next", fid, "Enter")):
+                painted, committed = timed(page, kind, arg, lambda p=press, pg=page: pg.keyboard.press(p))
+                out[key].append(painted)
+                done[key].append(committed)
+                page.wait_for_timeout(150 if key != "accept_next" else 300)  # an operator looks before the next key
+        except RuntimeError as exc:  # counted and said; the run goes on from a new page
+            failures.append(str(exc))
+            print(f"\n  failed: {exc}", flush=True)
+            page.close()
+            page = None
+            if len(failures) >= 5:
+                break
         print(f"  {k + 1}/{actions}", end="\r", flush=True)
-    page.close()
-    return {"painted": {k: stats(v) for k, v in out.items()}, "committed": {k: stats(v) for k, v in done.items()}}
+    if page is not None:
+        page.close()
+    return {"painted": {k: stats(v) for k, v in out.items()}, "committed": {k: stats(v) for k, v in done.items()},
+            "failures": failures}
 
 
 def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:

@@ -100,6 +100,8 @@ def review_all(url: str, name: str, done: list, errors: list) -> None:
                     break
                 done.append(state)
                 settle(page)
+                if page.get_by_text("Nothing left in this queue").count():
+                    break  # the last frame went while the page settled (the canvas was read a moment before)
                 page.get_by_role("button", name="Accept frame").click()
                 wait_for(lambda s=state: frame_param(page) != s or page.get_by_text(
                     "Nothing left in this queue").count(), timeout=120, what=f"{name}'s accept of {state[:8]}")
