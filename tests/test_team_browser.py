@@ -138,6 +138,8 @@ def review_all(url: str, path: str, name: str, done: list, errors: list) -> None
                 if state == "empty":
                     break
                 settle(page)
+                if page.get_by_text("Nothing left in this queue").count():
+                    break  # the last frame went while the page settled (the canvas was read a moment before)
                 if frame_param(page) != state or not page.get_by_role("button", name="Accept frame").count():
                     continue  # a run meanwhile moved on (the other reviewer claimed the rest): look again
                 done.append(state)
