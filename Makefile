@@ -43,10 +43,12 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/python -m pip install -q -e '.[yolo,app]'
 	touch $@
 
-# the torch pins again, so that the resolver keeps them while it adds the exporters
+# the torch pins again, so that the resolver keeps them while it adds the exporters; then the merge's
+# peers, which harvest evaluate and tests/test_peers.py run (without their declared deps: see below)
 $(TEST_STAMP): $(STAMP)
 	$(call disk_warning,$(TEST_GB),the test install)
 	$(BIN)/python -m pip install -q $(TORCH_PINS) -e '.[test,edge,int8]'
+	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11' 'ensemble-boxes>=1.0.9'
 	touch $@
 
 venv: $(STAMP)
@@ -74,9 +76,9 @@ lint: $(TEST_STAMP)
 # SAHI declares GUI opencv-python, which clashes with the headless OpenCV Ultralytics uses; its
 # merge code needs neither, so it goes in without its declared dependencies. ensemble-boxes declares
 # numba (and pandas) for methods the study does not use: harvest.evaluate.peers loads its WBF module alone.
-$(BENCH_STAMP): $(TEST_STAMP)  # bench/record.py compares the edge formats
-	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11' 'ensemble-boxes>=1.0.9'
-	$(BIN)/python -m pip install -q 'supervision>=0.20' shapely fire click requests
+# The test install has them too, so that the suite runs the peers' own code (tests/test_peers.py).
+$(BENCH_STAMP): $(TEST_STAMP)  # bench/record_cost.py runs SAHI's sliced prediction
+	$(BIN)/python -m pip install -q 'supervision>=0.20' fire click requests
 	touch $@
 
 bench: $(BENCH_STAMP)
