@@ -47,6 +47,7 @@ class DecodedImage:
     taken_at: str | None = None  # EXIF DateTimeOriginal, ISO 8601, when present
     gps: dict | None = None  # EXIF GPS position, when present
     size: tuple[int, int] | None = None  # the frame's (width, height) when ``rgb`` was decoded reduced
+    reduced_by: int = 1  # the decode's scale: 1 (whole), 2, 4 or 8 (a side of ceil(side / factor) px)
 
     @property
     def width(self) -> int:
@@ -59,12 +60,7 @@ class DecodedImage:
 
     @property
     def reduced(self) -> bool:
-        return (self.width, self.height) != (self.rgb.shape[1], self.rgb.shape[0])
-
-    @property
-    def reduced_by(self) -> int:
-        """The decode's scale: 1 (whole), 2, 4 or 8 (a reduced decode's side is ceil(side / factor))."""
-        return max(1, round(self.width / self.rgb.shape[1])) if self.reduced else 1
+        return self.reduced_by > 1
 
     def to_frame(self, boxes: np.ndarray) -> np.ndarray:
         """Boxes (xyxy) in ``rgb``'s pixels as the frame's pixels: a reduced decode's pixel i covers the
@@ -152,7 +148,8 @@ def decode_image(data: bytes, name: str, sha256: str | None = None, at_least: in
             taken_at = _exif_time(exif) if exif else None
             gps = _exif_gps(im, taken_at) if exif else None
             upright = exif.get(ExifTags.Base.Orientation, 1) in (0, 1)
-            rgb = _fast_jpeg(data, im, reduction(w, h, at_least)) if upright else None
+            factor = reduction(w, h, at_least) if upright else 1
+            rgb = _fast_jpeg(data, im, factor) if upright else None
             if rgb is None:
                 with _strict_pillow():
                     im.load()
@@ -170,9 +167,9 @@ def decode_image(data: bytes, name: str, sha256: str | None = None, at_least: in
     if rgb.size == 0:
         raise MediaError(f"{name}: image has no pixels")
     ext = FORMAT_EXT.get(fmt, Path(name).suffix.lower() or ".img")
-    size = (w, h) if rgb.shape[:2] != (h, w) and upright else None
+    reduced = factor > 1 and rgb.shape[:2] != (h, w)  # else Pillow decoded it whole
     return DecodedImage(data=data, sha256=sha256 or sha256_bytes(data), ext=ext, rgb=rgb, taken_at=taken_at, gps=gps,
-                        size=size)
+                        size=(w, h) if reduced else None, reduced_by=factor if reduced else 1)
 
 
 _REDUCED_FLAGS = {2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4", 8: "IMREAD_REDUCED_COLOR_8"}

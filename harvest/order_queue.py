@@ -35,10 +35,6 @@ class Pending:
     keep: np.ndarray | None  # positions kept out of the blocks' rows (None: all); claims left out
     blocks: list[tuple[Any, list[dict]]]
 
-    @property
-    def frame_ids(self) -> list[str]:
-        return [r["frame_id"] for r in self.rows]
-
 
 def pending(view: MissionView, protected: frozenset[str], cls: str | None, held: set[str] | frozenset = frozenset()
             ) -> Pending:
@@ -74,17 +70,19 @@ def heuristic_order(p: Pending) -> np.ndarray:
     return np.lexsort((p.low, p.risk))
 
 
-def _per_block(p: Pending, name: str, key, make: Callable[[list[dict]], np.ndarray], width: int) -> np.ndarray:
+def _per_block(p: Pending, name: str, key, make: Callable[[list], np.ndarray], width: int,
+               latest_only: bool = False) -> np.ndarray:
     """One array per block of p's rows (before the claims are left out), memoised in each digest under
-    ``name``/``key``; the blocks that lack it are made in one call of ``make`` (one model call)."""
+    ``name``/``key``; the blocks that lack it are made in one call of ``make`` (given those blocks'
+    ``(digest, rows)``: one model call). ``latest_only``: a digest keeps this key alone (one fit)."""
     missing = [(digest, mine) for digest, mine in p.blocks if key not in digest.__dict__.get(name, {})]
     if missing:
-        made = make([r for _, mine in missing for r in mine])
+        made = make(missing)
         at = 0
         for digest, mine in missing:
             memo = digest.__dict__.setdefault(name, {})
-            if name == "_order_predictions":
-                memo.clear()  # one fit at a time is remembered
+            if latest_only:
+                memo.clear()
             memo[key] = made[at: at + len(mine)]
             at += len(mine)
     parts = [digest.__dict__[name][key] for digest, _ in p.blocks]
@@ -95,18 +93,18 @@ def _per_block(p: Pending, name: str, key, make: Callable[[list[dict]], np.ndarr
 def features(p: Pending, cls, feature_of: Callable[[dict], list[float]]) -> np.ndarray:
     """(frames, FEATURES) of p's frames, memoised per block."""
     return _per_block(p, "_order_features", cls,
-                      lambda rows: np.asarray([feature_of(r) for r in rows], dtype=np.float64
-                                              ).reshape(-1, len(FEATURES)), len(FEATURES))
+                      lambda blocks: np.asarray([feature_of(r) for _, mine in blocks for r in mine], dtype=np.float64
+                                                ).reshape(-1, len(FEATURES)), len(FEATURES))
 
 
-def expectations(p: Pending, cls, token: int, predict: Callable[[np.ndarray], np.ndarray], feature_of,
-                 width: int) -> np.ndarray:
+def expectations(p: Pending, cls, token: int, predict: Callable[[np.ndarray], np.ndarray], width: int) -> np.ndarray:
     """The model's (frames, actions) expectations for p's frames, memoised per block under one fit
-    (``token``): a page shown again predicts only the frames of blocks written since."""
-    def make(rows):
-        feats = np.asarray([feature_of(r) for r in rows], dtype=np.float64).reshape(-1, len(FEATURES))
-        return predict(feats)
-    return _per_block(p, "_order_predictions", (token, cls), make, width)
+    (``token``): a page shown again predicts only the frames of blocks written since. The features
+    are the blocks' memo (call ``features`` first)."""
+    def make(blocks):
+        return predict(np.concatenate([digest.__dict__["_order_features"][cls] for digest, _ in blocks]
+                                      ).reshape(-1, len(FEATURES)))
+    return _per_block(p, "_order_predictions", (token, cls), make, width, latest_only=True)
 
 
 def reviewed_groups(view: MissionView) -> Counter:

@@ -291,7 +291,7 @@ def _feature_of(row: dict) -> list[float]:
 
 def _learned(view: MissionView, p: Pending, cls, model: OrderModel) -> LazyQueue:
     feats = features(p, cls, _feature_of)
-    expected = expectations(p, cls, model.token, model.predict, _feature_of, len(ACTIONS))
+    expected = expectations(p, cls, model.token, model.predict, len(ACTIONS))
     totals = expected.sum(axis=1)
     at, done, before, priority = neighbour_order(totals, [r.get("group") for r in p.rows], reviewed_groups(view),
                                                  NEIGHBOUR_WEIGHT)

@@ -39,10 +39,8 @@ def test_medoid_keeps_the_copies_box_where_best_keeps_a_high_scoring_box_around_
     assert len(best) == len(med) == 1
     assert best[0].tolist() == around
     assert med[0].tolist() in copies
-    # a lone box is its own medoid; a candidate mask limits who may win, not who votes
+    # a lone box is its own medoid
     assert medoids(boxes[:1], np.array([0.5]), np.array([0]), 1).tolist() == [0]
-    only_around = np.array([True, False, False, False])
-    assert medoids(boxes, np.array(scores), np.zeros(4, dtype=np.int64), 1, candidates=only_around).tolist() == [0]
 
 
 def test_tiles_small_encloses_tile_boxes_of_a_small_object_and_takes_the_medoid_of_a_large_one():

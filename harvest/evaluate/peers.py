@@ -11,8 +11,8 @@ every ``--merge-box`` rule:
   (then a fused box takes the class of the raw box it overlaps most);
 * class-agnostic NMS with ``torchvision.ops.nms`` at IoU 0.5 and 0.7.
 
-The peers are optional (``pip install '.[bench]'``; the Makefile's bench install: SAHI goes in with
-``--no-deps``, since it declares GUI OpenCV). ensemble-boxes' package ``__init__`` imports every
+The peers are optional (``pip install '.[bench]'``; ``make test`` and ``make bench`` install SAHI
+and ensemble-boxes with ``--no-deps``, since SAHI declares GUI OpenCV). ensemble-boxes' package ``__init__`` imports every
 method, and some need numba; only ``ensemble_boxes_wbf`` (numpy alone) is loaded here, from its file,
 so numba need not be installed. ``available_peers`` says which peers are missing and why; the report
 names them.

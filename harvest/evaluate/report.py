@@ -30,7 +30,7 @@ from harvest.atomic import atomic_write_text
 from harvest.classes import Taxonomy
 from harvest.dataset.export import label_boxes
 from harvest.evaluate.geometry_study import geometry_study, plot_geometry_study
-from harvest.evaluate.method_study import method_study
+from harvest.evaluate.method_study import MethodRow, markdown_table, method_study
 from harvest.evaluate.metrics import ImageResult, confusion_matrix, evaluate, match_predictions, merge_effect
 from harvest.evaluate.pass_study import pass_study
 from harvest.evaluate.peers import available_peers
@@ -288,13 +288,6 @@ def _slugs(names: list[str]) -> dict[str, str]:
     return out
 
 
-def _methods_table(rows: list[dict]) -> list[str]:
-    out = ["| method | recall | duplicates per object | boxes per frame | operator corrections per frame |",
-           "|---|---|---|---|---|"]
-    return out + [f"| {r['method']} | {r['recall']:.3f} | {r['duplicates_per_object']:.3f} | {r['boxes_per_frame']:.1f} "
-                  f"| {r['corrections_per_frame']:.2f} |" for r in rows]
-
-
 def _markdown(report: dict, taxonomy: Taxonomy) -> str:
     lines = [f"# Evaluation of mission `{report['mission']}`", "",
              f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects "
@@ -348,7 +341,7 @@ def _markdown(report: dict, taxonomy: Taxonomy) -> str:
         if m.get("methods"):  # reports written before the peers came have none
             lines += ["", f"### The merge against its peers (the same raw boxes at conf {MISSION_CONF}; IoU 0.5, any "
                       "class; corrections: the simulated operator's, harvest.evaluate.operator)", "",
-                      *_methods_table(m["methods"])]
+                      *markdown_table([MethodRow.from_dict(r) for r in m["methods"]])]
             missing = report.get("peers_missing") or {}
             if missing:
                 lines += ["", "Peers missing: " + "; ".join(f"{k}: {v}" for k, v in missing.items()) + "."]

@@ -158,19 +158,13 @@ def within_pairs(owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return i, order[first + k]
 
 
-def medoids(boxes: np.ndarray, scores: np.ndarray, owner: np.ndarray, k: int,
-            candidates: np.ndarray | None = None) -> np.ndarray:
+def medoids(boxes: np.ndarray, scores: np.ndarray, owner: np.ndarray, k: int) -> np.ndarray:
     """Per cluster, the member the others agree on most: the largest sum over the members of score x
-    IoU with it (its own score included). ``candidates``: only these may be the medoid (every member
-    still votes); a cluster with no candidate falls back to all members. Ties: the better score."""
+    IoU with it (its own score included). Ties: the better score."""
     i, j = within_pairs(owner)
     support = np.bincount(i, weights=np.maximum(scores[j], 1e-12) * paired_overlap(boxes[i], boxes[j], "iou"),
                           minlength=len(boxes))
     support = support + 1e-9 * scores  # ties: the better-scoring member
-    if candidates is not None:
-        has = np.bincount(owner, weights=candidates.astype(np.float64), minlength=k) > 0
-        allowed = candidates | ~has[owner]
-        support = np.where(allowed, support, -np.inf)
     order = np.lexsort((-support, owner))
     starts = np.flatnonzero(np.r_[True, owner[order][1:] != owner[order][:-1]])
     out = np.empty(k, dtype=np.int64)

@@ -247,6 +247,7 @@ class Recorder:
         members, class_scores, flagged = m.members, m.class_scores, m.flagged
         now = utc_now()
         positions = self._positions(batch)
+        on_board = self.options.crops == "onboard"
         for k, ((item, decoded), (raw, class_ids)) in enumerate(zip(batch, raws, strict=True)):
             frame = self._frame(item, decoded, now, positions[k])
             raw_ids = [str(uuid.uuid4()) for _ in range(len(raw))]
@@ -259,7 +260,6 @@ class Recorder:
                 for i in range(len(raw))
             ]
             merged_ids = [str(uuid.uuid4()) for _ in rows_of[k]]
-            on_board = self.options.crops == "onboard"
             files = [frame.original, *(f"crops/{d}.jpg" for d in merged_ids if on_board)]
             self._writer.call(partial(note_writes, self.store.root, frame.frame_id, files))  # before the files
             self._writer.write(self.store.root / frame.original, decoded.data)
