@@ -32,7 +32,9 @@ On the shared SeaDronesSee frames (``../shared/realdata/seadronessee/val``, the 
    ``harvest.merge.filter.merge_boxes(box=rule)``): the corrections the merge saves, or costs.
 5. **Model B**: ``harvest export`` the seed mission and the corrected mission together (same recipe)
    and ``harvest train`` as for A.
-6. **Evaluate** A and B on the held-out frames with ``harvest evaluate`` (tiled as recorded): mAP50,
+6. **Evaluate** A and B on the held-out part's test half (``heldout_parts``: 28 frames; the recording's
+   tile size and box rule were chosen on the other half, so no choice has seen these) and, beside it,
+   on the whole held-out part, with ``harvest evaluate`` (tiled as recorded): mAP50,
    AP50 per class, the class-aware recall at conf 0.1 after the merge, the objects found (any class,
    IoU 0.5) after the merge with the default box rule, and the merge study at conf 0.1.
 
@@ -89,6 +91,7 @@ from harvest.model.sds_split import (  # noqa: E402
     SDS,
     SHARES,
     frame_groups,
+    heldout_parts,
     limit_part,
     part_names,
     split_parts,
@@ -178,20 +181,50 @@ def run_seed(seed: int, ws: Path, work: Path, parts: dict[str, Path], taxonomy, 
     clock(f"seed {seed}: model B: export seed + corrected mission and train")
     weights_b, minutes_b = export_and_train(ws, ["seed", mission], work, f"B-{seed}", a, seed)
     clock(f"seed {seed}: model B trained in {minutes_b:.1f} min; evaluating A and B on the held-out frames")
-    out = work / "eval"
-    harvest("evaluate", "--model", weights_a, "--model", weights_b, "--mission", "heldout", "--workspace", ws,
-            "--imgsz", "640", "--out", out, "--quiet", *infer_args(a.imgsz))
-    report = json.loads((out / "report.json").read_text())
+    reports = evaluate_heldout([weights_a, weights_b], ws, work / "eval", a.imgsz)
+    report = reports["test"]
     res = {"seed": seed, "train_minutes": {"A": round(minutes_a, 2), "B": round(minutes_b, 2)},
            "record_seconds": round(record_s, 1), "recorded": {"frames": summary.frames, "raw": summary.raw,
                                                               "merged": summary.merged},
            "review": {"applied": applied, "per_frame_rows": rows, "after": after, "counted": counted,
                       "remerge_matches_recording": counted[store_rule(store)]["boxes"] == applied["boxes"]},
-           "heldout": {"frames": report["frames"], "objects": report["objects"]},
-           "A": model_figures(report, weights_a), "B": model_figures(report, weights_b)}
+           "heldout": {half: {"frames": r["frames"], "objects": r["objects"]} for half, r in reports.items()},
+           "A": model_figures(report, weights_a), "B": model_figures(report, weights_b),
+           "whole_heldout": {"A": model_figures(reports["all"], weights_a), "B": model_figures(reports["all"], weights_b)}}
     clock(f"seed {seed}: mAP50 A {res['A']['map50']:.3f}, B {res['B']['map50']:.3f}; recall after merge "
           f"A {res['A']['recall_after_merge']:.3f}, B {res['B']['recall_after_merge']:.3f}")
     return res
+
+
+HELDOUT_MISSIONS = {"test": "heldout-test", "all": "heldout"}
+"""Where A and B are scored: the held-out part's test half (``harvest.model.sds_split.heldout_parts``;
+the recording's tile size and box rule were chosen on its val half, so the test half is what no choice
+has seen) and, beside it, the whole held-out part (val + test) as earlier runs reported it."""
+
+
+def ingest_heldout(ws: Path, work: Path, part_of: dict[str, str], groups: dict, limit: int | None = None) -> dict[str, int]:
+    """Ingest the held-out part whole (``heldout``) and its test half (``heldout-test``) with their
+    labels, each at most ``limit`` frames (smoke runs); returns frames per mission."""
+    half = heldout_parts(part_of, groups)
+    names = part_names(part_of, "heldout")
+    test = limit_part([n for n in names if half.get(n) == "test"], groups, limit)
+    out = {}
+    for mission, files in ((HELDOUT_MISSIONS["all"], limit_part(names, groups, limit)), (HELDOUT_MISSIONS["test"], test)):
+        part = write_part(files, work / "parts" / mission)
+        harvest("ingest", part, "--mission", mission, "--workspace", ws, "--quiet", "--names", NAMES,
+                "--class-map", CLASS_MAP)
+        out[mission] = len(files)
+    return out
+
+
+def evaluate_heldout(weights: list[Path], ws: Path, out: Path, imgsz: int) -> dict[str, dict]:
+    """``harvest evaluate`` of every model on each of ``HELDOUT_MISSIONS`` (tiled as recorded): half -> report."""
+    reports = {}
+    for half, mission in HELDOUT_MISSIONS.items():
+        harvest("evaluate", *(x for w in weights for x in ("--model", w)), "--mission", mission, "--workspace", ws,
+                "--imgsz", "640", "--out", out / half, "--quiet", *infer_args(imgsz))
+        reports[half] = json.loads((out / half / "report.json").read_text())
+    return reports
 
 
 def store_rule(store) -> str:
@@ -239,7 +272,7 @@ def plot(runs: list[dict], path: Path) -> None:
         bars = a1.bar(x + dx, [r[key]["map50"] for r in runs], 0.4, label=label)
         a1.bar_label(bars, fmt="%.3f", fontsize=8)
     a1.set_xticks(x, [f"seed {r['seed']}" for r in runs])
-    a1.set_ylabel("mAP50 on the held-out frames")
+    a1.set_ylabel("mAP50 on the held-out test half")
     a1.legend(fontsize=8)
     keys = list(runs[0]["review"]["counted"])
     bottom = np.zeros(len(keys))
@@ -259,18 +292,20 @@ def plot(runs: list[dict], path: Path) -> None:
 
 def table(result: dict) -> str:
     runs = result["runs"]
-    lines = ["| seed | mAP50 A | mAP50 B | B - A | recall after merge A | B | corrections/frame merged | no merge |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| seed | mAP50 A | mAP50 B | B - A | recall after merge A | B | corrections/frame merged | no merge "
+             "| whole held-out: mAP50 A / B |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in runs:
-        c = r["review"]["counted"]
+        c, whole = r["review"]["counted"], r.get("whole_heldout", {})
         lines.append(f"| {r['seed']} | {r['A']['map50']:.3f} | {r['B']['map50']:.3f} | "
                      f"{r['B']['map50'] - r['A']['map50']:+.3f} | {r['A']['recall_after_merge']:.3f} | "
                      f"{r['B']['recall_after_merge']:.3f} | {r['review']['applied']['per_frame']:.2f} | "
-                     f"{c['none']['per_frame']:.2f} |")
+                     f"{c['none']['per_frame']:.2f} | "
+                     + (f"{whole['A']['map50']:.3f} / {whole['B']['map50']:.3f} |" if whole else "- |"))
     s = result["summary"]
     lines.append(f"| mean ± sd | {s['map50_A']['mean']:.3f} ± {s['map50_A']['std']:.3f} | "
                  f"{s['map50_B']['mean']:.3f} ± {s['map50_B']['std']:.3f} | {s['map50_gain']['mean']:+.3f} | "
-                 f"{s['recall_after_merge_A']['mean']:.3f} | {s['recall_after_merge_B']['mean']:.3f} | | |")
+                 f"{s['recall_after_merge_A']['mean']:.3f} | {s['recall_after_merge_B']['mean']:.3f} | | | |")
     lines += ["", "| corrections (sum over seeds) | boxes | accept | relabel | move | delete | add | per frame |",
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for k in runs[0]["review"]["counted"]:
@@ -318,10 +353,11 @@ def main(argv=None) -> int:
         clock(f"split (seed {a.split_seed}): " + ", ".join(f"{k} {v['frames']} frames / {v['groups']} groups / "
                                                           f"{v['objects']} objects" for k, v in split.items()))
         ws = work / "ws"
-        for mission, part in (("seed", "seed"), ("heldout", "heldout"), ("new-truth", "new")):
+        for mission, part in (("seed", "seed"), ("new-truth", "new")):
             harvest("ingest", parts[part], "--mission", mission, "--workspace", ws, "--quiet", "--names", NAMES,
                     "--class-map", CLASS_MAP)
-        clock("ingested seed, held-out and the new mission's ground truth")
+        split["heldout_missions"] = ingest_heldout(ws, work, part_of, groups, a.limit_frames)
+        clock(f"ingested seed, the new mission's ground truth and the held-out part ({split['heldout_missions']})")
         runs = [run_seed(seed, ws, work, parts, taxonomy, a, clock) for seed in a.seeds]
         result = {"settings": {"epochs": a.epochs, "seeds": a.seeds, "split_seed": a.split_seed, "shares": a.shares,
                                "clip": a.clip, "imgsz": a.imgsz, "limit_frames": a.limit_frames,

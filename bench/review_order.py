@@ -25,8 +25,18 @@ On ``make loop``'s SeaDronesSee split (harvest.model.sds_split, split seed 0: se
    features and corrections (the fit samples ``MAX_FIT_ROWS`` of them), median of 3, and the prediction
    over 100,000 frames.
 
-"The model it buys" (model B trained on seed + the first 25 % in learned vs random order, two seeds
-each) is not run here: eight training runs of B do not fit these 2 shared cores beside the rest.
+8. **The model it buys** (``--b-seeds``, default 0 1; ``--b-seeds`` with no value skips it): model B
+   trained as ``make loop`` trains it (tiles of 640, ``--epochs`` at 320 from the demo weights) on the
+   seed part plus the first 25 % of the new mission reviewed in the learned order (with the reviewed
+   seed mission), and again in random order (random order seed s with training seed s), each at every
+   training seed; beside them B on the whole reviewed new mission (the first seed; ``make loop``
+   trains it at more), and model A. Training seed 0 of the
+   learned order is trained twice (``--no-b-repeat`` skips it): the run-to-run spread of one seed. All
+   are scored with ``harvest evaluate`` on the held-out part's test half (``heldout_parts``; no choice
+   has seen it) and on the whole held-out part: mAP50, class-aware recall at conf 0.1, and recall after
+   the merge (any class, IoU 0.5). The verdict "learned beats random beyond the spread" needs every
+   learned run above every random one on the test half's mAP50 and a mean gain larger than the
+   seed-to-seed range of either and the run-to-run difference.
 
 Output: ``bench/results/review_order.json`` and ``.png``, a Markdown table on stdout.
 """
@@ -52,7 +62,7 @@ os.environ.setdefault("YOLO_CONFIG_DIR", str(ROOT / ".yolo"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from loop_operator import KINDS, frame_plan, review_frame, review_mission, truth_of  # noqa: E402
-from loop_real import Clock, export_and_train  # noqa: E402
+from loop_real import Clock, evaluate_heldout, export_and_train, ingest_heldout, model_figures  # noqa: E402
 
 from harvest import children  # noqa: E402
 from harvest.model.sds import CLASS_MAP, NAMES, harvest  # noqa: E402
@@ -120,6 +130,97 @@ def learned_run(recorded: Path, work: Path, name: str, truth, taxonomy, others, 
         review_frame(store, item.frame_id, truth, taxonomy)
     return {"order": order, "reasons": reasons, "learned_from_frame": learned_from,
             "queue_seconds_median": statistics.median(fit_s)}
+
+
+# --- the model it buys -----------------------------------------------------------------------------
+
+B_SHARE = 0.25
+"""The share of the new mission reviewed (in the order's ranking) that model B is trained on."""
+LEARNED = "learned, + seed mission reviewed"
+
+
+def reviewed_first(recorded: Path, ws: Path, mission: str, order: list[str], share: float, truth, taxonomy) -> int:
+    """A copy of the recorded mission in the workspace with the first ``share`` of ``order`` reviewed by
+    the operator (only reviewed frames are exported); returns how many frames that is."""
+    from harvest.store import MissionStore
+
+    root = ws / "missions" / mission
+    shutil.rmtree(root, ignore_errors=True)
+    shutil.copytree(recorded, root)
+    store = MissionStore.open(root)
+    picked = order[:round(share * len(order))]
+    for fid in picked:
+        review_frame(store, fid, truth, taxonomy)
+    return len(picked)
+
+
+def model_b(ws: Path, work: Path, recorded: Path, weights_a: Path, orders: dict, truth, taxonomy, a, clock) -> dict:
+    """Train B on seed + each order's first ``B_SHARE`` (and on the whole new mission), score all on the
+    held-out halves."""
+    plan = [("learned", LEARNED, B_SHARE, s) for s in a.b_seeds]
+    plan += [("random", f"random (seed {s})", B_SHARE, s) for s in a.b_seeds]
+    if a.b_repeat:
+        plan.append(("learned, trained again", LEARNED, B_SHARE, a.b_seeds[0]))
+    plan.append(("whole new mission", "as recorded", 1.0, a.b_seeds[0]))  # make loop trains it at more seeds
+    runs = []
+    for k, (label, order_name, share, seed) in enumerate(plan):
+        name = f"B{k}-{label.split(',')[0].split()[0]}-{seed}"
+        frames = reviewed_first(recorded, ws, name.lower(), orders[order_name]["order"], share, truth, taxonomy)
+        clock(f"model B ({label}, training seed {seed}): seed part + {frames} frames of the new mission ({order_name})")
+        weights, minutes = export_and_train(ws, ["seed", name.lower()], work, name, a, seed)
+        runs.append({"label": label, "order": order_name, "share": share, "seed": seed, "new_frames": frames,
+                     "weights": weights, "train_minutes": round(minutes, 2)})
+    clock("evaluating A and every B on the held-out test half and the whole held-out part")
+    reports = evaluate_heldout([weights_a, *(r["weights"] for r in runs)], ws, work / "eval-b", a.imgsz)
+    keep = ("map50", "map50_95", "precision", "recall_class_aware", "recall_after_merge")
+
+    def figures(w: Path) -> dict:
+        return {half: {k: model_figures(rep, w)[k] for k in keep} for half, rep in reports.items()}
+
+    for r in runs:
+        r.update(figures(r.pop("weights")))
+    out = {"share": B_SHARE, "model_a": figures(weights_a), "runs": runs,
+           "heldout": {half: {"frames": rep["frames"], "objects": rep["objects"]} for half, rep in reports.items()}}
+    out["verdict"] = b_verdict(runs)
+    return out
+
+
+def b_verdict(runs: list[dict], half: str = "test") -> dict:
+    """Learned vs random at 25 %: beyond the spread, or not, on ``half``'s mAP50."""
+    def map50(label):
+        return [r[half]["map50"] for r in runs if r["label"] == label]
+
+    learned, rand = map50("learned"), map50("random")
+    again = [r[half]["map50"] for r in runs if r["label"] == "learned, trained again"]
+    run_to_run = abs(again[0] - learned[0]) if again and learned else None
+    if not learned or not rand:
+        return {"text": "not run"}
+    spread = max(max(learned) - min(learned), max(rand) - min(rand), run_to_run or 0.0)
+    gain = statistics.fmean(learned) - statistics.fmean(rand)
+    beyond = min(learned) > max(rand) and gain > spread
+    text = (f"B at 25 %, learned vs random order: mAP50 {statistics.fmean(learned):.3f} vs {statistics.fmean(rand):.3f} "
+            f"({gain:+.3f}; learned {', '.join(f'{v:.3f}' for v in learned)}, random {', '.join(f'{v:.3f}' for v in rand)}); "
+            f"spread (seed-to-seed range, or the run-to-run difference {'-' if run_to_run is None else f'{run_to_run:.3f}'}) "
+            f"{spread:.3f}: " + ("learned beats random beyond the spread" if beyond else
+                                 "learned does not beat random beyond the spread"))
+    return {"half": half, "learned_map50": learned, "random_map50": rand, "run_to_run": run_to_run, "spread": spread,
+            "gain": gain, "beyond_spread": beyond, "text": text}
+
+
+def b_table(b: dict) -> str:
+    lines = ["| model B trained on | training seed | new frames | mAP50 test half | recall test half "
+             "| recall after merge test half | mAP50 whole held-out | train min |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    a = b["model_a"]
+    lines.append(f"| model A (seed part only) | - | 0 | {a['test']['map50']:.3f} | {a['test']['recall_class_aware']:.3f} | "
+                 f"{a['test']['recall_after_merge']:.3f} | {a['all']['map50']:.3f} | - |")
+    for r in b["runs"]:
+        what = f"seed + first 25 % in {r['order']}" if r["share"] < 1 else "seed + the whole new mission"
+        if r["label"] == "learned, trained again":
+            what += " (trained again)"
+        lines.append(f"| {what} | {r['seed']} | {r['new_frames']} | {r['test']['map50']:.3f} | "
+                     f"{r['test']['recall_class_aware']:.3f} | {r['test']['recall_after_merge']:.3f} | "
+                     f"{r['all']['map50']:.3f} | {r['train_minutes']:.1f} |")
+    return "\n".join(lines + ["", b["verdict"]["text"]])
 
 
 # --- scores ---------------------------------------------------------------------------------------
@@ -239,10 +340,15 @@ def main(argv=None) -> int:
     p.add_argument("--thresholds", type=int, nargs="+", default=[5, 10, 20],
                    help="MIN_REVIEWED values tried by the learned order on this mission alone")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    p.add_argument("--b-seeds", type=int, nargs="*", default=[0, 1],
+                   help="model B's training seeds (default: 0 1; none: model B is not trained)")
+    p.add_argument("--no-b-repeat", dest="b_repeat", action="store_false",
+                   help="do not train model B (learned, first seed) a second time")
     p.add_argument("--workdir", type=Path)
     p.add_argument("--keep", action="store_true")
     p.add_argument("--out", type=Path, default=RESULTS / "review_order.json")
     a = p.parse_args(argv)
+    a.split_seed = 0  # make loop's exports' train/val split (export_and_train)
     if not SDS.is_dir() or not COCO.is_file():
         print(f"error: {SDS} or {COCO}: the shared SeaDronesSee frames are missing", file=sys.stderr)
         return 2
@@ -267,12 +373,12 @@ def main(argv=None) -> int:
         for mission, part in (("seed", "seed"), ("new-truth", "new"), ("seed-truth", "seed")):
             harvest("ingest", parts[part], "--mission", mission, "--workspace", ws, "--quiet", "--names", NAMES,
                     "--class-map", CLASS_MAP)
-        clock(f"split and ingested: {', '.join(f'{k} {len(v)}' for k, v in names.items())} frames")
+        heldout = ingest_heldout(ws, work, part_of, groups) if a.b_seeds else {}
+        clock(f"split and ingested: {', '.join(f'{k} {len(v)}' for k, v in names.items())} frames; held-out {heldout}")
         if a.model_a is not None:
             weights, train_min = a.model_a, 0.0
         else:
             clock(f"model A: train {a.epochs} epochs at {a.imgsz} on the seed part")
-            a.split_seed = 0
             weights, train_min = export_and_train(ws, ["seed"], work, "A", a, a.seed)
         clock(f"model A ready ({train_min:.1f} min); recording the new and the seed frames with it (tiled)")
         options = RecordOptions(conf=0.1, imgsz=640, tile=640, tile_imgsz=a.imgsz)
@@ -316,12 +422,15 @@ def main(argv=None) -> int:
             if name.startswith("learned"):
                 targets[name] = {"vs_random_mean_at_25": o["share"]["0.25"] / max(1e-9, random_25),
                                  "beats_heuristic_at_25": o["share"]["0.25"] > orders["heuristic (today's)"]["share"]["0.25"]}
+        b = (model_b(ws, work, work / "recorded" / "new-A", weights, orders, truth, taxonomy, a, clock)
+             if a.b_seeds else {"verdict": {"text": "not run (--b-seeds with no value)"}})
         result = {"settings": {"epochs": a.epochs, "seed": a.seed, "model_a": str(weights), "imgsz": a.imgsz,
+                               "b_seeds": a.b_seeds, "b_repeat": a.b_repeat,
                                "record": {"conf": 0.1, "imgsz": 640, "tile": 640, "tile_imgsz": a.imgsz},
                                "thresholds": a.thresholds, "min_reviewed": MIN_REVIEWED, "reps": a.reps,
                                "cost_s": COST_S, "split": {k: len(v) for k, v in names.items()}},
                   "needs": need, "orders": orders, "random_mean_share_at_25": random_25, "targets": targets,
-                  "fit_at_100000": scale, "model_b": "not run: see the module docstring",
+                  "fit_at_100000": scale, "model_b": b,
                   "seconds": round(time.perf_counter() - clock.t0, 1)}
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(json.dumps(result, indent=2) + "\n")
@@ -332,6 +441,9 @@ def main(argv=None) -> int:
         print(f"\nrandom mean at 25 %: {random_25:.3f}; targets: {json.dumps(targets)}")
         print(f"fit at 100,000 frames: {scale['fit_seconds_median_of_3']:.2f} s (median of 3), predict "
               f"{scale['predict_seconds']:.2f} s")
+        if a.b_seeds:
+            print()
+            print(b_table(b))
     finally:
         if a.workdir is None and not a.keep:
             shutil.rmtree(work, ignore_errors=True)
