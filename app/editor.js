@@ -43,8 +43,8 @@ export default function (component) {
     const swap = () => { cache.frames[fid] = im; if (root.__shown === fid && root.__draw) root.__draw(); };
     if (im.decode) im.decode().then(swap, swap); else im.onload = swap;
   };
+  if (data.image) remember(data.frame_id, data.image, data.preview);  // first: decoded before the next ones
   for (const [fid, url] of Object.entries(data.prefetch || {})) remember(fid, url, false);
-  if (data.image) remember(data.frame_id, data.image, data.preview);
   Object.assign(cache.crops, data.crops || {});
   const here = { frame_id: data.frame_id, width: data.width, height: data.height, boxes: data.boxes,
                  reviewed: data.reviewed, missing: data.missing };
@@ -397,7 +397,8 @@ export default function (component) {
     setTimeout(() => root.onkeydown(ev), 0);
   } else if (!st.pending && data.more) {  // the whole picture or the next frames were not ready: ask again
     const n = (st.more[data.frame_id] = (st.more[data.frame_id] || 0) + 1);
-    if (n <= 40) setTimeout(() => { if (root.__data === data && !st.pending) send("more", {}, null, ""); }, 250);
+    if (n <= 40) setTimeout(() => { if (root.__data === data && !st.pending) send("more", {}, null, ""); },
+                            data.more_soon ? 0 : 250);
   }
   if (data.focus && root.__focus !== data.focus) {  // after each action the canvas has the keys again
     root.__focus = data.focus;

@@ -114,11 +114,12 @@ def box_editor(*, frame: Frame, image: str | None, preview: bool, missing: str, 
                raw: list[Detection], crops: dict[str, str | None], prefetch: dict[str, str], ahead: dict[str, dict],
                nav: dict[str, str | None], more: bool, classes: list[str], colours: dict[str, str],
                current_class: int, show_raw: bool, flagged: set[str], painted: int, ack, focus, message: str,
-               key: str, on_action, view_width: int = 1100) -> None:
+               key: str, on_action, more_soon: bool = False, view_width: int = 1100) -> None:
     """Mount the editor. ``image``/``crops``/``prefetch`` hold only what the browser was not sent yet
     (it keeps what it got; ``preview``: image is the small first picture); ``ahead``: frame_meta of the
     frames ``nav`` names (where accept, next and previous go) and of the next ones; ``more``: something
-    was not ready, the browser asks again; ``on_action`` runs (a Streamlit callback) with each action."""
+    was not ready, the browser asks again (``more_soon``: as soon as this frame is painted, for what was
+    held back so that it paints first; else after a moment, for what the background thread makes); ``on_action`` runs (a Streamlit callback) with each action."""
     payload = {
         "styles": {str(k): {"width": v["width"], "dash": v["dash"]} for k, v in BOX_STYLES.items()},
         "frame_id": frame.frame_id,
@@ -131,6 +132,7 @@ def box_editor(*, frame: Frame, image: str | None, preview: bool, missing: str, 
         "ahead": ahead,
         "nav": nav,
         "more": more,
+        "more_soon": more_soon,
         "crops": crops,
         "view_width": view_width,
         "classes": classes,

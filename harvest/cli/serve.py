@@ -100,6 +100,10 @@ def cmd_app(args) -> int:
         "--server.address", args.address, "--server.port", str(args.port), "--server.headless", "true",
         "--browser.gatherUsageStats", "false", "--client.showErrorDetails", "none",
         "--client.toolbarMode", "minimal", "--server.fileWatcherType", "none", "--global.developmentMode", "false",
+        # Streamlit's full gc.collect() after every script run walks every object the server holds: with a
+        # 100,000-frame mission's parsed log that was about 0.2-0.3 s on each key press and page open
+        # (py-spy, bench/review_pace.py's mission); Python's own generational collector still runs
+        "--runner.postScriptGC", "false",
     ]
     if args.tls_cert:
         cmd += ["--server.sslCertFile", str(Path(args.tls_cert).resolve()),
