@@ -28,7 +28,7 @@ help:
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"
-	@echo "make bench-order  the learned review order vs recorded, random, heuristic and oracle orders on real frames (ORDER_ARGS=...)"
+	@echo "make bench-order  the learned review order vs recorded, random, heuristic and oracle orders on real frames, and the model B each buys (ORDER_ARGS=...)"
 	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (36 min measured on 2 CPU cores; LOOP_ARGS=...)"
 
 # $(call disk_warning,GB,what): a warning when this disk has less free than that
@@ -108,6 +108,7 @@ loop: venv
 	$(BIN)/python bench/loop_real.py $(LOOP_ARGS)
 
 # The learned review order measured on real frames (bench/review_order.py): the effort curve and operator
-# time of each order on make loop's new mission; trains model A once; never part of `make test`.
+# time of each order on make loop's new mission, and model B trained on the first 25 % in the learned and in
+# random order; trains model A once and B six times (46 min measured on 2 cores); never part of `make test`.
 bench-order: venv
 	$(BIN)/python bench/review_order.py $(ORDER_ARGS)

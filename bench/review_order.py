@@ -30,8 +30,10 @@ On ``make loop``'s SeaDronesSee split (harvest.model.sds_split, split seed 0: se
    seed part plus the first 25 % of the new mission reviewed in the learned order (with the reviewed
    seed mission), and again in random order (random order seed s with training seed s), each at every
    training seed; beside them B on the whole reviewed new mission (the first seed; ``make loop``
-   trains it at more), and model A. Training seed 0 of the
-   learned order is trained twice (``--no-b-repeat`` skips it): the run-to-run spread of one seed. All
+   trains it at more), and model A. The learned order's first seed is trained twice (``--no-b-repeat``
+   skips it): the same frames and seed from a copy of the mission under another name, so only the
+   export's train/val split differs (``harvest export`` splits by group, and a group's key holds its
+   mission's name): how much B moves with the split alone. All
    are scored with ``harvest evaluate`` on the held-out part's test half (``heldout_parts``; no choice
    has seen it) and on the whole held-out part: mAP50, class-aware recall at conf 0.1, and recall after
    the merge (any class, IoU 0.5). The verdict "learned beats random beyond the spread" needs every
@@ -192,18 +194,18 @@ def b_verdict(runs: list[dict], half: str = "test") -> dict:
 
     learned, rand = map50("learned"), map50("random")
     again = [r[half]["map50"] for r in runs if r["label"] == "learned, trained again"]
-    run_to_run = abs(again[0] - learned[0]) if again and learned else None
+    split_only = abs(again[0] - learned[0]) if again and learned else None  # same frames and seed, another split
     if not learned or not rand:
         return {"text": "not run"}
-    spread = max(max(learned) - min(learned), max(rand) - min(rand), run_to_run or 0.0)
+    spread = max(max(learned) - min(learned), max(rand) - min(rand), split_only or 0.0)
     gain = statistics.fmean(learned) - statistics.fmean(rand)
     beyond = min(learned) > max(rand) and gain > spread
     text = (f"B at 25 %, learned vs random order: mAP50 {statistics.fmean(learned):.3f} vs {statistics.fmean(rand):.3f} "
             f"({gain:+.3f}; learned {', '.join(f'{v:.3f}' for v in learned)}, random {', '.join(f'{v:.3f}' for v in rand)}); "
-            f"spread (seed-to-seed range, or the run-to-run difference {'-' if run_to_run is None else f'{run_to_run:.3f}'}) "
+            f"spread (seed-to-seed range, or the split-only difference {'-' if split_only is None else f'{split_only:.3f}'}) "
             f"{spread:.3f}: " + ("learned beats random beyond the spread" if beyond else
                                  "learned does not beat random beyond the spread"))
-    return {"half": half, "learned_map50": learned, "random_map50": rand, "run_to_run": run_to_run, "spread": spread,
+    return {"half": half, "learned_map50": learned, "random_map50": rand, "split_only": split_only, "spread": spread,
             "gain": gain, "beyond_spread": beyond, "text": text}
 
 
@@ -216,7 +218,7 @@ def b_table(b: dict) -> str:
     for r in b["runs"]:
         what = f"seed + first 25 % in {r['order']}" if r["share"] < 1 else "seed + the whole new mission"
         if r["label"] == "learned, trained again":
-            what += " (trained again)"
+            what += " (again, another mission name: only the train/val split differs)"
         lines.append(f"| {what} | {r['seed']} | {r['new_frames']} | {r['test']['map50']:.3f} | "
                      f"{r['test']['recall_class_aware']:.3f} | {r['test']['recall_after_merge']:.3f} | "
                      f"{r['all']['map50']:.3f} | {r['train_minutes']:.1f} |")

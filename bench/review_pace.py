@@ -287,6 +287,7 @@ def review_run(browser, url: str, store: MissionStore, actions: int, opens: int)
         print(f"  {k + 1}/{actions}", end="\r", flush=True)
     if page is not None:
         page.close()
+    browser.close()  # this run's context
     return {"painted": {k: stats(v) for k, v in out.items()}, "committed": {k: stats(v) for k, v in done.items()},
             "failures": failures}
 
@@ -298,8 +299,8 @@ def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
     script.write_text(EMPTY_PAGE)
     proc, url = start([sys.executable, "-m", "streamlit", "run", str(script), "--server.headless", "true",
                        "--browser.gatherUsageStats", "false"], tmp)
+    context = browser.new_context(viewport={"width": 1500, "height": 1000})
     try:
-        context = browser.new_context(viewport={"width": 1500, "height": 1000})
         opened = []
         for k in range(opens + 1):  # the first open fills the browser's cache; the others are timed
             page = context.new_page()
@@ -318,7 +319,8 @@ def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
             times.append(timed(page, "text", f"count {k + 1}", lambda: page.get_by_role("button", name="go").click())[0])
             page.wait_for_timeout(100)
         return {**stats(times), "first_paint": stats(opened)}
-    finally:
+    finally:  # its page closed first: left open, it would keep calling its stopped server beside the next runs
+        context.close()
         stop_group(proc, 10)
 
 
