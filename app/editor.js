@@ -397,8 +397,11 @@ export default function (component) {
     setTimeout(() => root.onkeydown(ev), 0);
   } else if (!st.pending && data.more) {  // the whole picture or the next frames were not ready: ask again
     const n = (st.more[data.frame_id] = (st.more[data.frame_id] || 0) + 1);
-    if (n <= 40) setTimeout(() => { if (root.__data === data && !st.pending) send("more", {}, null, ""); },
-                            data.more_soon ? 0 : 250);
+    const ask = () => { if (root.__data === data && !st.pending) send("more", {}, null, ""); };
+    const picture = cache.frames[data.frame_id];
+    if (n <= 40 && data.more_soon && picture && picture.decode) {  // held back: once this frame is painted
+      picture.decode().then(() => requestAnimationFrame(ask), ask);
+    } else if (n <= 40) setTimeout(ask, data.more_soon ? 0 : 250);  // what the background thread makes: in a moment
   }
   if (data.focus && root.__focus !== data.focus) {  // after each action the canvas has the keys again
     root.__focus = data.focus;

@@ -118,8 +118,9 @@ def box_editor(*, frame: Frame, image: str | None, preview: bool, missing: str, 
     """Mount the editor. ``image``/``crops``/``prefetch`` hold only what the browser was not sent yet
     (it keeps what it got; ``preview``: image is the small first picture); ``ahead``: frame_meta of the
     frames ``nav`` names (where accept, next and previous go) and of the next ones; ``more``: something
-    was not ready, the browser asks again (``more_soon``: as soon as this frame is painted, for what was
-    held back so that it paints first; else after a moment, for what the background thread makes); ``on_action`` runs (a Streamlit callback) with each action."""
+    was not ready, the browser asks again (``more_soon``: once this frame's picture is decoded and painted,
+    for what was held back so that it paints first; else after a moment, for what the background
+    thread makes); ``on_action`` runs (a Streamlit callback) with each action."""
     payload = {
         "styles": {str(k): {"width": v["width"], "dash": v["dash"]} for k, v in BOX_STYLES.items()},
         "frame_id": frame.frame_id,

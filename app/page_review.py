@@ -269,8 +269,9 @@ def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) 
         crops = frame_media.cached_crops(pairs)[0]
     more = not whole  # the browser asks again for the whole picture (one more run)
     # a run that carries this frame's whole picture (a page just opened, a jump) sends the next frames'
-    # pictures with the run right after it is painted: the first frame does not wait for three pictures
-    hold = image is not None and whole
+    # pictures with the run the browser asks for once it has painted it: the first frame does not wait
+    # for three pictures
+    hold, held = image is not None and whole, False
     crops = {k: v for k, v in crops.items() if k not in sent}
     prefetch, ahead = {}, {}
     nav = _nav(ids, frame.frame_id)
@@ -290,15 +291,16 @@ def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) 
             frame_media.warm(npath, npairs)
             continue
         if hold:
-            more = True
+            held = held or fid not in sent
             continue
         if fid not in sent and (got := frame_media.frame_image(npath)[0]):
             prefetch[fid] = got
         crops.update({k: v for k, v in frame_media.crops(npath, npairs).items() if k not in sent})
+    more = more or held
     flagged = {d.det_id for d in boxes if review.detection_risk(d, protected) == 0}
     painted = st.session_state["review_painted"] = st.session_state.get("review_painted", 0) + 1
     box_editor(frame=frame, image=image, preview=not whole, missing=missing, boxes=boxes, raw=raw, crops=crops,
-               prefetch=prefetch, ahead=ahead, nav=nav, more=more, more_soon=hold, classes=tax.names, colours=colours,
+               prefetch=prefetch, ahead=ahead, nav=nav, more=more, more_soon=held, classes=tax.names, colours=colours,
                current_class=current, show_raw=bool(raw), flagged=flagged, painted=painted,
                ack=st.session_state.get("review_ack"), focus=st.session_state.get("review_focus"),
                message=message or "", key=EDITOR_KEY, on_action=lambda: on_editor_action(s, shown, ids, frame.frame_id))

@@ -32,8 +32,8 @@ On the shared SeaDronesSee frames (``../shared/realdata/seadronessee/val``, the 
    ``harvest.merge.filter.merge_boxes(box=rule)``): the corrections the merge saves, or costs.
 5. **Model B**: ``harvest export`` the seed mission and the corrected mission together (same recipe)
    and ``harvest train`` as for A.
-6. **Evaluate** A and B on the held-out part's test half (``heldout_parts``: 28 frames; the recording's
-   tile size and box rule were chosen on the other half, so no choice has seen these) and, beside it,
+6. **Evaluate** A and B on the held-out part's test half (``heldout_parts``: 28 frames at the default
+   split; the recording's tile size and box rule were chosen on the other half, not on these) and, beside it,
    on the whole held-out part, with ``harvest evaluate`` (tiled as recorded): mAP50,
    AP50 per class, the class-aware recall at conf 0.1 after the merge, the objects found (any class,
    IoU 0.5) after the merge with the default box rule, and the merge study at conf 0.1.
@@ -198,8 +198,8 @@ def run_seed(seed: int, ws: Path, work: Path, parts: dict[str, Path], taxonomy, 
 
 HELDOUT_MISSIONS = {"test": "heldout-test", "all": "heldout"}
 """Where A and B are scored: the held-out part's test half (``harvest.model.sds_split.heldout_parts``;
-the recording's tile size and box rule were chosen on its val half, so the test half is what no choice
-has seen) and, beside it, the whole held-out part (val + test) as earlier runs reported it."""
+the recording's tile size and box rule were chosen on its val half, not on the test half) and,
+beside it, the whole held-out part (val + test) as earlier runs reported it."""
 
 
 def ingest_heldout(ws: Path, work: Path, part_of: dict[str, str], groups: dict, limit: int | None = None) -> dict[str, int]:

@@ -34,9 +34,9 @@ On ``make loop``'s SeaDronesSee split (harvest.model.sds_split, split seed 0: se
    skips it): the same frames and seed from a copy of the mission under another name, so only the
    export's train/val split differs (``harvest export`` splits by group, and a group's key holds its
    mission's name): how much B moves with the split alone. All
-   are scored with ``harvest evaluate`` on the held-out part's test half (``heldout_parts``; no choice
-   has seen it) and on the whole held-out part: mAP50, class-aware recall at conf 0.1, and recall after
-   the merge (any class, IoU 0.5). The verdict "learned beats random beyond the spread" needs every
+   are scored with ``harvest evaluate`` on the held-out part's test half (``heldout_parts``; the tile
+   size and box rule were not chosen on it) and on the whole held-out part: mAP50, class-aware recall
+   at conf 0.1, and recall after the merge (any class, IoU 0.5). The verdict "learned beats random beyond the spread" needs every
    learned run above every random one on the test half's mAP50 and a mean gain larger than the
    seed-to-seed range of either and the run-to-run difference.
 
@@ -136,6 +136,8 @@ def learned_run(recorded: Path, work: Path, name: str, truth, taxonomy, others, 
 
 # --- the model it buys -----------------------------------------------------------------------------
 
+RANDOM_SEEDS = (0, 1, 2)
+"""The seeds of the random orders (and the model B seeds that can pair with them)."""
 B_SHARE = 0.25
 """The share of the new mission reviewed (in the order's ranking) that model B is trained on."""
 LEARNED = "learned, + seed mission reviewed"
@@ -197,6 +199,9 @@ def b_verdict(runs: list[dict], half: str = "test") -> dict:
     split_only = abs(again[0] - learned[0]) if again and learned else None  # same frames and seed, another split
     if not learned or not rand:
         return {"text": "not run"}
+    if len(learned) < 2 and len(rand) < 2 and split_only is None:
+        return {"half": half, "learned_map50": learned, "random_map50": rand, "beyond_spread": None,
+                "text": "one run of each: no spread to compare the gain with"}
     spread = max(max(learned) - min(learned), max(rand) - min(rand), split_only or 0.0)
     gain = statistics.fmean(learned) - statistics.fmean(rand)
     beyond = min(learned) > max(rand) and gain > spread
@@ -351,6 +356,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=RESULTS / "review_order.json")
     a = p.parse_args(argv)
     a.split_seed = 0  # make loop's exports' train/val split (export_and_train)
+    if any(s not in RANDOM_SEEDS for s in a.b_seeds):
+        p.error(f"--b-seeds: each must be one of the random orders' seeds {RANDOM_SEEDS} (random order s trains at seed s)")
     if not SDS.is_dir() or not COCO.is_file():
         print(f"error: {SDS} or {COCO}: the shared SeaDronesSee frames are missing", file=sys.stderr)
         return 2
@@ -399,7 +406,7 @@ def main(argv=None) -> int:
         review_mission(prior, seed_truth, taxonomy)
         view = rec["new-A"].view()
         orders: dict[str, dict] = {"as recorded": {"order": [f.frame_id for f in view.frames()]}}
-        for s in (0, 1, 2):
+        for s in RANDOM_SEEDS:
             ids = [f.frame_id for f in view.frames()]
             np.random.default_rng(s).shuffle(ids)
             orders[f"random (seed {s})"] = {"order": ids}
@@ -416,7 +423,7 @@ def main(argv=None) -> int:
             o["share"] = curve(o["order"], need)
             o["interval"] = bootstrap(o["order"], need, a.reps)
             o["operator_time"] = operator_time(o["order"], need)
-        random_25 = statistics.fmean(orders[f"random (seed {s})"]["share"]["0.25"] for s in (0, 1, 2))
+        random_25 = statistics.fmean(orders[f"random (seed {s})"]["share"]["0.25"] for s in RANDOM_SEEDS)
         clock("the fit at 100,000 frames")
         scale = fit_at_scale([prior, MissionStore.open(ws / "missions" / "learned-ws")])
         targets = {}
@@ -427,7 +434,7 @@ def main(argv=None) -> int:
         b = (model_b(ws, work, work / "recorded" / "new-A", weights, orders, truth, taxonomy, a, clock)
              if a.b_seeds else {"verdict": {"text": "not run (--b-seeds with no value)"}})
         result = {"settings": {"epochs": a.epochs, "seed": a.seed, "model_a": str(weights), "imgsz": a.imgsz,
-                               "b_seeds": a.b_seeds, "b_repeat": a.b_repeat,
+                               "b_seeds": a.b_seeds, "b_repeat": a.b_repeat, "model_a_train_minutes": round(train_min, 2),
                                "record": {"conf": 0.1, "imgsz": 640, "tile": 640, "tile_imgsz": a.imgsz},
                                "thresholds": a.thresholds, "min_reviewed": MIN_REVIEWED, "reps": a.reps,
                                "cost_s": COST_S, "split": {k: len(v) for k, v in names.items()}},

@@ -247,7 +247,14 @@ def review_run(browser, url: str, store: MissionStore, actions: int, opens: int)
     it painted as committed, and the next key waits for the commit (an operator's next look). Pages
     open in one browser context, so after the first its HTTP cache holds Streamlit's scripts, as an
     operator's browser does."""
-    browser = browser.new_context(viewport={"width": 1500, "height": 1000})
+    context = browser.new_context(viewport={"width": 1500, "height": 1000})
+    try:
+        return _review_run(context, url, store, actions, opens)
+    finally:  # closed, so its pages do not call this stopped server beside the next run
+        context.close()
+
+
+def _review_run(browser, url: str, store: MissionStore, actions: int, opens: int) -> dict:
     out = {k: [] for k in ("accept_next", "relabel", "undo", "first_frame")}
     done = {k: [] for k in out}
     warm, _, _ = new_page(browser, url, "/review?mission=pace")  # the server opens the mission once
@@ -287,7 +294,6 @@ def review_run(browser, url: str, store: MissionStore, actions: int, opens: int)
         print(f"  {k + 1}/{actions}", end="\r", flush=True)
     if page is not None:
         page.close()
-    browser.close()  # this run's context
     return {"painted": {k: stats(v) for k, v in out.items()}, "committed": {k: stats(v) for k, v in done.items()},
             "failures": failures}
 
@@ -299,8 +305,9 @@ def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
     script.write_text(EMPTY_PAGE)
     proc, url = start([sys.executable, "-m", "streamlit", "run", str(script), "--server.headless", "true",
                        "--browser.gatherUsageStats", "false"], tmp)
-    context = browser.new_context(viewport={"width": 1500, "height": 1000})
+    context = None
     try:
+        context = browser.new_context(viewport={"width": 1500, "height": 1000})
         opened = []
         for k in range(opens + 1):  # the first open fills the browser's cache; the others are timed
             page = context.new_page()
@@ -320,7 +327,8 @@ def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
             page.wait_for_timeout(100)
         return {**stats(times), "first_paint": stats(opened)}
     finally:  # its page closed first: left open, it would keep calling its stopped server beside the next runs
-        context.close()
+        if context is not None:
+            context.close()
         stop_group(proc, 10)
 
 

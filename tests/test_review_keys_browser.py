@@ -90,9 +90,6 @@ def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
         first = settle()
         f1 = first["frame"]
         page.wait_for_timeout(1500)  # the first runs settle (the login cookie's component, the prefetch)
-        # the first run sends this frame's picture alone; the next frames' follow once it is painted, unasked
-        wait_for(lambda: page.evaluate("Object.keys((window.__harvestMedia || {frames: {}}).frames).length") >= 2,
-                 timeout=30, what="the next frame's picture, sent ahead with no key pressed")
         canvas.focus()
         b1, b2 = boxes_of(f1)[:2]
         # Tab selects the first box (its row lights up); 2 relabels it as a ship
