@@ -29,7 +29,7 @@ help:
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"
 	@echo "make bench-order  the learned review order vs recorded, random, heuristic and oracle orders on real frames, and the model B each buys (ORDER_ARGS=...)"
-	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (36 min measured on 2 CPU cores; LOOP_ARGS=...)"
+	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (25 min measured alone on 2 CPU cores; LOOP_ARGS=...)"
 
 # $(call disk_warning,GB,what): a warning when this disk has less free than that
 disk_warning = @free=$$(df -Pk . | awk 'NR==2 {print int($$4 / 1048576)}'); [ "$$free" -ge $(1) ] || \
@@ -103,7 +103,7 @@ clean:
 	rm -rf $(VENV) .yolo .pytest_cache .ruff_cache datasets/demo
 
 # The loop on real frames, measured end to end (bench/loop_real.py): seed model -> record -> simulated
-# operator -> retrained model, on the shared SeaDronesSee; 36 min measured on 2 CPU cores, never part of `make test`.
+# operator -> retrained model, on the shared SeaDronesSee; 25 min measured alone on 2 CPU cores, never part of `make test`.
 loop: venv
 	$(BIN)/python bench/loop_real.py $(LOOP_ARGS)
 

@@ -50,8 +50,8 @@ B per seed; corrections per frame with and without the merge), a Markdown table 
 Budget (2 CPU cores): with split seed 0 the parts are 57 / 52 / 51 frames (383 / 323 / 250
 objects), and a measured 1-epoch run of every step took 4.5 minutes: A (57 frames) 0.8 min, B (109
 frames) 1.2 min, recording the new mission 30 s, the review 40 s, evaluating A and B 60 s. The default
-run (12 epochs, two seeds) took 36 minutes (2,148 s): A 6.1-6.5 min and B 8.9-11.0 min of training
-per seed. Smoke run of every step (under a minute): ``--epochs 1 --seeds 0 --limit-frames 12``.
+run (12 epochs, two seeds) took 25 minutes (1,510 s) alone on the cores: A 4.1-4.2 min and B 6.6-6.9
+min of training per seed (36 minutes beside another job). Smoke run of every step (under a minute): ``--epochs 1 --seeds 0 --limit-frames 12``.
 """
 
 from __future__ import annotations
