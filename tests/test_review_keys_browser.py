@@ -205,7 +205,7 @@ def test_a_refused_key_paints_what_the_store_holds_never_the_change(real_mission
         subprocess.run([sys.executable, "-c", CHANGE, str(store.root), "relabel", boxes[0].det_id], cwd=ROOT,
                        check=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
         page.keyboard.press("2")
-        page.get_by_text("changed by ines").wait_for(timeout=60_000)
+        page.get_by_text("changed by ines").first.wait_for(timeout=60_000)  # the warning and the editor say it
         wait_for(lambda: state()["state"] == "saved", what="the saving mark to go")
         assert page.locator(".hv-busy").is_hidden()
         page.get_by_text("1. buoy").first.wait_for(timeout=30_000)  # the store's class, not the key's
@@ -215,7 +215,7 @@ def test_a_refused_key_paints_what_the_store_holds_never_the_change(real_mission
         subprocess.run([sys.executable, "-c", CHANGE, str(store.root), "delete", boxes[1].det_id], cwd=ROOT,
                        check=True, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
         page.keyboard.press("Enter")
-        page.get_by_text("changed by ines").wait_for(timeout=60_000)
+        page.get_by_text("changed by ines").first.wait_for(timeout=60_000)  # the warning and the editor say it
         wait_for(lambda: (lambda s: s["state"] == "saved" and s["frame"] == f1)(state()),
                  what="the refused accept's frame again")
         browser.close()
