@@ -17,9 +17,9 @@ from collections import OrderedDict
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 
-from PIL import Image, ImageOps
+from PIL import Image
 
-from harvest.media import MediaError, as_rgb, open_upright
+from harvest.media import MediaError, open_upright
 
 EDITOR_MAX_SIDE = 2048
 PREVIEW_SIDE = 640
@@ -110,9 +110,7 @@ def frame_image(path: str) -> tuple[str | None, str]:
 def preview(path: str) -> tuple[str | None, str]:
     """(data URL of the frame at most PREVIEW_SIDE px, "") or (None, why it cannot be shown)."""
     try:
-        with Image.open(path) as im:
-            im.draft("RGB", (max(1, im.width // 8), max(1, im.height // 8)))
-            small = as_rgb(ImageOps.exif_transpose(im), path)
+        small = open_upright(path, reduced_by=8)
     except (MediaError, OSError, ValueError) as exc:
         return None, f"the original {path} cannot be read ({exc})"
     small.thumbnail((PREVIEW_SIDE, PREVIEW_SIDE))

@@ -221,14 +221,18 @@ def read_image(path: Path) -> DecodedImage:
     return decode_image(data, str(path))
 
 
-def open_upright(path: Path | str) -> Image.Image:
-    """A stored original as an RGB image in the pixels its boxes are in: EXIF orientation applied.
+def open_upright(path: Path | str, reduced_by: int = 1) -> Image.Image:
+    """A stored original as an RGB image in the pixels its boxes are in: EXIF orientation applied;
+    ``reduced_by`` (2, 4 or 8): a JPEG decoded at that scale by libjpeg (a quick small picture), any
+    other format whole.
 
     Why: originals keep the bytes the camera wrote, EXIF included, while the recorder, ingest and
     the model all work in upright pixels (a phone's portrait frame, Orientation 6, is stored
     landscape). Whatever shows an original with its boxes (the review editor, the notebook, the
     demo drawing, tiled export) opens it here, or a rotated frame's boxes land sideways."""
     with _pil_open(path) as im:
+        if reduced_by > 1:
+            im.draft("RGB", (max(1, im.width // reduced_by), max(1, im.height // reduced_by)))
         return as_rgb(ImageOps.exif_transpose(im), str(path))  # a new image: exif_transpose copies
 
 

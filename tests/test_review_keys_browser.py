@@ -60,15 +60,20 @@ def real_mission(realdata, tmp_path):
     return tmp_path / "ws", store
 
 
+def open_review(playwright, url: str):
+    """Chromium on the review page of the test mission: (browser, page, the editor's canvas)."""
+    browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+    page = browser.new_page(viewport={"width": 1500, "height": 1100})
+    page.goto(f"{url}/review?mission=sea", wait_until="domcontentloaded")
+    return browser, page, page.locator("canvas.hv-canvas")
+
+
 def test_five_real_frames_reviewed_with_the_keyboard_only(real_mission):
     from playwright.sync_api import sync_playwright
 
     ws, store = real_mission
     with serve(ws) as url, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        page = browser.new_page(viewport={"width": 1500, "height": 1100})
-        page.goto(f"{url}/review?mission=sea", wait_until="domcontentloaded")
-        canvas = page.locator("canvas.hv-canvas")
+        browser, page, canvas = open_review(p, url)
         canvas.wait_for(state="visible", timeout=60_000)
 
         def painted() -> dict:
@@ -188,10 +193,7 @@ def test_a_refused_key_paints_what_the_store_holds_never_the_change(real_mission
 
     ws, store = real_mission
     with serve(ws) as url, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        page = browser.new_page(viewport={"width": 1500, "height": 1100})
-        page.goto(f"{url}/review?mission=sea", wait_until="domcontentloaded")
-        canvas = page.locator("canvas.hv-canvas")
+        browser, page, canvas = open_review(p, url)
         state = lambda: canvas.evaluate("c => ({frame: c.dataset.frame, state: c.dataset.state, "  # noqa: E731
                                         "image: c.dataset.image})")
         f1 = wait_for(lambda: canvas.count() and (lambda s: s["frame"] if s["image"] == "1" else None)(state()),
