@@ -71,7 +71,7 @@ CSS = """
   border: 2px solid transparent; }
 .hv-row:hover { background: rgba(128, 128, 128, 0.12); }
 .hv-row.hv-selected { border-color: #ffd400; background: rgba(255, 212, 0, 0.18); }
-.hv-crop { max-width: 112px; max-height: 112px; min-width: 24px; image-rendering: auto; border-radius: 3px;
+.hv-crop { width: 112px; height: 112px; object-fit: contain; image-rendering: auto; border-radius: 3px;
   flex: none; }
 .hv-nocrop { width: 96px; height: 64px; background: #3a3f47; color: #ccc; font-size: 0.75rem; display: flex;
   align-items: center; justify-content: center; }

@@ -1,5 +1,6 @@
-"""The pixels the review page sends: each frame scaled for the editor, and each box's crop cut from the
-original, as data URLs (never through Streamlit's media route, which serves a file to anyone).
+"""The pixels the review page sends: each frame scaled for the editor, and each box's crop (from
+harvest.review.crops, the one crop pipeline: cut once, cached beside the original), as data URLs
+(never through Streamlit's media route, which serves a file to anyone).
 
 Why a module of its own: encoding a 4K frame costs a few hundred milliseconds on a small machine, so
 the page asks for the next frames of the queue ahead of time (:func:`warm`, on a background thread)
@@ -20,14 +21,15 @@ from concurrent.futures import ThreadPoolExecutor
 from PIL import Image
 
 from harvest.media import MediaError, open_upright
+from harvest.review.crops import crop_jpegs
+from harvest.store import MissionStore
+from harvest.types import Detection
 
 EDITOR_MAX_SIDE = 2048
 PREVIEW_SIDE = 640
 """The first picture of a frame the browser has not got yet: a JPEG decoded at 1/4 or 1/8 of its size
 (libjpeg's DCT scaling, a few ms for a 4K frame) while the whole one is made on the background thread,
 so the page's first frame is painted without waiting for a 4K decode and encode."""
-CROP_SIDE = 112
-"""A crop's longer side in the box list: a 10-px swimmer is magnified 11x, a big boat shrunk."""
 
 
 class _LRU:
@@ -51,7 +53,7 @@ class _LRU:
 
 _frames = _LRU(24)  # path -> (data URL or None, message)
 _crops = _LRU(4000)  # crop key -> data URL or None
-_decoded = _LRU(2)  # path -> upright PIL image (to cut the crops of a box that moved)
+_decoded = _LRU(2)  # path -> upright PIL image (to cut the crops a frame lacks without decoding it again)
 _pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="harvest-prefetch")
 _pending: set[str] = set()
 _pending_lock = threading.Lock()
@@ -80,17 +82,6 @@ def _open(path: str) -> tuple[Image.Image | None, str]:
     return im, ""
 
 
-def _crop(im: Image.Image, box) -> str:
-    x1, y1, x2, y2 = (float(v) for v in box)
-    x1, x2 = sorted((min(max(x1, 0), im.width), min(max(x2, 0), im.width)))
-    y1, y2 = sorted((min(max(y1, 0), im.height), min(max(y2, 0), im.height)))
-    piece = im.crop((int(x1), int(y1), max(int(x1) + 1, round(x2)), max(int(y1) + 1, round(y2))))
-    k = CROP_SIDE / max(piece.width, piece.height)
-    piece = piece.resize((max(1, round(piece.width * k)), max(1, round(piece.height * k))),
-                         Image.Resampling.LANCZOS if k < 1 else Image.Resampling.BICUBIC)
-    return _data_url(piece, 85)
-
-
 def frame_image(path: str) -> tuple[str | None, str]:
     """(data URL of the frame scaled to EDITOR_MAX_SIDE, "") or (None, why it cannot be shown)."""
     got = _frames.get(path)
@@ -117,11 +108,11 @@ def preview(path: str) -> tuple[str | None, str]:
     return _data_url(small, 70), ""
 
 
-def cached_crops(boxes: Iterable[tuple[str, tuple]]) -> tuple[dict[str, str | None], bool]:
-    """The crops of (det_id, box) made already, and whether every one is."""
+def cached_crops(dets: Iterable[Detection]) -> tuple[dict[str, str | None], bool]:
+    """The crops of these boxes made already, and whether every one is."""
     out, complete = {}, True
-    for det_id, box in boxes:
-        key = crop_key(det_id, box)
+    for d in dets:
+        key = crop_key(d.det_id, d.box)
         got = _crops.get(key)
         if got is None:
             complete = False
@@ -130,22 +121,32 @@ def cached_crops(boxes: Iterable[tuple[str, tuple]]) -> tuple[dict[str, str | No
     return out, complete
 
 
-def crops(path: str, boxes: Iterable[tuple[str, tuple]]) -> dict[str, str | None]:
-    """crop key -> data URL of each (det_id, box) cut from the original at its current extent, magnified
-    to CROP_SIDE on its longer side; None for each when the original cannot be read."""
+def _decoded_upright(path) -> Image.Image:
+    im, message = _open(str(path))
+    if im is None:
+        raise MediaError(message)
+    return im
+
+
+def crops(store: MissionStore, dets: Iterable[Detection]) -> dict[str, str | None]:
+    """crop key -> data URL of each box's crop at its current extent (harvest.review.crops: the disk
+    cache, or cut from the original this page has decoded); None where the original cannot be read.
+    The browser scales it (a 10-px swimmer magnified, a big boat shrunk)."""
     out, missing = {}, []
-    for det_id, box in boxes:
-        key = crop_key(det_id, box)
+    for d in dets:
+        key = crop_key(d.det_id, d.box)
         got = _crops.get(key)
         if got is None:
-            missing.append((key, box))
+            missing.append(d)
         else:
             out[key] = got
     if missing:
-        im, _ = _open(path)
-        for key, box in missing:
-            out[key] = _crop(im, box) if im is not None else None
-            if im is not None:
+        jpegs = crop_jpegs(store, missing, decoded=_decoded_upright)
+        for d in missing:
+            data = jpegs.get(d.det_id)
+            key = crop_key(d.det_id, d.box)
+            out[key] = None if data is None else "data:image/jpeg;base64," + base64.b64encode(data).decode("ascii")
+            if data is not None:
                 _crops.put(key, out[key])
     return out
 
@@ -154,7 +155,7 @@ def ready(path: str) -> bool:
     return _frames.get(path) is not None
 
 
-def warm(path: str, boxes: list[tuple[str, tuple]]) -> None:
+def warm(store: MissionStore, path: str, boxes: list[Detection]) -> None:
     """Encode a frame and its crops on the background thread, so that showing it later costs nothing."""
     with _pending_lock:
         if path in _pending or ready(path):
@@ -164,7 +165,7 @@ def warm(path: str, boxes: list[tuple[str, tuple]]) -> None:
     def job():
         try:
             frame_image(path)
-            crops(path, boxes)
+            crops(store, boxes)
         finally:
             with _pending_lock:
                 _pending.discard(path)

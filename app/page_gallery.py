@@ -7,7 +7,7 @@ import streamlit as st
 from common import chosen_mission, current_user, friendly_errors, inline_jpeg, taxonomy
 
 from harvest import review
-from harvest.crops import crop_jpegs
+from harvest.review.crops import crop_jpegs
 from harvest.types import Detection, Provenance, provenance
 
 PAGE = 48

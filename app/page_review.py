@@ -1,4 +1,4 @@
-"""Review: the learned review order of frames (harvest.review_order: each says why); fix each box, accept
+"""Review: the learned review order of frames (harvest.review.queue: each says why); fix each box, accept
 the frame, move on, from the keyboard.
 
 Reading goes through store queries, writing through harvest.review actions (each one an audit
@@ -25,7 +25,6 @@ from common import EXPECTED, choose_mission, current_user, friendly_errors, miss
 from editor import box_editor, frame_meta
 
 from harvest import review
-from harvest.review_order import review_order
 from harvest.store.claims import claim_first, held_by_others, read_claims
 from harvest.types import FrameStatus
 from harvest.viz import legend_html
@@ -194,19 +193,16 @@ def _review_area(name: str) -> None:
     cls = st.session_state.get("class_filter", "all classes")
     user = current_user()
     others = held_by_others(read_claims(s), user.name)
-    if status == FrameStatus.PENDING:  # the learned order, refitted off this page's path; others' claims left out
-        queue = review_order(s, tax, others=[store(n) for n in mission_names()], user=user.name,
-                             cls=None if cls == "all classes" else cls, refit="background")
-    else:
-        queue = review.review_queue(view, tax, cls=None if cls == "all classes" else cls, status=status)
-        queue = [q for q in queue if q.frame_id not in others]  # frames others are working on
+    # the learned order refitted off this page's path (pending frames); others' claims left out
+    queue = review.review_queue(s, tax, status=status, cls=None if cls == "all classes" else cls, user=user.name,
+                                others=[store(n) for n in mission_names()], refit="background")
     counts = view.counts()
     st.caption(f"{counts['reviewed']} of {counts['frames']} frames reviewed · {len(queue)} in this queue"
                + (f" · {len(others)} with other reviewers" if others else ""))
     message = st.session_state.pop("review_message", None)
     if message:
         st.warning(message)
-    ids = list(getattr(queue, "frame_ids", None) or [q.frame_id for q in queue])
+    ids = queue.frame_ids
     history = _history()
     if not ids and st.query_params.get("frame") != st.session_state.get("review_goto"):
         st.success("Nothing left in this queue.")
@@ -257,16 +253,15 @@ def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) 
     protected = frozenset(tax.names[i] for i in tax.protected_ids)
     colours = {c.name: c.colour for c in tax.classes}
     path = str(s.root / frame.original)
-    pairs = [(d.det_id, d.box) for d in boxes]
     whole = frame.frame_id in sent or frame_media.ready(path)
     image, missing = frame_media.frame_image(path) if whole else frame_media.preview(path)
     if frame.frame_id in sent:
         image = None
     if whole:
-        crops = frame_media.crops(path, pairs)
+        crops = frame_media.crops(s, boxes)
     else:  # the whole picture and the crops are made on the background thread; the browser asks again
-        frame_media.warm(path, pairs)
-        crops = frame_media.cached_crops(pairs)[0]
+        frame_media.warm(s, path, boxes)
+        crops = frame_media.cached_crops(boxes)[0]
     more = not whole  # the browser asks again for the whole picture (one more run)
     # a run that carries this frame's whole picture (a page just opened, a jump) sends the next frames'
     # pictures with the run the browser asks for once it has painted it: the first frame does not wait
@@ -286,16 +281,15 @@ def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) 
         if fid not in upcoming:
             continue  # a frame of the history: the browser has its picture when it showed it
         npath = str(s.root / nxt.original)
-        npairs = [(d.det_id, d.box) for d in nboxes]
         if not frame_media.ready(npath):  # sent with a later run: one is always ready a frame ahead
-            frame_media.warm(npath, npairs)
+            frame_media.warm(s, npath, nboxes)
             continue
         if hold:
             held = held or fid not in sent
             continue
         if fid not in sent and (got := frame_media.frame_image(npath)[0]):
             prefetch[fid] = got
-        crops.update({k: v for k, v in frame_media.crops(npath, npairs).items() if k not in sent})
+        crops.update({k: v for k, v in frame_media.crops(s, nboxes).items() if k not in sent})
     more = more or held
     flagged = {d.det_id for d in boxes if review.detection_risk(d, protected) == 0}
     painted = st.session_state["review_painted"] = st.session_state.get("review_painted", 0) + 1

@@ -12,8 +12,8 @@ On ``make loop``'s SeaDronesSee split (harvest.model.sds_split, split seed 0: se
 3. **The operator** (bench/loop_operator.py, the loop's) on each frame as recorded: the corrections it
    needs (relabel, move, delete, add) and the objects it holds. These do not depend on the order, so
    every order is scored from them; the learned order is *run*: after each frame it reviews through the
-   real harvest.review actions, ``harvest.review_order.review_order`` refits and picks the next.
-4. **Orders**: as recorded; random (three seeds); today's heuristic (harvest.review.review_queue); the
+   real harvest.review actions, ``harvest.review.review_queue`` refits and picks the next.
+4. **Orders**: as recorded; random (three seeds); today's heuristic (harvest.review.review_queue below MIN_REVIEWED); the
    learned order on this mission's reviews alone at several ``MIN_REVIEWED`` thresholds (the heuristic
    until then: how the threshold was chosen) and with the reviewed seed mission as well; the oracle (by
    the true number of corrections).
@@ -110,7 +110,7 @@ def needs(store, truth) -> dict[str, dict]:
 
 def learned_run(recorded: Path, work: Path, name: str, truth, taxonomy, others, min_reviewed: int) -> dict:
     """Review a copy of the recorded mission in the learned order, refitting after every frame."""
-    from harvest.review_order import review_order
+    from harvest.review import review_queue
     from harvest.store import MissionStore
 
     root = work / "ws" / "missions" / name
@@ -120,7 +120,7 @@ def learned_run(recorded: Path, work: Path, name: str, truth, taxonomy, others, 
     order, reasons, learned_from, fit_s = [], [], None, []
     while True:
         t0 = time.perf_counter()
-        items = review_order(store, taxonomy, others=others, min_reviewed=min_reviewed, budget=1)
+        items = review_queue(store, taxonomy, others=others, min_reviewed=min_reviewed, budget=1)
         fit_s.append(time.perf_counter() - t0)
         if not items:
             break
@@ -273,7 +273,7 @@ def operator_time(order: list[str], need: dict[str, dict]) -> dict[str, dict]:
 
 
 def fit_at_scale(stores, rows: int = 100_000) -> dict:
-    from harvest.review_order import MAX_FIT_ROWS, fit_order, training_rows
+    from harvest.review.order import MAX_FIT_ROWS, fit_order, training_rows
 
     x, y = training_rows([s.view() for s in stores])
     rng = np.random.default_rng(0)
@@ -365,7 +365,7 @@ def main(argv=None) -> int:
     from harvest.classes import load_taxonomy
     from harvest.onboard.options import RecordOptions
     from harvest.onboard.run import RecordRun, record
-    from harvest.review_order import MIN_REVIEWED
+    from harvest.review.order import MIN_REVIEWED
     from harvest.store import MissionStore
 
     clock = Clock()
@@ -410,7 +410,7 @@ def main(argv=None) -> int:
             ids = [f.frame_id for f in view.frames()]
             np.random.default_rng(s).shuffle(ids)
             orders[f"random (seed {s})"] = {"order": ids}
-        orders["heuristic (today's)"] = {"order": [q.frame_id for q in review.review_queue(view, taxonomy)]}
+        orders["heuristic (today's)"] = {"order": [q.frame_id for q in review.review_queue(rec["new-A"], taxonomy, min_reviewed=10**9)]}
         for t in a.thresholds:
             clock(f"learned order on this mission alone, MIN_REVIEWED {t}, refitting after every frame")
             orders[f"learned, this mission only (from {t} reviewed)"] = learned_run(

@@ -122,7 +122,7 @@ def time_open(root: Path, taxonomy) -> float:
     t0 = time.perf_counter()
     store = MissionStore.open(root)
     view = store.view()
-    queue = review.review_queue(view, taxonomy)
+    queue = review.review_queue(store, taxonomy, min_reviewed=10**9)
     frame = view.frame(queue[0].frame_id)
     review.open_boxes(view, field(frame, "frame_id"))
     view.detections(field(frame, "frame_id"), kind="raw")

@@ -1,7 +1,7 @@
 """Near-identical frames: the export's grouping rule, and the group a frame gets when it is recorded.
 
 Thirty consecutive video frames are one scene seen thirty times. The export keeps such a run in one
-split (harvest.dataset.export), and the learned review order (harvest.review_order) keeps it from
+split (harvest.dataset.export), and the learned review order (harvest.review.order) keeps it from
 crowding the queue. Both judge alike: consecutive frames whose small grey thumbnails correlate at
 least ``SIMILAR``, or neighbours in one numbered sequence (a video's frame index, a numbered file).
 

@@ -30,9 +30,8 @@ from PIL import Image, ImageDraw
 from harvest import review as actions
 from harvest.accounts import acting_user
 from harvest.classes import load_taxonomy
-from harvest.crops import crop_jpegs
 from harvest.media import open_upright
-from harvest.review_order import review_order
+from harvest.review.crops import crop_jpegs
 from harvest.store import MissionStore
 from harvest.types import Provenance, provenance
 from harvest.viz import BOX_STYLES, dashed_rectangle, draw_detections, legend_html
@@ -57,10 +56,8 @@ class ReviewWidget:
         self.taxonomy = load_taxonomy(classes_file)
         self.cls, self.status = cls, status
         ws = workspace_dir(workspace)
-        if status == "pending":  # the learned order (harvest.review_order), as the app and harvest queue give it
-            items = review_order(self.store, self.taxonomy, others=list_missions(ws), user=self.user.name, cls=cls)
-        else:
-            items = actions.review_queue(self.store.view(), self.taxonomy, cls=cls, status=status)
+        items = actions.review_queue(self.store, self.taxonomy, status=status, cls=cls, user=self.user.name,
+                                     others=list_missions(ws))  # the app's and harvest queue's order
         self.queue = [q.frame_id for q in items]
         self.reasons = {q.frame_id: q.reason for q in items}  # why each frame is where it is, shown above it
         self.pos = 0

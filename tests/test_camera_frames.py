@@ -18,10 +18,10 @@ import pytest
 from PIL import Image
 
 from harvest.classes import load_taxonomy
-from harvest.crops import crop_jpeg_of
 from harvest.media import open_upright
 from harvest.onboard.detect import YoloDetector
 from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
+from harvest.review.crops import crop_jpeg_of
 from harvest.store import MissionStore
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -1,4 +1,4 @@
-"""Crops cut on the ground (harvest.crops, `record --crops ground`) and the reduced decode on board."""
+"""Crops cut on the ground (harvest.review.crops, `record --crops ground`) and the reduced decode on board."""
 
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ import pytest
 from PIL import Image
 
 from harvest.classes import load_taxonomy
-from harvest.crops import cached_name, crop_jpeg_of, crop_jpegs
 from harvest.media import decode_image, reduction
 from harvest.onboard.detect import YoloDetector
 from harvest.onboard.recorder import Recorder, RecordOptions, iter_source
+from harvest.review.crops import cached_name, crop_jpeg_of, crop_jpegs
 from harvest.store import MissionStore
 from tests.helpers import ClusterDetector, write_frames
 

@@ -118,13 +118,13 @@ def test_queue_puts_protected_merges_first_then_disagreement_then_low_scores(mis
         change = review.Change("test", (frames[2],), put=(replace(merged2, class_scores={"swimmer": 0.6, "boat": 0.4}),),
                                event={"event_id": "t", "action": "test", "frame_ids": [frames[2]]})
         tx.apply_change(change)
-    queue = review.review_queue(mission.view(), TAX)
-    assert queue[0].frame_id == frames[2] and queue[0].reason == "protected class in a merge"
-    assert {q.reason for q in queue[1:]} == {"members disagree on the class"}
+    queue = review.review_queue(mission, TAX)
+    assert queue[0].frame_id == frames[2] and review.RISK_LABELS[queue[0].risk] == "protected class in a merge"
+    assert {review.RISK_LABELS[q.risk] for q in queue[1:]} == {"members disagree on the class"}
     review.apply(mission, review.accept_frame, frames[2], user=LOCAL)
-    assert frames[2] not in [q.frame_id for q in review.review_queue(mission.view(), TAX)]
-    assert len(review.review_queue(mission.view(), TAX, status=None)) == 3
-    assert review.review_queue(mission.view(), TAX, cls="garbage") == []
+    assert frames[2] not in [q.frame_id for q in review.review_queue(mission, TAX)]
+    assert len(review.review_queue(mission, TAX, status=None)) == 3
+    assert review.review_queue(mission, TAX, cls="garbage") == []
 
 
 def test_only_a_frame_with_a_low_scoring_prediction_is_labelled_low_score(mission):
@@ -140,19 +140,19 @@ def test_only_a_frame_with_a_low_scoring_prediction_is_labelled_low_score(missio
         tx.apply_change(review.Change("test", (frame,), put=(replace(tx.detection(cluster.det_id),
                                                                       class_scores={"boat": 0.6}),),
                                       event={"event_id": "t2", "action": "test", "frame_ids": [frame]}))
-    item = next(q for q in review.review_queue(mission.view(), TAX) if q.frame_id == frame)
-    assert item.reason == "nothing flagged" and item.score == 0.6
+    item = next(q for q in review.review_queue(mission, TAX) if q.frame_id == frame)
+    assert review.RISK_LABELS[item.risk] == "nothing flagged" and item.score == 0.6
     second = mission.view().frames()[1].frame_id
     agreed = next(d for d in review.open_boxes(mission.view(), second) if len(d.members) > 1)
     with mission.transaction() as tx:  # the second frame keeps its 0.2 lone box
         tx.apply_change(review.Change("test", (second,), put=(replace(agreed, class_scores={"boat": 0.6}),),
                                       event={"event_id": "t3", "action": "test", "frame_ids": [second]}))
-    reasons = {q.frame_id: q.reason for q in review.review_queue(mission.view(), TAX)}
+    reasons = {q.frame_id: review.RISK_LABELS[q.risk] for q in review.review_queue(mission, TAX)}
     assert reasons[second] == "low score"
     assert list(reasons.values()).count("members disagree on the class") == 1
     review.apply(mission, review.add_box, frame, [1, 1, 20, 20], SWIMMER, TAX, user=LOCAL)  # a human box: never low score
-    item = next(q for q in review.review_queue(mission.view(), TAX) if q.frame_id == frame)
-    assert item.reason == "nothing flagged"
+    item = next(q for q in review.review_queue(mission, TAX) if q.frame_id == frame)
+    assert review.RISK_LABELS[item.risk] == "nothing flagged"
 
 
 def test_splitting_a_merge_on_a_reviewed_frame_sends_the_frame_back_to_the_queue(mission):
@@ -163,6 +163,6 @@ def test_splitting_a_merge_on_a_reviewed_frame_sends_the_frame_back_to_the_queue
     assert mission.view().frame(frame).status == "reviewed"
     review.apply(mission, review.split, cluster.det_id, user=LOCAL)
     assert mission.view().frame(frame).status == "pending"
-    assert frame in [q.frame_id for q in review.review_queue(mission.view(), TAX)]
+    assert frame in [q.frame_id for q in review.review_queue(mission, TAX)]
     review.apply(mission, review.undo, user=LOCAL)
     assert mission.view().frame(frame).status == "reviewed"

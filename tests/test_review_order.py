@@ -20,7 +20,7 @@ from harvest.classes import load_taxonomy
 from harvest.onboard.options import RecordOptions
 from harvest.onboard.run import RecordRun, record
 from harvest.resources import REAL_WEIGHTS
-from harvest.review_order import MIN_REVIEWED, count_corrections, review_order
+from harvest.review.order import MIN_REVIEWED, count_corrections
 from harvest.store import MissionStore
 from harvest.store.claims import claim_first
 from harvest.store.features import FEATURES
@@ -86,12 +86,12 @@ def test_frames_store_their_group_and_features_as_recorded(store):
 
 
 def test_too_few_reviewed_frames_fall_back_to_the_heuristic_and_say_so(store):
-    items = review_order(store, TAX)
-    heuristic = review.review_queue(store.view(), TAX)
+    items = review.review_queue(store, TAX)
+    heuristic = review.review_queue(store, TAX, min_reviewed=10**9)
     assert [q.frame_id for q in items] == [q.frame_id for q in heuristic]
     assert all(q.expected_corrections is None for q in items)
     assert items[0].reason == (f"heuristic order (0 reviewed frames; the learned order needs {MIN_REVIEWED}): "
-                               f"{heuristic[0].reason}")
+                               f"{review.RISK_LABELS[heuristic[0].risk]}")
 
 
 def test_corrections_count_once_per_box_and_action_and_not_accepts_or_undone_actions(store):
@@ -117,7 +117,7 @@ def test_a_refit_after_new_reviews_changes_the_order(store):
         review_frame(store, r["frame_id"], delete=len(r["open"]))
     for r in few:
         review_frame(store, r["frame_id"])
-    first = review_order(store, TAX, min_reviewed=6)
+    first = review.review_queue(store, TAX, min_reviewed=6)
     assert all(q.expected_corrections is not None for q in first)
     assert first[0].reason.startswith("expected ")
     pending = [q.frame_id for q in first]
@@ -127,7 +127,7 @@ def test_a_refit_after_new_reviews_changes_the_order(store):
         review_frame(store, r["frame_id"], add=4)
     for r in middle[-2:]:
         review_frame(store, r["frame_id"])
-    second = review_order(store, TAX, min_reviewed=6)
+    second = review.review_queue(store, TAX, min_reviewed=6)
     still = [q.frame_id for q in second]
     assert [f for f in pending if f in still] != still
     assert {q.frame_id: q.expected_corrections for q in first if q.frame_id in still} != {
@@ -143,13 +143,13 @@ def test_one_frame_of_a_near_identical_group_reviewed_moves_its_neighbours_back(
     outside = [r for r in rows if r["group"] != group][:6]
     for k, r in enumerate(outside):
         review_frame(store, r["frame_id"], delete=k % 3, add=k % 2)
-    before = review_order(store, TAX, min_reviewed=6)
+    before = review.review_queue(store, TAX, min_reviewed=6)
     ahead = next(q for q in before if q.group == group)  # the group's frame queued first
     assert ahead.priority == pytest.approx(ahead.expected_corrections)
     neighbour = next(q for q in before if q.group == group and q.frame_id != ahead.frame_id)
     assert neighbour.priority == pytest.approx(neighbour.expected_corrections * 0.5)  # not two of a group in a row
     review_frame(store, neighbour.frame_id)
-    after = {q.frame_id: q for q in review_order(store, TAX, min_reviewed=6)}
+    after = {q.frame_id: q for q in review.review_queue(store, TAX, min_reviewed=6)}
     moved = after[ahead.frame_id]
     assert moved.priority == pytest.approx(moved.expected_corrections * 0.5)
     assert "1 near-identical frame reviewed" in moved.reason
@@ -158,11 +158,11 @@ def test_one_frame_of_a_near_identical_group_reviewed_moves_its_neighbours_back(
 
 
 def test_each_reviewer_s_queue_leaves_out_frames_others_claimed(store):
-    first = review_order(store, TAX)
+    first = review.review_queue(store, TAX)
     assert claim_first(store, "alice", [first[0].frame_id]) == first[0].frame_id
-    mine = review_order(store, TAX, user="bob")
+    mine = review.review_queue(store, TAX, user="bob")
     assert first[0].frame_id not in [q.frame_id for q in mine]
-    assert [q.frame_id for q in review_order(store, TAX, user="alice")] == [q.frame_id for q in first]
+    assert [q.frame_id for q in review.review_queue(store, TAX, user="alice")] == [q.frame_id for q in first]
 
 
 def test_harvest_queue_lists_the_order_as_json(store):

@@ -3,7 +3,7 @@ harvest.cli.parser, which calls :func:`add_queue_parser`."""
 
 from __future__ import annotations
 
-from harvest.review_order import MIN_REVIEWED
+from harvest.review.order import MIN_REVIEWED
 
 
 def add_queue_parser(sub, workspace_option, positive) -> None:

@@ -1,4 +1,4 @@
-"""``harvest queue``: the learned review order of a mission (harvest.review_order), printed."""
+"""``harvest queue``: the learned review order of a mission (harvest.review.order), printed."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of
 
 
 def cmd_queue(args) -> int:
-    from harvest.review_order import review_order
+    from harvest.review import review_queue
     from harvest.store import MissionStore, StoreError
     from harvest.workspace import list_missions, mission_dir, workspace_dir
 
@@ -24,7 +24,7 @@ def cmd_queue(args) -> int:
             raise StoreError(f"no mission {args.mission!r} in {ws.resolve()} (harvest missions lists them)")
         store = MissionStore.open(path)
         others = [s for s in list_missions(ws) if s.root.resolve() != path.resolve()]
-        items = review_order(store, taxonomy, others=others, user=args.user, budget=args.budget,
+        items = review_queue(store, taxonomy, others=others, user=args.user, budget=args.budget,
                              cls=None if args.cls is None else taxonomy.name(taxonomy.lookup(args.cls)))
     except (StoreError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -35,8 +35,10 @@ def cmd_queue(args) -> int:
     if not items:
         print(f"nothing to review in {args.mission}")
         return EXIT_OK
-    print(f"{'#':>4}  {'frame':<16}{'expected':>9}  why")
+    width = min(40, max(6, *(len(q.source) for q in items)))
+    print(f"{'#':>4}  {'source':<{width}}  {'frame':<12}{'expected':>9}  why")
     for k, q in enumerate(items, 1):
         exp = "-" if q.expected_corrections is None else f"{q.expected_corrections:.1f}"
-        print(f"{k:>4}  {q.frame_id[:16]:<16}{exp:>9}  {q.reason}")
+        source = q.source if len(q.source) <= width else "…" + q.source[-(width - 1):]
+        print(f"{k:>4}  {source:<{width}}  {q.frame_id[:12]:<12}{exp:>9}  {q.reason}")
     return EXIT_OK

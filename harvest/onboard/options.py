@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 CROPS = ("ground", "onboard")
 """Where the merged boxes' crops are cut: on the ground (the gallery and the notebook cut them from the
-originals on first use, harvest.crops) or on board (the recorder writes them beside the originals)."""
+originals on first use, harvest.review.crops) or on board (the recorder writes them beside the originals)."""
 DEFAULT_CROPS = "ground"
 """Measured (bench/record_cost.py, README "On the drone"): with crops on the ground, recording stayed
 within +10 % of Ultralytics predict / SAHI for every format (one row's +25 % was -37 % run again);

@@ -4,7 +4,7 @@ Resumable and idempotent: a frame is the sha256 of its bytes, so running again o
 adds nothing, and a run killed halfway (even with SIGKILL) loses at most the batch it had not
 committed yet, which the next run records. Originals (and, with ``crops="onboard"``, crops) are
 written (atomically) before the log batch that names them is committed; the log commit is the point
-at which a frame exists. By default crops are cut on the ground (harvest.crops), and a whole-frame
+at which a frame exists. By default crops are cut on the ground (harvest.review.crops), and a whole-frame
 run decodes a large JPEG reduced (RecordOptions.decode_at_least): a Pi's seconds go to the model.
 
 A commit rewrites only the log blocks its frames fall in (harvest.store.segments), so its cost does
@@ -264,7 +264,7 @@ class Recorder:
             self._writer.call(partial(note_writes, self.store.root, frame.frame_id, files))  # before the files
             self._writer.write(self.store.root / frame.original, decoded.data)
             for det_id, row in zip(merged_ids, rows_of[k].tolist(), strict=True):
-                crop = f"crops/{det_id}.jpg" if on_board else None  # else cut on the ground (harvest.crops)
+                crop = f"crops/{det_id}.jpg" if on_board else None  # else cut on the ground (harvest.review.crops)
                 box = m.boxes[row].copy()
                 if on_board:
                     self._writer.write(self.store.root / crop, partial(crop_jpeg, decoded.rgb, box))

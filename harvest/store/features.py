@@ -1,4 +1,4 @@
-"""What the learned review order (harvest.review_order) knows of a frame before anyone reviews it.
+"""What the learned review order (harvest.review.order) knows of a frame before anyone reviews it.
 
 A frame's uncertainty, from its merged boxes as the recorder left them: scores, the class margin of
 ``class_scores``, flagged merges, the members, the tile pass and the full frame disagreeing, box

@@ -241,10 +241,12 @@ def open_summary(boxes: list[dict]) -> dict:
 
 
 class Digest:
-    """A parsed digest file, with its lookups."""
+    """A parsed digest file, with its lookups. ``memos``: what the stages above compute from its rows
+    (the review queue's arrays, by name), kept as long as the digest, which never changes."""
 
     def __init__(self, rows: list[dict]):
         self.rows = rows
+        self.memos: dict[str, dict] = {}
 
     @cached_property
     def by_frame(self) -> dict[str, dict]:

@@ -78,7 +78,7 @@ class MissionView:
     @property
     def state(self) -> tuple[str, str, int]:
         """Which committed state this is: (folder, log id, commit number); a new commit, a new value (what
-        a fit over this state is cached by: harvest.review_order)."""
+        a fit over this state is cached by: harvest.review.order)."""
         log = next(iter(self._manifest.get("log", {}).values()), {})
         return str(self.root), str(log.get("id", "")), int(log.get("commit", 0))
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -55,9 +55,14 @@ def _ready(store: MissionStore, det: Detection) -> Path | None:
     return None
 
 
-def crop_jpegs(store: MissionStore, dets: Iterable[Detection]) -> dict[str, bytes | None]:
+def crop_jpegs(store: MissionStore, dets: Iterable[Detection], *,
+               decoded: Callable[[Path], object] = open_upright) -> dict[str, bytes | None]:
     """det_id -> its crop's JPEG bytes, cutting (and caching) the missing ones, each original decoded
-    once; None where the original is missing or unreadable (logged; the other crops still come)."""
+    once; None where the original is missing or unreadable (logged; the other crops still come).
+
+    The one crop pipeline: the review page, the gallery, the notebook and the track strip all ask here.
+    ``decoded``: how an original is opened upright (the review page passes its cache of the frame it
+    is showing, so a crop costs no second decode)."""
     out: dict[str, bytes | None] = {}
     missing: dict[str, list[Detection]] = {}
     for det in dets:
@@ -76,7 +81,7 @@ def crop_jpegs(store: MissionStore, dets: Iterable[Detection]) -> dict[str, byte
         if frame is None:
             continue
         try:
-            rgb = np.asarray(open_upright(inside(store.root, frame.original)))
+            rgb = np.asarray(decoded(inside(store.root, frame.original)))
         except (OSError, MediaError, ValueError) as exc:
             log.warning("%s: cannot cut crops from %s (%s)", store.root, frame.original, exc)
             continue

@@ -1,11 +1,11 @@
-"""The pending queue as arrays, and a queue whose entries are made only when read.
+"""The queue as arrays, the one heuristic, and a queue whose entries are made only when read.
 
 Why a module of its own: the review page asks for the queue at every run (each key the operator
 presses), and at 100,000 frames making 100,000 entries (each with its reason) and sorting them in
-Python took 0.5-1.2 s a run on two cores. Here each block's pending frames are arrays memoised in the
-block's digest (a digest never changes, so after an edit only the edited block is read again), the
-order is a numpy sort, and :class:`LazyQueue` makes an entry when the page reads it: the page reads
-one. harvest.review_order orders with these; what an entry says stays there.
+Python took 0.5-1.2 s a run on two cores. Here each block's frames of a status are arrays memoised in
+the block's digest (``Digest.memos``: a digest never changes, so after an edit only the edited block
+is read again), the order is a numpy sort, and :class:`LazyQueue` makes an entry when the page reads
+it: the page reads one. harvest.review.queue orders with these; what an entry says stays there.
 """
 
 from __future__ import annotations
@@ -17,10 +17,32 @@ from typing import Any
 
 import numpy as np
 
-from harvest.review import frame_risk
 from harvest.store import MissionView
-from harvest.store.features import FEATURES
+from harvest.store.features import FEATURES, LOW
 from harvest.types import FrameStatus
+
+RISK_PROTECTED, RISK_DISAGREE, RISK_SCORE, RISK_NONE = range(4)
+RISK_LABELS = {
+    RISK_PROTECTED: "protected class in a merge",
+    RISK_DISAGREE: "members disagree on the class",
+    RISK_SCORE: "low score",
+    RISK_NONE: "nothing flagged",
+}
+LOW_SCORE = LOW
+"""A prediction under this score (0.25) is flagged "low score": at conf 0.1 these are the likeliest false
+alarms. One threshold with the learned order's features (harvest.store.features.LOW)."""
+
+
+def frame_risk(row: dict, protected_names: frozenset[str]) -> int:
+    """The risk of a frame from the summary of its open boxes (a block digest's row): the riskiest box
+    decides. A merge that joined a protected class with another, or a flagged box, comes first."""
+    if row.get("flagged") or set(row.get("mixed", ())) & protected_names:
+        return RISK_PROTECTED
+    if row.get("disagree"):
+        return RISK_DISAGREE
+    if row.get("low_pred", 1.0) < LOW_SCORE:
+        return RISK_SCORE
+    return RISK_NONE
 
 
 @dataclass
@@ -36,16 +58,17 @@ class Pending:
     blocks: list[tuple[Any, list[dict]]]
 
 
-def pending(view: MissionView, protected: frozenset[str], cls: str | None, held: set[str] | frozenset = frozenset()
-            ) -> Pending:
-    """The pending frames of ``view`` (see :class:`Pending`), ``held`` (frames others hold) left out."""
+def pending(view: MissionView, protected: frozenset[str], cls: str | None, held: set[str] | frozenset = frozenset(),
+            *, status: str | None = FrameStatus.PENDING) -> Pending:
+    """The frames of ``view`` of ``status`` (None: all; see :class:`Pending`), ``held`` (frames others
+    hold) left out."""
     rows: list[dict] = []
     risks, lows, blocks = [], [], []
     for digest in view.digests():
-        memo = digest.__dict__.setdefault("_pending_arrays", {})
-        key = (protected, cls)
+        memo = digest.memos.setdefault("status_arrays", {})
+        key = (protected, cls, status)
         if key not in memo:
-            mine = [r for r in digest.rows if r.get("status") == FrameStatus.PENDING
+            mine = [r for r in digest.rows if (status is None or r.get("status") == status)
                     and (cls is None or cls in r.get("classes", ()))]
             memo[key] = (mine, np.fromiter((frame_risk(r, protected) for r in mine), np.int64, len(mine)),
                          np.fromiter((float(r.get("low", 1.0)) for r in mine), np.float64, len(mine)))
@@ -65,8 +88,7 @@ def pending(view: MissionView, protected: frozenset[str], cls: str | None, held:
 
 
 def heuristic_order(p: Pending) -> np.ndarray:
-    """Positions in ``p``, riskiest first, then by lowest score; ties in recording order (as
-    harvest.review.review_queue sorts)."""
+    """The heuristic: positions in ``p``, riskiest first, then by lowest score; ties in recording order."""
     return np.lexsort((p.low, p.risk))
 
 
@@ -75,45 +97,48 @@ def _per_block(p: Pending, name: str, key, make: Callable[[list], np.ndarray], w
     """One array per block of p's rows (before the claims are left out), memoised in each digest under
     ``name``/``key``; the blocks that lack it are made in one call of ``make`` (given those blocks'
     ``(digest, rows)``: one model call). ``latest_only``: a digest keeps this key alone (one fit)."""
-    missing = [(digest, mine) for digest, mine in p.blocks if key not in digest.__dict__.get(name, {})]
+    missing = [(digest, mine) for digest, mine in p.blocks if key not in digest.memos.get(name, {})]
     if missing:
         made = make(missing)
         at = 0
         for digest, mine in missing:
-            memo = digest.__dict__.setdefault(name, {})
+            memo = digest.memos.setdefault(name, {})
             if latest_only:
                 memo.clear()
             memo[key] = made[at: at + len(mine)]
             at += len(mine)
-    parts = [digest.__dict__[name][key] for digest, _ in p.blocks]
+    parts = [digest.memos[name][key] for digest, _ in p.blocks]
     whole = np.concatenate(parts).reshape(-1, width) if parts else np.zeros((0, width))
     return whole if p.keep is None else whole[p.keep]
 
 
 def features(p: Pending, cls, feature_of: Callable[[dict], list[float]]) -> np.ndarray:
     """(frames, FEATURES) of p's frames, memoised per block."""
-    return _per_block(p, "_order_features", cls,
+    return _per_block(p, "order_features", cls,
                       lambda blocks: np.asarray([feature_of(r) for _, mine in blocks for r in mine], dtype=np.float64
                                                 ).reshape(-1, len(FEATURES)), len(FEATURES))
 
 
-def expectations(p: Pending, cls, token: int, predict: Callable[[np.ndarray], np.ndarray], width: int) -> np.ndarray:
+def expectations(p: Pending, cls, token: int, predict: Callable[[np.ndarray], np.ndarray], width: int,
+                 feature_of: Callable[[dict], list[float]]) -> np.ndarray:
     """The model's (frames, actions) expectations for p's frames, memoised per block under one fit
-    (``token``): a page shown again predicts only the frames of blocks written since. The features
-    are the blocks' memo (call ``features`` first)."""
+    (``token``): a page shown again predicts only the frames of blocks written since. The features are
+    the blocks' memo (made here first when missing)."""
+    features(p, cls, feature_of)
+
     def make(blocks):
-        return predict(np.concatenate([digest.__dict__["_order_features"][cls] for digest, _ in blocks]
+        return predict(np.concatenate([digest.memos["order_features"][cls] for digest, _ in blocks]
                                       ).reshape(-1, len(FEATURES)))
-    return _per_block(p, "_order_predictions", (token, cls), make, width, latest_only=True)
+    return _per_block(p, "order_predictions", (token, cls), make, width, latest_only=True)
 
 
 def reviewed_groups(view: MissionView) -> Counter:
     """Near-identical group -> its reviewed frames, summed from a memo per block."""
     out: Counter = Counter()
     for digest in view.digests():
-        memo = digest.__dict__.get("_reviewed_groups")
+        memo = digest.memos.get("reviewed_groups")
         if memo is None:
-            memo = digest.__dict__["_reviewed_groups"] = Counter(
+            memo = digest.memos["reviewed_groups"] = Counter(
                 r.get("group") for r in digest.rows if r.get("status") == FrameStatus.REVIEWED and r.get("group"))
         out.update(memo)
     return out
@@ -178,6 +203,10 @@ class LazyQueue(Sequence):
         return list(self) == list(other) if isinstance(other, Sequence) else NotImplemented
 
     __hash__ = None  # type: ignore[assignment]
+
+    def head(self, n: int) -> LazyQueue:
+        """The first ``n`` entries, still lazy (a budget of a large queue makes no entry it drops)."""
+        return LazyQueue(self.frame_ids[:n], self.__getitem__)
 
     def __repr__(self) -> str:
         return f"LazyQueue({len(self)} frames)"

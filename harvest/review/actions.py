@@ -5,33 +5,18 @@ returns a :class:`Change`: the detection records to put or remove, the frame fie
 audit event holding the records before and after. :func:`apply` runs one under the mission's lock,
 so the app, the notebook and the CLI all write the same store the same way, and any correction can
 be undone (the undo is itself an event) and audited.
-
-:func:`apply` takes the user (harvest.accounts.User) and is where the rules of a team are kept:
-
-* the role is checked (a viewer changes nothing), whatever page or script asks;
-* every event names its user, and the model and merge rule of the run that recorded its frames, so a
-  correction can be traced to the model that caused it;
-* **no silent overwrite**: given what the page showed (``seen``), an action on a box that someone
-  changed since is refused with a :class:`StaleEdit` naming who changed it;
-* undo takes back the user's own last action, through the same check.
-
-The review queue puts the riskiest frames first: merges that joined a protected class (a swimmer
-with something else) before merges whose members disagreed on the class, before low scores.
+:func:`harvest.review.apply` runs one as a user, with the team's rules (harvest.review.apply).
 """
 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
-from harvest.accounts import AccessDenied, User, authorize, event_user
+from harvest.accounts import event_user
 from harvest.classes import Taxonomy
-from harvest.onboard.notes import recorded_by
-from harvest.store import MissionStore, MissionView, StoreError
-from harvest.store.features import LOW
+from harvest.store import MissionView
 from harvest.store.mission import utc_now
-from harvest.store.segments import open_summary
 from harvest.types import Detection, FrameStatus, Kind, Status
 
 EDITABLE = (Kind.MERGED, Kind.HUMAN)
@@ -221,7 +206,7 @@ def undo(view: MissionView, frame_id: str | None = None, *, by: str | None = Non
         for det_id, doc in after.items():
             now = view.detection(det_id)
             if (now.to_doc() if now is not None else None) != doc:
-                raise _stale(view, det_id, now, "since your action, so undoing it would overwrite that")
+                raise stale(view, det_id, now, "since your action, so undoing it would overwrite that")
         try:
             put = tuple(Detection.from_doc(doc) for doc in before.values() if doc is not None)
         except (KeyError, TypeError, ValueError) as exc:
@@ -237,162 +222,14 @@ def undo(view: MissionView, frame_id: str | None = None, *, by: str | None = Non
                       + (f" by {by}" if by is not None else ""))
 
 
-# --- running actions ------------------------------------------------------------------------------
-
-
-def apply(store: MissionStore, action: Callable[..., Change], *args, user: User,
-          seen: Seen | None = None, **kwargs) -> Change:
-    """Run ``action(view, *args)`` as ``user`` on the latest state under the lock and commit its change.
-
-    AccessDenied when the user's role may not review. ``seen``: what the caller showed the user (the
-    page's frames and boxes, the notebook's); an action on a frame that was not shown, or on a box that
-    differs from the one shown, changes nothing and raises StaleEdit naming who changed it."""
-    authorize(user, "review")
-    with store.transaction() as tx:
-        if action is undo:
-            kwargs["by"] = user.name
-        change = action(tx, *args, **kwargs)
-        if seen is not None and action is not undo:  # undo checks its boxes against its own event, and
-            _check_frames(tx, change, seen)  # takes back the user's last action wherever it was
-            if _accepted_already(tx, change, seen, user):
-                return replace(change, put=(), remove=(), frames={}, event={})  # done: nothing to commit
-            _check_seen(tx, change, seen)
-        runs = {fid: recorded_by(tx.mission, f.recorded_at) for fid in change.frame_ids
-                if (f := tx.frame(fid)) is not None and f.predicted}
-        change = replace(change, event={**change.event, "user": user.name,
-                                        "recorded_by": {fid: run for fid, run in runs.items() if run}})
-        tx.apply_change(change)
-    return change
-
-
-def _check_frames(view: MissionView, change: Change, seen: Seen) -> None:
-    unseen = [fid for fid in change.frame_ids if fid not in seen.frame_ids]
-    if unseen:
-        raise StaleEdit(f"frame {unseen[0][:12]} was not the one on your page when you acted; nothing was "
-                        "changed, and the page shows what is there now")
-
-
-def _accepted_already(view: MissionView, change: Change, seen: Seen, user: User) -> bool:
-    """An accept the same user just made, from the same page: a double click, or a key and the button
-    at once. Its boxes are exactly the shown ones, accepted, and the frame's last action is this
-    user's accept, not undone: the frame is as they asked, so the repeat changes nothing and is no
-    error (a stale-edit message naming themselves would only alarm them)."""
-    if change.action != "accept" or len(change.frame_ids) != 1:
-        return False
-    fid = change.frame_ids[0]
-    frame = view.frame(fid)
-    if frame is None or frame.status != FrameStatus.REVIEWED:
-        return False
-    last = next((e for e in view.events_newest_first() if fid in e.get("frame_ids", [])), None)
-    if last is None or last.get("action") != "accept" or last.get("undone_by") or event_user(last) != user.name:
-        return False
-    accepted = {d.det_id: replace(d, status=Status.ACCEPTED.value if d.status == Status.PENDING else d.status).to_doc()
-                for d in seen.boxes if d.frame_id == fid}
-    return accepted == {d.det_id: d.to_doc() for d in open_boxes(view, fid)}
-
-
-def _check_seen(view: MissionView, change: Change, seen: Seen) -> None:
-    """Every box the change alters must be as the user saw it; accepting a frame vouches for all of its
-    boxes, so exactly the boxes shown must be its open boxes now (none added, changed or removed)."""
-    shown = {d.det_id: d.to_doc() for d in seen.boxes}
-    current = {det_id: doc for det_id, doc in change.event.get("before", {}).items() if doc is not None}
-    if change.action == "accept":
-        for fid in change.frame_ids:
-            now = {d.det_id: d.to_doc() for d in open_boxes(view, fid)}
-            gone = [det_id for det_id, doc in shown.items() if doc["frame_id"] == fid and det_id not in now]
-            if gone:
-                raise _stale(view, gone[0], view.detection(gone[0]), "after this page read it")
-            current.update(now)
-    for det_id, doc in current.items():
-        if shown.get(det_id) != doc:
-            raise _stale(view, det_id, view.detection(det_id), "after this page read it")
-
-
-def _stale(view: MissionView, det_id: str, now: Detection | None, when: str) -> StaleEdit:
-    last = next((e for e in view.events_newest_first() if det_id in e.get("after", {})), None)
-    who = f"{event_user(last)} at {last.get('at', '?')}" if last else "another process"
-    what = f"{now.class_name} box {det_id[:8]}" if now is not None else f"box {det_id[:8]}"
-    return StaleEdit(f"the {what} was changed by {who} {when}; nothing was changed, and it is shown as it is now")
-
-
-# --- the queue ------------------------------------------------------------------------------------
-
-RISK_PROTECTED, RISK_DISAGREE, RISK_SCORE, RISK_NONE = range(4)
-RISK_LABELS = {
-    RISK_PROTECTED: "protected class in a merge",
-    RISK_DISAGREE: "members disagree on the class",
-    RISK_SCORE: "low score",
-    RISK_NONE: "nothing flagged",
-}
-
-
-@dataclass(frozen=True)
-class QueueItem:
-    frame_id: str
-    risk: int
-    score: float  # the lowest score among the frame's open boxes
-    boxes: int  # open (merged or human, not rejected) boxes
-    reason: str
-
-
-LOW_SCORE = LOW
-"""A prediction under this score (0.25) is flagged "low score": at conf 0.1 these are the likeliest false
-alarms. One threshold with the learned order's features (harvest.store.features.LOW)."""
-
-
-def detection_risk(det: Detection, protected_names: frozenset[str]) -> int:
-    """The risk of one box (the app flags the riskiest), by the same summary the queue ranks frames by."""
-    return frame_risk(open_summary([det.to_doc()]), protected_names)
-
-
-def frame_risk(row: dict, protected_names: frozenset[str]) -> int:
-    """The risk of a frame from the summary of its open boxes (a block digest's row): the riskiest box
-    decides. A merge that joined a protected class with another, or a flagged box, comes first."""
-    if row.get("flagged") or set(row.get("mixed", ())) & protected_names:
-        return RISK_PROTECTED
-    if row.get("disagree"):
-        return RISK_DISAGREE
-    if row.get("low_pred", 1.0) < LOW_SCORE:
-        return RISK_SCORE
-    return RISK_NONE
-
-
-def review_queue(view: MissionView, taxonomy: Taxonomy, *, cls: str | None = None,
-                 status: str | None = FrameStatus.PENDING) -> list[QueueItem]:
-    """Frames to review, riskiest first; ``cls``: only frames with a box of that class; ``status``:
-    frame status to include (None: all).
-
-    Built from the blocks' digests, never from the blocks: each digest keeps its own items (a
-    digest never changes), so after an edit only the edited block's items are computed again."""
-    key = (frozenset(taxonomy.names[i] for i in taxonomy.protected_ids), cls, status)
-    items: list[QueueItem] = []
-    for digest in view.digests():
-        memo = digest.__dict__.setdefault("_review_items", {})
-        if key not in memo:
-            memo[key] = _queue_items(digest.rows, *key)
-        items.extend(memo[key])
-    items.sort(key=lambda q: (q.risk, q.score))
-    return items
-
-
-def _queue_items(rows: list[dict], protected: frozenset[str], cls, status) -> tuple[QueueItem, ...]:
-    items = []
-    for row in rows:
-        if status is not None and row.get("status") != status:
-            continue
-        if cls is not None and cls not in row.get("classes", ()):
-            continue
-        risk = frame_risk(row, protected)
-        items.append(QueueItem(row["frame_id"], risk, row.get("low", 1.0), len(row.get("open", ())), RISK_LABELS[risk]))
-    return tuple(items)
-
-
 def open_boxes(view: MissionView, frame_id: str | None = None) -> list[Detection]:
     """The boxes an operator works on (in one frame, or the whole mission): merged and human, not rejected."""
     return [d for d in view.detections(frame_id) if d.kind in EDITABLE and d.status != Status.REJECTED]
 
 
-__all__ = [
-    "AccessDenied", "Change", "ReviewError", "QueueItem", "Seen", "StaleEdit", "StoreError", "accept_frame", "add_box",
-    "apply", "delete", "event_user", "move", "open_boxes", "relabel", "review_queue", "split", "undo",
-]
+def stale(view: MissionView, det_id: str, now: Detection | None, when: str) -> StaleEdit:
+    """The refusal of an action on a box that changed: it names who changed it last, and when."""
+    last = next((e for e in view.events_newest_first() if det_id in e.get("after", {})), None)
+    who = f"{event_user(last)} at {last.get('at', '?')}" if last else "another process"
+    what = f"{now.class_name} box {det_id[:8]}" if now is not None else f"box {det_id[:8]}"
+    return StaleEdit(f"the {what} was changed by {who} {when}; nothing was changed, and it is shown as it is now")

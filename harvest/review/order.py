@@ -1,7 +1,7 @@
-"""The learned review order: pending frames by the corrections a person is expected to make on them.
+"""The learned review order's model: pending frames by the corrections a person is expected to make.
 
 A mission is more frames than anyone reviews, so the frames reviewed decide what the next model
-learns. :func:`review_order` is the one queue the app, the notebook and ``harvest queue`` show:
+learns. harvest.review.queue orders the queue the app, the notebook and ``harvest queue`` show with it:
 
 * **Learned from corrections.** A small scikit-learn model (one histogram gradient-boosting regressor
   per kind of correction, Poisson loss) predicts how many relabels, moves, deletes and adds a pending
@@ -9,8 +9,7 @@ learns. :func:`review_order` is the one queue the app, the notebook and ``harves
   flagged merges, members, one pass only, box sizes, kept in the block digests, so a fit reads no
   block and no original). It is fitted on the reviewed frames of this mission and of the workspace's
   other missions, with the corrections their audit events hold (:func:`count_corrections`).
-* **Too few reviewed frames** (under ``MIN_REVIEWED``): the heuristic queue (harvest.review
-  .review_queue), and each entry says so.
+* **Too few reviewed frames** (under ``MIN_REVIEWED``): the heuristic queue (harvest.review.queue), and each entry says so.
 * **Diversity.** Near-identical frames share a group (harvest.likeness, stored at record or ingest):
   each frame of a group queued ahead of another, and each frame of its group already reviewed, halves
   its priority (``NEIGHBOUR_WEIGHT``). A neighbour the model still expects many corrections on keeps
@@ -33,21 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harvest.classes import Taxonomy
-from harvest.order_queue import (
-    LazyQueue,
-    Pending,
-    expectations,
-    features,
-    heuristic_order,
-    neighbour_order,
-    pending,
-    reviewed_groups,
-)
-from harvest.review import RISK_LABELS, QueueItem
-from harvest.store import MissionStore, MissionView
-from harvest.store.claims import held_by_others, read_claims
-from harvest.store.features import FEATURES, LOW, SMALL_MARGIN, vector
+from harvest.store import MissionView
+from harvest.store.features import FEATURES
 from harvest.types import FrameStatus
 
 ACTIONS = ("relabel", "move", "delete", "add")
@@ -69,24 +55,6 @@ threads spin against each other; measured at 100,000 rows on 2 loaded cores, 0.7
 NEIGHBOUR_WEIGHT = 0.5
 """The priority of a frame is multiplied by this for each frame of its near-identical group reviewed
 or queued ahead of it."""
-
-
-@dataclass(frozen=True)
-class OrderItem(QueueItem):
-    """A queue entry (harvest.review.QueueItem's fields, so every page that shows a queue shows this)
-    with what the order expects: ``expected_corrections`` (None: the heuristic ordered it),
-    ``by_action`` (expected relabels, moves, deletes, adds), its ``group`` and the ``priority`` it was
-    sorted by."""
-
-    expected_corrections: float | None = None
-    by_action: dict[str, float] = field(default_factory=dict)
-    group: str | None = None
-    priority: float = 0.0
-
-    def as_json(self) -> dict:
-        return {"frame_id": self.frame_id, "expected_corrections": None if self.expected_corrections is None
-                else round(self.expected_corrections, 3), "reason": self.reason,
-                "by_action": {k: round(v, 3) for k, v in self.by_action.items()}, "group": self.group}
 
 
 # --- what people corrected ------------------------------------------------------------------------
@@ -248,108 +216,5 @@ def _remember(key, roots, found: tuple[OrderModel | None, int]) -> None:
             _FITS.pop(next(iter(_FITS)))
 
 
-# --- the queue ------------------------------------------------------------------------------------
-
-
-def review_order(store: MissionStore, taxonomy: Taxonomy, *, others: Iterable[MissionStore] = (),
-                 user: str | None = None, budget: int | None = None, cls: str | None = None,
-                 refit: str = "wait", min_reviewed: int = MIN_REVIEWED) -> Sequence[OrderItem]:
-    """The pending frames of ``store`` to review next, in order, each with why.
-
-    ``others``: the workspace's other missions, whose reviews the model learns from too; ``user``: leave
-    out frames other reviewers hold (harvest.store.claims); ``budget``: only the first so many;
-    ``cls``: only frames with a box of that class; ``refit``: see :func:`fitted`."""
-    view = store.view()
-    views = [view, *(o.view() for o in others if o.root != store.root)]
-    model, reviewed = fitted(views, refit=refit, min_reviewed=min_reviewed)
-    held = held_by_others(read_claims(store), user) if user is not None else set()
-    protected = frozenset(taxonomy.names[i] for i in taxonomy.protected_ids)
-    p = pending(view, protected, cls, held)
-    if model is None:
-        items = _heuristic(p, reviewed, min_reviewed)
-    else:
-        items = _learned(view, p, cls, model)
-    return items if budget is None else items[:max(0, budget)]
-
-
-def _heuristic(p: Pending, reviewed: int, min_reviewed: int) -> LazyQueue:
-    note = f"heuristic order ({reviewed} reviewed frames; the learned order needs {min_reviewed})"
-    order = heuristic_order(p)
-
-    def make(k: int) -> OrderItem:
-        i = int(order[k])
-        row, risk = p.rows[i], int(p.risk[i])
-        return OrderItem(row["frame_id"], risk, row.get("low", 1.0), len(row.get("open", ())),
-                         f"{note}: {RISK_LABELS[risk]}", group=row.get("group"))
-
-    return LazyQueue([p.rows[int(i)]["frame_id"] for i in order], make)
-
-
-def _feature_of(row: dict) -> list[float]:
-    return row.get("feat") or _summary_features(row)
-
-
-def _learned(view: MissionView, p: Pending, cls, model: OrderModel) -> LazyQueue:
-    feats = features(p, cls, _feature_of)
-    expected = expectations(p, cls, model.token, model.predict, len(ACTIONS))
-    totals = expected.sum(axis=1)
-    at, done, before, priority = neighbour_order(totals, [r.get("group") for r in p.rows], reviewed_groups(view),
-                                                 NEIGHBOUR_WEIGHT)
-
-    def make(k: int) -> OrderItem:
-        i = int(at[k])
-        row = p.rows[i]
-        by_action = {a: float(v) for a, v in zip(ACTIONS, expected[i], strict=True)}
-        return OrderItem(row["frame_id"], int(p.risk[i]), row.get("low", 1.0), len(row.get("open", ())),
-                         _reason(float(totals[i]), by_action, feats[i], int(done[k]), int(before[k])),
-                         expected_corrections=float(totals[i]), by_action=by_action, group=row.get("group"),
-                         priority=float(priority[k]))
-
-    return LazyQueue([p.rows[int(i)]["frame_id"] for i in at], make)
-
-
-def _summary_features(row: dict) -> list[float]:
-    """Features of a frame whose digest predates them (a log written before the learned order), from
-    the summary of its open boxes: only what it holds, the rest at its usual value."""
-    low, disagree = float(row.get("low_pred", 1.0)), bool(row.get("disagree"))
-    return vector({"boxes": len(row.get("open", ())), "min_score": low, "mean_score": low, "low_scores": low < LOW,
-                   "min_margin": 0.0 if disagree else 1.0, "small_margins": disagree, "mixed": disagree,
-                   "flagged": bool(row.get("flagged"))})
-
-
-def _plural(n: float, word: str) -> str:
-    n = int(round(n))
-    return f"{n} {word}" + ("" if n == 1 else "es" if word.endswith("box") else "s")
-
-
-def _reason(total: float, by_action: dict[str, float], feat: np.ndarray, done: int, before: int) -> str:
-    """'expected 3.1 corrections (2.0 deletes, 0.9 adds): 2 flagged merges, class margin 0.04'."""
-    f = dict(zip(FEATURES, feat.tolist(), strict=True))
-    top = [f"{v:.1f} {a}s" for a, v in
-           sorted(by_action.items(), key=lambda kv: -kv[1]) if v >= 0.05][:2]
-    facts = []
-    if f["flagged"]:
-        facts.append(_plural(f["flagged"], "flagged merge"))
-    if f["min_margin"] < SMALL_MARGIN:
-        facts.append(f"class margin {f['min_margin']:.2f}")
-    if f["low_scores"]:
-        facts.append(f"{_plural(f['low_scores'], 'low score')} (lowest {f['min_score']:.2f})")
-    if f["one_pass"]:
-        facts.append(f"{_plural(f['one_pass'], 'box')} seen by one pass only")
-    if f["small_boxes"]:
-        facts.append(_plural(f["small_boxes"], "small box"))
-    if f["max_members"] >= 3:
-        facts.append(f"a merge of {int(f['max_members'])} boxes")
-    if f["boxes"] == 0:
-        facts.append("no boxes (anything here was missed)")
-    elif not facts:
-        facts.append(f"{_plural(f['boxes'], 'box')}, lowest score {f['min_score']:.2f}")
-    if done or before:
-        facts.append(f"{done + before} near-identical frame{'s' if done + before != 1 else ''} "
-                     f"{'reviewed' if done and not before else 'ahead' if before and not done else 'reviewed or ahead'}")
-    head = f"expected {total:.1f} corrections" + (f" ({', '.join(top)})" if top else "")
-    return f"{head}: {', '.join(facts[:4])}"
-
-
-__all__ = ["ACTIONS", "MIN_REVIEWED", "OrderItem", "OrderModel", "corrections_in", "count_corrections", "fit_order",
-           "fitted", "review_order", "training_rows"]
+__all__ = ["ACTIONS", "MIN_REVIEWED", "NEIGHBOUR_WEIGHT", "OrderModel", "corrections_in", "count_corrections",
+           "fit_order", "fitted", "training_rows"]
