@@ -117,11 +117,14 @@ class Detection:
     moved: bool = False  # a person moved or resized the box (review.move)
     split: bool = False  # a merge a person split into its members (review.split; it is rejected)
     split_from: str | None = None  # the merge this box was split out of
+    track_id: str | None = None  # the object it is across a video's frames (harvest.review.tracks)
+    track_fixed: bool = False  # a person set its track (a split): the tracker never moves it again
     extra: dict[str, Any] = field(default_factory=dict)  # keys this harvest does not know: written back as read
 
     def to_doc(self) -> dict[str, Any]:
         """The stored JSON. A field at its default that older logs never had (tile, moved, split,
-        split_from, extra) is left out, so a log of today's records is no bigger than before."""
+        split_from, track_id, track_fixed, extra) is left out, so a log of today's records is no bigger
+        than before."""
         doc = {
             "det_id": self.det_id,
             "frame_id": self.frame_id,
@@ -144,6 +147,10 @@ class Detection:
             doc["split"] = True
         if self.split_from is not None:
             doc["split_from"] = self.split_from
+        if self.track_id is not None:
+            doc["track_id"] = self.track_id
+        if self.track_fixed:
+            doc["track_fixed"] = True
         if self.extra:
             doc.update({k: v for k, v in self.extra.items() if k not in doc})
         return doc

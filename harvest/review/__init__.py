@@ -33,11 +33,23 @@ from harvest.review.actions import (
     undo,
 )
 from harvest.review.apply import apply
+from harvest.review.proposals import Proposal, between, carry, confirm_proposals
 from harvest.review.queue import LOW_SCORE, RISK_LABELS, QueueItem, detection_risk, frame_risk, review_queue
+from harvest.review.track_actions import confirm_track, delete_track, relabel_track, split_track
+from harvest.review.tracks import (
+    DEFAULT_TRACKER,
+    Track,
+    TrackerSettings,
+    assign_tracks,
+    mission_tracks,
+    track_of,
+)
 from harvest.store import StoreError
 
 __all__ = [
-    "EDITABLE", "LOW_SCORE", "RISK_LABELS", "AccessDenied", "Change", "QueueItem", "ReviewError", "Seen", "StaleEdit",
-    "StoreError", "accept_frame", "add_box", "apply", "delete", "detection_risk", "event_user", "frame_risk", "move",
-    "open_boxes", "relabel", "review_queue", "split", "undo",
+    "DEFAULT_TRACKER", "EDITABLE", "LOW_SCORE", "RISK_LABELS", "AccessDenied", "Change", "Proposal", "QueueItem",
+    "ReviewError", "Seen", "StaleEdit", "StoreError", "Track", "TrackerSettings", "accept_frame", "add_box", "apply",
+    "assign_tracks", "between", "carry", "confirm_proposals", "confirm_track", "delete", "delete_track",
+    "detection_risk", "event_user", "frame_risk", "mission_tracks", "move", "open_boxes", "relabel", "relabel_track",
+    "review_queue", "split", "split_track", "track_of", "undo",
 ]

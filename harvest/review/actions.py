@@ -21,6 +21,17 @@ from harvest.types import Detection, FrameStatus, Kind, Status
 
 EDITABLE = (Kind.MERGED, Kind.HUMAN)
 """Review works on merged predictions and human boxes; raw predictions stay as recorded."""
+TRACK_ACTIONS = frozenset({"confirm_track", "relabel_track", "delete_track", "split_track", "carry"})
+"""Actions on tracks (harvest.review.track_actions, .proposals): their boxes' track ids are a person's.
+Any other action's check and undo leave track ids to the tracker (harvest.review.tracks), which may
+recompute them between a page's read and its action without making it stale."""
+
+
+def as_checked(doc: dict | None, action: str | None) -> dict | None:
+    """A box's record as a stale check compares it: without the tracker's track id, but for a track action."""
+    if doc is None or action in TRACK_ACTIONS or "track_id" not in doc:
+        return doc
+    return {k: v for k, v in doc.items() if k != "track_id"}
 
 
 class ReviewError(ValueError):
@@ -203,12 +214,13 @@ def undo(view: MissionView, frame_id: str | None = None, *, by: str | None = Non
         if by is not None and event_user(event) != by:
             continue
         before, after = event.get("before", {}), event.get("after", {})
+        action = event.get("action")
         for det_id, doc in after.items():
             now = view.detection(det_id)
-            if (now.to_doc() if now is not None else None) != doc:
+            if as_checked(now.to_doc() if now is not None else None, action) != as_checked(doc, action):
                 raise stale(view, det_id, now, "since your action, so undoing it would overwrite that")
         try:
-            put = tuple(Detection.from_doc(doc) for doc in before.values() if doc is not None)
+            put = tuple(_kept_track(Detection.from_doc(doc), view, action) for doc in before.values() if doc is not None)
         except (KeyError, TypeError, ValueError) as exc:
             raise ReviewError(f"event {event.get('event_id')} ({event.get('action')}) cannot be undone: a record "
                               f"in it is malformed ({type(exc).__name__}: {exc})") from None
@@ -220,6 +232,14 @@ def undo(view: MissionView, frame_id: str | None = None, *, by: str | None = Non
                       undoes=event["event_id"])
     raise ReviewError("nothing to undo" + (f" on frame {frame_id}" if frame_id else "")
                       + (f" by {by}" if by is not None else ""))
+
+
+def _kept_track(det: Detection, view: MissionView, action: str | None) -> Detection:
+    """An undone box as it was, but in the track the tracker gives it now (unless the action set tracks)."""
+    if action in TRACK_ACTIONS:
+        return det
+    now = view.detection(det.det_id)
+    return replace(det, track_id=now.track_id) if now is not None else det
 
 
 def open_boxes(view: MissionView, frame_id: str | None = None) -> list[Detection]:

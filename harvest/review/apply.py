@@ -16,7 +16,7 @@ from dataclasses import replace
 
 from harvest.accounts import User, authorize, event_user
 from harvest.onboard.notes import recorded_by
-from harvest.review.actions import Change, Seen, StaleEdit, open_boxes, stale, undo
+from harvest.review.actions import Change, Seen, StaleEdit, as_checked, open_boxes, stale, undo
 from harvest.store import MissionStore, MissionView
 from harvest.types import FrameStatus, Status
 
@@ -74,8 +74,9 @@ def _accepted_already(view: MissionView, change: Change, seen: Seen, user: User)
 
 def _check_seen(view: MissionView, change: Change, seen: Seen) -> None:
     """Every box the change alters must be as the user saw it; accepting a frame vouches for all of its
-    boxes, so exactly the boxes shown must be its open boxes now (none added, changed or removed)."""
-    shown = {d.det_id: d.to_doc() for d in seen.boxes}
+    boxes, so exactly the boxes shown must be its open boxes now (none added, changed or removed). A
+    track action covers the track's boxes as they are now: one the strip did not show is stale too."""
+    shown = {d.det_id: as_checked(d.to_doc(), change.action) for d in seen.boxes}
     current = {det_id: doc for det_id, doc in change.event.get("before", {}).items() if doc is not None}
     if change.action == "accept":
         for fid in change.frame_ids:
@@ -85,5 +86,5 @@ def _check_seen(view: MissionView, change: Change, seen: Seen) -> None:
                 raise stale(view, gone[0], view.detection(gone[0]), "after this page read it")
             current.update(now)
     for det_id, doc in current.items():
-        if shown.get(det_id) != doc:
+        if shown.get(det_id) != as_checked(doc, change.action):
             raise stale(view, det_id, view.detection(det_id), "after this page read it")
