@@ -12,7 +12,7 @@ from pathlib import Path
 
 from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, ws_hint
 from harvest.cli.parser import build_parser
-from harvest.cli.queue import cmd_queue
+from harvest.cli.queue import cmd_queue, cmd_tracks
 from harvest.cli.record import cmd_demo, cmd_record, cmd_telemetry
 from harvest.cli.serve import cmd_app, cmd_users
 from harvest.onboard.run import note_camera, read_track
@@ -211,6 +211,7 @@ COMMANDS = {
     "missions": cmd_missions, "export": cmd_export, "train": cmd_train, "evaluate": cmd_evaluate, "app": cmd_app,
     "classes": cmd_classes, "model-export": cmd_model_export, "users": cmd_users,
     "queue": cmd_queue,
+    "tracks": cmd_tracks,
 }
 """Subcommand name -> the function that runs it (the parser names them; EXIT_ERROR is for crashes)."""
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 
 from harvest import __version__
-from harvest.cli.parser_queue import add_queue_parser
+from harvest.cli.parser_queue import add_queue_parser, add_tracks_parser
 from harvest.cli.parser_team import add_team_parsers
 from harvest.dataset.export import FORMATS, ExportOptions
 from harvest.evaluate.report import EvaluateOptions
@@ -230,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_team_parsers(sub, _workspace_option)
     add_queue_parser(sub, _workspace_option, _positive)
+    add_tracks_parser(sub, _workspace_option)
 
     _model_parser(sub)
 

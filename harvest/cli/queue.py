@@ -1,4 +1,5 @@
-"""``harvest queue``: the learned review order of a mission (harvest.review.order), printed."""
+"""``harvest queue``: the learned review order of a mission (harvest.review.queue), printed; ``harvest
+tracks``: its tracks (harvest.review.tracks)."""
 
 from __future__ import annotations
 
@@ -8,21 +9,28 @@ import sys
 from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of
 
 
+def _mission(args):
+    from harvest.store import MissionStore, StoreError
+    from harvest.workspace import mission_dir, workspace_dir
+
+    ws = workspace_dir(args.workspace)
+    path = mission_dir(ws, args.mission)
+    if not (path / MissionStore.LOG_NAME).is_file():
+        raise StoreError(f"no mission {args.mission!r} in {ws.resolve()} (harvest missions lists them)")
+    return ws, path, MissionStore.open(path)
+
+
 def cmd_queue(args) -> int:
     from harvest.review import review_queue
-    from harvest.store import MissionStore, StoreError
-    from harvest.workspace import list_missions, mission_dir, workspace_dir
+    from harvest.store import StoreError
+    from harvest.workspace import list_missions
 
     taxonomy = taxonomy_of(args)
-    ws = workspace_dir(args.workspace)
     if args.cls is not None and taxonomy.lookup(args.cls) is None:
         print(f"error: no class {args.cls!r} in the taxonomy ({', '.join(taxonomy.names)})", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        path = mission_dir(ws, args.mission)
-        if not (path / MissionStore.LOG_NAME).is_file():
-            raise StoreError(f"no mission {args.mission!r} in {ws.resolve()} (harvest missions lists them)")
-        store = MissionStore.open(path)
+        ws, path, store = _mission(args)
         others = [s for s in list_missions(ws) if s.root.resolve() != path.resolve()]
         items = review_queue(store, taxonomy, others=others, user=args.user, budget=args.budget,
                              cls=None if args.cls is None else taxonomy.name(taxonomy.lookup(args.cls)))
@@ -41,4 +49,32 @@ def cmd_queue(args) -> int:
         exp = "-" if q.expected_corrections is None else f"{q.expected_corrections:.1f}"
         source = q.source if len(q.source) <= width else "…" + q.source[-(width - 1):]
         print(f"{k:>4}  {source:<{width}}  {q.frame_id[:12]:<12}{exp:>9}  {q.reason}")
+    return EXIT_OK
+
+
+def cmd_tracks(args) -> int:
+    from harvest.review.tracks import TrackerSettings, assign_tracks, mission_tracks
+    from harvest.store import StoreError
+
+    try:
+        _, _, store = _mission(args)
+        run = assign_tracks(store, TrackerSettings(kind=args.tracker), only_missing=not args.recompute)
+        tracks = mission_tracks(store.view())
+    except (StoreError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.json:
+        print(json.dumps([t.as_json() for t in tracks], indent=2))
+        return EXIT_OK
+    if run.sequences:
+        print(f"linked {run.sequences} sequence{'s' if run.sequences != 1 else ''} ({run.settings['kind']}): "
+              f"{run.changed} boxes placed" + (f", {run.skipped} left as they were (changed meanwhile)"
+                                               if run.skipped else ""), file=sys.stderr)
+    if not tracks:
+        print(f"no tracks in {args.mission}: its frames are in no sequence, or hold no boxes")
+        return EXIT_OK
+    print(f"{'track':<22}{'class':<18}{'frames':>7}{'pending':>8}{'score':>7}  first frame")
+    for t in tracks:
+        print(f"{t.track_id[-22:]:<22}{t.class_name:<18}{t.frames:>7}{t.pending:>8}{t.mean_score:>7.2f}  "
+              f"{t.boxes[0].frame_id[:12]}")
     return EXIT_OK

@@ -3,8 +3,10 @@
 Where the model is weak it misses the same object frame after frame, and drawing it again in every
 frame costs seconds each. When a person draws a box on frame t, :func:`carry` follows the object
 forward and back through its sequence with OpenCV's normalised template matching
-(``cv2.matchTemplate``, TM_CCOEFF_NORMED, in a window around its last place), until it leaves the
-frame or no place in the window matches the drawn object at least ``MIN_MATCH``. Two boxes drawn on
+(``cv2.matchTemplate``, TM_CCOEFF_NORMED) in a window around where the camera's motion puts it
+(the phase correlation harvest.review.tracks compensates the tracker with: a drone's camera moves
+a swimmer 60-150 px between frames 0.5 s apart), until it leaves the frame or no place in the
+window matches the drawn object at least ``MIN_MATCH``. Two boxes drawn on
 one object at frames t1 and t2 are interpolated between them (:func:`between`), as CVAT's keyframes
 are.
 
@@ -29,12 +31,15 @@ from harvest.geometry import iou_matrix
 from harvest.media import MediaError, inside, open_upright
 from harvest.review.actions import Change, ReviewError, _changed, _class, _clip_box
 from harvest.review.track_actions import next_track_id
-from harvest.review.tracks import frames_of_group, tracked_boxes
+from harvest.review.tracks import _reduced, _ScaledMotion, frames_of_group, tracked_boxes
 from harvest.store import MissionStore, MissionView
 from harvest.types import Detection, Frame, Kind, Status
 
-MIN_MATCH = 0.6
-"""The lowest normalised correlation at which the drawn object is still taken to be there."""
+MIN_MATCH = 0.5
+"""The lowest normalised correlation at which the object is still taken to be there. The template is
+the object as last found (it turns and changes size as the drone flies): on ten frames of the North
+Sea video its proposals kept within a few pixels of the swimmers' true boxes at correlations of
+0.54-0.95; against the drawn box alone the correlation fell under 0.45 within three frames."""
 MAX_FRAMES = 30
 """Frames carried each way at most (15 s of video at 2 frames a second)."""
 FOUND_IOU = 0.5
@@ -58,6 +63,15 @@ def _grey(store: MissionStore, frame: Frame, decoded: Callable[[Path], object]) 
     except (OSError, MediaError, ValueError):
         return None
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+
+
+def _shift(motion: Callable[[], tuple[np.ndarray, float] | None], camera: _ScaledMotion) -> tuple[float, float]:
+    got = motion()
+    if got is None:
+        return 0.0, 0.0
+    camera.factor = got[1]
+    warp = camera.apply(got[0])
+    return float(warp[0, 2]), float(warp[1, 2])
 
 
 def _patch(grey: np.ndarray, box) -> np.ndarray:
@@ -104,15 +118,21 @@ def carry(store: MissionStore, frame_id: str, box, *, max_frames: int = MAX_FRAM
     out: list[Proposal] = []
     for step in (1, -1):
         last = tuple(float(v) for v in box)
+        camera = _ScaledMotion("phase")
+        _shift(_reduced(store, frame), camera)
         for k in range(1, max_frames + 1):
             i = at + step * k
             if not 0 <= i < len(frames):
                 break
+            dx, dy = _shift(_reduced(store, frames[i]), camera)
             grey = _grey(store, frames[i], decoded)
-            found = None if grey is None else _follow(grey, template, last)
+            moved = (last[0] + dx, last[1] + dy, last[2] + dx, last[3] + dy)
+            found = None if grey is None else _follow(grey, template, moved)
             if found is None or found[1] < min_match:
                 break
             last = found[0]
+            again = _patch(grey, last)
+            template = again if again.shape == template.shape else template  # the object as last seen
             model = [d.box for d in tracked_boxes(view, frames[i].frame_id)]
             if model:
                 ious = iou_matrix(np.asarray([last]), np.asarray(model))[0]
