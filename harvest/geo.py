@@ -6,9 +6,10 @@ Assumptions, stated because they bound the error:
   it is the relative altitude. Fine over sea and lakes; wrong over hills, which we never review.
 * Pinhole camera without distortion, horizontal field of view ``hfov_deg`` across the frame width,
   square pixels, principal point at the frame centre.
-* The camera looks along the vehicle heading (or the gimbal heading when the log gives one), tilted
-  down by ``-pitch_deg`` (-90 = straight down, the default, "nadir"); roll is zero, as a gimbal
-  keeps it. Image up is forward.
+* The camera looks along the vehicle heading (or the gimbal heading when the log gives one:
+  ``camera_heading``, a DJI .SRT's G.PRY), tilted down by ``-pitch_deg`` (-90 = straight down, the
+  default, "nadir"; a position's own ``camera_pitch`` where the log gives the gimbal's); roll is
+  zero, as a gimbal keeps it. Image up is forward.
 * Small distances: a local east-north plane around the drone (equirectangular, WGS-84 mean radius).
 
 A ray above the horizon never meets the water: no position (None).
@@ -59,7 +60,8 @@ def ground_position(position: dict, box, width: int, height: int, camera: Camera
     if off is None:
         return None
     forward, right = off
-    psi = math.radians(float(position.get("heading") or 0.0))
+    heading = position.get("camera_heading")
+    psi = math.radians(float(position.get("heading") or 0.0) if heading is None else float(heading))
     north = forward * math.cos(psi) - right * math.sin(psi)
     east = forward * math.sin(psi) + right * math.cos(psi)
     lat0 = math.radians(float(position["lat"]))

@@ -9,10 +9,16 @@ drop bytes, and a parser that stops at the first bad packet loses the flight.
   for position, altitudes and heading, ATTITUDE for pitch and roll (nearest in time).
 * .bin (the autopilot's own log): GPS for position, AMSL altitude and course, ATT for attitude;
   relative altitude from POS.RelHomeAlt when logged, else GPS altitude above the first fix.
+* DJI's .SRT beside a video (harvest.telemetry_dji reads its cues): a track on the video's own clock
+  (``clock`` "video": seconds into that video), so the video's frames join by their place in it, the
+  drone's clock (``date``, zone unknown) beside it for anything else; the gimbal's attitude as the
+  camera's (``camera_pitch``, ``camera_heading``, ``camera_roll``).
 * JPEG EXIF GPS, and the per-image ``meta`` of the SeaDronesSee COCO file in its three shapes
   (video-frame metadata; stills with gps_latitude; stills whose coordinates sit in the *_ref keys).
 
-Interpolation is linear in time (headings the short way round); outside the track it is refused.
+Interpolation is linear in time (headings the short way round); outside the track it is refused. A
+MAVLink log fills a field a packet lacks from its neighbours; a DJI track (``fill_gaps`` False) knows
+a value only between two cues that both give it, so a cue without a fix is a gap, not a position.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ AIRBORNE_M = 2.0
 """Above this relative altitude the vehicle counts as airborne."""
 
 FIELDS = ("time", "lat", "lon", "alt_rel", "alt_amsl", "heading", "pitch", "roll")
+CAMERA_FIELDS = ("camera_pitch", "camera_roll", "camera_heading")
 
 
 class TelemetryError(ValueError):
@@ -38,7 +45,8 @@ class TelemetryError(ValueError):
 
 @dataclass
 class Track:
-    """Positions sorted by time (UTC seconds since the epoch); NaN where a field is unknown."""
+    """Positions sorted by time (UTC seconds since the epoch, or seconds into the video where ``clock`` is
+    "video"); NaN where a field is unknown."""
 
     source: str
     time: np.ndarray
@@ -52,6 +60,12 @@ class Track:
     skipped: int = 0  # corrupt packets passed over
     messages: int = 0
     notes: list[str] = field(default_factory=list)
+    clock: str = "utc"  # "video": ``time`` is seconds into the video the log belongs to (a DJI .SRT)
+    date: np.ndarray | None = None  # clock "video": the drone's own clock at each row (NaN: not given)
+    camera_pitch: np.ndarray | None = None  # a gimbal's attitude, where the log gives it (-90: straight down)
+    camera_roll: np.ndarray | None = None
+    camera_heading: np.ndarray | None = None
+    fill_gaps: bool = True  # False: a value only between two rows that both have it (a DJI .SRT)
 
     def __len__(self) -> int:
         return len(self.time)
@@ -77,36 +91,73 @@ class Track:
         return (float(self.lat[ok].min()), float(self.lon[ok].min()), float(self.lat[ok].max()), float(self.lon[ok].max()))
 
     def at(self, times, *, tolerance: float = 0.0) -> list[dict | None]:
-        """The interpolated position at each time; None outside the track (beyond ``tolerance`` s)."""
+        """The interpolated position at each time; None outside the track (beyond ``tolerance`` s) and
+        where it has no latitude and longitude (a gap of a DJI track)."""
         t = np.atleast_1d(np.asarray(times, dtype=np.float64))
         if len(self) == 0:
             return [None] * len(t)
         out = []
         inside = (t >= self.time[0] - tolerance) & (t <= self.time[-1] + tolerance)
         tc = np.clip(t, self.time[0], self.time[-1])
-        values = {name: _interp(tc, self.time, getattr(self, name)) for name in FIELDS[1:] if name != "heading"}
-        values["heading"] = _interp_angle(tc, self.time, self.heading)
+        strict = not self.fill_gaps
+        columns = {name: getattr(self, name) for name in FIELDS[1:] + CAMERA_FIELDS if getattr(self, name) is not None}
+        values = {name: (_interp_angle if name.endswith("heading") else _interp)(tc, self.time, col, strict)
+                  for name, col in columns.items()}
+        when = _interp(tc, self.time, self.date, True) if self.clock == "video" and self.date is not None else None
         for k in range(len(t)):
-            if not inside[k]:
+            if not inside[k] or not (math.isfinite(values["lat"][k]) and math.isfinite(values["lon"][k])):
                 out.append(None)
                 continue
             pos = {"time": float(t[k])}
+            if self.clock == "video":  # the place in the video, and the drone's clock there
+                pos = {"time": None if when is None or not math.isfinite(when[k]) else round(float(when[k]), 3),
+                       "video_s": float(t[k])}
             for name, v in values.items():
                 pos[name] = None if not math.isfinite(v[k]) else round(float(v[k]), 7)
             pos["source"] = self.source
             out.append(pos)
         return out
 
+    def when(self, t: float) -> str:
+        """A time of this track as people read it: UTC, or the place in the video (HH:MM:SS.mmm)."""
+        return utc_iso(t)[11:23] if self.clock == "video" else utc_iso(t)
+
+    def by_date(self) -> Track:
+        """A video-clock track on the drone's own clock, for frames that are not its video's (images
+        with EXIF times): TelemetryError when its cues carry no date."""
+        if self.clock != "video":
+            return self
+        ok = np.isfinite(self.date) if self.date is not None else np.zeros(len(self), bool)
+        if not ok.any():
+            raise TelemetryError(f"{self.source}: its cues carry no date, so only its own video's frames can "
+                                 "be placed with it (record that video)")
+        order = np.argsort(self.date[ok], kind="stable")
+        pick = {name: getattr(self, name)[ok][order] for name in FIELDS[1:] + CAMERA_FIELDS
+                if getattr(self, name) is not None}
+        return Track(self.source, self.date[ok][order], **pick, skipped=self.skipped, messages=self.messages,
+                     notes=[*self.notes, "joined on the drone's clock (DJI writes no time zone: the one it was set to)"],
+                     fill_gaps=self.fill_gaps)
+
     def summary(self) -> dict:
         air = self.airborne
+        fixes = int((np.isfinite(self.lat) & np.isfinite(self.lon)).sum())
+        first, last = (self.time[0], self.time[-1]) if len(self) else (None, None)
+        video = None
+        if self.clock == "video" and len(self):
+            video = [self.when(first), self.when(last)]
+            dates = self.date[np.isfinite(self.date)] if self.date is not None else np.array([])
+            first, last = (dates.min(), dates.max()) if len(dates) else (None, None)
         return {
             "source": self.source,
-            "positions": len(self),
+            "clock": self.clock,
+            "positions": fixes,
+            "gaps": len(self) - fixes,  # rows without a fix (a DJI cue at 0/0 or N/A)
             "messages": self.messages,
             "packets_skipped": self.skipped,
-            "first": utc_iso(self.time[0]) if len(self) else None,
-            "last": utc_iso(self.time[-1]) if len(self) else None,
-            "airborne": [utc_iso(air[0]), utc_iso(air[1])] if air else None,
+            "first": None if first is None else utc_iso(first),
+            "last": None if last is None else utc_iso(last),
+            "video": video,
+            "airborne": [self.when(air[0]), self.when(air[1])] if air else None,
             "airborne_seconds": round(air[1] - air[0], 1) if air else 0.0,
             "max_alt_rel_m": round(float(np.nanmax(self.alt_rel)), 2) if len(self) and np.isfinite(self.alt_rel).any() else None,
             "bbox": self.bbox(),
@@ -114,19 +165,29 @@ class Track:
         }
 
 
-def _interp(t, xp, fp) -> np.ndarray:
+def _interp(t, xp, fp, strict: bool = False) -> np.ndarray:
     ok = np.isfinite(fp)
     if ok.sum() == 0:
         return np.full(len(t), np.nan)
-    return np.interp(t, xp[ok], fp[ok])
+    return _known(np.interp(t, xp[ok], fp[ok]), t, xp, ok, strict)
 
 
-def _interp_angle(t, xp, deg) -> np.ndarray:
+def _interp_angle(t, xp, deg, strict: bool = False) -> np.ndarray:
     ok = np.isfinite(deg)
     if ok.sum() == 0:
         return np.full(len(t), np.nan)
     rad = np.unwrap(np.radians(deg[ok]))
-    return np.degrees(np.interp(t, xp[ok], rad)) % 360.0
+    return _known(np.degrees(np.interp(t, xp[ok], rad)) % 360.0, t, xp, ok, strict)
+
+
+def _known(values, t, xp, ok, strict: bool) -> np.ndarray:
+    """``strict``: NaN where a row next to the time (before or after it) lacks the value: a gap is
+    not bridged, and a file that changes shape does not lend one shape's field to the other."""
+    if not strict:
+        return values
+    after = np.clip(np.searchsorted(xp, t, side="left"), 0, len(xp) - 1)
+    before = np.clip(np.searchsorted(xp, t, side="right") - 1, 0, len(xp) - 1)
+    return np.where(ok[before] & ok[after], values, np.nan)
 
 
 def parse_time(value: str) -> float:
@@ -147,13 +208,29 @@ def parse_time(value: str) -> float:
 
 
 def read_log(path: str | Path) -> Track:
-    """A .tlog or .bin (by extension; anything else is tried as a .tlog)."""
+    """A .tlog, a .bin or a DJI .SRT (by extension; anything else is tried as a .tlog)."""
     path = Path(path)
     if not path.is_file():
         raise TelemetryError(f"{path}: no such log file")
     if path.suffix.lower() in (".bin", ".log"):
         return read_dataflash(path)
+    if path.suffix.lower() == ".srt":
+        return read_srt(path)
     return read_tlog(path)
+
+
+def read_srt(path: Path) -> Track:
+    """A DJI .SRT as a track on its video's clock; TelemetryError naming the file and the line when
+    it cannot be read (harvest.telemetry_dji)."""
+    from harvest.telemetry_dji import SrtError
+    from harvest.telemetry_dji import read_srt as read_cues
+
+    try:
+        log = read_cues(path)
+    except SrtError as exc:
+        raise TelemetryError(str(exc)) from None
+    return Track(f"srt:{path.name}", **log.columns(), messages=len(log.cues), notes=log.notes, clock="video",
+                 fill_gaps=False)
 
 
 def _connection(path: Path):
@@ -318,16 +395,19 @@ def _pitch_from_gimbal(v) -> float | None:
 
 def join_positions(track: Track, frame_times: list[float | None], offset: float = 0.0,
                    tolerance: float = 1.0) -> list[dict | None]:
-    """Positions for frame times (+ ``offset`` seconds); TelemetryError when none falls in the track."""
+    """Positions for frame times (+ ``offset`` seconds); TelemetryError when none falls in the track.
+    The times are the track's clock: UTC, or seconds into the video for a DJI .SRT's track."""
     times = [None if t is None else t + offset for t in frame_times]
     known = [t for t in times if t is not None]
     if not known:
-        raise TelemetryError("no frame has a time (EXIF, video --start or file time) to join with the log")
+        what = "a place in a video" if track.clock == "video" else "a time (EXIF, video --start or file time)"
+        raise TelemetryError(f"no frame has {what} to join with the log {track.source}")
     lo, hi = track.time[0], track.time[-1]
     if max(known) < lo - tolerance or min(known) > hi + tolerance:
+        where = " in the video" if track.clock == "video" else ""
         raise TelemetryError(
-            f"the frame times ({utc_iso(min(known))} .. {utc_iso(max(known))}) do not overlap the log "
-            f"{track.source} ({utc_iso(lo)} .. {utc_iso(hi)}); fix the clock with --offset SECONDS "
+            f"the frame times ({track.when(min(known))} .. {track.when(max(known))}{where}) do not overlap the log "
+            f"{track.source} ({track.when(lo)} .. {track.when(hi)}{where}); fix the clock with --offset SECONDS "
             f"(about {lo - min(known):+.0f} s would align the first frame with the log's start)"
         )
     positions = track.at([t if t is not None else math.nan for t in times], tolerance=tolerance)
