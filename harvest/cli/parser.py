@@ -141,9 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     tel = sub.add_parser(
         "telemetry",
-        help="summarise a flight log (.tlog / .bin): positions, time span, airborne interval, corrupt packets",
-        description="Read a MAVLink .tlog or an ArduPilot DataFlash .bin with pymavlink and summarise it. "
-        "Corrupt packets are skipped and counted.",
+        help="summarise a flight log (.tlog / .bin / DJI .SRT): positions, time span, airborne interval, corrupt "
+        "packets",
+        description="Read a MAVLink .tlog or an ArduPilot DataFlash .bin with pymavlink, or a DJI video's .SRT, and "
+        "summarise it. Corrupt packets are skipped and counted; an .SRT that cannot be read is an error naming its "
+        "line.",
     )
     tel.add_argument("log", metavar="LOG")
     tel.add_argument("--json", action="store_true", help="machine-readable output")
@@ -277,7 +279,10 @@ def _model_parser(sub) -> None:
 
 
 def _telemetry_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--telemetry", metavar="LOG", help="a .tlog or .bin: each frame gets the position at its time")
+    p.add_argument("--telemetry", metavar="LOG",
+                   help="a MAVLink .tlog, a DataFlash .bin or a DJI .SRT: each frame gets the position at its time (a "
+                   "video's frames by their place in the video for an .SRT; record finds a video's own .SRT beside "
+                   "it without this)")
     p.add_argument("--offset", type=float, default=0.0,
                    help="seconds to add to frame times before the join, when camera and log clocks differ")
     p.add_argument("--hfov", type=float, help="camera horizontal field of view in degrees (default 82)")

@@ -135,15 +135,22 @@ def cmd_telemetry(args) -> int:
     if args.json:
         print(json.dumps(s, indent=2))
         return EXIT_OK
-    print(f"{args.log}: {s['positions']} positions from {s['messages']} messages, {s['packets_skipped']} corrupt "
-          f"packets skipped")
-    print(f"  time     {s['first']} .. {s['last']}")
-    air = s["airborne"]
-    print(f"  airborne {air[0]} .. {air[1]} ({s['airborne_seconds']} s above 2 m)" if air else "  airborne never")
+    if s["clock"] == "video":
+        print(f"{args.log}: {s['positions']} positions from {s['messages']} cues, {s['gaps']} without a GPS fix")
+        print(f"  video    {s['video'][0]} .. {s['video'][1]}")
+        print(f"  clock    {s['first']} .. {s['last']} (the drone's, no time zone given)" if s["first"]
+              else "  clock    none in these cues")
+    else:
+        print(f"{args.log}: {s['positions']} positions from {s['messages']} messages, {s['packets_skipped']} corrupt "
+              f"packets skipped")
+        print(f"  time     {s['first']} .. {s['last']}")
+    air, where = s["airborne"], " in the video" if s["clock"] == "video" else ""
+    print(f"  airborne {air[0]} .. {air[1]}{where} ({s['airborne_seconds']} s above 2 m)" if air
+          else "  airborne never" if s["max_alt_rel_m"] is not None else "  airborne unknown (no height above take-off)")
     if s["bbox"]:
         b = s["bbox"]
-        print(f"  track    lat {b[0]:.6f} .. {b[2]:.6f}, lon {b[1]:.6f} .. {b[3]:.6f}, "
-              f"max {s['max_alt_rel_m']} m above home")
+        high = "height above home unknown" if s["max_alt_rel_m"] is None else f"max {s['max_alt_rel_m']} m above home"
+        print(f"  track    lat {b[0]:.6f} .. {b[2]:.6f}, lon {b[1]:.6f} .. {b[3]:.6f}, {high}")
     for note in s["notes"]:
         print(f"  note: {note}")
     return EXIT_OK

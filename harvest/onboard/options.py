@@ -93,6 +93,7 @@ class RecordSummary:
     model: str = ""  # the weights file's name
     tiles: dict | None = None  # the tile settings used (harvest.onboard.tiles.TiledDetector.settings), None: whole frames
     merge_box: str | None = None  # the merged-box rule used (harvest.merge.box_rules)
+    telemetry: str | None = None  # the flight log joined, as the summary names it ("DJI_0001.SRT (found beside the video)")
 
     def line(self) -> str:
         rate = self.frames / self.seconds if self.seconds > 0 else 0.0
@@ -102,6 +103,8 @@ class RecordSummary:
         if self.link is not None:
             truth += (f"; mavlink: {self.link['messages']} messages, {self.link['positions']} positions, "
                       f"{self.link['gaps']} gaps, {self.frames - self.placed} frames without a position")
+        if self.telemetry is not None:
+            truth += f"; positions from {self.telemetry}: {self.placed} of {self.frames} frames placed"
         if self.interrupted:
             truth += "; interrupted, all taken frames committed"
         return (

@@ -299,10 +299,13 @@ class Recorder:
             return [decoded.gps for _, decoded in batch]
         from harvest.telemetry import TelemetryError, join_positions, parse_time
 
-        times = []
-        for item, decoded in batch:
-            when = item.taken_at or decoded.taken_at
-            times.append(parse_time(when) if when else item.file_time)
+        if getattr(self.track, "clock", "utc") == "video":  # a DJI .SRT: frames timed by their place in its video
+            times = [item.video_s for item, _ in batch]
+        else:
+            times = []
+            for item, decoded in batch:
+                when = item.taken_at or decoded.taken_at
+                times.append(parse_time(when) if when else item.file_time)
         if hasattr(self.track, "positions_at"):  # a live link: it grows, and silence is no error
             return self.track.positions_at([None if t is None else t + self.offset for t in times])
         try:

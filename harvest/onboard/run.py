@@ -15,7 +15,7 @@ from harvest.classes import Taxonomy, parse_class_map
 from harvest.onboard.live import STALL_S
 from harvest.onboard.notes import note_model, note_run, open_or_create
 from harvest.onboard.recorder import Recorder, RecordOptions, RecordSummary, iter_source
-from harvest.onboard.sources import check_camera
+from harvest.onboard.sources import check_camera, describe_source
 from harvest.resources import DEMO_WEIGHTS, REAL_WEIGHTS
 from harvest.store import MissionStore
 
@@ -29,7 +29,7 @@ class RecordRun:
     model: Path | None = None  # None: the bundled demo model
     device: str = "cpu"
     class_map: str | None = None  # "person=swimmer,vessel=boat"
-    telemetry: str | None = None  # a .tlog or .bin: frames get the position at their time
+    telemetry: str | None = None  # a .tlog, .bin or DJI .SRT (None: a video's own .SRT beside it, if any)
     offset: float = 0.0  # seconds added to frame times before the telemetry join
     start: str | None = None  # a video's first frame time (ISO 8601)
     hfov: float | None = None  # camera field of view (degrees)
@@ -98,13 +98,27 @@ def fit_fixed_size(detector, options: RecordOptions, imgsz_given: bool) -> Recor
     return replace(options, imgsz=size, tile_imgsz=size if options.tile else options.tile_imgsz)
 
 
-def read_track(path: str | Path | None):
-    """A flight log's track (harvest.telemetry.Track), or None without a log."""
+def read_track(path: str | Path | None, *, video: bool = False):
+    """A flight log's track (harvest.telemetry.Track), or None without a log. A DJI .SRT is timed by
+    its video: ``video`` when the frames are a video file's, else it joins on the drone's own clock
+    in its cues (TelemetryError when they have none)."""
     if not path:
         return None
     from harvest.telemetry import read_log
 
-    return read_log(path)
+    track = read_log(path)
+    return track if video else track.by_date()
+
+
+def telemetry_of(run: RecordRun) -> tuple[str | None, bool]:
+    """The log to join and whether it was found rather than given: ``--telemetry``, else a video
+    file's own DJI .SRT beside it (same stem), which DJI drones write with every video."""
+    if run.telemetry or run.mavlink or run.live or describe_source(run.source)[0] != "video":
+        return run.telemetry, False
+    from harvest.telemetry_dji import srt_beside
+
+    found = srt_beside(run.source)
+    return (str(found), True) if found else (None, False)
 
 
 def note_camera(store: MissionStore, hfov: float | None = None, pitch: float | None = None) -> None:
@@ -147,7 +161,8 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
         detector = options.detector(base.with_imgsz(options.imgsz))
         class_map = parse_class_map(run.class_map)
         taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
-        track = read_track(run.telemetry)
+        telemetry, found = telemetry_of(run)
+        track = read_track(telemetry, video=not run.live and describe_source(run.source)[0] == "video")
         start = parse_time(run.start) if run.start else None
         store = open_or_create(run.mission_root)
         note_camera(store, run.hfov, run.camera_pitch)
@@ -171,6 +186,8 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
         with store.transaction() as tx:  # the link as it was, for whoever reviews the mission
             tx.update_mission(links=[*tx.mission.get("links", []), summary.link])
     summary.model = weights.name
+    if telemetry:
+        summary.telemetry = f"{Path(telemetry).name}{' (found beside the video)' if found else ''}"
     # the full-frame size too: a fixed-size export runs at its own size, not the one asked for
     summary.tiles = {**detector.settings(), "imgsz": options.imgsz} if hasattr(detector, "settings") else None
     note_run(store, detector, options, run.source, summary)

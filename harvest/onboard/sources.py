@@ -40,6 +40,7 @@ class SourceItem:
     image: DecodedImage | None = None
     taken_at: str | None = None
     file_time: float | None = None  # the file's modification time: the last resort for a frame time
+    video_s: float | None = None  # a video file's frame: seconds into it (what a DJI .SRT beside it is timed by)
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def iter_source(source: str, every: int = 1, max_frames: int | None = None,
                 yield SourceItem(
                     name=f"{stem}#frame={vf.index:06d}",
                     image=DecodedImage(data=data, sha256=sha256_bytes(data), ext=".jpg", rgb=vf.rgb),
-                    taken_at=taken,
+                    taken_at=taken, video_s=vf.seconds if kind == "video" else None,
                 )
         except MediaError as exc:
             yield SourceProblem(str(source), str(exc).removeprefix(f"{source}: "))
