@@ -140,7 +140,7 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     gets what a person watching should know while it runs (a live link that went quiet, and back)."""
     from harvest.onboard.detect import YoloDetector
     from harvest.onboard.tiles import check_tile_settings
-    from harvest.telemetry import parse_time
+    from harvest.telemetry import TelemetryError, parse_time
 
     live = link = None
     if run.live:  # opened first: a camera or stream that cannot be opened creates nothing
@@ -162,7 +162,12 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
         class_map = parse_class_map(run.class_map)
         taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
         telemetry, found = telemetry_of(run)
-        track = read_track(telemetry, video=not run.live and describe_source(run.source)[0] == "video")
+        try:
+            track = read_track(telemetry, video=not run.live and describe_source(run.source)[0] == "video")
+        except TelemetryError as exc:
+            if not found:
+                raise
+            raise TelemetryError(f"{exc} (found beside the video: move it away to record without it)") from None
         start = parse_time(run.start) if run.start else None
         store = open_or_create(run.mission_root)
         note_camera(store, run.hfov, run.camera_pitch)
