@@ -181,8 +181,10 @@ def read_cues(text: str, name: str = "<text>") -> SrtLog:
     if not subtitles:
         raise SrtError(f"{name}:1: no subtitle cue in the file")
     cues, shapes, cursor, line = [], set(), 0, 1
-    for sub in subtitles:
-        at = max(cursor, text.find(sub.content, cursor))
+    for sub in subtitles:  # the cue's text begins after its time range's line
+        arrow = text.find("-->", cursor)
+        after = text.find("\n", arrow) + 1 if arrow >= 0 else cursor
+        at = max(after, text.find(sub.content, after))
         line += text.count("\n", cursor, at)
         cursor = at
         cue, used = _cue(sub, line, name)
