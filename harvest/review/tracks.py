@@ -6,9 +6,9 @@ confirm, relabel or reject an object across all its frames (harvest.review.track
 
 * **Sequences.** Frames are linked only within one sequence: the near-identical group harvest.likeness
   gave each frame when it was recorded or ingested (a video, numbered stills, frames that look alike),
-  ordered by their number in the sequence (a video's frame index, a numbered file), else their time,
-  else as recorded. Frames of different sequences are never linked; a frame with no group is no
-  sequence (each of its boxes is a track of one frame).
+  in the order they were stored (a video's frames, a folder's files sorted by name, as the recorder
+  reads them). Frames of different sequences are never linked; a frame with no group is no sequence
+  (each of its boxes is a track of one frame).
 * **The tracker** is a maintained one, Ultralytics' own (``ultralytics.trackers``: ByteTrack, BoT-SORT,
   OC-SORT), run on the boxes the log holds: no model runs. A drone's camera pans: between two frames
   0.5 s apart a 50-px swimmer moves 60 px in the picture while it barely moves on the water, which no
@@ -30,6 +30,8 @@ confirm, relabel or reject an object across all its frames (harvest.review.track
 from __future__ import annotations
 
 import itertools
+import logging
+import threading
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -38,13 +40,13 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 
-from harvest.likeness import sequence_position
 from harvest.media import MediaError, inside, open_upright
 from harvest.review.actions import EDITABLE
 from harvest.store import MissionStore, MissionView
 from harvest.store.mission import utc_now
 from harvest.types import Detection, Frame, Kind, Status
 
+log = logging.getLogger(__name__)
 TRACKERS = ("bytetrack", "botsort", "ocsort")
 GMC_METHODS = ("phase", "sparseOptFlow", "orb", "ecc", "none")
 MIN_PHASE_RESPONSE = 0.03
@@ -196,32 +198,30 @@ def link(frames: Sequence[Sequence[Detection]], settings: TrackerSettings = DEFA
 # --- sequences ------------------------------------------------------------------------------------
 
 
-def sequences(view: MissionView) -> dict[str, list[Frame]]:
-    """group -> its frames in sequence order (see the module's doc); frames with no group left out."""
-    members: dict[str, list[str]] = {}
-    for row in view.digest_rows():
-        if row.get("group"):
-            members.setdefault(row["group"], []).append(row["frame_id"])
-    out = {}
-    for group, ids in members.items():
-        frames = [f for fid in ids if (f := view.frame(fid)) is not None]
-        out[group] = _in_order(frames)
+def group_frame_ids(view: MissionView, group: str) -> list[str]:
+    """One sequence's frame ids in the order they were stored (a video's frames and a sorted folder's
+    files as they came), from a memo per block digest: the review page asks at every run."""
+    out: list[str] = []
+    for digest in view.digests():
+        memo = digest.memos.get("groups")
+        if memo is None:
+            memo = digest.memos["groups"] = {}
+            for row in digest.rows:
+                if row.get("group"):
+                    memo.setdefault(row["group"], []).append(row["frame_id"])
+        out.extend(memo.get(group, ()))
     return out
 
 
-def _in_order(frames: list[Frame]) -> list[Frame]:
-    numbers = [sequence_position(f.source_names[0]) if f.source_names else None for f in frames]
-    if all(n is not None for n in numbers) and len({n[0] for n in numbers}) == 1:
-        return [f for _, f in sorted(zip((n[1] for n in numbers), frames, strict=True), key=lambda p: p[0])]
-    if all(f.taken_at for f in frames):
-        return sorted(frames, key=lambda f: f.taken_at)
-    return frames  # as recorded
+def sequences(view: MissionView) -> dict[str, list[Frame]]:
+    """group -> its frames in the order they were stored; frames with no group left out."""
+    groups = dict.fromkeys(r["group"] for r in view.digest_rows() if r.get("group"))
+    return {g: frames_of_group(view, g) for g in groups}
 
 
 def frames_of_group(view: MissionView, group: str) -> list[Frame]:
-    """One sequence's frames in order (a track's strip reads only its own sequence)."""
-    ids = [r["frame_id"] for r in view.digest_rows() if r.get("group") == group]
-    return _in_order([f for fid in ids if (f := view.frame(fid)) is not None])
+    """One sequence's frames in order."""
+    return [f for fid in group_frame_ids(view, group) if (f := view.frame(fid)) is not None]
 
 
 # --- assigning ------------------------------------------------------------------------------------
@@ -306,6 +306,7 @@ def assign_tracks(store: MissionStore, settings: TrackerSettings = DEFAULT_TRACK
     with a box that has none yet (a mission recorded before tracks, frames recorded since): what the
     review page and ``harvest tracks`` call, so a mission opened again costs no tracker run."""
     view = store.view()
+    n_frames = view.counts()["frames"]
     wanted: dict[str, Detection] = {}
     n_seq = n_tracks = 0
     for group, frames in sequences(view).items():
@@ -330,8 +331,42 @@ def assign_tracks(store: MissionStore, settings: TrackerSettings = DEFAULT_TRACK
                     continue
                 put.append(new)
             tx.add_detections(put)
-            tx.update_mission(tracks={"tracker": asdict(settings), "at": utc_now()})
+            tx.update_mission(tracks={"tracker": asdict(settings), "at": utc_now(), "frames": n_frames})
     return TrackRun(n_seq, n_tracks, len(wanted) - skipped, skipped, asdict(settings))
+
+
+def needs_tracks(view: MissionView) -> bool:
+    """Whether frames came in since tracks were last linked (or never were): from the mission record."""
+    done = view.mission.get("tracks") or {}
+    return done.get("frames") != view.counts()["frames"]
+
+
+_LINKING: set[str] = set()
+_LINKING_LOCK = threading.Lock()
+
+
+def link_in_background(store: MissionStore) -> bool:
+    """Link the sequences that lack tracks on a thread of its own (the review page never waits for a
+    tracker); True while it runs. A failure is logged and tried again at the next call."""
+    if not needs_tracks(store.view()):
+        return False
+    key = str(store.root)
+    with _LINKING_LOCK:
+        if key in _LINKING:
+            return True
+        _LINKING.add(key)
+
+    def run():
+        try:
+            assign_tracks(store, only_missing=True)
+        except Exception:  # noqa: BLE001 - a page's helper thread: said, and tried again next time
+            log.exception("%s: linking tracks failed", store.root)
+        finally:
+            with _LINKING_LOCK:
+                _LINKING.discard(key)
+
+    threading.Thread(target=run, daemon=True, name="harvest-tracks").start()
+    return True
 
 
 # --- reading --------------------------------------------------------------------------------------
@@ -412,6 +447,27 @@ def track_of(view: MissionView, track_id: str) -> Track | None:
     group = group_of_track(track_id)
     boxes = _tracks_in(view, group, frames_of_group(view, group)).get(track_id)
     return Track(track_id, group, tuple(boxes)) if boxes else None
+
+
+STRIP_WINDOW = 400
+"""Frames either side of the shown one that the review page reads for its strips: a track is where its
+boxes are (a tracker loses a track after ``buffer`` frames), and a 100,000-frame video is no page's
+read. A track longer than the window shows only its part; an action on it is then refused as stale
+(it would touch boxes the strip did not show), and ``harvest tracks`` lists it whole."""
+
+
+def tracks_near(view: MissionView, frame_id: str, window: int = STRIP_WINDOW) -> dict[str, Track]:
+    """The tracks of the frames around ``frame_id`` in its sequence (one pass for all of them)."""
+    frame = view.frame(frame_id)
+    if frame is None or not frame.group:
+        return {}
+    ids = group_frame_ids(view, frame.group)
+    at = ids.index(frame_id)
+    lo = max(0, at - window)
+    frames = [f for fid in ids[lo: at + window + 1] if (f := view.frame(fid)) is not None]
+    found = _tracks_in(view, frame.group, frames)
+    return {tid: Track(tid, frame.group, tuple(replace(b, position=b.position + lo) for b in boxes))
+            for tid, boxes in found.items()}
 
 
 def track_detections(view: MissionView, track: Track) -> list[Detection]:
