@@ -7,7 +7,9 @@ export default function (component) {
     root.className = "hv-root";
     root.innerHTML = `<div class="hv-main"><div class="hv-stage"><canvas class="hv-canvas" tabindex="0"
       data-testid="hv-editor"></canvas><div class="hv-keys" hidden></div><div class="hv-busy" hidden></div></div>
-      <div class="hv-info"></div><div class="hv-caption"></div><div class="hv-message" hidden></div></div>
+      <div class="hv-info"></div><div class="hv-caption"></div><div class="hv-message" hidden></div>
+      <div class="hv-note" data-testid="hv-note" hidden></div><div class="hv-strip" data-testid="hv-strip"></div>
+      <div class="hv-strip" data-testid="hv-carry"></div></div>
       <div class="hv-list" data-testid="hv-list"><div class="hv-head"></div><div class="hv-rows"></div></div>`;
     parentElement.appendChild(root);
   }
@@ -19,6 +21,9 @@ export default function (component) {
   const stage = root.querySelector(".hv-stage");
   const rows = root.querySelector(".hv-rows");
   const message = root.querySelector(".hv-message");
+  const note = root.querySelector(".hv-note");
+  const strip = root.querySelector('[data-testid="hv-strip"]');
+  const carry = root.querySelector('[data-testid="hv-carry"]');
   root.querySelector(".hv-caption").textContent = data.caption;
   keys.innerHTML = data.keymap;
   root.__setTrigger = setTriggerValue;
@@ -92,6 +97,11 @@ export default function (component) {
   message.textContent = said || "";
   root.querySelector(".hv-head").textContent = `${S.boxes.filter((b) => b.kind !== "raw").length} boxes` +
     (S.reviewed ? " · this frame is reviewed" : "");
+  const open = S.boxes.filter((b) => b.kind !== "raw");
+  const allDone = !S.reviewed && open.length > 0 && open.every((b) => b.prov !== "prediction");
+  note.hidden = !allDone || data.readonly;
+  note.textContent = allDone ? "Every box here is confirmed (its track reviewed). Only you can say nothing was " +
+    "missed: Enter accepts the frame." : "";
 
   const memo = (window.__harvestView = window.__harvestView || {});
   const view = memo[S.frame_id] || { zoom: 1, ox: 0, oy: 0, showRaw: data.show_raw, cls: data.current_class, selected: null };
@@ -185,12 +195,82 @@ export default function (component) {
       (sel ? `selected: ${sel.n}. ${sel.label}` : "click a box or press Tab to select one, drag on empty water to draw one") +
       ` · raw ${view.showRaw ? "on" : "off"}`;
     for (const row of rows.children) row.classList.toggle("hv-selected", row.dataset.id === view.selected);
+    drawStrips(sel);
     canvas.dataset.frame = S.frame_id;  // what is painted (the bench and the tests read it)
     canvas.dataset.painted = String(data.painted);  // the server's runs: one more after each commit
     canvas.dataset.state = saving ? "saving" : "saved";  // saving: painted, not committed yet
     canvas.dataset.image = im && im.complete && im.naturalWidth ? (im.__preview ? "preview" : "1") : "0";
   }
   root.__draw = draw;
+
+  // the selected box's track: one crop per frame, in frame order, with its frame number and score;
+  // a track key acts only when every crop of the strip is painted (a person saw each box it touches)
+  const cell = (url, caption, cls) => {
+    const c = document.createElement("div");
+    c.className = "hv-cell" + (cls ? " " + cls : "");
+    const pic = document.createElement(url ? "img" : "div");
+    if (url) { pic.src = url; pic.alt = caption; } else { pic.className = "hv-nocrop"; pic.textContent = "\u2026"; }
+    const t = document.createElement("div");
+    t.textContent = caption;
+    c.append(pic, t);
+    return c;
+  };
+  function trackOf(b) { return b && b.track ? (data.tracks || {})[b.track] : null; }
+  function stripReady(t) { return !!t && t.boxes.every((x) => !!cache.crops[x.crop]); }
+  function drawStrips(sel) {
+    const t = trackOf(sel);
+    const key = (t ? t.id + "|" + t.boxes.map((x) => x.id + x.prov + x.label + !!cache.crops[x.crop]).join(",") : "none") +
+      "|" + data.painted;
+    if (strip.dataset.key !== key) {
+      strip.dataset.key = key;
+      strip.dataset.track = t ? t.id : "";
+      strip.dataset.ready = stripReady(t) ? "1" : "0";
+      if (!t) strip.replaceChildren(Object.assign(document.createElement("div"), { className: "hv-strip-head",
+        textContent: sel ? "this box is in no track yet" : "select a box to see its track across the frames" }));
+      else {
+        const head = document.createElement("div");
+        head.className = "hv-strip-head";
+        head.textContent = `track of box ${sel.n}: ${t.label} in ${t.frames} frames, ${t.pending} unconfirmed` +
+          (data.readonly ? "" : " · C confirm all · Shift+1-9 relabel all · X delete all · S split here");
+        const cells = document.createElement("div");
+        cells.className = "hv-strip-rows";
+        for (const x of t.boxes) {
+          cells.append(cell(cache.crops[x.crop], `#${x.n} ${x.prov === "prediction" ? x.score.toFixed(2) : x.prov}`,
+            x.here ? "hv-here" : ""));
+        }
+        strip.replaceChildren(head, cells);
+      }
+    }
+    const c = data.carried;
+    const ckey = c ? JSON.stringify([c.for, c.ready, (c.boxes || []).length, [...(view.dropped || [])],
+      (c.boxes || []).map((x) => !!cache.crops[x.crop])]) : "none";
+    if (carry.dataset.key === ckey) return;
+    carry.dataset.key = ckey;
+    if (!c) { carry.replaceChildren(); return; }
+    const head = document.createElement("div");
+    head.className = "hv-strip-head";
+    head.textContent = !c.ready ? "following the box you drew to the next and previous frames\u2026" :
+      c.error ? `cannot carry the box: ${c.error}` : c.boxes.length ? `proposals of your ${c.label} on ` +
+      `${c.boxes.length} frames (none is a label until you confirm): Y confirms those shown, a click removes one, ` +
+      "Esc drops them all" : "no neighbouring frame holds it where the model has not boxed it already";
+    const cells = document.createElement("div");
+    cells.className = "hv-strip-rows";
+    view.dropped = view.dropped || new Set();
+    for (const x of c.boxes || []) {
+      const el = cell(cache.crops[x.crop], `${x.offset > 0 ? "+" : ""}${x.offset} · ${x.match.toFixed(2)}`,
+        "hv-proposal" + (view.dropped.has(x.k) ? " hv-dropped" : ""));
+      el.dataset.k = String(x.k);
+      el.onmousedown = (ev) => {
+        ev.preventDefault();
+        if (view.dropped.has(x.k)) view.dropped.delete(x.k); else view.dropped.add(x.k);
+        canvas.focus({ preventScroll: true });
+        draw();
+      };
+      cells.append(el);
+    }
+    carry.dataset.ready = c.ready ? "1" : "0";
+    carry.replaceChildren(head, cells);
+  }
 
   function select(id) {
     view.selected = id;
@@ -252,6 +332,12 @@ export default function (component) {
       return;
     }
     const h = hit(cx, cy);
+    if (data.readonly) {  // a viewer selects and looks: nothing is drawn or moved
+      view.selected = h ? h.box.id : null;
+      drag = null;
+      draw();
+      return;
+    }
     if (h) {
       view.selected = h.box.id;
       drag = { mode: h.handle ? "resize" : "move", handle: h.handle, start, orig: h.box.box.slice(), target: h.box, moved: false };
@@ -335,8 +421,20 @@ export default function (component) {
     const k = ev.key;
     const ctrl = ev.ctrlKey || ev.metaKey;
     const at = editable.findIndex((b) => b.id === view.selected);
-    const isUndo = (ctrl && (k === "z" || k === "Z")) || (!ctrl && !ev.altKey && (k === "u" || k === "U"));
-    const serverKey = isUndo || (!ctrl && !ev.altKey && (
+    const isUndo = !data.readonly && ((ctrl && (k === "z" || k === "Z")) || (!ctrl && !ev.altKey && (k === "u" || k === "U")));
+    const code = ev.code || "";
+    const trackDigit = ev.shiftKey && /^Digit[1-9]$/.test(code) && Number(code.slice(5)) <= data.classes.length;
+    const trackKey = !data.readonly && !ctrl && !ev.altKey && !!view.selected && (trackDigit || ["c", "C", "x", "X", "s", "S"].includes(k) ||
+      (ev.shiftKey && (k === "Delete" || k === "Backspace")));
+    const carryKey = !data.readonly && !ctrl && !ev.altKey && (["a", "A"].includes(k) && !!view.selected ||
+      (["y", "Y"].includes(k) && !!data.carried));
+    const editKey = !ctrl && !ev.altKey && ((/^[1-9]$/.test(k) && view.selected) || k === "Delete" || k === "Backspace" ||
+      k === "Enter" || k === " ");
+    if (data.readonly && (editKey || isUndo || ["c", "C", "x", "X", "s", "S", "a", "A", "y", "Y"].includes(k))) {
+      ev.preventDefault(); ev.stopPropagation();  // a viewer's editor offers no action: the key does nothing
+      return;
+    }
+    const serverKey = isUndo || trackKey || carryKey || (!ctrl && !ev.altKey && (
       (/^[1-9]$/.test(k) && Number(k) <= data.classes.length && view.selected) ||
       ((k === "Delete" || k === "Backspace") && view.selected) || k === "Enter" || k === " " ||
       ["ArrowRight", "ArrowLeft", "n", "N", "p", "P"].includes(k)));
@@ -348,7 +446,38 @@ export default function (component) {
     }
     const go = (type, fid, label) => optimistic(type, {}, usable(fid) ? cache.metas[fid] : null, label);
     let handled = true;
-    if (isUndo) optimistic("undo", {}, null, "undoing your last action");
+    const selBox = editable[at];
+    const trk = trackKey ? trackOf(selBox) : null;
+    if (trackKey && !trk) { st.failed = "this box is in no track yet (tracks are being linked): act on it alone"; render(S); }
+    else if (trackKey && !stripReady(trk)) { st.failed = "the track's strip is still loading: look at it, then press the key"; render(S); }
+    else if (trackKey) {
+      const mine = (b) => b.track === trk.id;
+      if (trackDigit) {
+        const cls = Number(code.slice(5)) - 1;
+        optimistic("relabel_track", { track_id: trk.id, class_id: cls },
+          { ...S, boxes: S.boxes.map((b) => (mine(b) ? { ...b, ...restyled(cls), prov: "confirmed" } : b)) },
+          `saving: the track (${trk.frames} frames) as ${data.classes[cls]}`);
+      } else if (k === "c" || k === "C") {
+        optimistic("confirm_track", { track_id: trk.id },
+          { ...S, boxes: S.boxes.map((b) => (mine(b) && b.prov === "prediction" ? { ...b, prov: "confirmed" } : b)) },
+          `saving: the track (${trk.frames} frames) confirmed`);
+      } else if (k === "s" || k === "S") {
+        optimistic("split_track", { track_id: trk.id }, null, "saving: the track split at this frame");
+      } else {
+        view.selected = null;
+        optimistic("delete_track", { track_id: trk.id }, { ...S, boxes: S.boxes.filter((b) => !mine(b)) },
+          `saving: the track (${trk.frames} frames) deleted`);
+      }
+    } else if (carryKey && (k === "a" || k === "A")) {
+      view.dropped = new Set();
+      optimistic("carry", { det_id: view.selected }, null, "following the box to the next frames");
+    } else if (carryKey) {
+      const keep = (data.carried.boxes || []).map((x) => x.k).filter((x) => !(view.dropped || new Set()).has(x));
+      if (!data.carried.ready || !keep.length || !(data.carried.boxes || []).every((x) => !!cache.crops[x.crop])) {
+        st.failed = "no proposals shown to confirm yet"; render(S);
+      } else optimistic("confirm_carry", { det_id: data.carried.for, keep }, null,
+        `saving: the box on ${keep.length} more frames`);
+    } else if (isUndo) optimistic("undo", {}, null, "undoing your last action");
     else if (ctrl || ev.altKey) handled = false;
     else if (/^[1-9]$/.test(k) && Number(k) <= data.classes.length) {
       const cls = Number(k) - 1;
@@ -378,6 +507,7 @@ export default function (component) {
     else if (k === "?") keys.hidden = !keys.hidden;
     else if (k === "Escape") {
       if (!keys.hidden) keys.hidden = true;
+      else if (data.carried && !data.readonly) optimistic("drop_carry", {}, null, "dropping the proposals");
       else { view.selected = null; draw(); canvas.blur(); }  // release the focus: Tab is no trap
     } else handled = false;
     if (handled && ev.preventDefault) { ev.preventDefault(); ev.stopPropagation(); }

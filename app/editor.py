@@ -1,7 +1,9 @@
 """The box editor: a canvas over the frame where the operator selects, relabels (keys 1-9), moves,
 resizes, draws and deletes boxes, zooms (wheel, F to the selected box) and pans (shift-drag), and
 reviews from the keyboard (Enter accepts and goes on, arrows move through the frames, U undoes); beside
-it the box list, each box's crop magnified, its row lit while the box is selected.
+it the box list, each box's crop magnified, its row lit while the box is selected; under it the
+selected box's track as a strip of crops, one per frame, and the keys that act on the whole track
+(app/track_strip.py), and the proposals of a drawn box carried to its neighbouring frames.
 
 A Streamlit components v2 element with inline JS, so nothing is built or downloaded. It keeps one key
 (the canvas, and with it the keyboard focus, survive every rerun) and the browser keeps each frame and
@@ -40,11 +42,18 @@ KEYMAP = [
     ("F", "zoom to the selected box; 0 resets the zoom"),
     ("R", "show or hide the raw predictions"),
     ("drag / shift-drag / wheel", "draw or move a box / pan / zoom"),
-    ("Esc", "unselect, and leave the editor (the keys stop)"),
+    ("C", "confirm the selected box's whole track (every frame of the strip below)"),
+    ("Shift+1-9", "relabel the selected box's whole track"),
+    ("Shift+Delete / X", "delete (reject) the selected box's whole track"),
+    ("S", "split the selected box's track: this frame starts a new one"),
+    ("A", "carry the selected box you drew to the next and previous frames (proposals)"),
+    ("Y", "confirm the proposals still in their strip (click one to remove it first)"),
+    ("Esc", "unselect (and drop the proposals), and leave the editor (the keys stop)"),
     ("?", "show or hide this map"),
 ]
 CAPTION = ("Keys: Enter accept & next \u00b7 \u2190 \u2192 frames \u00b7 U undo \u00b7 Tab box \u00b7 1-9 class "
-           "\u00b7 Del delete \u00b7 F zoom \u00b7 ? all keys")
+           "\u00b7 Del delete \u00b7 C / Shift+1-9 / X / S track \u00b7 A carry \u00b7 ? all keys")
+READONLY_CAPTION = "Read-only (viewer): \u2190 \u2192 frames \u00b7 Tab box \u00b7 F zoom \u00b7 R raw \u00b7 ? keys"
 
 JS = (Path(__file__).resolve().parent / "editor.js").read_text(encoding="utf-8")
 """The editor's browser half: app/editor.js (a Streamlit components v2 module, inline: nothing built)."""
@@ -76,6 +85,15 @@ CSS = """
 .hv-nocrop { width: 96px; height: 64px; background: #3a3f47; color: #ccc; font-size: 0.75rem; display: flex;
   align-items: center; justify-content: center; }
 .hv-text { font-size: 0.9rem; }
+.hv-strip { margin-top: 6px; font-size: 0.8rem; }
+.hv-strip-head { font-weight: 600; margin-bottom: 4px; }
+.hv-strip-rows { display: flex; flex-wrap: wrap; gap: 6px; padding-bottom: 4px; }
+.hv-cell { flex: none; text-align: center; border: 2px solid transparent; border-radius: 4px; padding: 2px; }
+.hv-cell img, .hv-cell .hv-nocrop { width: 72px; height: 72px; object-fit: contain; display: block; }
+.hv-cell.hv-here { border-color: #ffd400; }
+.hv-cell.hv-dropped { opacity: 0.25; }
+.hv-cell.hv-proposal { cursor: pointer; border-style: dashed; border-color: #888; }
+.hv-note { font-size: 0.85rem; margin-top: 0.25rem; color: #0a6; }
 """
 
 _editor = st.components.v2.component("harvest.box_editor", js=JS, css=CSS)
@@ -87,8 +105,13 @@ def _ink(hex_colour: str) -> str:
     return "#000" if 0.299 * r + 0.587 * g + 0.114 * b > 140 else "#fff"
 
 
-def keymap_html() -> str:
-    rows = "".join(f"<tr><td><kbd>{html.escape(k)}</kbd></td><td>{html.escape(v)}</td></tr>" for k, v in KEYMAP)
+VIEWER_KEYS = frozenset({"\u2192 / N", "\u2190 / P", "Tab / Shift+Tab", "F", "R", "?"})
+"""The keys a viewer's editor has: it looks, and offers no action."""
+
+
+def keymap_html(readonly: bool = False) -> str:
+    rows = "".join(f"<tr><td><kbd>{html.escape(k)}</kbd></td><td>{html.escape(v)}</td></tr>" for k, v in KEYMAP
+                   if not readonly or k in VIEWER_KEYS)
     return f"<b>Keys</b> (while the frame has focus; click it or press Tab to it)<table>{rows}</table>"
 
 
@@ -96,7 +119,7 @@ def _box(d: Detection, n: int, colours: dict[str, str], flagged: bool) -> dict:
     colour = colours.get(d.class_name, "#28dc50")
     return {"id": d.det_id, "box": list(d.box), "label": d.class_name, "score": float(d.score), "kind": d.kind,
             "prov": str(provenance(d)), "colour": colour, "ink": _ink(colour), "n": n,
-            "crop": frame_media.crop_key(d.det_id, d.box), "flag": flagged,
+            "crop": frame_media.crop_key(d.det_id, d.box), "flag": flagged, "track": d.track_id,
             "help": f"{d.kind} \u00b7 {d.status}" + (
                 f" \u00b7 members: {' / '.join(f'{c} {v:.2f}' for c, v in d.class_scores.items())}"
                 if len(d.class_scores) > 1 else "")}
@@ -114,13 +137,16 @@ def box_editor(*, frame: Frame, image: str | None, preview: bool, missing: str, 
                raw: list[Detection], crops: dict[str, str | None], prefetch: dict[str, str], ahead: dict[str, dict],
                nav: dict[str, str | None], more: bool, classes: list[str], colours: dict[str, str],
                current_class: int, show_raw: bool, flagged: set[str], painted: int, ack, focus, message: str,
-               key: str, on_action, more_soon: bool = False, view_width: int = 1100) -> None:
+               key: str, on_action, more_soon: bool = False, view_width: int = 1100, tracks: dict | None = None,
+               carried: dict | None = None, readonly: bool = False) -> None:
     """Mount the editor. ``image``/``crops``/``prefetch`` hold only what the browser was not sent yet
     (it keeps what it got; ``preview``: image is the small first picture); ``ahead``: frame_meta of the
     frames ``nav`` names (where accept, next and previous go) and of the next ones; ``more``: something
     was not ready, the browser asks again (``more_soon``: once this frame's picture is decoded and painted,
     for what was held back so that it paints first; else after a moment, for what the background
-    thread makes); ``on_action`` runs (a Streamlit callback) with each action."""
+    thread makes); ``tracks``: the strips of the shown boxes' tracks (app/track_strip.py); ``carried``:
+    the proposal strip of a drawn box; ``readonly``: a viewer's editor, which offers no action;
+    ``on_action`` runs (a Streamlit callback) with each action."""
     payload = {
         "styles": {str(k): {"width": v["width"], "dash": v["dash"]} for k, v in BOX_STYLES.items()},
         "frame_id": frame.frame_id,
@@ -146,8 +172,11 @@ def box_editor(*, frame: Frame, image: str | None, preview: bool, missing: str, 
         "ack": ack,
         "focus": focus,
         "message": message,
-        "caption": CAPTION,
-        "keymap": keymap_html(),
+        "caption": READONLY_CAPTION if readonly else CAPTION,
+        "readonly": readonly,
+        "tracks": tracks or {},
+        "carried": carried,
+        "keymap": keymap_html(readonly),
         "boxes": [_box(d, n, colours, d.det_id in flagged) for n, d in enumerate(boxes, start=1)]
         + [{"id": d.det_id, "box": list(d.box), "label": d.class_name, "score": float(d.score), "n": 0,
             "kind": "raw"} for d in raw],

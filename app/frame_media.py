@@ -151,6 +151,24 @@ def crops(store: MissionStore, dets: Iterable[Detection]) -> dict[str, str | Non
     return out
 
 
+def warm_crops(store: MissionStore, boxes: list[Detection]) -> None:
+    """Cut boxes' crops on the background thread (a track's strip: one crop from each of its frames)."""
+    key = "crops:" + ",".join(sorted(crop_key(d.det_id, d.box) for d in boxes))
+    with _pending_lock:
+        if key in _pending:
+            return
+        _pending.add(key)
+
+    def job():
+        try:
+            crops(store, boxes)
+        finally:
+            with _pending_lock:
+                _pending.discard(key)
+
+    _pool.submit(job)
+
+
 def ready(path: str) -> bool:
     return _frames.get(path) is not None
 

@@ -20,6 +20,7 @@ from auth import logout_button, signed_in, signed_in_user  # noqa: E402
 PAGES = [
     st.Page(str(HERE / "page_missions.py"), title="Missions", icon=":material/folder:", default=True, url_path="missions"),
     st.Page(str(HERE / "page_review.py"), title="Review", icon=":material/edit:", url_path="review"),
+    st.Page(str(HERE / "page_tracks.py"), title="Tracks", icon=":material/timeline:", url_path="tracks"),
     st.Page(str(HERE / "page_gallery.py"), title="Gallery", icon=":material/photo_library:", url_path="gallery"),
     st.Page(str(HERE / "page_map.py"), title="Map", icon=":material/map:", url_path="map"),
 ]

@@ -21,6 +21,7 @@ import time
 
 import frame_media
 import streamlit as st
+import track_strip
 from common import EXPECTED, choose_mission, current_user, friendly_errors, mission_names, store, taxonomy
 from editor import box_editor, frame_meta
 
@@ -36,15 +37,17 @@ PREFETCH = 2
 st.title("Review")
 
 
-def act(mission_store, shown: tuple, action, *args):
-    """Run a review action as this user on ``shown`` (the frame id and boxes this page showed when the
-    user acted); a refusal (a role, a box someone changed meanwhile) shows as a message, and the page
-    redraws from the store. Returns the change, or None when it was refused."""
-    shown_frame, boxes = shown
+def act(mission_store, shown: tuple, action, *args, **kwargs):
+    """Run a review action as this user on ``shown`` (the frame id, or the frame ids of a track's strip,
+    and the boxes this page showed when the user acted); a refusal (a role, a box someone changed
+    meanwhile) shows as a message, and the page redraws from the store. Returns the change, or None
+    when it was refused."""
+    shown_frames, boxes = shown
+    frames = [shown_frames] if isinstance(shown_frames, str) else list(shown_frames or [])
     st.session_state["review_focus"] = time.time()  # the canvas takes the keys back after any action
     try:  # an action on a frame other than the one shown (it left the queue meanwhile) is refused by apply
-        return review.apply(mission_store, action, *args, user=current_user(),
-                            seen=review.Seen.of([shown_frame] if shown_frame else [], boxes))
+        return review.apply(mission_store, action, *args, user=current_user(), seen=review.Seen.of(frames, boxes),
+                            **kwargs)
     except (review.ReviewError, review.AccessDenied) as exc:
         st.session_state["review_message"] = str(exc)
     except EXPECTED as exc:  # the store could not commit it (a full disk, a broken log): an error, no change
@@ -145,6 +148,14 @@ def on_editor_action(s, shown, ids: list[str], current: str) -> None:
         go_previous()
     elif kind == "undo":
         undo_last(s, shown)
+    elif kind in ("confirm_track", "relabel_track", "delete_track", "split_track"):
+        track_strip.track_action(act, s, shown, kind, action)
+    elif kind == "carry":
+        track_strip.request_carry(s, action)
+    elif kind == "confirm_carry":
+        track_strip.confirm_carry(act, s, shown, action)
+    elif kind == "drop_carry":
+        st.session_state.pop("review_carry", None)
     elif kind == "need_media":
         st.session_state["review_sent"] = set()  # the browser lost some: send everything again
 
@@ -231,20 +242,28 @@ def _review_area(name: str) -> None:
     where = (f"frame {pos + 1} of {len(ids)} · {queue[pos].reason}" if pos is not None
              else f"a {frame.status} frame you have seen (not in this queue)")
     nav[2].progress(((pos or 0) + 1) / max(1, len(ids)), text=where)
-    nav[3].button("Undo", width="stretch", key="undo", on_click=undo_last, args=(s, shown))
-    nav[4].button("Accept frame", type="primary", width="stretch", key="accept", on_click=accept_and_next,
-                  args=(s, shown, ids, frame_id))
+    readonly = not user.may("review")
+    if readonly:  # a viewer sees frames, boxes, crops and the queue, and is offered no action
+        nav[3].caption("read-only: your role is viewer")
+    else:
+        nav[3].button("Undo", width="stretch", key="undo", on_click=undo_last, args=(s, shown))
+        nav[4].button("Accept frame", type="primary", width="stretch", key="accept", on_click=accept_and_next,
+                      args=(s, shown, ids, frame_id))
+    if readonly:
+        st.info("This page is read-only: your role is viewer, so you see the frames, boxes, crops and the queue, "
+                "and an admin can make you a reviewer (harvest users role NAME reviewer).")
 
     current = st.selectbox("Class for new boxes", range(len(tax.names)), format_func=lambda i: f"{i + 1} {tax.names[i]}",
                            key="draw_class")
     st.html(legend_html(tax))
     raw = view.detections(frame_id, kind="raw") if st.session_state.get("show_raw") else []
-    _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax)
+    _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax, readonly)
     st.caption(f"{frame.width}x{frame.height} px · {', '.join(frame.source_names)[:200]}")
-    _mouse_controls(s, shown, boxes, tax)
+    if not readonly:
+        _mouse_controls(s, shown, boxes, tax)
 
 
-def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) -> None:
+def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax, readonly) -> None:
     """The editor with only what the browser lacks: this frame (a small preview first when its whole
     picture is not made yet), new crops, and the next frames of the queue (their pictures once the
     background thread has them, and their boxes) with the frames each key goes to, so the browser
@@ -290,14 +309,17 @@ def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax) 
         if fid not in sent and (got := frame_media.frame_image(npath)[0]):
             prefetch[fid] = got
         crops.update({k: v for k, v in frame_media.crops(s, nboxes).items() if k not in sent})
-    more = more or held
+    tracks, strip_crops, strips_pending = track_strip.strips(s, view, frame.frame_id, boxes, colours)
+    carried, carrying = track_strip.proposals(s, view, colours, strip_crops)
+    crops.update({k: v for k, v in strip_crops.items() if k not in sent})
+    more = more or held or strips_pending or carrying
     flagged = {d.det_id for d in boxes if review.detection_risk(d, protected) == 0}
     painted = st.session_state["review_painted"] = st.session_state.get("review_painted", 0) + 1
     box_editor(frame=frame, image=image, preview=not whole, missing=missing, boxes=boxes, raw=raw, crops=crops,
                prefetch=prefetch, ahead=ahead, nav=nav, more=more, more_soon=held, classes=tax.names, colours=colours,
                current_class=current, show_raw=bool(raw), flagged=flagged, painted=painted,
                ack=st.session_state.get("review_ack"), focus=st.session_state.get("review_focus"),
-               message=message or "", key=EDITOR_KEY, on_action=lambda: on_editor_action(s, shown, ids, frame.frame_id))
+               message=message or "", tracks=tracks, carried=carried, readonly=readonly, key=EDITOR_KEY, on_action=lambda: on_editor_action(s, shown, ids, frame.frame_id))
     if image and whole:
         sent.add(frame.frame_id)
     sent.update(prefetch)

@@ -246,3 +246,28 @@ def test_evaluate_page_starts_from_the_model_and_settings_that_recorded_the_miss
     report = json.loads((workspace / "evaluations" / "a-demo" / "report.json").read_text())
     assert report["inference"] == {"imgsz": 160, "tiles": None, "merge_box": "weighted"}
     assert list(report["models"]) == [str(DEMO_WEIGHTS)]
+
+
+def test_a_viewer_s_review_page_offers_no_review_action(workspace):
+    """A viewer sees the frame, its boxes and the queue, and no button, key or mouse control that
+    would change them (each would be refused by review.apply anyway)."""
+    import time
+
+    from harvest.accounts import Accounts, accounts_path
+
+    accounts = Accounts.load(accounts_path(workspace))
+    accounts.add("admin", "admin", "a long admin password")
+    accounts.add("vera", "viewer", "a long viewer password")
+    accounts = Accounts.load(accounts_path(workspace))
+    at = AppTest.from_file(str(APP / "page_review.py"), default_timeout=30)
+    at.query_params["mission"] = "flight1"
+    at.session_state["harvest_user"] = "vera"
+    at.session_state["harvest_seen"] = time.time()
+    at.session_state["harvest_key"] = accounts.session_key("vera")
+    at.run()
+    assert not at.exception, at.exception
+    labels = {b.label for b in at.button}
+    assert not labels & {"Accept frame", "Undo"}, labels
+    assert not [s for s in at.selectbox if s.key and s.key.startswith("cls-")]  # no relabel select boxes
+    assert any("read-only" in i.value for i in at.info)
+    assert "4 in this queue" in at.caption[0].value  # the queue is still there
