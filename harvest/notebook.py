@@ -4,6 +4,8 @@
     review("demo", workspace="datasets")          # the learned review order, one frame at a time, with why
     gallery("demo", cls="boat")                    # crops of one class, bulk relabel / reject
     review("demo", user="alice")                   # a workspace with accounts: who you are
+    w = review("video"); w.show_track(1); w.confirm_track()   # the first box's whole track, in one action
+    w.carry(3); w.confirm_proposals(drop=[2])      # a box you drew, carried to its neighbouring frames
 
 The notebook reads and writes the mission files directly, so ``user`` is for attribution only (the
 events name it, and its role applies): it protects nothing from someone who has the files.
@@ -32,6 +34,7 @@ from harvest.accounts import acting_user
 from harvest.classes import load_taxonomy
 from harvest.media import open_upright
 from harvest.review.crops import crop_jpegs
+from harvest.review.tracks import track_detections, track_of
 from harvest.store import MissionStore
 from harvest.types import Provenance, provenance
 from harvest.viz import BOX_STYLES, dashed_rectangle, draw_detections, legend_html
@@ -73,6 +76,9 @@ class ReviewWidget:
         self.header = w.HTML()
         self.legend = w.HTML(legend_html(self.taxonomy))
         self.message = w.HTML()
+        self.strip = w.HTML()
+        self._strip = None  # (track id, the boxes show_track showed)
+        self._proposals = None
         self.show_raw = w.ToggleButton(description="raw (red)", value=False, tooltip="show the raw predictions")
         self.show_raw.observe(lambda _: self._render(), names=["value"])
         buttons = []
@@ -81,7 +87,8 @@ class ReviewWidget:
             b = w.Button(description=label)
             b.on_click(lambda _b, fn=fn: fn())
             buttons.append(b)
-        self.widget = w.VBox([self.header, w.HBox([*buttons, self.show_raw]), self.legend, self.bbox, self.message])
+        self.widget = w.VBox([self.header, w.HBox([*buttons, self.show_raw]), self.legend, self.bbox, self.message,
+                              self.strip])
         self._render()
 
     # --- navigation and actions ------------------------------------------------------------------
@@ -108,16 +115,87 @@ class ReviewWidget:
             self._do(actions.undo, self.frame_id)
             self._render()
 
-    def _do(self, action, *args) -> None:
+    def _do(self, action, *args, frames=(), boxes=(), **kwargs):
         try:
-            change = actions.apply(self.store, action, *args, user=self.user,
-                                   seen=actions.Seen.of([self.frame_id], self._seen))
+            change = actions.apply(self.store, action, *args, user=self.user, **kwargs,
+                                   seen=actions.Seen.of([self.frame_id, *frames], [*self._seen, *boxes]))
             self.message.value = ""
         except (actions.ReviewError, actions.AccessDenied) as exc:
             self.message.value = f"<span style='color:#b00'>{exc}</span>"
-        else:  # what this widget changed itself is what it has seen now (a refused edit leaves it)
-            put = {d.det_id: d for d in change.put}
-            self._seen = [put.pop(d.det_id, d) for d in self._seen] + list(put.values())
+            return None
+        # what this widget changed itself is what it has seen now (a refused edit leaves it)
+        put = {d.det_id: d for d in change.put if d.frame_id == self.frame_id}
+        self._seen = [put.pop(d.det_id, d) for d in self._seen] + list(put.values())
+        return change
+
+    # --- tracks: an object across the frames of its video ----------------------------------------
+    def show_track(self, box: int | str = 1) -> None:
+        """Show the track of a box of this frame (its number in the frame, 1 first, or its det_id) as a
+        strip of crops, one per frame: the track actions below act on exactly what it shows."""
+        view = self.store.view()
+        det = self._box(view, box)
+        track = track_of(view, det.track_id) if det is not None and det.track_id else None
+        if track is None:
+            self.strip.value = "<i>this box is in no track (harvest tracks links them)</i>"
+            self._strip = None
+            return
+        dets = track_detections(view, track)
+        crops = crop_jpegs(self.store, dets)
+        cells = "".join(
+            f"<div style='text-align:center;font-size:11px'><img style='width:72px;height:72px;object-fit:contain' "
+            f"src='data:image/jpeg;base64,{base64.b64encode(crops[d.det_id] or b'').decode()}'><br>#{b.position + 1} "
+            f"{b.score:.2f}</div>" for d, b in zip(dets, track.boxes, strict=True))
+        self.strip.value = (f"<b>track: {html.escape(track.class_name)} in {track.frames} frames, {track.pending} "
+                            f"unconfirmed</b><div style='display:flex;flex-wrap:wrap;gap:4px'>{cells}</div>")
+        self._strip = (track.track_id, dets)
+
+    def _track_action(self, action, *args) -> None:
+        if self._strip is None:
+            self.message.value = "<span style='color:#b00'>show_track(box) first: an action covers what it shows</span>"
+            return
+        track_id, dets = self._strip
+        self._do(action, track_id, *args, frames=[d.frame_id for d in dets], boxes=dets)
+        self._strip = None
+        self.strip.value = ""
+        self._render()
+
+    def confirm_track(self) -> None:
+        """Every box of the shown track becomes a confirmed label (each frame still needs its accept)."""
+        self._track_action(actions.confirm_track)
+
+    def relabel_track(self, class_name: str) -> None:
+        self._track_action(actions.relabel_track, self.taxonomy.resolve(class_name), self.taxonomy)
+
+    def delete_track(self) -> None:
+        self._track_action(actions.delete_track)
+
+    def split_track(self) -> None:
+        """This frame starts a new track."""
+        self._track_action(actions.split_track, self.frame_id)
+
+    def carry(self, box: int | str) -> list:
+        """Follow a box you drew to the neighbouring frames: the proposals (never labels) are kept to
+        confirm with :meth:`confirm_proposals`."""
+        det = self._box(self.store.view(), box)
+        self._proposals = (det, actions.carry(self.store, det.frame_id, det.box)) if det is not None else None
+        return self._proposals[1] if self._proposals else []
+
+    def confirm_proposals(self, drop=()) -> None:
+        """The proposals of :meth:`carry`, but those numbered in ``drop``, as boxes you drew."""
+        if not self._proposals:
+            return
+        det, made = self._proposals
+        keep = [p for k, p in enumerate(made) if k not in set(drop)]
+        if keep:
+            self._do(actions.confirm_proposals, keep, det.class_id, self.taxonomy, drawn=det.det_id,
+                     frames=[p.frame_id for p in keep])
+        self._proposals = None
+
+    def _box(self, view, box):
+        if isinstance(box, str):
+            return view.detection(box)
+        ordered = actions.open_boxes(view, self.frame_id)
+        return ordered[box - 1] if 0 < box <= len(ordered) else None
 
     # --- drawing -------------------------------------------------------------------------------------
     def _render(self) -> None:

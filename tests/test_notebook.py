@@ -107,3 +107,33 @@ def test_the_example_notebook_runs_headless_and_its_correction_is_in_the_store(t
     assert view.frame(frame_id).status == "reviewed"
     assert (tmp_path / "ws" / "exports" / "notebook-demo" / "data.yaml").is_file()
     assert (tmp_path / "ws" / "evaluations" / "notebook-demo" / "report.md").is_file()
+
+
+def test_the_notebook_reviews_a_whole_track_and_carries_a_drawn_box(realdata, tmp_path):
+    """Real video frames (tests/test_tracks.py's): the strip shows the track, one call confirms it, a
+    drawn box is carried and its proposals confirmed as boxes the person drew."""
+    from harvest import review as actions
+    from harvest.review.tracks import assign_tracks, track_of
+    from tests.test_tracks import VIDEO, record
+
+    store = record(realdata, tmp_path, VIDEO[:5])
+    assign_tracks(store)
+    r = review("video", workspace=tmp_path / "ws")
+    r.confirm_track()  # nothing shown yet: refused, nothing written
+    assert "show_track" in r.message.value and not store.view().events()
+    r.show_track(1)
+    assert r.strip.value.count("<img") == track_of(store.view(), r._strip[0]).frames >= 4
+    track_id = r._strip[0]
+    r.confirm_track()
+    view = store.view()
+    assert all(view.detection(b.det_id).status == "accepted" for b in track_of(view, track_id).boxes)
+    assert [e["action"] for e in view.events()] == ["confirm_track"]
+    det = actions.open_boxes(view, r.frame_id)[1]
+    actions.apply(store, actions.delete_track, det.track_id, user=LOCAL)  # the model "missed" that object
+    drawn = actions.apply(store, actions.add_box, r.frame_id, det.box, det.class_id, TAX, user=LOCAL).put[0]
+    r._render()
+    proposals = r.carry(drawn.det_id)
+    assert proposals
+    r.confirm_proposals(drop=[0])
+    made = [d for d in store.view().detections() if d.kind == "human" and d.det_id != drawn.det_id]
+    assert len(made) == len(proposals) - 1 and {d.frame_id for d in made} == {p.frame_id for p in proposals[1:]}
