@@ -17,21 +17,13 @@ from harvest.accounts import event_user
 from harvest.classes import Taxonomy
 from harvest.store import MissionView
 from harvest.store.mission import utc_now
+from harvest.store.stale import TRACK_ACTIONS, as_checked
 from harvest.types import Detection, FrameStatus, Kind, Status
 
 EDITABLE = (Kind.MERGED, Kind.HUMAN)
 """Review works on merged predictions and human boxes; raw predictions stay as recorded."""
-TRACK_ACTIONS = frozenset({"confirm_track", "relabel_track", "delete_track", "split_track", "carry"})
-"""Actions on tracks (harvest.review.track_actions, .proposals): their boxes' track ids are a person's.
-Any other action's check and undo leave track ids to the tracker (harvest.review.tracks), which may
-recompute them between a page's read and its action without making it stale."""
-
-
-def as_checked(doc: dict | None, action: str | None) -> dict | None:
-    """A box's record as a stale check compares it: without the tracker's track id, but for a track action."""
-    if doc is None or action in TRACK_ACTIONS or "track_id" not in doc:
-        return doc
-    return {k: v for k, v in doc.items() if k != "track_id"}
+# TRACK_ACTIONS and as_checked, the stale rule's comparison of records, live in harvest.store.stale: a sync
+# into the catalogue applies the same rule (harvest.store.pg.sync); they stay importable from here.
 
 
 class ReviewError(ValueError):
