@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 TORCH_PINS := torch==2.14.1 torchvision==0.29.1
 # Two installs: what `make demo` and `make app` need (torch, Ultralytics, the app: .[yolo,app]), and
 # on top of it what `make test` needs (test tools, Jupyter, Playwright, the edge exporters ONNX /
-# OpenVINO / NCNN and NNCF's INT8: .[test,edge,int8]). Sizes measured: README, Development.
+# OpenVINO / NCNN and NNCF's INT8, psycopg for the catalogue: .[test,edge,int8,pg]). Sizes measured: README, Development.
 STAMP  := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
@@ -18,7 +18,7 @@ export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 
-.PHONY: venv demo test bench lint model model-sds browser app clean help loop bench-order
+.PHONY: venv demo test bench lint model model-sds browser postgres app clean help loop bench-order
 
 help:
 	@echo "make demo   create .venv, install what the demo and the app need, run the merge demo on a generated scene"
@@ -47,7 +47,7 @@ $(STAMP): pyproject.toml Makefile
 # peers, which harvest evaluate and tests/test_peers.py run (without their declared deps: see below)
 $(TEST_STAMP): $(STAMP)
 	$(call disk_warning,$(TEST_GB),the test install)
-	$(BIN)/python -m pip install -q $(TORCH_PINS) -e '.[test,edge,int8]'
+	$(BIN)/python -m pip install -q $(TORCH_PINS) -e '.[test,edge,int8,pg]'
 	$(BIN)/python -m pip install -q --no-deps 'sahi>=0.11' 'ensemble-boxes>=1.0.9'
 	touch $@
 
@@ -67,7 +67,16 @@ browser:
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
 	  else echo "note: chromium missing and not root; the browser test will be skipped"; fi; }
 
-test: $(TEST_STAMP) browser
+# The catalogue's tests start their own PostgreSQL server (tests/pg.py) from Debian's package; install
+# it when missing (as root), else the tests that need it are skipped, saying what to install.
+PG_BIN := $(firstword $(wildcard /usr/lib/postgresql/*/bin/initdb) $(shell command -v initdb 2>/dev/null))
+postgres:
+	@[ -n "$(PG_BIN)" ] || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null; \
+	  else echo "note: PostgreSQL missing and not root (apt-get install -y postgresql); the catalogue tests will be skipped"; fi; }
+
+test: $(TEST_STAMP) browser postgres
 	$(BIN)/python -m pytest -q
 
 lint: $(TEST_STAMP)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from harvest.accounts import reviewed_by
 from harvest.store import StoreError
+from harvest.store.pg.url import is_catalogue_url
 from harvest.workspace import list_missions
 
 
@@ -36,11 +37,17 @@ class MissionRow:
         return asdict(self)
 
 
-def mission_rows(workspace: Path) -> tuple[list[MissionRow], list[str]]:
-    """Every mission of the workspace with its counts; a mission whose log cannot be read is a
-    problem line (naming its file), and the others are still listed."""
+def mission_rows(workspace: str | Path) -> tuple[list[MissionRow], list[str]]:
+    """Every mission of the workspace (a folder, or a catalogue's URL) with its counts; a mission whose
+    log cannot be read is a problem line (naming its file), and the others are still listed."""
     rows, problems = [], []
-    for store in list_missions(workspace):
+    if is_catalogue_url(workspace):
+        from harvest.store.pg import catalogue_missions
+
+        found = [(m.name, f"{m.where} mission {m.name}", m) for m in catalogue_missions(str(workspace))]
+    else:
+        found = [(s.root.name, str(s.root.resolve()), s) for s in list_missions(Path(workspace))]
+    for name, path, store in found:
         try:
             view = store.view()
         except StoreError as exc:
@@ -49,7 +56,7 @@ def mission_rows(workspace: Path) -> tuple[list[MissionRow], list[str]]:
         c = view.counts()
         model = (view.mission.get("model") or {}).get("path", "")
         rows.append(MissionRow(
-            mission=store.root.name, path=str(store.root.resolve()), model=Path(model).name or None,
+            mission=name, path=path, model=Path(model).name or None,
             frames=c["frames"], raw=c["raw"], merged=c["merged"], human=c["human"], skipped=c["skipped"],
             reviewed=c["reviewed"], by_class=dict(c["by_class"]), reviewers=reviewed_by(view.events()),
         ))

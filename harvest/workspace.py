@@ -2,6 +2,9 @@
 
 A mission is ``<workspace>/missions/<name>/``. Names are single path components of letters, digits,
 ``.``, ``_`` and ``-``, so a name can never point outside the workspace.
+
+A workspace may also be a catalogue, a ``postgresql://`` URL (harvest.store.pg): :func:`open_mission`
+opens a mission of either. A catalogue's mission names are data, not paths, so any text is one.
 """
 
 from __future__ import annotations
@@ -11,16 +14,40 @@ import re
 from pathlib import Path
 
 from harvest.store import MissionStore, StoreError
+from harvest.store.pg.url import describe, is_catalogue_url
 
 DEFAULT_WORKSPACE = Path("datasets")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
 
-def workspace_dir(value: str | Path | None = None) -> Path:
+def workspace_location(value: str | Path | None = None) -> str | Path:
+    """The workspace as given (a folder, or a catalogue's URL, kept as text: a Path would fold its ``//``)."""
     if value:
-        return Path(value)
+        return value if is_catalogue_url(value) else Path(value)
     env = os.environ.get("HARVEST_WORKSPACE")
-    return Path(env) if env else DEFAULT_WORKSPACE
+    if env:
+        return env if is_catalogue_url(env) else Path(env)
+    return DEFAULT_WORKSPACE
+
+
+def workspace_dir(value: str | Path | None = None) -> Path:
+    """A folder workspace; a catalogue URL is refused here, by the commands that read folders only so far."""
+    location = workspace_location(value)
+    if not isinstance(location, Path):
+        raise StoreError(f"{describe(location)} is a catalogue: this command reads a workspace folder; a catalogue's "
+                         "missions open with harvest.workspace.open_mission, and `harvest sync` fills it")
+    return location
+
+
+def open_mission(workspace: str | Path | None, name: str):
+    """The mission ``name`` of a workspace: of a folder (a ``MissionStore``: ``<workspace>/missions/<name>``)
+    or of a catalogue URL (a read-only ``harvest.store.pg.PgMission``). StoreError when there is none."""
+    location = workspace_location(workspace)
+    if isinstance(location, Path):
+        return MissionStore.open(mission_dir(location, name))
+    from harvest.store.pg import open_catalogue_mission
+
+    return open_catalogue_mission(location, name)
 
 
 def models_dir() -> Path:

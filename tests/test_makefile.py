@@ -29,7 +29,7 @@ def test_make_demo_and_app_install_what_they_need_and_make_test_the_rest(tmp_pat
         assert installs[-1] == "-q -e '.[yolo,app]'", installs
         assert any(line.startswith("-q torch==") for line in installs)
     tests = dry_run("test", venv)
-    assert tests[-3:] == ["-q -e '.[yolo,app]'", f"-q {tests[1].removeprefix('-q ')} -e '.[test,edge,int8]'",
+    assert tests[-3:] == ["-q -e '.[yolo,app]'", f"-q {tests[1].removeprefix('-q ')} -e '.[test,edge,int8,pg]'",
                           "-q --no-deps 'sahi>=0.11' 'ensemble-boxes>=1.0.9'"]  # the peers, without GUI OpenCV
     assert tests[1].startswith("-q torch==")  # the pins again with the test stacks: they stay
     assert dry_run("lint", venv) == tests

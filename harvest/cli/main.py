@@ -15,6 +15,7 @@ from harvest.cli.parser import build_parser
 from harvest.cli.queue import cmd_queue, cmd_tracks
 from harvest.cli.record import cmd_demo, cmd_record, cmd_telemetry
 from harvest.cli.serve import cmd_app, cmd_users
+from harvest.cli.sync import catalogue_url, cmd_sync
 from harvest.onboard.run import note_camera, read_track
 from harvest.workspace import models_dir
 
@@ -84,9 +85,13 @@ def cmd_ingest(args) -> int:
 
 def cmd_missions(args) -> int:
     from harvest.catalog import mission_rows
-    from harvest.workspace import workspace_dir
+    from harvest.store.pg import describe, is_catalogue_url
+    from harvest.workspace import workspace_location
 
-    missions, problems = mission_rows(workspace_dir(args.workspace))
+    where = workspace_location(args.workspace)
+    if is_catalogue_url(args.workspace):
+        catalogue_url(args.workspace, "--workspace")  # refused with a password in it: ps shows arguments
+    missions, problems = mission_rows(where)
     rows = [m.to_dict() for m in missions]
     for p in problems:
         print(f"error: {p}", file=sys.stderr)
@@ -94,7 +99,8 @@ def cmd_missions(args) -> int:
         print(json.dumps(rows, indent=2))
         return EXIT_OK
     if not rows:
-        print(f"no missions in {workspace_dir(args.workspace).resolve()}; `harvest record SOURCE` makes one")
+        shown = describe(where) if is_catalogue_url(where) else where.resolve()
+        print(f"no missions in {shown}; `harvest record SOURCE` makes one")
         return EXIT_OK
     print(f"{'mission':<28}{'frames':>8}{'raw':>8}{'merged':>8}{'human':>7}{'skipped':>9}{'reviewed':>10}  model  (reviewed by)")
     for r in rows:
@@ -212,6 +218,7 @@ COMMANDS = {
     "classes": cmd_classes, "model-export": cmd_model_export, "users": cmd_users,
     "queue": cmd_queue,
     "tracks": cmd_tracks,
+    "sync": cmd_sync,
 }
 """Subcommand name -> the function that runs it (the parser names them; EXIT_ERROR is for crashes)."""
 
@@ -224,11 +231,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     from harvest.children import interrupts
     from harvest.classes import TaxonomyError
+    from harvest.store import StoreError
 
     try:
         with interrupts():  # SIGTERM ends a command as Ctrl-C does: what was done is kept, children stopped
             return COMMANDS[args.command_name](args)
-    except TaxonomyError as exc:
+    except (TaxonomyError, StoreError) as exc:  # a StoreError not caught by its command: its line, exit 2
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

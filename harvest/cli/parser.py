@@ -10,6 +10,7 @@ import argparse
 from harvest import __version__
 from harvest.cli.parser_queue import add_queue_parser, add_tracks_parser
 from harvest.cli.parser_team import add_team_parsers
+from harvest.cli.sync import add_sync_parser
 from harvest.dataset.export import FORMATS, ExportOptions
 from harvest.evaluate.report import EvaluateOptions
 from harvest.model.train import TrainOptions
@@ -233,6 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_team_parsers(sub, _workspace_option)
     add_queue_parser(sub, _workspace_option, _positive)
     add_tracks_parser(sub, _workspace_option)
+    add_sync_parser(sub, _workspace_option, _positive)
 
     _model_parser(sub)
 

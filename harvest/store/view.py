@@ -116,6 +116,26 @@ class MissionView:
             return n
         return None
 
+    # --- the blocks as files, for a copy that takes only what changed (harvest.store.pg.sync) --------
+    def block_files(self) -> list[str]:
+        """The current file of each block of frames, in order. A file never changes once written, so a
+        block whose file is the one a copy took last time holds nothing new for it."""
+        return [self._segments[n]["file"] for n in range(len(self._segments))]
+
+    def block(self, n: int) -> Block:
+        return self._block(n)
+
+    def block_counts(self, n: int) -> dict:
+        """What the manifest counts of block ``n`` (frames, boxes by kind...), read from no block."""
+        return self._segment_counts(n)
+
+    def journal_files(self) -> list[str]:
+        """The current file of each journal block (of audit events), in order; as :meth:`block_files`."""
+        return [self._journal[n]["file"] for n in range(len(self._journal))]
+
+    def journal(self, n: int) -> Journal:
+        return self._journal_block(n)
+
     # --- queries ----------------------------------------------------------------------------------
     def frames(self, status: str | None = None) -> list[Frame]:
         """Frames in recording order, optionally only those of one status."""
