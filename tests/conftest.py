@@ -62,3 +62,33 @@ def sds_store(realdata, tmp_path_factory):
            names=["swimmer", "boat", "jetski", "life_saving_appliances", "buoy"],
            class_map={"jetski": "boat", "life_saving_appliances": "buoy"})
     return MissionStore.open(root)
+
+
+@pytest.fixture(scope="session")
+def pg_server():
+    """A real PostgreSQL server for the session (tests/pg.py), stopped at the end even when tests fail;
+    skipped, saying what to install, where there is none."""
+    pytest.importorskip("psycopg", reason="the catalogue needs psycopg 3: pip install -e '.[pg]'")
+    from tests.pg import INSTALL_HINT, PgServer, find_bin
+
+    bin_dir = find_bin()
+    if bin_dir is None:
+        pytest.skip(INSTALL_HINT)
+    server = PgServer(bin_dir).start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@pytest.fixture
+def catalogue(pg_server, monkeypatch, request):
+    """A fresh database for one test, with an empty schema ``harvest`` owned by the application role
+    (no superuser); its URL has no password: clients find it in the server's .pgpass (PGPASSFILE)."""
+    import re
+
+    monkeypatch.setenv("PGPASSFILE", str(pg_server.pgpass))
+    for name in ("PGPASSWORD", "PGSERVICE", "PGSERVICEFILE", "PGHOST", "PGPORT", "PGUSER", "PGDATABASE"):
+        monkeypatch.delenv(name, raising=False)
+    name = "t_" + re.sub(r"[^a-z0-9]+", "_", request.node.name.lower())[:40] + "_" + os.urandom(3).hex()
+    return pg_server.database(name)
