@@ -333,3 +333,35 @@ def test_the_test_server_stops_whole_and_leaves_nothing(pg_server):
         server.stop()
     assert not [p for p in family if running(p)]
     assert not base.exists()
+
+
+def test_a_damaged_original_is_not_sent_and_the_next_sync_takes_it_once_mended(small, catalogue, tmp_path):
+    folder = station(small, tmp_path, "a")
+    frame = folder.view().frames()[7]
+    path = folder.root / frame.original
+    good = path.read_bytes()
+    path.write_bytes(good[:-100] + bytes(100))  # a card that lost its last bytes
+    damaged = sync(folder, catalogue, tmp_path / "files", check=False)
+    assert damaged["rc"] == 2 and "damaged" in damaged["stderr"] and frame.frame_id[:12] in damaged["stderr"]
+    view = open_mission(catalogue, "m1").view()
+    assert view.counts()["frames"] == 39 and not view.has_frame(frame.frame_id)  # the others went in
+    assert not (tmp_path / "files" / frame.original).exists()
+    path.write_bytes(good)
+    mended = sync(folder, catalogue)
+    assert (mended["frames"], mended["originals"]) == (1, 1)
+    same_mission(folder, open_mission(catalogue, "m1"))
+
+
+def test_events_are_append_only_and_open_mission_names_what_is_there(small, catalogue, tmp_path):
+    import psycopg
+
+    folder = station(small, tmp_path, "a")
+    review.apply(folder, review.delete, merged_box(folder).det_id, user=ANN)
+    sync(folder, catalogue, tmp_path / "files")
+    with psycopg.connect(catalogue) as conn, pytest.raises(psycopg.errors.RaiseException, match="append-only"):
+        conn.execute("UPDATE harvest.events SET user_name = %s", ["mallory"])
+    assert isinstance(open_mission(tmp_path / "a", "m1"), MissionStore)  # a folder workspace: the folder's store
+    with pytest.raises(StoreError, match=r"no mission 'm2' in the catalogue .*it has: m1"):
+        open_mission(catalogue, "m2")
+    refused = harvest("queue", "--mission", "m1", "--workspace", catalogue, check=False)
+    assert refused.returncode == 2 and "is a catalogue" in refused.stderr

@@ -144,12 +144,14 @@ def detection_rows(conn, mission: int, ids: set[str]) -> dict[str, Row]:
     return {det_id: Row(doc, last) for det_id, doc, last in rows}
 
 
-def insert_frames(conn, mission: int, source: int, docs: list[dict], last_of) -> None:
+def insert_frames(conn, mission: int, source: int, docs: list[tuple[int, dict]], last_of) -> None:
+    """New frames, each with its place in the folder's recording order."""
     if docs:
         conn.cursor().executemany(
-            "INSERT INTO harvest.frames (mission_id, frame_id, status, doc, digest, last_event, source_id) "
-            "VALUES (%s, %s, %s, %s, %s, %s, %s) ON CONFLICT (mission_id, frame_id) DO NOTHING",
-            [(mission, d["frame_id"], d["status"], Jsonb(d), Jsonb({}), last_of(d["frame_id"]), source) for d in docs])
+            "INSERT INTO harvest.frames (mission_id, frame_id, status, doc, digest, last_event, source_id, place) "
+            "VALUES (%s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (mission_id, frame_id) DO NOTHING",
+            [(mission, d["frame_id"], d["status"], Jsonb(d), Jsonb({}), last_of(d["frame_id"]), source, place)
+             for place, d in docs])
 
 
 def update_frames(conn, mission: int, rows: dict[str, Row]) -> None:
@@ -188,8 +190,8 @@ def refresh_digests(conn, mission: int, frame_ids: set[str]) -> None:
     if not frame_ids:
         return
     ids = sorted(frame_ids)
-    frames = conn.execute("SELECT doc FROM harvest.frames WHERE mission_id = %s AND frame_id = ANY(%s) "
-                          "ORDER BY seq", [mission, ids]).fetchall()
+    frames = conn.execute("SELECT doc FROM harvest.frames WHERE mission_id = %s AND frame_id = ANY(%s)",
+                          [mission, ids]).fetchall()
     dets = conn.execute("SELECT doc FROM harvest.detections WHERE mission_id = %s AND frame_id = ANY(%s) "
                         "AND doc IS NOT NULL ORDER BY seq", [mission, ids]).fetchall()
     block = Block({"frames": {str(i + 1): r[0] for i, r in enumerate(frames)},

@@ -56,14 +56,15 @@ _V1 = [
     """CREATE TABLE harvest.frames (
         mission_id bigint NOT NULL REFERENCES harvest.missions,
         frame_id text NOT NULL,
-        seq bigserial,
+        source_id bigint NOT NULL REFERENCES harvest.sources,
+        place bigint NOT NULL,
         status text NOT NULL,
         doc jsonb NOT NULL,
         digest jsonb NOT NULL,
         last_event text,
-        source_id bigint REFERENCES harvest.sources,
         PRIMARY KEY (mission_id, frame_id))""",
-    """CREATE INDEX frames_in_order ON harvest.frames (mission_id, seq)""",
+    """COMMENT ON COLUMN harvest.frames.place IS 'its place in the recording order of the folder that brought it (source_id)'""",
+    """CREATE INDEX frames_in_order ON harvest.frames (mission_id, source_id, place)""",
     """CREATE TABLE harvest.detections (
         mission_id bigint NOT NULL,
         det_id text NOT NULL,

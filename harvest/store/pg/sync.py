@@ -267,9 +267,10 @@ class _Sync:
         names = self.view.block_files()
         total, done = self.view.counts()["frames"], 0
         for n, name in enumerate(names):
+            first = done  # the place of the block's first frame in the folder's recording order
+            done += int(self.view.block_counts(n).get("frames", 0))
             if self.taken.get(("frames", n)) == name:
                 self.report.blocks_skipped += 1
-                done += int(self.view.block_counts(n).get("frames", 0))
                 continue
             self.report.blocks_read += 1
             block = self.view.block(n)
@@ -277,15 +278,17 @@ class _Sync:
             ok = True
             for start in range(0, max(1, len(docs)), self.batch):
                 last = start + self.batch >= len(docs)
-                ok &= self._take_frames(block, docs[start:start + self.batch], (n, name) if last and ok else None)
-                done += len(docs[start:start + self.batch])
+                ok &= self._take_frames(block, docs[start:start + self.batch], first + start,
+                                        (n, name) if last and ok else None)
                 if self.progress is not None:
-                    self.progress(done, total)
+                    self.progress(min(done, first + start + self.batch), total)
 
-    def _take_frames(self, block, chunk: list[dict], mark: tuple[int, str] | None) -> bool:
-        """One batch of a block: its new originals into the file store, then its records in one
-        transaction (with the block's note on its last batch). False when a frame could not be taken."""
+    def _take_frames(self, block, chunk: list[dict], first: int, mark: tuple[int, str] | None) -> bool:
+        """One batch of a block (``first``: its first frame's place in the folder): its new originals into
+        the file store, then its records in one transaction (with the block's note on its last batch).
+        False when a frame could not be taken."""
         frames: dict[str, dict] = {}
+        place = {doc.get("frame_id"): first + i for i, doc in enumerate(chunk)}
         for doc in chunk:
             try:
                 frame = norm_frame(doc)
@@ -300,7 +303,8 @@ class _Sync:
             db.insert_originals(self.conn, arrived)
             cat_frames = db.frame_rows(self.conn, self.mid, set(frames))
             new_frames = [f for fid, f in frames.items() if fid not in cat_frames and fid not in failed]
-            db.insert_frames(self.conn, self.mid, self.source, new_frames, self._last_of)
+            db.insert_frames(self.conn, self.mid, self.source, [(place[f["frame_id"]], f) for f in new_frames],
+                             self._last_of)
             changed = {f["frame_id"] for f in new_frames}
             for fid, doc in frames.items():
                 row = cat_frames.get(fid)
@@ -317,7 +321,7 @@ class _Sync:
             db.refresh_digests(self.conn, self.mid, changed)
             if changed:
                 db.bump(self.conn, self.mid)
-            if mark is not None:
+            if mark is not None and ok:  # a frame not taken: the block is read again next time
                 db.mark_taken(self.conn, self.source, "frames", *mark)
         return ok
 

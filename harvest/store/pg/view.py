@@ -28,6 +28,9 @@ from harvest.store.segments import SEGMENT_FRAMES, Digest
 from harvest.store.view import records
 from harvest.types import Detection, Frame, Kind
 
+IN_ORDER = "ORDER BY source_id, place"
+"""A mission's frames in order: by the folder that brought them first, then as that folder recorded them."""
+
 
 class PgMission:
     """One mission of the catalogue at ``url`` (a libpq URI), by its name (any text: it is data)."""
@@ -106,7 +109,7 @@ class PgMissionView:
     # --- the review queue's digests --------------------------------------------------------------------
     @cached_property
     def _digests(self) -> list[Digest]:
-        rows = [r[0] for r in self._q("SELECT digest FROM harvest.frames WHERE mission_id = %s ORDER BY seq")]
+        rows = [r[0] for r in self._q(f"SELECT digest FROM harvest.frames WHERE mission_id = %s {IN_ORDER}")]
         return [Digest(rows[i:i + SEGMENT_FRAMES]) for i in range(0, len(rows), SEGMENT_FRAMES)]
 
     def digests(self) -> list[Digest]:
@@ -118,9 +121,9 @@ class PgMissionView:
     # --- frames and detections ---------------------------------------------------------------------------
     def frames(self, status: str | None = None) -> list[Frame]:
         if status is None:
-            docs = self._q("SELECT doc FROM harvest.frames WHERE mission_id = %s ORDER BY seq")
+            docs = self._q(f"SELECT doc FROM harvest.frames WHERE mission_id = %s {IN_ORDER}")
         else:
-            docs = self._q("SELECT doc FROM harvest.frames WHERE mission_id = %s AND status = %s ORDER BY seq", status)
+            docs = self._q(f"SELECT doc FROM harvest.frames WHERE mission_id = %s AND status = %s {IN_ORDER}", status)
         return records(Frame.from_doc, (r[0] for r in docs))
 
     def frame(self, frame_id: str) -> Frame | None:
@@ -137,19 +140,20 @@ class PgMissionView:
 
     def frame_of_source(self, source_name: str) -> str | None:
         rows = self._q("SELECT frame_id FROM harvest.frames WHERE mission_id = %s AND doc->'source_names' ? %s "
-                       "ORDER BY seq DESC LIMIT 1", source_name)
+                       "ORDER BY source_id DESC, place DESC LIMIT 1", source_name)
         return rows[0][0] if rows else None
 
     def detections(self, frame_id: str | None = None, kind: str | None = None) -> list[Detection]:
-        sql = "SELECT doc FROM harvest.detections WHERE mission_id = %s AND doc IS NOT NULL"
+        sql = ("SELECT d.doc FROM harvest.detections d JOIN harvest.frames f USING (mission_id, frame_id) "
+               "WHERE d.mission_id = %s AND d.doc IS NOT NULL")
         params: list[Any] = []
         if frame_id is not None:
-            sql += " AND frame_id = %s"
+            sql += " AND d.frame_id = %s"
             params.append(frame_id)
         if kind is not None:
-            sql += " AND kind = %s"
+            sql += " AND d.kind = %s"
             params.append(str(kind))
-        return records(Detection.from_doc, (r[0] for r in self._q(sql + " ORDER BY seq", *params)))
+        return records(Detection.from_doc, (r[0] for r in self._q(sql + " ORDER BY f.source_id, f.place, d.seq", *params)))
 
     def detection(self, det_id: str) -> Detection | None:
         docs = self._q("SELECT doc FROM harvest.detections WHERE mission_id = %s AND det_id = %s AND doc IS NOT NULL",
@@ -161,7 +165,7 @@ class PgMissionView:
         for fid, doc in self._q("SELECT frame_id, doc FROM harvest.detections WHERE mission_id = %s "
                                 "AND doc IS NOT NULL ORDER BY seq"):
             dets.setdefault(fid, []).append(doc)
-        for (doc,) in self._q("SELECT doc FROM harvest.frames WHERE mission_id = %s ORDER BY seq"):
+        for (doc,) in self._q(f"SELECT doc FROM harvest.frames WHERE mission_id = %s {IN_ORDER}"):
             fid = str(doc.get("frame_id", "?"))
             try:
                 yield fid, Frame.from_doc(doc), [Detection.from_doc(d) for d in dets.get(fid, [])], None
