@@ -365,3 +365,23 @@ def test_events_are_append_only_and_open_mission_names_what_is_there(small, cata
         open_mission(catalogue, "m2")
     refused = harvest("queue", "--mission", "m1", "--workspace", catalogue, check=False)
     assert refused.returncode == 2 and "is a catalogue" in refused.stderr
+
+
+def test_three_stations_syncing_one_mission_at_once_meet_in_one_state(small, catalogue, tmp_path):
+    a, b, c = (station(small, tmp_path, s) for s in "abc")
+    gone_a, gone_b = merged_box(a, 1), merged_box(b, 2)
+    review.apply(a, review.delete, gone_a.det_id, user=ANN)
+    review.apply(b, review.delete, gone_b.det_id, user=RITA)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    runs = [subprocess.Popen([sys.executable, "-m", "harvest.cli", "sync", str(s.root), "--to", catalogue, "--files",
+                              str(tmp_path / "files"), "--batch", "4", "--quiet"], cwd=ROOT, env=env, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE) for s in (a, b, c, a)]
+    for run in runs:  # the same folder twice at once: the second waits for the first, then has nothing to do
+        out, err = run.communicate(timeout=300)
+        assert run.returncode == 0, err
+    view = open_mission(catalogue, "m1").view()
+    assert view.counts()["frames"] == 40 and len(view.detections()) == len(small.view().detections())
+    assert view.detection(gone_a.det_id).status == view.detection(gone_b.det_id).status == "rejected"
+    assert sorted(e["user"] for e in view.events()) == ["ann", "rita"]
+    for s in (a, b, c):
+        assert sync(s, catalogue)["conflicts"] == []

@@ -2,6 +2,10 @@
 statement (every value a parameter, never in the SQL text; names and text from a mission, a class or
 a user are data whatever quotes, semicolons or ``%s`` they hold).
 
+Rows are locked and written in one order by every sync (frames, then detections; each by id), so two
+stations' syncs of one mission wait for each other rather than deadlock, as far as the order can see to it
+(the server breaks what is left, and the sync runs that batch again).
+
 The caller (harvest.store.pg.sync) holds the transaction; these only run statements in it.
 """
 
@@ -124,7 +128,7 @@ def insert_originals(conn, arrived: list[Arrived]) -> None:
     if arrived:
         conn.cursor().executemany(
             "INSERT INTO harvest.originals (sha256, path, size) VALUES (%s, %s, %s) ON CONFLICT (sha256) DO NOTHING",
-            [(a.sha256, a.path, a.size) for a in arrived])
+            [(a.sha256, a.path, a.size) for a in sorted(arrived, key=lambda a: a.sha256)])
 
 
 def frame_rows(conn, mission: int, ids: set[str]) -> dict[str, Row]:
@@ -151,14 +155,14 @@ def insert_frames(conn, mission: int, source: int, docs: list[tuple[int, dict]],
             "INSERT INTO harvest.frames (mission_id, frame_id, status, doc, digest, last_event, source_id, place) "
             "VALUES (%s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (mission_id, frame_id) DO NOTHING",
             [(mission, d["frame_id"], d["status"], Jsonb(d), Jsonb({}), last_of(d["frame_id"]), source, place)
-             for place, d in docs])
+             for place, d in sorted(docs, key=lambda pd: pd[1]["frame_id"])])
 
 
 def update_frames(conn, mission: int, rows: dict[str, Row]) -> None:
     if rows:
         conn.cursor().executemany(
             "UPDATE harvest.frames SET doc = %s, status = %s, last_event = %s WHERE mission_id = %s AND frame_id = %s",
-            [(Jsonb(r.doc), r.doc["status"], r.last_event, mission, fid) for fid, r in rows.items()])
+            [(Jsonb(r.doc), r.doc["status"], r.last_event, mission, fid) for fid, r in sorted(rows.items())])
 
 
 def insert_detections(conn, mission: int, docs: list[dict], last_of) -> None:
@@ -167,14 +171,14 @@ def insert_detections(conn, mission: int, docs: list[dict], last_of) -> None:
             "INSERT INTO harvest.detections (mission_id, det_id, frame_id, kind, status, class_name, doc, last_event) "
             "VALUES (%s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (mission_id, det_id) DO NOTHING",
             [(mission, d["det_id"], d["frame_id"], d["kind"], d["status"], d["class_name"], Jsonb(d),
-              last_of(d["det_id"])) for d in docs])
+              last_of(d["det_id"])) for d in sorted(docs, key=lambda d: d["det_id"])])
 
 
 def update_detections(conn, mission: int, rows: dict[str, Row]) -> None:
     """Changed detections; a tombstone (doc None: removed by its last event) keeps its other columns."""
     live = [(Jsonb(r.doc), r.doc["frame_id"], r.doc["kind"], r.doc["status"], r.doc["class_name"], r.last_event,
-             mission, det_id) for det_id, r in rows.items() if r.doc is not None]
-    gone = [(r.last_event, mission, det_id) for det_id, r in rows.items() if r.doc is None]
+             mission, det_id) for det_id, r in sorted(rows.items()) if r.doc is not None]
+    gone = [(r.last_event, mission, det_id) for det_id, r in sorted(rows.items()) if r.doc is None]
     cur = conn.cursor()
     if live:
         cur.executemany("UPDATE harvest.detections SET doc = %s, frame_id = %s, kind = %s, status = %s, "
@@ -198,7 +202,7 @@ def refresh_digests(conn, mission: int, frame_ids: set[str]) -> None:
                    "detections": {str(i + 1): r[0] for i, r in enumerate(dets)}})
     conn.cursor().executemany(
         "UPDATE harvest.frames SET digest = %s WHERE mission_id = %s AND frame_id = %s",
-        [(Jsonb(row), mission, row["frame_id"]) for row in block.digest()])
+        [(Jsonb(row), mission, row["frame_id"]) for row in sorted(block.digest(), key=lambda r: r["frame_id"])])
 
 
 # --- events and conflicts -------------------------------------------------------------------------------

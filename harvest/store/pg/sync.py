@@ -20,6 +20,8 @@ the file store before the transaction that names them commits.
 
 from __future__ import annotations
 
+import copy
+import random
 import socket
 import time
 from collections.abc import Callable
@@ -47,6 +49,7 @@ from harvest.types import Kind
 
 SOURCE_LOCK = 0x73796E63  # "sync": one run at a time per source (pg_try_advisory_lock(SOURCE_LOCK, source))
 LOCK_WAIT_S = 15.0
+RETRIES = 5  # a batch rolled back by the server to break a deadlock is run again, up to this many times
 
 
 @dataclass(frozen=True)
@@ -120,7 +123,13 @@ def sync_mission(store: MissionStore, url: str, *, files: str | Path | None = No
     """Push the mission folder ``store`` into the catalogue at ``url``; ``files``: the catalogue's file
     store, named by the first sync (later ones may leave it out). ``progress(done, total)``: frames, after
     each committed batch. StoreError for what stops it before anything is sent."""
-    return _Sync(store, url, files, max(1, int(batch)), progress).run()
+    import psycopg
+
+    try:
+        return _Sync(store, url, files, max(1, int(batch)), progress).run()
+    except psycopg.Error as exc:  # a lost connection, a deadlock with another station's sync...
+        raise StoreError(f"the catalogue {describe(url)}: {' '.join(str(exc).split())} ({type(exc).__name__}); "
+                         "the batch it was in was not written, and what was taken before stays: run it again") from None
 
 
 class _FolderEvents:
@@ -182,6 +191,23 @@ class _Sync:
         self.report.seconds = time.monotonic() - start
         return self.report
 
+    def _atomic(self, body: Callable[[], None]) -> None:
+        """``body`` in one transaction; run again when the server broke a deadlock with another station's
+        sync by rolling this one back (the report as it was before, so nothing is counted twice)."""
+        import psycopg
+
+        for attempt in range(RETRIES):
+            saved = copy.deepcopy(self.report)
+            try:
+                with self.conn.transaction():
+                    body()
+                return
+            except (psycopg.errors.DeadlockDetected, psycopg.errors.SerializationFailure):
+                self.report = saved
+                if attempt == RETRIES - 1:
+                    raise
+                time.sleep(random.uniform(0.05, 0.2) * (attempt + 1))
+
     def _lock_source(self) -> None:
         end = time.monotonic() + LOCK_WAIT_S  # a killed run's session may take a moment to end on the server
         while not self.conn.execute("SELECT pg_try_advisory_lock(%s, %s)", [SOURCE_LOCK, self.source]).fetchone()[0]:
@@ -204,7 +230,8 @@ class _Sync:
                 continue
             self.report.blocks_read += 1
             events = [e for e in self.view.journal(n).docs() if e.get("event_id")]
-            with self.conn.transaction():
+
+            def take(events=events, n=n, name=name) -> None:
                 have = db.known_events(self.conn, self.mid, [e["event_id"] for e in events])
                 new = [{k: v for k, v in e.items() if k != "undone_by"}  # the catalogue derives it: append-only
                        for e in events if e["event_id"] not in have]
@@ -212,14 +239,16 @@ class _Sync:
                     self._take_events(new)
                 db.mark_taken(self.conn, self.source, "events", n, name)
 
+            self._atomic(take)
+
     def _take_events(self, new: list[dict]) -> None:
         det_ids, frame_ids = set(), set()
         for e in new:
             d, f = touched(e)
             det_ids |= d
             frame_ids |= f
+        frames = db.frame_rows(self.conn, self.mid, frame_ids)  # frames, then detections, as the blocks lock them
         dets = db.detection_rows(self.conn, self.mid, det_ids)
-        frames = db.frame_rows(self.conn, self.mid, frame_ids)
         changed: set[str] = set()
         states, clashes = [], []
         for e in new:
@@ -299,7 +328,8 @@ class _Sync:
             frames[frame["frame_id"]] = frame
         arrived, failed = self._originals(frames)
         ok = not failed and len(frames) == len(chunk)
-        with self.conn.transaction():
+
+        def take() -> None:
             db.insert_originals(self.conn, arrived)
             cat_frames = db.frame_rows(self.conn, self.mid, set(frames))
             new_frames = [f for fid, f in frames.items() if fid not in cat_frames and fid not in failed]
@@ -323,6 +353,8 @@ class _Sync:
                 db.bump(self.conn, self.mid)
             if mark is not None and ok:  # a frame not taken: the block is read again next time
                 db.mark_taken(self.conn, self.source, "frames", *mark)
+
+        self._atomic(take)
         return ok
 
     def _take_detections(self, block, frames: dict[str, dict], cat_frames: dict[str, Row], inserted: set[str],
