@@ -2,7 +2,8 @@
 statement (every value a parameter, never in the SQL text; names and text from a mission, a class or
 a user are data whatever quotes, semicolons or ``%s`` they hold).
 
-Rows are locked and written in one order by every sync (frames, then detections; each by id), so two
+Rows are locked and written in one order by every sync (frames, then detections; each by id, but new
+detections in their folder's order, which every copy of a folder shares and a frame's boxes keep), so two
 stations' syncs of one mission wait for each other rather than deadlock, as far as the order can see to it
 (the server breaks what is left, and the sync runs that batch again).
 
@@ -171,7 +172,7 @@ def insert_detections(conn, mission: int, docs: list[dict], last_of) -> None:
             "INSERT INTO harvest.detections (mission_id, det_id, frame_id, kind, status, class_name, doc, last_event) "
             "VALUES (%s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (mission_id, det_id) DO NOTHING",
             [(mission, d["det_id"], d["frame_id"], d["kind"], d["status"], d["class_name"], Jsonb(d),
-              last_of(d["det_id"])) for d in sorted(docs, key=lambda d: d["det_id"])])
+              last_of(d["det_id"])) for d in docs])  # in the folder's order: a frame's boxes read back in it
 
 
 def update_detections(conn, mission: int, rows: dict[str, Row]) -> None:
