@@ -11,6 +11,10 @@ answered; a page without the mark paints only what is committed, so there both a
 * **accept and next**: Enter until the next frame is painted;
 * **relabel**: key 2 on the selected box until the canvas says it is a ship;
 * **undo**: U until the canvas shows the class again;
+* **relabel a track** (issue 28): Shift+2 on the selected box until the canvas says it is a ship (the
+  whole track of the North Sea video's frames, linked by harvest.review.tracks when the mission is
+  built, relabelled in one action), once its strip is painted; then U takes it back (timed as
+  ``undo_track``). The page before tracks has no such key: only "after" has these rows;
 * **first frame**: a new page until its frame is painted (from the navigation's start; committed:
   until the whole picture replaced the small first one).
 
@@ -55,6 +59,8 @@ CHROMIUM = "/usr/bin/chromium"
 SDS = ROOT.parent / "shared" / "realdata" / "seadronessee" / "val"
 NAMES = {0: ("swimmer", 3), 1: ("boat", 0), 2: ("boat", 0), 3: ("buoy", 2), 4: ("buoy", 2)}
 RESULTS = ROOT / "bench" / "results"
+VIDEO_GROUP = "northsea-z30"
+"""The group of the North Sea video's frames (NorthSea_Sat_Z30_DJI003, 13925-14025.jpg): one sequence."""
 
 # in the page: the time of each key press or click, and a check on every animation frame
 PROBE = r"""
@@ -159,7 +165,9 @@ def build(root: Path, n: int) -> list[str]:
             fid = sha256_bytes(data)
             (store.root / "originals" / f"{fid}.jpg").write_bytes(data)
             w, h = Image.open(path).size
-            tx.add_frame(Frame(frame_id=fid, original=f"originals/{fid}.jpg", source_names=(path.name,), width=w, height=h))
+            group = VIDEO_GROUP if path.stem.isdigit() and 13925 <= int(path.stem) <= 14025 else None
+            tx.add_frame(Frame(frame_id=fid, original=f"originals/{fid}.jpg", source_names=(path.name,), width=w, height=h,
+                               group=group))
             rows = np.loadtxt(SDS / "labels" / f"{path.stem}.txt", ndmin=2)
             dets = []
             for j, (c, cx, cy, bw, bh) in enumerate(rows):
@@ -183,6 +191,9 @@ def build(root: Path, n: int) -> list[str]:
                 tx.add_detections([raw, Detection(det_id=str(uuid.uuid4()), frame_id=fid, box=raw.box, class_id=0,
                                                   class_name="boat", score=0.7, kind=Kind.MERGED, members=(raw.det_id,),
                                                   class_scores={"boat": 0.7})])
+    from harvest.review.tracks import assign_tracks
+
+    assign_tracks(store)  # the North Sea video's frames: one sequence, its boxes linked into tracks
     return real_ids
 
 
@@ -255,7 +266,7 @@ def review_run(browser, url: str, store: MissionStore, actions: int, opens: int)
 
 
 def _review_run(browser, url: str, store: MissionStore, actions: int, opens: int) -> dict:
-    out = {k: [] for k in ("accept_next", "relabel", "undo", "first_frame")}
+    out = {k: [] for k in ("accept_next", "relabel", "undo", "relabel_track", "undo_track", "first_frame")}
     done = {k: [] for k in out}
     warm, _, _ = new_page(browser, url, "/review?mission=pace")  # the server opens the mission once
     warm.wait_for_timeout(2000)
@@ -277,9 +288,11 @@ def _review_run(browser, url: str, store: MissionStore, actions: int, opens: int
                       if d.status != "rejected"), key=lambda d: -float(d.score))[0]
         canvas.focus()
         page.keyboard.press("Tab")  # selects the first box, in the browser alone
+        steps = [("relabel", "label", "ship", "2"), ("undo", "label", box.class_name, "u")]
+        if box.track_id and _strip_ready(page):  # the selected box's track, its strip painted (this page's)
+            steps += [("relabel_track", "label", "ship", "Shift+Digit2"), ("undo_track", "label", box.class_name, "u")]
         try:
-            for key, kind, arg, press in (("relabel", "label", "ship", "2"), ("undo", "label", box.class_name, "u"),
-                                          ("accept_next", "next", fid, "Enter")):
+            for key, kind, arg, press in (*steps, ("accept_next", "next", fid, "Enter")):
                 painted, committed = timed(page, kind, arg, lambda p=press, pg=page: pg.keyboard.press(p))
                 out[key].append(painted)
                 done[key].append(committed)
@@ -294,8 +307,23 @@ def _review_run(browser, url: str, store: MissionStore, actions: int, opens: int
         print(f"  {k + 1}/{actions}", end="\r", flush=True)
     if page is not None:
         page.close()
-    return {"painted": {k: stats(v) for k, v in out.items()}, "committed": {k: stats(v) for k, v in done.items()},
-            "failures": failures}
+    return {"painted": {k: stats(v) for k, v in out.items() if v},
+            "committed": {k: stats(v) for k, v in done.items() if v}, "failures": failures}
+
+
+def _strip_ready(page, timeout_s: float = 30.0) -> bool:
+    """Whether the selected box's track strip is painted whole (a track key acts only then); False on
+    a page without strips (the commit before tracks)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready = page.evaluate("() => { const s = document.querySelector('[data-testid=\"hv-strip\"]');"
+                              " return s ? s.dataset.ready || '' : null; }")
+        if ready is None:
+            return False
+        if ready == "1":
+            return True
+        page.wait_for_timeout(100)
+    return False
 
 
 def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
@@ -389,11 +417,14 @@ def table(results: dict) -> str:
     lines = ["| action (median / p95 ms) | before: painted = committed | after: painted | after: committed | target |",
              "|---|---|---|---|---|"]
     for key, name, target in (("accept_next", "accept and next", "< 150 / < 400"), ("relabel", "relabel", "< 150 / < 400"),
-                              ("undo", "undo", "-"), ("first_frame", "first frame (committed: the whole picture)",
-                                                      "< 1,500")):
+                              ("undo", "undo", "-"), ("relabel_track", "relabel a whole track", "< 150 / < 400"),
+                              ("undo_track", "undo the track's relabel", "-"),
+                              ("first_frame", "first frame (committed: the whole picture)", "< 1,500")):
         b, a = results["before"], results["after"]
-        lines.append(f"| {name} | {cell(b, 'painted', key)} | {cell(a, 'painted', key)} | {cell(a, 'committed', key)} "
-                     f"| {target} |")
+        if key not in a["painted"]:
+            continue
+        before = cell(b, "painted", key) if key in b["painted"] else "(no such key)"
+        lines.append(f"| {name} | {before} | {cell(a, 'painted', key)} | {cell(a, 'committed', key)} | {target} |")
     f = results["floor"]
     lines.append(f"| an empty Streamlit page's round trip (the floor) | {f['median_ms']:,.0f} / {f['p95_ms']:,.0f} | | | |")
     g = f["first_paint"]
