@@ -6,6 +6,7 @@ Map pages, and the notebook all read these, so a number means the same everywher
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -27,6 +28,7 @@ class MissionRow:
     reviewed: int
     by_class: dict[str, int] = field(default_factory=dict)
     reviewers: dict[str, int] = field(default_factory=dict)  # frames each user accepted (harvest.accounts)
+    skipped_inputs: list[dict[str, str]] = field(default_factory=list)  # {source, reason} of each skipped input
 
     @property
     def reviewed_share(self) -> float:
@@ -52,8 +54,26 @@ def mission_rows(workspace: Path) -> tuple[list[MissionRow], list[str]]:
             mission=store.root.name, path=str(store.root.resolve()), model=Path(model).name or None,
             frames=c["frames"], raw=c["raw"], merged=c["merged"], human=c["human"], skipped=c["skipped"],
             reviewed=c["reviewed"], by_class=dict(c["by_class"]), reviewers=reviewed_by(view.events()),
+            skipped_inputs=[{"source": str(s.get("source")), "reason": str(s.get("reason"))} for s in view.skipped()],
         ))
     return rows, problems
+
+
+SKIPS_SHOWN = 5
+"""How many skipped inputs a command's summary names one by one (:func:`skip_lines`)."""
+
+
+def skip_lines(skipped: Iterable[tuple[str, str]], shown: int = SKIPS_SHOWN,
+               where: str = "harvest missions --json") -> list[str]:
+    """The lines a summary gives its skipped inputs: ``skip: NAME: REASON`` for the first ``shown``,
+    then ``and N more: WHERE`` (``harvest missions --json``, whose ``skipped_inputs`` list every one). A summary
+    that said only "2 skipped" left the reasons in the log, and a run that skipped thousands of
+    frames must not bury its summary under them. ``harvest record`` and ``harvest ingest`` print these."""
+    skipped = list(skipped)
+    lines = [f"skip: {name}: {reason}" for name, reason in skipped[:shown]]
+    if len(skipped) > shown:
+        lines.append(f"and {len(skipped) - shown} more: {where}")
+    return lines
 
 
 @dataclass(frozen=True)

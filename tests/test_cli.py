@@ -98,3 +98,98 @@ def test_demo_merge_scene_writes_into_the_workspace_it_is_given(tmp_path):
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "ws" / "demo" / "merge_demo.png").is_file()
     assert not (tmp_path / "datasets").exists()
+
+
+SDS_NAMES = "swimmer,boat,jetski,life_saving_appliances,buoy"
+
+
+def _summary_lines(stdout: str) -> list[str]:
+    """The summary's skip lines, in the order printed."""
+    return [line.strip() for line in stdout.splitlines() if line.startswith("  skip: ") or line.startswith("  and ")]
+
+
+def test_ingest_names_each_skipped_input_with_its_reason(realdata, tmp_path):
+    """A labelled folder of a real SeaDronesSee frame, a link to /etc/passwd and a frame whose label
+    file holds `nan`: the summary says why each of the two was skipped, not only "2 skipped"."""
+    import shutil
+
+    sds = realdata / "seadronessee" / "val"
+    good, other = sorted((sds / "labels").glob("*.txt"))[:2]
+    src = tmp_path / "flight"
+    (src / "images").mkdir(parents=True)
+    (src / "labels").mkdir()
+    shutil.copy(sds / "images" / f"{good.stem}.jpg", src / "images")
+    shutil.copy(good, src / "labels")
+    shutil.copy(sds / "images" / f"{other.stem}.jpg", src / "images")
+    (src / "labels" / other.name).write_text("nan\n")
+    (src / "images" / "passwd.jpg").symlink_to("/etc/passwd")
+    ws = tmp_path / "ws"
+    out = harvest("ingest", src, "--mission", "m", "--workspace", ws, "--quiet", "--names", SDS_NAMES)
+    assert out.returncode == 0, out.stderr
+    assert "1 frames imported" in out.stdout and "2 skipped" in out.stdout
+    assert sorted(_summary_lines(out.stdout)) == sorted([
+        f"skip: {src / 'images' / 'passwd.jpg'}: a link to /etc/passwd, outside {src}: not followed",
+        f"skip: {src / 'images' / other.stem}.jpg: {src / 'labels' / other.name}: line 1: expected 'class cx cy w h "
+        "[conf]' or a polygon 'class x1 y1 x2 y2 x3 y3 ... [conf]', got 1 fields",
+    ])
+    listed = json.loads(harvest("missions", "--json", "--workspace", ws).stdout)
+    assert {s["source"] for s in listed[0]["skipped_inputs"]} == {str(src / "images" / "passwd.jpg"),
+                                                                 str(src / "images" / f"{other.stem}.jpg")}
+
+
+def test_ingest_names_five_skipped_inputs_and_counts_the_rest(realdata, tmp_path):
+    """Seven links out of the folder beside a real frame: five reasons, then where the other two are."""
+    import shutil
+
+    sds = realdata / "seadronessee" / "val"
+    label = sorted((sds / "labels").glob("*.txt"))[0]
+    src = tmp_path / "flight"
+    (src / "images").mkdir(parents=True)
+    (src / "labels").mkdir()
+    shutil.copy(sds / "images" / f"{label.stem}.jpg", src / "images")
+    shutil.copy(label, src / "labels")
+    links = [src / "images" / f"link{k}.jpg" for k in range(7)]
+    for link in links:
+        link.symlink_to("/etc/passwd")
+    ws = tmp_path / "ws"
+    out = harvest("ingest", src, "--mission", "m", "--workspace", ws, "--quiet", "--names", SDS_NAMES)
+    assert out.returncode == 0, out.stderr
+    *reasons, more = _summary_lines(out.stdout)
+    expected = {f"skip: {link}: a link to /etc/passwd, outside {src}: not followed" for link in links}
+    assert len(reasons) == len(set(reasons)) == 5 and set(reasons) <= expected
+    assert more == f"and 2 more: harvest missions --json --workspace {ws}"
+    listed = json.loads(harvest("missions", "--json", "--workspace", ws).stdout)
+    assert {s["source"] for s in listed[0]["skipped_inputs"]} == {str(link) for link in links}
+
+
+def test_record_names_five_skipped_inputs_and_counts_the_rest(demo_model, tmp_path):
+    """Six inputs harvest record cannot use beside two good frames (the demo model, whole frames)."""
+    from tests.helpers import write_frames
+
+    src = tmp_path / "flight"
+    good = write_frames(src, 2)
+    data = good[0].read_bytes()
+    bad = {"a-empty.jpg": "empty file", "b-notes.jpg": "not an image", "c-truncated.jpg": "truncated",
+           "d-empty.jpg": "empty file", "e-notes.jpg": "not an image", "f-notes.png": "not an image"}
+    for name in bad:
+        path = src / name
+        if "empty" in name:
+            path.write_bytes(b"")
+        elif "truncated" in name:
+            path.write_bytes(data[: len(data) // 2])
+        else:
+            path.write_text("this is not a picture\n")
+    ws = tmp_path / "ws"
+    out = harvest("record", src, "--mission", "m", "--workspace", ws, "--quiet", "--model", demo_model,
+                  "--imgsz", "160", "--tile", "0")
+    assert out.returncode == 0, out.stderr
+    assert "2 frames recorded" in out.stdout and "6 skipped" in out.stdout
+    *reasons, more = _summary_lines(out.stdout)
+    assert len(reasons) == 5 and more == f"and 1 more: harvest missions --json --workspace {ws}"
+    named = {}
+    for line in reasons:
+        path, reason = line.removeprefix("skip: ").split(": ", 1)
+        named[Path(path).name] = reason
+    assert len(named) == 5 and set(named) <= set(bad)
+    for name, reason in named.items():
+        assert bad[name] in reason, (name, reason)

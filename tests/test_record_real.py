@@ -90,7 +90,7 @@ def test_exit_codes_and_the_workspace_variable(demo_model, tmp_path):
     (bad / "b.jpg").write_text("not an image")
     out = harvest("record", bad, "--quiet", env={"HARVEST_WORKSPACE": str(tmp_path / "ws")})
     assert out.returncode == 2
-    assert f"skip: {bad / 'a.jpg'}: empty file" in out.stderr and "b.jpg: not an image" in out.stderr
+    assert f"skip: {bad / 'a.jpg'}: empty file" in out.stdout and "b.jpg: not an image" in out.stdout
     assert (tmp_path / "ws" / "missions" / "bad" / "log.json").is_file()  # the skips are recorded
     write_frames(bad, 2)
     strict = harvest("record", bad, "--quiet", "--strict", "--workspace", tmp_path / "ws2")

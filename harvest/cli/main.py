@@ -47,6 +47,7 @@ def cmd_merge(args) -> int:
 def cmd_ingest(args) -> int:
     from tqdm import tqdm
 
+    from harvest.catalog import skip_lines
     from harvest.classes import parse_class_map
     from harvest.dataset.ingest import IngestError, ingest, is_mission_folder
     from harvest.store import StoreError
@@ -64,7 +65,6 @@ def cmd_ingest(args) -> int:
             summary = ingest(
                 path, root, taxonomy, label_format=args.format, class_map=parse_class_map(args.class_map),
                 names=names, progress=bar, track=track, offset=args.offset,
-                report=lambda item, reason: tqdm.write(f"skip: {item}: {reason}", file=sys.stderr),
             )
         if summary.frames and (track is not None or summary.positioned or args.hfov is not None):
             from harvest.store import MissionStore
@@ -76,6 +76,8 @@ def cmd_ingest(args) -> int:
     for note in summary.notes:
         print(f"note: {note}")
     print(f"mission {name}: {summary.line()}")
+    for line in skip_lines(summary.skipped, where=f"harvest missions --json{ws_hint(args)}"):
+        print(f"  {line}")
     print(f"next: harvest missions{ws_hint(args)}")
     if args.strict and summary.skipped:
         return EXIT_BAD_INPUT

@@ -68,6 +68,7 @@ def _demo_merge_scene(args) -> int:
 def cmd_record(args) -> int:
     from tqdm import tqdm
 
+    from harvest.catalog import skip_lines
     from harvest.onboard.detect import DetectorError
     from harvest.onboard.recorder import RecordError, RecordOptions, describe_source
     from harvest.onboard.run import RecordRun, record
@@ -99,12 +100,14 @@ def cmd_record(args) -> int:
             total = min(total, args.max_frames)
         with tqdm(total=total, unit="frame", desc=f"record {name}", disable=args.quiet, dynamic_ncols=True) as bar:
             store, summary = record(run, options, taxonomy, progress=bar,
-                                    on_problem=lambda p: tqdm.write(f"skip: {p.name}: {p.reason}", file=sys.stderr),
                                     on_notice=lambda message: tqdm.write(message, file=sys.stderr))
     except (RecordError, DetectorError, StoreError, TelemetryError, TileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(f"mission {name}: {summary.line()}")
+    for line in skip_lines(((p.name, p.reason) for p in summary.skipped),
+                           where=f"harvest missions --json{ws_hint(args)}"):
+        print(f"  {line}")
     tiles = summary.tiles
     how = ", whole frames"
     if tiles:
