@@ -219,3 +219,38 @@ def test_a_frame_in_several_missions_is_exported_once_and_differing_labels_are_l
     assert {f["mission"] for f in files} == {"first"} and mixed.pseudo == 0  # people's labels, not guesses
     assert export_dataset([stores["first"]], tmp_path / "d", TAX).duplicates == 0
     assert "duplicates" not in json.loads((tmp_path / "d" / "manifest.json").read_text())
+
+
+def test_the_split_follows_the_frames_not_the_mission_name(realdata, tmp_path):
+    """Sixteen real frames from across SeaDronesSee (several videos and still flights: many groups),
+    ingested with their labels under two mission names, and recorded (unreviewed, pseudo-labels)
+    under two more: all four split frame for frame the same way, with both splits present, since a
+    group's key is its first frame's sha256 and no longer holds the mission's name."""
+    from harvest.dataset.ingest import ingest
+
+    src = tmp_path / "src"
+    (src / "images").mkdir(parents=True)
+    (src / "labels").mkdir()
+    sds = realdata / "seadronessee" / "val"
+    for label in sorted((sds / "labels").glob("*.txt"))[::10]:
+        (src / "labels" / label.name).write_bytes(label.read_bytes())
+        (src / "images" / f"{label.stem}.jpg").write_bytes((sds / "images" / f"{label.stem}.jpg").read_bytes())
+    ws = tmp_path / "ws" / "missions"
+    for name in ("alpha", "bravo"):
+        ingest(src, ws / name, TAX, **SDS)
+    for name in ("charlie", "delta"):
+        Recorder(MissionStore.create(ws / name), ClusterDetector(), TAX).run(iter_source(str(src / "images")))
+
+    def split_of(mission: str, options: ExportOptions) -> dict[str, str]:
+        export_dataset([MissionStore.open(ws / mission)], tmp_path / f"export-{mission}", TAX, options)
+        files = json.loads((tmp_path / f"export-{mission}" / "manifest.json").read_text())["files"]
+        return {f["frame_id"]: f["split"] for f in files}
+
+    labelled = ExportOptions(val=0.5)
+    alpha, bravo = split_of("alpha", labelled), split_of("bravo", labelled)
+    assert len(alpha) == 16 and set(alpha.values()) == {"train", "val"}
+    assert alpha == bravo
+    pseudo = ExportOptions(val=0.5, include_unreviewed=True)
+    charlie, delta = split_of("charlie", pseudo), split_of("delta", pseudo)
+    assert len(charlie) == 16 and set(charlie.values()) == {"train", "val"}
+    assert charlie == delta == alpha  # recorded or ingested, the same frames in the same order

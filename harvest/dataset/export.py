@@ -19,7 +19,10 @@ COCO's in export_coco) only names the files and writes the labels.
 * The split is deterministic and grouped: consecutive frames of a mission that look alike (grey
   thumbnails correlating 0.9 or more) or are neighbours in one numbered sequence (a video's frames,
   ``..._000123.jpg`` files) form one group, and a group goes wholly to train or to val, so
-  near-identical video frames never straddle the split.
+  near-identical video frames never straddle the split. A group's split is a hash of the seed and
+  its first frame's id (the sha256 of its bytes), so the split follows the frames' content: the
+  same frames recorded or ingested under another mission name split the same way. (Before, the key
+  was ``mission/n/first-frame-id`` and a renamed mission split differently.)
 * Written to a temporary folder beside the target, then renamed into place (the tests judge
   exports with Ultralytics' own check_det_dataset and dataloader, not with a re-read of our own); an existing
   export is replaced only with ``force`` (and stays intact if anything fails). The same input gives
@@ -124,7 +127,7 @@ class _Item:
     frame: Frame
     dets: list[Detection]
     pseudo: bool  # the frame was never reviewed: its boxes are pseudo-labels
-    group: str
+    group: str  # the id of the group's first frame (the split's key)
     unconfirmed: int = 0  # pending predictions of a reviewed frame, which are not labels
 
 
@@ -172,7 +175,7 @@ def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptio
     for store in stores:
         view = store.view()
         name = store.root.name
-        group, last, prev, group_no = None, None, None, 0
+        group, last, prev = None, None, None
         for frame in view.frames():
             reviewed = frame.status == FrameStatus.REVIEWED
             if not reviewed and not options.include_unreviewed:
@@ -186,8 +189,7 @@ def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptio
                     unknown.add(d.class_name)
             sig = signature(store.root / frame.original)
             if not _same_group(prev, frame, last, sig):
-                group_no += 1
-                group = f"{name}/{group_no}/{frame.frame_id}"
+                group = frame.frame_id  # the content, not the mission's name: see the module docstring
             last, prev = sig, frame
             items.append(_Item(name, frame, dets, not reviewed, group, 0 if not reviewed else len(guesses)))
     if unknown:
