@@ -114,10 +114,12 @@ class Clock:
         print(f"[{time.perf_counter() - self.t0:7.1f}s] {msg}", flush=True)
 
 
-def export_and_train(ws: Path, missions: list[str], work: Path, name: str, a, seed: int) -> tuple[Path, float]:
+def export_and_train(ws: Path, missions: list[str], work: Path, name: str, a, seed: int,
+                     split_seed: int | None = None) -> tuple[Path, float]:
+    """Export the missions (train/val split seed ``split_seed``, else ``a.split_seed``) and train on it."""
     export = work / f"export-{name}"
     harvest("export", "--mission", *missions, "--workspace", ws, "--out", export, "--val", "0.2",
-            "--seed", a.split_seed, "--force", "--quiet", *RECIPE["export"])
+            "--seed", a.split_seed if split_seed is None else split_seed, "--force", "--quiet", *RECIPE["export"])
     t0 = time.perf_counter()
     harvest("train", export, "--model", DEMO, "--epochs", a.epochs, "--imgsz", a.imgsz, "--seed", seed,
             "--out-dir", work / "models", "--name", name, "--quiet")

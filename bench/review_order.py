@@ -31,9 +31,10 @@ On ``make loop``'s SeaDronesSee split (harvest.model.sds_split, split seed 0: se
    seed mission), and again in random order (random order seed s with training seed s), each at every
    training seed; beside them B on the whole reviewed new mission (the first seed; ``make loop``
    trains it at more), and model A. The learned order's first seed is trained twice (``--no-b-repeat``
-   skips it): the same frames and seed from a copy of the mission under another name, so only the
-   export's train/val split differs (``harvest export`` splits by group, and a group's key holds its
-   mission's name): how much B moves with the split alone. All
+   skips it): the same frames and training seed, exported with the next split seed (``harvest export
+   --seed``), so only the export's train/val split differs: how much B moves with the split alone.
+   (It used to take a copy of the mission under another name, which changed the split while a group's
+   key held the mission's name; the key is content-only now, so a name changes nothing.) All
    are scored with ``harvest evaluate`` on the held-out part's test half (``heldout_parts``; the tile
    size and box rule were not chosen on it) and on the whole held-out part: mAP50, class-aware recall
    at conf 0.1, and recall after the merge (any class, IoU 0.5). The verdict "learned beats random beyond the spread" needs every
@@ -161,19 +162,21 @@ def reviewed_first(recorded: Path, ws: Path, mission: str, order: list[str], sha
 def model_b(ws: Path, work: Path, recorded: Path, weights_a: Path, orders: dict, truth, taxonomy, a, clock) -> dict:
     """Train B on seed + each order's first ``B_SHARE`` (and on the whole new mission), score all on the
     held-out halves."""
-    plan = [("learned", LEARNED, B_SHARE, s) for s in a.b_seeds]
-    plan += [("random", f"random (seed {s})", B_SHARE, s) for s in a.b_seeds]
-    if a.b_repeat:
-        plan.append(("learned, trained again", LEARNED, B_SHARE, a.b_seeds[0]))
-    plan.append(("whole new mission", "as recorded", 1.0, a.b_seeds[0]))  # make loop trains it at more seeds
+    split = a.split_seed
+    plan = [("learned", LEARNED, B_SHARE, s, split) for s in a.b_seeds]
+    plan += [("random", f"random (seed {s})", B_SHARE, s, split) for s in a.b_seeds]
+    if a.b_repeat:  # the split alone: the next export split seed, the same frames and training seed
+        plan.append(("learned, trained again", LEARNED, B_SHARE, a.b_seeds[0], split + 1))
+    plan.append(("whole new mission", "as recorded", 1.0, a.b_seeds[0], split))  # make loop trains it at more seeds
     runs = []
-    for k, (label, order_name, share, seed) in enumerate(plan):
+    for k, (label, order_name, share, seed, split_seed) in enumerate(plan):
         name = f"B{k}-{label.split(',')[0].split()[0]}-{seed}"
         frames = reviewed_first(recorded, ws, name.lower(), orders[order_name]["order"], share, truth, taxonomy)
-        clock(f"model B ({label}, training seed {seed}): seed part + {frames} frames of the new mission ({order_name})")
-        weights, minutes = export_and_train(ws, ["seed", name.lower()], work, name, a, seed)
-        runs.append({"label": label, "order": order_name, "share": share, "seed": seed, "new_frames": frames,
-                     "weights": weights, "train_minutes": round(minutes, 2)})
+        clock(f"model B ({label}, training seed {seed}, split seed {split_seed}): seed part + {frames} frames of "
+              f"the new mission ({order_name})")
+        weights, minutes = export_and_train(ws, ["seed", name.lower()], work, name, a, seed, split_seed=split_seed)
+        runs.append({"label": label, "order": order_name, "share": share, "seed": seed, "split_seed": split_seed,
+                     "new_frames": frames, "weights": weights, "train_minutes": round(minutes, 2)})
     clock("evaluating A and every B on the held-out test half and the whole held-out part")
     reports = evaluate_heldout([weights_a, *(r["weights"] for r in runs)], ws, work / "eval-b", a.imgsz)
     keep = ("map50", "map50_95", "precision", "recall_class_aware", "recall_after_merge")
@@ -223,7 +226,7 @@ def b_table(b: dict) -> str:
     for r in b["runs"]:
         what = f"seed + first 25 % in {r['order']}" if r["share"] < 1 else "seed + the whole new mission"
         if r["label"] == "learned, trained again":
-            what += " (again, another mission name: only the train/val split differs)"
+            what += " (again, the next export split seed: only the train/val split differs)"
         lines.append(f"| {what} | {r['seed']} | {r['new_frames']} | {r['test']['map50']:.3f} | "
                      f"{r['test']['recall_class_aware']:.3f} | {r['test']['recall_after_merge']:.3f} | "
                      f"{r['all']['map50']:.3f} | {r['train_minutes']:.1f} |")
