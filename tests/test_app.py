@@ -203,6 +203,8 @@ def test_export_and_evaluate_pages_take_tile_settings(workspace):
     manifest = json.loads((workspace / "exports" / "flight1" / "manifest.json").read_text())
     assert manifest["parameters"]["tiles"]["tile"] == 64 and all("tile" in f for f in manifest["files"])
     at = run("page_evaluate.py")
+    assert at.toggle(key="eval_card").value  # flight1 names no model here: the bundled one, as its card says
+    at.toggle(key="eval_card").set_value(False).run()  # told otherwise: the fields below apply
     at.toggle(key="eval_tiled").set_value(True).run()
     at.number_input(key="eval_tile").set_value(96).run()
     at.number_input(key="eval_tile_imgsz").set_value(96).run()
@@ -226,8 +228,9 @@ def test_evaluate_page_starts_from_the_model_and_settings_that_recorded_the_miss
     write_frames(tmp_path / "demo-frames", 3)
     store, _ = record(RecordRun(source=str(tmp_path / "demo-frames"), mission_root=workspace / "missions" / "a-demo",
                                 model=DEMO_WEIGHTS), RecordOptions(imgsz=160, tile=0), TAX)
-    for f in store.view().frames():
-        review.apply(store, review.accept_frame, f.frame_id, user=LOCAL)
+    for s in (store, mission(workspace)):
+        for f in s.view().frames():
+            review.apply(s, review.accept_frame, f.frame_id, user=LOCAL)
     at = run("page_evaluate.py")
     assert not at.exception, at.exception
     assert at.selectbox(key="eval_mission").value == "a-demo"
@@ -237,9 +240,20 @@ def test_evaluate_page_starts_from_the_model_and_settings_that_recorded_the_miss
     at.selectbox(key="eval_mission").set_value("flight1").run()
     card = json.loads(REAL_WEIGHTS.with_suffix(".json").read_text())["recording"]
     assert at.multiselect(key="eval_models").value == ["harvest-sds.pt"] and at.toggle(key="eval_tiled").value
+    assert at.toggle(key="eval_card").value and at.toggle(key="eval_tiled").disabled  # as the card says, shown
     assert (at.number_input(key="eval_tile").value, at.number_input(key="eval_tile_imgsz").value,
             at.selectbox(key="eval_box").value) == (card["tile"], card["tile_imgsz"], card["merge_box"])
     assert "the bundled real-footage model harvest-sds.pt is chosen instead" in at.warning[0].value
+    assert any(c.value.startswith(f"`harvest-sds.pt`: Tiles of {card['tile']} px (overlap 0.2, imgsz "
+                                  f"{card['tile_imgsz']}) plus the full frame at imgsz 640, merged box "
+                                  f"{card['merge_box']} (from its card ") for c in at.caption)
+    at.button(key="eval_run").click().run()  # as harvest evaluate runs it without settings: the card's
+    assert not at.exception, at.exception
+    report = json.loads((workspace / "evaluations" / "flight1" / "report.json").read_text())
+    assert report["inference"] == {"imgsz": 640, "merge_box": card["merge_box"],
+                                   "tiles": {"tile": card["tile"], "overlap": 0.2, "full_frame": True,
+                                             "tile_imgsz": card["tile_imgsz"]}}
+    assert report["models"][str(REAL_WEIGHTS)]["from_card"] == ["tile", "tile_imgsz", "merge_box"]
     at.selectbox(key="eval_mission").set_value("a-demo").run()
     at.button(key="eval_run").click().run()
     assert not at.exception, at.exception

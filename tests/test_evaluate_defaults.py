@@ -13,6 +13,7 @@ import pytest
 from harvest.classes import load_taxonomy
 from harvest.evaluate.defaults import available_models, evaluation_default
 from harvest.evaluate.report import EvaluateOptions
+from harvest.merge.box_rules import DEFAULT_BOX_RULE
 from harvest.onboard.options import RecordOptions
 from harvest.onboard.run import RecordRun, record
 from harvest.resources import DEMO_WEIGHTS, REAL_WEIGHTS
@@ -50,7 +51,7 @@ def test_a_mission_recorded_with_another_model_and_settings_starts_from_those(re
     store = recorded(realdata, ws, "demo", DEMO_WEIGHTS, RecordOptions(imgsz=320, tile=0, merge_box="best"))
     start = evaluation_default(store, ws)
     assert (start.model, start.recorded) == (DEMO_WEIGHTS, True)
-    assert start.options == EvaluateOptions(imgsz=320, tile=None, merge_box="best")
+    assert start.options == EvaluateOptions(imgsz=320, tile=0, merge_box="best")  # 0: whole, whatever a card says
     assert start.reason.endswith("as it recorded: whole frames at imgsz 320, merged box best.")
 
 
@@ -64,7 +65,8 @@ def test_a_model_in_the_workspace_is_found_by_its_bytes_whatever_its_name(realda
     assert "flight-model.pt" in available_models(ws) and "harvest-sds.pt" in available_models(ws)
     start = evaluation_default(store, ws)
     assert (start.model, start.label, start.recorded) == (mine, "flight-model.pt", True)
-    assert start.options == EvaluateOptions(imgsz=256, tile=512, tile_imgsz=256, full_frame=False)
+    assert start.options == EvaluateOptions(imgsz=256, tile=512, tile_imgsz=256, full_frame=False,
+                                            merge_box=DEFAULT_BOX_RULE)
     assert "tiles of 512 px at imgsz 256 (no whole-frame pass)" in start.reason
 
 
@@ -103,4 +105,62 @@ def test_recorded_settings_that_are_malformed_keep_the_defaults(realdata, tmp_pa
     with store.transaction() as tx:
         tx.update_mission(parameters=parameters)
     start = evaluation_default(store, ws)
-    assert start.recorded and start.options == EvaluateOptions()
+    assert start.recorded and start.options == EvaluateOptions(tile=0, merge_box=DEFAULT_BOX_RULE)  # the demo card's
+
+
+def test_evaluate_runs_a_model_as_record_does_and_says_what_its_card_gave(realdata, tmp_path):
+    """Two real SeaDronesSee frames recorded with the bundled real-footage model at record's defaults,
+    then their labels ingested as ground truth: `harvest evaluate --model models/harvest-sds.pt`
+    without settings builds the detector record built (the card's tiles, tile imgsz, full-frame pass
+    and merged box; only the study's lower confidence differs), and its report's first line names them."""
+    import subprocess
+    import sys
+
+    from harvest.dataset.ingest import ingest
+
+    sds = realdata / "seadronessee" / "val"
+    src = tmp_path / "flight"
+    (src / "images").mkdir(parents=True)
+    (src / "labels").mkdir()
+    for label in sorted((sds / "labels").glob("*.txt"))[:2]:
+        shutil.copy(sds / "images" / f"{label.stem}.jpg", src / "images")
+        shutil.copy(label, src / "labels")
+    ws = tmp_path / "ws"
+    root = ws / "missions" / "m"
+    store, summary = record(RecordRun(source=str(src / "images"), mission_root=root, model=REAL_WEIGHTS),
+                            RecordOptions(), load_taxonomy())
+    assert summary.frames == 2 and summary.tiles is not None
+    ingest(src, root, load_taxonomy(), names=["swimmer", "boat", "jetski", "life_saving_appliances", "buoy"],
+           class_map={"jetski": "boat", "life_saving_appliances": "buoy"})
+
+    (name, run), = EvaluateOptions().runs([REAL_WEIGHTS]).items()
+    det = run.detector
+    recorded = {k: v for k, v in summary.tiles.items() if k != "imgsz"}
+    assert det.settings() == recorded  # tile, overlap, full-frame pass, tile imgsz, tile batch: record's
+    assert (det.tiles.imgsz, det.full.imgsz) == (SDS_CARD["tile_imgsz"], summary.tiles["imgsz"])
+    assert (det.tiles.conf, det.full.conf) == (0.05, 0.05)  # the study's lowest conf; record runs at 0.1
+    assert run.options.merge_box == summary.merge_box == SDS_CARD["merge_box"]
+    assert run.from_card == ("tile", "tile_imgsz", "merge_box")
+    parameters = store.view().mission["parameters"]
+    assert run.options.describe() == {"imgsz": parameters["imgsz"], "merge_box": parameters["merge"]["box"],
+                                      "tiles": {"tile": parameters["tiles"]["tile"],
+                                                "overlap": parameters["tiles"]["overlap"],
+                                                "full_frame": parameters["tiles"]["full_frame"],
+                                                "tile_imgsz": parameters["tiles"]["tile_imgsz"]}}
+    # told otherwise, the card gives only what is still open
+    assert EvaluateOptions(tile=0).settled(REAL_WEIGHTS)[1] == ("merge_box",)
+    told, given = EvaluateOptions(merge_box="best", tile_imgsz=640).settled(REAL_WEIGHTS)
+    assert (told.tile, told.tile_imgsz, told.merge_box, given) == (SDS_CARD["tile"], 640, "best", ("tile",))
+
+    out = subprocess.run([sys.executable, "-m", "harvest.cli", "evaluate", "--model", "models/harvest-sds.pt",
+                          "--mission", "m", "--workspace", str(ws), "--out", str(tmp_path / "eval"), "--quiet"],
+                         capture_output=True, text=True, cwd=REAL_WEIGHTS.parent.parent)
+    assert out.returncode == 0, out.stderr
+    line = (f"`harvest-sds.pt`: Tiles of {SDS_CARD['tile']} px (overlap 0.2, imgsz {SDS_CARD['tile_imgsz']}) plus "
+            f"the full frame at imgsz 640, merged box {SDS_CARD['merge_box']} (from its card "
+            "models/harvest-sds.json: tiles, tile imgsz, merged box).")
+    assert out.stdout.splitlines()[0] == f"settings: {line}"
+    report = (tmp_path / "eval" / "report.md").read_text().splitlines()
+    assert report[0] == "# Evaluation of mission `m`" and report[2] == f"Settings: {line}"
+    saved = json.loads((tmp_path / "eval" / "report.json").read_text())
+    assert saved["inference"] == saved["models"]["models/harvest-sds.pt"]["inference"] == run.options.describe()

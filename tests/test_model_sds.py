@@ -100,3 +100,29 @@ def test_a_card_naming_an_unknown_merge_box_is_an_error_that_names_the_card(tmp_
     with pytest.raises(DetectorError, match=r"m\.json: recording\.merge_box 'median' is not a merged-box rule"):
         card_settings(weights, RecordOptions())
     assert card_settings(weights, RecordOptions(merge_box="best")).merge_box == "best"  # asked for: the card yields
+
+
+def test_a_card_whose_tile_settings_are_not_numbers_is_an_error_that_names_the_card(tmp_path):
+    """A hand-edited card ("tile": "640", a fraction for the tile imgsz, "full_frame": "no") is refused
+    naming the card and the field, before any model loads; a card that says full_frame false drops
+    the full-frame pass (record and evaluate read it alike: harvest.onboard.run.card_choices)."""
+    import pytest
+
+    from harvest.onboard.detect import DetectorError
+    from harvest.onboard.recorder import RecordOptions
+    from harvest.onboard.run import card_choices
+
+    weights = tmp_path / "m.pt"
+    weights.write_bytes(b"never loaded")
+    card = tmp_path / "m.json"
+    for recording, field in (({"tile": "640"}, "tile '640'"), ({"tile": 640, "tile_imgsz": 320.5}, "tile_imgsz 320.5"),
+                             ({"tile": 640, "full_frame": "no"}, "full_frame 'no'")):
+        card.write_text(json.dumps({"recording": recording}))
+        with pytest.raises(DetectorError, match=rf"m\.json: recording\.{field} is not a"):
+            card_choices(weights, RecordOptions())
+    card.write_text(json.dumps({"recording": {"tile": 512, "tile_imgsz": 256, "full_frame": False}}))
+    options, from_card = card_choices(weights, RecordOptions())
+    assert (options.tile, options.tile_imgsz, options.full_frame) == (512, 256, False)
+    assert from_card == ("tile", "tile_imgsz", "full_frame")
+    options, from_card = card_choices(weights, RecordOptions(tile_imgsz=512, merge_box="best"))
+    assert (options.tile, options.tile_imgsz, from_card) == (512, 512, ("tile", "full_frame"))  # given: kept

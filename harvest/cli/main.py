@@ -166,7 +166,13 @@ def cmd_model_export(args) -> int:
 def cmd_evaluate(args) -> int:
     from tqdm import tqdm
 
-    from harvest.evaluate.report import MISSION_CONF, EvaluateError, EvaluateOptions, evaluate_models
+    from harvest.evaluate.report import (
+        MISSION_CONF,
+        EvaluateError,
+        EvaluateOptions,
+        evaluate_models,
+        settings_lines,
+    )
     from harvest.onboard.detect import DetectorError
     from harvest.onboard.tiles import TileError
     from harvest.store import MissionStore, StoreError
@@ -177,16 +183,19 @@ def cmd_evaluate(args) -> int:
     out = Path(args.out) if args.out else ws / "evaluations" / args.mission
     try:
         store = MissionStore.open(mission_dir(ws, args.mission))
-        options = EvaluateOptions(imgsz=args.imgsz, device=args.device, tile=args.tile, tile_overlap=args.tile_overlap,
+        options = EvaluateOptions(imgsz=args.imgsz or EvaluateOptions().imgsz, imgsz_given=args.imgsz is not None,
+                                  device=args.device, tile=args.tile, tile_overlap=args.tile_overlap,
                                   full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
                                   merge_box=args.merge_box, tile_batch=args.tile_batch)
-        detectors = options.detectors(args.model)
-        total = len(store.view().frames("reviewed")) * len(detectors)
+        runs = options.runs(args.model)  # each model as harvest record runs it: its card's settings unless given
+        total = len(store.view().frames("reviewed")) * len(runs)
         with tqdm(total=total, unit="frame", desc="evaluate", disable=args.quiet, dynamic_ncols=True) as bar:
-            report = evaluate_models(store, detectors, taxonomy, out, progress=bar.update, options=options)
+            report = evaluate_models(store, runs, taxonomy, out, progress=bar.update, options=options)
     except (EvaluateError, DetectorError, StoreError, TileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    for line in settings_lines(report):
+        print(f"settings: {line}")
     for name, m in report["models"].items():
         print(f"{name}: mAP50 {m['map50']:.3f}, mAP50-95 {m['map50_95']:.3f}, P {m['precision']:.3f}, "
               f"R {m['recall']:.3f}; best merge threshold at conf {MISSION_CONF}: {m['best_threshold'][str(MISSION_CONF)]}")

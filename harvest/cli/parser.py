@@ -210,20 +210,23 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluate",
         help="metrics, confusion matrix, PR curves and the merge study of models on a mission's reviewed frames",
         description="Evaluate one or more models (--model, repeatable: side by side on the same frames) against "
-        "the reviewed frames of a mission. Writes report.md, report.json and PNG plots to --out.",
+        "the reviewed frames of a mission. Each model runs as `harvest record` runs it: the tiles, tile imgsz, "
+        "full-frame pass and merged box its card names, unless --tile, --tile-imgsz, --no-full-frame or "
+        "--merge-box say otherwise; the report's first line says which settings came from a card. "
+        "Writes report.md, report.json and PNG plots to --out.",
     )
     ev.add_argument("--model", action="append", required=True, help="local .pt weights (repeat to compare)")
     ev.add_argument("--mission", required=True)
     ev.add_argument("--out", help="report folder (default: <workspace>/evaluations/<mission>)")
-    ev.add_argument("--imgsz", type=_positive, default=EVAL.imgsz, help="whole-frame inference size (default: %(default)s)")
+    ev.add_argument("--imgsz", type=_positive, help=f"whole-frame inference size (default: {EVAL.imgsz}; an NCNN "
+                    "export: the size it was exported for)")
     ev.add_argument("--device", default="cpu")
     _tile_options(ev)
     from harvest.merge.box_rules import BOX_RULES, DEFAULT_BOX_RULE
 
-    ev.add_argument("--merge-box", choices=BOX_RULES, default=DEFAULT_BOX_RULE,
-                    help="the merged box the metrics use; the report compares every rule (default: %(default)s; a "
-                    "model card may record with another, e.g. the bundled real-footage model's tiles: pass it to "
-                    "measure that)")
+    ev.add_argument("--merge-box", choices=BOX_RULES, default=None,
+                    help="the merged box the metrics use; the report compares every rule (default: what the model's "
+                    f"card says, as harvest record uses it, else {DEFAULT_BOX_RULE})")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     _workspace_option(ev)
     ev.set_defaults(command_name="evaluate")
@@ -318,7 +321,8 @@ def _tile_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tile-overlap", type=float, default=REC.tile_overlap,
                    help="share of a tile its neighbour overlaps, 0 to 0.9 (default: %(default)s)")
     p.add_argument("--tile-imgsz", type=_positive, metavar="PX",
-                   help="inference size of a tile (default: the tile size, full resolution)")
+                   help="inference size of a tile (default: the model card's where its tiles are used, else the tile "
+                   "size, full resolution)")
     p.add_argument("--no-full-frame", action="store_true", help="with --tile: skip the full-frame pass")
     p.add_argument("--tile-batch", type=_positive, metavar="N",
                    help="tiles per model call (default: 1 on a CPU, where batches measured slower; 16 on a GPU)")

@@ -12,7 +12,7 @@ model at the settings its card names, as ``harvest record`` would run it, and th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -63,7 +63,7 @@ def evaluation_default(store: MissionStore, workspace: Path) -> EvaluateDefault:
     name = store.root.name
     for label, path in models.items():
         if sha and _sha256(path) == sha:
-            options = _recorded_options(mission.get("parameters"))
+            options = _recorded_options(mission.get("parameters"), path)
             return EvaluateDefault(path, label, options, True,
                                    f"{name} was recorded with {label} (found by its sha256 in {path.parent}), and "
                                    f"is evaluated as it recorded: {describe(options)}.")
@@ -91,36 +91,46 @@ def describe(options: EvaluateOptions) -> str:
     return f"{how}, merged box {options.merge_box}"
 
 
-def _recorded_options(parameters) -> EvaluateOptions:
-    """EvaluateOptions of a mission's ``parameters``; what is missing or malformed keeps its default."""
+def _recorded_options(parameters, model: Path) -> EvaluateOptions:
+    """The settings a mission's ``parameters`` say it recorded with, nothing left open: no ``tiles``
+    is whole frames (record notes tiles only when it tiled); what is malformed is what ``model``'s
+    card says, as harvest record would run it, else the defaults."""
     base = EvaluateOptions()
-    p = parameters if isinstance(parameters, dict) else {}
-    tiles = p.get("tiles") if isinstance(p.get("tiles"), dict) else {}
+    if not isinstance(parameters, dict):
+        return _settled(base, model)
+    p = parameters
+    tiles = p.get("tiles")
     merge = p.get("merge") if isinstance(p.get("merge"), dict) else {}
     box = merge.get("box")
-    return EvaluateOptions(
+    noted = tiles if isinstance(tiles, dict) else {}
+    tile = 0 if tiles is None else _whole(noted.get("tile"))  # None: malformed, the card's
+    return _settled(EvaluateOptions(
         imgsz=_whole(p.get("imgsz")) or base.imgsz,
-        tile=_whole(tiles.get("tile")),
-        tile_overlap=_fraction(tiles.get("overlap"), base.tile_overlap),
-        full_frame=bool(tiles.get("full_frame", base.full_frame)),
-        tile_imgsz=_whole(tiles.get("tile_imgsz")),
-        merge_box=box if box in BOX_RULES else DEFAULT_BOX_RULE,
-    )
+        tile=tile,
+        tile_overlap=_fraction(noted.get("overlap"), base.tile_overlap),
+        full_frame=bool(noted.get("full_frame", base.full_frame)),
+        tile_imgsz=_whole(noted.get("tile_imgsz")),
+        merge_box=box if box in BOX_RULES else None,
+    ), model)
 
 
 def _fallback() -> tuple[Path, EvaluateOptions]:
     """The bundled real-footage model (else the demo model) at the settings harvest record gives it."""
-    from harvest.onboard.detect import DetectorError
-    from harvest.onboard.options import RecordOptions
-    from harvest.onboard.run import card_settings, model_path
+    from harvest.onboard.run import model_path
 
     weights = model_path(None)  # DetectorError when neither is there
+    return weights, _settled(EvaluateOptions(), weights)
+
+
+def _settled(options: EvaluateOptions, model: Path) -> EvaluateOptions:
+    """``options`` with the card's settings where they are open (EvaluateOptions.settled); a card whose
+    merged-box rule is not one still gives its tiles, with the default rule (the page must open)."""
+    from harvest.onboard.detect import DetectorError
+
     try:
-        rec = card_settings(weights, RecordOptions())
-    except DetectorError:  # the card names no merged-box rule: its tiles still apply
-        rec = card_settings(weights, RecordOptions(merge_box=DEFAULT_BOX_RULE))
-    return weights, EvaluateOptions(imgsz=rec.imgsz, tile=rec.tile, tile_overlap=rec.tile_overlap,
-                                    full_frame=rec.full_frame, tile_imgsz=rec.tile_imgsz, merge_box=rec.box_rule)
+        return options.settled(model)[0]
+    except DetectorError:
+        return replace(options, merge_box=options.merge_box or DEFAULT_BOX_RULE).settled(model)[0]
 
 
 def _whole(value) -> int | None:

@@ -21,7 +21,7 @@ The report (report.md, report.json, PNG plots) holds:
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,8 @@ from harvest.media import read_image
 from harvest.merge.box_rules import DEFAULT_BOX_RULE
 from harvest.merge.filter import merge_boxes
 from harvest.onboard.detect import Detector
+from harvest.onboard.options import RecordOptions
+from harvest.onboard.run import card_choices, load_model
 from harvest.onboard.tiles import TiledDetections
 from harvest.store import MissionStore
 from harvest.types import Frame, FrameStatus
@@ -55,7 +57,13 @@ class EvaluateError(RuntimeError):
 
 @dataclass(frozen=True)
 class EvaluateOptions:
-    """How the models run on the ground-truth frames: whole at ``imgsz``, or tiled (harvest.onboard.tiles)."""
+    """How the models run on the ground-truth frames: whole at ``imgsz``, or tiled (harvest.onboard.tiles).
+
+    What is left open (``tile`` None, ``tile_imgsz`` None, ``merge_box`` None) is what each model's
+    card says, as ``harvest record`` runs the model (harvest.onboard.run.load_model); ``tile`` 0 is
+    whole frames whatever the card says. Evaluating a model otherwise than it records measured
+    something nobody flies (``harvest evaluate --model models/harvest-sds.pt`` ran whole frames at
+    640 while the card's tiles were what recorded)."""
 
     imgsz: int = 640
     device: str = "cpu"
@@ -63,26 +71,58 @@ class EvaluateOptions:
     tile_overlap: float = 0.2
     full_frame: bool = True
     tile_imgsz: int | None = None
-    merge_box: str = DEFAULT_BOX_RULE
+    merge_box: str | None = None
     tile_batch: int | None = None
+    imgsz_given: bool = False  # the user chose imgsz: a fixed-size export then refuses another (as record does)
+
+    def record_options(self) -> RecordOptions:
+        """These settings as ``harvest record`` takes them, at the study's lowest confidence."""
+        return RecordOptions(conf=CONFS[0], imgsz=self.imgsz, tile=self.tile, tile_overlap=self.tile_overlap,
+                             full_frame=self.full_frame, tile_imgsz=self.tile_imgsz, merge_box=self.merge_box,
+                             tile_batch=self.tile_batch)
+
+    def runs(self, models) -> dict[str, ModelRun]:
+        """One run per model (weights or an export), each loaded as harvest record loads it
+        (harvest.onboard.run.load_model): the card's settings where these leave them open.
+        DetectorError / TileError name what is wrong."""
+        out = {}
+        for m in models:
+            loaded = load_model(Path(m), self.record_options(), device=self.device, imgsz_given=self.imgsz_given)
+            out[str(m)] = ModelRun(loaded.detector, self._settled(loaded.options), loaded.from_card, str(loaded.card))
+        return out
+
+    def settled(self, model) -> tuple[EvaluateOptions, tuple[str, ...]]:
+        """These settings for ``model`` with nothing left open, and which its card gave, without
+        loading it (harvest.onboard.run.card_choices, what :meth:`runs` and record apply): what the
+        app shows before it runs. A fixed-size export's own imgsz is known only once it is loaded."""
+        options, from_card = card_choices(Path(model), self.record_options())
+        return self._settled(options), from_card
+
+    def _settled(self, o: RecordOptions) -> EvaluateOptions:
+        """``o`` (record's options, card applied) back as settings with nothing open: tile 0 is whole
+        frames, so that running them again gives the same, whatever the card says."""
+        return replace(self, imgsz=o.imgsz, tile=o.tile or 0, tile_overlap=o.tile_overlap, full_frame=o.full_frame,
+                       tile_imgsz=(o.tile_imgsz or o.tile) if o.tile else None, merge_box=o.box_rule)
 
     def detectors(self, models) -> dict[str, Detector]:
-        """One detector per weights file, at the study's lowest confidence, as these options run it.
-        DetectorError / TileError name what is wrong."""
-        from harvest.onboard.detect import YoloDetector
-        from harvest.onboard.tiles import check_tile_settings, make_detector
-
-        if self.tile:
-            check_tile_settings(self.tile, self.tile_overlap)
-        return {str(m): make_detector(YoloDetector(m, conf=CONFS[0], imgsz=self.imgsz, device=self.device),
-                                      tile=self.tile, overlap=self.tile_overlap, full_frame=self.full_frame,
-                                      tile_imgsz=self.tile_imgsz, tile_batch=self.tile_batch)
-                for m in models}
+        """The detectors of :meth:`runs` alone, for callers that do their own study."""
+        return {name: run.detector for name, run in self.runs(models).items()}
 
     def describe(self) -> dict:
         tiles = {"tile": self.tile, "overlap": self.tile_overlap, "full_frame": self.full_frame,
                  "tile_imgsz": self.tile_imgsz or self.tile} if self.tile else None
-        return {"imgsz": self.imgsz, "tiles": tiles, "merge_box": self.merge_box}
+        return {"imgsz": self.imgsz, "tiles": tiles, "merge_box": self.merge_box or DEFAULT_BOX_RULE}
+
+
+@dataclass(frozen=True)
+class ModelRun:
+    """One model as an evaluation runs it: its detector, its settings with nothing left open, and
+    which of them its card gave (harvest.onboard.run.CARD_FIELDS), for the report's first line."""
+
+    detector: Detector
+    options: EvaluateOptions
+    from_card: tuple[str, ...] = ()
+    card: str = ""
 
 
 @dataclass(frozen=True)
@@ -183,21 +223,27 @@ def best_threshold(rows: list[dict], conf: float) -> float | None:
     return min(ok, key=lambda r: (r["duplicates_per_object_after"], -r["threshold"]))["threshold"]
 
 
-def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonomy: Taxonomy, out: Path,
+def evaluate_models(store: MissionStore, detectors: dict[str, ModelRun | Detector], taxonomy: Taxonomy, out: Path,
                     progress=None, options: EvaluateOptions | None = None) -> dict:
-    """Run each detector over the mission's ground-truth frames and write the report (see above)."""
+    """Run each model over the mission's ground-truth frames and write the report (see above).
+
+    ``detectors``: :meth:`EvaluateOptions.runs` (each model at its own settings, the card's where
+    ``options`` left them open; the report says which), or bare detectors, which all run at ``options``."""
     frames = ground_truth(store, taxonomy)
     report = {"mission": store.root.name, "frames": len(frames),
               "objects": int(sum(len(g) for _, g, _ in frames)), "models": {}}
-    if options is not None:
-        report["inference"] = options.describe()
+    runs = {name: d if isinstance(d, ModelRun) else ModelRun(d, options or EvaluateOptions())
+            for name, d in detectors.items()}
+    known = {name: isinstance(d, ModelRun) or options is not None for name, d in detectors.items()}
+    if runs and all(known.values()):  # the first model's, as reports before per-model settings had it
+        report["inference"] = next(iter(runs.values())).options.describe()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    slugs = _slugs(list(detectors))
+    slugs = _slugs(list(runs))
     peers, report["peers_missing"] = available_peers()
-    for name, det in detectors.items():
-        preds = predict_frames(store, frames, det, taxonomy, progress=progress)
-        box = options.merge_box if options is not None else DEFAULT_BOX_RULE
+    for name, run in runs.items():
+        preds = predict_frames(store, frames, run.detector, taxonomy, progress=progress)
+        box = run.options.merge_box or DEFAULT_BOX_RULE
         merged = [_merged(p, MISSION_CONF, MISSION_THRESHOLD, taxonomy, box) for p in preds]
         images = [ImageResult.of(b, s, c, p.gt_boxes, p.gt_classes) for p, (b, s, c) in zip(preds, merged, strict=True)]
         lowconf = [ImageResult.of(*_merged(p, CONFS[0], MISSION_THRESHOLD, taxonomy, box), p.gt_boxes, p.gt_classes)
@@ -223,6 +269,9 @@ def evaluate_models(store: MissionStore, detectors: dict[str, Detector], taxonom
         else:
             passes = None
         report["models"][name] = {
+            "inference": run.options.describe() if known[name] else None,
+            "from_card": list(run.from_card),
+            "card": run.card if run.from_card else None,
             "passes": passes,
             "map50": table.map50, "map50_95": table.map50_95,
             "precision": at_conf.precision, "recall": at_conf.recall,
@@ -261,15 +310,41 @@ def report_blocks(report: dict, taxonomy: Taxonomy) -> list[tuple[str, object]]:
     return blocks
 
 
-def _inference_line(report: dict) -> str:
-    inf = report.get("inference")
+CARD_WORDS = {"tile": "tiles", "tile_imgsz": "tile imgsz", "tile_overlap": "tile overlap",
+              "full_frame": "full-frame pass", "merge_box": "merged box"}
+"""How the report names each setting a model card may give (harvest.onboard.run.CARD_FIELDS)."""
+
+
+def _inference_line(inf: dict | None) -> str:
     if not inf:
         return ""
     t = inf.get("tiles")
     if not t:
-        return f"Whole frames at imgsz {inf['imgsz']}. "
+        return f"Whole frames at imgsz {inf['imgsz']}"
     full = f" plus the full frame at imgsz {inf['imgsz']}" if t["full_frame"] else ""
-    return f"Tiles of {t['tile']} px (overlap {t['overlap']}, imgsz {t['tile_imgsz']}){full}. "
+    return f"Tiles of {t['tile']} px (overlap {t['overlap']}, imgsz {t['tile_imgsz']}){full}"
+
+
+def settings_lines(report: dict) -> list[str]:
+    """Per model, how it ran and which of those settings its card gave: the report's first line (and
+    the first thing ``harvest evaluate`` prints), since a number means nothing without how it was
+    run, and a setting taken from a card is one nobody typed. Reports written before say only the
+    settings, once."""
+    lines = []
+    for name, m in report["models"].items():
+        inf = m.get("inference")
+        if inf is None:  # a report written before per-model settings, or of bare detectors
+            return [f"{_inference_line(report.get('inference'))}."] if report.get("inference") else []
+        lines.append(settings_line(name, inf, m.get("from_card") or [], m.get("card")))
+    return lines
+
+
+def settings_line(name: str, inference: dict, from_card, card: str | None) -> str:
+    """One model's settings (:meth:`EvaluateOptions.describe`) and which its card gave, in words."""
+    how = f"{_inference_line(inference)}, merged box {inference['merge_box']}"
+    whence = (f"from its card {card}: {', '.join(CARD_WORDS.get(k, k) for k in from_card)}" if from_card
+              else "nothing from a model card")
+    return f"`{Path(name).name}`: {how} ({whence})."
 
 
 def _slug(name: str) -> str:
@@ -289,11 +364,14 @@ def _slugs(names: list[str]) -> dict[str, str]:
 
 
 def _markdown(report: dict, taxonomy: Taxonomy) -> str:
-    lines = [f"# Evaluation of mission `{report['mission']}`", "",
-             f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects "
-             f"(human boxes and confirmed predictions only). {_inference_line(report)}"
-             f"P and R at conf {MISSION_CONF} after the IoS {MISSION_THRESHOLD} merge; AP over all boxes "
-             f"from conf {CONFS[0]}, merged.", ""]
+    lines = [f"# Evaluation of mission `{report['mission']}`", ""]
+    settings = settings_lines(report)
+    if settings:
+        lines += ["Settings: " + " ".join(settings), ""]
+    lines += [f"{report['frames']} reviewed frames, {report['objects']} ground-truth objects "
+              f"(human boxes and confirmed predictions only). "
+              f"P and R at conf {MISSION_CONF} after the IoS {MISSION_THRESHOLD} merge; AP over all boxes "
+              f"from conf {CONFS[0]}, merged.", ""]
     names = list(report["models"])
     lines += ["| model | mAP50 | mAP50-95 | P | R | best merge threshold at conf 0.1 |", "|---|---|---|---|---|---|"]
     for n in names:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from harvest.classes import Taxonomy, parse_class_map
+from harvest.onboard.detect import Detector
 from harvest.onboard.live import STALL_S
 from harvest.onboard.notes import note_model, note_run, open_or_create
 from harvest.onboard.recorder import Recorder, RecordOptions, RecordSummary, iter_source
@@ -58,15 +59,42 @@ def model_path(value: str | Path | None) -> Path:
     raise DetectorError(f"{DEMO_WEIGHTS}: the bundled demo model is missing; `make model` rebuilds it")
 
 
+CARD_FIELDS = ("tile", "tile_imgsz", "tile_overlap", "full_frame", "merge_box")
+"""The settings a model card's ``recording`` may give (harvest.onboard.run.card_choices)."""
+
+
 def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
+    """``options`` with what the model card leaves to it filled in (:func:`card_choices`)."""
+    return card_choices(weights, options)[0]
+
+
+def card_choices(weights: Path, options: RecordOptions) -> tuple[RecordOptions, tuple[str, ...]]:
     """A model card may say how its model records (``recording``: the tile settings it was trained
     for, and the merged-box rule measured best for it); the tiles apply unless ``--tile`` was given
-    (``--tile 0``: whole frames), the rule unless ``options.merge_box`` names one. An exported model's card
-    (harvest.onboard.detect.card_path) carries the settings of the .pt it came from."""
+    (``--tile 0``: whole frames), with the card's tile imgsz unless ``--tile-imgsz`` was given and its
+    full-frame pass unless ``--no-full-frame`` turned it off; the rule applies unless
+    ``options.merge_box`` names one. An exported model's card (harvest.onboard.detect.card_path)
+    carries the settings of the .pt it came from. Returns the options and which of
+    :data:`CARD_FIELDS` came from the card, so whoever prints the settings can say so."""
     from harvest.merge.box_rules import BOX_RULES, DEFAULT_BOX_RULE
     from harvest.onboard.detect import source_card
 
     recording = source_card(weights).get("recording") or {}
+    taken: list[str] = []
+    if options.tile is None and "tile" in recording:
+        taken.append("tile")  # a card's tile 0 says whole frames
+    if options.tile is None and recording.get("tile"):
+        changes = {"tile": _card_value(weights, recording, "tile", int)}
+        if options.tile_imgsz is None and recording.get("tile_imgsz"):
+            changes["tile_imgsz"] = _card_value(weights, recording, "tile_imgsz", int)
+            taken.append("tile_imgsz")
+        if "tile_overlap" in recording:
+            changes["tile_overlap"] = _card_value(weights, recording, "tile_overlap", float)
+            taken.append("tile_overlap")
+        if "full_frame" in recording and options.full_frame:
+            changes["full_frame"] = _card_value(weights, recording, "full_frame", bool)
+            taken.append("full_frame")
+        options = replace(options, **changes)
     if options.merge_box is None:
         box = recording.get("merge_box", DEFAULT_BOX_RULE)
         if box not in BOX_RULES:
@@ -74,11 +102,60 @@ def card_settings(weights: Path, options: RecordOptions) -> RecordOptions:
 
             raise DetectorError(f"{card_path(weights)}: recording.merge_box {box!r} is not a merged-box rule "
                                 f"(one of {', '.join(BOX_RULES)}); fix the card or pass --merge-box")
+        if "merge_box" in recording:
+            taken.append("merge_box")
         options = replace(options, merge_box=box)
-    if options.tile is not None or not recording.get("tile"):
-        return options
-    return replace(options, tile=int(recording["tile"]), tile_imgsz=recording.get("tile_imgsz"),
-                   tile_overlap=float(recording.get("tile_overlap", options.tile_overlap)))
+    return options, tuple(taken)
+
+
+def _card_value(weights: Path, recording: dict, key: str, kind: type):
+    """``recording[key]`` as ``kind`` (a whole number, a fraction or a yes/no); a value of another type
+    is a DetectorError naming the card, not a crash halfway through loading the model."""
+    value = recording[key]
+    ok = isinstance(value, bool) if kind is bool else (
+        isinstance(value, (int, float)) and not isinstance(value, bool) and (kind is float or value == int(value)))
+    if not ok:
+        from harvest.onboard.detect import DetectorError, card_path
+
+        raise DetectorError(f"{card_path(weights)}: recording.{key} {value!r} is not a {kind.__name__}; fix the card "
+                            "or pass the setting")
+    return kind(value)
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A model as it runs: the detector (tiled or whole), the options it runs with (the card's where
+    the caller left them open, a fixed-size export's imgsz) and which of them its card gave."""
+
+    weights: Path
+    detector: Detector
+    options: RecordOptions
+    from_card: tuple[str, ...]
+
+    @property
+    def card(self) -> Path:
+        from harvest.onboard.detect import card_path
+
+        return card_path(self.weights)
+
+
+def load_model(weights: Path, options: RecordOptions, *, device: str = "cpu",
+               imgsz_given: bool = False) -> LoadedModel:
+    """Load ``weights`` as ``harvest record`` runs them: the card's settings where ``options`` leave
+    them open (:func:`card_choices`), the tile settings checked, the model at ``options.conf`` and
+    ``options.imgsz``, a fixed-size export fitted (:func:`fit_fixed_size`), then tiled or whole.
+    ``harvest record`` and ``harvest evaluate`` (and the app's Evaluate page) both build their
+    detector here, so a model is evaluated exactly as it records. DetectorError / TileError name
+    what is wrong."""
+    from harvest.onboard.detect import YoloDetector
+    from harvest.onboard.tiles import check_tile_settings
+
+    options, from_card = card_choices(weights, options)
+    if options.tile:
+        check_tile_settings(options.tile, options.tile_overlap)
+    base = YoloDetector(weights, conf=options.conf, imgsz=options.imgsz, device=device)
+    options = fit_fixed_size(base, options, imgsz_given)
+    return LoadedModel(Path(weights), options.detector(base.with_imgsz(options.imgsz)), options, from_card)
 
 
 def fit_fixed_size(detector, options: RecordOptions, imgsz_given: bool) -> RecordOptions:
@@ -124,8 +201,6 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
     StoreError, TelemetryError or TileError, each naming what is wrong; nothing is created before
     the model, its classes, the tile settings and the flight log have been checked. ``on_notice``
     gets what a person watching should know while it runs (a live link that went quiet, and back)."""
-    from harvest.onboard.detect import YoloDetector
-    from harvest.onboard.tiles import check_tile_settings
     from harvest.telemetry import parse_time
 
     live = link = None
@@ -139,12 +214,8 @@ def record(run: RecordRun, options: RecordOptions, taxonomy: Taxonomy, *, progre
         check_camera(run.source)  # before the model loads (it imports OpenCV) and before any mission exists
     try:
         weights = model_path(run.model)
-        options = card_settings(weights, options)
-        if options.tile:
-            check_tile_settings(options.tile, options.tile_overlap)
-        base = YoloDetector(weights, conf=options.conf, imgsz=options.imgsz, device=run.device)
-        options = fit_fixed_size(base, options, run.imgsz_given)
-        detector = options.detector(base.with_imgsz(options.imgsz))
+        loaded = load_model(weights, options, device=run.device, imgsz_given=run.imgsz_given)
+        detector, options = loaded.detector, loaded.options
         class_map = parse_class_map(run.class_map)
         taxonomy.map_names(detector.names, class_map)  # unknown model classes: fail before creating anything
         track = read_track(run.telemetry)
