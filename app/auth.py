@@ -239,7 +239,7 @@ def _login_form(accounts: Accounts, path, now: float) -> None:
 
 
 def _release_claims(name: str) -> None:
-    from common import mission_names, store
+    from stores import mission_names, store
 
     from harvest.store.claims import release
 

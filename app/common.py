@@ -1,6 +1,8 @@
 """What every page shares: the workspace, the chosen mission, cached stores, errors as messages.
 
 Pages only render and call harvest: store queries for reading, harvest.review actions for writing.
+The workspace and the stores live in app/stores.py (auth.py needs them too, and this module asks
+auth.py who the user is); they are named here as well, so a page imports what it needs from here.
 """
 
 from __future__ import annotations
@@ -9,7 +11,6 @@ import base64
 import mimetypes
 import os
 import sys
-import threading
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -19,12 +20,14 @@ ROOT = Path(__file__).resolve().parent.parent
 if (ROOT / "harvest").is_dir() and str(ROOT) not in sys.path:  # `streamlit run app/main.py` from a clone
     sys.path.insert(0, str(ROOT))
 
+from auth import current_user as _checked_user  # noqa: E402
+from stores import mission_names, store, workspace  # noqa: E402,F401  (the pages' names for them)
+
 from harvest.accounts import AccessDenied, User, authorize  # noqa: E402
 from harvest.classes import TaxonomyError, load_taxonomy  # noqa: E402
 from harvest.media import MediaError  # noqa: E402
 from harvest.review import ReviewError  # noqa: E402
-from harvest.store import MissionStore, StoreError  # noqa: E402
-from harvest.workspace import list_missions, mission_dir, workspace_dir  # noqa: E402
+from harvest.store import StoreError  # noqa: E402
 
 EXPECTED = (StoreError, ReviewError, TaxonomyError, MediaError, AccessDenied, OSError, ValueError)
 
@@ -32,9 +35,7 @@ EXPECTED = (StoreError, ReviewError, TaxonomyError, MediaError, AccessDenied, OS
 def current_user() -> User:
     """Who acts now, checked again against the accounts file and the session's age (a widget callback
     runs before app/main.py signs anyone in): AccessDenied when the session is over."""
-    from auth import current_user as checked
-
-    return checked()
+    return _checked_user()
 
 
 def require(work: str) -> User:
@@ -62,32 +63,9 @@ def inline_jpeg(container, data: bytes, *, caption: str = "", kind: str = "image
     container.html(f"<img src='data:{kind};base64,{encoded}' style='width:100%;height:auto' alt=''>{note}")
 
 
-def workspace() -> Path:
-    return workspace_dir(os.environ.get("HARVEST_WORKSPACE"))
-
-
-@st.cache_resource
-def _stores() -> tuple[dict, threading.Lock]:
-    return {}, threading.Lock()
-
-
-def store(name: str) -> MissionStore:
-    """One MissionStore per mission for the whole server (it caches the parsed log per file state)."""
-    cache, lock = _stores()
-    path = mission_dir(workspace(), name)
-    with lock:
-        if path not in cache:
-            cache[path] = MissionStore.open(path)
-        return cache[path]
-
-
 @st.cache_resource
 def taxonomy():
     return load_taxonomy(os.environ.get("HARVEST_CLASSES") or None)
-
-
-def mission_names() -> list[str]:
-    return [s.root.name for s in list_missions(workspace())]
 
 
 def choose_mission() -> str | None:

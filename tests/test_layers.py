@@ -1,5 +1,6 @@
 """The layout shows the loop: harvest/'s imports run down the layer order docs/architecture.md states,
-and no module imports itself back through others.
+and no module imports itself back through others; app/'s modules hold no import circle either, and
+app/ may import harvest while harvest never imports app/.
 
 Every import counts: at the top of a module, inside a function, under ``TYPE_CHECKING``. A circle hidden
 in a function is still a circle. The layer table is read from docs/architecture.md itself, so the
@@ -140,6 +141,56 @@ def violations(package: Path, markdown: str) -> list[str]:
 
 def test_harvest_imports_follow_the_layers_and_hold_no_circle():
     assert violations(ROOT / "harvest", ARCHITECTURE.read_text()) == []
+
+
+def _imported(path: Path) -> list[str]:
+    """Every module name ``path`` imports, anywhere in its code (a relative import: its module part)."""
+    names = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            names.append(node.module or "")
+    return names
+
+
+def script_graph(folder: Path) -> dict[str, set[str]]:
+    """File stem -> the other modules of ``folder`` it imports. app/ is no package: Streamlit puts the
+    folder on sys.path, so a page imports ``common`` or ``auth`` as a top-level module."""
+    known = {path.stem: path for path in sorted(folder.glob("*.py"))}
+    return {name: {top for target in _imported(path) if (top := target.split(".")[0]) in known and top != name}
+            for name, path in known.items()}
+
+
+def app_imports(package: Path, app: Path) -> list[str]:
+    """Each import of an app/ module by the package, one line each: app/ renders and calls harvest,
+    so harvest must never need it (nor its installed name, ``harvest._app``)."""
+    app_names = {path.stem for path in app.glob("*.py")} | {app.name}
+    found = []
+    for path in sorted(package.rglob("*.py")):
+        for target in _imported(path):
+            if target.split(".")[0] in app_names or target == "harvest._app" or target.startswith("harvest._app."):
+                found.append(f"{path.relative_to(package.parent)} imports {target}")
+    return found
+
+
+def test_app_modules_hold_no_import_circle_and_harvest_never_imports_app():
+    graph = script_graph(ROOT / "app")
+    assert "common" in graph and graph["common"], "the walk found no import between app/ modules"
+    assert circles(graph) == []
+    assert app_imports(ROOT / "harvest", ROOT / "app") == []
+
+
+def test_the_app_check_finds_a_circle_between_scripts_and_harvest_importing_app(tmp_path):
+    app = tmp_path / "app"
+    app.mkdir()
+    (app / "common.py").write_text("def who():\n    from auth import current_user\n")
+    (app / "auth.py").write_text("import streamlit\n\ndef out():\n    from common import store\n")
+    (app / "page.py").write_text("import common\nfrom harvest.store import MissionStore\n")
+    assert circles(script_graph(app)) == [["auth", "common"]]
+    package = _write(tmp_path, {"__init__.py": "", "base.py": "def f():\n    import common\n",
+                                "top.py": "from harvest._app import main\n"})
+    assert app_imports(package, app) == ["pkg/base.py imports common", "pkg/top.py imports harvest._app"]
 
 
 def test_every_stage_package_names_its_entry_points():
