@@ -134,14 +134,17 @@ def paired_bootstrap(a: MethodRow, b: MethodRow, figure: str, n: int = 2000, see
     rows must count the same frames in the same order (one study's rows)."""
     if a.frames != b.frames:
         raise ValueError(f"{a.method} counts {a.frames} frames and {b.method} {b.frames}: not one study's rows")
+    return paired_interval(lambda sel: a.figures(sel)[figure] - b.figures(sel)[figure], a.frames, n, seed, level)
+
+
+def paired_interval(difference, frames: int, n: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """The percentile interval of ``difference(sel)`` (two figures of the same frames ``sel``, one
+    minus the other) over ``n`` resamples of ``frames`` frames with replacement: the paired bootstrap
+    of :func:`paired_bootstrap`, for any two figures (``make bench-order``'s shares of two orders)."""
     rng = np.random.default_rng(seed)
-    k = a.frames
-    if k == 0:
+    if frames == 0:
         return 0.0, 0.0
-    diffs = []
-    for _ in range(n):
-        sel = rng.integers(0, k, k)
-        diffs.append(a.figures(sel)[figure] - b.figures(sel)[figure])
+    diffs = [difference(rng.integers(0, frames, frames)) for _ in range(n)]
     lo, hi = np.quantile(diffs, [(1 - level) / 2, (1 + level) / 2])
     return float(lo), float(hi)
 
