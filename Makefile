@@ -18,7 +18,7 @@ export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 
-.PHONY: venv demo test bench lint model model-sds browser app clean help loop bench-order
+.PHONY: venv demo test bench lint model model-sds browser app clean help loop bench-order prior
 
 help:
 	@echo "make demo   create .venv, install what the demo and the app need, run the merge demo on a generated scene"
@@ -28,6 +28,7 @@ help:
 	@echo "make lint   ruff"
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"
+	@echo "make prior  refit models/harvest-sds.order.json, the review order's prior for the bundled real-footage model (about 4 min on 2 CPU cores)"
 	@echo "make bench-order  the learned review order vs recorded, random, heuristic and oracle orders on real frames, and the model B each buys (ORDER_ARGS=...)"
 	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (25 min measured alone on 2 CPU cores; LOOP_ARGS=...)"
 
@@ -107,8 +108,15 @@ clean:
 loop: venv
 	$(BIN)/python bench/loop_real.py $(LOOP_ARGS)
 
+# The review order's prior of the bundled real-footage model (bench/order_prior.py): its training and validation
+# frames recorded with it and reviewed by the simulated operator, the fit written as models/harvest-sds.order.json
+# and named in its card; run it after make model-sds.
+prior: venv
+	$(BIN)/python bench/order_prior.py $(PRIOR_ARGS)
+
 # The learned review order measured on real frames (bench/review_order.py): the effort curve and operator
 # time of each order on make loop's new mission, and model B trained on the first 25 % in the learned and in
 # random order; trains model A once and B six times (46 min measured on 2 cores); never part of `make test`.
+# ORDER_ARGS=--prior-only: the bundled model's prior on the held-out test half only, no training (minutes).
 bench-order: venv
 	$(BIN)/python bench/review_order.py $(ORDER_ARGS)
