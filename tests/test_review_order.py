@@ -1,8 +1,9 @@
 """The learned review order on real missions: real SeaDronesSee frames recorded with the bundled
 real-footage model at imgsz 320 (the demo model, trained on synthetic scenes, finds 2 boxes in 14 of
-these frames), reviewed through harvest.review actions. The fallback to the heuristic, a refit
-changing the order, a near-identical neighbour moving back once its group is reviewed, the
-correction-counting rules, the claims, and ``harvest queue``."""
+these frames), reviewed through harvest.review actions. The bundled model's prior on a fresh mission
+and the workspace's own model taking over from it, the fallback to the heuristic for a model without
+a prior or with a broken one, a refit changing the order, a near-identical neighbour moving back once
+its group is reviewed, the correction-counting rules, the claims, and ``harvest queue``."""
 
 from __future__ import annotations
 
@@ -12,15 +13,18 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from harvest import review
 from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
+from harvest.onboard.detect import source_card
 from harvest.onboard.options import RecordOptions
 from harvest.onboard.run import RecordRun, record
-from harvest.resources import REAL_WEIGHTS
-from harvest.review.order import MIN_REVIEWED, count_corrections
+from harvest.resources import DEMO_WEIGHTS, REAL_WEIGHTS
+from harvest.review import prior as priors
+from harvest.review.order import MIN_REVIEWED, count_corrections, fit_order, training_rows
 from harvest.store import MissionStore
 from harvest.store.claims import claim_first
 from harvest.store.features import FEATURES
@@ -85,13 +89,90 @@ def test_frames_store_their_group_and_features_as_recorded(store):
     assert {r["frame_id"]: r["feat"] for r in store.view().digest_rows()} == before  # review changes none of it
 
 
-def test_too_few_reviewed_frames_fall_back_to_the_heuristic_and_say_so(store):
+def test_a_fresh_mission_is_ordered_by_its_model_s_prior_and_each_entry_says_so(store):
+    entry = source_card(REAL_WEIGHTS)[priors.CARD_KEY]  # the card names the shipped prior, and its sha256
+    prior = priors.load_prior(REAL_WEIGHTS.parent / entry["file"], entry["sha256"])
     items = review.review_queue(store, TAX)
-    heuristic = review.review_queue(store, TAX, min_reviewed=10**9)
-    assert [q.frame_id for q in items] == [q.frame_id for q in heuristic]
+    assert len(items) == FRAMES and all(q.expected_corrections is not None for q in items)
+    assert all(q.reason.startswith("learned order (prior of harvest-sds.pt) · expected ") for q in items)
+    feat = {r["frame_id"]: r["feat"] for r in store.view().digest_rows()}
+    expected = prior.predict(np.array([feat[q.frame_id] for q in items])).sum(axis=1)
+    assert [q.expected_corrections for q in items] == pytest.approx(expected.tolist())
+    assert [q.priority for q in items] == sorted((q.priority for q in items), reverse=True)
+    heuristic = review.review_queue(store, TAX, prior=False)  # what the queue was before the prior
+    assert all(q.expected_corrections is None for q in heuristic)
+    assert heuristic[0].reason == (f"heuristic order (0 reviewed frames; the learned order needs {MIN_REVIEWED}): "
+                                   f"{review.RISK_LABELS[heuristic[0].risk]}")
+    assert entry["fitted_on"]["frames"] > 100 and "test half" in entry["fitted_on"]["excluded"]
+
+
+def test_the_workspace_s_own_model_takes_over_from_the_prior_at_min_reviewed(store):
+    rows = store.view().digest_rows()
+    for k, r in enumerate(rows[:5]):
+        review_frame(store, r["frame_id"], delete=k % 2, add=1)
+    before = review.review_queue(store, TAX, min_reviewed=6)
+    assert all(q.reason.startswith("learned order (prior of harvest-sds.pt) · ") for q in before)
+    review_frame(store, rows[5]["frame_id"], add=2)
+    after = review.review_queue(store, TAX, min_reviewed=6)
+    assert len(after) == FRAMES - 6 and all(q.reason.startswith("expected ") for q in after)  # its own fit now
+    prior_of = {q.frame_id: q.expected_corrections for q in before}
+    assert {q.frame_id: q.expected_corrections for q in after} != {q.frame_id: prior_of[q.frame_id] for q in after}
+
+
+def test_a_model_without_a_prior_falls_back_to_the_heuristic_and_says_so(realdata, tmp_path):
+    src = tmp_path / "frames"
+    src.mkdir()
+    for p in sorted((realdata / "seadronessee" / "val" / "images").glob("*.jpg"))[:3]:
+        shutil.copy(p, src)
+    store, _ = record(RecordRun(source=str(src), mission_root=tmp_path / "ws" / "missions" / "demo", model=DEMO_WEIGHTS),
+                      RecordOptions(imgsz=320, tile=0), TAX)
+    assert not (DEMO_WEIGHTS.parent / "harvest-demo.order.json").exists()  # the demo model ships no prior
+    items = review.review_queue(store, TAX)
+    assert [q.frame_id for q in items] == [q.frame_id for q in review.review_queue(store, TAX, prior=False)]
     assert all(q.expected_corrections is None for q in items)
-    assert items[0].reason == (f"heuristic order (0 reviewed frames; the learned order needs {MIN_REVIEWED}): "
-                               f"{review.RISK_LABELS[heuristic[0].risk]}")
+    assert items[0].reason == (f"heuristic order (no prior for harvest-demo.pt; 0 reviewed frames, the learned order "
+                               f"needs {MIN_REVIEWED}): {review.RISK_LABELS[items[0].risk]}")
+    assert priors.prior_for({}).why == "no model recorded this mission, so it has no prior"  # an ingested one
+
+
+def test_a_corrupted_or_mismatched_prior_falls_back_with_a_warning_naming_the_file(store, tmp_path, monkeypatch, caplog):
+    """The queue never stops a review over a broken prior: the heuristic, a reason and a logged warning
+    that name the file; load_prior itself raises PriorError naming it."""
+    models = tmp_path / "models"
+    models.mkdir()
+    card = json.loads(REAL_WEIGHTS.with_suffix(".json").read_text())
+    prior_file = models / card[priors.CARD_KEY]["file"]
+    good = (REAL_WEIGHTS.parent / prior_file.name).read_bytes()
+    prior_file.write_bytes(good[:-200] + b"x" * 200)  # damaged: its sha256 is not the card's any more
+    (models / "harvest-sds.json").write_text(json.dumps(card))
+    monkeypatch.setattr(priors, "bundled", lambda kind, name="": models)
+    with pytest.raises(priors.PriorError, match=f"{prior_file}: sha256 .* its model card names"):
+        priors.load_prior(prior_file, card[priors.CARD_KEY]["sha256"])
+    with caplog.at_level("WARNING", logger="harvest.review"):
+        items = review.review_queue(store, TAX)
+    assert items[0].reason.startswith("heuristic order (the prior of harvest-sds.pt cannot be used: "
+                                      "harvest-sds.order.json, see the log; 0 reviewed frames, the learned order needs")
+    assert [q.frame_id for q in items] == [q.frame_id for q in review.review_queue(store, TAX, prior=False)]
+    assert str(prior_file) in caplog.text and "make prior" in caplog.text
+    doc = json.loads(good)  # intact, but fitted with other features than harvest computes now
+    doc["features"] = doc["features"][:-1]
+    prior_file.write_text(json.dumps(doc))
+    with pytest.raises(priors.PriorError, match=f"{prior_file}: fitted with features .* `make prior` fits it again"):
+        priors.load_prior(prior_file)
+
+
+def test_a_prior_file_predicts_what_its_scikit_learn_fit_predicts(store, tmp_path):
+    rows = store.view().digest_rows()
+    for k, r in enumerate(rows[:12]):
+        review_frame(store, r["frame_id"], delete=len(r["open"]) if k % 3 == 0 else 0, add=k % 2)
+    x, y = training_rows([store.view()])
+    fit = fit_order(x, y)
+    path = tmp_path / "m.order.json"
+    sha = priors.write_prior(path, fit, fitted_on={"frames": len(x)})
+    loaded = priors.load_prior(path, sha)
+    pending = np.array([r["feat"] for r in rows[12:]])
+    assert np.array_equal(loaded.predict(pending), fit.predict(pending))
+    assert json.loads(path.read_text())["format"] == priors.FORMAT  # plain JSON: nothing in it runs
 
 
 def test_corrections_count_once_per_box_and_action_and_not_accepts_or_undone_actions(store):

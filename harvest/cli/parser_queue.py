@@ -15,7 +15,9 @@ def add_queue_parser(sub, workspace_option, positive) -> None:
         description="List a mission's pending frames in the learned review order (the app's and the notebook's): a "
         "model fitted on the reviewed frames of the workspace and the corrections people made on them predicts each "
         "pending frame's relabels, moves, deletes and adds; near-identical frames do not crowd the list. With fewer "
-        f"than {MIN_REVIEWED} reviewed frames in the workspace it is the heuristic risk order, and says so. Plan a "
+        f"than {MIN_REVIEWED} reviewed frames in the workspace it is the order of the recording model's prior (shipped "
+        "beside the bundled real-footage model, make prior), or for a model without one the heuristic risk order, and "
+        "each entry says which. Plan a "
         "review session with --budget.",
         epilog="Example: harvest queue --mission flight1 --budget 50 --json > plan.json",
     )

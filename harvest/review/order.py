@@ -9,7 +9,10 @@ learns. harvest.review.queue orders the queue the app, the notebook and ``harves
   flagged merges, members, one pass only, box sizes, kept in the block digests, so a fit reads no
   block and no original). It is fitted on the reviewed frames of this mission and of the workspace's
   other missions, with the corrections their audit events hold (:func:`count_corrections`).
-* **Too few reviewed frames** (under ``MIN_REVIEWED``): the heuristic queue (harvest.review.queue), and each entry says so.
+* **Too few reviewed frames** (under ``MIN_REVIEWED``): the prior of the model that recorded the
+  mission, the same regressors fitted on that model's own reviewed missions and shipped beside it
+  (harvest.review.prior, ``make prior``); for a model without one, the heuristic queue
+  (harvest.review.queue). Each entry says which.
 * **Diversity.** Near-identical frames share a group (harvest.likeness, stored at record or ingest):
   each frame of a group queued ahead of another, and each frame of its group already reviewed, halves
   its priority (``NEIGHBOUR_WEIGHT``). A neighbour the model still expects many corrections on keeps

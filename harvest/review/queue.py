@@ -2,9 +2,11 @@
 review next, whatever the status, class or user, and the one type it returns.
 
 * **Pending frames** are ordered by the corrections a person is expected to make on them (the learned
-  order, harvest.review.order), or, below ``MIN_REVIEWED`` reviewed frames, by the heuristic, which
-  puts the riskiest first: merges that joined a protected class (a swimmer with something else)
-  before merges whose members disagreed on the class, before low scores.
+  order, harvest.review.order). Below ``MIN_REVIEWED`` reviewed frames the order is the prior of the
+  model that recorded the mission (harvest.review.prior, shipped beside the bundled model), and for a
+  model without one, the heuristic, which puts the riskiest first: merges that joined a protected
+  class (a swimmer with something else) before merges whose members disagreed on the class, before
+  low scores. Each entry's reason says which.
 * **Reviewed frames** (or all) have nothing to learn an order from: they come by the same heuristic.
 * Given a user, frames other reviewers hold are left out.
 
@@ -35,6 +37,7 @@ from harvest.review.arrays import (
     reviewed_groups,
 )
 from harvest.review.order import ACTIONS, MIN_REVIEWED, NEIGHBOUR_WEIGHT, OrderModel, fitted
+from harvest.review.prior import prior_for
 from harvest.store import MissionStore, MissionView
 from harvest.store.claims import held_by_others, read_claims
 from harvest.store.features import FEATURES, LOW, SMALL_MARGIN, vector
@@ -75,13 +78,14 @@ def detection_risk(det: Detection, protected_names: frozenset[str]) -> int:
 def review_queue(store: MissionStore, taxonomy: Taxonomy, *, status: str | None = FrameStatus.PENDING,
                  cls: str | None = None, user: str | None = None, budget: int | None = None,
                  others: Iterable[MissionStore] = (), refit: str = "wait",
-                 min_reviewed: int = MIN_REVIEWED) -> LazyQueue:
+                 min_reviewed: int = MIN_REVIEWED, prior: bool = True) -> LazyQueue:
     """The frames of ``store`` to review next, in order, each with why.
 
     ``status``: pending (the learned order), reviewed, or None (all; both by the heuristic); ``cls``:
     only frames with a box of that class; ``user``: leave out frames other reviewers hold
     (harvest.store.claims); ``budget``: only the first so many; ``others``: the workspace's other
-    missions, whose reviews the order learns from too; ``refit``: see harvest.review.order.fitted."""
+    missions, whose reviews the order learns from too; ``refit``: see harvest.review.order.fitted;
+    ``prior``: below ``min_reviewed``, order by the recording model's prior (False: the heuristic)."""
     view = store.view()
     held = held_by_others(read_claims(store), user) if user is not None else set()
     protected = frozenset(taxonomy.names[i] for i in taxonomy.protected_ids)
@@ -89,8 +93,16 @@ def review_queue(store: MissionStore, taxonomy: Taxonomy, *, status: str | None 
     if status == FrameStatus.PENDING:
         views = [view, *(o.view() for o in others if o.root != store.root)]
         model, reviewed = fitted(views, refit=refit, min_reviewed=min_reviewed)
-        note = f"heuristic order ({reviewed} reviewed frames; the learned order needs {min_reviewed})"
-        items = _heuristic(view, p, note) if model is None else _learned(view, p, cls, model)
+        if model is not None:
+            items = _learned(view, p, cls, model)
+        elif not prior:
+            items = _heuristic(view, p, f"heuristic order ({reviewed} reviewed frames; the learned order needs "
+                                        f"{min_reviewed})")
+        elif (found := prior_for(view.mission)).model is not None:
+            items = _learned(view, p, cls, found.model, head=f"learned order (prior of {found.name}) · ")
+        else:
+            items = _heuristic(view, p, f"heuristic order ({found.why}; {reviewed} reviewed frames, the learned "
+                                        f"order needs {min_reviewed})")
     else:
         items = _heuristic(view, p, "")
     return items if budget is None else items.head(max(0, budget))
@@ -119,7 +131,7 @@ def _feature_of(row: dict) -> list[float]:
     return row.get("feat") or _summary_features(row)
 
 
-def _learned(view: MissionView, p: Pending, cls, model: OrderModel) -> LazyQueue:
+def _learned(view: MissionView, p: Pending, cls, model: OrderModel, head: str = "") -> LazyQueue:
     feats = features(p, cls, _feature_of)
     expected = expectations(p, cls, model.token, model.predict, len(ACTIONS), _feature_of)
     totals = expected.sum(axis=1)
@@ -131,7 +143,7 @@ def _learned(view: MissionView, p: Pending, cls, model: OrderModel) -> LazyQueue
         row = p.rows[i]
         by_action = {a: float(v) for a, v in zip(ACTIONS, expected[i], strict=True)}
         return QueueItem(row["frame_id"], int(p.risk[i]), row.get("low", 1.0), len(row.get("open", ())),
-                         _reason(float(totals[i]), by_action, feats[i], int(done[k]), int(before[k])),
+                         head + _reason(float(totals[i]), by_action, feats[i], int(done[k]), int(before[k])),
                          expected_corrections=float(totals[i]), by_action=by_action, group=row.get("group"),
                          priority=float(priority[k]), source=source_of(view, row["frame_id"]))
 
