@@ -145,7 +145,7 @@ def test_a_corrupted_or_mismatched_prior_falls_back_with_a_warning_naming_the_fi
     good = (REAL_WEIGHTS.parent / prior_file.name).read_bytes()
     prior_file.write_bytes(good[:-200] + b"x" * 200)  # damaged: its sha256 is not the card's any more
     (models / "harvest-sds.json").write_text(json.dumps(card))
-    monkeypatch.setattr(priors, "bundled", lambda kind, name="": models)
+    monkeypatch.setattr(priors, "shipped_models", lambda: models)
     with pytest.raises(priors.PriorError, match=f"{prior_file}: sha256 .* its model card names"):
         priors.load_prior(prior_file, card[priors.CARD_KEY]["sha256"])
     with caplog.at_level("WARNING", logger="harvest.review"):

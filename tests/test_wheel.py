@@ -1,7 +1,9 @@
-"""An installed wheel runs without the source tree: taxonomy, demo model and app come with it."""
+"""An installed wheel runs without the source tree: taxonomy, demo model, the review queue with the bundled
+model's prior, and app come with it."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -58,7 +60,12 @@ def test_the_bundled_model_records_from_the_wheel(installed, tmp_path):
 
     write_frames(tmp_path / "frames", 2)
     out = run(installed, "-m", "harvest.cli", "record", str(tmp_path / "frames"), "--workspace",
-              str(tmp_path / "ws"), "--quiet")
+              str(tmp_path / "ws"), "--mission", "flight", "--quiet")
     assert out.returncode == 0, out.stderr
     assert "2 frames recorded" in out.stdout
     assert (installed[1] / "cache" / "harvest" / "yolo").is_dir()  # Ultralytics settings outside the package
+    # the mission's review queue comes from the installed package too, in the bundled model's prior
+    out = run(installed, "-m", "harvest.cli", "queue", "--mission", "flight", "--workspace", str(tmp_path / "ws"), "--json")
+    assert out.returncode == 0, out.stderr
+    items = json.loads(out.stdout)
+    assert len(items) == 2 and all(i["reason"].startswith("learned order (prior of harvest-sds.pt) · ") for i in items)

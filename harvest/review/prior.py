@@ -282,6 +282,12 @@ def _card_for(sha256: str, folders: list[Path]) -> tuple[Path, dict] | None:
     return None
 
 
+def shipped_models() -> Path:
+    """The bundled models' folder, by a file in it: for an installed wheel, importlib.resources gives
+    the namespace package ``harvest._models`` itself as a MultiplexedPath, whose str is no path."""
+    return bundled("models", "README.md").parent
+
+
 @lru_cache(maxsize=64)
 def _warn_once(message: str) -> None:
     log.warning(message)
@@ -295,7 +301,7 @@ def prior_for(mission: dict, folders: list[Path] | None = None) -> Prior:
         return Prior("", None, "no model recorded this mission, so it has no prior")
     name = name or f"the model {sha[:12]}"
     if folders is None:
-        folders = [bundled("models")]
+        folders = [shipped_models()]
         model = mission.get("model") if isinstance(mission.get("model"), dict) else {}
         for run in [*(mission.get("runs") or []), {"model": model}]:
             path = (run.get("model") or {}).get("path")
