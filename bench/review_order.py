@@ -42,6 +42,20 @@ On ``make loop``'s SeaDronesSee split (harvest.model.sds_split, split seed 0: se
    seed-to-seed range of either and the run-to-run difference.
 
 Output: ``bench/results/review_order.json`` and ``.png``, a Markdown table on stdout.
+
+``--prior-only`` (issue 29; minutes, no training): the review-order prior of the bundled model
+(models/harvest-sds.order.json, ``make prior``) on the held-out part's test half, the frames neither the
+model nor its prior saw (``heldout_parts``: 28 frames at split seed 0). The half is recorded with the
+bundled model as ``harvest record`` runs it, and each frame's needed corrections come from the operator
+as above. Orders: the prior (``review_queue`` on the fresh mission: 0 reviewed frames), the heuristic
+(``review_queue(..., prior=False)``), random (three seeds) and the oracle; for each, the share of the
+corrections in the first 10 / 25 / 50 % of the frames with its 95 % bootstrap interval, and paired
+intervals (harvest.evaluate.method_study.paired_interval: the same resampled frames for both orders) of
+the prior minus the heuristic, minus random (the three seeds' mean) and minus 1.5x random. The prior's
+order is the queue's first answer: with fewer than 20 reviewed frames (the whole half is 28, so at
+least up to 50 %) the queue keeps the prior, and a reviewed frame leaves its group's queued frames'
+priorities as they were (one reviewed instead of one ahead), so the order a reviewer would walk is
+the same. Output: ``bench/results/review_order_prior.json`` and ``.png``.
 """
 
 from __future__ import annotations
@@ -298,7 +312,8 @@ def fit_at_scale(stores, rows: int = 100_000) -> dict:
 # --- the run --------------------------------------------------------------------------------------
 
 
-def plot(result: dict, path: Path) -> None:
+def plot(result: dict, path: Path,
+         title: str = "review order on real frames (SeaDronesSee, new mission recorded with model A)") -> None:
     from harvest.evaluate.plots import plt_agg, save_figure
 
     plt = plt_agg()
@@ -310,10 +325,10 @@ def plot(result: dict, path: Path) -> None:
         total = max(1, sum(n["corrections"] for n in need.values()))
         cum = np.concatenate([[0], np.cumsum([need[f]["corrections"] for f in order])]) / total
         frac = np.arange(len(order) + 1) / len(order)
-        a1.plot(frac, cum, label=name, lw=2.2 if name.startswith("learned") or name == "heuristic" else 1.2,
+        a1.plot(frac, cum, label=name, lw=2.2 if name.startswith(("learned", "prior", "heuristic")) else 1.2,
                 ls="--" if name.startswith("random") else "-")
     a1.plot(xs, xs, color="grey", lw=0.6)
-    a1.set_xlabel("share of the new mission's frames reviewed")
+    a1.set_xlabel("share of the mission's frames reviewed")
     a1.set_ylabel("share of all needed corrections found")
     a1.legend(fontsize=7)
     names = list(result["orders"])
@@ -323,7 +338,7 @@ def plot(result: dict, path: Path) -> None:
                            for n in names]).T)
     a2.set_xlabel("share of corrections found in the first 25 % (95 % bootstrap interval)")
     a2.tick_params(axis="y", labelsize=7)
-    fig.suptitle("review order on real frames (SeaDronesSee, new mission recorded with model A)")
+    fig.suptitle(title)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, path)
@@ -341,6 +356,117 @@ def table(result: dict) -> str:
     return "\n".join(lines)
 
 
+# --- the prior alone, on the held-out test half ------------------------------------------------------
+
+
+def ranks(order: list[str], frames: list[str]) -> np.ndarray:
+    """Each of ``frames``' position in ``order``."""
+    at = {fid: k for k, fid in enumerate(order)}
+    return np.array([at[f] for f in frames], dtype=np.int64)
+
+
+def resampled_share(rank: np.ndarray, corr: np.ndarray, sel: np.ndarray, fraction: float) -> float:
+    """The share of the corrections of the resampled frames ``sel`` found in their first ``fraction``,
+    the frames taken in the order's ranking (as :func:`bootstrap` does)."""
+    c = corr[sel[np.argsort(rank[sel], kind="stable")]]
+    return float(c[:round(fraction * len(c))].sum() / max(1.0, c.sum()))
+
+
+def paired_shares(orders: dict, need: dict, a_name: str, b_names: list[str], reps: int, factor: float = 1.0) -> dict:
+    """Paired 95 % intervals of a's share minus ``factor`` times the mean share of ``b_names`` at each
+    fraction (the same resampled frames for all)."""
+    from harvest.evaluate.method_study import paired_interval
+
+    frames = list(need)
+    corr = np.array([need[f]["corrections"] for f in frames], dtype=np.float64)
+    ra = ranks(orders[a_name]["order"], frames)
+    rb = [ranks(orders[b]["order"], frames) for b in b_names]
+    out = {}
+    for f in FRACTIONS:
+        def diff(sel, f=f):
+            return resampled_share(ra, corr, sel, f) - factor * float(np.mean([resampled_share(r, corr, sel, f) for r in rb]))
+        point = curve(orders[a_name]["order"], need)[f"{f:.2f}"] - factor * float(np.mean(
+            [curve(orders[b]["order"], need)[f"{f:.2f}"] for b in b_names]))
+        out[f"{f:.2f}"] = {"difference": point, "interval": list(paired_interval(diff, len(frames), reps))}
+    return out
+
+
+def prior_only(a) -> int:
+    """``--prior-only``: see the module docstring."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from order_prior import parts_of, record_part
+
+    from harvest import review
+    from harvest.classes import load_taxonomy
+    from harvest.onboard.detect import source_card
+    from harvest.review.prior import CARD_KEY
+
+    clock = Clock()
+    work = a.workdir or Path(tempfile.mkdtemp(prefix="harvest-bench-prior-"))
+    taxonomy = load_taxonomy()
+    weights = a.prior_weights
+    name = weights.name
+    try:
+        test = parts_of()["test"]
+        clock(f"recording the held-out test half ({len(test)} frames) with {name} as harvest record runs it")
+        store, truth, rec_s = record_part(test, work, "heldout-test", weights, taxonomy)
+        need = needs(store, truth)
+        clock(f"recorded in {rec_s:.0f} s; the half needs {sum(n['corrections'] for n in need.values())} corrections")
+        ids = [f.frame_id for f in store.view().frames()]
+        queue = review.review_queue(store, taxonomy)
+        prior_name = f"prior ({name})"
+        orders: dict[str, dict] = {prior_name: {"order": list(queue.frame_ids), "first_reason": queue[0].reason}}
+        if not queue[0].reason.startswith(f"learned order (prior of {name})"):
+            print(f"error: the queue did not use the prior of {name}: {queue[0].reason}", file=sys.stderr)
+            return 1
+        orders["heuristic"] = {"order": list(review.review_queue(store, taxonomy, prior=False).frame_ids)}
+        for s in RANDOM_SEEDS:
+            shuffled = list(ids)
+            np.random.default_rng(s).shuffle(shuffled)
+            orders[f"random (seed {s})"] = {"order": shuffled}
+        orders["oracle"] = {"order": sorted(need, key=lambda f: -need[f]["corrections"])}
+        for o in orders.values():
+            o["share"] = curve(o["order"], need)
+            o["interval"] = bootstrap(o["order"], need, a.reps)
+            o["operator_time"] = operator_time(o["order"], need)
+        randoms = [f"random (seed {s})" for s in RANDOM_SEEDS]
+        random_mean = {k: statistics.fmean(orders[r]["share"][k] for r in randoms) for k in orders[prior_name]["share"]}
+        paired = {"prior - heuristic": paired_shares(orders, need, prior_name, ["heuristic"], a.reps),
+                  "prior - random (mean of 3 seeds)": paired_shares(orders, need, prior_name, randoms, a.reps),
+                  "prior - 1.5x random": paired_shares(orders, need, prior_name, randoms, a.reps, 1.5),
+                  "oracle - random (mean of 3 seeds)": paired_shares(orders, need, "oracle", randoms, a.reps)}
+        p25, h = orders[prior_name]["share"]["0.25"], orders["heuristic"]
+        targets = {"prior_vs_random_at_25": p25 / max(1e-9, random_mean["0.25"]),
+                   "oracle_vs_random_at_25": orders["oracle"]["share"]["0.25"] / max(1e-9, random_mean["0.25"]),
+                   "prior_at_least_1.5x_random_at_25": p25 >= 1.5 * random_mean["0.25"],
+                   "prior_above_heuristic_interval_at_25": p25 > h["interval"]["0.25"][1],
+                   "prior_minus_heuristic_interval_above_0_at_25": paired["prior - heuristic"]["0.25"]["interval"][0] > 0}
+        entry = source_card(weights).get(CARD_KEY) or {}
+        result = {"settings": {"mode": "prior-only", "weights": name, "prior": entry.get("file"),
+                               "prior_sha256": entry.get("sha256"), "prior_fitted_on": entry.get("fitted_on"),
+                               "frames": len(need), "reps": a.reps, "cost_s": COST_S, "recording_seconds": round(rec_s, 1),
+                               "recording": store.view().mission.get("parameters")},
+                  "needs": need, "orders": orders, "random_mean_share": random_mean, "paired": paired, "targets": targets,
+                  "seconds": round(time.perf_counter() - clock.t0, 1)}
+        out = a.out if a.out != RESULTS / "review_order.json" else RESULTS / "review_order_prior.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+        plot(result, out.with_suffix(".png"), f"review order prior of {name} on the held-out test half "
+                                               f"({len(need)} SeaDronesSee frames it never saw)")
+        clock(f"wrote {out} and {out.with_suffix('.png')}")
+        print()
+        print(table(result))
+        print()
+        for what, rows in paired.items():
+            print(f"{what}: " + "; ".join(f"{k}: {v['difference']:+.3f} [{v['interval'][0]:+.3f}, {v['interval'][1]:+.3f}]"
+                                          for k, v in rows.items()))
+        print(f"random mean: {json.dumps({k: round(v, 3) for k, v in random_mean.items()})}; targets: {json.dumps(targets)}")
+    finally:
+        if a.workdir is None and not a.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--epochs", type=int, default=12, help="model A's epochs (as make loop)")
@@ -356,7 +482,13 @@ def main(argv=None) -> int:
                    help="do not train model B (learned, first seed) a second time")
     p.add_argument("--workdir", type=Path)
     p.add_argument("--keep", action="store_true")
-    p.add_argument("--out", type=Path, default=RESULTS / "review_order.json")
+    p.add_argument("--out", type=Path, default=RESULTS / "review_order.json",
+                   help="the JSON (with --prior-only: default bench/results/review_order_prior.json)")
+    p.add_argument("--prior-only", action="store_true",
+                   help="only the bundled model's review-order prior on the held-out test half, against the heuristic, "
+                        "random and the oracle (no training; minutes)")
+    p.add_argument("--prior-weights", type=Path, default=ROOT / "models" / "harvest-sds.pt",
+                   help="with --prior-only: the model whose prior is measured")
     a = p.parse_args(argv)
     a.split_seed = 0  # make loop's exports' train/val split (export_and_train)
     if any(s not in RANDOM_SEEDS for s in a.b_seeds):
@@ -364,6 +496,8 @@ def main(argv=None) -> int:
     if not SDS.is_dir() or not COCO.is_file():
         print(f"error: {SDS} or {COCO}: the shared SeaDronesSee frames are missing", file=sys.stderr)
         return 2
+    if a.prior_only:
+        return prior_only(a)
     from harvest import review
     from harvest.classes import load_taxonomy
     from harvest.onboard.options import RecordOptions
@@ -413,7 +547,7 @@ def main(argv=None) -> int:
             ids = [f.frame_id for f in view.frames()]
             np.random.default_rng(s).shuffle(ids)
             orders[f"random (seed {s})"] = {"order": ids}
-        orders["heuristic (today's)"] = {"order": [q.frame_id for q in review.review_queue(rec["new-A"], taxonomy, min_reviewed=10**9)]}
+        orders["heuristic (today's)"] = {"order": list(review.review_queue(rec["new-A"], taxonomy, prior=False).frame_ids)}
         for t in a.thresholds:
             clock(f"learned order on this mission alone, MIN_REVIEWED {t}, refitting after every frame")
             orders[f"learned, this mission only (from {t} reviewed)"] = learned_run(
