@@ -23,8 +23,8 @@ needed, on the SeaDronesSee frames it was trained and validated on, never on the
    (``models/harvest-sds.json``, ``review_order_prior``) names it, its sha256 and what it was fitted on,
    and the Markdown card gets a paragraph.
 
-Recording the 132 frames is most of the time (about 1 s a frame on 2 CPU cores); the whole run took
-about 4 minutes. ``make model-sds`` writes new weights and a new card: run ``make prior`` after it (a
+Recording the 132 frames is most of the time (138-191 s, 1-1.5 s a frame, on 2 shared CPU cores); the
+whole run took 3.1-4.0 minutes, and wrote the same file both times. ``make model-sds`` writes new weights and a new card: run ``make prior`` after it (a
 prior whose card no longer names it is not used, and the queue says so).
 """
 
