@@ -46,11 +46,18 @@ def record(realdata, tmp_path, names=VIDEO + OTHER):
     return store
 
 
-@pytest.fixture
-def video(realdata, tmp_path):
-    store = record(realdata, tmp_path)
+@pytest.fixture(scope="module")
+def recorded(realdata, tmp_path_factory):
+    """The two videos recorded and linked once; each test reviews a copy of its own."""
+    store = record(realdata, tmp_path_factory.mktemp("tracks"))
     assign_tracks(store)
-    return store
+    return store.root.parent.parent
+
+
+@pytest.fixture
+def video(recorded, tmp_path):
+    shutil.copytree(recorded, tmp_path / "ws")
+    return MissionStore.open(tmp_path / "ws" / "missions" / "video")
 
 
 def seen_track(store, track_id):
