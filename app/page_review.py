@@ -113,9 +113,10 @@ def accept_and_next(s, shown, ids: list[str], current: str) -> None:
 
 
 def undo_last(s, shown) -> None:
-    """This user's last action, wherever it was: its frame is shown."""
+    """This user's last action, wherever it was: its frame is shown (this one, when the action was on
+    it too: a track's action spans many frames)."""
     change = act(s, shown, review.undo)
-    if change is not None and change.frame_ids:
+    if change is not None and change.frame_ids and shown[0] not in change.frame_ids:
         _go(change.frame_ids[0], anywhere=True)
 
 

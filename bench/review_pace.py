@@ -16,7 +16,9 @@ answered; a page without the mark paints only what is committed, so there both a
   built, relabelled in one action), once its strip is painted; then U takes it back (timed as
   ``undo_track``). The page before tracks has no such key: only "after" has these rows;
 * **first frame**: a new page until its frame is painted (from the navigation's start; committed:
-  until the whole picture replaced the small first one).
+  until the whole picture replaced the small first one), on the running server (warm) and on a
+  ``harvest app`` started afresh for each page (``first_frame_fresh``: the server's first page, in a
+  browser context of its own, its HTTP cache empty: a new user on a server just started).
 
 The next key waits for the commit. "Before" is commit ea9be4f (the page before this change, keys
 and fragment already), run from a git worktree in the same run on a copy of the same mission; the
@@ -313,17 +315,34 @@ def _review_run(browser, url: str, store: MissionStore, actions: int, opens: int
 
 def _strip_ready(page, timeout_s: float = 30.0) -> bool:
     """Whether the selected box's track strip is painted whole (a track key acts only then); False on
-    a page without strips (the commit before tracks)."""
+    a page without strips (the commit before tracks). The editor lives in a shadow root: Playwright's
+    locator looks inside it."""
+    strip = page.locator('[data-testid="hv-strip"]')
+    if strip.count() == 0:
+        return False
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        ready = page.evaluate("() => { const s = document.querySelector('[data-testid=\"hv-strip\"]');"
-                              " return s ? s.dataset.ready || '' : null; }")
-        if ready is None:
-            return False
-        if ready == "1":
+        if strip.last.get_attribute("data-ready") == "1":
             return True
         page.wait_for_timeout(100)
     return False
+
+
+def fresh_runs(browser, tree: Path, ws: Path, opens: int) -> dict:
+    """The first frame of the first page a freshly started ``harvest app`` serves, ``opens`` times."""
+    first, whole = [], []
+    for _ in range(opens):
+        proc, url = start([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws)], tree)
+        context = browser.new_context(viewport={"width": 1500, "height": 1000})
+        try:
+            page, (t1, t2), _ = new_page(context, url, "/review?mission=pace")
+            first.append(t1)
+            whole.append(t2)
+            page.close()
+        finally:
+            context.close()
+            stop_group(proc, 10)
+    return {"painted": stats(first), "committed": stats(whole)}
 
 
 def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
@@ -397,6 +416,9 @@ def main(argv=None) -> int:
                                                    args.actions, args.opens)
                     finally:
                         stop_group(proc, 10)
+                    fresh = fresh_runs(browser, tree, ws, max(3, args.opens // 2))
+                    for how in ("painted", "committed"):
+                        results[name][how]["first_frame_fresh"] = fresh[how]
                     print(f"{name}: {json.dumps(results[name])}", flush=True)
                 browser.close()
         finally:
@@ -419,7 +441,9 @@ def table(results: dict) -> str:
     for key, name, target in (("accept_next", "accept and next", "< 150 / < 400"), ("relabel", "relabel", "< 150 / < 400"),
                               ("undo", "undo", "-"), ("relabel_track", "relabel a whole track", "< 150 / < 400"),
                               ("undo_track", "undo the track's relabel", "-"),
-                              ("first_frame", "first frame (committed: the whole picture)", "< 1,500")):
+                              ("first_frame", "first frame, warm server (committed: the whole picture)", "< 1,500"),
+                              ("first_frame_fresh", "first frame, server just started, empty browser cache",
+                               "< 1,500")):
         b, a = results["before"], results["after"]
         if key not in a["painted"]:
             continue
