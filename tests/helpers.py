@@ -98,3 +98,23 @@ class LabelDetector:
             scores = np.array([max(0.12, 0.9 - 0.13 * k) for k in range(len(rows))])
             out.append(RawDetections(boxes, scores, np.array([SDS_TO_HARVEST[int(c)] for c, *_ in rows])))
         return out
+
+
+def record_real(realdata: Path, root: Path, stems, mission: str = "sea"):
+    """Shared SeaDronesSee frames (by stem) copied into ``root/frames`` and recorded into the mission
+    ``root/ws/missions/<mission>`` by a LabelDetector (their ground truth as the model's boxes)."""
+    import shutil
+
+    from harvest.classes import load_taxonomy
+    from harvest.onboard.recorder import Recorder, iter_source
+    from harvest.store import MissionStore
+
+    sds = realdata / "seadronessee" / "val"
+    frames = root / "frames"
+    frames.mkdir(parents=True)
+    for stem in stems:
+        shutil.copy(sds / "images" / f"{stem}.jpg", frames / f"{stem}.jpg")
+    store = MissionStore.create(root / "ws" / "missions" / mission)
+    labels = [sds / "labels" / f"{s}.txt" for s in sorted(stems)]
+    Recorder(store, LabelDetector(labels), load_taxonomy()).run(iter_source(str(frames)))
+    return store

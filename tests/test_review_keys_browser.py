@@ -10,7 +10,6 @@ go to docs/img/ (review_keys.png) and tests/artifacts/.
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -18,9 +17,8 @@ from pathlib import Path
 import pytest
 
 from harvest.classes import load_taxonomy
-from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
-from tests.helpers import LabelDetector
+from tests.helpers import record_real
 from tests.test_app_browser import CHROMIUM, serve, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,15 +47,7 @@ def another_process(store: MissionStore) -> dict:
 def real_mission(realdata, tmp_path):
     if not CHROMIUM.exists():
         pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
-    sds = realdata / "seadronessee" / "val"
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    for stem in FRAMES:
-        shutil.copy(sds / "images" / f"{stem}.jpg", frames / f"{stem}.jpg")
-    store = MissionStore.create(tmp_path / "ws" / "missions" / "sea")
-    Recorder(store, LabelDetector([sds / "labels" / f"{s}.txt" for s in sorted(FRAMES)]), TAX).run(
-        iter_source(str(frames)))
-    return tmp_path / "ws", store
+    return tmp_path / "ws", record_real(realdata, tmp_path, FRAMES)
 
 
 def open_review(playwright, url: str):

@@ -9,21 +9,17 @@ Enter does. The strip's screenshot goes to docs/img/track_strip.png.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
 
-from harvest.classes import load_taxonomy
-from harvest.onboard.recorder import Recorder, iter_source
 from harvest.review.tracks import assign_tracks, track_of
 from harvest.store import MissionStore
-from tests.helpers import LabelDetector
+from tests.helpers import record_real
 from tests.test_app_browser import CHROMIUM, serve, wait_for
 from tests.test_review_keys_browser import ARGS, another_process
 
 ROOT = Path(__file__).resolve().parent.parent
-TAX = load_taxonomy()
 VIDEO = [str(n) for n in range(13925, 13935)]
 
 
@@ -31,13 +27,7 @@ VIDEO = [str(n) for n in range(13925, 13935)]
 def video_mission(realdata, tmp_path):
     if not CHROMIUM.exists():
         pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
-    sds = realdata / "seadronessee" / "val"
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    for stem in VIDEO:
-        shutil.copy(sds / "images" / f"{stem}.jpg", frames / f"{stem}.jpg")
-    store = MissionStore.create(tmp_path / "ws" / "missions" / "sea")
-    Recorder(store, LabelDetector([sds / "labels" / f"{s}.txt" for s in VIDEO]), TAX).run(iter_source(str(frames)))
+    store = record_real(realdata, tmp_path, VIDEO)
     assign_tracks(store)
     return tmp_path / "ws", store
 

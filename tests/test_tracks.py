@@ -21,11 +21,10 @@ from harvest import review
 from harvest.accounts import LOCAL, User
 from harvest.classes import load_taxonomy
 from harvest.dataset.export import label_boxes
-from harvest.onboard.recorder import Recorder, iter_source
 from harvest.review.tracks import TrackerSettings, assign_tracks, mission_tracks, track_detections, track_of
 from harvest.store import MissionStore
 from harvest.types import Kind, Status
-from tests.helpers import LabelDetector
+from tests.helpers import record_real
 
 TAX = load_taxonomy()
 VIDEO = [f"{n}.jpg" for n in range(13925, 13935)]  # NorthSea_Sat_Z30_DJI003, consecutive
@@ -35,15 +34,7 @@ REVIEWER = User("rex", "reviewer")
 
 
 def record(realdata, tmp_path, names=VIDEO + OTHER):
-    src = realdata / "seadronessee" / "val"
-    folder = tmp_path / "in"
-    folder.mkdir()
-    for name in names:
-        shutil.copy(src / "images" / name, folder / name)
-    labels = [src / "labels" / (p.rsplit(".", 1)[0] + ".txt") for p in sorted(names)]
-    store = MissionStore.create(tmp_path / "ws" / "missions" / "video")
-    Recorder(store, LabelDetector(labels), TAX).run(iter_source(str(folder)))
-    return store
+    return record_real(realdata, tmp_path, [n.rsplit(".", 1)[0] for n in names], mission="video")
 
 
 @pytest.fixture(scope="module")
