@@ -48,6 +48,7 @@ def cmd_merge(args) -> int:
 def cmd_ingest(args) -> int:
     from tqdm import tqdm
 
+    from harvest.catalog import skip_lines
     from harvest.classes import parse_class_map
     from harvest.dataset.ingest import IngestError, ingest, is_mission_folder
     from harvest.store import StoreError
@@ -65,7 +66,6 @@ def cmd_ingest(args) -> int:
             summary = ingest(
                 path, root, taxonomy, label_format=args.format, class_map=parse_class_map(args.class_map),
                 names=names, progress=bar, track=track, offset=args.offset,
-                report=lambda item, reason: tqdm.write(f"skip: {item}: {reason}", file=sys.stderr),
             )
         if summary.frames and (track is not None or summary.positioned or args.hfov is not None):
             from harvest.store import MissionStore
@@ -77,6 +77,8 @@ def cmd_ingest(args) -> int:
     for note in summary.notes:
         print(f"note: {note}")
     print(f"mission {name}: {summary.line()}")
+    for line in skip_lines(summary.skipped, where=f"harvest missions --json{ws_hint(args)}"):
+        print(f"  {line}")
     print(f"next: harvest missions{ws_hint(args)}")
     if args.strict and summary.skipped:
         return EXIT_BAD_INPUT
@@ -170,7 +172,13 @@ def cmd_model_export(args) -> int:
 def cmd_evaluate(args) -> int:
     from tqdm import tqdm
 
-    from harvest.evaluate.report import MISSION_CONF, EvaluateError, EvaluateOptions, evaluate_models
+    from harvest.evaluate.report import (
+        MISSION_CONF,
+        EvaluateError,
+        EvaluateOptions,
+        evaluate_models,
+        settings_lines,
+    )
     from harvest.onboard.detect import DetectorError
     from harvest.onboard.tiles import TileError
     from harvest.store import MissionStore, StoreError
@@ -181,16 +189,19 @@ def cmd_evaluate(args) -> int:
     out = Path(args.out) if args.out else ws / "evaluations" / args.mission
     try:
         store = MissionStore.open(mission_dir(ws, args.mission))
-        options = EvaluateOptions(imgsz=args.imgsz, device=args.device, tile=args.tile, tile_overlap=args.tile_overlap,
+        options = EvaluateOptions(imgsz=args.imgsz or EvaluateOptions().imgsz, imgsz_given=args.imgsz is not None,
+                                  device=args.device, tile=args.tile, tile_overlap=args.tile_overlap,
                                   full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,
                                   merge_box=args.merge_box, tile_batch=args.tile_batch)
-        detectors = options.detectors(args.model)
-        total = len(store.view().frames("reviewed")) * len(detectors)
+        runs = options.runs(args.model)  # each model as harvest record runs it: its card's settings unless given
+        total = len(store.view().frames("reviewed")) * len(runs)
         with tqdm(total=total, unit="frame", desc="evaluate", disable=args.quiet, dynamic_ncols=True) as bar:
-            report = evaluate_models(store, detectors, taxonomy, out, progress=bar.update, options=options)
+            report = evaluate_models(store, runs, taxonomy, out, progress=bar.update, options=options)
     except (EvaluateError, DetectorError, StoreError, TileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    for line in settings_lines(report):
+        print(f"settings: {line}")
     for name, m in report["models"].items():
         print(f"{name}: mAP50 {m['map50']:.3f}, mAP50-95 {m['map50_95']:.3f}, P {m['precision']:.3f}, "
               f"R {m['recall']:.3f}; best merge threshold at conf {MISSION_CONF}: {m['best_threshold'][str(MISSION_CONF)]}")
