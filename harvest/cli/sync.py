@@ -24,7 +24,7 @@ def add_sync_parser(sub, workspace_option, positive) -> None:
         "detections and review events, and the originals of its frames (copied to the catalogue's file store, "
         "checked by sha256). The first sync into an empty database creates harvest's tables; the first one also "
         "needs --files DIR, which the catalogue then remembers. Running it again sends only what is new (an "
-        "unchanged mission: nothing, in one query), and a run that was killed goes on where it stopped. A review "
+        "unchanged mission: nothing, in a few queries), and a run that was killed goes on where it stopped. A review "
         "made here that conflicts with one the catalogue took from another station is reported with both names; "
         "the catalogue keeps its own, and this one is kept beside it. Exit 0 when done (conflicts included), 2 "
         "when something could not be sent or the catalogue refused.",

@@ -8,7 +8,7 @@ harvest.store.pg.rules; this module reads, batches and writes.
 Why it is cheap to run again: the catalogue remembers, per folder it synced from (a *source*: this
 host and the folder's path), the commit of the mission log it took last and the file of every block
 and journal block it took. Block files are never changed once written (harvest.store.segments), so
-an unchanged mission costs one query (same log, same commit: nothing to do), and a changed one reads
+an unchanged mission costs a few queries (same log, same commit: nothing to do), and a changed one reads
 only the blocks whose file is new; in those, records equal to the catalogue's are not written.
 
 Why a kill loses nothing: each batch (``batch`` frames of one block, or one journal block of events)
