@@ -111,16 +111,26 @@ def _tracker(settings: TrackerSettings):
 
 
 def link(frames: Sequence[Sequence[Detection]], settings: TrackerSettings = DEFAULT_TRACKER) -> list[list[int | None]]:
-    """The tracker's id of each box of each frame of one sequence, in order (None: no track took it)."""
+    """The tracker's id of each box of each frame of one sequence, in order (None: no track took it).
+
+    A track begun after the first frame is unconfirmed until its second box: the trackers leave it out
+    of that frame's output, so the box that began it is given its track once the track is confirmed."""
     tracker = _tracker(settings)
     out: list[list[int | None]] = []
-    for dets in frames:
+    begun: dict[int, tuple[int, int]] = {}  # an unconfirmed track's id -> (frame, box) that began it
+    for pos, dets in enumerate(frames):
         ids: list[int | None] = [None] * len(dets)
         rows = tracker.update(_Boxes.of(dets), None)
         for row in rows if len(dets) else ():
-            idx = int(row[-1])
+            idx, tid = int(row[-1]), int(row[4])
             if 0 <= idx < len(dets) and ids[idx] is None:
-                ids[idx] = int(row[4])
+                ids[idx] = tid
+            first = begun.pop(tid, None)
+            if first is not None and out[first[0]][first[1]] is None:
+                out[first[0]][first[1]] = tid
+        for track in tracker.tracked_stracks:
+            if not track.is_activated and track.start_frame == tracker.frame_id and 0 <= track.idx < len(dets):
+                begun[track.track_id] = (pos, int(track.idx))
         out.append(ids)
     return out
 
