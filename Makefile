@@ -18,7 +18,7 @@ export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 
-.PHONY: venv demo test bench lint model model-sds browser app clean help loop bench-order
+.PHONY: venv demo test bench lint model model-sds browser app clean help loop bench-order bench-tracks
 
 help:
 	@echo "make demo   create .venv, install what the demo and the app need, run the merge demo on a generated scene"
@@ -29,6 +29,7 @@ help:
 	@echo "make model  rebuild the bundled demo model (models/harvest-demo.pt, ~15 min on CPU)"
 	@echo "make model-sds  build models/harvest-sds.pt from the shared SeaDronesSee (two recipes, 32 min measured on 2 CPU cores)"
 	@echo "make bench-order  the learned review order vs recorded, random, heuristic and oracle orders on real frames, and the model B each buys (ORDER_ARGS=...)"
+	@echo "make bench-tracks  review by track (tracks, track actions, carried boxes) vs frame by frame on real video, and the trackers' settings (TRACKS_ARGS=...)"
 	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (25 min measured alone on 2 CPU cores; LOOP_ARGS=...)"
 
 # $(call disk_warning,GB,what): a warning when this disk has less free than that
@@ -112,3 +113,10 @@ loop: venv
 # random order; trains model A once and B six times (46 min measured on 2 cores); never part of `make test`.
 bench-order: venv
 	$(BIN)/python bench/review_order.py $(ORDER_ARGS)
+
+# Review by track against review frame by frame on real video (bench/track_review.py): three recordings of
+# the shared SeaDronesSee North Sea video (the bundled model, and make loop's model A, trained once and
+# cached with the recordings under the temp folder), the trackers' settings chosen on the held-out part's
+# val half and reported on its test half; at most 30 min on 2 CPU cores; never part of `make test`.
+bench-tracks: venv
+	$(BIN)/python bench/track_review.py $(TRACKS_ARGS)
