@@ -46,12 +46,19 @@ class TrackerSettings:
     match; ``new`` (new_track_thresh): a box that starts a track; ``match`` (match_thresh): the largest
     association cost (1 - IoU, fused with the score) a match may have; ``buffer`` (track_buffer): frames
     a lost track waits to be found again; ``fuse_score``: the similarity is IoU times the score (the
-    trackers' default), which at scores of 0.1-0.3 leaves no match under any threshold, so off."""
+    trackers' default), which at scores of 0.1-0.3 leaves no match under any threshold, so off.
+
+    The defaults are ``make bench-tracks``' choice on the held-out part's val half (by the simulated
+    operator's seconds, ByteTrack / BoT-SORT / OC-SORT over high, new, match and buffer): ``new`` 0.25,
+    so a box under 0.25 never starts a track (a strip nobody needs to look at), saved 3 s of 354 on
+    val and 3 of 730 on the test half; match and buffer changed nothing there (the drone's sway moves
+    the objects further than their size between frames, so most tracks break whatever the threshold:
+    README "Review by track, measured")."""
 
     kind: str = "bytetrack"
     high: float = 0.1
     low: float = 0.05
-    new: float = 0.1
+    new: float = 0.25
     match: float = 0.8
     buffer: int = 30
     fuse_score: bool = False
