@@ -359,6 +359,7 @@ class Operator:
 
         self.store, self.truth, self.taxonomy = store, truth, taxonomy
         self.counts: Counter = Counter()
+        self.carried: Counter = Counter()  # drawn boxes carried, proposals made, proposals confirmed
         self.seen: dict[str, set] = {}
 
     def gt(self, fid: str) -> tuple[np.ndarray, np.ndarray]:
@@ -435,6 +436,7 @@ def carry_drawn(op: Operator, drawn, decoded) -> int:
     from harvest.geometry import iou_matrix
 
     proposals = review.carry(op.store, drawn.frame_id, drawn.box, decoded=decoded)
+    op.carried.update(drawn=1, proposals=len(proposals))
     if not proposals:
         return 0
     op.counts["strip"] += 1
@@ -460,6 +462,7 @@ def carry_drawn(op: Operator, drawn, decoded) -> int:
     seen = op.show([drawn.frame_id, *(p.frame_id for p in keep)], [origin])
     change = op.act(review.confirm_proposals, keep, int(drawn.class_id), op.taxonomy, drawn=drawn.det_id,
                     seen=seen, kind="confirm_proposals")
+    op.carried.update(confirmed=len(keep))
     for d in change.put:  # each confirmed box was on the strip, as the proposal it was made from
         if d.det_id != drawn.det_id:
             op.seen.setdefault(d.det_id, set()).add(box_key(d))
@@ -633,6 +636,25 @@ def truth_objects(view, truth: dict) -> tuple[dict[str, np.ndarray], dict[str, n
     return chain_of, motion
 
 
+def object_motion(view, truth: dict, chain_of: dict) -> dict:
+    """How far the true objects move between consecutive frames (their centres, in px), beside their size:
+    an IoU tracker with no motion compensation links a box only while it moves less than its size."""
+    steps, sizes = [], []
+    for seq in frame_order(view):
+        for prev, fid in zip(seq, seq[1:], strict=False):
+            (pb, _), (cb, _) = truth.get(prev, (np.zeros((0, 4)), None)), truth.get(fid, (np.zeros((0, 4)), None))
+            for j, c in enumerate(chain_of.get(fid, [])):
+                i = np.flatnonzero(chain_of.get(prev, np.zeros(0)) == c)
+                if len(i):
+                    steps.append(float(np.linalg.norm(centres(cb[j:j + 1]) - centres(pb[i[0]:i[0] + 1]))))
+                    sizes.append(float((cb[j, 2:] - cb[j, :2]).max()))
+    if not steps:
+        return {}
+    steps_a, sizes_a = np.asarray(steps), np.asarray(sizes)
+    return {"step_px_median": float(np.median(steps_a)), "step_px_max": float(steps_a.max()),
+            "size_px_median": float(np.median(sizes_a)), "steps_over_size": float(np.mean(steps_a > sizes_a))}
+
+
 def oracle(view, truth: dict, chain_of: dict, motion: dict, costs: dict) -> dict:
     """The truth's own chains of repeated mistakes fixed once, on the frames as recorded: each frame is
     accepted and its moves made (a box's place differs frame to frame); a true object relabelled in
@@ -721,7 +743,7 @@ def run_way(way: str, recorded_root: Path, work: Path, truth: dict, taxonomy, co
     for seq in frame_order(store.view()):
         for fid in seq:
             review_frame(op, fid, carry=way == "track", decoded=decoded)
-    out = {"counts": dict(op.counts), "actions": op.actions(), "seconds": op.seconds(costs),
+    out = {"counts": dict(op.counts), "actions": op.actions(), "seconds": op.seconds(costs), "carried": dict(op.carried),
            **label_figures(store.view(), truth, op), "wall_s": round(time.perf_counter() - t0, 2)}
     if quality is not None:
         out["tracker"] = quality
@@ -800,6 +822,8 @@ GRID = {"kind": ("bytetrack", "botsort", "ocsort"), "high": (0.1, 0.2), "new": (
         "buffer": (5, 30)}
 """The trackers' settings tried on the val half (low stays 0.05, under every recorded score; fuse_score
 stays off, harvest's default: at scores of 0.1-0.3 IoU times the score matches nothing)."""
+BEFORE = {"new": 0.1}
+"""harvest.review.tracks.DEFAULT_TRACKER before this bench chose its ``new`` (reported beside the choice)."""
 MOTION_GRID = {"kind": ("botsort",), "high": (0.1,), "new": (0.1, 0.25), "match": (0.7, 0.8, 0.9), "buffer": (5, 30)}
 """The bench-only experiment's settings (BoT-SORT, whose Kalman state the GMC hook warps as it should)."""
 
@@ -861,6 +885,7 @@ SEQUENCES = {
 
 def main(argv=None) -> int:
     import argparse
+    from dataclasses import replace
 
     from loop_operator import truth_of
 
@@ -914,15 +939,19 @@ def main(argv=None) -> int:
         def baselines(root):
             view = MissionStore.open(root).view()
             chain_of, motion = truth_objects(view, truth)
-            return {"frame": run("frame", root), "oracle": oracle(view, truth, chain_of, motion, costs)}
+            return {"frame": run("frame", root), "oracle": oracle(view, truth, chain_of, motion, costs),
+                    "objects": object_motion(view, truth, chain_of)}
 
         # 1. the tracker's settings, chosen on the val half (both models' recordings of it)
         grid = ({k: v[:1] for k, v in GRID.items()} | {"kind": GRID["kind"]}) if a.quick else GRID
         motion_grid = {k: v[:1] for k, v in MOTION_GRID.items()} if a.quick else MOTION_GRID
         candidates = configs(grid, False)
         default = {"settings": DEFAULT_TRACKER, "motion": False, "name": name_of(DEFAULT_TRACKER)}
-        if default["name"] not in {c["name"] for c in candidates}:
-            candidates.append(default)
+        before_s = replace(DEFAULT_TRACKER, **BEFORE)
+        before = {"settings": before_s, "motion": False, "name": name_of(before_s)}
+        for cfg in (default, before):
+            if cfg["name"] not in {c["name"] for c in candidates}:
+                candidates.append(cfg)
         candidates += configs(motion_grid, True)
         val_base = {m: baselines(halves[f"val {m}"]) for m in ("bundled", "A")}
         clock(f"val half: frame by frame {sum(b['frame']['seconds'] for b in val_base.values()):.0f} s, oracle "
@@ -951,7 +980,7 @@ def main(argv=None) -> int:
               f"({val_score(best_motion)[0]:.0f} s)")
 
         # 2. reported on the test half
-        reported = {c["name"]: c for c in [chosen, default, *best_kind.values(), best_motion]}
+        reported = {c["name"]: c for c in [chosen, default, before, *best_kind.values(), best_motion]}
         test_base = {m: baselines(halves[f"test {m}"]) for m in ("bundled", "A")}
         test = {name: {m: run("track", halves[f"test {m}"], cfg) for m in ("bundled", "A")}
                 for name, cfg in reported.items()}
@@ -962,6 +991,8 @@ def main(argv=None) -> int:
         ways = {"by track": chosen, "by track, camera motion from the boxes (bench only)": best_motion}
         if chosen["name"] != default["name"]:
             ways["by track, harvest's default tracker"] = default
+        if before["name"] not in (chosen["name"], default["name"]):
+            ways["by track, the default before this bench (new 0.1)"] = before
         sequences_out = {}
         for key, root in roots.items():
             base = baselines(root)
@@ -974,8 +1005,12 @@ def main(argv=None) -> int:
                 r["saving_share_of_oracle"] = saving_share(f_s, r["seconds"], o_s)
                 r["vs_frame_by_frame"] = r["seconds"] / max(1e-9, f_s)
             sequences_out[key] = {"label": SEQUENCES[key], "frames": MissionStore.open(root).view().counts()
-                                  .get("frames"), "groups": groups[key], "ways": out}
-            clock(f"{SEQUENCES[key]}: " + "; ".join(f"{w} {r['seconds']:.0f} s" for w, r in out.items()))
+                                  .get("frames"), "groups": groups[key], "true_objects": base["objects"], "ways": out}
+            m = base["objects"]
+            clock(f"{SEQUENCES[key]}: " + "; ".join(f"{w} {r['seconds']:.0f} s" for w, r in out.items())
+                  + (f" (true objects move {m['step_px_median']:.0f} px a frame, median; max {m['step_px_max']:.0f}; "
+                     f"size {m['size_px_median']:.0f} px; {m['steps_over_size']:.0%} of steps over the object's size)"
+                     if m else ""))
         result = {
             "settings": {"cost_s": costs, "track_cost_s": TRACK_COST_S, "min_strip": MIN_STRIP, "iou": IOU,
                          "track_iou": TRACK_IOU, "grid": GRID, "motion_grid": MOTION_GRID, "quick": a.quick,
@@ -983,7 +1018,7 @@ def main(argv=None) -> int:
                                      "imgsz": IMGSZ, "seed": TRAIN_SEED, "train_minutes_this_run": round(train_min, 2)},
                          "bundled": {"weights": str(REAL_WEIGHTS), "sha256": sha256(REAL_WEIGHTS)},
                          "frames": {k: seq[k] for k in ("held", "held+new", "whole", "val", "test", "trained_on")}},
-            "chosen": {"name": chosen["name"], "settings": vars_of(chosen["settings"]),
+            "chosen": {"name": chosen["name"], "settings": vars_of(chosen["settings"]), "before": before["name"],
                        "differs_from_default": chosen["name"] != default["name"]},
             "val": {"baselines": val_base, "tracks": val},
             "test": {"baselines": test_base, "tracks": test},
@@ -1058,7 +1093,8 @@ def table(result: dict) -> str:
                      f"{sum(b[key]['seconds'] for b in tb.values()):.0f} | - | - |")
     for name, r in result["test"]["tracks"].items():
         v = result["val"]["tracks"][name]
-        mark = " (chosen)" if name == result["chosen"]["name"] else ""
+        mark = (" (chosen)" if name == result["chosen"]["name"] else
+                " (harvest's default before this bench)" if name == result["chosen"].get("before") else "")
         lines.append(f"| {name}{mark} | {sum(x['seconds'] for x in v.values()):.0f} | "
                      f"{sum(x['seconds'] for x in r.values()):.0f} | "
                      f"{r['bundled']['tracker']['broken_into_mean']:.1f} / {r['A']['tracker']['broken_into_mean']:.1f} | "
