@@ -68,7 +68,7 @@ class TrackerSettings:
     kind: str = "botsort"
     high: float = 0.1
     low: float = 0.05
-    new: float = 0.1
+    new: float = 0.25
     match: float = 0.8
     buffer: int = 30
     fuse_score: bool = False
@@ -178,19 +178,29 @@ def link(frames: Sequence[Sequence[Detection]], settings: TrackerSettings = DEFA
          pixels: Sequence[Callable[[], tuple[np.ndarray, int] | None]] | None = None) -> list[list[int | None]]:
     """The tracker's id of each box of each frame of one sequence, in order (None: no track took it).
     ``pixels``: per frame, a call that gives its picture reduced and the factor it was reduced by
-    (BoT-SORT's camera motion; None, or a call that gives None: boxes alone)."""
+    (BoT-SORT's camera motion; None, or a call that gives None: boxes alone).
+
+    A track begun after the first frame is unconfirmed until its second box: the trackers leave it out
+    of that frame's output, so the box that began it is given its track once the track is confirmed."""
     tracker = _tracker(settings)
     out: list[list[int | None]] = []
-    for k, dets in enumerate(frames):
+    begun: dict[int, tuple[int, int]] = {}  # an unconfirmed track's id -> (frame, box) that began it
+    for pos, dets in enumerate(frames):
         ids: list[int | None] = [None] * len(dets)
         image = None
-        if pixels is not None and settings.reads_frames and (got := pixels[k]()) is not None:
+        if pixels is not None and settings.reads_frames and (got := pixels[pos]()) is not None:
             image, tracker.gmc.factor = got
         rows = tracker.update(_Boxes.of(dets), image)
         for row in rows if len(dets) else ():
-            idx = int(row[-1])
+            idx, tid = int(row[-1]), int(row[4])
             if 0 <= idx < len(dets) and ids[idx] is None:
-                ids[idx] = int(row[4])
+                ids[idx] = tid
+            first = begun.pop(tid, None)
+            if first is not None and out[first[0]][first[1]] is None:
+                out[first[0]][first[1]] = tid
+        for track in tracker.tracked_stracks:
+            if not track.is_activated and track.start_frame == tracker.frame_id and 0 <= track.idx < len(dets):
+                begun[track.track_id] = (pos, int(track.idx))
         out.append(ids)
     return out
 
