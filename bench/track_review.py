@@ -777,18 +777,19 @@ class BoxMotion:
         self.prev = None
 
 
-def link_with_motion(frames, settings):
-    """harvest.review.tracks.link with BoxMotion as BoT-SORT's camera motion compensation."""
-    from harvest.review import tracks
+def link_with_motion(frames, settings, pixels=None):
+    """harvest.review.tracker.link with BoxMotion as BoT-SORT's camera motion compensation (the frames'
+    pixels, ``pixels``, are not read)."""
+    from harvest.review import tracker as adapter
 
-    tracker = tracks._tracker(settings)
+    tracker = adapter._tracker(settings)
     tracker.gmc = BoxMotion()
     out: list[list[int | None]] = []
     begun: dict[int, tuple[int, int]] = {}
     marker = np.zeros((1, 1, 3), np.uint8)  # the hook runs only with an image; it reads none
     for pos, dets in enumerate(frames):
         ids: list[int | None] = [None] * len(dets)
-        rows = tracker.update(tracks._Boxes.of(dets), marker)
+        rows = tracker.update(adapter._Boxes.of(dets), marker)
         for row in rows if len(dets) else ():
             idx, tid = int(row[-1]), int(row[4])
             if 0 <= idx < len(dets) and ids[idx] is None:

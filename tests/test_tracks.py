@@ -21,7 +21,8 @@ from harvest import review
 from harvest.accounts import LOCAL, User
 from harvest.classes import load_taxonomy
 from harvest.dataset.export import label_boxes
-from harvest.review.tracks import TrackerSettings, assign_tracks, mission_tracks, track_detections, track_of
+from harvest.review.tracker import TrackerSettings
+from harvest.review.tracks import assign_tracks, mission_tracks, track_detections, track_of
 from harvest.store import MissionStore
 from harvest.types import Kind, Status
 from tests.helpers import record_real

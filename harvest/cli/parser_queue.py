@@ -5,7 +5,7 @@ calls :func:`add_queue_parser` and :func:`add_tracks_parser`."""
 from __future__ import annotations
 
 from harvest.review.order import MIN_REVIEWED
-from harvest.review.tracks import DEFAULT_TRACKER, TRACKERS
+from harvest.review.tracker import DEFAULT_TRACKER, TRACKERS
 
 
 def add_queue_parser(sub, workspace_option, positive) -> None:

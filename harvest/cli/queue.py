@@ -53,7 +53,8 @@ def cmd_queue(args) -> int:
 
 
 def cmd_tracks(args) -> int:
-    from harvest.review.tracks import TrackerSettings, assign_tracks, mission_tracks
+    from harvest.review.tracker import TrackerSettings
+    from harvest.review.tracks import assign_tracks, mission_tracks
     from harvest.store import StoreError
 
     try:

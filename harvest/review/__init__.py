@@ -4,8 +4,8 @@ One package, the way onboard/ and dataset/ are: every page, the notebook and the
 
 * ``actions``: the box and frame actions (relabel, move, draw, delete, split a merge, accept, undo),
   pure functions of a mission's state that return a :class:`Change`;
-* ``tracks`` and ``track_actions``: a mission's merged boxes linked across the frames of a video into
-  tracks, and the actions on a whole track (confirm, relabel, reject, split);
+* ``tracks`` (with ``tracker``, Ultralytics' trackers behind one call) and ``track_actions``: a
+  mission's merged boxes linked across the frames of a video into tracks, and the actions on a whole track (confirm, relabel, reject, split);
 * ``proposals``: a box a person drew, carried to the neighbouring frames as proposals to confirm;
 * ``apply``: :func:`apply` runs any of them as a user, with the team's rules (role, attribution,
   stale edits, per-user undo);
@@ -36,14 +36,8 @@ from harvest.review.apply import apply
 from harvest.review.proposals import Proposal, between, carry, confirm_proposals
 from harvest.review.queue import LOW_SCORE, RISK_LABELS, QueueItem, detection_risk, frame_risk, review_queue
 from harvest.review.track_actions import confirm_track, delete_track, relabel_track, split_track
-from harvest.review.tracks import (
-    DEFAULT_TRACKER,
-    Track,
-    TrackerSettings,
-    assign_tracks,
-    mission_tracks,
-    track_of,
-)
+from harvest.review.tracker import DEFAULT_TRACKER, TrackerSettings
+from harvest.review.tracks import Track, assign_tracks, mission_tracks, track_of
 from harvest.store import StoreError
 
 __all__ = [

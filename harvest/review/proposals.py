@@ -31,7 +31,8 @@ from harvest.geometry import iou_matrix
 from harvest.media import MediaError, inside, open_upright
 from harvest.review.actions import Change, ReviewError, _changed, _class, _clip_box
 from harvest.review.track_actions import next_track_id
-from harvest.review.tracks import _reduced, _ScaledMotion, frames_of_group, tracked_boxes
+from harvest.review.tracker import CameraMotion, reduced_frame
+from harvest.review.tracks import frames_of_group, tracked_boxes
 from harvest.store import MissionStore, MissionView
 from harvest.types import Detection, Frame, Kind, Status
 
@@ -65,7 +66,7 @@ def _grey(store: MissionStore, frame: Frame, decoded: Callable[[Path], object]) 
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
 
 
-def _shift(motion: Callable[[], tuple[np.ndarray, float] | None], camera: _ScaledMotion) -> tuple[float, float]:
+def _shift(motion: Callable[[], tuple[np.ndarray, float] | None], camera: CameraMotion) -> tuple[float, float]:
     got = motion()
     if got is None:
         return 0.0, 0.0
@@ -118,13 +119,13 @@ def carry(store: MissionStore, frame_id: str, box, *, max_frames: int = MAX_FRAM
     out: list[Proposal] = []
     for step in (1, -1):
         last = tuple(float(v) for v in box)
-        camera = _ScaledMotion("phase")
-        _shift(_reduced(store, frame), camera)
+        camera = CameraMotion("phase")
+        _shift(reduced_frame(store, frame), camera)
         for k in range(1, max_frames + 1):
             i = at + step * k
             if not 0 <= i < len(frames):
                 break
-            dx, dy = _shift(_reduced(store, frames[i]), camera)
+            dx, dy = _shift(reduced_frame(store, frames[i]), camera)
             grey = _grey(store, frames[i], decoded)
             moved = (last[0] + dx, last[1] + dy, last[2] + dx, last[3] + dy)
             found = None if grey is None else _follow(grey, template, moved)
