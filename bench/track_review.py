@@ -825,8 +825,8 @@ GRID = {"kind": ("bytetrack", "botsort", "ocsort"), "high": (0.1, 0.2), "new": (
         "buffer": (5, 30)}
 """The trackers' settings tried on the val half (low stays 0.05, under every recorded score; fuse_score
 stays off, harvest's default: at scores of 0.1-0.3 IoU times the score matches nothing)."""
-BEFORE = {"new": 0.1}
-"""harvest.review.tracks.DEFAULT_TRACKER before this bench chose its ``new`` (reported beside the choice)."""
+BEFORE = {"kind": "bytetrack", "gmc": "none"}
+"""The tracker harvest linked with before the camera's motion was compensated (reported beside the choice)."""
 MOTION_GRID = {"kind": ("botsort",), "high": (0.1,), "new": (0.1, 0.25), "match": (0.7, 0.8, 0.9), "buffer": (5, 30)}
 """The bench-only experiment's settings (BoT-SORT, whose Kalman state the GMC hook warps as it should)."""
 
@@ -995,7 +995,7 @@ def main(argv=None) -> int:
         if chosen["name"] != default["name"]:
             ways["by track, harvest's default tracker"] = default
         if before["name"] not in (chosen["name"], default["name"]):
-            ways["by track, the default before this bench (new 0.1)"] = before
+            ways["by track, ByteTrack without the camera's motion (harvest before it)"] = before
         sequences_out = {}
         for key, root in roots.items():
             base = baselines(root)

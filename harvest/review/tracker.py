@@ -44,12 +44,19 @@ class TrackerSettings:
     association cost (1 - IoU, fused with the score) a match may have; ``buffer`` (track_buffer): frames
     a lost track waits to be found again; ``fuse_score``: the similarity is IoU times the score (the
     trackers' default), which at scores of 0.1-0.3 leaves no match under any threshold, so off;
-    ``gmc``: BoT-SORT's camera-motion method (``none``: boxes only, no original read)."""
+    ``gmc``: BoT-SORT's camera-motion method (``none``: boxes only, no original read).
+
+    The defaults, BoT-SORT with the camera's motion, high 0.1, new 0.1, match 0.8, buffer 30: on the
+    held-out part's val half (``make bench-tracks``) every BoT-SORT setting made the same corrections
+    as the best ByteTrack / OC-SORT one; their 327 s of operator time against 312 s are five more
+    track strips looked at (3 s each), because its tracks are whole (3.4 and 2.3 tracks per true object
+    on val, against 6.9 and 3.5): one object, one strip, which is what a person reviews. new 0.1 and
+    0.25 tie there; the fewest changes keep 0.1. README "Review by track, measured"."""
 
     kind: str = "botsort"
     high: float = 0.1
     low: float = 0.05
-    new: float = 0.25
+    new: float = 0.1
     match: float = 0.8
     buffer: int = 30
     fuse_score: bool = False
