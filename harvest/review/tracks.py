@@ -220,6 +220,7 @@ class Track:
     track_id: str
     group: str
     boxes: tuple[TrackBox, ...]
+    records: tuple[Detection, ...] = field(default=(), compare=False, repr=False)  # as read, when kept
 
     @property
     def frames(self) -> int:
@@ -251,13 +252,17 @@ def group_of_track(track_id: str) -> str:
     return track_id.rsplit("-", 1)[0]
 
 
-def _tracks_in(view: MissionView, group: str, frames: list[Frame]) -> dict[str, list[TrackBox]]:
+def _tracks_in(view: MissionView, group: str, frames: list[Frame],
+               records: dict[str, list[Detection]] | None = None) -> dict[str, list[TrackBox]]:
+    """track id -> its boxes in these frames (and, given ``records``, their records by track id)."""
     found: dict[str, list[TrackBox]] = {}
     for pos, frame in enumerate(frames):
         for d in tracked_boxes(view, frame.frame_id):
             if d.track_id:
                 found.setdefault(d.track_id, []).append(
                     TrackBox(d.frame_id, d.det_id, pos, float(d.score), d.class_name, str(d.status), str(d.kind)))
+                if records is not None:
+                    records.setdefault(d.track_id, []).append(d)
     return found
 
 
@@ -293,11 +298,14 @@ def tracks_near(view: MissionView, frame_id: str, window: int = STRIP_WINDOW) ->
     at = ids.index(frame_id)
     lo = max(0, at - window)
     frames = [f for fid in ids[lo: at + window + 1] if (f := view.frame(fid)) is not None]
-    found = _tracks_in(view, frame.group, frames)
-    return {tid: Track(tid, frame.group, tuple(replace(b, position=b.position + lo) for b in boxes))
-            for tid, boxes in found.items()}
+    records: dict[str, list[Detection]] = {}
+    found = _tracks_in(view, frame.group, frames, records)
+    return {tid: Track(tid, frame.group, tuple(replace(b, position=b.position + lo) for b in boxes),
+                       tuple(records[tid])) for tid, boxes in found.items()}
 
 
 def track_detections(view: MissionView, track: Track) -> list[Detection]:
-    """The records of a track's boxes, in frame order."""
+    """The records of a track's boxes, in frame order (those read with it, when it kept them)."""
+    if track.records:
+        return list(track.records)
     return [d for b in track.boxes if (d := view.detection(b.det_id)) is not None]
