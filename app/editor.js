@@ -115,7 +115,11 @@ export default function (component) {
   const editable = boxes.filter((b) => b.kind !== "raw");
   if (!editable.find((b) => b.id === view.selected)) view.selected = null;
   let hovered = null;
-  let drag = null;
+  // a drag in progress survives a rerun of the page (one may come while a box is being drawn: a
+  // picture or crops sent later), so the box drawn is the one the mouse made, never cut short
+  const ds = (root.__dragState = root.__dragState || { drag: null, frame: null });
+  if (ds.frame !== S.frame_id) ds.drag = null;
+  ds.frame = S.frame_id;
   const img = cache.frames[S.frame_id];
   if (img && !img.complete) img.addEventListener("load", () => { if (root.__shown === S.frame_id) draw(); }, { once: true });
   if (!img && !S.missing && S.frame_id === data.frame_id && !st.asked[S.frame_id] && !st.pending) {
@@ -181,9 +185,9 @@ export default function (component) {
         for (const [hx, hy] of [[x1, y1], [x2, y1], [x1, y2], [x2, y2]]) ctx.fillRect(hx - 4, hy - 4, 8, 8);
       }
     }
-    if (drag && drag.mode === "draw" && drag.box) {
-      const [x1, y1] = toCan(drag.box[0], drag.box[1]);
-      const [x2, y2] = toCan(drag.box[2], drag.box[3]);
+    if (ds.drag && ds.drag.mode === "draw" && ds.drag.box) {
+      const [x1, y1] = toCan(ds.drag.box[0], ds.drag.box[1]);
+      const [x2, y2] = toCan(ds.drag.box[2], ds.drag.box[3]);
       ctx.setLineDash([5, 3]);
       ctx.strokeStyle = "#ffd400";
       ctx.lineWidth = 2;
@@ -327,30 +331,30 @@ export default function (component) {
     const [cx, cy] = pos(ev);
     const start = toImg(cx, cy);
     if (ev.shiftKey || ev.button === 1) {
-      drag = { mode: "pan", cx, cy, ox: view.ox, oy: view.oy };
+      ds.drag = { mode: "pan", cx, cy, ox: view.ox, oy: view.oy };
       window.addEventListener("mouseup", onUp, { once: true });
       return;
     }
     const h = hit(cx, cy);
     if (data.readonly) {  // a viewer selects and looks: nothing is drawn or moved
       view.selected = h ? h.box.id : null;
-      drag = null;
+      ds.drag = null;
       draw();
       return;
     }
     if (h) {
       view.selected = h.box.id;
-      drag = { mode: h.handle ? "resize" : "move", handle: h.handle, start, orig: h.box.box.slice(), target: h.box, moved: false };
+      ds.drag = { mode: h.handle ? "resize" : "move", handle: h.handle, start, orig: h.box.box.slice(), target: h.box, moved: false };
     } else {
       view.selected = null;
-      drag = { mode: "draw", start, box: null };
+      ds.drag = { mode: "draw", start, box: null };
     }
     window.addEventListener("mouseup", onUp, { once: true });
     draw();
   };
 
   canvas.onmousemove = (ev) => {
-    if (!drag) {
+    if (!ds.drag) {
       const h = hit(...pos(ev));
       const id = h ? h.box.id : null;
       if (id !== hovered) { hovered = id; draw(); }
@@ -358,32 +362,32 @@ export default function (component) {
     }
     const [cx, cy] = pos(ev);
     const [x, y] = toImg(cx, cy);
-    if (drag.mode === "pan") {
-      view.ox = drag.ox - (cx - drag.cx) / sc();
-      view.oy = drag.oy - (cy - drag.cy) / sc();
+    if (ds.drag.mode === "pan") {
+      view.ox = ds.drag.ox - (cx - ds.drag.cx) / sc();
+      view.oy = ds.drag.oy - (cy - ds.drag.cy) / sc();
       clampView();
-    } else if (drag.mode === "draw") {
-      drag.box = [Math.min(drag.start[0], x), Math.min(drag.start[1], y), Math.max(drag.start[0], x), Math.max(drag.start[1], y)];
+    } else if (ds.drag.mode === "draw") {
+      ds.drag.box = [Math.min(ds.drag.start[0], x), Math.min(ds.drag.start[1], y), Math.max(ds.drag.start[0], x), Math.max(ds.drag.start[1], y)];
     } else {
-      const [dx, dy] = [x - drag.start[0], y - drag.start[1]];
-      const o = drag.orig, b = drag.target.box;
-      if (drag.mode === "move") {
+      const [dx, dy] = [x - ds.drag.start[0], y - ds.drag.start[1]];
+      const o = ds.drag.orig, b = ds.drag.target.box;
+      if (ds.drag.mode === "move") {
         b[0] = o[0] + dx; b[1] = o[1] + dy; b[2] = o[2] + dx; b[3] = o[3] + dy;
       } else {
-        if (drag.handle.includes("l")) b[0] = o[0] + dx;
-        if (drag.handle.includes("r")) b[2] = o[2] + dx;
-        if (drag.handle.includes("t")) b[1] = o[1] + dy;
-        if (drag.handle.includes("b")) b[3] = o[3] + dy;
+        if (ds.drag.handle.includes("l")) b[0] = o[0] + dx;
+        if (ds.drag.handle.includes("r")) b[2] = o[2] + dx;
+        if (ds.drag.handle.includes("t")) b[1] = o[1] + dy;
+        if (ds.drag.handle.includes("b")) b[3] = o[3] + dy;
       }
-      drag.moved = Math.abs(dx) + Math.abs(dy) > 1 / sc();
+      ds.drag.moved = Math.abs(dx) + Math.abs(dy) > 1 / sc();
     }
     draw();
   };
 
   function onUp() {
-    if (!drag) return;
-    const d = drag;
-    drag = null;
+    if (!ds.drag) return;
+    const d = ds.drag;
+    ds.drag = null;
     if (d.mode === "draw" && d.box && (d.box[2] - d.box[0]) * sc() >= 4 && (d.box[3] - d.box[1]) * sc() >= 4) {
       send("add", { box: d.box, class_id: view.cls });
     } else if ((d.mode === "move" || d.mode === "resize") && d.moved) {

@@ -37,8 +37,10 @@ def _strip_box(d: Detection, position: int, here: str, colours: dict[str, str]) 
 def strips(s: MissionStore, view: MissionView, frame_id: str, boxes: list[Detection], colours: dict[str, str]
            ) -> tuple[dict, dict[str, str | None], bool]:
     """(track id -> what its strip shows, the crops the browser lacks that are made, whether some are
-    still being made) for the shown boxes' tracks; what each strip showed is kept for the actions."""
-    linking = link_in_background(s)
+    still being made) for the shown boxes' tracks; what each strip showed is kept for the actions.
+    Tracks being linked are not waited for: the browser asks again only for crops (a page that reran
+    every 250 ms while a new mission is linked would cut a box short while it is being drawn)."""
+    link_in_background(s)
     wanted = {d.track_id for d in boxes if d.track_id}
     near = tracks_near(view, frame_id) if wanted else {}
     out, kept, dets_all = {}, {}, []
@@ -56,7 +58,7 @@ def strips(s: MissionStore, view: MissionView, frame_id: str, boxes: list[Detect
     crops, complete = frame_media.cached_crops(dets_all)
     if not complete:
         frame_media.warm_crops(s, dets_all)
-    return out, crops, linking or not complete
+    return out, crops, not complete
 
 
 def seen_for(shown: tuple, track_id: str) -> tuple[list[str], list[Detection]]:
