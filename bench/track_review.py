@@ -780,28 +780,9 @@ class BoxMotion:
 def link_with_motion(frames, settings, pixels=None):
     """harvest.review.tracker.link with BoxMotion as BoT-SORT's camera motion compensation (the frames'
     pixels, ``pixels``, are not read)."""
-    from harvest.review import tracker as adapter
+    from harvest.review.tracker import link
 
-    tracker = adapter._tracker(settings)
-    tracker.gmc = BoxMotion()
-    out: list[list[int | None]] = []
-    begun: dict[int, tuple[int, int]] = {}
-    marker = np.zeros((1, 1, 3), np.uint8)  # the hook runs only with an image; it reads none
-    for pos, dets in enumerate(frames):
-        ids: list[int | None] = [None] * len(dets)
-        rows = tracker.update(adapter._Boxes.of(dets), marker)
-        for row in rows if len(dets) else ():
-            idx, tid = int(row[-1]), int(row[4])
-            if 0 <= idx < len(dets) and ids[idx] is None:
-                ids[idx] = tid
-            first = begun.pop(tid, None)
-            if first is not None and out[first[0]][first[1]] is None:
-                out[first[0]][first[1]] = tid
-        for track in tracker.tracked_stracks:
-            if not track.is_activated and track.start_frame == tracker.frame_id and 0 <= track.idx < len(dets):
-                begun[track.track_id] = (pos, int(track.idx))
-        out.append(ids)
-    return out
+    return link(frames, settings, motion=BoxMotion())
 
 
 class WithMotion:

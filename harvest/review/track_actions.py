@@ -16,7 +16,14 @@ from dataclasses import replace
 
 from harvest.classes import Taxonomy
 from harvest.review.actions import Change, ReviewError, _changed, _class
-from harvest.review.tracks import Track, frames_of_group, group_of_track, track_detections, track_of
+from harvest.review.tracks import (
+    Track,
+    frames_of_group,
+    group_of_track,
+    last_number,
+    track_detections,
+    track_of,
+)
 from harvest.store import MissionView
 from harvest.types import Detection, Status
 
@@ -72,7 +79,5 @@ def split_track(view: MissionView, track_id: str, frame_id: str) -> Change:
 
 def next_track_id(view: MissionView, group: str) -> str:
     """A track id nobody in the sequence has."""
-    used = [d.track_id for f in frames_of_group(view, group) for d in view.detections(f.frame_id)
-            if d.track_id and d.track_id.startswith(f"{group}-")]
-    numbers = [int(t.rsplit("-", 1)[1]) for t in used if t.rsplit("-", 1)[1].isdigit()]
-    return f"{group}-{max(numbers, default=0) + 1}"
+    used = (d.track_id for f in frames_of_group(view, group) for d in view.detections(f.frame_id))
+    return f"{group}-{last_number(group, used) + 1}"

@@ -83,6 +83,7 @@ class TrackerSettings:
 
 
 DEFAULT_TRACKER = TrackerSettings()
+_NO_PIXELS = np.zeros((1, 1, 3), np.uint8)
 
 
 class _Boxes:
@@ -163,20 +164,25 @@ def _tracker(settings: TrackerSettings):
 
 
 def link(frames: Sequence[Sequence[Detection]], settings: TrackerSettings = DEFAULT_TRACKER,
-         pixels: Sequence[Callable[[], tuple[np.ndarray, int] | None]] | None = None) -> list[list[int | None]]:
+         pixels: Sequence[Callable[[], tuple[np.ndarray, int] | None]] | None = None, *,
+         motion=None) -> list[list[int | None]]:
     """The tracker's id of each box of each frame of one sequence, in order (None: no track took it).
     ``pixels``: per frame, a call that gives its picture reduced and the factor it was reduced by
     (BoT-SORT's camera motion; None, or a call that gives None: boxes alone).
 
     A track begun after the first frame is unconfirmed until its second box: the trackers leave it out
-    of that frame's output, so the box that began it is given its track once the track is confirmed."""
+    of that frame's output, so the box that began it is given its track once the track is confirmed.
+    ``motion``: another camera-motion estimate for BoT-SORT's GMC hook (``apply(img, boxes)``, given
+    no pixels: an experiment's, such as make bench-tracks' motion from the boxes)."""
     tracker = _tracker(settings)
+    if motion is not None:
+        tracker.gmc = motion
     out: list[list[int | None]] = []
     begun: dict[int, tuple[int, int]] = {}  # an unconfirmed track's id -> (frame, box) that began it
     for pos, dets in enumerate(frames):
         ids: list[int | None] = [None] * len(dets)
-        image = None
-        if pixels is not None and settings.reads_frames and (got := pixels[pos]()) is not None:
+        image = _NO_PIXELS if motion is not None else None  # the hook runs only given an image
+        if motion is None and pixels is not None and settings.reads_frames and (got := pixels[pos]()) is not None:
             image, tracker.gmc.factor = got
         rows = tracker.update(_Boxes.of(dets), image)
         for row in rows if len(dets) else ():

@@ -85,8 +85,7 @@ def track_ids(group: str, boxes: list[list[Detection]], linked: list[list[int | 
     takes its tracker track's nearest pinned box's id (by frame), else the id most of the track's boxes
     had (a recomputed track keeps its id), else a new one; a box no track took is a track of its own."""
     used = {d.track_id for frame in boxes for d in frame if d.track_id}
-    counter = itertools.count(1 + max((int(t.rsplit("-", 1)[1]) for t in used
-                                       if t.startswith(f"{group}-") and t.rsplit("-", 1)[1].isdigit()), default=0))
+    counter = itertools.count(1 + last_number(group, used))
     out: dict[str, str] = {}
     by_tracker: dict[int, list[tuple[int, Detection]]] = {}
     for pos, (frame, ids) in enumerate(zip(boxes, linked, strict=True)):
@@ -246,6 +245,12 @@ class Track:
         return {"track_id": self.track_id, "class_name": self.class_name, "frames": self.frames,
                 "pending": self.pending, "mean_score": round(self.mean_score, 3),
                 "boxes": [{"frame_id": b.frame_id, "det_id": b.det_id} for b in self.boxes]}
+
+
+def last_number(group: str, track_ids) -> int:
+    """The highest number among a sequence's track ids (``<group>-<n>``); 0 when there is none."""
+    tails = (t[len(group) + 1:] for t in track_ids if t and t.startswith(f"{group}-"))
+    return max((int(n) for n in tails if n.isdigit()), default=0)
 
 
 def group_of_track(track_id: str) -> str:
