@@ -805,7 +805,7 @@ class WithMotion:
 GRID = {"kind": ("bytetrack", "botsort", "ocsort"), "high": (0.1, 0.2), "new": (0.1, 0.25), "match": (0.7, 0.8, 0.9),
         "buffer": (5, 30)}
 """The trackers' settings tried on the val half (low stays 0.05, under every recorded score; fuse_score
-stays off, harvest's default: at scores of 0.1-0.3 IoU times the score matches nothing)."""
+stays off, harvest's default: with it a box under 0.2 can match nothing at match 0.8)."""
 BEFORE = {"kind": "bytetrack", "gmc": "none"}
 """The tracker harvest linked with before the camera's motion was compensated (reported beside the choice)."""
 MOTION_GRID = {"kind": ("botsort",), "high": (0.1,), "new": (0.1, 0.25), "match": (0.7, 0.8, 0.9), "buffer": (5, 30)}

@@ -225,3 +225,36 @@ def test_harvest_tracks_lists_them_as_json(video):
     bad = subprocess.run([sys.executable, "-m", "harvest.cli", "tracks", "--mission", "nowhere", "--workspace", str(ws)],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "nowhere" in bad.stderr
+
+
+def test_the_camera_s_shift_between_real_video_frames_is_found_from_the_pictures(realdata):
+    """Phase correlation on the reduced frames (what BoT-SORT is fed) puts each true box of one frame
+    within 20 px of a true box of the next; with no shift, the drone's sway leaves some frames' boxes
+    far from any (the reason a box-only tracker loses them)."""
+    import numpy as np
+
+    from harvest.media import open_upright
+    from harvest.review.tracker import GMC_SIDE, CameraMotion
+
+    sds = realdata / "seadronessee" / "val"
+    camera, prev, moved, still = CameraMotion("phase"), None, [], []
+    for stem in range(13925, 13935):
+        im = open_upright(sds / "images" / f"{stem}.jpg", reduced_by=2)
+        assert max(im.size) >= GMC_SIDE
+        camera.factor = 1920 / im.size[0]
+        dx, dy = camera.apply(np.asarray(im.convert("L")))[:, 2]
+        rows = np.loadtxt(sds / "labels" / f"{stem}.txt", ndmin=2)
+        centres = rows[:, 1:3] * [1920, 1080]
+        if prev is not None:
+            moved.append(_residual(prev + [dx, dy], centres))
+            still.append(_residual(prev, centres))
+        prev = centres
+    assert max(moved) < 20, moved
+    assert max(still) > 60, still
+
+
+def _residual(centres, nxt) -> float:
+    """The median distance from each of one frame's box centres to the nearest of the next frame's."""
+    import numpy as np
+
+    return float(np.median(np.linalg.norm(centres[:, None, :] - nxt[None, :, :], axis=2).min(axis=1)))

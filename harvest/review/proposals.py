@@ -4,8 +4,8 @@ Where the model is weak it misses the same object frame after frame, and drawing
 frame costs seconds each. When a person draws a box on frame t, :func:`carry` follows the object
 forward and back through its sequence with OpenCV's normalised template matching
 (``cv2.matchTemplate``, TM_CCOEFF_NORMED) in a window around where the camera's motion puts it
-(the phase correlation harvest.review.tracks compensates the tracker with: a drone's camera moves
-a swimmer 60-150 px between frames 0.5 s apart), until it leaves the frame or no place in the
+(the phase correlation harvest.review.tracker compensates the tracker with: a drone's camera moves
+a swimmer's box up to 171 px between frames 0.5 s apart), until it leaves the frame or no place in the
 window matches the drawn object at least ``MIN_MATCH``. Two boxes drawn on
 one object at frames t1 and t2 are interpolated between them (:func:`between`), as CVAT's keyframes
 are.
@@ -38,9 +38,9 @@ from harvest.types import Detection, Frame, Kind, Status
 
 MIN_MATCH = 0.5
 """The lowest normalised correlation at which the object is still taken to be there. The template is
-the object as last found (it turns and changes size as the drone flies): on ten frames of the North
-Sea video its proposals kept within a few pixels of the swimmers' true boxes at correlations of
-0.54-0.95; against the drawn box alone the correlation fell under 0.45 within three frames."""
+the object as last found (it turns and changes size as the drone flies). tests/test_tracks.py checks
+that the proposals of a swimmer of the North Sea video overlap its true boxes (median IoU >= 0.5);
+make bench-tracks counts how many a person keeps (118 of 457 on model A's recording)."""
 MAX_FRAMES = 30
 """Frames carried each way at most (15 s of video at 2 frames a second)."""
 FOUND_IOU = 0.5

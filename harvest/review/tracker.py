@@ -5,13 +5,13 @@ Why a module of its own: harvest.review.tracks decides what a track is for revie
 boxes, ids that survive a recompute); this is only how boxes are linked, behind :func:`link`, the one
 place Ultralytics' trackers are imported (after ``configure_offline``: never a download).
 
-A drone's camera pans: between two frames 0.5 s apart a 50-px swimmer moves 60-150 px in the picture
-while it barely moves on the water, which no box-only tracker follows (ByteTrack lost every swimmer of
-the North Sea video within three frames). BoT-SORT compensates the camera's motion between frames (its
-GMC hook), here estimated from the frames themselves by OpenCV's phase correlation
-(``cv2.phaseCorrelate``: on those frames it found the shift the swimmers' boxes made to within 15 px,
-where Ultralytics' sparse optical flow, which follows the waves, was off by up to 150 px; its methods
-stay a setting). The originals are decoded reduced for it (libjpeg's DCT scaling, grey) and the shift
+A drone's camera pans: on ten consecutive North Sea frames a swimmer's box lands a median 23-171 px
+from the nearest box of the next frame, more than its size, so a box-only tracker breaks it
+(ByteTrack: 11.7 tracks per true object on make bench-tracks' test half). BoT-SORT compensates the
+camera's motion between frames (its GMC hook), here estimated from the frames themselves by OpenCV's
+phase correlation (``cv2.phaseCorrelate``: shifted by it, the boxes land 5-10 px from the next
+frame's, tests/test_tracks.py; 1.3 tracks per true object on that test half); Ultralytics' own GMC
+methods stay a setting. The originals are decoded reduced for it (libjpeg's DCT scaling, grey) and the shift
 scaled back to the frame's pixels.
 """
 
@@ -43,7 +43,8 @@ class TrackerSettings:
     match; ``new`` (new_track_thresh): a box that starts a track; ``match`` (match_thresh): the largest
     association cost (1 - IoU, fused with the score) a match may have; ``buffer`` (track_buffer): frames
     a lost track waits to be found again; ``fuse_score``: the similarity is IoU times the score (the
-    trackers' default), which at scores of 0.1-0.3 leaves no match under any threshold, so off;
+    trackers' default): the cost is then 1 - IoU x score, which for a box under 0.2 never gets under the
+    default match threshold 0.8, so off;
     ``gmc``: BoT-SORT's camera-motion method (``none``: boxes only, no original read).
 
     The defaults, BoT-SORT with the camera's motion, high 0.1, new 0.1, match 0.8, buffer 30: on the

@@ -11,8 +11,8 @@ confirm, relabel or reject an object across all its frames (harvest.review.track
   (each of its boxes is a track of one frame).
 * **The tracker** is a maintained one, Ultralytics' own, run on the boxes the log holds (no model
   runs), with the camera's motion from the frames for BoT-SORT (harvest.review.tracker). The
-  recorder's boxes score from 0.1 (conf 0.1), so the trackers' own activation threshold of 0.25
-  (and their fusing of IoU with the score) would leave most of them untracked.
+  recorder's boxes score from 0.1 (conf 0.1), so the thresholds are lowered (harvest.review.tracker:
+  with the trackers' own 0.25 and their fusing of IoU with the score, a low box is never matched).
 * **Reviews are never undone.** A box a person acted on (confirmed, relabelled, drawn) or whose track a
   person set (a split) keeps its track; the tracker places only the boxes nobody touched, and a
   track keeps its id when it is recomputed. Track ids are written to the log (``Detection.track_id``)
