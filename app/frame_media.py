@@ -151,9 +151,8 @@ def crops(store: MissionStore, dets: Iterable[Detection]) -> dict[str, str | Non
     return out
 
 
-def warm_crops(store: MissionStore, boxes: list[Detection]) -> None:
-    """Cut boxes' crops on the background thread (a track's strip: one crop from each of its frames)."""
-    key = "crops:" + ",".join(sorted(crop_key(d.det_id, d.box) for d in boxes))
+def _once_in_background(key: str, work) -> None:
+    """Run ``work`` on the background thread unless a job of the same key is queued or running."""
     with _pending_lock:
         if key in _pending:
             return
@@ -161,12 +160,18 @@ def warm_crops(store: MissionStore, boxes: list[Detection]) -> None:
 
     def job():
         try:
-            crops(store, boxes)
+            work()
         finally:
             with _pending_lock:
                 _pending.discard(key)
 
     _pool.submit(job)
+
+
+def warm_crops(store: MissionStore, boxes: list[Detection]) -> None:
+    """Cut boxes' crops on the background thread (a track's strip: one crop from each of its frames)."""
+    _once_in_background("crops:" + ",".join(sorted(crop_key(d.det_id, d.box) for d in boxes)),
+                        lambda: crops(store, boxes))
 
 
 def ready(path: str) -> bool:
@@ -175,17 +180,5 @@ def ready(path: str) -> bool:
 
 def warm(store: MissionStore, path: str, boxes: list[Detection]) -> None:
     """Encode a frame and its crops on the background thread, so that showing it later costs nothing."""
-    with _pending_lock:
-        if path in _pending or ready(path):
-            return
-        _pending.add(path)
-
-    def job():
-        try:
-            frame_image(path)
-            crops(store, boxes)
-        finally:
-            with _pending_lock:
-                _pending.discard(path)
-
-    _pool.submit(job)
+    if not ready(path):
+        _once_in_background(path, lambda: (frame_image(path), crops(store, boxes)))

@@ -246,13 +246,12 @@ def _review_area(name: str) -> None:
     readonly = not user.may("review")
     if readonly:  # a viewer sees frames, boxes, crops and the queue, and is offered no action
         nav[3].caption("read-only: your role is viewer")
+        st.info("This page is read-only: your role is viewer, so you see the frames, boxes, crops and the queue, "
+                "and an admin can make you a reviewer (harvest users role NAME reviewer).")
     else:
         nav[3].button("Undo", width="stretch", key="undo", on_click=undo_last, args=(s, shown))
         nav[4].button("Accept frame", type="primary", width="stretch", key="accept", on_click=accept_and_next,
                       args=(s, shown, ids, frame_id))
-    if readonly:
-        st.info("This page is read-only: your role is viewer, so you see the frames, boxes, crops and the queue, "
-                "and an admin can make you a reviewer (harvest users role NAME reviewer).")
 
     current = st.selectbox("Class for new boxes", range(len(tax.names)), format_func=lambda i: f"{i + 1} {tax.names[i]}",
                            key="draw_class")

@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import frame_media
 import streamlit as st
+from common import taxonomy
 
 from harvest import review
 from harvest.review.tracks import link_in_background, track_detections, tracks_near
@@ -79,8 +80,6 @@ def track_action(act, s, shown, kind: str, action: dict) -> None:
     if kind == "confirm_track":
         act(s, seen, review.confirm_track, tid)
     elif kind == "relabel_track":
-        from common import taxonomy
-
         act(s, seen, review.relabel_track, tid, int(action["class_id"]), taxonomy())
     elif kind == "delete_track":
         act(s, seen, review.delete_track, tid)
@@ -99,6 +98,8 @@ def request_carry(s: MissionStore, action: dict) -> None:
     with _carried_lock:
         if key not in _carried:
             _carried[key] = _carrying.submit(review.carry, s, det.frame_id, det.box)
+            while len(_carried) > 32:  # a box carried long ago is carried again if asked
+                _carried.pop(next(iter(_carried)))
     st.session_state["review_carry"] = key
 
 
@@ -151,8 +152,6 @@ def confirm_carry(act, s, shown, action: dict) -> None:
         return
     frame_id, boxes = shown
     seen = ([frame_id, *(p.frame_id for p in keep)], boxes)
-    from common import taxonomy
-
     if act(s, seen, review.confirm_proposals, keep, kept["class_id"], taxonomy(), drawn=kept["for"]) is not None:
         st.session_state.pop("review_carry", None)
         st.session_state.pop("review_proposals", None)
