@@ -41,25 +41,31 @@ log = logging.getLogger(__name__)
 # --- sequences ------------------------------------------------------------------------------------
 
 
+def _groups(digest) -> dict[str, list[str]]:
+    """One block's group -> its frame ids, memoised in the digest (which never changes)."""
+    memo = digest.memos.get("groups")
+    if memo is None:
+        memo = digest.memos["groups"] = {}
+        for row in digest.rows:
+            if row.get("group"):
+                memo.setdefault(row["group"], []).append(row["frame_id"])
+    return memo
+
+
 def group_frame_ids(view: MissionView, group: str) -> list[str]:
     """One sequence's frame ids in the order they were stored (a video's frames and a sorted folder's
     files as they came), from a memo per block digest: the review page asks at every run."""
-    out: list[str] = []
-    for digest in view.digests():
-        memo = digest.memos.get("groups")
-        if memo is None:
-            memo = digest.memos["groups"] = {}
-            for row in digest.rows:
-                if row.get("group"):
-                    memo.setdefault(row["group"], []).append(row["frame_id"])
-        out.extend(memo.get(group, ()))
-    return out
+    return [fid for digest in view.digests() for fid in _groups(digest).get(group, ())]
 
 
 def sequences(view: MissionView) -> dict[str, list[Frame]]:
-    """group -> its frames in the order they were stored; frames with no group left out."""
-    groups = dict.fromkeys(r["group"] for r in view.digest_rows() if r.get("group"))
-    return {g: frames_of_group(view, g) for g in groups}
+    """group -> its frames in the order they were stored; frames with no group left out. One pass over
+    the blocks, whatever the number of groups (a mission of stills has one a frame)."""
+    ids: dict[str, list[str]] = {}
+    for digest in view.digests():
+        for group, fids in _groups(digest).items():
+            ids.setdefault(group, []).extend(fids)
+    return {g: [f for fid in fids if (f := view.frame(fid)) is not None] for g, fids in ids.items()}
 
 
 def frames_of_group(view: MissionView, group: str) -> list[Frame]:
@@ -140,7 +146,9 @@ def assign_tracks(store: MissionStore, settings: TrackerSettings = DEFAULT_TRACK
         boxes = [tracked_boxes(view, f.frame_id) for f in frames]
         if only_missing and all(d.track_id for frame in boxes for d in frame):
             continue
-        ids = track_ids(group, boxes, link(boxes, settings, [reduced_frame(store, f) for f in frames]))
+        linked = (link(boxes, settings, [reduced_frame(store, f) for f in frames]) if len(frames) > 1
+                  else [[None] * len(boxes[0])])  # one frame: each box a track of its own, no tracker run
+        ids = track_ids(group, boxes, linked)
         n_seq += 1
         n_tracks += len(set(ids.values()))
         for frame in boxes:
