@@ -22,7 +22,7 @@ from harvest.accounts import LOCAL, User
 from harvest.classes import load_taxonomy
 from harvest.dataset.export import label_boxes
 from harvest.review.tracker import TrackerSettings
-from harvest.review.tracks import assign_tracks, mission_tracks, track_detections, track_of
+from harvest.review.tracks import assign_tracks, group_frame_ids, mission_tracks, track_detections, track_of
 from harvest.store import MissionStore
 from harvest.types import Kind, Status
 from tests.helpers import record_real
@@ -204,7 +204,8 @@ def test_interpolation_between_two_drawn_boxes(video):
     track = longest(video)
     a, b = track.boxes[0], track.boxes[-1]
     between = review.between(view, (a.frame_id, view.detection(a.det_id).box), (b.frame_id, view.detection(b.det_id).box))
-    assert [p.frame_id for p in between] == [x.frame_id for x in track.boxes[1:-1]] or len(between) == b.position - a.position - 1
+    ids = group_frame_ids(view, view.frame(a.frame_id).group)
+    assert [p.frame_id for p in between] == ids[ids.index(a.frame_id) + 1: ids.index(b.frame_id)]  # every frame between
     first, last = view.detection(a.det_id).box, view.detection(b.det_id).box
     mid = between[len(between) // 2]
     t = mid.offset / (b.position - a.position)
