@@ -50,7 +50,7 @@ class QueueItem:
     """One frame of a queue and why it is where it is. ``expected_corrections`` (None: the heuristic
     ordered it), ``by_action`` (expected relabels, moves, deletes, adds), its near-identical ``group``,
     the ``priority`` it was sorted by, and ``source``: the file name it came as (a video's, with its
-    time in the video), which a person planning a session thinks in."""
+    frame number in the video), which a person planning a session thinks in."""
 
     frame_id: str
     risk: int
@@ -109,7 +109,7 @@ def review_queue(store: MissionStore, taxonomy: Taxonomy, *, status: str | None 
 
 
 def source_of(view: MissionView, frame_id: str) -> str:
-    """The name a frame came as: its first source name (a video's frame names its time in the video)."""
+    """The name a frame came as: its first source name (a video's frame: the video and its frame number, `clip.mp4#frame=000123`)."""
     frame = view.frame(frame_id)
     return frame.source_names[0] if frame is not None and frame.source_names else ""
 
