@@ -12,8 +12,6 @@ import os
 import threading
 from pathlib import Path
 
-import streamlit as st
-
 from harvest.store import MissionStore
 from harvest.workspace import list_missions, mission_dir, workspace_dir
 
@@ -22,19 +20,19 @@ def workspace() -> Path:
     return workspace_dir(os.environ.get("HARVEST_WORKSPACE"))
 
 
-@st.cache_resource
-def _stores() -> tuple[dict, threading.Lock]:
-    return {}, threading.Lock()
+_STORES: dict[Path, MissionStore] = {}
+_STORES_LOCK = threading.Lock()
 
 
 def store(name: str) -> MissionStore:
-    """One MissionStore per mission for the whole server (it caches the parsed log per file state)."""
-    cache, lock = _stores()
+    """One MissionStore per mission for the whole server (it caches the parsed log per file state).
+    A module's state, not st.cache_resource: the pages' script runs import this module once, and so
+    does the server's warm-up (app/warmup.py), before Streamlit has a runtime."""
     path = mission_dir(workspace(), name)
-    with lock:
-        if path not in cache:
-            cache[path] = MissionStore.open(path)
-        return cache[path]
+    with _STORES_LOCK:
+        if path not in _STORES:
+            _STORES[path] = MissionStore.open(path)
+        return _STORES[path]
 
 
 def mission_names() -> list[str]:

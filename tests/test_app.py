@@ -285,3 +285,32 @@ def test_a_viewer_s_review_page_offers_no_review_action(workspace):
     assert not [s for s in at.selectbox if s.key and s.key.startswith("cls-")]  # no relabel select boxes
     assert any("read-only" in i.value for i in at.info)
     assert "4 in this queue" in at.caption[0].value  # the queue is still there
+
+
+def test_a_server_warms_its_missions_before_its_first_page(workspace):
+    """app/server.py's warm-up opens each mission into the stores the pages use, orders its queue and
+    makes its first frame's picture, and says a mission it cannot open without stopping."""
+    import sys
+
+    sys.path.insert(0, str(APP))
+    import frame_media
+    import stores
+    import warmup
+
+    from harvest import review
+
+    broken = workspace / "missions" / "broken"
+    MissionStore.create(broken)
+    (broken / "log.json").write_text("{broken")
+    said = []
+    done = warmup.before_serving(say=lambda m, **_: said.append(m))
+    assert [(w.mission, w.frames) for w in done] == [("flight1", 4)]
+    assert any("mission broken not warmed" in m and "not valid JSON" in m for m in said), said
+    assert any("1 missions (4 frames) opened" in m for m in said), said
+    warmed = stores.store("flight1")
+    first = review.review_queue(warmed, TAX).frame_ids[0]
+    assert done[0].first_frame == first
+    assert frame_media.ready(str(warmed.root / warmed.view().frame(first).original))
+    at = run("page_review.py", mission="flight1")  # the page reads the store the warm-up opened
+    assert not at.exception and not at.error, at.error  # the broken mission beside it stops nothing here
+    assert stores.store("flight1") is warmed

@@ -96,7 +96,8 @@ def cmd_app(args) -> int:
     if args.classes:
         env["HARVEST_CLASSES"] = str(Path(args.classes).resolve())
     cmd = [
-        sys.executable, "-m", "streamlit", "run", str(app),
+        # app/server.py warms the pages' caches in the server's process, then runs Streamlit's own CLI
+        sys.executable, str(app.parent / "server.py"), "run", str(app),
         "--server.address", args.address, "--server.port", str(args.port), "--server.headless", "true",
         "--browser.gatherUsageStats", "false", "--client.showErrorDetails", "none",
         "--client.toolbarMode", "minimal", "--server.fileWatcherType", "none", "--global.developmentMode", "false",
@@ -104,6 +105,8 @@ def cmd_app(args) -> int:
         # 100,000-frame mission's parsed log that was about 0.2-0.3 s on each key press and page open
         # (py-spy, bench/review_pace.py's mission); Python's own generational collector still runs
         "--runner.postScriptGC", "false",
+        # no page uses magic (a bare expression written to the page): without it a page's first run skips an AST pass
+        "--runner.magicEnabled", "false",
     ]
     if args.tls_cert:
         cmd += ["--server.sslCertFile", str(Path(args.tls_cert).resolve()),

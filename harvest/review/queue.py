@@ -17,6 +17,7 @@ that shows one entry of 100,000 pays for one.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -38,7 +39,7 @@ from harvest.review.arrays import (
 )
 from harvest.review.order import ACTIONS, MIN_REVIEWED, NEIGHBOUR_WEIGHT, OrderModel, fitted
 from harvest.review.prior import prior_for
-from harvest.store import MissionStore, MissionView
+from harvest.store import MissionStore, MissionView, StoreError
 from harvest.store.claims import held_by_others, read_claims
 from harvest.store.features import FEATURES, LOW, SMALL_MARGIN, vector
 from harvest.store.segments import open_summary
@@ -91,7 +92,7 @@ def review_queue(store: MissionStore, taxonomy: Taxonomy, *, status: str | None 
     protected = frozenset(taxonomy.names[i] for i in taxonomy.protected_ids)
     p = pending(view, protected, cls, held, status=status)
     if status == FrameStatus.PENDING:
-        views = [view, *(o.view() for o in others if o.root != store.root)]
+        views = [view, *_readable(o for o in others if o.root != store.root)]
         model, reviewed = fitted(views, refit=refit, min_reviewed=min_reviewed)
         if model is not None:
             items = _learned(view, p, cls, model)
@@ -106,6 +107,18 @@ def review_queue(store: MissionStore, taxonomy: Taxonomy, *, status: str | None 
     else:
         items = _heuristic(view, p, "")
     return items if budget is None else items.head(max(0, budget))
+
+
+def _readable(others: Iterable[MissionStore]) -> list[MissionView]:
+    """The other missions' views the order learns from: one whose log cannot be read is left out and
+    logged (its own page names the problem), so one broken mission never stops another's review."""
+    views = []
+    for other in others:
+        try:
+            views.append(other.view())
+        except StoreError as exc:
+            logging.getLogger(__name__).warning("the review order leaves out %s: %s", other.root, exc)
+    return views
 
 
 def source_of(view: MissionView, frame_id: str) -> str:
