@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from harvest.store.log_file import StoreError
+from harvest.store.log_file import StoreError, parse
 from harvest.store.segments import LOG_DIR, Block, Digest, Journal
 
 GRACE_S = 300.0
@@ -66,7 +66,7 @@ class LogFiles:
             raise StoreError(f"{path}: missing (superseded more than {GRACE_S:g} s ago, or never copied; "
                              "take a new view, or copy the whole mission folder)") from None
         try:
-            parsed = make(json.loads(raw))
+            parsed = make(parse(raw))
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise StoreError(f"{path}: not valid JSON ({exc})") from None
         except (KeyError, TypeError, AttributeError, ValueError) as exc:

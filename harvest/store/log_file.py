@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
 from harvest.atomic import atomic_write_bytes
 
@@ -42,6 +43,12 @@ def encode(data: dict) -> bytes:
         raise StoreError(f"refusing to store a non-finite number: {exc}") from None
 
 
+def parse(raw: bytes):
+    """Parse a log file's bytes (orjson: strict JSON, as :func:`encode` writes it; its errors are
+    json.JSONDecodeError, invalid UTF-8 among them)."""
+    return orjson.loads(raw)
+
+
 def read_log(path: Path) -> dict:
     """The parsed log; StoreError naming the file when it is missing, empty or not a JSON object."""
     try:
@@ -53,7 +60,7 @@ def read_log(path: Path) -> dict:
     if not raw.strip():
         raise StoreError(f"{path}: the mission log is empty")
     try:
-        data = json.loads(raw)
+        data = parse(raw)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise StoreError(f"{path}: the mission log is not valid JSON ({exc})") from None
     if not isinstance(data, dict):

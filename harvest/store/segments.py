@@ -202,8 +202,8 @@ class Block:
 
 
 def _with_frame_id(doc: dict, frames: dict[str, dict]) -> dict:
-    out = {f: v for f, v in doc.items() if f != "frame"}
-    out["frame_id"] = frames[doc["frame"]]["frame_id"]
+    out = dict(doc)  # a copy (the stored record is kept to be written back as it is), in C: ~3x a comprehension
+    out["frame_id"] = frames[out.pop("frame")]["frame_id"]
     return out
 
 
