@@ -65,6 +65,7 @@ class Frame:
     recorded_at: str | None = None
     predicted: bool = True  # the model has run on it (False: ingested ground truth, awaiting a record)
     group: str | None = None  # near-identical consecutive frames share one (harvest.likeness, given when stored)
+    video_s: float | None = None  # a video file's frame: seconds into its video (what a person finds it by)
     extra: dict[str, Any] = field(default_factory=dict)  # keys this harvest does not know: written back as read
 
     def to_doc(self) -> dict[str, Any]:
@@ -82,6 +83,8 @@ class Frame:
         }
         if self.group is not None:
             doc["group"] = self.group
+        if self.video_s is not None:
+            doc["video_s"] = round(float(self.video_s), 4)
         if self.extra:
             doc.update({k: v for k, v in self.extra.items() if k not in doc})
         return doc

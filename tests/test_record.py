@@ -132,6 +132,32 @@ def test_video_frames_every_k(tmp_path):
     assert (again.frames, again.already) == (0, 4)  # re-decoded frames hash the same
 
 
+
+def test_the_queue_names_a_video_s_frames_by_their_video_and_time(tmp_path, capsys):
+    """``harvest queue`` shows a video's frame as its video, frame number and time in the video (10 fps:
+    frame 3 is at 0.3 s), and its JSON keeps frame_id and adds source and video_s."""
+    import json
+
+    import cv2
+
+    from harvest.cli.main import main
+
+    video = tmp_path / "flight.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
+    for k in range(10):
+        writer.write(np.full((120, 160, 3), 20 * k, np.uint8))
+    writer.release()
+    store = MissionStore.create(tmp_path / "ws" / "missions" / "m")
+    Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(video), every=3))
+    times = {f.source_names[0]: f.video_s for f in store.view().frames()}
+    assert times == {f"flight.avi#frame={k:06d}": pytest.approx(k / 10) for k in (0, 3, 6, 9)}
+    assert main(["queue", "--mission", "m", "--workspace", str(tmp_path / "ws"), "--json"]) == 0
+    items = json.loads(capsys.readouterr().out)
+    assert {i["source"]: i["video_s"] for i in items} == times and all(len(i["frame_id"]) == 64 for i in items)
+    assert main(["queue", "--mission", "m", "--workspace", str(tmp_path / "ws")]) == 0
+    assert "flight.avi#frame=000003 at 0:00.30" in capsys.readouterr().out
+
+
 def test_sigkill_halfway_then_run_again_finishes_with_each_frame_once(tmp_path):
     write_frames(tmp_path / "in", 40)
     mission = tmp_path / "m"

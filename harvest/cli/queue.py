@@ -43,11 +43,11 @@ def cmd_queue(args) -> int:
     if not items:
         print(f"nothing to review in {args.mission}")
         return EXIT_OK
-    width = min(40, max(6, *(len(q.source) for q in items)))
+    width = min(48, max(6, *(len(q.where) for q in items)))
     print(f"{'#':>4}  {'source':<{width}}  {'frame':<12}{'expected':>9}  why")
     for k, q in enumerate(items, 1):
         exp = "-" if q.expected_corrections is None else f"{q.expected_corrections:.1f}"
-        source = q.source if len(q.source) <= width else "…" + q.source[-(width - 1):]
+        source = q.where if len(q.where) <= width else "…" + q.where[-(width - 1):]
         print(f"{k:>4}  {source:<{width}}  {q.frame_id[:12]:<12}{exp:>9}  {q.reason}")
     return EXIT_OK
 

@@ -324,7 +324,7 @@ class Recorder:
         return Frame(
             frame_id=decoded.sha256, original=original, source_names=(item.name,), width=decoded.width,
             height=decoded.height, taken_at=item.taken_at or decoded.taken_at, recorded_at=now, position=position,
-            group=self._groups.group_of(decoded.sha256, item.name, decoded.rgb),
+            group=self._groups.group_of(decoded.sha256, item.name, decoded.rgb), video_s=item.video_s,
         )
 
     def _commit(self, pending: _Pending) -> None:

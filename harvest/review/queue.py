@@ -50,8 +50,9 @@ from harvest.types import Detection, FrameStatus
 class QueueItem:
     """One frame of a queue and why it is where it is. ``expected_corrections`` (None: the heuristic
     ordered it), ``by_action`` (expected relabels, moves, deletes, adds), its near-identical ``group``,
-    the ``priority`` it was sorted by, and ``source``: the file name it came as (a video's, with its
-    frame number in the video), which a person planning a session thinks in."""
+    the ``priority`` it was sorted by, ``source``: the file name it came as (a video's, with its
+    frame number in the video), which a person planning a session thinks in, and for a video's frame
+    ``video_s``, its time in the video (None for a still, or a frame recorded before harvest kept it)."""
 
     frame_id: str
     risk: int
@@ -63,9 +64,15 @@ class QueueItem:
     group: str | None = None
     priority: float = 0.0
     source: str = ""
+    video_s: float | None = None
+
+    @property
+    def where(self) -> str:
+        """The source as a person reads it: ``clip.mp4#frame=000123 at 0:04.10`` for a video's frame."""
+        return self.source if self.video_s is None else f"{self.source} at {video_time(self.video_s)}"
 
     def as_json(self) -> dict:
-        return {"frame_id": self.frame_id, "source": self.source,
+        return {"frame_id": self.frame_id, "source": self.source, "video_s": self.video_s,
                 "expected_corrections": None if self.expected_corrections is None
                 else round(self.expected_corrections, 3), "reason": self.reason,
                 "by_action": {k: round(v, 3) for k, v in self.by_action.items()}, "group": self.group}
@@ -121,10 +128,20 @@ def _readable(others: Iterable[MissionStore]) -> list[MissionView]:
     return views
 
 
-def source_of(view: MissionView, frame_id: str) -> str:
-    """The name a frame came as: its first source name (a video's frame: the video and its frame number, `clip.mp4#frame=000123`)."""
+def source_of(view: MissionView, frame_id: str) -> tuple[str, float | None]:
+    """(the name a frame came as: its first source name, a video's frame its video and frame number,
+    `clip.mp4#frame=000123`; its time in the video, or None)."""
     frame = view.frame(frame_id)
-    return frame.source_names[0] if frame is not None and frame.source_names else ""
+    if frame is None:
+        return "", None
+    return (frame.source_names[0] if frame.source_names else ""), frame.video_s
+
+
+def video_time(seconds: float) -> str:
+    """``m:ss.ss`` (``h:mm:ss.ss`` past an hour): how a video player shows a time."""
+    minutes, secs = divmod(max(0.0, float(seconds)), 60)
+    hours, minutes = divmod(int(minutes), 60)
+    return f"{hours}:{minutes:02d}:{secs:05.2f}" if hours else f"{minutes}:{secs:05.2f}"
 
 
 def _heuristic(view: MissionView, p: Pending, note: str) -> LazyQueue:
@@ -133,9 +150,10 @@ def _heuristic(view: MissionView, p: Pending, note: str) -> LazyQueue:
     def make(k: int) -> QueueItem:
         i = int(order[k])
         row, risk = p.rows[i], int(p.risk[i])
+        source, video_s = source_of(view, row["frame_id"])
         return QueueItem(row["frame_id"], risk, row.get("low", 1.0), len(row.get("open", ())),
                          f"{note}: {RISK_LABELS[risk]}" if note else RISK_LABELS[risk], group=row.get("group"),
-                         source=source_of(view, row["frame_id"]))
+                         source=source, video_s=video_s)
 
     return LazyQueue([p.rows[int(i)]["frame_id"] for i in order], make)
 
@@ -155,10 +173,11 @@ def _learned(view: MissionView, p: Pending, cls, model: OrderModel, head: str = 
         i = int(at[k])
         row = p.rows[i]
         by_action = {a: float(v) for a, v in zip(ACTIONS, expected[i], strict=True)}
+        source, video_s = source_of(view, row["frame_id"])
         return QueueItem(row["frame_id"], int(p.risk[i]), row.get("low", 1.0), len(row.get("open", ())),
                          head + _reason(float(totals[i]), by_action, feats[i], int(done[k]), int(before[k])),
                          expected_corrections=float(totals[i]), by_action=by_action, group=row.get("group"),
-                         priority=float(priority[k]), source=source_of(view, row["frame_id"]))
+                         priority=float(priority[k]), source=source, video_s=video_s)
 
     return LazyQueue([p.rows[int(i)]["frame_id"] for i in at], make)
 
