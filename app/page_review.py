@@ -188,13 +188,14 @@ def _choose_frame(s, view, ids: list[str], user) -> str | None:
     wanted = st.query_params.get("frame")
     pos = ids.index(wanted) if wanted in ids else min(st.session_state.get("queue_pos", 0), max(0, len(ids) - 1))
     candidates = ids[pos:] + ids[:pos]
+    status = STATUS_FILTERS[st.session_state.get("status_filter", "to review")]  # a frame that left the queue
     if wanted and wanted not in ids and wanted == st.session_state.get("review_goto") and view.frame(wanted):
-        candidates = [wanted, *candidates]
+        candidates, status = [wanted, *candidates], None  # one this user went back to, whatever it is now
     if not candidates:
         return None
     if not user.may("review"):
         return candidates[0]
-    return claim_first(s, user.name, candidates)
+    return claim_first(s, user.name, candidates, status=status)
 
 
 def _review_area(name: str) -> None:

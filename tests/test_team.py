@@ -239,6 +239,20 @@ def test_claims_hand_two_reviewers_different_frames_and_expire(mission):
     assert read_claims(mission) == {}
 
 
+def test_a_frame_accepted_since_the_queue_was_read_is_not_claimed(mission):
+    """Bob's queue was read while Alice held its first frame; she accepts it and takes her next: that
+    frame is free again but no longer pending, so Bob's claim passes over it."""
+    ids = [f.frame_id for f in mission.view().frames()]
+    bobs_queue = list(ids)  # read before Alice's accept
+    assert claim_first(mission, "alice", ids, status="pending") == ids[0]
+    view = mission.view()
+    review.apply(mission, review.accept_frame, ids[0], user=User("alice", "reviewer"),
+                 seen=review.Seen.of([ids[0]], review.open_boxes(view, ids[0])))
+    assert claim_first(mission, "alice", ids[1:], status="pending") == ids[1]  # lets go of ids[0]
+    assert claim_first(mission, "bob", bobs_queue, status="pending") == ids[2]
+    assert claim_first(mission, "carol", bobs_queue) == ids[0]  # without a status: every frame, as before
+
+
 CLAIMER = """
 import sys, time
 from harvest.store import MissionStore

@@ -56,12 +56,16 @@ def held_by_others(claims: dict[str, Claim], user: str) -> set[str]:
 
 
 def claim_first(store: MissionStore, user: str, candidates: Iterable[str], *, lease_s: float = LEASE_S,
-                now: float | None = None) -> str | None:
+                now: float | None = None, status: str | None = None) -> str | None:
     """Claim, for ``user``, the first of ``candidates`` (frame ids, in queue order) that nobody else
     holds, letting go of the user's other claims; None when every candidate is held by others.
 
     Read and written under the mission's lock, so two reviewers asking at once get different frames. A
-    claim the user already holds with more than half its lease left is kept as it is, with no write."""
+    claim the user already holds with more than half its lease left is kept as it is, with no write.
+    ``status``: the queue's (pending), so a candidate that left it since the queue was read is passed
+    over: another reviewer may have accepted it and let go of its claim between this reviewer's read of
+    the queue and of the claims (8 reviewers on one mission, bench/catalog.py, met that twice in 60
+    actions). Checked under the lock every commit takes, on the latest state."""
     candidates = list(candidates)
     now = time.time() if now is None else now
     current = read_claims(store, now)  # unlocked read: most reruns renew nothing
@@ -72,13 +76,22 @@ def claim_first(store: MissionStore, user: str, candidates: Iterable[str], *, le
     with store.locked():
         claims = read_claims(store, now)
         others = held_by_others(claims, user)
-        chosen = next((f for f in candidates if f not in others), None)
+        still = _of_status(store, status)
+        chosen = next((f for f in candidates if f not in others and still(f)), None)
         kept = {fid: c for fid, c in claims.items() if c.user != user}
         if chosen is not None:
             kept[chosen] = Claim(chosen, user, now + lease_s)
         if kept != claims:
             _write(store, kept)
     return chosen
+
+
+def _of_status(store: MissionStore, status: str | None):
+    """Whether a frame is still of ``status`` in the latest committed state (every frame, for None)."""
+    if status is None:
+        return lambda frame_id: True
+    view = store.view()
+    return lambda frame_id: (frame := view.frame(frame_id)) is not None and frame.status == status
 
 
 def release(store: MissionStore, user: str) -> None:

@@ -1,0 +1,329 @@
+"""Benchmark: the catalogue on PostgreSQL under a team (issue 30), beside the TinyDB mission log.
+
+* **The catalogue**: ``--missions`` missions of ``--frames-per-mission`` frames (1,000,000 in 100 by
+  default), built from the shared SeaDronesSee's 160 real frames as harvest records them (the stand-in
+  detector that fires their ground-truth boxes: tests.helpers.LabelDetector), synced once into the
+  catalogue, then replicated inside the server under new ids (every frame id, box id, member and digest
+  row mapped the same way; no image copied: a copy's original is the real frame's).
+* **Reviewers**: ``--reviewers`` processes (8) review one mission of it at once, each ``--actions``
+  actions (500) through ``harvest.review.apply`` on loopback: the next queue entry (``review_queue`` for
+  that reviewer, then ``claim_first``: the database's row locks, SKIP LOCKED), then an action on it, a
+  relabel of its first box every fourth time and else an accept of the frame, each with what it showed
+  (``Seen``). A second connection of the same process, with views of its own, waits until it sees the
+  edit. Reported: actions committed against the events in the catalogue, frames accepted by two
+  reviewers (the target: 0), the p50 / p95 of an edit until the other connection sees it and of the
+  next queue entry (targets: p95 < 100 ms).
+* **TinyDB beside it**: the same reviewers on a mission folder of ``--tinydb-frames`` frames (100,000),
+  in the same run.
+* **Sync**: a mission folder of ``--sync-frames`` frames (10,000) synced twice with ``harvest sync``
+  (bench/sync.py's mission and runs): the second sends nothing (the target: < 2 s).
+
+The catalogue is a PostgreSQL server this script starts in a temporary folder and stops (tests/pg.py).
+It takes minutes on 2 cores: the replication and the reviewers dominate.
+
+    make bench-catalog
+    .venv/bin/python bench/catalog.py --missions 4 --frames-per-mission 2000 --actions 50   # quicker
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from harvest.classes import load_taxonomy  # noqa: E402
+
+RESULTS = ROOT / "bench" / "results"
+TAX = load_taxonomy()
+REVIEW_MISSION = "catalog-0000"
+
+# one mapping of ids for a whole copy: a frame id, a box id, a group, each with the copy's suffix
+_FID = "encode(sha256(convert_to({x} || %(suffix)s, 'UTF8')), 'hex')"
+_DID = "md5({x} || %(suffix)s)::uuid::text"
+_FRAMES = f"""
+INSERT INTO harvest.frames (mission_id, frame_id, source_id, place, status, doc, digest, last_event)
+SELECT %(mission)s, {_FID.format(x='f.frame_id')}, %(source)s, %(offset)s + f.place, f.status,
+       jsonb_set(f.doc, '{{frame_id}}', to_jsonb({_FID.format(x='f.frame_id')}))
+         || CASE WHEN f.doc ? 'group' THEN jsonb_build_object('group', (f.doc->>'group') || %(suffix)s) ELSE '{{}}' END,
+       jsonb_set(f.digest, '{{frame_id}}', to_jsonb({_FID.format(x='f.frame_id')}))
+         || CASE WHEN f.digest ? 'open' THEN jsonb_build_object('open', (
+              SELECT coalesce(jsonb_agg(to_jsonb({_DID.format(x='o')})), '[]') FROM jsonb_array_elements_text(f.digest->'open') o))
+            ELSE '{{}}' END
+         || CASE WHEN f.digest ? 'group' THEN jsonb_build_object('group', (f.digest->>'group') || %(suffix)s) ELSE '{{}}' END,
+       NULL
+FROM harvest.frames f WHERE f.mission_id = %(seed)s AND f.place < %(count)s
+"""
+_DETECTIONS = f"""
+INSERT INTO harvest.detections (mission_id, det_id, frame_id, kind, status, class_name, doc, last_event)
+SELECT %(mission)s, {_DID.format(x='d.det_id')}, {_FID.format(x='d.frame_id')}, d.kind, d.status, d.class_name,
+       d.doc || jsonb_build_object('det_id', {_DID.format(x='d.det_id')}, 'frame_id', {_FID.format(x='d.frame_id')},
+                                   'members', (SELECT coalesce(jsonb_agg(to_jsonb({_DID.format(x='m')})), '[]')
+                                               FROM jsonb_array_elements_text(coalesce(d.doc->'members', '[]')) m))
+         || CASE WHEN d.doc ? 'track_id' AND d.doc->>'track_id' IS NOT NULL
+                 THEN jsonb_build_object('track_id', (d.doc->>'track_id') || %(suffix)s) ELSE '{{}}' END,
+       NULL
+FROM harvest.detections d JOIN harvest.frames f USING (mission_id, frame_id)
+WHERE d.mission_id = %(seed)s AND d.doc IS NOT NULL AND f.place < %(count)s ORDER BY f.place, d.seq
+"""
+
+
+def percentiles(xs: list[float]) -> dict:
+    xs = sorted(xs)
+    if not xs:
+        return {"n": 0}
+    return {"n": len(xs), "p50_ms": round(1000 * statistics.median(xs), 1),
+            "p95_ms": round(1000 * xs[min(len(xs) - 1, round(0.95 * (len(xs) - 1)))], 1)}
+
+
+# --- the catalogue ------------------------------------------------------------------------------------
+def seed_mission(work: Path):
+    """The 160 real frames as harvest records them (bench/sync.py's build, no copies)."""
+    import sync as sync_bench
+
+    return sync_bench.build(work / "seed", 160)
+
+
+def build_catalogue(url: str, seed, missions: int, per_mission: int, files: Path) -> list[str]:
+    """``missions`` missions of ``per_mission`` frames each: the seed synced in, then copied server-side."""
+    from psycopg.types.json import Jsonb
+
+    from harvest.store.pg import sync_mission
+    from harvest.store.pg.url import connect
+
+    sync_mission(seed, url, files=files)
+    conn = connect(url)
+    seed_id = conn.execute("SELECT mission_id FROM harvest.missions WHERE name = %s", [seed.view().name]).fetchone()[0]
+    n_seed = conn.execute("SELECT count(*) FROM harvest.frames WHERE mission_id = %s", [seed_id]).fetchone()[0]
+    record = seed.view().mission
+    names = []
+    t0 = time.perf_counter()
+    for m in range(missions):
+        name = f"catalog-{m:04d}"
+        with conn.transaction():
+            mission_id = conn.execute("INSERT INTO harvest.missions (name, record) VALUES (%s, %s) RETURNING mission_id",
+                                      [name, Jsonb({**record, "name": name})]).fetchone()[0]
+            source = conn.execute("INSERT INTO harvest.sources (mission_id, station, folder) VALUES (%s, %s, %s) "
+                                  "RETURNING source_id", [mission_id, "bench", f"replica/{name}"]).fetchone()[0]
+            for copy, offset in enumerate(range(0, per_mission, n_seed)):
+                params = {"mission": mission_id, "source": source, "offset": offset, "seed": seed_id,
+                          "count": min(n_seed, per_mission - offset), "suffix": f":{mission_id}:{copy}"}
+                conn.execute(_FRAMES, params)
+                conn.execute(_DETECTIONS, params)
+        names.append(name)
+        done = (m + 1) * per_mission
+        print(f"\rcatalogue: {done:,} frames in {m + 1} missions, {time.perf_counter() - t0:.0f} s", end="", flush=True)
+    print(flush=True)
+    conn.execute("ANALYZE")
+    conn.close()
+    return names
+
+
+# --- the reviewers --------------------------------------------------------------------------------------
+def _open(where: str, name: str):
+    from harvest.workspace import open_mission
+
+    return open_mission(where, name)
+
+
+def _visible(view, change) -> bool:
+    """Whether a view holds a change: its boxes as the change put them, its frames' fields as it set them."""
+    for det in change.put:
+        got = view.detection(det.det_id)
+        if got is None or got.to_doc() != det.to_doc():
+            return False
+    for fid, fields in change.frames.items():
+        frame = view.frame(fid)
+        if frame is None or any(frame.to_doc().get(k) != v for k, v in fields.items()):
+            return False
+    return True
+
+
+def reviewer(where: str, name: str, user: str, actions: int, start, out) -> None:
+    """One reviewer process: ``actions`` times the next queue entry, then an action on it."""
+    from harvest import review
+    from harvest.accounts import User
+    from harvest.store.claims import claim_first, release
+
+    store, other = _open(where, name), _open(where, name)  # the other: a second connection, views of its own
+    who = User(user, "reviewer")
+    nexts, seen_after, stale, committed, frames = [], [], 0, 0, []
+    start.wait()
+    for k in range(actions):
+        t0 = time.perf_counter()
+        queue = review.review_queue(store, TAX, user=user, refit="background")
+        fid = claim_first(store, user, queue.frame_ids[:64], status="pending")
+        t1 = time.perf_counter()
+        if fid is None:
+            break
+        nexts.append(t1 - t0)
+        view = store.view()
+        boxes = review.open_boxes(view, fid)
+        seen = review.Seen.of([fid], boxes)
+        try:
+            if k % 4 == 3 and boxes:
+                change = review.apply(store, review.relabel, boxes[0].det_id, (boxes[0].class_id + 1) % len(TAX.names),
+                                      TAX, user=who, seen=seen)
+            else:
+                change = review.apply(store, review.accept_frame, fid, user=who, seen=seen)
+        except review.StaleEdit:
+            stale += 1
+            continue
+        committed += 1
+        frames.append(fid)
+        while not _visible(other.view(), change):
+            time.sleep(0.001)
+        seen_after.append(time.perf_counter() - t1)
+    release(store, user)
+    out.put({"user": user, "next": nexts, "seen": seen_after, "stale": stale, "committed": committed})
+
+
+def run_reviewers(where: str, name: str, count: int, actions: int) -> dict:
+    ctx = mp.get_context("spawn")
+    start, out = ctx.Event(), ctx.Queue()
+    procs = [ctx.Process(target=reviewer, args=(where, name, f"reviewer-{k}", actions, start, out)) for k in range(count)]
+    for p in procs:
+        p.start()
+    time.sleep(3)  # every process imported and connected before the clock starts
+    t0 = time.perf_counter()
+    start.set()
+    got = [out.get(timeout=3600) for _ in procs]
+    wall = time.perf_counter() - t0
+    for p in procs:
+        p.join(60)
+    store = _open(where, name)
+    events = [e for e in store.view().events() if str(e.get("user", "")).startswith("reviewer-")]
+    accepted: dict[str, set[str]] = {}
+    for e in events:
+        if e.get("action") == "accept":
+            for fid in e.get("frame_ids", []):
+                accepted.setdefault(fid, set()).add(e["user"])
+    return {"reviewers": count, "actions_each": actions, "wall_s": round(wall, 1),
+            "committed": sum(g["committed"] for g in got), "events": len(events),
+            "stale_refusals": sum(g["stale"] for g in got),
+            "frames_accepted_by_two": sum(1 for users in accepted.values() if len(users) > 1),
+            "next_queue_entry": percentiles([x for g in got for x in g["next"]]),
+            "edit_seen_by_another": percentiles([x for g in got for x in g["seen"]])}
+
+
+# --- TinyDB beside it ----------------------------------------------------------------------------------------
+def tinydb_workspace(work: Path, seed, frames: int) -> Path:
+    """A folder mission of ``frames`` frames: the seed's records replicated under new ids (no images copied)."""
+    import uuid
+    from dataclasses import replace
+
+    from harvest.store import MissionStore
+
+    store = MissionStore.create(work / "tiny" / "missions" / REVIEW_MISSION, name=REVIEW_MISSION)
+    view = seed.view()
+    real = [(f, view.detections(f.frame_id)) for f in view.frames()]
+    made, copy = 0, 0
+    while made < frames:
+        with store.transaction() as tx:
+            for frame, dets in real[: frames - made]:
+                fid = f"{copy:08x}{frame.frame_id[8:]}"
+                tx.add_frame(replace(frame, frame_id=fid, original=str(seed.root / frame.original),
+                                     group=f"{frame.group}:{copy}" if frame.group else None))
+                ids = {d.det_id: str(uuid.uuid4()) for d in dets}
+                tx.add_detections([replace(d, det_id=ids[d.det_id], frame_id=fid, track_id=None,
+                                           members=tuple(ids.get(m, m) for m in d.members)) for d in dets])
+                made += 1
+        copy += 1
+    return work / "tiny"
+
+
+# --- sync -------------------------------------------------------------------------------------------------------
+def sync_twice(work: Path, url: str, frames: int) -> dict:
+    import sync as sync_bench
+
+    store = sync_bench.build(work / "sync", frames)
+    out = {}
+    for run in ("first", "again"):
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "harvest.cli", "sync", str(store.root), "--to", url, "--files",
+                               str(work / "files"), "--quiet"], capture_output=True, text=True, cwd=ROOT,
+                              env={**os.environ, "PYTHONPATH": str(ROOT)})
+        if done.returncode:
+            raise RuntimeError(f"harvest sync: {done.stderr.strip()}")
+        out[f"{run}_s"] = round(time.perf_counter() - t0, 2)
+    return {"frames": frames, **out}
+
+
+def main(argv=None) -> int:
+    from tests.pg import PgServer, find_bin
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--missions", type=int, default=100)
+    ap.add_argument("--frames-per-mission", type=int, default=10_000)
+    ap.add_argument("--reviewers", type=int, default=8)
+    ap.add_argument("--actions", type=int, default=500, help="actions of each reviewer")
+    ap.add_argument("--tinydb-frames", type=int, default=100_000)
+    ap.add_argument("--sync-frames", type=int, default=10_000)
+    ap.add_argument("--out", type=Path, default=RESULTS / "catalog.json")
+    args = ap.parse_args(argv)
+    if find_bin() is None:
+        print("error: PostgreSQL's server is not installed: make postgres", file=sys.stderr)
+        return 2
+    results: dict = {"cores": os.cpu_count(), "load_before": os.getloadavg()[0]}
+    with tempfile.TemporaryDirectory(prefix="harvest-bench-catalog-") as tmp_name:
+        work = Path(tmp_name)
+        server = PgServer(find_bin()).start()
+        try:
+            os.environ["PGPASSFILE"] = str(server.pgpass)
+            url = server.database("catalog")
+            seed = seed_mission(work)
+            t0 = time.perf_counter()
+            names = build_catalogue(url, seed, args.missions, args.frames_per_mission, work / "files")
+            results["catalogue"] = {"missions": len(names), "frames": len(names) * args.frames_per_mission,
+                                    "build_s": round(time.perf_counter() - t0, 1)}
+            print(f"catalogue: {json.dumps(results['catalogue'])}", flush=True)
+            results["postgresql"] = run_reviewers(url, REVIEW_MISSION, args.reviewers, args.actions)
+            print(f"postgresql: {json.dumps(results['postgresql'])}", flush=True)
+            tiny = tinydb_workspace(work, seed, args.tinydb_frames)
+            results["tinydb"] = {"frames": args.tinydb_frames,
+                                 **run_reviewers(str(tiny), REVIEW_MISSION, args.reviewers, args.actions)}
+            print(f"tinydb: {json.dumps(results['tinydb'])}", flush=True)
+            results["sync"] = sync_twice(work, server.database("sync"), args.sync_frames)
+            print(f"sync: {json.dumps(results['sync'])}", flush=True)
+        finally:
+            server.stop()
+    results["load_after"] = os.getloadavg()[0]
+    print(table(results))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+def table(r: dict) -> str:
+    pg, tiny = r["postgresql"], r["tinydb"]
+    rows = [("frames in the store", f"{r['catalogue']['frames']:,} in {r['catalogue']['missions']} missions",
+             f"{tiny['frames']:,} in 1 mission", ""),
+            ("actions committed / events in the log", f"{pg['committed']:,} / {pg['events']:,}",
+             f"{tiny['committed']:,} / {tiny['events']:,}", "equal"),
+            ("frames accepted by two reviewers", pg["frames_accepted_by_two"], tiny["frames_accepted_by_two"], "0"),
+            ("an edit seen by another connection, p50 / p95 ms",
+             f"{pg['edit_seen_by_another']['p50_ms']} / {pg['edit_seen_by_another']['p95_ms']}",
+             f"{tiny['edit_seen_by_another']['p50_ms']} / {tiny['edit_seen_by_another']['p95_ms']}", "p95 < 100"),
+            ("the next queue entry, p50 / p95 ms",
+             f"{pg['next_queue_entry']['p50_ms']} / {pg['next_queue_entry']['p95_ms']}",
+             f"{tiny['next_queue_entry']['p50_ms']} / {tiny['next_queue_entry']['p95_ms']}", "p95 < 100"),
+            (f"sync of {r['sync']['frames']:,} frames: first / again (s)", f"{r['sync']['first_s']} / {r['sync']['again_s']}",
+             "", "again < 2")]
+    lines = [f"| {pg['reviewers']} reviewers × {pg['actions_each']} actions | PostgreSQL | TinyDB | target |",
+             "|---|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
