@@ -18,7 +18,7 @@ export YOLO_OFFLINE := true
 export YOLO_AUTOINSTALL := false
 export YOLO_CONFIG_DIR := $(CURDIR)/.yolo
 
-.PHONY: venv demo test bench lint model model-sds browser postgres app clean help loop bench-order prior bench-tracks
+.PHONY: venv demo test bench lint model model-sds browser postgres app clean help loop bench-order prior bench-tracks bench-catalog
 
 help:
 	@echo "make demo   create .venv, install what the demo and the app need, run the merge demo on a generated scene"
@@ -31,6 +31,7 @@ help:
 	@echo "make prior  refit models/harvest-sds.order.json, the review order's prior for the bundled real-footage model (about 4 min on 2 CPU cores)"
 	@echo "make bench-order  the learned review order vs recorded, random, heuristic and oracle orders on real frames, and the model B each buys (ORDER_ARGS=...)"
 	@echo "make bench-tracks  review by track (tracks, track actions, carried boxes) vs frame by frame on real video, and the trackers' settings (TRACKS_ARGS=...)"
+	@echo "make bench-catalog  the PostgreSQL catalogue under 8 reviewers at 1,000,000 frames, beside the TinyDB log at 100,000, and sync (CATALOG_ARGS=...)"
 	@echo "make loop   the loop on real frames end to end: models A and B, two seeds (25 min measured alone on 2 CPU cores; LOOP_ARGS=...)"
 
 # $(call disk_warning,GB,what): a warning when this disk has less free than that
@@ -137,3 +138,8 @@ bench-order: venv
 # val half and reported on its test half; at most 30 min on 2 CPU cores; never part of `make test`.
 bench-tracks: venv
 	$(BIN)/python bench/track_review.py $(TRACKS_ARGS)
+
+# The catalogue under a team (bench/catalog.py): a PostgreSQL server of its own, 1,000,000 frames in 100
+# missions replicated from the shared SeaDronesSee's real records, 8 reviewer processes; never part of make test
+bench-catalog: $(TEST_STAMP) postgres
+	$(BIN)/python bench/catalog.py $(CATALOG_ARGS)
