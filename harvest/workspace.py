@@ -41,7 +41,7 @@ def workspace_dir(value: str | Path | None = None) -> Path:
 
 def open_mission(workspace: str | Path | None, name: str):
     """The mission ``name`` of a workspace: of a folder (a ``MissionStore``: ``<workspace>/missions/<name>``)
-    or of a catalogue URL (a read-only ``harvest.store.pg.PgMission``). StoreError when there is none."""
+    or of a catalogue URL (a ``harvest.store.pg.PgMission``, reviewed as a folder is). StoreError when there is none."""
     location = workspace_location(workspace)
     if isinstance(location, Path):
         return MissionStore.open(mission_dir(location, name))

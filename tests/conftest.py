@@ -92,3 +92,22 @@ def catalogue(pg_server, monkeypatch, request):
         monkeypatch.delenv(name, raising=False)
     name = "t_" + re.sub(r"[^a-z0-9]+", "_", request.node.name.lower())[:40] + "_" + os.urandom(3).hex()
     return pg_server.database(name)
+
+
+@pytest.fixture(params=["folder", "catalogue"])
+def backend(request, tmp_path):
+    """The store's backend a test runs on, once each: ``backend(store)`` takes the mission folder the
+    test built and gives the store to test: that folder (``folder``), or the same mission synced into a
+    fresh database of the test server and opened by ``open_mission(url, name)`` (``catalogue``; skipped
+    where there is no PostgreSQL). ``backend.reopen(store)`` is the mission opened anew, as another
+    process would; ``backend.opener(store)``, the Python that opens it in another process."""
+    from tests.pg import CatalogueBackend, FolderBackend
+
+    if request.param == "folder":
+        yield FolderBackend()
+        return
+    chosen = CatalogueBackend(request.getfixturevalue("catalogue"), tmp_path / "catalogue-files")
+    try:
+        yield chosen
+    finally:
+        chosen.close()

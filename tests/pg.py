@@ -232,3 +232,61 @@ def processes_of(pid: int) -> set[int]:
                 out.add(child)
                 todo.append(child)
     return out
+
+
+# --- one mission on either backend of the store (the `backend` fixture of tests/conftest.py) ----------------
+class FolderBackend:
+    """The store a test made, as it is: a mission folder."""
+
+    name = "folder"
+
+    def __call__(self, store):
+        return store
+
+    def reopen(self, store):
+        """The same mission opened anew (another process's store: its own cache, its own lock)."""
+        from harvest.store import MissionStore
+
+        return MissionStore.open(store.root)
+
+    def opener(self, store) -> str:
+        """Python that opens the mission as ``store`` in another process."""
+        return f"__import__('harvest.store', fromlist=['MissionStore']).MissionStore.open({str(store.root)!r})"
+
+    def close(self) -> None:
+        pass
+
+
+class CatalogueBackend:
+    """The same mission in the catalogue: the folder a test made, pushed by ``harvest sync`` into a fresh
+    database, then opened through ``harvest.workspace.open_mission(url, name)``."""
+
+    name = "catalogue"
+
+    def __init__(self, url: str, files: Path):
+        self.url, self.files = url, files
+        self.opened: list = []
+
+    def __call__(self, store):
+        from harvest.store.pg import sync_mission
+        from harvest.workspace import open_mission
+
+        report = sync_mission(store, self.url, files=self.files)
+        assert not report.problems and not report.conflicts, report.line()
+        return self._kept(open_mission(self.url, store.view().name))
+
+    def reopen(self, store):
+        from harvest.store.pg import open_catalogue_mission
+
+        return self._kept(open_catalogue_mission(self.url, store.name))
+
+    def opener(self, store) -> str:
+        return f"__import__('harvest.store.pg', fromlist=['x']).open_catalogue_mission({self.url!r}, {store.name!r})"
+
+    def _kept(self, mission):
+        self.opened.append(mission)
+        return mission
+
+    def close(self) -> None:
+        for mission in self.opened:
+            mission.close()

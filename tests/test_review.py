@@ -1,4 +1,5 @@
-"""Review actions on a real recorded mission: each writes the store and an event, and undoes."""
+"""Review actions on a real recorded mission: each writes the store and an event, and undoes; on both
+backends of the store (a mission folder, and the same mission in the catalogue: the ``backend`` fixture)."""
 
 from __future__ import annotations
 
@@ -20,11 +21,11 @@ BOAT, SHIP, BUOY, SWIMMER = (TAX.resolve(n) for n in ("boat", "ship", "buoy", "s
 
 
 @pytest.fixture
-def mission(tmp_path):
+def mission(tmp_path, backend):
     write_frames(tmp_path / "in", 3)
     store = MissionStore.create(tmp_path / "m")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "in")))
-    return store
+    return backend(store)
 
 
 def first_frame(store):
@@ -33,11 +34,11 @@ def first_frame(store):
     return view, frame, review.open_boxes(view, frame.frame_id)
 
 
-def test_relabel_writes_the_store_and_an_event_visible_to_another_process(mission):
+def test_relabel_writes_the_store_and_an_event_visible_to_another_process(mission, backend):
     view, frame, boxes = first_frame(mission)
     target = max(boxes, key=lambda d: len(d.members))
     review.apply(mission, review.relabel, target.det_id, SHIP, TAX, user=LOCAL)
-    code = (f"from harvest.store import MissionStore; v = MissionStore.open({str(mission.root)!r}).view(); "
+    code = (f"v = {backend.opener(mission)}.view(); "
             f"d = v.detection({target.det_id!r}); print(d.class_name, d.status, v.events()[-1]['action'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["ship", "relabelled", "relabel"]
@@ -82,7 +83,7 @@ def test_each_action_and_its_undo(mission):
 
 def test_bad_actions_change_nothing(mission):
     view, frame, boxes = first_frame(mission)
-    before = mission.log_path.read_bytes()
+    before = view.state, view.events()
     raw = view.detections(frame.frame_id, kind="raw")[0]
     for action, args, words in [
         (review.relabel, ("nope", BOAT, TAX), "no detection"),
@@ -94,7 +95,8 @@ def test_bad_actions_change_nothing(mission):
     ]:
         with pytest.raises(review.ReviewError, match=words):
             review.apply(mission, action, *args, user=LOCAL)
-    assert mission.log_path.read_bytes() == before
+    after = mission.view()
+    assert (after.state, after.events()) == before  # no commit: the same state
 
 
 def test_bulk_relabel_from_the_gallery_is_one_event(mission):

@@ -5,17 +5,26 @@ renewed while they work on it. Another reviewer's queue leaves claimed frames ou
 not renewed in time has expired, and its frame is back in everyone's queue. One claim per reviewer:
 taking a new frame lets go of the last one.
 
-Claims live in the mission folder (``claims.json``), written atomically under the mission log's lock,
-so two app processes over one workspace share them and a restart loses none. A claims file that cannot
-be read is a StoreError naming it, never "no claims".
+Where they live is the store's backend's, and the rule (which frame, when a claim is kept as it is)
+is this module's, once for both:
+
+* a mission folder: ``claims.json``, written atomically under the mission log's lock, so two app
+  processes over one workspace share them and a restart loses none. A claims file that cannot be read
+  is a StoreError naming it, never "no claims";
+* a catalogue mission (harvest.store.pg.PgMission): the table ``harvest.claims``, changed in one
+  transaction under an advisory lock of the mission (harvest.store.pg.claims), so processes on many
+  app servers asking at once never get one frame. Such a store has a ``claim_table``
+  (:class:`ClaimTable`); a folder has none.
 """
 
 from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
+from typing import Protocol
 
 from harvest.atomic import atomic_write_text
 from harvest.store.log_file import StoreError
@@ -35,9 +44,27 @@ class Claim:
         return self.until > now
 
 
+class ClaimTable(Protocol):
+    """Claims kept by a store's backend other than a folder's (the catalogue's)."""
+
+    def read(self) -> dict[str, Claim]:
+        """Every claim as stored, expired ones too, read without a lock."""
+
+    def changing(self, now: float) -> AbstractContextManager[dict[str, Claim]]:
+        """The live claims under the backend's lock, as a dict to change; stored as changed on exit
+        (nothing written when unchanged, nothing at all on an exception)."""
+
+
+def _table(store) -> ClaimTable | None:
+    return getattr(store, "claim_table", None)
+
+
 def read_claims(store: MissionStore, now: float | None = None) -> dict[str, Claim]:
     """The live claims of a mission, frame id -> Claim (expired ones are left out)."""
     now = time.time() if now is None else now
+    table = _table(store)
+    if table is not None:
+        return {fid: c for fid, c in table.read().items() if c.live(now)}
     path = store.root / CLAIMS_FILE
     if not path.exists():
         return {}
@@ -69,23 +96,38 @@ def claim_first(store: MissionStore, user: str, candidates: Iterable[str], *, le
     first_free = next((f for f in candidates if f not in held_by_others(current, user)), None)
     if first_free is not None and mine == [first_free] and current[first_free].until - now > lease_s / 2:
         return first_free
-    with store.locked():
-        claims = read_claims(store, now)
+    with _changing(store, now) as claims:
         others = held_by_others(claims, user)
         chosen = next((f for f in candidates if f not in others), None)
-        kept = {fid: c for fid, c in claims.items() if c.user != user}
+        _let_go(claims, user)
         if chosen is not None:
-            kept[chosen] = Claim(chosen, user, now + lease_s)
-        if kept != claims:
-            _write(store, kept)
+            claims[chosen] = Claim(chosen, user, now + lease_s)
     return chosen
 
 
 def release(store: MissionStore, user: str) -> None:
     """Let go of every claim ``user`` holds (logging out, or a frame done)."""
+    with _changing(store, time.time()) as claims:
+        _let_go(claims, user)
+
+
+def _let_go(claims: dict[str, Claim], user: str) -> None:
+    for fid in [fid for fid, c in claims.items() if c.user == user]:
+        del claims[fid]
+
+
+@contextmanager
+def _changing(store: MissionStore, now: float) -> Iterator[dict[str, Claim]]:
+    """The live claims under the store's lock, to change in place; written when changed."""
+    table = _table(store)
+    if table is not None:
+        with table.changing(now) as claims:
+            yield claims
+        return
     with store.locked():
-        claims = read_claims(store)
-        kept = {fid: c for fid, c in claims.items() if c.user != user}
+        claims = read_claims(store, now)
+        kept = dict(claims)
+        yield kept
         if kept != claims:
             _write(store, kept)
 

@@ -3,7 +3,8 @@
 The drone keeps recording to its TinyDB mission log (harvest.store), which needs no network; a station
 pushes a mission folder into the catalogue with ``harvest sync`` (:func:`sync_mission`), and anyone
 reads it back through the store's contract (:class:`PgMission`, opened by
-``harvest.workspace.open_mission`` from a ``postgresql://`` URL).
+``harvest.workspace.open_mission`` from a ``postgresql://`` URL), reviews it there (``harvest.review.apply``
+on a PgMission, as on a folder) and claims its frames.
 
 * ``url``: the libpq URI as given (a socket's, ``sslmode``...), and where a password may not be;
 * ``schema``: the tables, the schema-version table and the ordered migrations;
@@ -11,7 +12,10 @@ reads it back through the store's contract (:class:`PgMission`, opened by
 * ``rules``: how a folder's records and review events meet the catalogue's (the stale-edit rule);
 * ``records``: the SQL of a sync, every value a parameter;
 * ``sync``: the run (incremental, idempotent, one transaction per batch);
-* ``view``: a catalogue mission read as a MissionView is.
+* ``view``: a catalogue mission read as a MissionView is;
+* ``transaction``: a review's changes in one database transaction, frames locked as they are read;
+* ``claims``: which reviewer works on which frame (the table ``harvest.claims``);
+* ``mission``: ``PgMission``, the store: its view, its transactions, its claims.
 
 psycopg 3 is an optional dependency (``pip install 'uav-harvest[pg]'``); nothing here imports it
 until a catalogue is used.
@@ -27,19 +31,19 @@ __all__ = ["BATCH", "PgMission", "SyncReport", "catalogue_missions", "describe",
 
 
 def open_catalogue_mission(url: str, name: str):
-    """The mission ``name`` of the catalogue at ``url``, read-only (StoreError naming what is wrong)."""
+    """The mission ``name`` of the catalogue at ``url`` (StoreError naming what is wrong)."""
     _need_psycopg()
-    from harvest.store.pg.view import PgMission
+    from harvest.store.pg.mission import PgMission
 
     return PgMission(url, name)
 
 
 def catalogue_missions(url: str) -> list:
-    """Every mission of the catalogue at ``url`` (PgMission, read-only; one connection for all), by name."""
+    """Every mission of the catalogue at ``url`` (PgMission; one reading connection for all), by name."""
     _need_psycopg()
+    from harvest.store.pg.mission import PgMission, catalogue_mission_names
     from harvest.store.pg.schema import check_schema
     from harvest.store.pg.url import connect
-    from harvest.store.pg.view import PgMission, catalogue_mission_names
 
     conn = connect(url)
     check_schema(conn, describe(url))
@@ -66,7 +70,7 @@ def _need_psycopg() -> None:
 
 def __getattr__(name: str):
     if name in ("PgMission", "SyncReport"):
-        from harvest.store.pg import sync, view
+        from harvest.store.pg import mission, sync
 
-        return getattr(view if name == "PgMission" else sync, name)
+        return getattr(mission if name == "PgMission" else sync, name)
     raise AttributeError(name)

@@ -99,9 +99,12 @@ def finish(conn, mission: int, source: int, view, commit: int | None) -> None:
                      [commit, source])
 
 
-def bump(conn, mission: int) -> None:
-    """A new state of the mission: views cached by version are read again."""
-    conn.execute("UPDATE harvest.missions SET version = version + 1 WHERE mission_id = %s", [mission])
+def bump(conn, mission: int) -> int:
+    """A new state of the mission: views cached by version are read again. Returns the new version.
+    The mission's row stays locked until the transaction ends, so versions are handed out in the order
+    their transactions commit: a view at version v has seen every frame stamped v or lower."""
+    return conn.execute("UPDATE harvest.missions SET version = version + 1 WHERE mission_id = %s RETURNING version",
+                        [mission]).fetchone()[0]
 
 
 def open_conflicts(conn, mission: int, source: int) -> int:
@@ -189,9 +192,10 @@ def update_detections(conn, mission: int, rows: dict[str, Row]) -> None:
                         "AND det_id = %s", gone)
 
 
-def refresh_digests(conn, mission: int, frame_ids: set[str]) -> None:
+def refresh_digests(conn, mission: int, frame_ids: set[str], version: int) -> None:
     """The review queue's digest rows of the frames whose records changed, made by the folder's own rule
-    (harvest.store.segments.Block.digest) from what the catalogue now holds."""
+    (harvest.store.segments.Block.digest) from what the catalogue now holds, stamped with the mission's
+    new ``version`` (:func:`bump`), so a view of an older version reads only these rows again."""
     if not frame_ids:
         return
     ids = sorted(frame_ids)
@@ -202,8 +206,8 @@ def refresh_digests(conn, mission: int, frame_ids: set[str]) -> None:
     block = Block({"frames": {str(i + 1): r[0] for i, r in enumerate(frames)},
                    "detections": {str(i + 1): r[0] for i, r in enumerate(dets)}})
     conn.cursor().executemany(
-        "UPDATE harvest.frames SET digest = %s WHERE mission_id = %s AND frame_id = %s",
-        [(Jsonb(row), mission, row["frame_id"]) for row in sorted(block.digest(), key=lambda r: r["frame_id"])])
+        "UPDATE harvest.frames SET digest = %s, changed = %s WHERE mission_id = %s AND frame_id = %s",
+        [(Jsonb(row), version, mission, row["frame_id"]) for row in sorted(block.digest(), key=lambda r: r["frame_id"])])
 
 
 # --- events and conflicts -------------------------------------------------------------------------------

@@ -66,6 +66,17 @@ def touched(event: dict) -> tuple[set[str], set[str]]:
     return dets, frames
 
 
+def frames_to_lock(event: dict) -> set[str]:
+    """The frames whose rows a transaction applying ``event`` locks: those it changes and those of the
+    boxes it changes. Whoever writes a frame's records holds its row (a sync, a review in the catalogue:
+    harvest.store.pg.transaction), so a review that read a frame under its lock sees it unchanged."""
+    _, frames = touched(event)
+    for side in ("before", "after"):
+        frames |= {doc["frame_id"] for doc in (event.get(side) or {}).values()
+                   if isinstance(doc, dict) and isinstance(doc.get("frame_id"), str)}
+    return frames
+
+
 def judge(event: dict, dets: dict[str, Row], frames: dict[str, Row]) -> Verdict:
     """The verdict on a folder's event against the catalogue's records (``dets``, ``frames``: the rows
     the catalogue has; a record missing from them is not in the catalogue yet)."""

@@ -21,7 +21,7 @@ from harvest import __version__
 from harvest.store.log_file import StoreError
 
 SCHEMA = "harvest"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 LOCK_KEY = 0x68617276  # "harv": pg_advisory_xact_lock while the schema is made or migrated
 
 _V1 = [
@@ -116,7 +116,21 @@ _V1 = [
         FOR EACH ROW EXECUTE FUNCTION harvest.append_only()""",
 ]
 
-MIGRATIONS: dict[int, list[str]] = {1: _V1}
+_V2 = [  # reviews in the catalogue (harvest.store.pg.transaction, .claims)
+    """CREATE TABLE harvest.claims (
+        mission_id bigint NOT NULL REFERENCES harvest.missions,
+        frame_id text NOT NULL,
+        user_name text NOT NULL,
+        until double precision NOT NULL,
+        PRIMARY KEY (mission_id, frame_id),
+        UNIQUE (mission_id, user_name))""",
+    """COMMENT ON TABLE harvest.claims IS 'which reviewer works on which frame (harvest.store.claims): one row a frame, one a user; until: epoch seconds'""",
+    """ALTER TABLE harvest.frames ADD COLUMN changed bigint NOT NULL DEFAULT 0""",
+    """COMMENT ON COLUMN harvest.frames.changed IS 'the mission version whose transaction last wrote the frame or its digest: a view refreshes only these'""",
+    """CREATE INDEX frames_changed ON harvest.frames (mission_id, changed)""",
+]
+
+MIGRATIONS: dict[int, list[str]] = {1: _V1, 2: _V2}
 """version -> the statements that bring the catalogue from version - 1 to it, in order."""
 
 _VERSION_TABLE = """CREATE TABLE IF NOT EXISTS harvest.schema_version (

@@ -38,6 +38,7 @@ from harvest.store.pg.rules import (
     Row,
     apply_event,
     folder_record,
+    frames_to_lock,
     judge,
     norm_detection,
     norm_frame,
@@ -244,9 +245,8 @@ class _Sync:
     def _take_events(self, new: list[dict]) -> None:
         det_ids, frame_ids = set(), set()
         for e in new:
-            d, f = touched(e)
-            det_ids |= d
-            frame_ids |= f
+            det_ids |= touched(e)[0]
+            frame_ids |= frames_to_lock(e)
         frames = db.frame_rows(self.conn, self.mid, frame_ids)  # frames, then detections, as the blocks lock them
         dets = db.detection_rows(self.conn, self.mid, det_ids)
         changed: set[str] = set()
@@ -265,8 +265,7 @@ class _Sync:
         self._write_rows(dets, frames)
         if clashes:
             self.report.conflicts += self._conflicts(clashes)
-        db.refresh_digests(self.conn, self.mid, changed)
-        db.bump(self.conn, self.mid)
+        db.refresh_digests(self.conn, self.mid, changed, db.bump(self.conn, self.mid))
 
     def _conflicts(self, clashes) -> list[Conflict]:
         theirs = db.event_users(self.conn, self.mid, {c[4] for c in clashes if c[4]})
@@ -348,9 +347,8 @@ class _Sync:
             self.report.frames += len(new_frames)
             changed |= self._take_detections(block, frames, cat_frames, set(f["frame_id"] for f in new_frames), failed)
             self._write_rows({}, cat_frames)
-            db.refresh_digests(self.conn, self.mid, changed)
             if changed:
-                db.bump(self.conn, self.mid)
+                db.refresh_digests(self.conn, self.mid, changed, db.bump(self.conn, self.mid))
             if mark is not None and ok:  # a frame not taken: the block is read again next time
                 db.mark_taken(self.conn, self.source, "frames", *mark)
 

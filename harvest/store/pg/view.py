@@ -1,16 +1,17 @@
-"""A mission in the catalogue, read through the store's contract: :class:`PgMission` stands where a
-``MissionStore`` does, and its :meth:`~PgMission.view` answers what ``MissionView`` answers (the same
-``harvest.types`` records, the same digests for the review queue, the same counts and events), so the
-queue, the order, the label rule and export read either backend alike.
+"""A mission in the catalogue, read through the store's contract: :class:`PgMissionView` answers what
+``MissionView`` answers (the same ``harvest.types`` records, the same digests for the review queue, the
+same counts and events), so the queue, the order, the label rule and export read either backend alike.
+Its store is a ``harvest.store.pg.mission.PgMission``, which also writes: reviews through
+:meth:`~harvest.store.pg.mission.PgMission.transaction` (harvest.store.pg.transaction), claims through
+the table ``harvest.claims`` (harvest.store.pg.claims), frames from a folder by ``harvest sync``.
 
-What this harvest builds on the catalogue is reading. Writing is a mission folder's, brought in by
-``harvest sync``: :meth:`PgMission.transaction` says so, and so does ``harvest.review.apply`` (it
-takes a transaction). The file store (harvest.store.pg.filestore) is the mission's ``root``, so
-``root / frame.original`` is a frame's original here as in a folder.
-
-A view is one state of the mission: the mission's ``version``, which every sync transaction that changes
-it raises. Its digests are read once per version and kept, so the queue's memos (harvest.review.arrays)
-live as long as the state does; other queries read the catalogue as it is when they are asked.
+A view is one state of the mission: the mission's ``version``, which every transaction that changes it
+raises (a review's, a sync's). Its digests are read once per version and kept, so the queue's memos
+(harvest.review.arrays) live as long as the state does. The view of the next version starts from
+them: it reads again only the digest rows of the frames stamped with a newer version
+(``frames.changed``), and makes new ``Digest`` objects only for the blocks of 256 frames that hold one,
+as a folder's commit writes only the blocks it changed; a review costs the next view a few rows, not a
+read of the whole mission. Other queries read the catalogue as it is when they are asked.
 """
 
 from __future__ import annotations
@@ -19,80 +20,40 @@ from collections import Counter
 from collections.abc import Iterator
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
-from harvest.store.log_file import StoreError
-from harvest.store.pg.schema import check_schema
-from harvest.store.pg.url import connect, describe
 from harvest.store.segments import SEGMENT_FRAMES, Digest
 from harvest.store.view import records
 from harvest.types import Detection, Frame, Kind
 
 IN_ORDER = "ORDER BY source_id, place"
 """A mission's frames in order: by the folder that brought them first, then as that folder recorded them."""
+EVENTS_PAGE = 200
+"""Events read at a time, newest first: an undo or a stale check wants the last few, not the whole trail."""
 
 
-class PgMission:
-    """One mission of the catalogue at ``url`` (a libpq URI), by its name (any text: it is data)."""
+class CatalogueMission(Protocol):
+    """What a view needs of its store (harvest.store.pg.mission.PgMission)."""
 
-    def __init__(self, url: str, name: str, conn=None):
-        self.url, self.where = url, describe(url)
-        self._conn = conn if conn is not None else connect(url)
-        check_schema(self._conn, self.where)
-        row = self._conn.execute("SELECT mission_id FROM harvest.missions WHERE name = %s", [name]).fetchone()
-        if row is None:
-            names = ", ".join(catalogue_mission_names(self._conn)[:20]) or "none yet"
-            raise StoreError(f"no mission {name!r} in the catalogue {self.where} (it has: {names})")
-        self.mission_id = row[0]
-        self.name = name
-        files = self._conn.execute("SELECT value FROM harvest.settings WHERE key = %s", ["files"]).fetchone()
-        self.root = Path(files[0]) if files else Path()
-        self._cached: PgMissionView | None = None
+    name: str
+    where: str
+    mission_id: int
+    root: Path
 
-    @property
-    def originals(self) -> Path:
-        return self.root / "originals"
-
-    @property
-    def crops(self) -> Path:
-        return self.root / "crops"
-
-    def exists(self) -> bool:
-        return True
-
-    def view(self) -> PgMissionView:
-        version, record, skipped = self._conn.execute(
-            "SELECT version, record, skipped FROM harvest.missions WHERE mission_id = %s", [self.mission_id]).fetchone()
-        if self._cached is None or self._cached.version != version:
-            self._cached = PgMissionView(self, version, record, skipped)
-        return self._cached
-
-    def transaction(self):
-        raise StoreError(f"mission {self.name!r} in the catalogue {self.where} is read-only in this harvest: review "
-                         "it in its mission folder on a station, and `harvest sync` brings the reviews in")
-
-    def locked(self):
-        return self.transaction()
-
-    def close(self) -> None:
-        self._conn.close()
-
-    def query(self, sql: str, params) -> list[tuple]:
-        return self._conn.execute(sql, params).fetchall()
-
-
-def catalogue_mission_names(conn) -> list[str]:
-    return [r[0] for r in conn.execute("SELECT name FROM harvest.missions ORDER BY name")]
+    def query(self, sql: str, params) -> list[tuple]: ...
 
 
 class PgMissionView:
     """The queries of ``harvest.store.MissionView`` over one mission of the catalogue."""
 
-    def __init__(self, store: PgMission, version: int, record: dict, skipped: list):
+    def __init__(self, store: CatalogueMission, version: int, record: dict, skipped: list,
+                 before: PgMissionView | None = None):
         self._store, self.version = store, version
         self.mission = dict(record)
         self._skipped = list(skipped or [])
         self.root = store.root
+        # the latest older view that read its digests: this one's start from them (kept no further back)
+        self._before = before if before is None or "_digests" in before.__dict__ else before._before
 
     @property
     def name(self) -> str:
@@ -109,8 +70,36 @@ class PgMissionView:
     # --- the review queue's digests --------------------------------------------------------------------
     @cached_property
     def _digests(self) -> list[Digest]:
+        before, self._before = self._before, None
+        if before is not None and (patched := self._patched(before)) is not None:
+            return patched
         rows = [r[0] for r in self._q(f"SELECT digest FROM harvest.frames WHERE mission_id = %s {IN_ORDER}")]
         return [Digest(rows[i:i + SEGMENT_FRAMES]) for i in range(0, len(rows), SEGMENT_FRAMES)]
+
+    @cached_property
+    def _places(self) -> dict[str, tuple[int, int]]:
+        """frame id -> (block, row) in the digests; frames keep their places until a new frame comes."""
+        return {row["frame_id"]: (k, i) for k, d in enumerate(self._digests) for i, row in enumerate(d.rows)}
+
+    def _patched(self, before: PgMissionView) -> list[Digest] | None:
+        """The digests of ``before`` with the rows of frames written since (stamped with a newer version),
+        in new Digests for their blocks only; None when a frame is new (its place is the SQL's order).
+        A row committed after this view's version was read may come too: a newer state of that frame,
+        read again by the next view."""
+        changed = self._q("SELECT frame_id, digest FROM harvest.frames WHERE mission_id = %s AND changed > %s",
+                          before.version)
+        places = before._places
+        by_block: dict[int, dict[int, dict]] = {}
+        for fid, row in changed:
+            if fid not in places:
+                return None
+            k, i = places[fid]
+            by_block.setdefault(k, {})[i] = row
+        digests = list(before._digests)
+        for k, rows in by_block.items():
+            digests[k] = Digest([rows.get(i, row) for i, row in enumerate(digests[k].rows)])
+        self.__dict__["_places"] = places
+        return digests
 
     def digests(self) -> list[Digest]:
         return self._digests
@@ -128,7 +117,11 @@ class PgMissionView:
 
     def frame(self, frame_id: str) -> Frame | None:
         docs = self._q("SELECT doc FROM harvest.frames WHERE mission_id = %s AND frame_id = %s", frame_id)
-        return records(Frame.from_doc, [docs[0][0]])[0] if docs else None
+        return self._frame_of_doc(docs[0][0]) if docs else None
+
+    @staticmethod
+    def _frame_of_doc(doc: dict) -> Frame:
+        return records(Frame.from_doc, [doc])[0]
 
     def has_frame(self, frame_id: str) -> bool:
         return bool(self._q("SELECT 1 FROM harvest.frames WHERE mission_id = %s AND frame_id = %s", frame_id))
@@ -186,7 +179,21 @@ class PgMissionView:
         return [{**d, "undone_by": undone[d["event_id"]]} if d["event_id"] in undone else d for d in docs]
 
     def events_newest_first(self) -> Iterator[dict]:
-        yield from reversed(self.events())
+        """:meth:`events` from the newest, read ``EVENTS_PAGE`` at a time: undo and the stale check stop at
+        the first that fits. An undo comes after what it undoes, so its mark is known when that is reached."""
+        undone: dict[str, str] = {}
+        seq = None
+        while True:
+            rows = self._q("SELECT seq, doc FROM harvest.events WHERE mission_id = %s AND state <> %s "
+                           + ("AND seq < %s " if seq is not None else "") + "ORDER BY seq DESC LIMIT %s",
+                           "conflict", *([seq] if seq is not None else []), EVENTS_PAGE)
+            for _, doc in rows:
+                if doc.get("action") == "undo" and doc.get("undoes"):
+                    undone.setdefault(doc["undoes"], doc["event_id"])
+                yield {**doc, "undone_by": undone[doc["event_id"]]} if doc["event_id"] in undone else doc
+            if len(rows) < EVENTS_PAGE:
+                return
+            seq = rows[-1][0]
 
     def conflicts(self) -> list[dict]:
         """Reviews from folders that the catalogue did not take, each with the record as that review saw it

@@ -1,0 +1,101 @@
+"""A mission of the catalogue as a store: :class:`PgMission` stands where a ``harvest.store.MissionStore``
+does, behind the same contract (docs/architecture.md, "The store contract and its two backends"):
+
+* :meth:`~PgMission.view`: the committed state (harvest.store.pg.view), one object per version;
+* :meth:`~PgMission.transaction`: a review's changes in one database transaction
+  (harvest.store.pg.transaction), which ``harvest.review.apply``, undo, the track actions and the
+  tracker write through as they write a folder's;
+* ``claim_table``: which reviewer works on which frame (harvest.store.pg.claims), for
+  ``harvest.store.claims``.
+
+Frames come from a mission folder, pushed in by ``harvest sync``; the file store (harvest.store.pg
+.filestore) is the mission's ``root``, so ``root / frame.original`` is a frame's original here as in a
+folder.
+
+Two connections: one reads (autocommit; views and their queries), one writes (transactions and claims,
+opened when first needed and used by one thread at a time), so a transaction waiting for another
+process's lock never holds up a page reading the mission.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from contextlib import AbstractContextManager, contextmanager
+from pathlib import Path
+
+from harvest.store.log_file import StoreError
+from harvest.store.pg.claims import PgClaims
+from harvest.store.pg.schema import check_schema
+from harvest.store.pg.transaction import PgTransaction, transaction
+from harvest.store.pg.url import connect, describe
+from harvest.store.pg.view import PgMissionView
+
+
+class PgMission:
+    """One mission of the catalogue at ``url`` (a libpq URI), by its name (any text: it is data)."""
+
+    def __init__(self, url: str, name: str, conn=None):
+        self.url, self.where = url, describe(url)
+        self._conn = conn if conn is not None else connect(url)
+        check_schema(self._conn, self.where)
+        row = self._conn.execute("SELECT mission_id FROM harvest.missions WHERE name = %s", [name]).fetchone()
+        if row is None:
+            names = ", ".join(catalogue_mission_names(self._conn)[:20]) or "none yet"
+            raise StoreError(f"no mission {name!r} in the catalogue {self.where} (it has: {names})")
+        self.mission_id = row[0]
+        self.name = name
+        files = self._conn.execute("SELECT value FROM harvest.settings WHERE key = %s", ["files"]).fetchone()
+        self.root = Path(files[0]) if files else Path()
+        self._cached: PgMissionView | None = None
+        self._writer = None
+        self._writing = threading.RLock()
+        self.claim_table = PgClaims(self)
+
+    @property
+    def originals(self) -> Path:
+        return self.root / "originals"
+
+    @property
+    def crops(self) -> Path:
+        return self.root / "crops"
+
+    def exists(self) -> bool:
+        return True
+
+    def view(self) -> PgMissionView:
+        version, record, skipped = self._conn.execute(
+            "SELECT version, record, skipped FROM harvest.missions WHERE mission_id = %s", [self.mission_id]).fetchone()
+        if self._cached is None or self._cached.version != version:
+            self._cached = PgMissionView(self, version, record, skipped, before=self._cached)
+        return self._cached
+
+    def transaction(self) -> AbstractContextManager[PgTransaction]:
+        """The mission as it is now, for changes committed together or not at all (an exception inside
+        the block writes nothing); frames read in it stay locked until it ends."""
+        return transaction(self)
+
+    @contextmanager
+    def writing(self) -> Iterator:
+        """The writing connection, for this thread alone while the block runs."""
+        with self._writing:
+            if self._writer is None or self._writer.closed:
+                self._writer = connect(self.url)
+            yield self._writer
+
+    def drop_writer(self) -> None:
+        """Forget a writing connection that failed (the next transaction opens another)."""
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.close()
+
+    def close(self) -> None:
+        self.drop_writer()
+        self._conn.close()
+
+    def query(self, sql: str, params) -> list[tuple]:
+        return self._conn.execute(sql, params).fetchall()
+
+
+def catalogue_mission_names(conn) -> list[str]:
+    return [r[0] for r in conn.execute("SELECT name FROM harvest.missions ORDER BY name")]
