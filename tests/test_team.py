@@ -1,7 +1,9 @@
 """A team on one ground station: accounts, roles enforced in the library, attribution, stale edits,
 per-user undo, claims, the login throttle, and `harvest users` / `harvest app` refusing what is unsafe.
 
-Missions are real: real SeaDronesSee frames recorded by the real bundled demo model.
+Missions are real: real SeaDronesSee frames recorded by the real bundled demo model. Roles, stale
+edits, undo and claims run on both backends of the store (the ``backend`` fixture: the folder, and the
+same mission in the catalogue, where two stores are two database connections).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import socket
 import stat
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -54,9 +57,14 @@ def recorded(realdata, demo_model, tmp_path_factory):
 
 
 @pytest.fixture
-def mission(recorded, tmp_path):
+def folder(recorded, tmp_path):
     shutil.copytree(recorded, tmp_path / "m")
     return MissionStore.open(tmp_path / "m")
+
+
+@pytest.fixture
+def mission(folder, backend):
+    return backend(folder)
 
 
 def a_box(store):
@@ -241,30 +249,99 @@ def test_claims_hand_two_reviewers_different_frames_and_expire(mission):
 
 CLAIMER = """
 import sys, time
-from harvest.store import MissionStore
 from harvest.store.claims import claim_first
-store, ids = MissionStore.open(sys.argv[1]), sys.argv[3:]
-while time.time() < float(sys.argv[2]):
+store, ids = OPENER, sys.argv[2:]
+while time.time() < float(sys.argv[1]):
     time.sleep(0.005)
-print(claim_first(store, sys.argv[2].replace('.', '_'), ids))
+print(claim_first(store, WHO, ids))
 """
 
 
-def test_two_processes_claiming_at_once_get_different_frames(mission):
+def test_two_processes_claiming_at_once_get_different_frames(mission, backend):
     ids = [f.frame_id for f in mission.view().frames()]
     start = f"{time.time() + 1.5:.3f}"
-    procs = [subprocess.Popen([sys.executable, "-c", CLAIMER.replace("sys.argv[2].replace('.', '_')", repr(who)),
-                               str(mission.root), start, *ids], stdout=subprocess.PIPE, text=True, cwd=ROOT)
-             for who in ("alice", "bob")]
+    code = CLAIMER.replace("OPENER", backend.opener(mission))
+    procs = [subprocess.Popen([sys.executable, "-c", code.replace("WHO", repr(who)), start, *ids],
+                              stdout=subprocess.PIPE, text=True, cwd=ROOT) for who in ("alice", "bob")]
     got = [p.communicate(timeout=60)[0].strip() for p in procs]
     assert sorted(got) == sorted(ids[:2])
     assert {c.user for c in read_claims(mission).values()} == {"alice", "bob"}
 
 
-def test_a_broken_claims_file_is_an_error_naming_it(mission):
-    (mission.root / CLAIMS_FILE).write_text("{")
+def test_claims_are_never_doubled_eight_reviewers_fifty_claims_each(mission, backend):
+    """Eight reviewers, each on a store of their own (on the catalogue: a connection each), claim at once,
+    fifty rounds: in every round each frame went to one reviewer at most, and the claims kept are theirs."""
+    ids = [f.frame_id for f in mission.view().frames()] + [f"extra-{k:02d}" for k in range(8)]
+    users = [f"r{k}" for k in range(8)]
+    stores = [backend.reopen(mission) for _ in users]
+    rounds, barrier = 50, threading.Barrier(len(users))
+    got: dict[int, list] = {r: [None] * len(users) for r in range(rounds)}
+    failed: list[BaseException] = []
+
+    def work(k: int) -> None:
+        try:
+            for r in range(rounds):
+                barrier.wait(timeout=60)
+                order = ids[r % len(ids):] + ids[:r % len(ids)]  # a new first candidate every round
+                got[r][k] = claim_first(stores[k], users[k], order)
+                barrier.wait(timeout=60)
+        except BaseException as exc:  # noqa: BLE001 - said by the assertion below
+            failed.append(exc)
+            barrier.abort()
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(len(users))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    assert not failed, failed
+    for r, frames in got.items():
+        held = [f for f in frames if f is not None]
+        assert len(held) == len(set(held)) == len(users), (r, frames)  # 12 candidates: a frame for each
+    claims = read_claims(mission)
+    assert {fid: c.user for fid, c in claims.items()} == dict(zip(got[rounds - 1], users, strict=True))
+
+
+def test_an_edit_racing_another_waits_for_it_and_is_refused_naming_its_user(mission, backend):
+    """Two stores (two app servers; on the catalogue, two connections) act on one box at once: the second
+    waits for the first's commit (its frame is locked while the first acts), then reads its change and is
+    refused with StaleEdit naming the first user; the first user's change is kept."""
+    view, frame, boxes = a_box(mission)
+    target, seen = boxes[0], review.Seen.of([frame.frame_id], boxes)
+    inside, go = threading.Event(), threading.Event()
+    results: dict[str, object] = {}
+
+    def slow_relabel(tx, *args):
+        change = review.relabel(tx, *args)
+        inside.set()
+        go.wait(30)
+        return change
+
+    def act(name, store, action, cls, user):
+        try:
+            results[name] = review.apply(store, action, target.det_id, TAX.resolve(cls), TAX, user=user, seen=seen)
+        except Exception as exc:  # noqa: BLE001 - what the assertions look at
+            results[name] = exc
+
+    first = threading.Thread(target=act, args=("alice", mission, slow_relabel, "ship", ALICE))
+    second = threading.Thread(target=act, args=("bob", backend.reopen(mission), review.relabel, "buoy", BOB))
+    first.start()
+    assert inside.wait(30)
+    second.start()
+    second.join(timeout=1.0)
+    assert second.is_alive() and "bob" not in results  # waiting for alice's transaction
+    go.set()
+    first.join(timeout=60)
+    second.join(timeout=60)
+    assert isinstance(results["alice"], review.Change), results["alice"]
+    assert isinstance(results["bob"], review.StaleEdit) and "changed by alice" in str(results["bob"])
+    assert backend.reopen(mission).view().detection(target.det_id).class_name == "ship"
+
+
+def test_a_broken_claims_file_is_an_error_naming_it(folder):
+    (folder.root / CLAIMS_FILE).write_text("{")
     with pytest.raises(StoreError, match=CLAIMS_FILE):
-        read_claims(mission)
+        read_claims(folder)
 
 
 # --- login rules ------------------------------------------------------------------------------------
