@@ -1,11 +1,15 @@
-"""The mission log on a real TinyDB file: atomic commits, rollback, locks, other processes, schema."""
+"""The mission log on a real TinyDB file: atomic commits, rollback, locks, other processes, schema. The
+queries of the store's contract run on both backends (the ``backend`` fixture: the folder, and the same
+mission in the catalogue); the rest is about the folder's files."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,8 +19,14 @@ from harvest.store import schema as schema_module
 from harvest.types import Detection, Frame, FrameStatus, Kind
 
 
+def original(k: int) -> bytes:
+    return b"frame %d" % k
+
+
 def frame(k: int, status=FrameStatus.PENDING) -> Frame:
-    return Frame(frame_id=f"{k:064x}", original=f"originals/{k:064x}.jpg", source_names=(f"f{k}.jpg",),
+    """A frame whose id is its original's sha256, as a recorded one's is (a sync checks it on arrival)."""
+    sha = hashlib.sha256(original(k)).hexdigest()
+    return Frame(frame_id=sha, original=f"originals/{sha}.jpg", source_names=(f"f{k}.jpg",),
                  width=640, height=480, status=status)
 
 
@@ -81,14 +91,15 @@ def test_a_frame_is_never_added_twice(store):
             tx.add_frame(frame(1))
 
 
-def test_queries_the_app_needs(store):
+def test_queries_the_app_needs(store, backend):
     with store.transaction() as tx:
         for k in range(10):
             f = frame(k, FrameStatus.REVIEWED if k % 3 == 0 else FrameStatus.PENDING)
+            (store.root / f.original).write_bytes(original(k))
             tx.add_frame(f)
             tx.add_detections([det(2 * k, f.frame_id, Kind.RAW), det(2 * k + 1, f.frame_id, cls="buoy" if k % 2 else "boat")])
         tx.record_skip("bad.jpg", "not an image")
-    view = store.view()
+    view = backend(store).view()
     assert len(view.frames()) == 10
     assert [f.frame_id for f in view.frames(FrameStatus.REVIEWED)] == [frame(k).frame_id for k in (0, 3, 6, 9)]
     assert [f.frame_id for f in view.page(offset=4, limit=3)] == [frame(k).frame_id for k in (4, 5, 6)]
@@ -101,6 +112,38 @@ def test_queries_the_app_needs(store):
         "by_class": {"boat": 5, "buoy": 5}, "by_status": {"pending": 10},
     }
     assert view.frame_of_source("f3.jpg") == frame(3).frame_id
+    assert view.has_frame(frame(3).frame_id) and not view.has_frame("f" * 64)
+    assert [r["frame_id"] for r in view.digest_rows()] == [frame(k).frame_id for k in range(10)]
+    assert (view.root / view.frame(frame(3).frame_id).original).read_bytes() == original(3)
+
+
+def test_a_transaction_reads_the_latest_state_and_an_exception_in_it_changes_nothing(store, backend):
+    """What review and the tracker do in a transaction, on either backend: read, set a frame's fields and
+    the mission's, put a box (the tracker's track id); a failure inside writes nothing at all."""
+    with store.transaction() as tx:
+        for k in range(3):
+            (store.root / frame(k).original).write_bytes(original(k))
+            tx.add_frame(frame(k))
+            tx.add_detections([det(k, frame(k).frame_id)])
+    mission = backend(store)
+    fid = frame(1).frame_id
+    before = mission.view()
+    with pytest.raises(RuntimeError), mission.transaction() as tx:
+        tx.set_frame_status(fid, FrameStatus.REVIEWED)
+        raise RuntimeError("boom")
+    assert mission.view().state == before.state and mission.view().frame(fid).status == FrameStatus.PENDING
+    with mission.transaction() as tx:
+        box = tx.detection("d1")
+        tx.add_detections([replace(box, track_id="g-1")])
+        tx.set_frame_status(fid, FrameStatus.REVIEWED)
+        tx.update_mission(tracks={"frames": 3})
+        assert tx.mission["tracks"] == {"frames": 3}
+    after = mission.view()
+    assert after.state != before.state
+    assert after.detection("d1").track_id == "g-1" and after.frame(fid).status == FrameStatus.REVIEWED
+    assert after.mission["tracks"] == {"frames": 3} and after.counts()["reviewed"] == 1
+    assert {r["frame_id"]: r["status"] for r in after.digest_rows()}[fid] == FrameStatus.REVIEWED
+    assert after.events() == before.events() == []  # no review: no event
 
 
 def test_a_reader_in_another_process_sees_committed_writes(store):
