@@ -1,6 +1,7 @@
 """Tracks on real video frames: linked within a sequence only, reviewed in one action each (through
 review.apply, with roles, the stale check and undo), never undone by a recompute; proposals are no
-labels until a person confirms them.
+labels until a person confirms them. The track actions and a recompute run on both backends of the
+store (``on_both``: the folder, and the same mission in the catalogue).
 
 The frames are the shared SeaDronesSee's (ten consecutive frames of one North Sea video and three of
 another video), recorded by a stand-in that fires each frame's ground-truth boxes (tests.helpers
@@ -52,6 +53,12 @@ def video(recorded, tmp_path):
     return MissionStore.open(tmp_path / "ws" / "missions" / "video")
 
 
+@pytest.fixture
+def on_both(video, backend):
+    """The video mission on the backend of the run (the folder, or synced into the catalogue)."""
+    return backend(video)
+
+
 def seen_track(store, track_id):
     """What the track's strip shows: its frames and boxes as they are now."""
     view = store.view()
@@ -77,75 +84,75 @@ def test_tracks_link_one_video_s_frames_and_never_cross_sequences(video):
     assert all(a.frames >= b.frames for a, b in zip(tracks, tracks[1:], strict=False))  # longest first
 
 
-def test_each_track_action_is_one_event_and_undoes_whole(video):
-    track = longest(video)
-    before = {d.det_id: d for d in track_detections(video.view(), track)}
-    events = len(video.view().events())
+def test_each_track_action_is_one_event_and_undoes_whole(on_both):
+    track = longest(on_both)
+    before = {d.det_id: d for d in track_detections(on_both.view(), track)}
+    events = len(on_both.view().events())
     for action, args, check in (
         (review.confirm_track, (), lambda d: d.status == Status.ACCEPTED),
         (review.relabel_track, (TAX.resolve("buoy"), TAX), lambda d: d.class_name == "buoy"
          and d.status == Status.RELABELLED),
         (review.delete_track, (), lambda d: d.status == Status.REJECTED),
     ):
-        review.apply(video, action, track.track_id, *args, user=REVIEWER, seen=seen_track(video, track.track_id))
-        view = video.view()
+        review.apply(on_both, action, track.track_id, *args, user=REVIEWER, seen=seen_track(on_both, track.track_id))
+        view = on_both.view()
         assert all(check(view.detection(d)) for d in before)
         assert len(view.events()) == events + 1 and view.events()[-1]["user"] == "rex"
-        review.apply(video, review.undo, user=REVIEWER)
-        view = video.view()
+        review.apply(on_both, review.undo, user=REVIEWER)
+        view = on_both.view()
         assert {d: view.detection(d) for d in before} == before  # the whole track back as it was
         events += 2
 
 
-def test_split_cuts_a_track_in_two_and_undo_joins_it_again(video):
-    track = longest(video)
+def test_split_cuts_a_track_in_two_and_undo_joins_it_again(on_both):
+    track = longest(on_both)
     cut = track.boxes[len(track.boxes) // 2]
-    change = review.apply(video, review.split_track, track.track_id, cut.frame_id, user=LOCAL,
-                          seen=seen_track(video, track.track_id))
-    view = video.view()
+    change = review.apply(on_both, review.split_track, track.track_id, cut.frame_id, user=LOCAL,
+                          seen=seen_track(on_both, track.track_id))
+    view = on_both.view()
     first, second = track_of(view, track.track_id), track_of(view, change.event["new_track_id"])
     assert [b.det_id for b in first.boxes + second.boxes] == [b.det_id for b in track.boxes]
     assert second.boxes[0].frame_id == cut.frame_id
     with pytest.raises(review.ReviewError, match="nothing before it"):
-        review.apply(video, review.split_track, second.track_id, cut.frame_id, user=LOCAL)
-    review.apply(video, review.undo, user=LOCAL)
-    assert [b.det_id for b in track_of(video.view(), track.track_id).boxes] == [b.det_id for b in track.boxes]
+        review.apply(on_both, review.split_track, second.track_id, cut.frame_id, user=LOCAL)
+    review.apply(on_both, review.undo, user=LOCAL)
+    assert [b.det_id for b in track_of(on_both.view(), track.track_id).boxes] == [b.det_id for b in track.boxes]
 
 
-def test_a_viewer_changes_no_track_and_a_stale_strip_is_refused(video):
-    track = longest(video)
-    seen = seen_track(video, track.track_id)
+def test_a_viewer_changes_no_track_and_a_stale_strip_is_refused(on_both):
+    track = longest(on_both)
+    seen = seen_track(on_both, track.track_id)
     with pytest.raises(review.AccessDenied):
-        review.apply(video, review.confirm_track, track.track_id, user=VIEWER, seen=seen)
+        review.apply(on_both, review.confirm_track, track.track_id, user=VIEWER, seen=seen)
     short = review.Seen.of(seen.frame_ids, seen.boxes[:-1])  # the tracker added a box after the strip was drawn
     with pytest.raises(review.StaleEdit):
-        review.apply(video, review.confirm_track, track.track_id, user=REVIEWER, seen=short)
+        review.apply(on_both, review.confirm_track, track.track_id, user=REVIEWER, seen=short)
     moved = review.Seen.of(seen.frame_ids, (*seen.boxes[:-1], replace(seen.boxes[-1], class_name="boat")))
     with pytest.raises(review.StaleEdit):
-        review.apply(video, review.delete_track, track.track_id, user=REVIEWER, seen=moved)
-    assert all(d.status == Status.PENDING for d in track_detections(video.view(), track))  # nothing written
+        review.apply(on_both, review.delete_track, track.track_id, user=REVIEWER, seen=moved)
+    assert all(d.status == Status.PENDING for d in track_detections(on_both.view(), track))  # nothing written
 
 
-def test_recomputing_tracks_keeps_every_review(video):
-    tracks = mission_tracks(video.view())
+def test_recomputing_tracks_keeps_every_review(on_both):
+    tracks = mission_tracks(on_both.view())
     confirmed, split = tracks[0], tracks[1]
-    review.apply(video, review.confirm_track, confirmed.track_id, user=LOCAL, seen=seen_track(video, confirmed.track_id))
+    review.apply(on_both, review.confirm_track, confirmed.track_id, user=LOCAL, seen=seen_track(on_both, confirmed.track_id))
     cut = split.boxes[len(split.boxes) // 2].frame_id
-    new = review.apply(video, review.split_track, split.track_id, cut, user=LOCAL,
-                       seen=seen_track(video, split.track_id)).event["new_track_id"]
-    other = next(d for d in video.view().detections() if d.kind == Kind.MERGED and d.track_id
+    new = review.apply(on_both, review.split_track, split.track_id, cut, user=LOCAL,
+                       seen=seen_track(on_both, split.track_id)).event["new_track_id"]
+    other = next(d for d in on_both.view().detections() if d.kind == Kind.MERGED and d.track_id
                  not in (confirmed.track_id, split.track_id, new))
-    review.apply(video, review.relabel, other.det_id, TAX.resolve("boat"), TAX, user=LOCAL)
-    before = {d.det_id: d for d in video.view().detections()}
+    review.apply(on_both, review.relabel, other.det_id, TAX.resolve("boat"), TAX, user=LOCAL)
+    before = {d.det_id: d for d in on_both.view().detections()}
     for settings in (TrackerSettings(), TrackerSettings(kind="ocsort", match=0.5), TrackerSettings(kind="botsort")):
-        assign_tracks(video, settings)
-        after = {d.det_id: d for d in video.view().detections()}
+        assign_tracks(on_both, settings)
+        after = {d.det_id: d for d in on_both.view().detections()}
         for det_id, d in before.items():
             a = after[det_id]
             assert (a.status, a.class_name, a.box, a.kind) == (d.status, d.class_name, d.box, d.kind)
             if d.status != Status.PENDING or d.track_fixed:
                 assert a.track_id == d.track_id  # reviewed, or its track set by a person: kept
-    view = video.view()
+    view = on_both.view()
     assert [b.det_id for b in track_of(view, confirmed.track_id).boxes] == [b.det_id for b in confirmed.boxes]
     assert {b.det_id for b in track_of(view, new).boxes} | {b.det_id for b in track_of(view, split.track_id).boxes} \
         == {b.det_id for b in split.boxes}  # the split stays split
