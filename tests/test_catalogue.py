@@ -5,8 +5,14 @@ ground-truth boxes (tests.helpers.LabelDetector): real pixels, real originals, k
 Shown here: a first sync makes the schema and a second sends nothing; a changed mission sends only what
 changed; a sync killed with SIGKILL mid-run and run again loses nothing and duplicates nothing;
 conflicting reviews from two stations are reported with both names and neither is lost; hostile names
-are data; the password is never on a command line; a newer catalogue is refused; a catalogue mission
-reads back through the store's contract as its folder does (records, counts, the review queue)."""
+are data, in a sync and in a review on the catalogue; the password is never on a command line; a newer
+catalogue is refused; a catalogue mission reads back through the store's contract as its folder does
+(records, counts, the review queue); a review in the catalogue and a later sync of a folder that never
+saw it meet by the stale rule; a view after a review reads again only the blocks it changed.
+
+The review rules on the catalogue (every action and its undo, stale edits between two connections,
+claims never doubled) are tests/test_review.py's, test_team.py's, test_tracks.py's and test_store.py's,
+run on both backends by the ``backend`` fixture."""
 
 from __future__ import annotations
 
@@ -24,9 +30,10 @@ import pytest
 
 from harvest import review
 from harvest.accounts import User
-from harvest.classes import load_taxonomy
+from harvest.classes import ClassInfo, Taxonomy, load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore, StoreError
+from harvest.store.claims import claim_first, read_claims
 from harvest.types import Detection, FrameStatus, Kind
 from harvest.workspace import open_mission
 from tests.helpers import LabelDetector
@@ -132,8 +139,8 @@ def test_first_sync_makes_the_catalogue_and_a_second_sends_nothing(small, catalo
     ours, theirs = review.review_queue(folder, TAX), review.review_queue(pg, TAX)
     assert list(theirs.frame_ids) == list(ours.frame_ids) and len(ours.frame_ids) == 40
     assert [i.reason for i in theirs] == [i.reason for i in ours]
-    with pytest.raises(StoreError, match="read-only"):
-        pg.transaction()
+    with pytest.raises(StoreError, match="recorded into a mission folder"), pg.transaction() as tx:
+        tx.add_frame(pg.view().frames()[0])  # frames come from a folder: reviews are what the catalogue takes
 
     box = merged_box(folder, 3)  # one review: the next sync sends it and its box, nothing else
     review.apply(folder, review.relabel, box.det_id, TAX.resolve("boat"), TAX, user=ANN)
@@ -250,7 +257,7 @@ def test_hostile_names_go_through_as_data(realdata, catalogue, pg_server, tmp_pa
     same_mission(folder, open_mission(catalogue, HOSTILE))
     db = dbname(catalogue)
     tables = pg_server.superuser_sql("SELECT count(*) FROM pg_tables WHERE schemaname = %s", ["harvest"], dbname=db)
-    assert tables[0][0] == 10  # nothing was dropped
+    assert tables[0][0] == 11  # nothing was dropped
     rows = json.loads(harvest("missions", "--workspace", catalogue, "--json").stdout)
     assert [r["mission"] for r in rows] == [HOSTILE]
 
@@ -385,3 +392,90 @@ def test_three_stations_syncing_one_mission_at_once_meet_in_one_state(small, cat
     assert sorted(e["user"] for e in view.events()) == ["ann", "rita"]
     for s in (a, b, c):
         assert sync(s, catalogue)["conflicts"] == []
+
+
+# --- reviews in the catalogue ------------------------------------------------------------------------------
+def seen(store, frame_id: str) -> review.Seen:
+    """What a page shows of a frame: its open boxes as they are now."""
+    return review.Seen.of([frame_id], review.open_boxes(store.view(), frame_id))
+
+
+def test_a_review_in_the_catalogue_and_a_later_sync_of_a_folder_that_never_saw_it(small, catalogue, tmp_path):
+    folder = station(small, tmp_path, "a")
+    sync(folder, catalogue, tmp_path / "files")
+    pg = open_mission(catalogue, "m1")
+    by_frame = {}
+    for d in folder.view().detections(kind=Kind.MERGED):
+        if d.class_name == "swimmer":
+            by_frame.setdefault(d.frame_id, d)
+    box, other, accepted = list(by_frame.values())[:2] + [list(by_frame)[2]]  # swimmers, on three frames
+    review.apply(pg, review.relabel, box.det_id, TAX.resolve("boat"), TAX, user=ANN, seen=seen(pg, box.frame_id))
+    review.apply(pg, review.accept_frame, accepted, user=ANN, seen=seen(pg, accepted))
+    assert open_mission(catalogue, "m1").view().detection(box.det_id).class_name == "boat"  # another connection
+
+    review.apply(folder, review.relabel, box.det_id, TAX.resolve("buoy"), TAX, user=RITA)  # she never saw ann's
+    review.apply(folder, review.delete, other.det_id, user=RITA)  # nobody else touched this one
+    done = harvest("sync", str(folder.root), "--to", catalogue)
+    conflicts = [line for line in done.stderr.splitlines() if line.startswith("conflict:")]
+    assert len(conflicts) == 1 and box.det_id[:8] in conflicts[0], done.stderr
+    assert "rita (relabel at" in conflicts[0] and "and ann (relabel at" in conflicts[0]
+    view = pg.view()  # the sync raised the version: this store's view is read again
+    assert view.detection(box.det_id).class_name == "boat" and view.detection(other.det_id).status == "rejected"
+    assert view.frame(accepted).status == FrameStatus.REVIEWED  # the folder's older record did not undo it
+    (kept,) = view.conflicts()
+    assert (kept["user_name"], kept["current_user_name"], kept["wanted"]["class_name"]) == ("rita", "ann", "buoy")
+    assert [e["user"] for e in view.events()] == ["ann", "ann", "rita"]
+    assert "conflict:" not in harvest("sync", str(folder.root), "--to", catalogue).stderr
+
+    review.apply(pg, review.undo, user=ANN)  # ann's accept, then her relabel: as recorded again
+    review.apply(pg, review.undo, user=ANN)
+    view = pg.view()
+    assert view.frame(accepted).status == FrameStatus.PENDING
+    assert view.detection(box.det_id) == box
+    assert [e.get("undone_by") is not None for e in view.events()] == [True, True, False, False, False]
+    with pytest.raises(review.ReviewError, match="nothing to undo.*by ann"):
+        review.apply(pg, review.undo, user=ANN)
+
+
+def test_hostile_names_go_through_a_review_in_the_catalogue(realdata, catalogue, pg_server, tmp_path):
+    folder = record(realdata, tmp_path / "ws" / "missions" / "m", 3, name=HOSTILE)
+    sync(folder, catalogue, tmp_path / "files")
+    pg = open_mission(catalogue, HOSTILE)
+    hostile = Taxonomy(tuple(ClassInfo(c.id, HOSTILE if c.name == "buoy" else c.name, c.colour) for c in TAX.classes))
+    someone = User(HOSTILE, "reviewer")
+    box = merged_box(folder, 0, cls="boat")
+    review.apply(pg, review.relabel, box.det_id, hostile.resolve(HOSTILE), hostile, user=someone,
+                 seen=seen(pg, box.frame_id))
+    review.apply(pg, review.add_box, box.frame_id, [5, 5, 50, 50], hostile.resolve(HOSTILE), hostile, user=someone)
+    assert claim_first(pg, someone.name, [box.frame_id]) == box.frame_id
+    view = open_mission(catalogue, HOSTILE).view()
+    assert view.detection(box.det_id).class_name == HOSTILE and view.counts()["by_class"][HOSTILE] == 2
+    assert [e["user"] for e in view.events()] == [someone.name] * 2
+    assert read_claims(pg)[box.frame_id].user == someone.name
+    review.apply(pg, review.undo, user=someone)
+    review.apply(pg, review.undo, user=someone)
+    assert open_mission(catalogue, HOSTILE).view().detection(box.det_id) == box
+    tables = pg_server.superuser_sql("SELECT count(*) FROM pg_tables WHERE schemaname = %s", ["harvest"],
+                                     dbname=dbname(catalogue))
+    assert tables[0][0] == 11  # nothing was dropped
+
+
+def test_a_view_after_a_review_reads_again_only_the_blocks_it_changed(small, catalogue, tmp_path, monkeypatch):
+    import harvest.store.pg.view as pg_view
+
+    monkeypatch.setattr(pg_view, "SEGMENT_FRAMES", 8)  # 40 frames: five blocks
+    folder = station(small, tmp_path, "a")
+    sync(folder, catalogue, tmp_path / "files")
+    pg = open_mission(catalogue, "m1")
+    before = pg.view().digests()
+    box = merged_box(folder, 0)
+    review.apply(pg, review.delete, box.det_id, user=ANN, seen=seen(pg, box.frame_id))
+    after = pg.view().digests()
+    fresh = open_mission(catalogue, "m1").view().digests()  # read whole
+    assert [d.rows for d in after] == [d.rows for d in fresh]
+    changed = [k for k, (a, b) in enumerate(zip(before, after, strict=True)) if a is not b]
+    assert len(changed) == 1 and box.frame_id in after[changed[0]].by_frame  # the others, memos and all, kept
+    assert box.det_id not in after[changed[0]].by_frame[box.frame_id]["open"]
+    review.apply(folder, review.accept_frame, folder.view().frames()[-1].frame_id, user=RITA)
+    sync(folder, catalogue)  # a sync's change, the same way
+    assert [d.rows for d in pg.view().digests()] == [d.rows for d in open_mission(catalogue, "m1").view().digests()]

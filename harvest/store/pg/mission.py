@@ -12,9 +12,10 @@ Frames come from a mission folder, pushed in by ``harvest sync``; the file store
 .filestore) is the mission's ``root``, so ``root / frame.original`` is a frame's original here as in a
 folder.
 
-Two connections: one reads (autocommit; views and their queries), one writes (transactions and claims,
-opened when first needed and used by one thread at a time), so a transaction waiting for another
-process's lock never holds up a page reading the mission.
+Connections: one reads (autocommit; views and their queries); transactions and claims each take a
+writing connection of their own from a small pool (opened when first needed), so a transaction waiting
+for another process's lock holds up neither a page reading the mission nor another reviewer's action
+on other frames, in an app server where every reviewer's session shares this store.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ from harvest.store.pg.schema import check_schema
 from harvest.store.pg.transaction import PgTransaction, transaction
 from harvest.store.pg.url import connect, describe
 from harvest.store.pg.view import PgMissionView
+
+IDLE_WRITERS = 4
+"""Writing connections kept open between transactions (more are opened while more run at once)."""
 
 
 class PgMission:
@@ -48,8 +52,8 @@ class PgMission:
         files = self._conn.execute("SELECT value FROM harvest.settings WHERE key = %s", ["files"]).fetchone()
         self.root = Path(files[0]) if files else Path()
         self._cached: PgMissionView | None = None
-        self._writer = None
-        self._writing = threading.RLock()
+        self._idle: list = []  # writing connections not in use
+        self._pool = threading.Lock()
         self.claim_table = PgClaims(self)
 
     @property
@@ -77,20 +81,31 @@ class PgMission:
 
     @contextmanager
     def writing(self) -> Iterator:
-        """The writing connection, for this thread alone while the block runs."""
-        with self._writing:
-            if self._writer is None or self._writer.closed:
-                self._writer = connect(self.url)
-            yield self._writer
+        """A writing connection, this block's alone; back to the pool after it unless it broke."""
+        from psycopg.pq import TransactionStatus
 
-    def drop_writer(self) -> None:
-        """Forget a writing connection that failed (the next transaction opens another)."""
-        writer, self._writer = self._writer, None
-        if writer is not None:
-            writer.close()
+        with self._pool:
+            conn = self._idle.pop() if self._idle else None
+        if conn is None or conn.closed:
+            conn = connect(self.url)
+        try:
+            yield conn
+        finally:
+            if conn.closed or conn.broken or conn.info.transaction_status != TransactionStatus.IDLE:
+                conn.close()
+            else:
+                with self._pool:
+                    kept = len(self._idle) < IDLE_WRITERS
+                    if kept:
+                        self._idle.append(conn)
+                if not kept:
+                    conn.close()
 
     def close(self) -> None:
-        self.drop_writer()
+        with self._pool:
+            idle, self._idle = self._idle, []
+        for conn in idle:
+            conn.close()
         self._conn.close()
 
     def query(self, sql: str, params) -> list[tuple]:

@@ -45,7 +45,7 @@ def _plain(doc: dict) -> dict:
 
 @contextmanager
 def database_transaction(store, what: str) -> Iterator[Any]:
-    """One transaction on the store's (a PgMission's) writing connection (one thread of this process at a time); a
+    """One transaction on a writing connection of the store (a PgMission's, this block's alone); a
     lock held longer than ``LOCK_TIMEOUT_S``, a deadlock, a lost connection or a refused row is a
     StoreError naming the mission and saying that nothing was changed. ``what``: for the message."""
     import psycopg
@@ -62,8 +62,7 @@ def database_transaction(store, what: str) -> Iterator[Any]:
         except (psycopg.errors.DeadlockDetected, psycopg.errors.SerializationFailure):
             raise StoreError(f"{where}: another process changed the same frames at the same moment; {what} changed "
                              "nothing: try again") from None
-        except psycopg.OperationalError as exc:
-            store.drop_writer()
+        except psycopg.OperationalError as exc:  # the connection is not kept (PgMission.writing)
             raise StoreError(f"{where}: {' '.join(str(exc).split())}; {what} changed nothing") from None
         except psycopg.Error as exc:
             raise StoreError(f"{where}: {' '.join(str(exc).split())} ({type(exc).__name__}); {what} changed "
