@@ -219,7 +219,9 @@ def known_events(conn, mission: int, ids: list[str]) -> set[str]:
     return {r[0] for r in rows}
 
 
-def insert_events(conn, mission: int, source: int, events: list[dict], states: list[str]) -> None:
+def insert_events(conn, mission: int, source: int | None, events: list[dict], states: list[str]) -> None:
+    """Events the catalogue took, in order (``source``: the folder they came from; None: a review made in
+    the catalogue itself, harvest.store.pg.transaction)."""
     conn.cursor().executemany(
         "INSERT INTO harvest.events (mission_id, event_id, state, action, user_name, at, undoes, source_id, doc) "
         "VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s) ON CONFLICT (mission_id, event_id) DO NOTHING",

@@ -10,6 +10,10 @@ version in one transaction with its row, under an advisory lock, so two stations
 catalogue at once migrate it once. A catalogue at a version newer than this harvest knows is refused,
 whoever asks: an older harvest would write rows the newer one's rules do not expect.
 
+Version 2 (reviews in the catalogue): the table ``claims`` (harvest.store.pg.claims) and ``frames.changed``,
+the version that last wrote a frame, by which a view reads again only the digest rows written since
+(harvest.store.pg.view). Each migration is self-contained: it names only what it adds.
+
 Why the records are JSON (``doc``) beside a few columns: the records are ``harvest.types``' own
 plain-JSON round trips, written and read by ``to_doc`` / ``from_doc`` as on a folder, so a field a
 newer harvest adds survives an older one; the columns (kind, status, class) are what queries filter on.
