@@ -10,6 +10,10 @@ version in one transaction with its row, under an advisory lock, so two stations
 catalogue at once migrate it once. A catalogue at a version newer than this harvest knows is refused,
 whoever asks: an older harvest would write rows the newer one's rules do not expect.
 
+Version 2 (reviews in the catalogue): the table ``claims`` (harvest.store.pg.claims) and ``frames.changed``,
+the version that last wrote a frame, by which a view reads again only the digest rows written since
+(harvest.store.pg.view). Each migration is self-contained: it names only what it adds.
+
 Why the records are JSON (``doc``) beside a few columns: the records are ``harvest.types``' own
 plain-JSON round trips, written and read by ``to_doc`` / ``from_doc`` as on a folder, so a field a
 newer harvest adds survives an older one; the columns (kind, status, class) are what queries filter on.
@@ -21,7 +25,7 @@ from harvest import __version__
 from harvest.store.log_file import StoreError
 
 SCHEMA = "harvest"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 LOCK_KEY = 0x68617276  # "harv": pg_advisory_xact_lock while the schema is made or migrated
 
 _V1 = [
@@ -116,7 +120,21 @@ _V1 = [
         FOR EACH ROW EXECUTE FUNCTION harvest.append_only()""",
 ]
 
-MIGRATIONS: dict[int, list[str]] = {1: _V1}
+_V2 = [  # reviews in the catalogue (harvest.store.pg.transaction, .claims)
+    """CREATE TABLE harvest.claims (
+        mission_id bigint NOT NULL REFERENCES harvest.missions,
+        frame_id text NOT NULL,
+        user_name text NOT NULL,
+        until double precision NOT NULL,
+        PRIMARY KEY (mission_id, frame_id),
+        UNIQUE (mission_id, user_name))""",
+    """COMMENT ON TABLE harvest.claims IS 'which reviewer works on which frame (harvest.store.claims): one row a frame, one a user; until: epoch seconds'""",
+    """ALTER TABLE harvest.frames ADD COLUMN changed bigint NOT NULL DEFAULT 0""",
+    """COMMENT ON COLUMN harvest.frames.changed IS 'the mission version whose transaction last wrote the frame or its digest: a view refreshes only these'""",
+    """CREATE INDEX frames_changed ON harvest.frames (mission_id, changed)""",
+]
+
+MIGRATIONS: dict[int, list[str]] = {1: _V1, 2: _V2}
 """version -> the statements that bring the catalogue from version - 1 to it, in order."""
 
 _VERSION_TABLE = """CREATE TABLE IF NOT EXISTS harvest.schema_version (
