@@ -16,8 +16,10 @@ import time
 
 import streamlit as st
 
-from harvest.accounts import LOCAL, Accounts, AccountsError, User, accounts_path
-from harvest.login import WAIT_S, LoginThrottle, client_address, log_login, trusted_proxies
+from harvest.accounts import LOCAL, Accounts, AccountsError, User
+from harvest.login import WAIT_S, LoginThrottle, client_address, trusted_proxies
+from harvest.store import StoreError
+from harvest.workspace import login_throttle, open_accounts
 
 
 def _cookie_name() -> str:
@@ -25,7 +27,10 @@ def _cookie_name() -> str:
     host (or one host's http and https) must not read each other's."""
     import hashlib
 
-    where = f"{os.environ.get('HARVEST_ACCOUNTS', '')}:{os.environ.get('HARVEST_PORT', '')}"
+    from harvest.workspace import describe_workspace
+
+    accounts = os.environ.get("HARVEST_ACCOUNTS") or describe_workspace(os.environ.get("HARVEST_WORKSPACE"))
+    where = f"{accounts}:{os.environ.get('HARVEST_PORT', '')}"
     return "harvest_login_" + hashlib.sha256(where.encode()).hexdigest()[:10]
 
 
@@ -33,32 +38,21 @@ def _session_s() -> float:
     return float(os.environ.get("HARVEST_SESSION_HOURS") or 12) * 3600
 
 
-def _accounts_file():
-    from harvest.workspace import workspace_dir
-
-    return accounts_path(workspace_dir(os.environ.get("HARVEST_WORKSPACE")))
-
-
 _LOADED: dict = {}
 
 
 def _load_accounts() -> Accounts:
-    """The accounts file, read again only when it changed (every run and every action asks: a key press
-    should not cost a file read and a JSON parse each time). AccountsError as Accounts.load raises it."""
-    path = _accounts_file()
-    try:
-        st_ = path.stat()
-        stamp = (st_.st_mtime_ns, st_.st_size, st_.st_ino)
-    except FileNotFoundError:
-        stamp = None
-    except OSError:
-        return Accounts.load(path)  # it says what is wrong
-    cached = _LOADED.get(path)
-    if cached is None or cached[0] != stamp:
-        cached = (stamp, Accounts.load(path))
+    """The workspace's accounts (harvest.workspace.open_accounts: its file, or a catalogue's tables), read
+    again only when they changed (every run and every action asks: a key press should not cost a file
+    read and a JSON parse, or a catalogue's rows, each time; Accounts.fresh is one stat or one query).
+    AccountsError when they cannot be read."""
+    where = (os.environ.get("HARVEST_WORKSPACE"), os.environ.get("HARVEST_ACCOUNTS"))
+    cached = _LOADED.get(where)
+    accounts = cached.fresh() if cached is not None else open_accounts(where[0])
+    if accounts is not cached:
         _LOADED.clear()
-        _LOADED[path] = cached
-    return cached[1]
+        _LOADED[where] = accounts
+    return accounts
 
 
 def current_user() -> User:
@@ -83,8 +77,9 @@ def current_user() -> User:
 
 
 @st.cache_resource
-def _throttle(wait_s: float) -> LoginThrottle:
-    return LoginThrottle(wait_s=wait_s)
+def _throttle(workspace: str | None, wait_s: float) -> LoginThrottle:
+    """In memory for a folder; in a catalogue, shared by its every app server and kept over a restart."""
+    return login_throttle(workspace, wait_s=wait_s)
 
 
 @st.cache_resource
@@ -111,7 +106,6 @@ def signed_in() -> bool:
 
 def signed_in_user() -> User:
     """The user of this session; renders the login form and stops the script until there is one."""
-    path = _accounts_file()
     try:
         accounts = _load_accounts()
     except AccountsError as exc:  # never "no accounts": that would open the app to anyone
@@ -143,7 +137,7 @@ def signed_in_user() -> User:
         if ss.get("logout"):  # the deletion stays on the page (same value each run) until the browser ran it
             with contextlib.suppress(KeyError):  # its Python side forgets a cookie it never read
                 cookies.cookie_model.cookie_manager.delete(_cookie_name(), key="harvest_cookie_delete")
-        _login_form(accounts, path, now)
+        _login_form(accounts, now)
     user = accounts.user(ss["harvest_user"])  # the file is the truth: a removed account is logged out
     if user is None or accounts.session_key(user.name) != ss.get("harvest_key"):
         _end("this account was removed or its password changed; log in again")
@@ -205,7 +199,7 @@ def _end(message: str | None = None) -> None:
         ss["login_message"] = message
 
 
-def _login_form(accounts: Accounts, path, now: float) -> None:
+def _login_form(accounts: Accounts, now: float) -> None:
     ss = st.session_state
     st.title("harvest")
     box = st.empty()
@@ -220,20 +214,27 @@ def _login_form(accounts: Accounts, path, now: float) -> None:
         st.stop()
     address = client_address(st.context.ip_address, st.context.headers.get("X-Forwarded-For"),
                              trusted_proxies(os.environ.get("HARVEST_TRUSTED_PROXIES")))
-    throttle = _throttle(float(os.environ.get("HARVEST_LOGIN_WAIT") or WAIT_S))
+    throttle = _throttle(os.environ.get("HARVEST_WORKSPACE"), float(os.environ.get("HARVEST_LOGIN_WAIT") or WAIT_S))
     account = name if accounts.user(name) else "?"  # unknown names share one count: memory stays bounded
-    wait = throttle.begin(account, address)  # counted as a failure until the password is found right
+    try:
+        wait = throttle.begin(account, address)  # counted as a failure until the password is found right
+    except StoreError as exc:  # a catalogue's counts out of reach: no login is checked without them
+        print(f"harvest app: error: {exc}", flush=True)
+        st.error("Logins cannot be checked just now; the server's console says why.")
+        st.stop()
     if wait > 0:
-        log_login(path, name, address, f"throttled ({wait:.0f} s left)")
+        accounts.log_login(name, address, f"throttled ({wait:.0f} s left)")
         st.error(f"Too many failed logins: wait {wait:.0f} s and try again.")
         st.stop()
     user = accounts.verify(name, password)
     if user is None:
-        throttle.failed(account, address)
-        log_login(path, name, address, "wrong name or password")
+        with contextlib.suppress(StoreError):  # begin() counted it already
+            throttle.failed(account, address)
+        accounts.log_login(name, address, "wrong name or password")
         st.error("Wrong name or password.")
         st.stop()
-    throttle.succeeded(account, address)
+    with contextlib.suppress(StoreError):  # the try stays counted: the user is in all the same
+        throttle.succeeded(account, address)
     box.empty()
     _begin(user.name, now, accounts.session_key(user.name))
 

@@ -21,7 +21,7 @@ if (ROOT / "harvest").is_dir() and str(ROOT) not in sys.path:  # `streamlit run 
     sys.path.insert(0, str(ROOT))
 
 from auth import current_user as _checked_user  # noqa: E402
-from stores import mission_names, store, workspace  # noqa: E402,F401  (the pages' names for them)
+from stores import local_folder, mission_names, shown_workspace, store, workspace  # noqa: E402,F401  (the pages' names for them)
 
 from harvest.accounts import AccessDenied, User, authorize  # noqa: E402
 from harvest.classes import TaxonomyError, load_taxonomy  # noqa: E402
@@ -72,7 +72,7 @@ def choose_mission() -> str | None:
     """The mission picked in the sidebar; kept in the URL (?mission=) so a reload shows the same one."""
     names = mission_names()
     if not names:
-        st.info(f"No missions in {workspace().resolve()} yet. Record one: `harvest record FRAMES` "
+        st.info(f"No missions in {shown_workspace()} yet. Record one: `harvest record FRAMES` "
                 "or `harvest demo`.")
         return None
     wanted = st.query_params.get("mission") or st.session_state.get("mission") or names[0]

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import streamlit as st
-from common import friendly_errors, inline_image, mission_names, require, store, taxonomy, workspace
+from common import friendly_errors, inline_image, local_folder, mission_names, require, store, taxonomy
 
 from harvest.evaluate.defaults import EvaluateDefault, available_models, evaluation_default
 from harvest.evaluate.report import (
@@ -47,11 +47,11 @@ def start_fields(o: EvaluateOptions) -> None:
 def main() -> None:
     require("evaluate")
     names = mission_names()
-    models = available_models(workspace())
-    with st.expander("Run an evaluation", expanded=not list((workspace() / "evaluations").glob("*/report.md"))):
+    models = available_models(local_folder())
+    with st.expander("Run an evaluation", expanded=not list((local_folder() / "evaluations").glob("*/report.md"))):
         mission = st.selectbox("Mission (reviewed frames are the ground truth)", names, key="eval_mission")
         if mission:
-            default = evaluation_default(store(mission), workspace())
+            default = evaluation_default(store(mission), local_folder())
             if st.session_state.get("eval_defaults_of") != mission:
                 start_from(default)
                 st.session_state["eval_defaults_of"] = mission
@@ -92,16 +92,16 @@ def main() -> None:
             with st.spinner("running the models on every reviewed frame ..."):
                 try:
                     runs = options.runs([models[m] for m in chosen])
-                    evaluate_models(store(mission), runs, taxonomy(), workspace() / "evaluations" / mission,
+                    evaluate_models(store(mission), runs, taxonomy(), local_folder() / "evaluations" / mission,
                                     options=options)
                 except (EvaluateError, DetectorError, TileError) as exc:
                     st.error(str(exc))
-    reports = sorted((workspace() / "evaluations").glob("*/report.json"))
+    reports = sorted((local_folder() / "evaluations").glob("*/report.json"))
     if not reports:
         st.info("No evaluations yet: run one above, or `harvest evaluate --model M --mission M`.")
         return
     pick = st.selectbox("Report", [r.parent.name for r in reports], key="eval_report")
-    folder = workspace() / "evaluations" / pick
+    folder = local_folder() / "evaluations" / pick
     try:
         report = load_report(folder)
     except EvaluateError as exc:

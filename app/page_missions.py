@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import streamlit as st
-from common import friendly_errors, workspace
+from common import friendly_errors, shown_workspace, workspace
 
 from harvest.catalog import mission_rows
 
 st.title("Missions")
-st.caption(f"Workspace: {workspace().resolve()}")
+st.caption(f"Workspace: {shown_workspace()}")
 with friendly_errors():
     missions, problems = mission_rows(workspace())
     for problem in problems:  # one broken mission must not hide the others

@@ -4,6 +4,9 @@ Its own module because both app/common.py (every page) and app/auth.py (a logout
 user's claims in every mission) need it, and common.py asks auth.py who the user is: kept in
 common.py, auth.py imported common.py back, an import circle (tests/test_layers.py checks app/ too).
 It imports harvest only, never another module of app/.
+
+The workspace is ``$HARVEST_WORKSPACE`` (``harvest app`` sets it): a folder, or a catalogue's
+``postgresql://`` URL; either opens through harvest.workspace, as the CLI's and the notebook's do.
 """
 
 from __future__ import annotations
@@ -14,12 +17,23 @@ from pathlib import Path
 
 import streamlit as st
 
-from harvest.store import MissionStore
-from harvest.workspace import list_missions, mission_dir, workspace_dir
+from harvest.workspace import describe_workspace, local_dir, open_mission, workspace_location
+from harvest.workspace import mission_names as _names
 
 
-def workspace() -> Path:
-    return workspace_dir(os.environ.get("HARVEST_WORKSPACE"))
+def workspace() -> str | Path:
+    """The folder (a Path) or the catalogue's URL (text)."""
+    return workspace_location(os.environ.get("HARVEST_WORKSPACE"))
+
+
+def shown_workspace() -> str:
+    """The workspace as a page may show it (a catalogue's URL never with a password)."""
+    return describe_workspace(workspace())
+
+
+def local_folder() -> Path:
+    """Where exports, evaluations and models of this workspace's missions are (harvest.workspace.local_dir)."""
+    return local_dir(workspace())
 
 
 @st.cache_resource
@@ -27,15 +41,16 @@ def _stores() -> tuple[dict, threading.Lock]:
     return {}, threading.Lock()
 
 
-def store(name: str) -> MissionStore:
-    """One MissionStore per mission for the whole server (it caches the parsed log per file state)."""
+def store(name: str):
+    """One store per mission for the whole server (a MissionStore caches the parsed log per file state; a
+    catalogue's PgMission its digests per version)."""
     cache, lock = _stores()
-    path = mission_dir(workspace(), name)
+    key = (str(workspace()), name)
     with lock:
-        if path not in cache:
-            cache[path] = MissionStore.open(path)
-        return cache[path]
+        if key not in cache:
+            cache[key] = open_mission(workspace(), name)
+        return cache[key]
 
 
 def mission_names() -> list[str]:
-    return [s.root.name for s in list_missions(workspace())]
+    return _names(workspace())

@@ -2,7 +2,11 @@
 
 A team reviews one workspace from its own browsers, so the workspace holds the accounts
 (``accounts.json``, mode 0600, beside ``missions/``; ``$HARVEST_ACCOUNTS`` or ``--accounts`` put it
-elsewhere, for a workspace on a card that keeps no file modes). Passwords are stored only as Argon2id
+elsewhere, for a workspace on a card that keeps no file modes). A workspace that is a catalogue (a
+``postgresql://`` URL) keeps them in its tables instead (harvest.store.pg.accounts), so every app server
+of the catalogue knows every user. Where they are is a storage (:class:`FileStorage` or the
+catalogue's); the rules below (:class:`Accounts`) are written once for both, and
+``harvest.workspace.open_accounts`` picks the storage. Passwords are stored only as Argon2id
 hashes (argon2-cffi, the maintained reference binding), never in clear. The file also holds the secret
 that signs the app's login cookie, so it is as private as the passwords.
 
@@ -108,24 +112,23 @@ class Account:
     created: str
 
 
-class Accounts:
-    """The accounts file of one workspace. Every change rewrites it atomically at mode 0600."""
+class FileStorage:
+    """Accounts in one JSON file (mode 0600), rewritten atomically on every change; its folder gets
+    ``logins.log``. The storage interface, which harvest.store.pg.accounts.CatalogueAccounts shares:
+    ``where`` (for messages), ``read()``, ``update(edit, new_key)``, ``stamp()``, ``log(...)``."""
 
-    def __init__(self, path: Path, users: dict[str, dict], cookie_key: str):
-        self.path = path
-        self._users = users
-        self.cookie_key = cookie_key
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.where = str(self.path)
 
-    # --- reading --------------------------------------------------------------------------------------
-    @classmethod
-    def load(cls, path: str | Path) -> Accounts:
-        """The accounts at ``path``; an empty set when the file does not exist. A file that exists but
-        cannot be read or is not an accounts file is an AccountsError naming it: never "no accounts",
-        which would open the app to anyone."""
-        path = Path(path)
+    def read(self) -> tuple[dict[str, dict], str]:
+        """(users, cookie key); none when the file does not exist. A file that exists but cannot be read or
+        is not an accounts file is an AccountsError naming it: never "no accounts", which would open the
+        app to anyone."""
+        path = self.path
         try:
             if not path.exists():
-                return cls(path, {}, "")
+                return {}, ""
             data = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError) as exc:
             raise AccountsError(f"{path}: the accounts file cannot be read ({type(exc).__name__}: {exc}); "
@@ -135,12 +138,84 @@ class Accounts:
                 or not isinstance(data.get("cookie_key"), str)):
             raise AccountsError(f"{path}: not a harvest accounts file (expected format {FORMAT!r} with users "
                                 "and cookie_key)")
+        return users, data["cookie_key"]
+
+    def update(self, edit, new_key: str) -> tuple[dict[str, dict], str, list[str]]:
+        """Write ``edit(users as the file holds them now)``; an edit that raises leaves the file as it was."""
+        users, key = self.read()
+        users = edit(users)
+        key = key or new_key
+        text = json.dumps({"format": FORMAT, "version": 1, "cookie_key": key, "users": users}, indent=2) + "\n"
+        atomic_write_text(self.path, text, mode=0o600)
+        return users, key, mode_warnings(self.path)
+
+    def stamp(self):
+        """What changes when the file does (None: there is none; a file that cannot be stat'ed: a value
+        never seen again, so it is read, and its error said)."""
+        try:
+            st_ = self.path.stat()
+        except FileNotFoundError:
+            return None
+        except OSError:
+            return object()
+        return st_.st_mtime_ns, st_.st_size, st_.st_ino
+
+    def log(self, account: str, address: str | None, outcome: str) -> None:
+        from harvest.login import append_login_line
+
+        append_login_line(self.path.parent / "logins.log", account, address, outcome)
+
+
+class Accounts:
+    """The accounts of one workspace and the rules every change obeys, over a storage (:class:`FileStorage`,
+    or a catalogue's: harvest.workspace.open_accounts). What it holds is the state it last read or wrote;
+    :meth:`fresh` is it again, read anew when the storage changed. A change re-reads the storage first (a
+    catalogue: under a lock), so it is checked against what is there, not against what this one last saw."""
+
+    def __init__(self, storage, users: dict[str, dict] | None = None, cookie_key: str = ""):
+        self.storage = storage
+        if users is None:
+            self._stamp = storage.stamp()  # before the read: a change in between is seen by the next fresh()
+            users, cookie_key = self._read(storage.read)
+        else:
+            self._stamp = _UNSEEN
+        self._users, self.cookie_key = self._checked(users), cookie_key
+
+    @property
+    def path(self) -> Path | None:
+        """The accounts file; None for a catalogue's accounts."""
+        return getattr(self.storage, "path", None)
+
+    @property
+    def where(self) -> str:
+        return self.storage.where
+
+    # --- reading --------------------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | Path) -> Accounts:
+        """The accounts file at ``path`` (see FileStorage.read)."""
+        return cls(FileStorage(path))
+
+    def fresh(self) -> Accounts:
+        """These accounts when the storage has not changed since they were read, else read anew (one stat
+        of the file, or one query of the catalogue: an app asks on every page run)."""
+        return self if self._read(self.storage.stamp) == self._stamp else Accounts(self.storage)
+
+    def _read(self, fn):
+        from harvest.store.log_file import StoreError
+
+        try:
+            return fn()
+        except StoreError as exc:  # a catalogue's: unreachable, at another schema version
+            raise AccountsError(str(exc)) from None
+
+    def _checked(self, users: dict[str, dict]) -> dict[str, dict]:
         for name, row in users.items():
             if (not isinstance(row, dict) or row.get("role") not in ROLES
                     or not str(row.get("hash", "")).startswith("$argon2")):
-                raise AccountsError(f"{path}: account {name!r} is malformed (needs a role of {', '.join(ROLES)} "
-                                    "and an argon2 hash)")
-        return cls(path, users, data["cookie_key"])
+                raise AccountsError(f"{self.where}: account {name!r} is malformed (needs a role of "
+                                    f"{', '.join(ROLES)} and an argon2 hash)")
+        return users
 
     def __bool__(self) -> bool:
         return bool(self._users)
@@ -173,51 +248,80 @@ class Accounts:
             return None
         return User(name, row["role"]) if row else None
 
+    def log_login(self, account: str, address: str | None, outcome: str) -> None:
+        """A failed or throttled login: on the console, and in the storage's log (logins.log beside a
+        file; harvest.login_log in a catalogue). A log that cannot be written never stops a login."""
+        from harvest.login import console_line
+
+        console_line(account, address, outcome)
+        self.storage.log(account, address, outcome)
+
     # --- changing -------------------------------------------------------------------------------------
     def add(self, name: str, role: str, password: str) -> list[str]:
         """Add an account; returns warnings (a file system that keeps no modes)."""
-        name = check_name(name)
-        if name in self._users:
-            raise AccountsError(f"{self.path}: account {name!r} exists already (harvest users passwd changes its "
-                                "password)")
-        return self._save({**self._users, name: {"role": check_role(role), "hash": _hash(password),
-                                                 "created": utc_iso()}})
+        name, role = check_name(name), check_role(role)
+        hashed = _hash(password)
+
+        def edit(users):
+            if name in users:
+                raise AccountsError(f"{self.where}: account {name!r} exists already (harvest users passwd changes "
+                                    "its password)")
+            return {**users, name: {"role": role, "hash": hashed, "created": utc_iso()}}
+
+        return self._change(edit)
 
     def set_password(self, name: str, password: str) -> list[str]:
-        row = self._existing(name)
-        return self._save({**self._users, name: {**row, "hash": _hash(password)}})
+        hashed = _hash(password)
+        return self._change(lambda users: {**users, name: {**self._existing(users, name), "hash": hashed}})
 
     def set_role(self, name: str, role: str) -> list[str]:
         role = check_role(role)
-        row = self._existing(name)
-        if row["role"] == "admin" and role != "admin" and self._admins() == [name]:
-            raise AccountsError(f"{name} is the last admin: make another admin first")
-        return self._save({**self._users, name: {**row, "role": role}})
+
+        def edit(users):
+            row = self._existing(users, name)
+            if row["role"] == "admin" and role != "admin" and _admins(users) == [name]:
+                raise AccountsError(f"{name} is the last admin: make another admin first")
+            return {**users, name: {**row, "role": role}}
+
+        return self._change(edit)
 
     def remove(self, name: str) -> list[str]:
-        row = self._existing(name)
-        if row["role"] == "admin" and self._admins() == [name]:
-            raise AccountsError(f"{name} is the last admin: make another admin first (removing every account: "
-                                f"delete {self.path})")
-        return self._save({n: r for n, r in self._users.items() if n != name})
+        def edit(users):
+            row = self._existing(users, name)
+            if row["role"] == "admin" and _admins(users) == [name]:
+                every = f" (removing every account: delete {self.path})" if self.path else ""
+                raise AccountsError(f"{name} is the last admin: make another admin first{every}")
+            return {n: r for n, r in users.items() if n != name}
 
-    def _existing(self, name: str) -> dict:
-        if name not in self._users:
-            raise AccountsError(f"{self.path}: no account {name!r} (harvest users list shows them)")
-        return self._users[name]
+        return self._change(edit)
 
-    def _admins(self) -> list[str]:
-        return [n for n, r in self._users.items() if r["role"] == "admin"]
+    def _existing(self, users: dict[str, dict], name: str) -> dict:
+        if name not in users:
+            raise AccountsError(f"{self.where}: no account {name!r} (harvest users list shows them)")
+        return users[name]
 
-    def _save(self, users: dict[str, dict]) -> list[str]:
-        """Write ``users`` (then keep them): a refused change leaves the file and this object as they were."""
-        if users and not any(r["role"] == "admin" for r in users.values()):
-            raise AccountsError("the first account must be an admin (--role admin): someone has to manage the others")
-        key = self.cookie_key or secrets.token_urlsafe(32)
-        text = json.dumps({"format": FORMAT, "version": 1, "cookie_key": key, "users": users}, indent=2) + "\n"
-        atomic_write_text(self.path, text, mode=0o600)
-        self._users, self.cookie_key = users, key
-        return mode_warnings(self.path)
+    def _change(self, edit) -> list[str]:
+        """Apply ``edit`` to the users as the storage holds them now, and keep the result; a refused change
+        leaves the storage and this object as they were."""
+        def checked(users):
+            new = edit(self._checked(users))
+            if new and not _admins(new):
+                raise AccountsError("the first account must be an admin (--role admin): someone has to manage "
+                                    "the others")
+            return new
+
+        self._users, self.cookie_key, warnings = self._read(
+            lambda: self.storage.update(checked, secrets.token_urlsafe(32)))
+        self._stamp = _UNSEEN  # another change may have come in just after this one: the next fresh() reads
+        return warnings
+
+
+_UNSEEN = object()
+"""A stamp no storage gives: the next :meth:`Accounts.fresh` reads the storage again."""
+
+
+def _admins(users: dict[str, dict]) -> list[str]:
+    return [n for n, r in users.items() if r["role"] == "admin"]
 
 
 def mode_warnings(path: Path) -> list[str]:
@@ -258,16 +362,17 @@ def _dummy_hash() -> str:
     return _DUMMY[0]
 
 
-def acting_user(workspace: str | Path, name: str | None) -> User:
+def acting_user(workspace: str | Path | Accounts, name: str | None) -> User:
     """Who a script or notebook acts as. It has the files already, so this is attribution, not
     protection: without accounts, ``name`` (else ``local``) as an admin; with accounts, ``name`` must be
-    one, and its role applies."""
-    accounts = Accounts.load(accounts_path(workspace))
+    one, and its role applies. ``workspace``: a folder, or the accounts themselves
+    (harvest.workspace.open_accounts, which a catalogue's need)."""
+    accounts = workspace if isinstance(workspace, Accounts) else Accounts.load(accounts_path(workspace))
     if not accounts:
         return User(check_name(name), "admin") if name else LOCAL
     if not name:
-        raise AccountsError(f"{accounts.path}: this workspace has accounts; say who you are (user='NAME')")
+        raise AccountsError(f"{accounts.where}: this workspace has accounts; say who you are (user='NAME')")
     user = accounts.user(name)
     if user is None:
-        raise AccountsError(f"{accounts.path}: no account {name!r} (harvest users list shows them)")
+        raise AccountsError(f"{accounts.where}: no account {name!r} (harvest users list shows them)")
     return user

@@ -13,7 +13,7 @@ from pathlib import Path
 from harvest.accounts import reviewed_by
 from harvest.store import StoreError
 from harvest.store.pg.url import is_catalogue_url
-from harvest.workspace import list_missions
+from harvest.workspace import list_missions, output_dir
 
 
 @dataclass(frozen=True)
@@ -96,10 +96,11 @@ class ExportRow:
     format: str = "yolo"  # yolo or coco (manifests written before COCO export name none: YOLO)
 
 
-def export_rows(workspace: Path) -> list[ExportRow]:
-    """The exports under ``<workspace>/exports/``, read from their manifests."""
+def export_rows(workspace: str | Path | None) -> list[ExportRow]:
+    """The exports under ``<workspace>/exports/`` (a catalogue's: harvest.workspace.output_dir), read from
+    their manifests."""
     rows = []
-    for manifest in sorted((Path(workspace) / "exports").glob("*/manifest.json")):
+    for manifest in sorted(output_dir(workspace, "exports").glob("*/manifest.json")):
         try:
             m = json.loads(manifest.read_text())
         except (OSError, ValueError):

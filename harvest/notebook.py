@@ -8,7 +8,9 @@
     w.carry(3); w.confirm_proposals(drop=[2])      # a box you drew, carried to its neighbouring frames
 
 The notebook reads and writes the mission files directly, so ``user`` is for attribution only (the
-events name it, and its role applies): it protects nothing from someone who has the files.
+events name it, and its role applies): it protects nothing from someone who has the files. A
+``workspace`` may be a catalogue's ``postgresql://`` URL (its accounts are then the catalogue's): the
+mission opens through harvest.workspace.open_mission, as the CLI's and the app's do.
 
 The box drawing is jupyter-bbox-widget (anywidget-based: JupyterLab, Notebook 7, VS Code): select,
 move, resize, draw, delete boxes and pick their class (its number keys choose the label). Every
@@ -35,10 +37,9 @@ from harvest.classes import load_taxonomy
 from harvest.media import open_upright
 from harvest.review.crops import crop_jpegs
 from harvest.review.tracks import track_detections, track_of
-from harvest.store import MissionStore
 from harvest.types import Provenance, provenance
 from harvest.viz import BOX_STYLES, dashed_rectangle, draw_detections, legend_html
-from harvest.workspace import list_missions, mission_dir, workspace_dir
+from harvest.workspace import list_missions, open_accounts, open_mission
 
 MAX_SIDE = 1600
 
@@ -54,13 +55,12 @@ class ReviewWidget:
 
     def __init__(self, mission: str, workspace: str | Path | None = None, *, cls: str | None = None,
                  status: str | None = "pending", classes_file: str | Path | None = None, user: str | None = None):
-        self.user = acting_user(workspace_dir(workspace), user)
-        self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
+        self.user = acting_user(open_accounts(workspace), user)
+        self.store = open_mission(workspace, mission)
         self.taxonomy = load_taxonomy(classes_file)
         self.cls, self.status = cls, status
-        ws = workspace_dir(workspace)
         items = actions.review_queue(self.store, self.taxonomy, status=status, cls=cls, user=self.user.name,
-                                     others=list_missions(ws))  # the app's and harvest queue's order
+                                     others=list_missions(workspace))  # the app's and harvest queue's order
         self.queue = [q.frame_id for q in items]
         self.reasons = {q.frame_id: q.reason for q in items}  # why each frame is where it is, shown above it
         self.pos = 0
@@ -287,8 +287,8 @@ class GalleryWidget:
 
     def __init__(self, mission: str, cls: str, workspace: str | Path | None = None, *, limit: int = 60,
                  classes_file: str | Path | None = None, user: str | None = None):
-        self.user = acting_user(workspace_dir(workspace), user)
-        self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
+        self.user = acting_user(open_accounts(workspace), user)
+        self.store = open_mission(workspace, mission)
         self.taxonomy = load_taxonomy(classes_file)
         self.cls = self.taxonomy.name(self.taxonomy.resolve(cls))
         self.limit = limit

@@ -50,6 +50,44 @@ def open_mission(workspace: str | Path | None, name: str):
     return open_catalogue_mission(location, name)
 
 
+def open_accounts(workspace: str | Path | None = None, accounts_file: str | Path | None = None):
+    """The accounts of a workspace (harvest.accounts.Accounts), the one way the CLI, the app and the notebook
+    find them: a folder's file (``accounts_file``, else ``$HARVEST_ACCOUNTS``, else ``<workspace>/accounts.json``),
+    or a catalogue's tables (harvest.store.pg.accounts), which every app server of the catalogue shares. A
+    catalogue keeps its own accounts, so a file named beside one is refused rather than quietly preferred."""
+    from harvest.accounts import Accounts, AccountsError, FileStorage, accounts_path
+
+    location = workspace_location(workspace)
+    if isinstance(location, Path):
+        return Accounts(FileStorage(Path(accounts_file) if accounts_file else accounts_path(location)))
+    named = accounts_file or os.environ.get("HARVEST_ACCOUNTS")
+    if named:
+        raise AccountsError(f"the workspace is a catalogue, which keeps its own accounts: leave out the accounts "
+                            f"file {named} (--accounts, $HARVEST_ACCOUNTS)")
+    from harvest.store.pg import _need_psycopg
+    from harvest.store.pg.accounts import CatalogueAccounts
+
+    _need_psycopg()
+    return Accounts(CatalogueAccounts(location))
+
+
+def login_throttle(workspace: str | Path | None = None, *, wait_s: float | None = None):
+    """The app's login throttle (harvest.login.LoginThrottle) for a workspace: counts in memory for a folder;
+    in the catalogue for a ``postgresql://`` workspace, so every app server of it counts the same tries and a
+    restart forgets none."""
+    from harvest.login import WAIT_S, LoginThrottle
+
+    wait_s = WAIT_S if wait_s is None else wait_s
+    location = workspace_location(workspace)
+    if isinstance(location, Path):
+        return LoginThrottle(wait_s=wait_s)
+    from harvest.store.pg import _need_psycopg
+    from harvest.store.pg.accounts import CatalogueCounts
+
+    _need_psycopg()
+    return LoginThrottle(wait_s=wait_s, counts=CatalogueCounts(location))
+
+
 def models_dir() -> Path:
     """Where ``harvest train`` puts weights by default: models/ of the clone (beside the bundled
     ones), else ./models of an installed harvest."""
@@ -70,17 +108,60 @@ def mission_dir(workspace: Path, name: str) -> Path:
     return workspace / "missions" / check_mission_name(name)
 
 
-def export_dir(workspace: Path, name: str) -> Path:
-    """``<workspace>/exports/<name>``: a name is one path component (as a mission's), so an export asked
-    for from the app can never replace a folder outside the exports."""
-    return Path(workspace) / "exports" / check_mission_name(name)
+def export_dir(workspace: str | Path | None, name: str) -> Path:
+    """``<workspace>/exports/<name>`` (a catalogue's: :func:`output_dir`): a name is one path component
+    (as a mission's), so an export asked for from the app can never replace a folder outside the exports."""
+    return output_dir(workspace, "exports", name)
 
 
-def list_missions(workspace: Path) -> list[MissionStore]:
-    root = workspace / "missions"
+def list_missions(workspace: str | Path | None = None) -> list:
+    """Every mission of a workspace, by name: a folder's ``MissionStore`` s, or a catalogue's ``PgMission`` s
+    (read-only; one connection for all)."""
+    location = workspace_location(workspace)
+    if not isinstance(location, Path):
+        from harvest.store.pg import catalogue_missions
+
+        return catalogue_missions(location)
+    root = location / "missions"
     if not root.is_dir():
         return []
     return [MissionStore(p) for p in sorted(root.iterdir()) if (p / MissionStore.LOG_NAME).is_file()]
+
+
+def mission_name(store) -> str:
+    """The name a mission is opened by (:func:`open_mission`): its folder's name, or its catalogue name."""
+    return store.name if hasattr(store, "mission_id") else store.root.name
+
+
+def local_dir(workspace: str | Path | None = None) -> Path:
+    """The folder of what is made of a workspace's missions here (exports/, evaluations/, models/): the
+    workspace folder itself; for a catalogue, which holds no such files, the current folder, or
+    ``$HARVEST_OUTPUT`` (``harvest app`` sets it to the folder it was started in)."""
+    location = workspace_location(workspace)
+    return location if isinstance(location, Path) else Path(os.environ.get("HARVEST_OUTPUT") or ".")
+
+
+def output_dir(workspace: str | Path | None, kind: str, name: str | None = None) -> Path:
+    """Where a command writes what it makes of missions when not told (``kind``: exports, evaluations):
+    ``<local_dir>/<kind>/<name>``; no ``name``: the folder of them all."""
+    base = local_dir(workspace) / kind
+    return base if name is None else base / check_mission_name(name)
+
+
+def mission_names(workspace: str | Path | None = None) -> list[str]:
+    """The names :func:`open_mission` opens, sorted (a catalogue: one query, its connection closed again)."""
+    location = workspace_location(workspace)
+    if isinstance(location, Path):
+        return [s.root.name for s in list_missions(location)]
+    from harvest.store.pg import catalogue_names
+
+    return catalogue_names(location)
+
+
+def describe_workspace(workspace: str | Path | None = None) -> str:
+    """The workspace as a message may show it: a folder resolved, a catalogue's URL without its password."""
+    location = workspace_location(workspace)
+    return str(location.resolve()) if isinstance(location, Path) else describe(location)
 
 
 GENERIC_FOLDERS = {"images", "image", "frames", "imgs", "img", "photos", "jpg", "val", "train", "test"}

@@ -27,6 +27,7 @@ from harvest.accounts import User
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore, StoreError
+from harvest.store.pg.schema import MIGRATIONS
 from harvest.types import Detection, FrameStatus, Kind
 from harvest.workspace import open_mission
 from tests.helpers import LabelDetector
@@ -250,7 +251,8 @@ def test_hostile_names_go_through_as_data(realdata, catalogue, pg_server, tmp_pa
     same_mission(folder, open_mission(catalogue, HOSTILE))
     db = dbname(catalogue)
     tables = pg_server.superuser_sql("SELECT count(*) FROM pg_tables WHERE schemaname = %s", ["harvest"], dbname=db)
-    assert tables[0][0] == 10  # nothing was dropped
+    made = sum(s.lstrip().startswith("CREATE TABLE") for m in MIGRATIONS.values() for s in m)
+    assert tables[0][0] == made  # nothing was dropped
     rows = json.loads(harvest("missions", "--workspace", catalogue, "--json").stdout)
     assert [r["mission"] for r in rows] == [HOSTILE]
 

@@ -10,12 +10,12 @@ import json
 import sys
 from pathlib import Path
 
-from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, ws_hint
+from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, workspace_of, ws_hint
 from harvest.cli.parser import build_parser
 from harvest.cli.queue import cmd_queue, cmd_tracks
 from harvest.cli.record import cmd_demo, cmd_record, cmd_telemetry
 from harvest.cli.serve import cmd_app, cmd_users
-from harvest.cli.sync import catalogue_url, cmd_sync
+from harvest.cli.sync import cmd_sync
 from harvest.onboard.run import note_camera, read_track
 from harvest.workspace import models_dir
 
@@ -88,11 +88,8 @@ def cmd_ingest(args) -> int:
 def cmd_missions(args) -> int:
     from harvest.catalog import mission_rows
     from harvest.store.pg import describe, is_catalogue_url
-    from harvest.workspace import workspace_location
 
-    where = workspace_location(args.workspace)
-    if is_catalogue_url(args.workspace):
-        catalogue_url(args.workspace, "--workspace")  # refused with a password in it: ps shows arguments
+    where = workspace_of(args)  # a URL with a password in it is refused: ps shows arguments
     missions, problems = mission_rows(where)
     rows = [m.to_dict() for m in missions]
     for p in problems:
@@ -116,17 +113,20 @@ def cmd_export(args) -> int:
     from tqdm import tqdm
 
     from harvest.dataset.export import ExportError, ExportOptions, export_dataset
-    from harvest.store import MissionStore, StoreError
-    from harvest.workspace import mission_dir, workspace_dir
+    from harvest.store import StoreError
+    from harvest.workspace import open_mission, output_dir
 
     taxonomy = taxonomy_of(args)
-    ws = workspace_dir(args.workspace)
-    out = Path(args.out) if args.out else ws / "exports" / "-".join(args.mission)
     options = ExportOptions(format=args.format, val=args.val, test=args.test, include_unreviewed=args.include_unreviewed,
                             force=args.force, seed=args.seed, geojson=args.geojson, tile=args.tile,
                             tile_overlap=args.tile_overlap, background_ratio=args.background_ratio)
     try:
-        stores = [MissionStore.open(mission_dir(ws, m)) for m in args.mission]
+        ws = workspace_of(args)
+        try:
+            out = Path(args.out) if args.out else output_dir(ws, "exports", "-".join(args.mission))
+        except StoreError as exc:  # a catalogue's mission names are any text, a folder's name is not
+            raise StoreError(f"{exc}; name the export's folder with --out DIR") from None
+        stores = [open_mission(ws, m) for m in args.mission]
         with tqdm(unit="image", desc="export", disable=args.quiet, dynamic_ncols=True) as bar:
             summary = export_dataset(stores, out, taxonomy, options, progress=lambda: bar.update(1))
     except (ExportError, StoreError, OSError) as exc:
@@ -181,14 +181,17 @@ def cmd_evaluate(args) -> int:
     )
     from harvest.onboard.detect import DetectorError
     from harvest.onboard.tiles import TileError
-    from harvest.store import MissionStore, StoreError
-    from harvest.workspace import mission_dir, workspace_dir
+    from harvest.store import StoreError
+    from harvest.workspace import open_mission, output_dir
 
     taxonomy = taxonomy_of(args)
-    ws = workspace_dir(args.workspace)
-    out = Path(args.out) if args.out else ws / "evaluations" / args.mission
     try:
-        store = MissionStore.open(mission_dir(ws, args.mission))
+        ws = workspace_of(args)
+        try:
+            out = Path(args.out) if args.out else output_dir(ws, "evaluations", args.mission)
+        except StoreError as exc:
+            raise StoreError(f"{exc}; name the report's folder with --out DIR") from None
+        store = open_mission(ws, args.mission)
         options = EvaluateOptions(imgsz=args.imgsz or EvaluateOptions().imgsz, imgsz_given=args.imgsz is not None,
                                   device=args.device, tile=args.tile, tile_overlap=args.tile_overlap,
                                   full_frame=not args.no_full_frame, tile_imgsz=args.tile_imgsz,

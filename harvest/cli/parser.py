@@ -154,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     missions = sub.add_parser("missions", help="list the missions of the workspace with their counts")
     missions.add_argument("--json", action="store_true", help="machine-readable output")
-    _workspace_option(missions)
+    _catalogue_workspace_option(missions)
     missions.set_defaults(command_name="missions")
 
     exp = sub.add_parser(
@@ -167,7 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
         "The same input gives byte-identical output; an existing export is only replaced with --force.",
     )
     exp.add_argument("--mission", nargs="+", required=True, metavar="M", help="mission name(s)")
-    exp.add_argument("--out", help="target folder (default: <workspace>/exports/<missions>)")
+    exp.add_argument("--out", help="target folder (default: <workspace>/exports/<missions>; for a catalogue "
+                     "workspace, exports/<missions> of the current folder, or of $HARVEST_OUTPUT)")
     exp.add_argument("--format", choices=FORMATS, default=EXP.format,
                      help="yolo: for `harvest train` (Ultralytics); coco: for RF-DETR, MMDetection, Detectron2 "
                      "(default: %(default)s)")
@@ -186,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--background-ratio", type=float, default=EXP.background_ratio, metavar="R",
                      help="with --tile: tiles without labels kept per tile with labels (default: %(default)s)")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
-    _workspace_option(exp)
+    _catalogue_workspace_option(exp)
     exp.set_defaults(command_name="export")
 
     tr = sub.add_parser(
@@ -220,7 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--model", action="append", required=True, help="local .pt weights (repeat to compare)")
     ev.add_argument("--mission", required=True)
-    ev.add_argument("--out", help="report folder (default: <workspace>/evaluations/<mission>)")
+    ev.add_argument("--out", help="report folder (default: <workspace>/evaluations/<mission>; for a catalogue "
+                    "workspace, evaluations/<mission> of the current folder, or of $HARVEST_OUTPUT)")
     ev.add_argument("--imgsz", type=_positive, help=f"whole-frame inference size (default: {EVAL.imgsz}; an NCNN "
                     "export: the size it was exported for)")
     ev.add_argument("--device", default="cpu")
@@ -231,12 +233,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the merged box the metrics use; the report compares every rule (default: what the model's "
                     f"card says, as harvest record uses it, else {DEFAULT_BOX_RULE})")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
-    _workspace_option(ev)
+    _catalogue_workspace_option(ev)
     ev.set_defaults(command_name="evaluate")
 
-    add_team_parsers(sub, _workspace_option)
-    add_queue_parser(sub, _workspace_option, _positive)
-    add_tracks_parser(sub, _workspace_option)
+    add_team_parsers(sub, _catalogue_workspace_option)
+    add_queue_parser(sub, _catalogue_workspace_option, _positive)
+    add_tracks_parser(sub, _catalogue_workspace_option)
     add_sync_parser(sub, _workspace_option, _positive)
 
     _model_parser(sub)
@@ -336,11 +338,18 @@ def _tile_options(p: argparse.ArgumentParser) -> None:
                    help="tiles per model call (default: 1 on a CPU, where batches measured slower; 16 on a GPU)")
 
 
-def _workspace_option(p: argparse.ArgumentParser) -> None:
+def _workspace_option(p: argparse.ArgumentParser, catalogue: bool = False) -> None:
+    """``catalogue``: the command also takes a catalogue's URL (harvest.workspace.open_mission)."""
     p.add_argument(
-        "--workspace", metavar="DIR",
-        help="where missions live (default: $HARVEST_WORKSPACE, else datasets/)",
+        "--workspace", metavar="DIR|URL" if catalogue else "DIR",
+        help="where missions live (default: $HARVEST_WORKSPACE, else datasets/)" + (
+            "; a catalogue: postgresql://USER@HOST/DB (no password in it: ~/.pgpass or PGPASSWORD)"
+            if catalogue else ""),
     )
+
+
+def _catalogue_workspace_option(p: argparse.ArgumentParser) -> None:
+    _workspace_option(p, catalogue=True)
 
 
 def _whole(text: str, minimum: int) -> int:

@@ -11,7 +11,8 @@ def add_team_parsers(sub, workspace_option) -> None:
     app = sub.add_parser(
         "app",
         help="start the review app in the browser (Streamlit; 127.0.0.1 unless told otherwise)",
-        description="Start the review app over the workspace: missions, the risk-ordered review queue with the "
+        description="Start the review app over the workspace (a folder, or a catalogue's postgresql:// URL: its "
+        "accounts and login counts are then the catalogue's, shared by every app server of it): missions, the risk-ordered review queue with the "
         "box editor, the crop gallery, the map, export and evaluate. Offline, no usage statistics. With accounts "
         "(harvest users add) it asks everyone to log in and enforces their roles; without them it serves one "
         "operator on loopback only.",
@@ -33,14 +34,16 @@ def add_team_parsers(sub, workspace_option) -> None:
                      help="a reverse proxy whose X-Forwarded-For names the client (repeat for several); from "
                      "anyone else the header is ignored")
     app.add_argument("--accounts", metavar="FILE",
-                     help="the accounts file (default: $HARVEST_ACCOUNTS, else WORKSPACE/accounts.json)")
+                     help="the accounts file (default: $HARVEST_ACCOUNTS, else WORKSPACE/accounts.json; a catalogue "
+                     "workspace keeps its own, and takes none)")
     workspace_option(app)
     app.set_defaults(command_name="app")
 
     users = sub.add_parser(
         "users", help="manage the accounts of the review app: add, list, remove, passwd, role",
         description="Accounts of the workspace's review app, stored in WORKSPACE/accounts.json (mode 0600; "
-        "Argon2id password hashes, never the passwords). Roles: viewer (sees everything, changes nothing), "
+        "Argon2id password hashes, never the passwords), or, for a catalogue workspace (--workspace "
+        "postgresql://...), in the catalogue, where every app server of it finds them. Roles: viewer (sees everything, changes nothing), "
         "reviewer (also reviews), admin (also exports, trains, evaluates and manages accounts). The first "
         "account must be an admin.",
     )
@@ -59,6 +62,7 @@ def add_team_parsers(sub, workspace_option) -> None:
     role.add_argument("new_role", choices=ROLES, metavar="ROLE", help=f"one of {', '.join(ROLES)}")
     for p in (add, lst, rm, pw, role):
         p.add_argument("--accounts", metavar="FILE",
-                       help="the accounts file (default: $HARVEST_ACCOUNTS, else WORKSPACE/accounts.json)")
+                       help="the accounts file (default: $HARVEST_ACCOUNTS, else WORKSPACE/accounts.json; a "
+                       "catalogue workspace keeps its own, and takes none)")
         workspace_option(p)
     users.set_defaults(command_name="users")

@@ -6,32 +6,34 @@ from __future__ import annotations
 import json
 import sys
 
-from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of
+from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, taxonomy_of, workspace_of
 
 
 def _mission(args):
-    from harvest.store import MissionStore, StoreError
-    from harvest.workspace import mission_dir, workspace_dir
+    """(workspace, the mission): of a folder or of a catalogue (harvest.workspace.open_mission)."""
+    from pathlib import Path
 
-    ws = workspace_dir(args.workspace)
-    path = mission_dir(ws, args.mission)
-    if not (path / MissionStore.LOG_NAME).is_file():
+    from harvest.store import MissionStore, StoreError
+    from harvest.workspace import mission_dir, open_mission
+
+    ws = workspace_of(args)
+    if isinstance(ws, Path) and not (mission_dir(ws, args.mission) / MissionStore.LOG_NAME).is_file():
         raise StoreError(f"no mission {args.mission!r} in {ws.resolve()} (harvest missions lists them)")
-    return ws, path, MissionStore.open(path)
+    return ws, open_mission(ws, args.mission)
 
 
 def cmd_queue(args) -> int:
     from harvest.review import review_queue
     from harvest.store import StoreError
-    from harvest.workspace import list_missions
+    from harvest.workspace import list_missions, mission_name
 
     taxonomy = taxonomy_of(args)
     if args.cls is not None and taxonomy.lookup(args.cls) is None:
         print(f"error: no class {args.cls!r} in the taxonomy ({', '.join(taxonomy.names)})", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        ws, path, store = _mission(args)
-        others = [s for s in list_missions(ws) if s.root.resolve() != path.resolve()]
+        ws, store = _mission(args)
+        others = [s for s in list_missions(ws) if mission_name(s) != args.mission]
         items = review_queue(store, taxonomy, others=others, user=args.user, budget=args.budget,
                              cls=None if args.cls is None else taxonomy.name(taxonomy.lookup(args.cls)))
     except (StoreError, ValueError) as exc:
@@ -58,7 +60,7 @@ def cmd_tracks(args) -> int:
     from harvest.store import StoreError
 
     try:
-        _, _, store = _mission(args)
+        _, store = _mission(args)
         run = assign_tracks(store, TrackerSettings(kind=args.tracker), only_missing=not args.recompute)
         tracks = mission_tracks(store.view())
     except (StoreError, ValueError) as exc:

@@ -17,7 +17,7 @@ import ssl
 import sys
 from pathlib import Path
 
-from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, ws_hint
+from harvest.cli.common import EXIT_BAD_INPUT, EXIT_OK, workspace_of, ws_hint
 
 
 class ServeError(ValueError):
@@ -54,19 +54,21 @@ def check_tls(cert: str | None, key: str | None) -> None:
 
 
 def cmd_app(args) -> int:
-    from harvest.accounts import Accounts, AccountsError
+    from harvest.accounts import AccountsError
     from harvest.login import trusted_proxies
     from harvest.resources import bundled, in_source_tree
-    from harvest.workspace import workspace_dir
+    from harvest.store import StoreError
+    from harvest.workspace import describe_workspace
 
     app = bundled("app", "main.py")
     if not app.is_file():
         print(f"error: {app}: the app is not installed beside harvest", file=sys.stderr)
         return EXIT_BAD_INPUT
-    workspace = workspace_dir(args.workspace).resolve()
-    accounts_file = _accounts_file(args, workspace)
     try:
-        accounts = Accounts.load(accounts_file)
+        workspace = workspace_of(args)
+        workspace = workspace.resolve() if isinstance(workspace, Path) else workspace
+        accounts = _open_accounts(args, workspace)
+        accounts_file = accounts.where
         loopback = is_loopback(args.address, args.port)
         if not loopback and not accounts:
             raise ServeError(f"--address {args.address} is not loopback, and {accounts_file} has no accounts: "
@@ -80,19 +82,25 @@ def cmd_app(args) -> int:
         if not (math.isfinite(args.session_hours) and args.session_hours > 0) or not (
                 math.isfinite(args.login_wait) and args.login_wait >= 0):
             raise ServeError("--session-hours must be a number above 0 and --login-wait a number of seconds")
-    except (AccountsError, ServeError, ValueError) as exc:
+    except (AccountsError, ServeError, StoreError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if not loopback and not args.tls_cert:
         print(f"warning: serving on {args.address} without TLS: passwords and frames travel in clear; "
               "use --tls-cert/--tls-key, or a reverse proxy with TLS (README 'Serving a team')", file=sys.stderr)
-    env = {**os.environ, "HARVEST_WORKSPACE": str(workspace), "HARVEST_ACCOUNTS": str(accounts_file),
-           "HARVEST_SESSION_HOURS": str(args.session_hours), "HARVEST_LOGIN_WAIT": str(args.login_wait),
-           "HARVEST_TRUSTED_PROXIES": ",".join(sorted(proxies)), "HARVEST_PORT": str(args.port),
-           "HARVEST_TLS": "1" if args.tls_cert else "",
-           # the server (uvicorn) takes a client's address from X-Forwarded-For only from these proxies; its
-           # default trusts any local process, which could then pose as any address
-           "FORWARDED_ALLOW_IPS": ",".join(sorted(proxies))}
+    # the workspace reaches the server in its environment, never its command line (a catalogue's URL given on
+    # the command line holds no password: workspace_of refused one); the catalogue keeps its own accounts
+    env = {k: v for k, v in os.environ.items() if k != "HARVEST_ACCOUNTS"}
+    env |= {"HARVEST_WORKSPACE": str(workspace), "HARVEST_SESSION_HOURS": str(args.session_hours),
+            "HARVEST_LOGIN_WAIT": str(args.login_wait), "HARVEST_TRUSTED_PROXIES": ",".join(sorted(proxies)),
+            "HARVEST_PORT": str(args.port), "HARVEST_TLS": "1" if args.tls_cert else "",
+            # the server (uvicorn) takes a client's address from X-Forwarded-For only from these proxies; its
+            # default trusts any local process, which could then pose as any address
+            "FORWARDED_ALLOW_IPS": ",".join(sorted(proxies))}
+    if accounts.path is not None:
+        env["HARVEST_ACCOUNTS"] = str(accounts.path)
+    else:  # exports and evaluations of a catalogue's missions: here, as the CLI's (the app runs from its clone)
+        env["HARVEST_OUTPUT"] = str(Path(os.environ.get("HARVEST_OUTPUT") or ".").resolve())
     if args.classes:
         env["HARVEST_CLASSES"] = str(Path(args.classes).resolve())
     cmd = [
@@ -110,8 +118,8 @@ def cmd_app(args) -> int:
                 "--server.sslKeyFile", str(Path(args.tls_key).resolve())]
     scheme = "https" if args.tls_cert else "http"
     who = f"{len(accounts.accounts())} accounts, login required" if accounts else "no accounts: one operator, loopback"
-    print(f"harvest app on {scheme}://{args.address}:{args.port}  (workspace {workspace}; {who}; Ctrl-C stops)",
-          flush=True)
+    print(f"harvest app on {scheme}://{args.address}:{args.port}  (workspace {describe_workspace(workspace)}; {who}; "
+          "Ctrl-C stops)", flush=True)
     # exec, not a child: this process becomes the server, so SIGTERM or Ctrl-C reach Streamlit itself
     # and nothing is left listening when `harvest app` is stopped
     os.chdir(app.parent.parent if in_source_tree() else app.parent)  # the clone's .streamlit/config.toml
@@ -120,12 +128,13 @@ def cmd_app(args) -> int:
 
 
 def cmd_users(args) -> int:
-    from harvest.accounts import Accounts, AccountsError, check_name
-    from harvest.workspace import workspace_dir
+    from harvest.accounts import AccountsError, check_name
+    from harvest.store import StoreError
 
-    path = _accounts_file(args, workspace_dir(args.workspace).resolve())
+    path = "the accounts"
     try:
-        accounts = Accounts.load(path)
+        accounts = _open_accounts(args, workspace_of(args))
+        path = accounts.where
         if args.users_command == "list":
             rows = [{"name": a.name, "role": a.role, "created": a.created} for a in accounts.accounts()]
             if args.json:
@@ -156,7 +165,7 @@ def cmd_users(args) -> int:
         else:
             warnings = accounts.remove(args.name)
             done = f"removed {args.name}"
-    except (AccountsError, _PasswordError) as exc:
+    except (AccountsError, StoreError, _PasswordError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as exc:  # the folder cannot be written (read-only, full)
@@ -184,8 +193,13 @@ def _password(prompt: str) -> str:
     return line[:-1] if line.endswith("\n") else line
 
 
-def _accounts_file(args, workspace: Path) -> Path:
+def _open_accounts(args, workspace):
+    """The accounts of the command's workspace (harvest.workspace.open_accounts): a folder's file resolved
+    now (the app runs from another folder), or the catalogue's."""
     from harvest.accounts import accounts_path
+    from harvest.workspace import open_accounts
 
-    # resolved now: the app runs from another folder
-    return (Path(args.accounts) if getattr(args, "accounts", None) else accounts_path(workspace)).resolve()
+    named = getattr(args, "accounts", None)
+    if isinstance(workspace, Path):
+        return open_accounts(workspace, (Path(named) if named else accounts_path(workspace.resolve())).resolve())
+    return open_accounts(workspace, named)

@@ -91,7 +91,9 @@ def review_queue(store: MissionStore, taxonomy: Taxonomy, *, status: str | None 
     protected = frozenset(taxonomy.names[i] for i in taxonomy.protected_ids)
     p = pending(view, protected, cls, held, status=status)
     if status == FrameStatus.PENDING:
-        views = [view, *(o.view() for o in others if o.root != store.root)]
+        # the others but this one: a folder's state names its folder, a catalogue mission's its id (all of a
+        # catalogue's missions share one root, its file store)
+        views = [view, *(v for v in (o.view() for o in others) if v.state[0] != view.state[0])]
         model, reviewed = fitted(views, refit=refit, min_reviewed=min_reviewed)
         if model is not None:
             items = _learned(view, p, cls, model)

@@ -22,7 +22,7 @@ from __future__ import annotations
 from harvest.store.pg.rules import BATCH
 from harvest.store.pg.url import describe, is_catalogue_url, refuse_password_in_argv
 
-__all__ = ["BATCH", "PgMission", "SyncReport", "catalogue_missions", "describe", "is_catalogue_url", "open_catalogue_mission",
+__all__ = ["BATCH", "PgMission", "SyncReport", "catalogue_missions", "catalogue_names", "describe", "is_catalogue_url", "open_catalogue_mission",
            "refuse_password_in_argv", "sync_mission"]
 
 
@@ -44,6 +44,18 @@ def catalogue_missions(url: str) -> list:
     conn = connect(url)
     check_schema(conn, describe(url))
     return [PgMission(url, name, conn) for name in catalogue_mission_names(conn)]
+
+
+def catalogue_names(url: str) -> list[str]:
+    """The names of the catalogue's missions, sorted; the connection is closed again."""
+    _need_psycopg()
+    from harvest.store.pg.schema import check_schema
+    from harvest.store.pg.url import connect
+    from harvest.store.pg.view import catalogue_mission_names
+
+    with connect(url) as conn:
+        check_schema(conn, describe(url))
+        return catalogue_mission_names(conn)
 
 
 def sync_mission(store, url: str, **options):

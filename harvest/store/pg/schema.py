@@ -21,7 +21,7 @@ from harvest import __version__
 from harvest.store.log_file import StoreError
 
 SCHEMA = "harvest"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 LOCK_KEY = 0x68617276  # "harv": pg_advisory_xact_lock while the schema is made or migrated
 
 _V1 = [
@@ -116,7 +116,41 @@ _V1 = [
         FOR EACH ROW EXECUTE FUNCTION harvest.append_only()""",
 ]
 
-MIGRATIONS: dict[int, list[str]] = {1: _V1}
+_ACCOUNTS = [
+    # the review app's accounts, as accounts.json holds them: Argon2id hashes only (harvest.accounts checks
+    # the rules; the columns refuse what no harvest writes). The cookie secret is harvest.settings' cookie_key,
+    # and accounts_version there rises with every change, so an app server sees a change with one query
+    """CREATE TABLE harvest.accounts (
+        name text PRIMARY KEY CHECK (length(name) BETWEEN 1 AND 32),
+        role text NOT NULL CHECK (role IN ('viewer', 'reviewer', 'admin')),
+        hash text NOT NULL CHECK (hash LIKE '$argon2%'),
+        created text NOT NULL DEFAULT '')""",
+    # the login throttle's counts (harvest.login): one row a failed (or being checked) try, per account and
+    # per client address; at is the throttle's clock (seconds since the epoch), so every app server counts
+    # the same tries and a restart forgets none
+    """CREATE TABLE harvest.login_failures (
+        seq bigserial PRIMARY KEY,
+        kind text NOT NULL CHECK (kind IN ('account', 'address')),
+        key text NOT NULL,
+        at double precision NOT NULL)""",
+    """CREATE INDEX login_failures_of_key ON harvest.login_failures (kind, key, at)""",
+    """CREATE INDEX login_failures_by_age ON harvest.login_failures (at)""",
+    """CREATE TABLE harvest.login_blocks (
+        kind text NOT NULL CHECK (kind IN ('account', 'address')),
+        key text NOT NULL,
+        until double precision NOT NULL,
+        PRIMARY KEY (kind, key))""",
+    # what logins.log holds beside an accounts file: every failed or throttled login
+    """CREATE TABLE harvest.login_log (
+        seq bigserial PRIMARY KEY,
+        at timestamptz NOT NULL DEFAULT now(),
+        account text NOT NULL,
+        address text,
+        outcome text NOT NULL,
+        server text NOT NULL)""",
+]
+
+MIGRATIONS: dict[int, list[str]] = {1: _V1, 2: _ACCOUNTS}
 """version -> the statements that bring the catalogue from version - 1 to it, in order."""
 
 _VERSION_TABLE = """CREATE TABLE IF NOT EXISTS harvest.schema_version (
