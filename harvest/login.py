@@ -142,6 +142,7 @@ class LoginThrottle:
 
 def client_address(peer: str | None, forwarded_for: str | None, trusted: frozenset[str]) -> str | None:
     """The address a login comes from (see the module docstring). ``peer`` None means loopback."""
+    peer = None if peer is None else str(peer)  # text, whatever object the web server handed over
     if peer is None or peer not in trusted or not forwarded_for:
         return peer
     for hop in reversed([h.strip() for h in forwarded_for.split(",") if h.strip()]):

@@ -130,7 +130,7 @@ def list_missions(workspace: str | Path | None = None) -> list:
 
 def mission_name(store) -> str:
     """The name a mission is opened by (:func:`open_mission`): its folder's name, or its catalogue name."""
-    return store.name if hasattr(store, "mission_id") else store.root.name
+    return store.name
 
 
 def local_dir(workspace: str | Path | None = None) -> Path:

@@ -251,7 +251,7 @@ def test_hostile_names_go_through_as_data(realdata, catalogue, pg_server, tmp_pa
     same_mission(folder, open_mission(catalogue, HOSTILE))
     db = dbname(catalogue)
     tables = pg_server.superuser_sql("SELECT count(*) FROM pg_tables WHERE schemaname = %s", ["harvest"], dbname=db)
-    made = sum(s.lstrip().startswith("CREATE TABLE") for m in MIGRATIONS.values() for s in m)
+    made = 1 + sum(s.lstrip().startswith("CREATE TABLE") for m in MIGRATIONS.values() for s in m)  # +schema_version
     assert tables[0][0] == made  # nothing was dropped
     rows = json.loads(harvest("missions", "--workspace", catalogue, "--json").stdout)
     assert [r["mission"] for r in rows] == [HOSTILE]
@@ -365,7 +365,7 @@ def test_events_are_append_only_and_open_mission_names_what_is_there(small, cata
     assert isinstance(open_mission(tmp_path / "a", "m1"), MissionStore)  # a folder workspace: the folder's store
     with pytest.raises(StoreError, match=r"no mission 'm2' in the catalogue .*it has: m1"):
         open_mission(catalogue, "m2")
-    refused = harvest("queue", "--mission", "m1", "--workspace", catalogue, check=False)
+    refused = harvest("ingest", str(folder.root), "--workspace", catalogue, check=False)  # it writes a folder
     assert refused.returncode == 2 and "is a catalogue" in refused.stderr
 
 

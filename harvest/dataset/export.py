@@ -174,7 +174,7 @@ def _select(stores: list[MissionStore], taxonomy: Taxonomy, options: ExportOptio
     unknown: set[str] = set()
     for store in stores:
         view = store.view()
-        name = store.root.name
+        name = store.name
         group, last, prev = None, None, None
         for frame in view.frames():
             reviewed = frame.status == FrameStatus.REVIEWED
@@ -286,8 +286,20 @@ def _layout(options: ExportOptions, taxonomy: Taxonomy) -> Layout:
     return YoloLayout(taxonomy.names)
 
 
+def file_safe(name: str) -> str:
+    """A mission's name as a file name's first part: a folder mission's as it is (letters, digits, '.', '_',
+    '-'); a catalogue's, which may be any text, made of those characters and a hash of the whole name, so
+    it can never reach outside the export or meet another mission's."""
+    import re
+
+    if re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}", name):
+        return name
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-.")[:40] or "mission"
+    return f"{slug}-{hashlib.sha256(name.encode()).hexdigest()[:8]}"
+
+
 def _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplicates) -> ExportSummary:
-    roots = {s.root.name: s.root for s in stores}
+    roots = {s.name: s.root for s in stores}
     files: list[dict] = []
     summary = ExportSummary(path=out, duplicates=len(duplicates), conflicts=sum(d.labels_differ for d in duplicates),
                             format=options.format)
@@ -299,7 +311,7 @@ def _write(tmp, out, stores, items, splits, taxonomy, options, progress, duplica
     for piece in pieces:
         it, f = piece.item, piece.item.frame
         split = splits[f.frame_id]
-        stem = f"{it.mission}_{f.frame_id[:16]}"
+        stem = f"{file_safe(it.mission)}_{f.frame_id[:16]}"
         if piece.window is not None:
             stem += "_{}_{}".format(*piece.window[:2])
         data, ext = images.piece_bytes(piece)
@@ -352,7 +364,7 @@ def geo_rows(stores: list[MissionStore], items) -> list[dict]:
 
     from harvest.catalog import placed_detections
 
-    views = {s.root.name: s.view() for s in stores}
+    views = {s.name: s.view() for s in stores}
     rows = []
     ordered = sorted(items, key=lambda i: (i.mission, i.frame.frame_id))
     for mission in sorted({it.mission for it in ordered}):

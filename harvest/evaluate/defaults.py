@@ -60,7 +60,7 @@ def evaluation_default(store: MissionStore, workspace: Path) -> EvaluateDefault:
     noted = mission.get("model") if isinstance(mission.get("model"), dict) else {}
     sha = noted.get("sha256") if isinstance(noted.get("sha256"), str) else None
     models = available_models(workspace)
-    name = store.root.name
+    name = store.name
     for label, path in models.items():
         if sha and _sha256(path) == sha:
             options = _recorded_options(mission.get("parameters"), path)

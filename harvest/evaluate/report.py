@@ -144,7 +144,7 @@ def ground_truth(store: MissionStore, taxonomy: Taxonomy) -> list[tuple[Frame, n
         classes = np.array([taxonomy.resolve(d.class_name) for d in dets], dtype=np.int64)
         out.append((frame, boxes, classes))
     if not out:
-        raise EvaluateError(f"{store.root.name}: no reviewed frames to use as ground truth")
+        raise EvaluateError(f"{store.name}: no reviewed frames to use as ground truth")
     return out
 
 
@@ -230,7 +230,7 @@ def evaluate_models(store: MissionStore, detectors: dict[str, ModelRun | Detecto
     ``detectors``: :meth:`EvaluateOptions.runs` (each model at its own settings, the card's where
     ``options`` left them open; the report says which), or bare detectors, which all run at ``options``."""
     frames = ground_truth(store, taxonomy)
-    report = {"mission": store.root.name, "frames": len(frames),
+    report = {"mission": store.name, "frames": len(frames),
               "objects": int(sum(len(g) for _, g, _ in frames)), "models": {}}
     runs = {name: d if isinstance(d, ModelRun) else ModelRun(d, options or EvaluateOptions())
             for name, d in detectors.items()}

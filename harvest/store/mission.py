@@ -83,6 +83,11 @@ class MissionStore:
     def crops(self) -> Path:
         return self.root / "crops"
 
+    @property
+    def name(self) -> str:
+        """The name the workspace opens it by (its folder's), as a catalogue's PgMission has its own."""
+        return self.root.name
+
     @classmethod
     def create(cls, root: str | Path, **mission: Any) -> MissionStore:
         """A new mission folder with its log; StoreError if a log is already there."""

@@ -209,23 +209,28 @@ class _CountsTx:
 
     def count(self, key: tuple[str, str], since: float) -> int:
         return self._conn.execute("SELECT count(*) FROM harvest.login_failures WHERE kind = %s AND key = %s "
-                                  "AND at >= %s", [*key, since]).fetchone()[0]
+                                  "AND at >= %s", [*_text(key), since]).fetchone()[0]
 
     def add(self, key: tuple[str, str], at: float) -> None:
-        self._conn.execute("INSERT INTO harvest.login_failures (kind, key, at) VALUES (%s, %s, %s)", [*key, at])
+        self._conn.execute("INSERT INTO harvest.login_failures (kind, key, at) VALUES (%s, %s, %s)", [*_text(key), at])
 
     def forget(self, key: tuple[str, str]) -> None:
-        self._conn.execute("DELETE FROM harvest.login_failures WHERE kind = %s AND key = %s", list(key))
+        self._conn.execute("DELETE FROM harvest.login_failures WHERE kind = %s AND key = %s", _text(key))
 
     def drop_newest(self, key: tuple[str, str]) -> None:
         self._conn.execute("DELETE FROM harvest.login_failures WHERE seq = (SELECT max(seq) FROM "
-                           "harvest.login_failures WHERE kind = %s AND key = %s)", list(key))
+                           "harvest.login_failures WHERE kind = %s AND key = %s)", _text(key))
 
     def blocked_until(self, key: tuple[str, str]) -> float:
         row = self._conn.execute("SELECT until FROM harvest.login_blocks WHERE kind = %s AND key = %s",
-                                 list(key)).fetchone()
+                                 _text(key)).fetchone()
         return float(row[0]) if row else 0.0
 
     def block(self, key: tuple[str, str], until: float) -> None:
         self._conn.execute("INSERT INTO harvest.login_blocks (kind, key, until) VALUES (%s, %s, %s) "
-                           "ON CONFLICT (kind, key) DO UPDATE SET until = EXCLUDED.until", [*key, until])
+                           "ON CONFLICT (kind, key) DO UPDATE SET until = EXCLUDED.until", [*_text(key), until])
+
+
+def _text(key: tuple[str, str]) -> list[str]:
+    """A key as its two texts (an address is text, whatever object the web server handed over)."""
+    return [str(key[0]), str(key[1])]
