@@ -37,6 +37,7 @@ from harvest.classes import load_taxonomy
 from harvest.media import open_upright
 from harvest.review.crops import crop_jpegs
 from harvest.review.tracks import track_detections, track_of
+from harvest.store import StoreError
 from harvest.types import Provenance, provenance
 from harvest.viz import BOX_STYLES, dashed_rectangle, draw_detections, legend_html
 from harvest.workspace import list_missions, open_accounts, open_mission
@@ -120,7 +121,7 @@ class ReviewWidget:
             change = actions.apply(self.store, action, *args, user=self.user, **kwargs,
                                    seen=actions.Seen.of([self.frame_id, *frames], [*self._seen, *boxes]))
             self.message.value = ""
-        except (actions.ReviewError, actions.AccessDenied) as exc:
+        except (actions.ReviewError, actions.AccessDenied, StoreError) as exc:  # StoreError: a lock, a read-only store
             self.message.value = f"<span style='color:#b00'>{exc}</span>"
             return None
         # what this widget changed itself is what it has seen now (a refused edit leaves it)
@@ -337,7 +338,7 @@ class GalleryWidget:
             actions.apply(self.store, action, *args, user=self.user,
                           seen=actions.Seen.of({d.frame_id for d in self._shown}, self._shown))
             self.message.value = ""
-        except (actions.ReviewError, actions.AccessDenied) as exc:
+        except (actions.ReviewError, actions.AccessDenied, StoreError) as exc:  # StoreError: a lock, a read-only store
             self.message.value = f"<span style='color:#b00'>{exc}</span>"
 
     def _ipython_display_(self):

@@ -249,6 +249,22 @@ def test_evaluate_of_a_catalogue_mission_is_its_folder_s(site, tmp_path):
     assert a["models"] == b["models"] and a["frames"] == b["frames"] == 6
 
 
+def test_the_notebook_reviews_a_catalogue_mission_as_its_folder_and_its_accounts(site):
+    pytest.importorskip("jupyter_bbox_widget")
+    from harvest.notebook import gallery, review
+
+    url, ws = site
+    _admin(url)
+    with pytest.raises(AccountsError, match="say who you are"):  # the catalogue has accounts
+        review("m1", workspace=url)
+    here, there = review("m1", workspace=url, user="ann"), review("m1", workspace=ws)
+    assert here.user == ANN and here.queue == there.queue and len(here.queue) == 6
+    assert [b["det_id"] for b in here.bbox.bboxes] == [b["det_id"] for b in there.bbox.bboxes]
+    here.accept()  # writing is the catalogue's next slice: said on the widget, nothing changed
+    assert "read-only" in here.message.value
+    assert gallery("m1", "swimmer", workspace=url, user="ann").ticks
+
+
 # --- the app ----------------------------------------------------------------------------------------------------
 def test_the_app_serves_a_catalogue_and_no_command_line_shows_a_password(site, pg_server, tmp_path):
     url, _ = site
