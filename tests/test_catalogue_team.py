@@ -134,6 +134,11 @@ def test_harvest_users_on_the_catalogue_from_a_pipe(site, pg_server):
     assert again.returncode == 2 and "exists already" in again.stderr
     harvest("users", "remove", "eve", "--workspace", url)
     assert open_accounts(url).user("eve") is None
+    empty = pg_server.database(f"empty_{os.urandom(3).hex()}")  # no tables yet: no accounts, the first makes them
+    assert "no accounts in the catalogue" in harvest("users", "list", "--workspace", empty).stdout
+    harvest("users", "add", "kim", "--role", "admin", "--workspace", empty, stdin="pw\n")
+    assert open_accounts(empty).user("kim") == User("kim", "admin")
+    assert mission_names(empty) == []  # a catalogue now, with no mission (and no file store: a first sync names it)
     secret = pg_server.app_password
     shown = harvest("users", "list", "--workspace", url.replace("harvest_app@", f"harvest_app:{secret}@"), check=False)
     assert shown.returncode == 2 and "ps" in shown.stderr and secret not in shown.stdout + shown.stderr
@@ -158,6 +163,24 @@ def test_hostile_names_are_data_in_accounts_throttle_and_log(site, pg_server):
     assert (newest["account"], newest["address"], newest["outcome"]) == (HOSTILE, HOSTILE, "wrong name or password")
     after = pg_server.superuser_sql("SELECT count(*) FROM pg_tables WHERE schemaname = %s", ["harvest"], dbname=db)
     assert after == before  # nothing was dropped
+
+
+def test_a_catalogue_from_before_accounts_has_none_and_the_first_add_brings_it_up_to_date(pg_server, site,
+                                                                                          monkeypatch):
+    from harvest.store.pg import schema
+    from harvest.store.pg.url import connect
+
+    old = pg_server.database(f"old_{os.urandom(3).hex()}")
+    monkeypatch.setattr(schema, "SCHEMA_VERSION", 1)  # the harvest before accounts made this one
+    with connect(old) as conn:
+        schema.ensure_schema(conn, "old")
+    monkeypatch.undo()
+    accounts = open_accounts(old)
+    assert not accounts and accounts.fresh() is accounts
+    accounts.add("lee", "admin", "pw")
+    versions = pg_server.superuser_sql("SELECT version FROM harvest.schema_version ORDER BY 1", dbname=_db(old))
+    assert versions == [(v,) for v in range(1, schema.SCHEMA_VERSION + 1)]
+    assert open_accounts(old).verify("lee", "pw") == User("lee", "admin")
 
 
 # --- the login throttle ---------------------------------------------------------------------------------------

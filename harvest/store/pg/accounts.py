@@ -75,12 +75,11 @@ class CatalogueAccounts:
         self._db = _Connection(url)
 
     def _readable(self, conn) -> bool:
-        """Whether the catalogue has the accounts table: a new catalogue has none (no accounts), one of
-        another schema version is refused (check_schema says what to do)."""
-        if current_version(conn) == 0:
-            return False
-        check_schema(conn, describe(self.url))
-        return True
+        """Whether the catalogue has the accounts table: a new catalogue, or one from before accounts, has
+        none (and so no accounts; the first change makes it); one of a newer harvest is refused."""
+        if current_version(conn) > SCHEMA_VERSION:
+            check_schema(conn, describe(self.url))  # says it is newer, and to upgrade
+        return _has_table(conn, "harvest.accounts")
 
     def read(self) -> tuple[dict[str, dict], str]:
         def read(conn):
@@ -123,7 +122,7 @@ class CatalogueAccounts:
     def log(self, account: str, address: str | None, outcome: str) -> None:
         """A failed or throttled login, as logins.log holds it beside an accounts file; never stops a login."""
         def log(conn):
-            if current_version(conn) >= SCHEMA_VERSION:
+            if _has_table(conn, "harvest.login_log"):
                 conn.execute("INSERT INTO harvest.login_log (account, address, outcome, server) "
                              "VALUES (%s, %s, %s, %s)", [account[:200], address, outcome, socket.gethostname()])
 
@@ -229,6 +228,10 @@ class _CountsTx:
     def block(self, key: tuple[str, str], until: float) -> None:
         self._conn.execute("INSERT INTO harvest.login_blocks (kind, key, until) VALUES (%s, %s, %s) "
                            "ON CONFLICT (kind, key) DO UPDATE SET until = EXCLUDED.until", [*_text(key), until])
+
+
+def _has_table(conn, name: str) -> bool:
+    return conn.execute("SELECT to_regclass(%s) IS NOT NULL", [name]).fetchone()[0]
 
 
 def _text(key: tuple[str, str]) -> list[str]:
