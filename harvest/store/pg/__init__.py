@@ -12,6 +12,8 @@ reads it back through the store's contract (:class:`PgMission`, opened by
 * ``records``: the SQL of a sync, every value a parameter;
 * ``sync``: the run (incremental, idempotent, one transaction per batch);
 * ``view``: a catalogue mission read as a MissionView is.
+* ``accounts``: the review app's accounts and the login throttle's counts, shared by every app server
+  (harvest.workspace.open_accounts and login_throttle open them for a catalogue workspace).
 
 psycopg 3 is an optional dependency (``pip install 'uav-harvest[pg]'``); nothing here imports it
 until a catalogue is used.
