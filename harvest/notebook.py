@@ -8,7 +8,9 @@
     w.carry(3); w.confirm_proposals(drop=[2])      # a box you drew, carried to its neighbouring frames
 
 The notebook reads and writes the mission files directly, so ``user`` is for attribution only (the
-events name it, and its role applies): it protects nothing from someone who has the files.
+events name it, and its role applies): it protects nothing from someone who has the files. A
+``workspace`` may be a catalogue's ``postgresql://`` URL (its accounts are then the catalogue's): the
+mission opens through harvest.workspace.open_mission, as the CLI's and the app's do.
 
 The box drawing is jupyter-bbox-widget (anywidget-based: JupyterLab, Notebook 7, VS Code): select,
 move, resize, draw, delete boxes and pick their class (its number keys choose the label). Every
@@ -35,10 +37,10 @@ from harvest.classes import load_taxonomy
 from harvest.media import open_upright
 from harvest.review.crops import crop_jpegs
 from harvest.review.tracks import track_detections, track_of
-from harvest.store import MissionStore
+from harvest.store import StoreError
 from harvest.types import Provenance, provenance
 from harvest.viz import BOX_STYLES, dashed_rectangle, draw_detections, legend_html
-from harvest.workspace import list_missions, mission_dir, workspace_dir
+from harvest.workspace import list_missions, open_accounts, open_mission
 
 MAX_SIDE = 1600
 
@@ -54,13 +56,12 @@ class ReviewWidget:
 
     def __init__(self, mission: str, workspace: str | Path | None = None, *, cls: str | None = None,
                  status: str | None = "pending", classes_file: str | Path | None = None, user: str | None = None):
-        self.user = acting_user(workspace_dir(workspace), user)
-        self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
+        self.user = acting_user(open_accounts(workspace), user)
+        self.store = open_mission(workspace, mission)
         self.taxonomy = load_taxonomy(classes_file)
         self.cls, self.status = cls, status
-        ws = workspace_dir(workspace)
         items = actions.review_queue(self.store, self.taxonomy, status=status, cls=cls, user=self.user.name,
-                                     others=list_missions(ws))  # the app's and harvest queue's order
+                                     others=list_missions(workspace))  # the app's and harvest queue's order
         self.queue = [q.frame_id for q in items]
         self.reasons = {q.frame_id: q.reason for q in items}  # why each frame is where it is, shown above it
         self.pos = 0
@@ -120,7 +121,7 @@ class ReviewWidget:
             change = actions.apply(self.store, action, *args, user=self.user, **kwargs,
                                    seen=actions.Seen.of([self.frame_id, *frames], [*self._seen, *boxes]))
             self.message.value = ""
-        except (actions.ReviewError, actions.AccessDenied) as exc:
+        except (actions.ReviewError, actions.AccessDenied, StoreError) as exc:  # StoreError: a lock, a read-only store
             self.message.value = f"<span style='color:#b00'>{exc}</span>"
             return None
         # what this widget changed itself is what it has seen now (a refused edit leaves it)
@@ -287,8 +288,8 @@ class GalleryWidget:
 
     def __init__(self, mission: str, cls: str, workspace: str | Path | None = None, *, limit: int = 60,
                  classes_file: str | Path | None = None, user: str | None = None):
-        self.user = acting_user(workspace_dir(workspace), user)
-        self.store = MissionStore.open(mission_dir(workspace_dir(workspace), mission))
+        self.user = acting_user(open_accounts(workspace), user)
+        self.store = open_mission(workspace, mission)
         self.taxonomy = load_taxonomy(classes_file)
         self.cls = self.taxonomy.name(self.taxonomy.resolve(cls))
         self.limit = limit
@@ -337,7 +338,7 @@ class GalleryWidget:
             actions.apply(self.store, action, *args, user=self.user,
                           seen=actions.Seen.of({d.frame_id for d in self._shown}, self._shown))
             self.message.value = ""
-        except (actions.ReviewError, actions.AccessDenied) as exc:
+        except (actions.ReviewError, actions.AccessDenied, StoreError) as exc:  # StoreError: a lock, a read-only store
             self.message.value = f"<span style='color:#b00'>{exc}</span>"
 
     def _ipython_display_(self):

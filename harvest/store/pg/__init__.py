@@ -15,7 +15,9 @@ on a PgMission, as on a folder) and claims its frames.
 * ``view``: a catalogue mission read as a MissionView is;
 * ``transaction``: a review's changes in one database transaction, frames locked as they are read;
 * ``claims``: which reviewer works on which frame (the table ``harvest.claims``);
-* ``mission``: ``PgMission``, the store: its view, its transactions, its claims.
+* ``mission``: ``PgMission``, the store: its view, its transactions, its claims;
+* ``accounts``: the review app's accounts and the login throttle's counts, shared by every app server
+  (harvest.workspace.open_accounts and login_throttle open them for a catalogue workspace).
 
 psycopg 3 is an optional dependency (``pip install 'uav-harvest[pg]'``); nothing here imports it
 until a catalogue is used.
@@ -26,7 +28,7 @@ from __future__ import annotations
 from harvest.store.pg.rules import BATCH
 from harvest.store.pg.url import describe, is_catalogue_url, refuse_password_in_argv
 
-__all__ = ["BATCH", "PgMission", "SyncReport", "catalogue_missions", "describe", "is_catalogue_url", "open_catalogue_mission",
+__all__ = ["BATCH", "PgMission", "SyncReport", "catalogue_missions", "catalogue_names", "describe", "is_catalogue_url", "open_catalogue_mission",
            "refuse_password_in_argv", "sync_mission"]
 
 
@@ -48,6 +50,18 @@ def catalogue_missions(url: str) -> list:
     conn = connect(url)
     check_schema(conn, describe(url))
     return [PgMission(url, name, conn) for name in catalogue_mission_names(conn)]
+
+
+def catalogue_names(url: str) -> list[str]:
+    """The names of the catalogue's missions, sorted; the connection is closed again."""
+    _need_psycopg()
+    from harvest.store.pg.schema import check_schema
+    from harvest.store.pg.url import connect
+    from harvest.store.pg.view import catalogue_mission_names
+
+    with connect(url) as conn:
+        check_schema(conn, describe(url))
+        return catalogue_mission_names(conn)
 
 
 def sync_mission(store, url: str, **options):
