@@ -22,7 +22,8 @@ from harvest import review
 from harvest.accounts import AccountsError, User, acting_user
 from harvest.login import LoginThrottle, MemoryCounts
 from harvest.review.tracks import assign_tracks
-from harvest.workspace import list_missions, login_throttle, mission_names, open_accounts
+from harvest.store import MissionStore
+from harvest.workspace import list_missions, login_throttle, mission_names, open_accounts, open_mission
 from tests.test_catalogue import record
 
 pytest.importorskip("psycopg", reason="the catalogue needs psycopg 3: pip install -e '.[pg]'")
@@ -283,8 +284,14 @@ def test_the_notebook_reviews_a_catalogue_mission_as_its_folder_and_its_accounts
     here, there = review("m1", workspace=url, user="ann"), review("m1", workspace=ws)
     assert here.user == ANN and here.queue == there.queue and len(here.queue) == 6
     assert [b["det_id"] for b in here.bbox.bboxes] == [b["det_id"] for b in there.bbox.bboxes]
-    here.accept()  # writing is the catalogue's next slice: said on the widget, nothing changed
-    assert "read-only" in here.message.value
+    first = here.frame_id
+    here.accept()  # a review in the catalogue, as ann; the folder it came from does not see it
+    assert here.message.value == "" and here.frame_id != first
+    assert open_mission(url, "m1").view().frame(first).status == "reviewed"
+    assert [e["user"] for e in open_mission(url, "m1").view().events()][-1:] == ["ann"]
+    assert MissionStore.open(ws / "missions" / "m1").view().frame(first).status == "pending"
+    review.apply(open_mission(url, "m1"), review.undo, user=ANN)  # the catalogue as its folder again, for the next tests
+    assert open_mission(url, "m1").view().frame(first).status == "pending"
     assert gallery("m1", "swimmer", workspace=url, user="ann").ticks
 
 
