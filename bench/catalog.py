@@ -49,20 +49,21 @@ TAX = load_taxonomy()
 REVIEW_MISSION = "catalog-0000"
 
 # one mapping of ids for a whole copy: a frame id, a box id, a group, each with the copy's suffix
-_FID = "encode(sha256(convert_to({x} || %(suffix)s, 'UTF8')), 'hex')"
-_DID = "md5({x} || %(suffix)s)::uuid::text"
+_FID = "encode(sha256(convert_to({x} || (':' || %(mission)s || ':' || c.k), 'UTF8')), 'hex')"
+_DID = "md5({x} || (':' || %(mission)s || ':' || c.k))::uuid::text"
 _FRAMES = f"""
 INSERT INTO harvest.frames (mission_id, frame_id, source_id, place, status, doc, digest, last_event)
-SELECT %(mission)s, {_FID.format(x='f.frame_id')}, %(source)s, %(offset)s + f.place, f.status,
+SELECT %(mission)s, {_FID.format(x='f.frame_id')}, %(source)s, c.k * %(seed_frames)s + f.place, f.status,
        jsonb_set(f.doc, '{{frame_id}}', to_jsonb({_FID.format(x='f.frame_id')}))
-         || CASE WHEN f.doc ? 'group' THEN jsonb_build_object('group', (f.doc->>'group') || %(suffix)s) ELSE '{{}}' END,
+         || CASE WHEN f.doc ? 'group' THEN jsonb_build_object('group', (f.doc->>'group') || (':' || %(mission)s || ':' || c.k)) ELSE '{{}}' END,
        jsonb_set(f.digest, '{{frame_id}}', to_jsonb({_FID.format(x='f.frame_id')}))
          || CASE WHEN f.digest ? 'open' THEN jsonb_build_object('open', (
               SELECT coalesce(jsonb_agg(to_jsonb({_DID.format(x='o')})), '[]') FROM jsonb_array_elements_text(f.digest->'open') o))
             ELSE '{{}}' END
-         || CASE WHEN f.digest ? 'group' THEN jsonb_build_object('group', (f.digest->>'group') || %(suffix)s) ELSE '{{}}' END,
+         || CASE WHEN f.digest ? 'group' THEN jsonb_build_object('group', (f.digest->>'group') || (':' || %(mission)s || ':' || c.k)) ELSE '{{}}' END,
        NULL
-FROM harvest.frames f WHERE f.mission_id = %(seed)s AND f.place < %(count)s
+FROM harvest.frames f CROSS JOIN generate_series(0, %(copies)s - 1) AS c(k)
+WHERE f.mission_id = %(seed)s AND c.k * %(seed_frames)s + f.place < %(frames)s
 """
 _DETECTIONS = f"""
 INSERT INTO harvest.detections (mission_id, det_id, frame_id, kind, status, class_name, doc, last_event)
@@ -71,10 +72,11 @@ SELECT %(mission)s, {_DID.format(x='d.det_id')}, {_FID.format(x='d.frame_id')}, 
                                    'members', (SELECT coalesce(jsonb_agg(to_jsonb({_DID.format(x='m')})), '[]')
                                                FROM jsonb_array_elements_text(coalesce(d.doc->'members', '[]')) m))
          || CASE WHEN d.doc ? 'track_id' AND d.doc->>'track_id' IS NOT NULL
-                 THEN jsonb_build_object('track_id', (d.doc->>'track_id') || %(suffix)s) ELSE '{{}}' END,
+                 THEN jsonb_build_object('track_id', (d.doc->>'track_id') || (':' || %(mission)s || ':' || c.k)) ELSE '{{}}' END,
        NULL
-FROM harvest.detections d JOIN harvest.frames f USING (mission_id, frame_id)
-WHERE d.mission_id = %(seed)s AND d.doc IS NOT NULL AND f.place < %(count)s ORDER BY f.place, d.seq
+FROM harvest.detections d JOIN harvest.frames f USING (mission_id, frame_id) CROSS JOIN generate_series(0, %(copies)s - 1) AS c(k)
+WHERE d.mission_id = %(seed)s AND d.doc IS NOT NULL AND c.k * %(seed_frames)s + f.place < %(frames)s
+ORDER BY c.k, f.place, d.seq
 """
 
 
@@ -108,6 +110,11 @@ def build_catalogue(url: str, seed, missions: int, per_mission: int, files: Path
     record = seed.view().mission
     names = []
     t0 = time.perf_counter()
+    # a bulk load, as one is done: the detections' keys, index and foreign key made once at the end, not
+    # kept up to date row by row (12 boxes a frame: 12,000,000 rows at 1,000,000 frames)
+    conn.execute("ALTER TABLE harvest.detections DROP CONSTRAINT detections_mission_id_frame_id_fkey")
+    conn.execute("ALTER TABLE harvest.detections DROP CONSTRAINT detections_pkey")
+    conn.execute("DROP INDEX harvest.detections_of_frame")
     for m in range(missions):
         name = f"catalog-{m:04d}"
         with conn.transaction():
@@ -115,15 +122,17 @@ def build_catalogue(url: str, seed, missions: int, per_mission: int, files: Path
                                       [name, Jsonb({**record, "name": name})]).fetchone()[0]
             source = conn.execute("INSERT INTO harvest.sources (mission_id, station, folder) VALUES (%s, %s, %s) "
                                   "RETURNING source_id", [mission_id, "bench", f"replica/{name}"]).fetchone()[0]
-            for copy, offset in enumerate(range(0, per_mission, n_seed)):
-                params = {"mission": mission_id, "source": source, "offset": offset, "seed": seed_id,
-                          "count": min(n_seed, per_mission - offset), "suffix": f":{mission_id}:{copy}"}
-                conn.execute(_FRAMES, params)
-                conn.execute(_DETECTIONS, params)
+            params = {"mission": mission_id, "source": source, "seed": seed_id, "seed_frames": n_seed,
+                      "frames": per_mission, "copies": -(-per_mission // n_seed)}
+            conn.execute(_FRAMES, params)
+            conn.execute(_DETECTIONS, params)
         names.append(name)
-        done = (m + 1) * per_mission
-        print(f"\rcatalogue: {done:,} frames in {m + 1} missions, {time.perf_counter() - t0:.0f} s", end="", flush=True)
+        print(f"\rcatalogue: {(m + 1) * per_mission:,} frames in {m + 1} missions, {time.perf_counter() - t0:.0f} s",
+              end="", flush=True)
     print(flush=True)
+    conn.execute("ALTER TABLE harvest.detections ADD PRIMARY KEY (mission_id, det_id)")
+    conn.execute("CREATE INDEX detections_of_frame ON harvest.detections (mission_id, frame_id, seq)")
+    conn.execute("ALTER TABLE harvest.detections ADD FOREIGN KEY (mission_id, frame_id) REFERENCES harvest.frames")
     conn.execute("ANALYZE")
     conn.close()
     return names
@@ -277,7 +286,8 @@ def main(argv=None) -> int:
     results: dict = {"cores": os.cpu_count(), "load_before": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory(prefix="harvest-bench-catalog-") as tmp_name:
         work = Path(tmp_name)
-        server = PgServer(find_bin()).start()
+        # a catalogue server's memory as a station's would have it (tests/pg.py's default is a test's 32 MB)
+        server = PgServer(find_bin(), {"shared_buffers": "2GB", "max_wal_size": "4GB"}).start()
         try:
             os.environ["PGPASSFILE"] = str(server.pgpass)
             url = server.database("catalog")

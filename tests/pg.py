@@ -55,8 +55,9 @@ def free_port() -> int:
 class PgServer:
     """One cluster: ``start()`` makes and starts it, ``stop()`` ends it and removes its folder."""
 
-    def __init__(self, bin_dir: Path):
+    def __init__(self, bin_dir: Path, settings: dict[str, str] | None = None):
         self.bin = bin_dir
+        self.settings = {"max_connections": "40", "shared_buffers": "32MB", **(settings or {})}  # a bench's own
         self.as_root = os.geteuid() == 0
         if self.as_root:
             try:
@@ -102,7 +103,7 @@ class PgServer:
             log = open(self.base / "server.log", "ab")  # noqa: SIM115 (the server writes it while it runs)
             self.proc = subprocess.Popen(
                 [str(self.bin / "postgres"), "-D", str(self.data), "-k", str(self.socket_dir), "-p", str(self.port),
-                 "-c", "listen_addresses=127.0.0.1", "-c", "max_connections=40", "-c", "shared_buffers=32MB"],
+                 "-c", "listen_addresses=127.0.0.1", *(a for k, v in self.settings.items() for a in ("-c", f"{k}={v}"))],
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True, cwd=self.base, **self._as_owner())
             log.close()
             if self._wait_ready():

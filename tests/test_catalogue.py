@@ -459,7 +459,8 @@ def test_hostile_names_go_through_a_review_in_the_catalogue(realdata, catalogue,
     assert open_mission(catalogue, HOSTILE).view().detection(box.det_id) == box
     tables = pg_server.superuser_sql("SELECT count(*) FROM pg_tables WHERE schemaname = %s", ["harvest"],
                                      dbname=dbname(catalogue))
-    assert tables[0][0] == 11  # nothing was dropped
+    made = 1 + sum(s.lstrip().startswith("CREATE TABLE") for m in MIGRATIONS.values() for s in m)  # +schema_version
+    assert tables[0][0] == made  # nothing was dropped
 
 
 def test_a_view_after_a_review_reads_again_only_the_blocks_it_changed(small, catalogue, tmp_path, monkeypatch):

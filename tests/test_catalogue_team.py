@@ -276,6 +276,7 @@ def test_evaluate_of_a_catalogue_mission_is_its_folder_s(site, tmp_path):
 def test_the_notebook_reviews_a_catalogue_mission_as_its_folder_and_its_accounts(site):
     pytest.importorskip("jupyter_bbox_widget")
     from harvest.notebook import gallery, review
+    from harvest.review import apply, undo
 
     url, ws = site
     _admin(url)
@@ -290,7 +291,7 @@ def test_the_notebook_reviews_a_catalogue_mission_as_its_folder_and_its_accounts
     assert open_mission(url, "m1").view().frame(first).status == "reviewed"
     assert [e["user"] for e in open_mission(url, "m1").view().events()][-1:] == ["ann"]
     assert MissionStore.open(ws / "missions" / "m1").view().frame(first).status == "pending"
-    review.apply(open_mission(url, "m1"), review.undo, user=ANN)  # the catalogue as its folder again, for the next tests
+    apply(open_mission(url, "m1"), undo, user=ANN)  # the catalogue as its folder again, for the next tests
     assert open_mission(url, "m1").view().frame(first).status == "pending"
     assert gallery("m1", "swimmer", workspace=url, user="ann").ticks
 
@@ -313,7 +314,7 @@ def test_the_app_serves_a_catalogue_and_no_command_line_shows_a_password(site, p
         assert _listening(port), child.stdout.read() if child.poll() is not None else "not listening"
         argv = Path(f"/proc/{child.pid}/cmdline").read_bytes()  # the server itself: harvest app exec'd it
         environ = Path(f"/proc/{child.pid}/environ").read_bytes()
-        assert b"streamlit" in argv and secret.encode() not in argv + environ
+        assert b"app/server.py\0run" in argv and secret.encode() not in argv + environ  # Streamlit's server
         assert f"HARVEST_WORKSPACE={url}".encode() in environ.split(b"\0")
         assert not any(v.startswith(b"HARVEST_ACCOUNTS=") for v in environ.split(b"\0"))
     finally:
