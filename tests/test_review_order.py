@@ -262,3 +262,38 @@ def test_harvest_queue_lists_the_order_as_json(store):
     bad = subprocess.run([sys.executable, "-m", "harvest.cli", "queue", "--mission", "nowhere", "--workspace", str(ws)],
                          capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert bad.returncode == 2 and "nowhere" in bad.stderr
+
+
+def test_the_app_s_background_refit_runs_at_most_once_a_while(store, monkeypatch):
+    """refit="background" answers from the last fit at once; while reviews keep changing the state, a
+    new fit starts at most once every REFIT_EVERY_S (a team's pace kept a core busy fitting)."""
+    import threading
+
+    from harvest.review import order
+
+    ids = [r["frame_id"] for r in store.view().digest_rows()]
+    for fid in ids[:MIN_REVIEWED]:
+        review_frame(store, fid, delete=1)
+    first, _ = order.fitted([store.view()], refit="wait")
+    started = []
+    real = threading.Thread
+
+    def counted(*args, **kwargs):
+        if kwargs.get("name") == "harvest-review-order-fit":
+            started.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(order.threading, "Thread", counted)
+    monkeypatch.setattr(order, "REFIT_EVERY_S", 3600.0)
+    for fid in ids[MIN_REVIEWED:MIN_REVIEWED + 3]:  # three new states within the window: one fit
+        review_frame(store, fid, delete=1)
+        model, reviewed = order.fitted([store.view()], refit="background")
+        assert model is not None and reviewed >= MIN_REVIEWED
+    assert len(started) == 1
+    monkeypatch.setattr(order, "REFIT_EVERY_S", 0.0)  # the window over: the next state is fitted again
+    while order._RUNNING:
+        threading.Event().wait(0.05)
+    review_frame(store, ids[MIN_REVIEWED + 3], delete=1)
+    order.fitted([store.view()], refit="background")
+    assert len(started) == 2
+    assert first is not None

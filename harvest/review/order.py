@@ -172,7 +172,12 @@ def _fit(features, corrections, seed, t0, n) -> OrderModel:
 _FITS: dict[tuple, tuple[OrderModel | None, int]] = {}  # state key -> (the fit, or None: too few; reviewed)
 _LATEST: dict[tuple, tuple] = {}  # the missions' folders -> the state key of their newest fit
 _RUNNING: set[tuple] = set()
+_STARTED: dict[tuple, float] = {}  # the missions' folders -> time.monotonic() its last background fit began
 _LOCK = threading.Lock()
+REFIT_EVERY_S = 20.0
+"""The least time between two background fits of the same missions: a team's reviews change the state
+every few seconds, and a fit at each (its events read, its trees grown) kept a core busy in every app
+process (8 reviewers, bench/catalog.py). An order a few reviews behind ranks the queue almost alike."""
 
 
 def _fit_for(views: Sequence[MissionView], min_reviewed: int) -> tuple[OrderModel | None, int]:
@@ -184,8 +189,8 @@ def fitted(views: Sequence[MissionView], *, refit: str = "wait", min_reviewed: i
            ) -> tuple[OrderModel | None, int]:
     """The model for these missions' states, and how many reviewed frames they hold. ``refit``:
     ``"wait"`` fits now when the states changed; ``"background"`` answers from the last fit of these
-    missions (if any) and fits the new states in a thread. Either way a state is read for its reviewed
-    frames once, not at every page."""
+    missions (if any) and fits the new states in a thread, at most once every REFIT_EVERY_S. Either way
+    a state is read for its reviewed frames once, not at every page."""
     key = (tuple(v.state for v in views), min_reviewed)
     roots = tuple(v.state[0] for v in views)
     with _LOCK:
@@ -193,8 +198,10 @@ def fitted(views: Sequence[MissionView], *, refit: str = "wait", min_reviewed: i
             return _FITS[key]
         last = _LATEST.get(roots)
         if refit == "background" and last in _FITS:
-            if roots not in _RUNNING:
+            now = time.monotonic()
+            if roots not in _RUNNING and now - _STARTED.get(roots, -REFIT_EVERY_S) >= REFIT_EVERY_S:
                 _RUNNING.add(roots)
+                _STARTED[roots] = now
                 threading.Thread(target=_fit_in_background, args=(key, roots, list(views), min_reviewed),
                                  daemon=True, name="harvest-review-order-fit").start()
             return _FITS[last]
