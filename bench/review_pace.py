@@ -372,11 +372,32 @@ def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
         for k in range(clicks):
             times.append(timed(page, "text", f"count {k + 1}", lambda: page.get_by_role("button", name="go").click())[0])
             page.wait_for_timeout(100)
-        return {**stats(times), "first_paint": stats(opened)}
+        return {**stats(times), "first_paint": stats(opened), "first_paint_fresh": fresh_floor(browser, script, tmp, opens)}
     finally:  # its page closed first: left open, it would keep calling its stopped server beside the next runs
         if context is not None:
             context.close()
         stop_group(proc, 10)
+
+
+def fresh_floor(browser, script: Path, tmp: Path, opens: int) -> dict:
+    """The empty page's first paint on a Streamlit server just started, in a browser context of its own
+    (its HTTP cache empty): the floor of ``first_frame_fresh``."""
+    opened = []
+    for _ in range(max(3, opens // 2)):
+        proc, url = start([sys.executable, "-m", "streamlit", "run", str(script), "--server.headless", "true",
+                           "--browser.gatherUsageStats", "false"], tmp)
+        context = browser.new_context(viewport={"width": 1500, "height": 1000})
+        try:
+            page = context.new_page()
+            page.goto(url, wait_until="commit")
+            page.wait_for_function("document.body && document.body.innerText.includes('count 0')", polling=20,
+                                   timeout=60_000)
+            opened.append(page.evaluate("performance.now()") / 1000)
+            page.close()
+        finally:
+            context.close()
+            stop_group(proc, 10)
+    return stats(opened)
 
 
 def main(argv=None) -> int:
@@ -454,6 +475,10 @@ def table(results: dict) -> str:
     g = f["first_paint"]
     lines.append(f"| an empty Streamlit page's first paint (the floor of the first frame) | {g['median_ms']:,.0f} / "
                  f"{g['p95_ms']:,.0f} | | | |")
+    g = f.get("first_paint_fresh")
+    if g:
+        lines.append(f"| an empty Streamlit page's first paint, server just started, empty browser cache (the floor of "
+                     f"the fresh first frame) | {g['median_ms']:,.0f} / {g['p95_ms']:,.0f} | | | |")
     return "\n".join(lines)
 
 
