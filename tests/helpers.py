@@ -118,3 +118,14 @@ def record_real(realdata: Path, root: Path, stems, mission: str = "sea"):
     labels = [sds / "labels" / f"{s}.txt" for s in sorted(stems)]
     Recorder(store, LabelDetector(labels), load_taxonomy()).run(iter_source(str(frames)))
     return store
+
+
+def write_video(path: Path, frames: int, fps: float, step: int = 20, size=(160, 120)) -> Path:
+    """A real MJPG video of ``frames`` flat grey frames, the k-th at grey level ``step * k``."""
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    for k in range(frames):
+        writer.write(np.full((size[1], size[0], 3), step * k % 256, np.uint8))
+    writer.release()
+    return path

@@ -10,14 +10,13 @@ import textwrap
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from harvest.classes import load_taxonomy
 from harvest.media import sha256_bytes
 from harvest.onboard.recorder import Recorder, RecordError, RecordOptions, iter_source
 from harvest.store import MissionStore
-from tests.helpers import ClusterDetector, decompression_bomb, write_frames
+from tests.helpers import ClusterDetector, decompression_bomb, write_frames, write_video
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -115,14 +114,7 @@ def test_an_unreadable_video_is_a_skip_not_a_crash(tmp_path):
 
 
 def test_video_frames_every_k(tmp_path):
-    import cv2
-
-    video = tmp_path / "flight.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
-    for k in range(10):
-        img = np.full((120, 160, 3), 20 * k, np.uint8)
-        writer.write(img)
-    writer.release()
+    video = write_video(tmp_path / "flight.avi", 10, fps=10)
     items = list(iter_source(str(video), every=3))
     assert [i.name for i in items] == [f"flight.avi#frame={k:06d}" for k in (0, 3, 6, 9)]
     store = MissionStore.create(tmp_path / "m")
@@ -138,15 +130,9 @@ def test_the_queue_names_a_video_s_frames_by_their_video_and_time(tmp_path, caps
     frame 3 is at 0.3 s), and its JSON keeps frame_id and adds source and video_s."""
     import json
 
-    import cv2
-
     from harvest.cli.main import main
 
-    video = tmp_path / "flight.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
-    for k in range(10):
-        writer.write(np.full((120, 160, 3), 20 * k, np.uint8))
-    writer.release()
+    video = write_video(tmp_path / "flight.avi", 10, fps=10)
     store = MissionStore.create(tmp_path / "ws" / "missions" / "m")
     Recorder(store, ClusterDetector(), load_taxonomy()).run(iter_source(str(video), every=3))
     times = {f.source_names[0]: f.video_s for f in store.view().frames()}

@@ -20,7 +20,7 @@ from harvest.geo import EARTH_RADIUS_M, Camera, ground_offset, ground_position
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from harvest.telemetry import TelemetryError, join_positions, parse_time, read_log
-from tests.helpers import ClusterDetector, write_frames
+from tests.helpers import ClusterDetector, write_frames, write_video
 
 ROOT = Path(__file__).resolve().parent.parent
 TAX = load_taxonomy()
@@ -191,8 +191,6 @@ def test_exif_gps_becomes_the_frame_position(tmp_path):
 
 
 def test_ingest_with_telemetry_and_a_video_with_start_time(realdata, tlog, tmp_path):
-    import cv2
-    import numpy as np
 
     start, _ = tlog.airborne
     # ingest: a labelled folder whose file times fall in the flight
@@ -220,11 +218,7 @@ def test_ingest_with_telemetry_and_a_video_with_start_time(realdata, tlog, tmp_p
     fixed = ingest(late, tmp_path / "ws" / "missions" / "late", TAX, track=tlog, offset=-86_400)
     assert fixed.positioned == 2
     # a video: frame time = --start + its time in the video
-    video = tmp_path / "flight.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 2, (160, 120))
-    for k in range(4):
-        writer.write(np.full((120, 160, 3), 30 * k, np.uint8))
-    writer.release()
+    video = write_video(tmp_path / "flight.avi", 4, fps=2, step=30)
     store = MissionStore.create(tmp_path / "ws" / "missions" / "video")
     Recorder(store, ClusterDetector(), TAX, track=tlog).run(iter_source(str(video), start=start + 200))
     times = sorted(f.position["time"] for f in store.view().frames())
