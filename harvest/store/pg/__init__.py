@@ -55,9 +55,9 @@ def catalogue_missions(url: str) -> list:
 def catalogue_names(url: str) -> list[str]:
     """The names of the catalogue's missions, sorted; the connection is closed again."""
     _need_psycopg()
+    from harvest.store.pg.mission import catalogue_mission_names
     from harvest.store.pg.schema import check_schema
     from harvest.store.pg.url import connect
-    from harvest.store.pg.view import catalogue_mission_names
 
     with connect(url) as conn:
         check_schema(conn, describe(url))
