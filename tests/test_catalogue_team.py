@@ -298,6 +298,7 @@ def test_the_notebook_reviews_a_catalogue_mission_as_its_folder_and_its_accounts
 # --- the app ----------------------------------------------------------------------------------------------------
 def test_the_app_serves_a_catalogue_and_no_command_line_shows_a_password(site, pg_server, tmp_path):
     url, _ = site
+    _admin(url)  # accounts: --address 0.0.0.0 needs them
     secret = pg_server.app_password
     port = _port()
     with_password = url.replace("harvest_app@", f"harvest_app:{secret}@")
@@ -313,7 +314,7 @@ def test_the_app_serves_a_catalogue_and_no_command_line_shows_a_password(site, p
         assert _listening(port), child.stdout.read() if child.poll() is not None else "not listening"
         argv = Path(f"/proc/{child.pid}/cmdline").read_bytes()  # the server itself: harvest app exec'd it
         environ = Path(f"/proc/{child.pid}/environ").read_bytes()
-        assert b"streamlit" in argv and secret.encode() not in argv + environ
+        assert b"app/server.py" in argv and secret.encode() not in argv + environ  # it runs Streamlit in-process
         assert f"HARVEST_WORKSPACE={url}".encode() in environ.split(b"\0")
         assert not any(v.startswith(b"HARVEST_ACCOUNTS=") for v in environ.split(b"\0"))
     finally:
