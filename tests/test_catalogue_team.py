@@ -295,6 +295,35 @@ def test_the_notebook_reviews_a_catalogue_mission_as_its_folder_and_its_accounts
     assert gallery("m1", "swimmer", workspace=url, user="ann").ticks
 
 
+def test_two_catalogue_missions_link_their_tracks_in_background_at_once(catalogue, realdata, tmp_path, monkeypatch):
+    """The missions of a catalogue share its file store as their root: linking one in the background did
+    not stop another's from starting (the app's Review and Tracks pages, app/warmup.py)."""
+    import threading
+
+    from harvest.review import tracks
+    from harvest.store.pg import sync_mission
+
+    for name in ("m1", "m2"):
+        report = sync_mission(record(realdata, tmp_path / name / "ws" / "missions" / name, 2), catalogue,
+                              files=tmp_path / "files")
+        assert not report.problems
+    one, two = open_mission(catalogue, "m1"), open_mission(catalogue, "m2")
+    assert one.root == two.root
+    started, go = [], threading.Event()
+    monkeypatch.setattr(tracks, "assign_tracks", lambda store, **_: (started.append(store.name), go.wait(30)))
+    try:
+        assert tracks.link_in_background(one) and tracks.link_in_background(two)
+        assert tracks.link_in_background(one)  # still running: not started twice
+        deadline = time.monotonic() + 10
+        while len(started) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sorted(started) == ["m1", "m2"]
+    finally:
+        go.set()
+        one.close()
+        two.close()
+
+
 # --- the app ----------------------------------------------------------------------------------------------------
 def test_the_app_serves_a_catalogue_and_no_command_line_shows_a_password(site, pg_server, tmp_path):
     url, _ = site
