@@ -180,19 +180,13 @@ _LINKING: set[str] = set()
 _LINKING_LOCK = threading.Lock()
 
 
-def _mission_key(store) -> str:
-    """One key per mission on either backend: a folder's root; a catalogue mission's database and id (every
-    mission of a catalogue has the catalogue's file store as its root)."""
-    mission_id = getattr(store, "mission_id", None)
-    return str(store.root) if mission_id is None else f"{store.url}#{mission_id}"
-
-
 def link_in_background(store: MissionStore) -> bool:
     """Link the sequences that lack tracks on a thread of its own (the review page never waits for a
     tracker); True while it runs. A failure is logged and tried again at the next call."""
-    if not needs_tracks(store.view()):
+    view = store.view()
+    if not needs_tracks(view):
         return False
-    key = _mission_key(store)
+    key = view.state[0]  # the mission: a folder's root; a catalogue's missions share one root, not this
     with _LINKING_LOCK:
         if key in _LINKING:
             return True
