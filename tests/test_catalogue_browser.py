@@ -156,8 +156,8 @@ def test_two_app_servers_on_one_catalogue_in_two_browser_contexts(catalogue_site
     with two_servers(url, tmp_path) as (bases, procs), sync_playwright() as p:
         family = {n: processes_of(proc.pid) for n, proc in procs.items()}
         secret = pg_server.app_password.encode()
-        ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, check=True).stdout
-        assert secret not in ps  # no password on any command line, these servers' included
+        ps = subprocess.run(["ps", "-eww", "-o", "args"], capture_output=True, check=True).stdout  # whole lines
+        assert ps.count(b"app/server.py") >= 2 and secret not in ps  # no password on a command line, theirs included
         for name, pids in family.items():
             for pid in pids:
                 with contextlib.suppress(FileNotFoundError):
