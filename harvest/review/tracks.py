@@ -183,9 +183,10 @@ _LINKING_LOCK = threading.Lock()
 def link_in_background(store: MissionStore) -> bool:
     """Link the sequences that lack tracks on a thread of its own (the review page never waits for a
     tracker); True while it runs. A failure is logged and tried again at the next call."""
-    if not needs_tracks(store.view()):
+    view = store.view()
+    if not needs_tracks(view):
         return False
-    key = str(store.root)
+    key = view.state[0]  # the mission: a folder's root; a catalogue's missions share one root, not this
     with _LINKING_LOCK:
         if key in _LINKING:
             return True
