@@ -415,6 +415,8 @@ def test_a_review_in_the_catalogue_and_a_later_sync_of_a_folder_that_never_saw_i
     review.apply(pg, review.accept_frame, accepted, user=ANN, seen=seen(pg, accepted))
     assert open_mission(catalogue, "m1").view().detection(box.det_id).class_name == "boat"  # another connection
 
+    with pg.transaction() as tx:  # what the catalogue notes of its mission itself (its tracks' linking does)
+        tx.update_mission(tracks={"frames": 40, "by": "the catalogue"})
     review.apply(folder, review.relabel, box.det_id, TAX.resolve("buoy"), TAX, user=RITA)  # she never saw ann's
     review.apply(folder, review.delete, other.det_id, user=RITA)  # nobody else touched this one
     done = harvest("sync", str(folder.root), "--to", catalogue)
@@ -424,6 +426,8 @@ def test_a_review_in_the_catalogue_and_a_later_sync_of_a_folder_that_never_saw_i
     view = pg.view()  # the sync raised the version: this store's view is read again
     assert view.detection(box.det_id).class_name == "boat" and view.detection(other.det_id).status == "rejected"
     assert view.frame(accepted).status == FrameStatus.REVIEWED  # the folder's older record did not undo it
+    assert view.mission["tracks"] == {"frames": 40, "by": "the catalogue"}  # the folder's record kept it
+    assert view.mission["name"] == folder.view().mission["name"]
     (kept,) = view.conflicts()
     assert (kept["user_name"], kept["current_user_name"], kept["wanted"]["class_name"]) == ("rita", "ann", "buoy")
     assert [e["user"] for e in view.events()] == ["ann", "ann", "rita"]

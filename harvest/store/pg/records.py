@@ -89,11 +89,13 @@ def mark_taken(conn, source: int, kind: str, number: int, file: str) -> None:
 
 
 def finish(conn, mission: int, source: int, view, commit: int | None) -> None:
-    """The mission record as this folder has it (its runs, model, parameters: the last sync's), and the
-    commit taken (None: something was not taken, so the next run looks at the blocks again)."""
+    """The mission record as this folder has it (its runs, model, parameters: the last sync's) over the
+    catalogue's: a key the folder has is the folder's, one only the catalogue wrote (its ``tracks`` note,
+    made when its tracks were linked there) stays; and the commit taken (None: something was not taken,
+    so the next run looks at the blocks again)."""
     with conn.transaction():
-        conn.execute("UPDATE harvest.missions SET record = %s, skipped = %s WHERE mission_id = %s "
-                     "AND (record <> %s OR skipped <> %s)",
+        conn.execute("UPDATE harvest.missions SET record = record || %s, skipped = %s WHERE mission_id = %s "
+                     "AND (record || %s <> record OR skipped <> %s)",
                      [Jsonb(view.mission), Jsonb(view.skipped()), mission, Jsonb(view.mission), Jsonb(view.skipped())])
         conn.execute("UPDATE harvest.sources SET commit_taken = %s, synced_at = now() WHERE source_id = %s",
                      [commit, source])
