@@ -56,6 +56,7 @@ class Pending:
     low: np.ndarray
     keep: np.ndarray | None  # positions kept out of the blocks' rows (None: all); claims left out
     blocks: list[tuple[Any, list[dict]]]
+    ids: np.ndarray  # the rows' frame ids (objects), so a queue's order of 10,000 frames is one take
 
 
 def pending(view: MissionView, protected: frozenset[str], cls: str | None, held: set[str] | frozenset = frozenset(),
@@ -63,7 +64,7 @@ def pending(view: MissionView, protected: frozenset[str], cls: str | None, held:
     """The frames of ``view`` of ``status`` (None: all; see :class:`Pending`), ``held`` (frames others
     hold) left out."""
     rows: list[dict] = []
-    risks, lows, blocks = [], [], []
+    risks, lows, blocks, idss = [], [], [], []
     for digest in view.digests():
         memo = digest.memos.setdefault("status_arrays", {})
         key = (protected, cls, status)
@@ -71,20 +72,23 @@ def pending(view: MissionView, protected: frozenset[str], cls: str | None, held:
             mine = [r for r in digest.rows if (status is None or r.get("status") == status)
                     and (cls is None or cls in r.get("classes", ()))]
             memo[key] = (mine, np.fromiter((frame_risk(r, protected) for r in mine), np.int64, len(mine)),
-                         np.fromiter((float(r.get("low", 1.0)) for r in mine), np.float64, len(mine)))
-        mine, risk, low = memo[key]
+                         np.fromiter((float(r.get("low", 1.0)) for r in mine), np.float64, len(mine)),
+                         np.array([r["frame_id"] for r in mine], dtype=object))
+        mine, risk, low, ids = memo[key]
         blocks.append((digest, mine))
         rows.extend(mine)
         risks.append(risk)
         lows.append(low)
+        idss.append(ids)
     risk = np.concatenate(risks) if risks else np.zeros(0, np.int64)
     low = np.concatenate(lows) if lows else np.zeros(0)
+    ids = np.concatenate(idss) if idss else np.zeros(0, dtype=object)
     keep = None
     if held:
-        keep = np.flatnonzero(np.fromiter((r["frame_id"] not in held for r in rows), bool, len(rows)))
+        keep = np.flatnonzero(np.fromiter((fid not in held for fid in ids), bool, len(ids)))
         rows = [rows[k] for k in keep]
-        risk, low = risk[keep], low[keep]
-    return Pending(rows, risk, low, keep, blocks)
+        risk, low, ids = risk[keep], low[keep], ids[keep]
+    return Pending(rows, risk, low, keep, blocks, ids)
 
 
 def heuristic_order(p: Pending) -> np.ndarray:

@@ -157,7 +157,7 @@ def _heuristic(view: MissionView, p: Pending, note: str) -> LazyQueue:
                          f"{note}: {RISK_LABELS[risk]}" if note else RISK_LABELS[risk], group=row.get("group"),
                          source=source, video_s=video_s)
 
-    return LazyQueue([p.rows[int(i)]["frame_id"] for i in order], make)
+    return LazyQueue(p.ids[order].tolist(), make)
 
 
 def _feature_of(row: dict) -> list[float]:
@@ -181,7 +181,7 @@ def _learned(view: MissionView, p: Pending, cls, model: OrderModel, head: str = 
                          expected_corrections=float(totals[i]), by_action=by_action, group=row.get("group"),
                          priority=float(priority[k]), source=source, video_s=video_s)
 
-    return LazyQueue([p.rows[int(i)]["frame_id"] for i in at], make)
+    return LazyQueue(p.ids[at].tolist(), make)
 
 
 def _summary_features(row: dict) -> list[float]:
