@@ -92,3 +92,53 @@ def catalogue(pg_server, monkeypatch, request):
         monkeypatch.delenv(name, raising=False)
     name = "t_" + re.sub(r"[^a-z0-9]+", "_", request.node.name.lower())[:40] + "_" + os.urandom(3).hex()
     return pg_server.database(name)
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+
+@pytest.fixture(scope="session")
+def chromium():
+    """One Debian Chromium, driven by Playwright, for every browser test of the session (a launch costs
+    seconds on a loaded machine); closed, with its driver, at the end. A test opens pages in contexts of
+    its own (own cookies and storage) with ``new_page``. Skipped where Chromium is not installed."""
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+@pytest.fixture
+def new_page(chromium):
+    """``new_page(**context_options)``: a page in a fresh context of the shared Chromium (a browser of
+    its own as far as the app can tell: no cookie or storage of another test); closed after the test."""
+    contexts = []
+
+    def open_page(**options):
+        context = chromium.new_context(**options)
+        contexts.append(context)
+        return context.new_page()
+
+    yield open_page
+    for context in contexts:
+        context.close()
+
+
+@pytest.fixture(scope="session")
+def app_server(tmp_path_factory):
+    """One `harvest app` without accounts (loopback only) for the browser tests that need no server
+    option of their own: ``(workspace, url)``. Each test records its missions under names of its own;
+    the server (its process group) is stopped at the end of the session."""
+    from tests.test_app_browser import serve
+
+    ws = tmp_path_factory.mktemp("app") / "ws"
+    (ws / "missions").mkdir(parents=True)
+    with serve(ws) as url:
+        yield ws, url

@@ -100,9 +100,10 @@ class LabelDetector:
         return out
 
 
-def record_real(realdata: Path, root: Path, stems, mission: str = "sea"):
+def record_real(realdata: Path, root: Path, stems, mission: str = "sea", ws: Path | None = None):
     """Shared SeaDronesSee frames (by stem) copied into ``root/frames`` and recorded into the mission
-    ``root/ws/missions/<mission>`` by a LabelDetector (their ground truth as the model's boxes)."""
+    ``<ws>/missions/<mission>`` (``ws`` default ``root/ws``) by a LabelDetector (their ground truth as the
+    model's boxes)."""
     import shutil
 
     from harvest.classes import load_taxonomy
@@ -114,7 +115,7 @@ def record_real(realdata: Path, root: Path, stems, mission: str = "sea"):
     frames.mkdir(parents=True)
     for stem in stems:
         shutil.copy(sds / "images" / f"{stem}.jpg", frames / f"{stem}.jpg")
-    store = MissionStore.create(root / "ws" / "missions" / mission)
+    store = MissionStore.create((ws or root / "ws") / "missions" / mission)
     labels = [sds / "labels" / f"{s}.txt" for s in sorted(stems)]
     Recorder(store, LabelDetector(labels), load_taxonomy()).run(iter_source(str(frames)))
     return store

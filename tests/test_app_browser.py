@@ -65,14 +65,13 @@ def serve(workspace: Path, *extra: str):
 
 
 @pytest.fixture
-def app(tmp_path):
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+def app(new_page, app_server, tmp_path):
+    """The shared server (conftest.app_server), a mission of this test's own in its workspace."""
+    ws, url = app_server
     write_frames(tmp_path / "frames", 3)
-    store = MissionStore.create(tmp_path / "ws" / "missions" / "flight1")
+    store = MissionStore.create(ws / "missions" / "flight1")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
-    with serve(tmp_path / "ws") as url:
-        yield url, store
+    return url, store
 
 
 def wait_for(predicate, timeout=40.0, what="the store to change"):
@@ -93,73 +92,66 @@ def fresh(store: MissionStore):
              ("frames", [f.to_doc() for f in view.frames()]))}
 
 
-def test_relabel_draw_delete_accept_reload_in_a_real_browser(app):
-    from playwright.sync_api import sync_playwright
-
+def test_relabel_draw_delete_accept_reload_in_a_real_browser(app, new_page):
     url, store = app
     view = store.view()
-    with sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=str(CHROMIUM),
-            args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-        )
-        page = browser.new_page(viewport={"width": 1400, "height": 1000})
-        page.goto(f"{url}/review?mission=flight1", wait_until="domcontentloaded")
-        canvas = page.locator("canvas.hv-canvas")
-        canvas.wait_for(state="visible", timeout=30_000)
-        frame_id = wait_for(lambda: page.evaluate("new URLSearchParams(location.search).get('frame')"),
-                            what="the review page to pick a frame")
-        frame = view.frame(frame_id)
-        merged = view.detections(frame_id, kind="merged")
-        cluster = next(d for d in merged if len(d.members) > 1)
-        lone = next(d for d in merged if len(d.members) == 1)
+    # one page of the shared Chromium (conftest.chromium), closed with its context after the test
+    page = new_page(viewport={"width": 1400, "height": 1000})
+    page.goto(f"{url}/review?mission=flight1", wait_until="domcontentloaded")
+    canvas = page.locator("canvas.hv-canvas")
+    canvas.wait_for(state="visible", timeout=30_000)
+    frame_id = wait_for(lambda: page.evaluate("new URLSearchParams(location.search).get('frame')"),
+                        what="the review page to pick a frame")
+    frame = view.frame(frame_id)
+    merged = view.detections(frame_id, kind="merged")
+    cluster = next(d for d in merged if len(d.members) > 1)
+    lone = next(d for d in merged if len(d.members) == 1)
 
-        def at(x, y):
-            box = wait_for(canvas.bounding_box, what="the editor canvas")  # it redraws after each action
-            return box["x"] + x * box["width"] / frame.width, box["y"] + y * box["height"] / frame.height
+    def at(x, y):
+        box = wait_for(canvas.bounding_box, what="the editor canvas")  # it redraws after each action
+        return box["x"] + x * box["width"] / frame.width, box["y"] + y * box["height"] / frame.height
 
-        def events():
-            return [e["action"] for e in fresh(store)["events"].values()]
+    def events():
+        return [e["action"] for e in fresh(store)["events"].values()]
 
-        # relabel: click the merged boat, press 2 (ship)
-        x1, y1, x2, y2 = cluster.box
-        page.mouse.click(*at(x2 - 3, y1 + 3))
-        page.keyboard.press("2")
-        wait_for(lambda: events() == ["relabel"], what="the relabel")
-        page.get_by_text("ship · confirmed").wait_for(timeout=30_000)  # the page has redrawn
-        canvas.wait_for(state="visible")
-        # draw: drag on open water
-        page.mouse.move(*at(120, 90))
-        page.mouse.down()
-        page.mouse.move(*at(135, 100), steps=5)
-        page.mouse.move(*at(150, 112), steps=5)
-        page.mouse.up()
-        wait_for(lambda: events() == ["relabel", "add"], what="the drawn box")
-        page.get_by_text("boat · human").wait_for(timeout=30_000)
-        canvas.wait_for(state="visible")
-        # delete: select the lone box, press Delete
-        lx1, ly1, lx2, ly2 = lone.box
-        page.mouse.click(*at((lx1 + lx2) / 2, (ly1 + ly2) / 2))
-        page.keyboard.press("Delete")
-        wait_for(lambda: events() == ["relabel", "add", "delete"], what="the delete")
-        ARTIFACTS.mkdir(exist_ok=True)
-        page.get_by_text("2 boxes").wait_for(timeout=30_000)
-        canvas.wait_for(state="visible")
-        page.wait_for_timeout(1000)
-        page.screenshot(path=str(ARTIFACTS / "review_corrected.png"), full_page=True)
-        # accept the frame
-        page.get_by_role("button", name="Accept frame").click()
-        wait_for(lambda: events() == ["relabel", "add", "delete", "accept"], what="the accept")
-        page.reload(wait_until="domcontentloaded")
-        page.get_by_text("1 of 3 frames reviewed").wait_for(timeout=30_000)
-        canvas.wait_for(state="visible", timeout=30_000)
-        # zoom with the wheel over the frame (large frames are shown scaled; boxes stay in frame pixels)
-        page.mouse.move(*at(80, 60))
-        page.mouse.wheel(0, -300)
-        page.get_by_text(re.compile(r"zoom 1\.[1-9]x")).wait_for(timeout=10_000)
-        page.wait_for_timeout(1000)
-        page.screenshot(path=str(ARTIFACTS / "review_after_reload.png"), full_page=True)
-        browser.close()
+    # relabel: click the merged boat, press 2 (ship)
+    x1, y1, x2, y2 = cluster.box
+    page.mouse.click(*at(x2 - 3, y1 + 3))
+    page.keyboard.press("2")
+    wait_for(lambda: events() == ["relabel"], what="the relabel")
+    page.get_by_text("ship · confirmed").wait_for(timeout=30_000)  # the page has redrawn
+    canvas.wait_for(state="visible")
+    # draw: drag on open water
+    page.mouse.move(*at(120, 90))
+    page.mouse.down()
+    page.mouse.move(*at(135, 100), steps=5)
+    page.mouse.move(*at(150, 112), steps=5)
+    page.mouse.up()
+    wait_for(lambda: events() == ["relabel", "add"], what="the drawn box")
+    page.get_by_text("boat · human").wait_for(timeout=30_000)
+    canvas.wait_for(state="visible")
+    # delete: select the lone box, press Delete
+    lx1, ly1, lx2, ly2 = lone.box
+    page.mouse.click(*at((lx1 + lx2) / 2, (ly1 + ly2) / 2))
+    page.keyboard.press("Delete")
+    wait_for(lambda: events() == ["relabel", "add", "delete"], what="the delete")
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.get_by_text("2 boxes").wait_for(timeout=30_000)
+    canvas.wait_for(state="visible")
+    page.wait_for_timeout(1000)
+    page.screenshot(path=str(ARTIFACTS / "review_corrected.png"), full_page=True)
+    # accept the frame
+    page.get_by_role("button", name="Accept frame").click()
+    wait_for(lambda: events() == ["relabel", "add", "delete", "accept"], what="the accept")
+    page.reload(wait_until="domcontentloaded")
+    page.get_by_text("1 of 3 frames reviewed").wait_for(timeout=30_000)
+    canvas.wait_for(state="visible", timeout=30_000)
+    # zoom with the wheel over the frame (large frames are shown scaled; boxes stay in frame pixels)
+    page.mouse.move(*at(80, 60))
+    page.mouse.wheel(0, -300)
+    page.get_by_text(re.compile(r"zoom 1\.[1-9]x")).wait_for(timeout=10_000)
+    page.wait_for_timeout(1000)
+    page.screenshot(path=str(ARTIFACTS / "review_after_reload.png"), full_page=True)
 
     log = fresh(store)
     dets = {d["det_id"]: d for d in log["detections"].values()}
@@ -186,23 +178,21 @@ def _edge_coverage(shot, x: float, y1: float, y2: float, colour: str, tolerance:
     return sum(hits) / max(1, len(hits))
 
 
-def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, tmp_path):
+def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, new_page, app_server, tmp_path):
     """Class colours, solid lines for what a person made, dashes for what only the model says; read
     back from the pixels of a real browser's canvas."""
     import io
 
     import numpy as np
     from PIL import Image
-    from playwright.sync_api import sync_playwright
 
     from harvest import review
 
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+    ws, url = app_server
     frames = tmp_path / "frames"
     frames.mkdir()
     (frames / "13925.jpg").write_bytes((realdata / "seadronessee/val/images/13925.jpg").read_bytes())
-    store = MissionStore.create(tmp_path / "ws" / "missions" / "real")
+    store = MissionStore.create(ws / "missions" / "real")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(frames)))
     frame = store.view().frames()[0]
     human_class = TAX.resolve("swimmer")
@@ -210,27 +200,24 @@ def test_human_boxes_and_predictions_look_different_on_a_real_frame(realdata, tm
     prediction = max(store.view().detections(frame.frame_id, kind="merged"),
                      key=lambda d: (d.box[2] - d.box[0]) * (d.box[3] - d.box[1]))
     colour = {c.name: c.colour for c in TAX.classes}
-    with serve(tmp_path / "ws") as url, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM),
-                                    args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
-        page = browser.new_page(viewport={"width": 1400, "height": 1100})
-        page.goto(f"{url}/review?mission=real", wait_until="domcontentloaded")
-        page.get_by_text("prediction nobody confirmed: not a label").wait_for(timeout=30_000)
-        canvas = page.locator("canvas.hv-canvas")
-        canvas.wait_for(state="visible", timeout=30_000)
-        x1, y1, _, y2 = prediction.box
-        deadline = time.monotonic() + 30
-        while True:  # until the frame image has loaded and the boxes are drawn (slow on a loaded machine)
-            page.wait_for_timeout(500)
-            shot = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"))
-            k = shot.shape[1] / frame.width
-            human = _edge_coverage(shot, 150 * k, 760 * k, 1000 * k, colour["swimmer"])
-            predicted = _edge_coverage(shot, x1 * k, y1 * k, y2 * k, colour[prediction.class_name])
-            if (human > 0.9 and predicted > 0.3) or time.monotonic() > deadline:
-                break
-        ARTIFACTS.mkdir(exist_ok=True)
-        Image.fromarray(shot).save(ARTIFACTS / "review_styles.png")
-        browser.close()
+    # the shared server and Chromium (conftest)
+    page = new_page(viewport={"width": 1400, "height": 1100})
+    page.goto(f"{url}/review?mission=real", wait_until="domcontentloaded")
+    page.get_by_text("prediction nobody confirmed: not a label").wait_for(timeout=30_000)
+    canvas = page.locator("canvas.hv-canvas")
+    canvas.wait_for(state="visible", timeout=30_000)
+    x1, y1, _, y2 = prediction.box
+    deadline = time.monotonic() + 30
+    while True:  # until the frame image has loaded and the boxes are drawn (slow on a loaded machine)
+        page.wait_for_timeout(500)
+        shot = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"))
+        k = shot.shape[1] / frame.width
+        human = _edge_coverage(shot, 150 * k, 760 * k, 1000 * k, colour["swimmer"])
+        predicted = _edge_coverage(shot, x1 * k, y1 * k, y2 * k, colour[prediction.class_name])
+        if (human > 0.9 and predicted > 0.3) or time.monotonic() > deadline:
+            break
+    ARTIFACTS.mkdir(exist_ok=True)
+    Image.fromarray(shot).save(ARTIFACTS / "review_styles.png")
     assert human > 0.9, human  # solid, in the swimmer colour
     assert 0.3 < predicted < 0.85, predicted  # dashed, in its class colour
 

@@ -8,80 +8,49 @@ import os
 import time
 
 import numpy as np
-import pytest
 from PIL import Image
 
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
 from harvest.telemetry import read_log
-from tests.helpers import ClusterDetector, stop_process_group, write_frames
-from tests.test_app_browser import CHROMIUM, ROOT, wait_for
+from tests.helpers import ClusterDetector, write_frames
+from tests.test_app_browser import ROOT
 
 TAX = load_taxonomy()
 
 
-def test_clicking_a_detection_on_the_map_opens_its_frame(realdata, tmp_path):
-    import socket
-    import subprocess
-    import sys
-    import urllib.request
-
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
-    from playwright.sync_api import sync_playwright
-
+def test_clicking_a_detection_on_the_map_opens_its_frame(realdata, new_page, app_server, tmp_path):
+    ws, url = app_server  # the shared server and Chromium (conftest), a mission of this test's own
     track = read_log(realdata / "telemetry/dronekit-python/examples/flight_replay/flight.tlog")
     start, _ = track.airborne
     for k, p in enumerate(write_frames(tmp_path / "frames", 6)):
         os.utime(p, (start + 60 + 40 * k, start + 60 + 40 * k))
-    store = MissionStore.create(tmp_path / "ws" / "missions" / "flight")
+    store = MissionStore.create(ws / "missions" / "flight")
     Recorder(store, ClusterDetector(), TAX, track=track).run(iter_source(str(tmp_path / "frames")))
     frames = {f.frame_id for f in store.view().frames()}
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(tmp_path / "ws"),
-                             "--port", str(port)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-    try:
-        url = f"http://127.0.0.1:{port}"
-
-        def up():
-            try:
-                return urllib.request.urlopen(f"{url}/_stcore/health", timeout=2).status == 200
-            except OSError:
-                return False
-
-        wait_for(up, what="harvest app")
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM),
-                                        args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
-            page = browser.new_page(viewport={"width": 1400, "height": 1000})
-            page.goto(f"{url}/map?mission=flight")
-            page.get_by_text("6 positioned frames").wait_for(timeout=60_000)
-            boat = np.array([0x1F, 0x77, 0xB4])
-            deadline = time.monotonic() + 60
-            while True:  # deck.gl draws in its own time (seconds on a loaded machine)
-                page.wait_for_timeout(500)
-                shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
-                ys, xs = np.nonzero((np.abs(shot - boat) < 14).all(axis=2))
-                if len(xs) > 0 or time.monotonic() > deadline:
-                    break
-            assert len(xs) > 0, "no detection drawn on the map"
-            page.wait_for_timeout(1000)  # the layer has settled where it was first seen
-            shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
-            ys, xs = np.nonzero((np.abs(shot - boat) < 14).all(axis=2))
-            assert len(xs) > 0, "the detections vanished from the map"
-            k = int(np.argmin(xs))
-            page.mouse.click(int(xs[k]) + 3, int(ys[k]))
-            deadline = time.monotonic() + 30
-            while "/review" not in page.url and time.monotonic() < deadline:
-                page.wait_for_timeout(200)
-            page.screenshot(path=str(ROOT / "tests" / "artifacts" / "map_click.png"))
-            assert "/review" in page.url
-            frame = page.url.split("frame=")[1].split("&")[0]
-            assert frame in frames
-            browser.close()
-    finally:
-        stop_process_group(proc)
+    page = new_page(viewport={"width": 1400, "height": 1000})
+    page.goto(f"{url}/map?mission=flight")
+    page.get_by_text("6 positioned frames").wait_for(timeout=60_000)
+    boat = np.array([0x1F, 0x77, 0xB4])
+    deadline = time.monotonic() + 60
+    while True:  # deck.gl draws in its own time (seconds on a loaded machine)
+        page.wait_for_timeout(500)
+        shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+        ys, xs = np.nonzero((np.abs(shot - boat) < 14).all(axis=2))
+        if len(xs) > 0 or time.monotonic() > deadline:
+            break
+    assert len(xs) > 0, "no detection drawn on the map"
+    page.wait_for_timeout(1000)  # the layer has settled where it was first seen
+    shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+    ys, xs = np.nonzero((np.abs(shot - boat) < 14).all(axis=2))
+    assert len(xs) > 0, "the detections vanished from the map"
+    k = int(np.argmin(xs))
+    page.mouse.click(int(xs[k]) + 3, int(ys[k]))
+    deadline = time.monotonic() + 30
+    while "/review" not in page.url and time.monotonic() < deadline:
+        page.wait_for_timeout(200)
+    page.screenshot(path=str(ROOT / "tests" / "artifacts" / "map_click.png"))
+    assert "/review" in page.url
+    frame = page.url.split("frame=")[1].split("&")[0]
+    assert frame in frames

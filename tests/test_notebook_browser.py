@@ -29,11 +29,8 @@ def free_port() -> int:
 
 @pytest.mark.parametrize(("module", "path"), [("jupyterlab", "lab/tree"), ("notebook", "notebooks")],
                          ids=["JupyterLab", "Notebook"])
-def test_review_notebook_in_a_real_front_end(tmp_path, module, path):
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+def test_review_notebook_in_a_real_front_end(tmp_path, new_page, module, path):
     pytest.importorskip(module)
-    from playwright.sync_api import sync_playwright
 
     shutil.copy(ROOT / "notebooks" / "review.ipynb", tmp_path / "review.ipynb")
     port = free_port()
@@ -53,30 +50,27 @@ def test_review_notebook_in_a_real_front_end(tmp_path, module, path):
                 break
             except OSError:
                 time.sleep(0.5)
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM),
-                                        args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
-            page = browser.new_page(viewport={"width": 1400, "height": 1100})
-            page.goto(f"http://127.0.0.1:{port}/{path}/review.ipynb")
-            page.wait_for_selector(".jp-Notebook", timeout=90_000)
-            page.wait_for_selector(".jp-Notebook-ExecutionIndicator, .jp-KernelStatus", timeout=90_000)
-            page.wait_for_timeout(3000)
-            page.get_by_role("menuitem", name="Run").click()
-            page.get_by_text("Run All Cells", exact=True).click()
-            # the bbox widget's class buttons, and the gallery's buttons, rendered by the front end
-            page.get_by_text("drowning_person", exact=False).first.wait_for(timeout=180_000)
-            page.get_by_role("button", name="relabel ticked").wait_for(timeout=180_000)
-            # the last cell writes the evaluation report: then every cell has run (JupyterLab renders only
-            # the cells in view, so the page itself cannot tell)
-            report = tmp_path / "ws" / "evaluations" / "notebook-demo" / "report.md"
-            deadline = time.monotonic() + 240
-            while not report.is_file() and time.monotonic() < deadline:
-                time.sleep(1)
-            (ROOT / "tests" / "artifacts").mkdir(exist_ok=True)
-            page.wait_for_timeout(1000)
-            page.screenshot(path=str(ROOT / "tests" / "artifacts" / f"notebook_{module}.png"))
-            assert report.is_file(), "the notebook did not run to its last cell"
-            browser.close()
+        # a page of the shared Chromium (conftest.chromium)
+        page = new_page(viewport={"width": 1400, "height": 1100})
+        page.goto(f"http://127.0.0.1:{port}/{path}/review.ipynb")
+        page.wait_for_selector(".jp-Notebook", timeout=90_000)
+        page.wait_for_selector(".jp-Notebook-ExecutionIndicator, .jp-KernelStatus", timeout=90_000)
+        page.wait_for_timeout(3000)
+        page.get_by_role("menuitem", name="Run").click()
+        page.get_by_text("Run All Cells", exact=True).click()
+        # the bbox widget's class buttons, and the gallery's buttons, rendered by the front end
+        page.get_by_text("drowning_person", exact=False).first.wait_for(timeout=180_000)
+        page.get_by_role("button", name="relabel ticked").wait_for(timeout=180_000)
+        # the last cell writes the evaluation report: then every cell has run (JupyterLab renders only
+        # the cells in view, so the page itself cannot tell)
+        report = tmp_path / "ws" / "evaluations" / "notebook-demo" / "report.md"
+        deadline = time.monotonic() + 240
+        while not report.is_file() and time.monotonic() < deadline:
+            time.sleep(1)
+        (ROOT / "tests" / "artifacts").mkdir(exist_ok=True)
+        page.wait_for_timeout(1000)
+        page.screenshot(path=str(ROOT / "tests" / "artifacts" / f"notebook_{module}.png"))
+        assert report.is_file(), "the notebook did not run to its last cell"
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             log = tmp_path / "ws" / "missions" / "notebook-demo" / "log.json"

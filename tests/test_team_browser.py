@@ -174,86 +174,74 @@ def test_two_reviewers_at_once_never_review_one_frame_twice_and_every_event_name
     assert done["rita"] and done["rob"]  # both were shown frames (apply refuses an accept of a frame not shown)
 
 
-def test_the_second_change_to_one_box_is_refused_naming_the_first_reviewer(team):
-    from playwright.sync_api import sync_playwright
-
+def test_the_second_change_to_one_box_is_refused_naming_the_first_reviewer(team, new_page):
     ws, url, mission = team
     store = mission("flight3", 3)
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        pages = {}
-        for name in ("rita", "rob"):
-            page = browser.new_context(viewport={"width": 1300, "height": 900}).new_page()
-            log_in(page, url, name, PASSWORDS[name], "/gallery?mission=flight3")
-            page.get_by_role("button", name="Relabel 0").wait_for(timeout=60_000)
-            cookie_settled(page)
-            page.get_by_text(re.compile(r"^0\.\d\d · prediction$")).first.click()  # tick the lowest-scored crop
-            page.get_by_role("button", name="Relabel 1").wait_for(timeout=60_000)
-            settle(page)
-            pages[name] = page
-        lowest = min((d for d in store.view().detections(kind="merged") if d.class_name == "boat"),
-                     key=lambda d: float(d.score))
-        pages["rita"].get_by_role("button", name="Reject 1").click()
-        wait_for(lambda: MissionStore(store.root).view().detection(lowest.det_id).status == "rejected",
-                 what="rita's reject")
-        pages["rob"].get_by_role("button", name="Relabel 1").click()
-        pages["rob"].get_by_text(re.compile("changed by rita")).wait_for(timeout=60_000)
-        browser.close()
+    pages = {}
+    for name in ("rita", "rob"):
+        page = new_page(viewport={"width": 1300, "height": 900})
+        log_in(page, url, name, PASSWORDS[name], "/gallery?mission=flight3")
+        page.get_by_role("button", name="Relabel 0").wait_for(timeout=60_000)
+        cookie_settled(page)
+        page.get_by_text(re.compile(r"^0\.\d\d · prediction$")).first.click()  # tick the lowest-scored crop
+        page.get_by_role("button", name="Relabel 1").wait_for(timeout=60_000)
+        settle(page)
+        pages[name] = page
+    lowest = min((d for d in store.view().detections(kind="merged") if d.class_name == "boat"),
+                 key=lambda d: float(d.score))
+    pages["rita"].get_by_role("button", name="Reject 1").click()
+    wait_for(lambda: MissionStore(store.root).view().detection(lowest.det_id).status == "rejected",
+             what="rita's reject")
+    pages["rob"].get_by_role("button", name="Relabel 1").click()
+    pages["rob"].get_by_text(re.compile("changed by rita")).wait_for(timeout=60_000)
     view = MissionStore(store.root).view()
     assert view.detection(lowest.det_id).status == "rejected"  # rita's change is what the store holds
     assert [(e["action"], e["user"], list(e["before"])) for e in view.events()] == [
         ("delete", "rita", [lowest.det_id])]
 
 
-def test_without_login_nothing_of_the_workspace_reaches_the_browser_and_media_urls_serve_no_image(team):
-    from playwright.sync_api import sync_playwright
-
+def test_without_login_nothing_of_the_workspace_reaches_the_browser_and_media_urls_serve_no_image(team, new_page):
     ws, url, mission = team
     mission("flight1", 3)
     secrets = [b"data:image"]  # every mission of the shared workspace: its name and its frames
     for root in sorted(p for p in (ws / "missions").iterdir() if p.is_dir()):
         secrets += [root.name.encode()] + [f.frame_id.encode() for f in MissionStore(root).view().frames()]
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        received: dict[str, list[bytes]] = {"anonymous": [], "rita": []}
+    received: dict[str, list[bytes]] = {"anonymous": [], "rita": []}
 
-        def listen(page, who):
-            page.on("websocket", lambda ws_: ws_.on("framereceived", lambda payload: received[who].append(
-                payload if isinstance(payload, bytes) else payload.encode())))
+    def listen(page, who):
+        page.on("websocket", lambda ws_: ws_.on("framereceived", lambda payload: received[who].append(
+            payload if isinstance(payload, bytes) else payload.encode())))
 
-        rita = browser.new_context().new_page()
-        listen(rita, "rita")
-        log_in(rita, url, "rita", PASSWORDS["rita"], "/gallery?mission=flight1")
-        rita.get_by_role("button", name="Relabel 0").wait_for(timeout=60_000)
-        assert b"data:image" in b"".join(received["rita"])  # crops travel inside the page
-        anonymous = browser.new_context().new_page()
-        listen(anonymous, "anonymous")
-        for path in ("/review?mission=flight1", "/gallery?mission=flight1", "/map?mission=flight1", "/"):
-            anonymous.goto(url + path, wait_until="domcontentloaded")
-            anonymous.get_by_role("button", name="Log in").wait_for(timeout=60_000)
-            anonymous.wait_for_timeout(500)
-            html = anonymous.content().encode()
-            for secret in secrets:
-                assert secret not in html, (path, secret)
-        seen = b"".join(received["anonymous"])
-        assert seen  # the login form itself did arrive over the websocket
+    rita = new_page()
+    listen(rita, "rita")
+    log_in(rita, url, "rita", PASSWORDS["rita"], "/gallery?mission=flight1")
+    rita.get_by_role("button", name="Relabel 0").wait_for(timeout=60_000)
+    assert b"data:image" in b"".join(received["rita"])  # crops travel inside the page
+    anonymous = new_page()
+    listen(anonymous, "anonymous")
+    for path in ("/review?mission=flight1", "/gallery?mission=flight1", "/map?mission=flight1", "/"):
+        anonymous.goto(url + path, wait_until="domcontentloaded")
+        anonymous.get_by_role("button", name="Log in").wait_for(timeout=60_000)
+        anonymous.wait_for_timeout(500)
+        html = anonymous.content().encode()
         for secret in secrets:
-            assert secret not in seen, secret
-        media = set(re.findall(rb"/media/[0-9a-f]{20,}\.\w+", b"".join(received["rita"])))
-        for m in media:  # whatever media URL a logged-in session got, it is no image without its session
-            try:
-                with urllib.request.urlopen(url + m.decode(), timeout=5) as r:
-                    assert not r.headers.get("Content-Type", "").startswith("image/"), m
-            except urllib.error.HTTPError:
-                pass
-        browser.close()
+            assert secret not in html, (path, secret)
+    seen = b"".join(received["anonymous"])
+    assert seen  # the login form itself did arrive over the websocket
+    for secret in secrets:
+        assert secret not in seen, secret
+    media = set(re.findall(rb"/media/[0-9a-f]{20,}\.\w+", b"".join(received["rita"])))
+    for m in media:  # whatever media URL a logged-in session got, it is no image without its session
+        try:
+            with urllib.request.urlopen(url + m.decode(), timeout=5) as r:
+                assert not r.headers.get("Content-Type", "").startswith("image/"), m
+        except urllib.error.HTTPError:
+            pass
 
 
-def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_the_wait(team):
+def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_the_wait(team, new_page):
     """Tries sent from one page, one after another as a person retypes them; each failed or throttled
     one is a line in the log, which says when the server has handled it."""
-    from playwright.sync_api import sync_playwright
-
     ws, url, _ = team
     log_file = ws / "logins.log"
     start = len(log_file.read_text().splitlines()) if log_file.exists() else 0
@@ -261,45 +249,37 @@ def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_th
     def new_lines() -> list[str]:
         return log_file.read_text().splitlines()[start:] if log_file.exists() else []
 
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        page = browser.new_page()
-        page.goto(url + "/", wait_until="domcontentloaded")
-        page.get_by_role("textbox", name="Name").wait_for(timeout=120_000)
+    page = new_page()
+    page.goto(url + "/", wait_until="domcontentloaded")
+    page.get_by_role("textbox", name="Name").wait_for(timeout=120_000)
+    settle(page)
+    for attempt in range(6):
+        submit(page, "tess", "wrong")
+        wait_for(lambda n=attempt + 1: len(new_lines()) == n, timeout=60, what=f"try {attempt + 1} in the log")
+        if attempt == 4:
+            fifth = time.monotonic()  # the wait began before this line was written
+        expected = "Too many failed logins" if attempt == 5 else "Wrong name or password"
+        page.get_by_text(expected).wait_for(timeout=60_000)
         settle(page)
-        for attempt in range(6):
-            submit(page, "tess", "wrong")
-            wait_for(lambda n=attempt + 1: len(new_lines()) == n, timeout=60, what=f"try {attempt + 1} in the log")
-            if attempt == 4:
-                fifth = time.monotonic()  # the wait began before this line was written
-            expected = "Too many failed logins" if attempt == 5 else "Wrong name or password"
-            page.get_by_text(expected).wait_for(timeout=60_000)
-            settle(page)
-        submit(page, "tess", PASSWORDS["tess"])  # still inside the wait: refused unchecked
-        wait_for(lambda: len(new_lines()) == 7, timeout=60, what="the right password's throttled try in the log")
-        settle(page)
-        page.get_by_text("Too many failed logins").wait_for(timeout=60_000)
-        assert not page.get_by_text("Signed in as").count()
-        page.wait_for_timeout(max(0.0, fifth + LOGIN_WAIT + 0.5 - time.monotonic()) * 1000)
-        submit(page, "tess", PASSWORDS["tess"])
-        page.get_by_text("Signed in as").wait_for(timeout=60_000)
-        browser.close()
+    submit(page, "tess", PASSWORDS["tess"])  # still inside the wait: refused unchecked
+    wait_for(lambda: len(new_lines()) == 7, timeout=60, what="the right password's throttled try in the log")
+    settle(page)
+    page.get_by_text("Too many failed logins").wait_for(timeout=60_000)
+    assert not page.get_by_text("Signed in as").count()
+    page.wait_for_timeout(max(0.0, fifth + LOGIN_WAIT + 0.5 - time.monotonic()) * 1000)
+    submit(page, "tess", PASSWORDS["tess"])
+    page.get_by_text("Signed in as").wait_for(timeout=60_000)
     log = new_lines()
     assert len(log) == 7 and all("\ttess\t" in line for line in log) and "throttled" in log[-1], log
     assert "throttled" in log[-2] and not any("throttled" in line for line in log[:5])
     assert PASSWORDS["tess"] not in "".join(log) and "wrong" not in "".join(line.split("\t")[1] for line in log)
 
 
-def test_a_reload_keeps_the_login_until_the_session_runs_out_and_logout_ends_it(tmp_path):
-    from playwright.sync_api import sync_playwright
-
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
+def test_a_reload_keeps_the_login_until_the_session_runs_out_and_logout_ends_it(new_page, tmp_path):
     ws = tmp_path / "ws"
     _accounts(ws)
-    with serve(ws, "--session-hours", str(12 / 3600)) as url, sync_playwright() as p:  # a 12 s session
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        page = browser.new_page()
+    with serve(ws, "--session-hours", str(12 / 3600)) as url:  # a 12 s session
+        page = new_page()
         log_in(page, url, "ann", PASSWORDS["ann"], "/")
         page.get_by_text("Signed in as").wait_for(timeout=60_000)
         cookie_settled(page)
@@ -313,4 +293,3 @@ def test_a_reload_keeps_the_login_until_the_session_runs_out_and_logout_ends_it(
         page.get_by_role("button", name="Log in").wait_for(timeout=60_000)
         page.reload(wait_until="domcontentloaded")
         page.get_by_role("button", name="Log in").wait_for(timeout=60_000)
-        browser.close()
