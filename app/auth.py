@@ -16,6 +16,7 @@ import time
 
 import streamlit as st
 
+from harvest import clock
 from harvest.accounts import LOCAL, Accounts, AccountsError, User, accounts_path
 from harvest.login import WAIT_S, LoginThrottle, client_address, log_login, trusted_proxies
 
@@ -76,7 +77,7 @@ def current_user() -> User:
     ss = st.session_state
     name = ss.get("harvest_user")
     user = accounts.user(name) if name else None
-    fresh = time.time() - ss.get("harvest_seen", 0) <= _session_s()
+    fresh = clock.now() - ss.get("harvest_seen", 0) <= _session_s()
     if user is None or not fresh or accounts.session_key(name) != ss.get("harvest_key"):
         raise AccessDenied("your session has ended; log in again (nothing was changed)")
     return user
@@ -84,7 +85,7 @@ def current_user() -> User:
 
 @st.cache_resource
 def _throttle(wait_s: float) -> LoginThrottle:
-    return LoginThrottle(wait_s=wait_s)
+    return LoginThrottle(wait_s=wait_s, clock=clock.monotonic)
 
 
 @st.cache_resource
@@ -127,16 +128,17 @@ def signed_in_user() -> User:
         return LOCAL
     ss.setdefault("logout", None)  # what streamlit-authenticator's cookie check reads
     cookies = _cookies(accounts)
-    now = time.time()
+    now = clock.now()
     if ss.pop("harvest_logout_requested", False):
-        _logged_out()[ss.get("harvest_user", "")] = now
+        _logged_out()[ss.get("harvest_user", "")] = time.time()  # against the cookie's iat: the system's clock
         _end("you logged out")
     elif ss.get("harvest_user") and now - ss.get("harvest_seen", now) > _session_s():
         _end("your session ended after a time without activity; log in again")
     if not ss.get("harvest_user") and not ss.get("logout"):
         token = cookies.get_cookie()  # signed by this workspace's secret and not expired, or None
         name = (token or {}).get("username", "")
-        if (token and accounts.user(name) and token.get("key") == accounts.session_key(name)
+        if (token and token.get("exp_date", 0) > now  # expired by this server's clock too (harvest.clock)
+                and accounts.user(name) and token.get("key") == accounts.session_key(name)
                 and token.get("iat", 0) > _logged_out().get(name, 0)):
             _begin(name, now, accounts.session_key(name))
     if not ss.get("harvest_user"):
@@ -178,7 +180,8 @@ def _keep_cookie(cookies, accounts: Accounts, name: str, now: float) -> None:
     token, exp, renew = ss.get("harvest_cookie", (None, 0.0, 0.0))
     if token is None or now > renew:
         exp = now + _session_s()
-        token = jwt.encode({"username": name, "exp_date": exp, "iat": now, "key": accounts.session_key(name)},
+        # iat on the system's clock, which PyJWT checks it against; the expiry on the app's (harvest.clock)
+        token = jwt.encode({"username": name, "exp_date": exp, "iat": time.time(), "key": accounts.session_key(name)},
                            accounts.cookie_key, algorithm="HS256")
         ss["harvest_cookie"] = (token, exp, now + min(600.0, _session_s() / 4))
     cookies.cookie_model.cookie_manager.set(

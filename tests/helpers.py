@@ -65,6 +65,29 @@ def decompression_bomb(path: Path, side: int = 12_000) -> Path:
     return path
 
 
+class ServerClock:
+    """The clock of a server a test starts with ``env``: the test moves it on (:meth:`advance`) instead of
+    sleeping through a session's time or a login wait (harvest.clock reads the file on each call)."""
+
+    def __init__(self, path: Path):
+        self.path, self.seconds = Path(path), 0.0
+        self.path.write_text("0")
+
+    @property
+    def env(self) -> dict[str, str]:
+        from harvest.clock import SKEW_FILE_ENV
+
+        return {SKEW_FILE_ENV: str(self.path)}
+
+    def advance(self, seconds: float) -> None:
+        import os
+
+        self.seconds += seconds
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(repr(self.seconds))
+        os.replace(tmp, self.path)  # a reader sees the old number or the new one, never half a file
+
+
 def stop_process_group(proc, timeout: float = 10.0) -> None:
     """Stop a server started with ``start_new_session=True`` and everything it started: SIGTERM to
     its process group, then SIGKILL if anything is still there after ``timeout``."""

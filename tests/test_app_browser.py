@@ -39,13 +39,14 @@ def free_port() -> int:
 
 
 @contextmanager
-def serve(workspace: Path, *extra: str):
-    """`harvest app` on a free loopback port (with ``extra`` options), in its own process group, killed
-    with it."""
+def serve(workspace: Path, *extra: str, env: dict[str, str] | None = None):
+    """`harvest app` on a free loopback port (with ``extra`` options and ``env`` added to this process's
+    environment), in its own process group, killed with it."""
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "harvest.cli", "app", "--workspace", str(workspace), "--port", str(port), *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+        env={**os.environ, **(env or {})},
     )
     url = f"http://127.0.0.1:{port}"
     try:

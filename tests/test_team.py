@@ -299,6 +299,25 @@ def test_tries_being_checked_count_so_parallel_guesses_cannot_pass_the_throttle_
     assert throttle.begin("ann", "10.0.0.1") == 0
 
 
+def test_the_app_clock_moves_on_only_by_its_skew_file_and_never_back(tmp_path, monkeypatch):
+    """harvest.clock: what the browser tests move a server's sessions and throttle on with."""
+    import time
+
+    from harvest import clock
+
+    monkeypatch.delenv(clock.SKEW_FILE_ENV, raising=False)
+    assert clock.skew() == 0.0
+    skew = tmp_path / "skew"
+    monkeypatch.setenv(clock.SKEW_FILE_ENV, str(skew))
+    assert clock.skew() == 0.0  # no file yet
+    skew.write_text("61.5")
+    assert clock.skew() == 61.5 and abs(clock.now() - time.time() - 61.5) < 1
+    assert abs(clock.monotonic() - time.monotonic() - 61.5) < 1
+    for text in ("-30", "soon", ""):  # never back, and nothing that is no number
+        skew.write_text(text)
+        assert clock.skew() == 0.0
+
+
 def test_a_login_log_line_cannot_be_forged_by_the_name(tmp_path):
     from harvest.login import log_login
 

@@ -12,6 +12,9 @@ needs a server with a 12 s session, so it starts its own.
   Streamlit's media route;
 * six wrong passwords: the sixth is throttled, the right one works after the wait;
 * a session ends after its time without activity, and the cookie with it.
+
+The waits (the throttle's, the session's) pass on the servers' clocks, which the tests move on
+(tests.helpers.ServerClock, harvest.clock) instead of sleeping through them.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from harvest.accounts import Accounts
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
-from tests.helpers import ClusterDetector, write_frames
+from tests.helpers import ClusterDetector, ServerClock, write_frames
 from tests.test_app_browser import CHROMIUM, serve, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,7 +40,7 @@ PASSWORDS = {"ann": "ann-pw", "rita": "rita-pw", "rob": "rob-pw", "tess": "tess-
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 
 
-LOGIN_WAIT = 10.0  # seconds: two tries inside it take a page run each (no page load), a second or two
+LOGIN_WAIT = 60.0  # seconds on the server's clock, which the throttle test moves on past it
 
 
 def _accounts(ws: Path) -> None:
@@ -48,14 +51,20 @@ def _accounts(ws: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def server_clock(tmp_path_factory) -> ServerClock:
+    return ServerClock(tmp_path_factory.mktemp("team_clock") / "skew")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, server_clock):
     """One `harvest app` (in its own process group, killed with it) for the tests of this module that
-    need no server option of their own; its workspace has the accounts and no mission yet."""
+    need no server option of their own; its workspace has the accounts and no mission yet; its clock
+    is ``server_clock``."""
     if not CHROMIUM.exists():
         pytest.skip("Debian's chromium is not installed (make test installs it with apt-get)")
     ws = tmp_path_factory.mktemp("team") / "ws"
     _accounts(ws)
-    with serve(ws, "--login-wait", str(LOGIN_WAIT)) as url:
+    with serve(ws, "--login-wait", str(LOGIN_WAIT), env=server_clock.env) as url:
         yield ws, url
 
 
@@ -239,7 +248,7 @@ def test_without_login_nothing_of_the_workspace_reaches_the_browser_and_media_ur
             pass
 
 
-def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_the_wait(team, new_page):
+def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_the_wait(team, server_clock, new_page):
     """Tries sent from one page, one after another as a person retypes them; each failed or throttled
     one is a line in the log, which says when the server has handled it."""
     ws, url, _ = team
@@ -256,8 +265,6 @@ def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_th
     for attempt in range(6):
         submit(page, "tess", "wrong")
         wait_for(lambda n=attempt + 1: len(new_lines()) == n, timeout=60, what=f"try {attempt + 1} in the log")
-        if attempt == 4:
-            fifth = time.monotonic()  # the wait began before this line was written
         expected = "Too many failed logins" if attempt == 5 else "Wrong name or password"
         page.get_by_text(expected).wait_for(timeout=60_000)
         settle(page)
@@ -266,7 +273,7 @@ def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_th
     settle(page)
     page.get_by_text("Too many failed logins").wait_for(timeout=60_000)
     assert not page.get_by_text("Signed in as").count()
-    page.wait_for_timeout(max(0.0, fifth + LOGIN_WAIT + 0.5 - time.monotonic()) * 1000)
+    server_clock.advance(LOGIN_WAIT + 0.5)  # the wait, which began with the fifth try, is over
     submit(page, "tess", PASSWORDS["tess"])
     page.get_by_text("Signed in as").wait_for(timeout=60_000)
     log = new_lines()
@@ -278,14 +285,15 @@ def test_six_wrong_passwords_throttle_the_sixth_and_the_right_one_works_after_th
 def test_a_reload_keeps_the_login_until_the_session_runs_out_and_logout_ends_it(new_page, tmp_path):
     ws = tmp_path / "ws"
     _accounts(ws)
-    with serve(ws, "--session-hours", str(12 / 3600)) as url:  # a 12 s session
+    clock = ServerClock(tmp_path / "skew")
+    with serve(ws, "--session-hours", str(60 / 3600), env=clock.env) as url:  # a 60 s session
         page = new_page()
         log_in(page, url, "ann", PASSWORDS["ann"], "/")
         page.get_by_text("Signed in as").wait_for(timeout=60_000)
         cookie_settled(page)
         page.reload(wait_until="domcontentloaded")
         page.get_by_text("Signed in as").wait_for(timeout=60_000)  # the cookie logged us back in
-        page.wait_for_timeout(13_000)
+        clock.advance(61)  # a minute without activity, on the server's clock
         page.reload(wait_until="domcontentloaded")
         page.get_by_role("button", name="Log in").wait_for(timeout=60_000)  # ran out with the session
         log_in(page, url, "ann", PASSWORDS["ann"], "/")
