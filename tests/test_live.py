@@ -24,14 +24,17 @@ from tests.helpers import write_frames
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def make_video(path: Path, n: int, fps: float = 30.0) -> Path:
+def make_video(path: Path, n: int, fps: float = 30.0, scenes: int | None = None) -> Path:
+    """``n`` frames at ``fps``: ``scenes`` synthetic scenes (default ``n``) in turn, each frame marked in its
+    corner, so no two frames of a video are alike (a long video costs a few scenes, not one per frame)."""
     import cv2
 
-    frames = write_frames(path.parent / f"{path.stem}_frames", n)
+    frames = write_frames(path.parent / f"{path.stem}_frames", min(n, scenes or n))
+    rgbs = [np.asarray(Image.open(p).convert("RGB")) for p in frames]
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (160, 120))
-    for k, p in enumerate(frames):
-        rgb = np.asarray(Image.open(p).convert("RGB")).copy()
-        rgb[:6, :6] = (k * 7) % 256  # every frame distinct, even after compression
+    for k in range(n):
+        rgb = rgbs[k % len(rgbs)].copy()
+        rgb[:6, :6] = (k * 7) % 256  # every frame distinct, even after compression (mark and scene together)
         writer.write(np.ascontiguousarray(rgb[..., ::-1]))
     writer.release()
     return path
@@ -58,7 +61,7 @@ def test_a_slow_consumer_gets_the_newest_frames_and_every_other_one_is_counted_d
 def test_memory_stays_flat_however_long_the_flight(tmp_path):
     peaks = []
     for n in (60, 240):
-        video = make_video(tmp_path / f"v{n}.avi", n)
+        video = make_video(tmp_path / f"v{n}.avi", n, scenes=60)
         live = LiveSource(str(video), speed=8.0)
         tracemalloc.start()
         consume(live, 0.02)
@@ -90,7 +93,7 @@ def test_record_live_through_the_cli_then_sigterm_then_resume(demo_model, tmp_pa
     assert 0 < first <= taken
     # played at its own speed, stopped by SIGTERM once it has taken new frames (their originals are on
     # disk) but long before its next timed commit: what was taken is committed by the signal's unwinding
-    long = make_video(tmp_path / "long.avi", 900, fps=30.0)  # 30 s: a slow machine cannot reach its end
+    long = make_video(tmp_path / "long.avi", 900, fps=30.0, scenes=150)  # 30 s: a slow machine cannot reach its end
     originals = ws / "missions" / "live" / "originals"
 
     def written() -> int:  # originals complete on disk (a write in progress is a hidden temp file)
