@@ -24,7 +24,6 @@ from tests.test_app_browser import wait_for
 ROOT = Path(__file__).resolve().parent.parent
 TAX = load_taxonomy()
 FRAMES = ["12046", "13925", "13931", "13936", "13940"]  # one 4K frame, four 1080p ones
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 
 READ = """
 import json, sys

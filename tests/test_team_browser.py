@@ -3,7 +3,8 @@ Playwright, the store read from disk by this process as another process would.
 
 One server serves the first four tests (a start and its first page run cost seconds a test); each test has a
 mission of its own in its workspace, and the throttle test an account of its own. The session test
-needs a server with a 12 s session, so it starts its own.
+needs a server with a 60 s session, so it starts its own. Pages are contexts of the session's one
+Chromium (conftest.chromium); the two reviewers, each in a thread, drive a Chromium of their own.
 
 * two reviewers review 10 frames of one mission at the same time: no frame twice, no edit lost, every
   event names its user;
