@@ -75,17 +75,18 @@ def login_throttle(workspace: str | Path | None = None, *, wait_s: float | None 
     """The app's login throttle (harvest.login.LoginThrottle) for a workspace: counts in memory for a folder;
     in the catalogue for a ``postgresql://`` workspace, so every app server of it counts the same tries and a
     restart forgets none."""
+    from harvest import clock
     from harvest.login import WAIT_S, LoginThrottle
 
     wait_s = WAIT_S if wait_s is None else wait_s
     location = workspace_location(workspace)
-    if isinstance(location, Path):
-        return LoginThrottle(wait_s=wait_s)
+    if isinstance(location, Path):  # harvest.clock: the system's, which a test may move on
+        return LoginThrottle(wait_s=wait_s, clock=clock.monotonic)
     from harvest.store.pg import _need_psycopg
     from harvest.store.pg.accounts import CatalogueCounts
 
     _need_psycopg()
-    return LoginThrottle(wait_s=wait_s, counts=CatalogueCounts(location))
+    return LoginThrottle(wait_s=wait_s, counts=CatalogueCounts(location), clock=clock.now)  # epoch: every server's
 
 
 def models_dir() -> Path:

@@ -65,6 +65,29 @@ def decompression_bomb(path: Path, side: int = 12_000) -> Path:
     return path
 
 
+class ServerClock:
+    """The clock of a server a test starts with ``env``: the test moves it on (:meth:`advance`) instead of
+    sleeping through a session's time or a login wait (harvest.clock reads the file on each call)."""
+
+    def __init__(self, path: Path):
+        self.path, self.seconds = Path(path), 0.0
+        self.path.write_text("0")
+
+    @property
+    def env(self) -> dict[str, str]:
+        from harvest.clock import SKEW_FILE_ENV
+
+        return {SKEW_FILE_ENV: str(self.path)}
+
+    def advance(self, seconds: float) -> None:
+        import os
+
+        self.seconds += seconds
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(repr(self.seconds))
+        os.replace(tmp, self.path)  # a reader sees the old number or the new one, never half a file
+
+
 def stop_process_group(proc, timeout: float = 10.0) -> None:
     """Stop a server started with ``start_new_session=True`` and everything it started: SIGTERM to
     its process group, then SIGKILL if anything is still there after ``timeout``."""
@@ -100,9 +123,10 @@ class LabelDetector:
         return out
 
 
-def record_real(realdata: Path, root: Path, stems, mission: str = "sea"):
+def record_real(realdata: Path, root: Path, stems, mission: str = "sea", ws: Path | None = None):
     """Shared SeaDronesSee frames (by stem) copied into ``root/frames`` and recorded into the mission
-    ``root/ws/missions/<mission>`` by a LabelDetector (their ground truth as the model's boxes)."""
+    ``<ws>/missions/<mission>`` (``ws`` default ``root/ws``) by a LabelDetector (their ground truth as the
+    model's boxes)."""
     import shutil
 
     from harvest.classes import load_taxonomy
@@ -114,7 +138,7 @@ def record_real(realdata: Path, root: Path, stems, mission: str = "sea"):
     frames.mkdir(parents=True)
     for stem in stems:
         shutil.copy(sds / "images" / f"{stem}.jpg", frames / f"{stem}.jpg")
-    store = MissionStore.create(root / "ws" / "missions" / mission)
+    store = MissionStore.create((ws or root / "ws") / "missions" / mission)
     labels = [sds / "labels" / f"{s}.txt" for s in sorted(stems)]
     Recorder(store, LabelDetector(labels), load_taxonomy()).run(iter_source(str(frames)))
     return store
