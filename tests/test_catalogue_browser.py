@@ -33,7 +33,7 @@ from harvest.workspace import open_accounts, open_mission
 from tests.pg import free_port, processes_of, running
 from tests.test_app_browser import CHROMIUM, wait_for
 from tests.test_catalogue import record
-from tests.test_team_browser import ARGS, cookie_settled, frame_param, settle, submit
+from tests.test_team_browser import cookie_settled, frame_param, settle, submit
 
 pytest.importorskip("psycopg", reason="the catalogue needs psycopg 3: pip install -e '.[pg]'")
 
@@ -149,11 +149,9 @@ def _first_ticked(view):
                key=lambda d: float(d.score))
 
 
-def test_two_app_servers_on_one_catalogue_in_two_browser_contexts(catalogue_site, pg_server, tmp_path):
-    from playwright.sync_api import sync_playwright
-
+def test_two_app_servers_on_one_catalogue_in_two_browser_contexts(catalogue_site, pg_server, new_page, tmp_path):
     url, db = catalogue_site
-    with two_servers(url, tmp_path) as (bases, procs), sync_playwright() as p:
+    with two_servers(url, tmp_path) as (bases, procs):
         family = {n: processes_of(proc.pid) for n, proc in procs.items()}
         secret = pg_server.app_password.encode()
         ps = subprocess.run(["ps", "-eww", "-o", "args"], capture_output=True, check=True).stdout  # whole lines
@@ -164,10 +162,9 @@ def test_two_app_servers_on_one_catalogue_in_two_browser_contexts(catalogue_site
                     assert secret not in Path(f"/proc/{pid}/cmdline").read_bytes(), name
                     assert secret not in Path(f"/proc/{pid}/environ").read_bytes(), name
 
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        try:
-            pages = {who: browser.new_context(viewport={"width": 1500, "height": 1100}).new_page()
-                     for who in ("ann", "bob")}
+        pages = {}
+        try:  # one Chromium (the session's), a context of its own for each reviewer
+            pages.update({who: new_page(viewport={"width": 1500, "height": 1100}) for who in ("ann", "bob")})
             for who, server in (("ann", "A"), ("bob", "B")):  # both servers at work at once: no wait between
                 pages[who].goto(f"{bases[server]}/review?mission=m1", wait_until="commit")
             for who in pages:
@@ -238,8 +235,9 @@ def test_two_app_servers_on_one_catalogue_in_two_browser_contexts(catalogue_site
             ann.get_by_role("button", name="Log in").wait_for(timeout=60_000)
             settle(ann, quiet_ms=1000)  # the cookie component has read the cookies and rerun the page
             assert not ann.get_by_text("Signed in as").count() and not ann.locator("canvas.hv-canvas").count()
-        finally:
-            browser.close()
+        finally:  # closed before their servers stop, so no page calls a stopped server
+            for page in pages.values():
+                page.context.close()
         family = {n: pids | processes_of(procs[n].pid) for n, pids in family.items()}  # whatever they started since
 
     view = catalogue_view(url)
