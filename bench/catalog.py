@@ -31,6 +31,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -162,16 +163,21 @@ def reviewer(where: str, name: str, user: str, actions: int, start, out) -> None
     """One reviewer process: ``actions`` times the next queue entry, then an action on it."""
     from harvest import review
     from harvest.accounts import User
+    from harvest.store import StoreError
     from harvest.store.claims import claim_first, release
 
     store, other = _open(where, name), _open(where, name)  # the other: a second connection, views of its own
     who = User(user, "reviewer")
-    nexts, seen_after, stale, committed, frames = [], [], 0, 0, []
+    nexts, seen_after, stale, committed, frames, failed = [], [], 0, 0, [], []
     start.wait()
     for k in range(actions):
         t0 = time.perf_counter()
-        queue = review.review_queue(store, TAX, user=user, refit="background")
-        fid = claim_first(store, user, queue.frame_ids[:64], status="pending")
+        try:
+            queue = review.review_queue(store, TAX, user=user, refit="background")
+            fid = claim_first(store, user, queue.frame_ids[:64], status="pending")
+        except StoreError as exc:  # a lock waited on for over a minute: said, counted, and the reviewer goes on
+            failed.append(str(exc))
+            continue
         t1 = time.perf_counter()
         if fid is None:
             break
@@ -188,13 +194,20 @@ def reviewer(where: str, name: str, user: str, actions: int, start, out) -> None
         except review.StaleEdit:
             stale += 1
             continue
+        except StoreError as exc:
+            failed.append(str(exc))
+            continue
         committed += 1
         frames.append(fid)
         while not _visible(other.view(), change):
             time.sleep(0.001)
         seen_after.append(time.perf_counter() - t1)
-    release(store, user)
-    out.put({"user": user, "next": nexts, "seen": seen_after, "stale": stale, "committed": committed})
+    try:
+        release(store, user)
+    except StoreError as exc:
+        failed.append(str(exc))
+    out.put({"user": user, "next": nexts, "seen": seen_after, "stale": stale, "committed": committed,
+             "failed": failed})
 
 
 def run_reviewers(where: str, name: str, count: int, actions: int) -> dict:
@@ -206,7 +219,7 @@ def run_reviewers(where: str, name: str, count: int, actions: int) -> dict:
     time.sleep(3)  # every process imported and connected before the clock starts
     t0 = time.perf_counter()
     start.set()
-    got = [out.get(timeout=3600) for _ in procs]
+    got = [out.get(timeout=3600) for _ in procs]  # each reviewer reports, whatever failed on its way
     wall = time.perf_counter() - t0
     for p in procs:
         p.join(60)
@@ -219,7 +232,8 @@ def run_reviewers(where: str, name: str, count: int, actions: int) -> dict:
                 accepted.setdefault(fid, set()).add(e["user"])
     return {"reviewers": count, "actions_each": actions, "wall_s": round(wall, 1),
             "committed": sum(g["committed"] for g in got), "events": len(events),
-            "stale_refusals": sum(g["stale"] for g in got),
+            "stale_refusals": sum(g["stale"] for g in got), "failed": sum(len(g["failed"]) for g in got),
+            "failures": sorted({f for g in got for f in g["failed"]})[:5],
             "frames_accepted_by_two": sum(1 for users in accepted.values() if len(users) > 1),
             "next_queue_entry": percentiles([x for g in got for x in g["next"]]),
             "edit_seen_by_another": percentiles([x for g in got for x in g["seen"]])}
@@ -278,12 +292,15 @@ def main(argv=None) -> int:
     ap.add_argument("--actions", type=int, default=500, help="actions of each reviewer")
     ap.add_argument("--tinydb-frames", type=int, default=100_000)
     ap.add_argument("--sync-frames", type=int, default=10_000)
+    ap.add_argument("--parts", nargs="+", default=["postgresql", "tinydb", "sync"], choices=["postgresql", "tinydb", "sync"],
+                    help="what to run (all, by default)")
     ap.add_argument("--out", type=Path, default=RESULTS / "catalog.json")
     args = ap.parse_args(argv)
     if find_bin() is None:
         print("error: PostgreSQL's server is not installed: make postgres", file=sys.stderr)
         return 2
-    results: dict = {"cores": os.cpu_count(), "load_before": os.getloadavg()[0]}
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # the finally below stops the server
+    results: dict = {"cores": os.cpu_count(), "load_before": os.getloadavg()[0], "parts": args.parts}
     with tempfile.TemporaryDirectory(prefix="harvest-bench-catalog-") as tmp_name:
         work = Path(tmp_name)
         # a catalogue server's memory as a station's would have it (tests/pg.py's default is a test's 32 MB)
@@ -292,23 +309,27 @@ def main(argv=None) -> int:
             os.environ["PGPASSFILE"] = str(server.pgpass)
             url = server.database("catalog")
             seed = seed_mission(work)
-            t0 = time.perf_counter()
-            names = build_catalogue(url, seed, args.missions, args.frames_per_mission, work / "files")
-            results["catalogue"] = {"missions": len(names), "frames": len(names) * args.frames_per_mission,
-                                    "build_s": round(time.perf_counter() - t0, 1)}
-            print(f"catalogue: {json.dumps(results['catalogue'])}", flush=True)
-            results["postgresql"] = run_reviewers(url, REVIEW_MISSION, args.reviewers, args.actions)
-            print(f"postgresql: {json.dumps(results['postgresql'])}", flush=True)
-            tiny = tinydb_workspace(work, seed, args.tinydb_frames)
-            results["tinydb"] = {"frames": args.tinydb_frames,
-                                 **run_reviewers(str(tiny), REVIEW_MISSION, args.reviewers, args.actions)}
-            print(f"tinydb: {json.dumps(results['tinydb'])}", flush=True)
-            results["sync"] = sync_twice(work, server.database("sync"), args.sync_frames)
-            print(f"sync: {json.dumps(results['sync'])}", flush=True)
+            if "postgresql" in args.parts:
+                t0 = time.perf_counter()
+                names = build_catalogue(url, seed, args.missions, args.frames_per_mission, work / "files")
+                results["catalogue"] = {"missions": len(names), "frames": len(names) * args.frames_per_mission,
+                                        "build_s": round(time.perf_counter() - t0, 1)}
+                print(f"catalogue: {json.dumps(results['catalogue'])}", flush=True)
+                results["postgresql"] = run_reviewers(url, REVIEW_MISSION, args.reviewers, args.actions)
+                print(f"postgresql: {json.dumps(results['postgresql'])}", flush=True)
+            if "tinydb" in args.parts:
+                tiny = tinydb_workspace(work, seed, args.tinydb_frames)
+                results["tinydb"] = {"frames": args.tinydb_frames,
+                                     **run_reviewers(str(tiny), REVIEW_MISSION, args.reviewers, args.actions)}
+                print(f"tinydb: {json.dumps(results['tinydb'])}", flush=True)
+            if "sync" in args.parts:
+                results["sync"] = sync_twice(work, server.database("sync"), args.sync_frames)
+                print(f"sync: {json.dumps(results['sync'])}", flush=True)
         finally:
             server.stop()
     results["load_after"] = os.getloadavg()[0]
-    print(table(results))
+    if {"postgresql", "tinydb", "sync"} <= set(results):
+        print(table(results))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))
     return 0
