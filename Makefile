@@ -79,8 +79,12 @@ postgres:
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null; \
 	  else echo "note: PostgreSQL missing and not root (apt-get install -y postgresql); the catalogue tests will be skipped"; fi; }
 
+# Two workers, each taking whole test files (their module fixtures stay one per file); PYTEST_ARGS=-n0
+# runs it in one process. Half the suite waits on browsers, servers and disks, so two workers on two cores
+# take about 0.6 of one's time.
+PYTEST_ARGS ?= -n 2 --dist loadfile
 test: $(TEST_STAMP) browser postgres
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check harvest tests bench app
