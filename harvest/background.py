@@ -19,6 +19,11 @@ from harvest.atomic import atomic_write_bytes
 T = TypeVar("T")
 R = TypeVar("R")
 _DONE = object()
+WAKE_S = 0.5
+"""How often the writer looks at its queue without being woken. Ctrl-C or SIGTERM (a KeyboardInterrupt,
+harvest.children) can land inside ``Queue.put`` after the item is queued and before the writer is
+notified; the writer then slept, the recorder's ``close()`` waited for it, and ``harvest record --live``
+hung after SIGTERM instead of exiting 130 (tests/test_live.py's SIGTERM test, once, under load)."""
 
 
 def prefetch(items: Iterable[T], fn: Callable[[T], R], depth: int = 16, workers: int = 1,
@@ -140,7 +145,10 @@ class BackgroundWriter:
 
     def _work(self) -> None:
         while True:
-            job = self._q.get()
+            try:  # a timeout, so that an item whose put lost its wake-up is still taken: see WAKE_S
+                job = self._q.get(timeout=WAKE_S)
+            except queue.Empty:
+                continue
             try:
                 if job is None:
                     return

@@ -118,3 +118,20 @@ def test_after_a_failed_write_no_later_job_runs_and_every_call_names_the_file(tm
             again()
         assert err.value.errno == first.value.errno
     assert not (tmp_path / "fourth.jpg").exists() and committed == ["first"]
+
+
+def test_an_item_whose_put_lost_its_wake_up_is_written_and_close_returns(tmp_path):
+    """What a KeyboardInterrupt (Ctrl-C, or SIGTERM through harvest.children) leaves when it lands in
+    ``Queue.put`` between queueing the item and notifying the writer: the item queued and counted, the
+    writer asleep. The writer still takes it, and close() returns instead of waiting forever."""
+    writer = BackgroundWriter()
+    time.sleep(0.05)  # the writer is waiting for its first item
+    q = writer._q
+    with q.mutex:  # Queue.put up to its notify, not the notify
+        q._put((tmp_path / "late.bin", b"late"))
+        q.unfinished_tasks += 1
+    closing = threading.Thread(target=writer.close, daemon=True)
+    closing.start()
+    closing.join(timeout=10)
+    assert not closing.is_alive(), "close() waited for a writer that was never woken"
+    assert (tmp_path / "late.bin").read_bytes() == b"late"

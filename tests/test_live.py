@@ -19,7 +19,7 @@ from PIL import Image
 
 from harvest.onboard.live import LiveSource
 from harvest.store import MissionStore
-from tests.helpers import write_frames
+from tests.helpers import stop_process_group, write_frames
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -101,12 +101,15 @@ def test_record_live_through_the_cli_then_sigterm_then_resume(demo_model, tmp_pa
 
     proc = subprocess.Popen([*cmd[:4], str(long), *cmd[5:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=ROOT, start_new_session=True)
-    deadline = time.monotonic() + 60
-    while written() <= first and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert proc.poll() is None, proc.communicate()
-    os.kill(proc.pid, signal.SIGTERM)
-    out, err = proc.communicate(timeout=30)
+    try:
+        deadline = time.monotonic() + 60
+        while written() <= first and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert proc.poll() is None, proc.communicate()
+        os.kill(proc.pid, signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:  # a recorder that did not end on SIGTERM fails the test, and is not left running
+        stop_process_group(proc)
     assert proc.returncode == 130, out + err
     assert "interrupted, all taken frames committed" in out
     view = MissionStore.open(ws / "missions" / "live").view()
