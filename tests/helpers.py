@@ -88,6 +88,17 @@ class ServerClock:
         os.replace(tmp, self.path)  # a reader sees the old number or the new one, never half a file
 
 
+def answers(base: str) -> bool:
+    """Whether the Streamlit server at ``base`` (``http://127.0.0.1:PORT``) answers its health check."""
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(f"{base}/_stcore/health", timeout=2) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
 def stop_process_group(proc, timeout: float = 10.0) -> None:
     """Stop a server started with ``start_new_session=True`` and everything it started: SIGTERM to
     its process group, then SIGKILL if anything is still there after ``timeout``."""

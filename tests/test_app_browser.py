@@ -14,7 +14,6 @@ import socket
 import subprocess
 import sys
 import time
-import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -24,7 +23,7 @@ from harvest.accounts import LOCAL
 from harvest.classes import load_taxonomy
 from harvest.onboard.recorder import Recorder, iter_source
 from harvest.store import MissionStore
-from tests.helpers import ClusterDetector, stop_process_group, write_frames
+from tests.helpers import ClusterDetector, answers, stop_process_group, write_frames
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path("/usr/bin/chromium")
@@ -52,12 +51,9 @@ def serve(workspace: Path, *extra: str, env: dict[str, str] | None = None):
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
-            try:
-                with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                time.sleep(0.3)
+            if answers(url):
+                break
+            time.sleep(0.3)
         else:
             pytest.fail(f"harvest app did not start: {proc.stdout.read()}")
         yield url
@@ -231,19 +227,13 @@ def test_sigterm_to_harvest_app_frees_its_port_and_leaves_no_child(tmp_path):
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )
     try:
-        wait_for(lambda: _answers(port), timeout=60, what="harvest app to start")
+        wait_for(lambda: answers(f"http://127.0.0.1:{port}"), timeout=60, what="harvest app to start")
         proc.send_signal(signal.SIGTERM)  # to `harvest app` alone, as a service manager would
         proc.wait(timeout=5)
-        assert not _answers(port)
+        assert not answers(f"http://127.0.0.1:{port}")
         with pytest.raises(ProcessLookupError):
             os.killpg(proc.pid, 0)  # nothing of its process group is left
     finally:
         stop_process_group(proc)
 
 
-def _answers(port: int) -> bool:
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/_stcore/health", timeout=1) as r:
-            return r.status == 200
-    except OSError:
-        return False

@@ -23,13 +23,13 @@ import re
 import subprocess
 import sys
 import threading
-import urllib.request
 from pathlib import Path
 
 import pytest
 
 from harvest.children import stop_group
 from harvest.workspace import open_accounts, open_mission
+from tests.helpers import answers
 from tests.pg import free_port, processes_of, running
 from tests.test_app_browser import CHROMIUM, wait_for
 from tests.test_catalogue import record
@@ -84,7 +84,7 @@ def two_servers(url: str, cwd: Path):
                 env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
             bases[name] = f"http://127.0.0.1:{port}"
         for name, base in bases.items():
-            wait_for(lambda b=base, p=procs[name]: p.poll() is not None or _healthy(b), timeout=90,
+            wait_for(lambda b=base, p=procs[name]: p.poll() is not None or answers(b), timeout=90,
                      what=f"server {name} to start")
             assert procs[name].poll() is None, f"server {name} ended: {procs[name].stdout.read()}"
         yield bases, procs
@@ -94,14 +94,6 @@ def two_servers(url: str, cwd: Path):
             t.start()
         for t in stopping:
             t.join()
-
-
-def _healthy(base: str) -> bool:
-    try:
-        with urllib.request.urlopen(f"{base}/_stcore/health", timeout=2) as r:
-            return r.status == 200
-    except OSError:
-        return False
 
 
 def claims(pg_server, db: str) -> dict[str, str]:
