@@ -43,7 +43,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 import uuid
 from pathlib import Path
 
@@ -55,6 +54,7 @@ from harvest.media import sha256_bytes  # noqa: E402
 from harvest.store import MissionStore  # noqa: E402
 from harvest.synth import labelled_scene  # noqa: E402
 from harvest.types import Detection, Frame, Kind  # noqa: E402
+from tests.helpers import answers  # noqa: E402
 
 BASE = "ea9be4f"
 CHROMIUM = "/usr/bin/chromium"
@@ -199,14 +199,6 @@ def build(root: Path, n: int) -> list[str]:
     return real_ids
 
 
-def healthy(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
-            return r.status == 200
-    except OSError:
-        return False
-
-
 def start(cmd: list[str], cwd: Path) -> tuple[subprocess.Popen, str]:
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(cwd)}
@@ -214,7 +206,7 @@ def start(cmd: list[str], cwd: Path) -> tuple[subprocess.Popen, str]:
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 120
-    while not healthy(url):
+    while not answers(url):
         if time.monotonic() > deadline or proc.poll() is not None:
             stop_group(proc, 10)
             raise RuntimeError(f"{cmd} did not start")
