@@ -6,7 +6,8 @@ harvest.review (a box's, a frame's, a track's).
   correction can be traced to the model that caused it;
 * **no silent overwrite**: given what the page showed (``seen``), an action on a box that someone
   changed since is refused with a :class:`StaleEdit` naming who changed it;
-* undo takes back the user's own last action, through the same check.
+* undo takes back the user's own last action, through the same check;
+* an action that lost a race on the catalogue (a deadlock: nothing written) runs again, checks and all.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from dataclasses import replace
 from harvest.accounts import User, authorize, event_user
 from harvest.onboard.notes import recorded_by
 from harvest.review.actions import Change, Seen, StaleEdit, as_checked, open_boxes, stale, undo
-from harvest.store import MissionStore, MissionView
+from harvest.review.footprint import frames_read
+from harvest.store import MissionStore, MissionView, Transaction
+from harvest.store.retry import retried
 from harvest.types import FrameStatus, Status
 
 
@@ -27,22 +30,33 @@ def apply(store: MissionStore, action: Callable[..., Change], *args, user: User,
 
     AccessDenied when the user's role may not review. ``seen``: what the caller showed the user (the
     page's frames and boxes, the notebook's); an action on a frame that was not shown, or on a box that
-    differs from the one shown, changes nothing and raises StaleEdit naming who changed it."""
+    differs from the one shown, changes nothing and raises StaleEdit naming who changed it.
+
+    On the catalogue the frames the action reads are locked first, all at once (harvest.review.footprint),
+    so two actions on many frames do not deadlock; one that lost a race all the same (a WriteConflict,
+    nothing written) runs again from the start, stale check included, on the state the winner left
+    (harvest.store.retry): only when every try lost does the user see the error."""
     authorize(user, "review")
-    with store.transaction() as tx:
-        if action is undo:
-            kwargs["by"] = user.name
-        change = action(tx, *args, **kwargs)
-        if seen is not None and action is not undo:  # undo checks its boxes against its own event, and
-            _check_frames(tx, change, seen)  # takes back the user's last action wherever it was
-            if _accepted_already(tx, change, seen, user):
-                return replace(change, put=(), remove=(), frames={}, event={})  # done: nothing to commit
-            _check_seen(tx, change, seen)
-        runs = {fid: recorded_by(tx.mission, f.recorded_at) for fid in change.frame_ids
-                if (f := tx.frame(fid)) is not None and f.predicted}
-        change = replace(change, event={**change.event, "user": user.name,
-                                        "recorded_by": {fid: run for fid, run in runs.items() if run}})
-        tx.apply_change(change)
+    if action is undo:
+        kwargs["by"] = user.name
+    return retried(store, lambda tx: _apply_in(tx, action, args, kwargs, user, seen))
+
+
+def _apply_in(tx: Transaction, action: Callable[..., Change], args: tuple, kwargs: dict, user: User,
+              seen: Seen | None) -> Change:
+    """One try of :func:`apply` in the transaction ``tx``: the action, the checks, the change written."""
+    tx.hold(lambda view: frames_read(view, action, args, kwargs))
+    change = action(tx, *args, **kwargs)
+    if seen is not None and action is not undo:  # undo checks its boxes against its own event, and
+        _check_frames(tx, change, seen)  # takes back the user's last action wherever it was
+        if _accepted_already(tx, change, seen, user):
+            return replace(change, put=(), remove=(), frames={}, event={})  # done: nothing to commit
+        _check_seen(tx, change, seen)
+    runs = {fid: recorded_by(tx.mission, f.recorded_at) for fid in change.frame_ids
+            if (f := tx.frame(fid)) is not None and f.predicted}
+    change = replace(change, event={**change.event, "user": user.name,
+                                    "recorded_by": {fid: run for fid, run in runs.items() if run}})
+    tx.apply_change(change)
     return change
 
 

@@ -33,6 +33,7 @@ from harvest.review.actions import EDITABLE
 from harvest.review.tracker import DEFAULT_TRACKER, TrackerSettings, link, reduced_frame
 from harvest.store import MissionStore, MissionView
 from harvest.store.mission import utc_now
+from harvest.store.retry import retried
 from harvest.types import Detection, Frame, Kind, Status
 
 log = logging.getLogger(__name__)
@@ -157,16 +158,15 @@ def assign_tracks(store: MissionStore, settings: TrackerSettings = DEFAULT_TRACK
                     wanted[det.det_id] = replace(det, track_id=ids[det.det_id])
     skipped = 0
     if wanted or not only_missing:
-        with store.transaction() as tx:
-            put = []
-            for det_id, new in wanted.items():
-                now = tx.detection(det_id)
-                if now is None or replace(now, track_id=new.track_id) != new:  # changed while we ran
-                    skipped += 1
-                    continue
-                put.append(new)
-            tx.add_detections(put)
+        def write(tx) -> int:  # run again, reading the boxes anew, when it lost a deadlock (harvest.store.retry)
+            tx.hold(lambda _: {d.frame_id for d in wanted.values()})  # all at once, in the catalogue's order
+            put = [new for det_id, new in wanted.items()
+                   if (now := tx.detection(det_id)) is not None and replace(now, track_id=new.track_id) == new]
+            tx.add_detections(put)  # the others changed while the tracker ran: skipped
             tx.update_mission(tracks={"tracker": asdict(settings), "at": utc_now(), "frames": n_frames})
+            return len(wanted) - len(put)
+
+        skipped = retried(store, write)
     return TrackRun(n_seq, n_tracks, len(wanted) - skipped, skipped, asdict(settings))
 
 

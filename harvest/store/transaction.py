@@ -7,7 +7,7 @@ digests remade only where a frame changed, then the manifest (harvest.store.miss
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,10 @@ class Transaction(MissionView):
         self._mission_fields: dict[str, Any] = {}
         self._skipped: dict[str, dict] | None = None  # source -> record, once changed
         self._skipped_dirty = False
+
+    def hold(self, frames: Callable[[MissionView], Iterable[str]]) -> None:
+        """Nothing to do: a folder's transaction holds the mission's one lock from its start, so no other
+        writer runs beside it (the catalogue's, which locks frame by frame, locks ``frames(view)`` here)."""
 
     # --- pieces: changed copies first ---------------------------------------------------------------
     def _block_count(self) -> int:

@@ -15,6 +15,12 @@ read until the commit. Whole-mission reads (``frames()``, ``detections()`` of ev
 lock nothing; the digests are those of the committed state the store's view holds (read once per
 version), since an action reads them only to find a sequence's frames.
 
+**Deadlocks.** An action on many frames (a track's, a bulk relabel, an undo of one) would lock them in
+the order it reads them, and two such actions in opposite orders would deadlock. So
+``harvest.review.apply`` first has :meth:`PgTransaction.hold` lock every frame the action will read,
+in frame-id order (harvest.review.footprint); a deadlock that still happens (another writer's order, a
+state that changed in between) is a ``WriteConflict``, which apply runs again (harvest.store.retry).
+
 **What a commit writes**: the changed boxes and frames (``doc`` and the columns queries filter on), the
 event (the events table is append-only; ``undone_by`` is derived from undo events), the digest rows of
 the changed frames made by the folder's own rule (harvest.store.pg.records.refresh_digests, through
@@ -25,7 +31,7 @@ ten indexed statements for one box's action, whatever the mission's size; every 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -35,6 +41,7 @@ from harvest.store.log_file import StoreError, encode
 from harvest.store.mission import LOCK_TIMEOUT_S
 from harvest.store.pg import records as db
 from harvest.store.pg.view import PgMissionView
+from harvest.store.retry import WriteConflict
 from harvest.types import Detection, Frame
 
 
@@ -46,8 +53,9 @@ def _plain(doc: dict) -> dict:
 @contextmanager
 def database_transaction(store, what: str) -> Iterator[Any]:
     """One transaction on a writing connection of the store (a PgMission's, this block's alone); a
-    lock held longer than ``LOCK_TIMEOUT_S``, a deadlock, a lost connection or a refused row is a
-    StoreError naming the mission and saying that nothing was changed. ``what``: for the message."""
+    lock held longer than ``LOCK_TIMEOUT_S``, a lost connection or a refused row is a StoreError naming
+    the mission and saying that nothing was changed; a deadlock or a serialization failure is its
+    WriteConflict, which harvest.store.retry.retried runs again. ``what``: for the message."""
     import psycopg
 
     where = f"mission {store.name!r} in the catalogue {store.where}"
@@ -60,8 +68,8 @@ def database_transaction(store, what: str) -> Iterator[Any]:
             raise StoreError(f"{where}: locked by another process for over {LOCK_TIMEOUT_S:g} s; {what} changed "
                              "nothing") from None
         except (psycopg.errors.DeadlockDetected, psycopg.errors.SerializationFailure):
-            raise StoreError(f"{where}: another process changed the same frames at the same moment; {what} changed "
-                             "nothing: try again") from None
+            raise WriteConflict(f"{where}: another process changed the same frames at the same moment; {what} "
+                                "changed nothing: try again") from None
         except psycopg.OperationalError as exc:  # the connection is not kept (PgMission.writing)
             raise StoreError(f"{where}: {' '.join(str(exc).split())}; {what} changed nothing") from None
         except psycopg.Error as exc:
@@ -107,6 +115,14 @@ class PgTransaction(PgMissionView):
                            "ORDER BY frame_id FOR UPDATE", new)
             self._locked |= {r[0] for r in rows}
         return self._locked & set(frame_ids)
+
+    def hold(self, frames: Callable[[PgMissionView], Iterable[str]]) -> None:
+        """Lock, before the action reads anything, every frame it will read: ``frames(view)`` names them
+        from the committed state (harvest.review.footprint), and their rows are locked at once in frame-id
+        order, the one order every writer here takes them in. Two actions on many frames then never hold
+        one frame each while waiting for the other's (a deadlock): the later one waits whole for the first.
+        A frame the action reads beyond them (the state changed in between) is locked when read, as ever."""
+        self.lock(frames(self._store.view()))
 
     def frame(self, frame_id: str) -> Frame | None:
         # FOR UPDATE returns the row as the last commit left it, once the lock is ours
