@@ -47,6 +47,6 @@ def retried(store: Any, body: Callable[[Any], T], *, attempts: int = ATTEMPTS) -
                 return body(tx)
         except WriteConflict as exc:
             if attempt == attempts:
-                raise WriteConflict(f"{exc} (tried {attempts} times)") from None
+                raise WriteConflict(f"{exc} (tried {attempts} time{'s' if attempts > 1 else ''})") from None
             time.sleep(BACKOFF_S * 2 ** (attempt - 1) * random.uniform(0.5, 1.5))
     raise AssertionError("not reached")
