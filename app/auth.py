@@ -5,7 +5,9 @@ address, the log); the signed login cookie is streamlit-authenticator's (a JWT s
 workspace's secret, PyJWT underneath). Until someone has logged in, this module renders the login form
 and stops the script, so nothing of the workspace reaches that browser: no mission name, frame id or
 image. A session ends after ``HARVEST_SESSION_HOURS`` without activity, and the cookie, renewed while
-the user works, runs out with it.
+the user works, runs out with it. On a catalogue the cookie is the catalogue's (every app server on it
+reads it, so a proxy's failover keeps the login) and so is the last logout (every server refuses a
+cookie issued before it); on a folder both are the server's.
 """
 
 from __future__ import annotations
@@ -23,16 +25,29 @@ from harvest.store import StoreError
 from harvest.workspace import login_throttle, open_accounts
 
 
-def _cookie_name() -> str:
-    """One name per server and accounts file: cookies are not kept apart by port, so two apps on one
-    host (or one host's http and https) must not read each other's."""
+def _cookie_name(accounts: Accounts) -> str:
+    """The login cookie's name. A catalogue's accounts: one name for every app server on it (after its
+    cookie secret, which signs the cookie: exactly the servers that can check a cookie share its name),
+    so a browser a proxy moves to another server keeps its login. A folder's: one name per server and
+    accounts file, since cookies are not kept apart by port and two unrelated apps on one host (or one
+    host's http and https) must not read each other's."""
     import hashlib
 
     from harvest.workspace import describe_workspace
 
-    accounts = os.environ.get("HARVEST_ACCOUNTS") or describe_workspace(os.environ.get("HARVEST_WORKSPACE"))
-    where = f"{accounts}:{os.environ.get('HARVEST_PORT', '')}"
+    if _shared(accounts):
+        where = f"catalogue:{accounts.cookie_key}"
+    else:
+        where = (f"{os.environ.get('HARVEST_ACCOUNTS') or describe_workspace(os.environ.get('HARVEST_WORKSPACE'))}"
+                 f":{os.environ.get('HARVEST_PORT', '')}")
     return "harvest_login_" + hashlib.sha256(where.encode()).hexdigest()[:10]
+
+
+def _shared(accounts: Accounts) -> bool:
+    """Whether these accounts are a catalogue's, which every app server on it reads."""
+    from harvest.store.pg.accounts import CatalogueAccounts
+
+    return isinstance(accounts.storage, CatalogueAccounts)
 
 
 def _session_s() -> float:
@@ -86,15 +101,41 @@ def _throttle(workspace: str | None, wait_s: float) -> LoginThrottle:
 
 @st.cache_resource
 def _logged_out() -> dict[str, float]:
-    """User -> when they last logged out: a cookie issued before that is refused, even when the browser
-    had no time to delete it (this server's memory; the deletion covers a restart)."""
+    """User -> when they last logged out on this server: a cookie issued before that is refused, even when
+    the browser had no time to delete it (the deletion covers a restart; a catalogue's servers also keep
+    it in the catalogue: :func:`_last_logout`)."""
     return {}
+
+
+def _note_logout(accounts: Accounts, name: str) -> None:
+    """The logout, against the cookie's iat (both on the system's clock): in this server's memory, and for
+    a catalogue in the catalogue, so every server on it refuses a cookie issued before it."""
+    at = time.time()
+    _logged_out()[name] = at
+    if _shared(accounts):
+        try:
+            accounts.storage.log_out(name, at)
+        except StoreError as exc:  # this server refuses the cookie all the same, and the browser deletes it
+            print(f"harvest app: error: the logout of {name} is not kept in the catalogue: {exc}", flush=True)
+
+
+def _last_logout(accounts: Accounts, name: str) -> float:
+    """When ``name`` last logged out: on this server, or on any server of the catalogue. A catalogue
+    that cannot say means no cookie login (the password still works): never a cookie let through unchecked."""
+    here = _logged_out().get(name, 0.0)
+    if not _shared(accounts):
+        return here
+    try:
+        return max(here, accounts.storage.logged_out(name))
+    except StoreError as exc:
+        print(f"harvest app: error: {exc}", flush=True)
+        return float("inf")
 
 
 def _cookies(accounts: Accounts):
     from streamlit_authenticator.controllers import CookieController
 
-    return CookieController(_cookie_name(), accounts.cookie_key, _session_s() / 86400)
+    return CookieController(_cookie_name(accounts), accounts.cookie_key, _session_s() / 86400)
 
 
 def signed_in() -> bool:
@@ -125,7 +166,7 @@ def signed_in_user() -> User:
     cookies = _cookies(accounts)
     now = clock.now()
     if ss.pop("harvest_logout_requested", False):
-        _logged_out()[ss.get("harvest_user", "")] = time.time()  # against the cookie's iat: the system's clock
+        _note_logout(accounts, ss.get("harvest_user", ""))
         _end("you logged out")
     elif ss.get("harvest_user") and now - ss.get("harvest_seen", now) > _session_s():
         _end("your session ended after a time without activity; log in again")
@@ -134,12 +175,12 @@ def signed_in_user() -> User:
         name = (token or {}).get("username", "")
         if (token and token.get("exp_date", 0) > now  # expired by this server's clock too (harvest.clock)
                 and accounts.user(name) and token.get("key") == accounts.session_key(name)
-                and token.get("iat", 0) > _logged_out().get(name, 0)):
+                and token.get("iat", 0) > _last_logout(accounts, name)):
             _begin(name, now, accounts.session_key(name))
     if not ss.get("harvest_user"):
         if ss.get("logout"):  # the deletion stays on the page (same value each run) until the browser ran it
             with contextlib.suppress(KeyError):  # its Python side forgets a cookie it never read
-                cookies.cookie_model.cookie_manager.delete(_cookie_name(), key="harvest_cookie_delete")
+                cookies.cookie_model.cookie_manager.delete(_cookie_name(accounts), key="harvest_cookie_delete")
         _login_form(accounts, now)
     user = accounts.user(ss["harvest_user"])  # the file is the truth: a removed account is logged out
     if user is None or accounts.session_key(user.name) != ss.get("harvest_key"):
@@ -180,7 +221,7 @@ def _keep_cookie(cookies, accounts: Accounts, name: str, now: float) -> None:
                            accounts.cookie_key, algorithm="HS256")
         ss["harvest_cookie"] = (token, exp, now + min(600.0, _session_s() / 4))
     cookies.cookie_model.cookie_manager.set(
-        _cookie_name(), token, key="harvest_cookie_set", secure=bool(os.environ.get("HARVEST_TLS")) or None,
+        _cookie_name(accounts), token, key="harvest_cookie_set", secure=bool(os.environ.get("HARVEST_TLS")) or None,
         expires_at=datetime.datetime.fromtimestamp(exp, tz=datetime.UTC))  # with its zone: the browser's may differ
 
 

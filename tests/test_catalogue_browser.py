@@ -8,7 +8,9 @@ other sees, because both read and write the catalogue and nothing else:
   and the catalogue's event names ann;
 * a stale edit: both tick one crop in the Gallery, ann rejects it on A, bob's relabel on B is refused
   with ann's name, and the catalogue holds ann's change only;
-* a login is a server's: ann's login cookie from A (its name holds A's port) does not log her in on B;
+* a login is the catalogue's: ann, logged in on A, opens B in the same browser (cookies are per host, not
+  per port: what a proxy's failover looks like) and is logged in there; she logs out on B, and a copy of
+  her cookie kept from before does not log her in on A (the logout is kept in the catalogue);
 * no password on either server's command line (``ps``), and both servers' process groups gone after
   SIGTERM (harvest.children.stop_group).
 
@@ -222,11 +224,24 @@ def test_two_app_servers_on_one_catalogue_in_two_browser_contexts(catalogue_site
             bob.get_by_role("button", name="Relabel 1").click()
             bob.get_by_text(re.compile("changed by ann")).wait_for(timeout=60_000)
 
-            # 5. a login is a server's: ann's cookie from A (its name has A's port) logs her in on A only
+            # 5. a login is the catalogue's: ann's cookie from A logs her in on B, and her logout on B holds on A
             ann.goto(f"{bases['B']}/review?mission=m1", wait_until="domcontentloaded")
+            ann.get_by_text("Signed in as").wait_for(timeout=60_000)
+            settle(ann, quiet_ms=1000)
+            kept = [c for c in ann.context.cookies() if c["name"].startswith("harvest_login_")]
+            assert len(kept) == 1  # one cookie for both servers
+            ann.get_by_role("button", name="Log out").click(timeout=60_000)
+            ann.get_by_role("button", name="Log in").wait_for(timeout=60_000)
+            wait_for(lambda: not any(c["name"].startswith("harvest_login_") for c in ann.context.cookies()),
+                     timeout=60, what="the logout to delete the cookie")
+            ann.context.add_cookies(kept)  # a copy from before the logout (a second tab's, a thief's)
+            ann.goto(f"{bases['A']}/review?mission=m1", wait_until="domcontentloaded")
             ann.get_by_role("button", name="Log in").wait_for(timeout=60_000)
             settle(ann, quiet_ms=1000)  # the cookie component has read the cookies and rerun the page
             assert not ann.get_by_text("Signed in as").count() and not ann.locator("canvas.hv-canvas").count()
+            (gone,) = pg_server.superuser_sql("SELECT value FROM harvest.settings WHERE key = %s",
+                                              ["logged_out:ann"], dbname=db)
+            assert float(gone[0]) > 0
         finally:  # closed before their servers stop, so no page calls a stopped server
             for page in pages.values():
                 page.context.close()

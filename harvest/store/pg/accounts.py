@@ -3,7 +3,10 @@
 With a workspace that is a catalogue, every app server reads the same accounts (``harvest.accounts``
 with :class:`CatalogueAccounts` as its storage) and counts the same failed logins (``harvest.login``
 with :class:`CatalogueCounts`): a user added on one server can log in on any, and five wrong
-passwords spread over two servers, or over a restart, are still five.
+passwords spread over two servers, or over a restart, are still five. The login cookie is the
+catalogue's too (app/auth.py names it after the catalogue's cookie secret), so a browser a proxy moves
+to another server stays logged in, and a logout is kept here (:meth:`CatalogueAccounts.log_out`), so
+a cookie issued before it is refused by every server.
 
 This module is storage only, SQL with every value a parameter: the rules (roles, hashing, the last
 admin, the throttle's window) are harvest.accounts' and harvest.login's, written once for a file and
@@ -27,6 +30,8 @@ from harvest.store.pg.url import connect, describe
 
 ACCOUNTS_VERSION = "accounts_version"
 COOKIE_KEY = "cookie_key"
+LOGGED_OUT = "logged_out:"
+"""harvest.settings' key of a user's last logout, before the name: one row a user who ever logged out."""
 THROTTLE_LOCK = 0x6C6F6731  # "log1": pg_advisory_xact_lock while one login's counts are read and changed
 
 
@@ -135,6 +140,27 @@ class CatalogueAccounts:
             "SELECT at, account, address, outcome, server FROM harvest.login_log ORDER BY seq DESC LIMIT %s",
             [limit]).fetchall())
         return [dict(zip(("at", "account", "address", "outcome", "server"), r, strict=True)) for r in rows]
+
+    def logged_out(self, name: str) -> float:
+        """When ``name`` last logged out on any app server of the catalogue (seconds since the epoch; 0 for
+        never): a login cookie issued before it is refused by every server, as one server's memory refuses
+        it on that server alone. StoreError when it cannot be read (the app then asks for the password)."""
+        def read(conn):
+            if not _has_table(conn, "harvest.settings"):
+                return 0.0
+            row = conn.execute("SELECT value FROM harvest.settings WHERE key = %s", [LOGGED_OUT + name]).fetchone()
+            return float(row[0]) if row else 0.0
+
+        return self._run(read)
+
+    def log_out(self, name: str, at: float) -> None:
+        """Keep ``at`` as ``name``'s last logout (a later one wins: two servers' logouts at once keep the last)."""
+        def write(conn):
+            conn.execute("INSERT INTO harvest.settings (key, value) VALUES (%s, %s) ON CONFLICT (key) DO UPDATE "
+                         "SET value = greatest(harvest.settings.value::float8, EXCLUDED.value::float8)::text",
+                         [LOGGED_OUT + name, repr(float(at))])
+
+        self._run(write)
 
     def _run(self, fn: Callable):
         """``fn(connection)``; a catalogue that cannot be reached or read is a StoreError naming it
