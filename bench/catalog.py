@@ -148,8 +148,11 @@ def _open(where: str, name: str):
 
 def _visible(view, change) -> bool:
     """Whether a view holds a change: its boxes as the change put them, its frames' fields as it set them."""
+    by_frame: dict[str, dict] = {}  # each changed frame's boxes read once, as a page reads them
     for det in change.put:
-        got = view.detection(det.det_id)
+        if det.frame_id not in by_frame:
+            by_frame[det.frame_id] = {d.det_id: d for d in view.detections(det.frame_id)}
+        got = by_frame[det.frame_id].get(det.det_id)
         if got is None or got.to_doc() != det.to_doc():
             return False
     for fid, fields in change.frames.items():
@@ -159,8 +162,9 @@ def _visible(view, change) -> bool:
     return True
 
 
-def reviewer(where: str, name: str, user: str, actions: int, start, out) -> None:
-    """One reviewer process: ``actions`` times the next queue entry, then an action on it."""
+def reviewer(where: str, name: str, user: str, actions: int, start, out, ready, think_s: float = 0.0) -> None:
+    """One reviewer process: ``actions`` times the next queue entry, then an action on it, and ``think_s``
+    before the next (0: at once, the stress)."""
     from harvest import review
     from harvest.accounts import User
     from harvest.store import StoreError
@@ -169,6 +173,9 @@ def reviewer(where: str, name: str, user: str, actions: int, start, out) -> None
     store, other = _open(where, name), _open(where, name)  # the other: a second connection, views of its own
     who = User(user, "reviewer")
     nexts, seen_after, stale, committed, frames, failed = [], [], 0, 0, [], []
+    review.review_queue(store, TAX, user=user, refit="background")  # warm, as an app server is before its
+    other.view()  # first page (app/warmup.py): the mission read, the order fitted, its libraries imported
+    ready.put(user)
     start.wait()
     for k in range(actions):
         t0 = time.perf_counter()
@@ -202,6 +209,8 @@ def reviewer(where: str, name: str, user: str, actions: int, start, out) -> None
         while not _visible(other.view(), change):
             time.sleep(0.001)
         seen_after.append(time.perf_counter() - t1)
+        if think_s:
+            time.sleep(think_s)  # the operator looks at the next frame before acting
     try:
         release(store, user)
     except StoreError as exc:
@@ -210,13 +219,15 @@ def reviewer(where: str, name: str, user: str, actions: int, start, out) -> None
              "failed": failed})
 
 
-def run_reviewers(where: str, name: str, count: int, actions: int) -> dict:
+def run_reviewers(where: str, name: str, count: int, actions: int, think_s: float = 0.0) -> dict:
     ctx = mp.get_context("spawn")
-    start, out = ctx.Event(), ctx.Queue()
-    procs = [ctx.Process(target=reviewer, args=(where, name, f"reviewer-{k}", actions, start, out)) for k in range(count)]
+    start, out, ready = ctx.Event(), ctx.Queue(), ctx.Queue()
+    procs = [ctx.Process(target=reviewer, args=(where, name, f"reviewer-{k}", actions, start, out, ready, think_s))
+             for k in range(count)]
     for p in procs:
         p.start()
-    time.sleep(3)  # every process imported and connected before the clock starts
+    for _ in procs:  # every process imported, connected and warm before the clock starts
+        ready.get(timeout=600)
     t0 = time.perf_counter()
     start.set()
     got = [out.get(timeout=3600) for _ in procs]  # each reviewer reports, whatever failed on its way
@@ -230,7 +241,7 @@ def run_reviewers(where: str, name: str, count: int, actions: int) -> dict:
         if e.get("action") == "accept":
             for fid in e.get("frame_ids", []):
                 accepted.setdefault(fid, set()).add(e["user"])
-    return {"reviewers": count, "actions_each": actions, "wall_s": round(wall, 1),
+    return {"reviewers": count, "actions_each": actions, "think_ms": round(1000 * think_s), "wall_s": round(wall, 1),
             "committed": sum(g["committed"] for g in got), "events": len(events),
             "stale_refusals": sum(g["stale"] for g in got), "failed": sum(len(g["failed"]) for g in got),
             "failures": sorted({f for g in got for f in g["failed"]})[:5],

@@ -190,6 +190,49 @@ def test_corrections_count_once_per_box_and_action_and_not_accepts_or_undone_act
     assert count_corrections(store.view()) == {fid: {"relabel": 1, "move": 1, "delete": 2}}
 
 
+def test_the_corrections_tallied_as_the_trail_grows_are_the_whole_trail_s(store, backend):
+    """count_corrections reads only the events since its last call (an undo taking back an event read
+    before, a box corrected twice, a second process's reviews): after every action it says what the
+    whole trail says, on both backends."""
+    from harvest.review.order import corrections_in
+
+    mission = backend(store)
+    other = backend.reopen(mission)  # another process's reviews, read by this one's tally
+    fids = [r["frame_id"] for r in mission.view().digest_rows() if len(r["open"]) >= 2][:2]
+    a, b = boxes_of(mission, fids[0])[:2]
+    c = boxes_of(mission, fids[1])[0]
+
+    def whole(view):
+        out = {}
+        for frame_id, _, action in corrections_in(view.events()):
+            out.setdefault(frame_id, {}).setdefault(action, 0)
+            out[frame_id][action] += 1
+        return out
+
+    steps = [(mission, review.relabel, (a.det_id, (a.class_id + 1) % 4, TAX)),
+             (other, review.relabel, (a.det_id, (a.class_id + 2) % 4, TAX)),  # the same box again: once
+             (mission, review.move, (b.det_id, [1, 1, 90, 90])),
+             (mission, review.undo, ()),  # the move, read before, taken back
+             (other, review.delete, ([c.det_id],)),
+             (mission, review.undo, ()),  # the delete, another process's
+             (other, review.undo, ()),  # the second relabel: the first still corrects the box
+             (other, review.accept_frame, (fids[1],)),
+             (mission, review.undo, ()),  # the accept: no correction either way
+             (mission, review.undo, ())]  # the first relabel: nothing corrected is left
+    seen = []
+    for who, action, args in steps:
+        review.apply(who, action, *args, user=LOCAL)
+        view = mission.view()
+        got = {fid: dict(c) for fid, c in count_corrections(view).items()}
+        assert got == whole(view)
+        seen.append(got)
+    relabelled = {fids[0]: {"relabel": 1}}
+    assert seen[0] == seen[1] == seen[3] == seen[5] == seen[6] == seen[7] == seen[8] == relabelled
+    assert seen[2] == {fids[0]: {"relabel": 1, "move": 1}}
+    assert seen[4] == {**relabelled, fids[1]: {"delete": 1}}
+    assert seen[9] == {}
+
+
 def test_a_refit_after_new_reviews_changes_the_order(store):
     rows = store.view().digest_rows()
     by_boxes = sorted(rows, key=lambda r: len(r["open"]))

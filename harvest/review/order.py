@@ -84,11 +84,67 @@ def corrections_in(events: Iterable[dict]) -> set[tuple[str, str, str]]:
 
 
 def count_corrections(view: MissionView) -> dict[str, Counter]:
-    """frame_id -> corrections per action (see :func:`corrections_in`) over the mission's audit trail."""
-    out: dict[str, Counter] = {}
-    for frame_id, _, action in corrections_in(view.events()):
-        out.setdefault(frame_id, Counter())[action] += 1
-    return out
+    """frame_id -> corrections per action (see :func:`corrections_in`) over the mission's audit trail.
+
+    Tallied as the trail grows (:class:`_Tally`): a refit reads only the events since the last one. At
+    4,000 events of 6 KB each, reading the whole trail again took most of a second in each app process,
+    every refit (bench/catalog.py, 8 reviewers)."""
+    key = view.state[0]
+    with _TALLY_LOCK:
+        tally = _TALLIES.get(key)
+        new = tally.continued(view) if tally is not None else None
+        if new is None:
+            tally, new = _Tally(), view.events()
+        tally.add(new)
+        _TALLIES[key] = tally
+        return tally.counts()
+
+
+class _Tally:
+    """The corrections of a trail read so far, per event, so that an undo read later takes its event's
+    back (an undo names what it undoes; undos are never undone) and a box corrected by two events
+    stays one correction until both are undone: :func:`corrections_in`'s rule, read in parts."""
+
+    def __init__(self) -> None:
+        self.read = 0
+        self.last: str | None = None  # the id of the last event read
+        self.by_event: dict[str, set[tuple[str, str, str]]] = {}
+        self.live: Counter = Counter()  # (frame_id, det_id, action) -> the events not undone that make it
+
+    def continued(self, view: MissionView) -> list[dict] | None:
+        """The events of ``view`` after those read, or None when its trail does not continue the one read
+        (an older state, a mission made again): then it is tallied from the start."""
+        if not self.read:
+            return None
+        more = view.events_from(self.read - 1)
+        if not more or more[0].get("event_id") != self.last:
+            return None
+        return more[1:]
+
+    def add(self, events: list[dict]) -> None:
+        for k, event in enumerate(events):
+            undone = event.get("undoes") if event.get("action") == "undo" else None
+            for item in self.by_event.pop(undone, ()) if undone else ():
+                self.live[item] -= 1
+                if self.live[item] <= 0:
+                    del self.live[item]
+            made = corrections_in([event])
+            if made:  # an event without an id cannot be undone: kept under its place in the trail
+                self.by_event[event.get("event_id") or f"#{self.read + k}"] = made
+                self.live.update(made)
+        self.read += len(events)
+        if events:
+            self.last = events[-1].get("event_id")
+
+    def counts(self) -> dict[str, Counter]:
+        out: dict[str, Counter] = {}
+        for frame_id, _, action in self.live:
+            out.setdefault(frame_id, Counter())[action] += 1
+        return out
+
+
+_TALLIES: dict[str, _Tally] = {}  # a mission's view.state[0] -> its trail's tally
+_TALLY_LOCK = threading.Lock()
 
 
 # --- the model ------------------------------------------------------------------------------------

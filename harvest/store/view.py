@@ -223,6 +223,17 @@ class MissionView:
     def events(self) -> list[dict]:
         return [e for n in range(self._journal_count()) for e in self._journal_block(n).docs()]
 
+    def events_from(self, start: int) -> list[dict]:
+        """``events()[start:]``: what a reader that has the first ``start`` lacks (harvest.review.order's
+        tally); each journal block is read once per view."""
+        out, at = [], 0
+        for n in range(self._journal_count()):
+            docs = self._journal_block(n).docs()
+            if at + len(docs) > start:
+                out.extend(docs[max(0, start - at):])
+            at += len(docs)
+        return out
+
     def events_newest_first(self) -> Iterator[dict]:
         """The audit trail backwards, reading journal blocks only as far as the caller goes."""
         for n in reversed(range(self._journal_count())):

@@ -28,6 +28,7 @@ from pathlib import Path
 from harvest.store.log_file import StoreError
 from harvest.store.pg.claims import PgClaims
 from harvest.store.pg.schema import check_schema
+from harvest.store.mission import LOCK_TIMEOUT_S
 from harvest.store.pg.transaction import PgTransaction, transaction
 from harvest.store.pg.url import connect, describe
 from harvest.store.pg.view import PgMissionView
@@ -74,6 +75,12 @@ class PgMission:
             self._cached = PgMissionView(self, version, record, skipped, before=self._cached)
         return self._cached
 
+    def view_at(self, version: int) -> PgMissionView | None:
+        """The view this store holds when it is of ``version`` (a transaction's, which read it), else None:
+        the committed state without asking the catalogue again."""
+        cached = self._cached
+        return cached if cached is not None and cached.version == version else None
+
     def transaction(self) -> AbstractContextManager[PgTransaction]:
         """The mission as it is now, for changes committed together or not at all (an exception inside
         the block writes nothing); frames read in it stay locked until it ends."""
@@ -88,6 +95,8 @@ class PgMission:
             conn = self._idle.pop() if self._idle else None
         if conn is None or conn.closed:
             conn = connect(self.url)
+            # a lock waited on longer is a StoreError (database_transaction): set once, not per transaction
+            conn.execute("SELECT set_config('lock_timeout', %s, false)", [f"{int(LOCK_TIMEOUT_S * 1000)}ms"])
         try:
             yield conn
         finally:

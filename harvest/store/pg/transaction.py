@@ -61,8 +61,7 @@ def database_transaction(store, what: str) -> Iterator[Any]:
     where = f"mission {store.name!r} in the catalogue {store.where}"
     with store.writing() as conn:
         try:
-            with conn.transaction():
-                conn.execute("SELECT set_config('lock_timeout', %s, true)", [f"{int(LOCK_TIMEOUT_S * 1000)}ms"])
+            with conn.transaction():  # the connection's lock_timeout is LOCK_TIMEOUT_S (PgMission.writing)
                 yield conn
         except psycopg.errors.LockNotAvailable:
             raise StoreError(f"{where}: locked by another process for over {LOCK_TIMEOUT_S:g} s; {what} changed "
@@ -97,6 +96,10 @@ class PgTransaction(PgMissionView):
         super().__init__(store, version, record, skipped)
         self._conn = conn
         self._locked: set[str] = set()  # frames whose rows this transaction holds
+        # what was read under a frame's lock stays as read until the commit (every writer holds the row),
+        # so it is read once: the frame's record and its open boxes, until this transaction writes them
+        self._frame_docs: dict[str, dict] = {}
+        self._boxes: dict[str, list[Detection]] = {}
         self._frame_of: dict[str, str] = {}  # det_id -> frame_id, as read
         self._dirty: set[str] = set()  # frames whose digest row is made again at the commit
         self._mission_fields: dict[str, Any] = {}
@@ -111,9 +114,10 @@ class PgTransaction(PgMissionView):
         writer locks); returns the ones the catalogue has."""
         new = sorted(set(frame_ids) - self._locked)
         if new:
-            rows = self._q("SELECT frame_id FROM harvest.frames WHERE mission_id = %s AND frame_id = ANY(%s) "
+            rows = self._q("SELECT frame_id, doc FROM harvest.frames WHERE mission_id = %s AND frame_id = ANY(%s) "
                            "ORDER BY frame_id FOR UPDATE", new)
             self._locked |= {r[0] for r in rows}
+            self._frame_docs.update((fid, doc) for fid, doc in rows if fid not in self._frame_docs)
         return self._locked & set(frame_ids)
 
     def hold(self, frames: Callable[[PgMissionView], Iterable[str]]) -> None:
@@ -122,23 +126,29 @@ class PgTransaction(PgMissionView):
         order, the one order every writer here takes them in. Two actions on many frames then never hold
         one frame each while waiting for the other's (a deadlock): the later one waits whole for the first.
         A frame the action reads beyond them (the state changed in between) is locked when read, as ever."""
-        self.lock(frames(self._store.view()))
+        self.lock(frames(self._store.view_at(self.version) or self._store.view()))
 
     def frame(self, frame_id: str) -> Frame | None:
-        # FOR UPDATE returns the row as the last commit left it, once the lock is ours
-        docs = self._q("SELECT doc FROM harvest.frames WHERE mission_id = %s AND frame_id = %s FOR UPDATE", frame_id)
-        if not docs:
-            return None
-        self._locked.add(frame_id)
-        return super()._frame_of_doc(docs[0][0])
+        if frame_id not in self._frame_docs:
+            # FOR UPDATE returns the row as the last commit left it, once the lock is ours
+            docs = self._q("SELECT doc FROM harvest.frames WHERE mission_id = %s AND frame_id = %s FOR UPDATE", frame_id)
+            if not docs:
+                return None
+            self._locked.add(frame_id)
+            self._frame_docs[frame_id] = docs[0][0]
+        return super()._frame_of_doc(self._frame_docs[frame_id])
 
     def has_frame(self, frame_id: str) -> bool:
         return bool(self.lock([frame_id]))
 
     def detections(self, frame_id: str | None = None, kind: str | None = None) -> list[Detection]:
-        if frame_id is not None:
+        if frame_id is None:
+            found = super().detections(None, kind)
+        else:
             self.lock([frame_id])
-        found = super().detections(frame_id, kind)
+            if frame_id not in self._boxes:
+                self._boxes[frame_id] = super().detections(frame_id)
+            found = [d for d in self._boxes[frame_id] if kind is None or d.kind == kind]
         self._frame_of.update((d.det_id, d.frame_id) for d in found)
         return found
 
@@ -150,6 +160,8 @@ class PgTransaction(PgMissionView):
                 return None
             fid = self._frame_of[det_id] = rows[0][0]  # a box never moves to another frame
         self.lock([fid])
+        if fid in self._boxes:
+            return next((d for d in self._boxes[fid] if d.det_id == det_id), None)
         return super().detection(det_id)
 
     def digests(self):
@@ -174,6 +186,7 @@ class PgTransaction(PgMissionView):
                 "AND frame_id = ANY(%s) AND doc IS NOT NULL RETURNING frame_id",
                 [event_id, self._store.mission_id, list(change.remove), list(change.frame_ids)]).fetchall()
             self._dirty |= {r[0] for r in rows}
+            self._forget({r[0] for r in rows})
         for frame_id, fields in change.frames.items():
             if frame_id in have:
                 self._set_frame(frame_id, fields, event_id)
@@ -222,13 +235,22 @@ class PgTransaction(PgMissionView):
               event_id) for d in docs])  # new boxes in the change's order: a frame's boxes read back in it
         self._frame_of.update((d["det_id"], d["frame_id"]) for d in docs)
         self._dirty |= {d["frame_id"] for d in docs}
+        self._forget({d["frame_id"] for d in docs})
         self.changed = True
+
+    def _forget(self, frame_ids: Iterable[str], *, records: bool = False) -> None:
+        """What this transaction wrote is read again from the catalogue (boxes; ``records``: the frames')."""
+        for fid in frame_ids:
+            self._boxes.pop(fid, None)
+            if records:
+                self._frame_docs.pop(fid, None)
 
     def _set_frame(self, frame_id: str, fields: dict, event_id: str | None) -> None:
         fields = Jsonb(_plain(fields))
         self._conn.execute("UPDATE harvest.frames SET doc = doc || %s, status = coalesce((doc || %s)->>'status', status), "
                            "last_event = coalesce(%s, last_event) WHERE mission_id = %s AND frame_id = %s",
                            [fields, fields, event_id, self._store.mission_id, frame_id])
+        self._forget([frame_id], records=True)
         self._dirty.add(frame_id)
         self.changed = True
 

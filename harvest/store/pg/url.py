@@ -67,9 +67,14 @@ def connect(url: str):
     block, so none is left open by a read. A failure is a StoreError naming the catalogue (never its password)."""
     import psycopg
 
+    import orjson
+    from psycopg.types.json import set_json_loads
+
     parts = _parts(url)
     try:
-        return psycopg.connect(url, autocommit=True,
+        conn = psycopg.connect(url, autocommit=True,
                                **({} if "application_name" in parts else {"application_name": APPLICATION_NAME}))
     except psycopg.OperationalError as exc:
         raise StoreError(f"cannot connect to the catalogue {describe(url)}: {_clean(str(exc))}") from None
+    set_json_loads(orjson.loads, conn)  # the records' JSON: the folder's parser (harvest.store.log_file), 3x json's
+    return conn

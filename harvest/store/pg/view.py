@@ -178,6 +178,15 @@ class PgMissionView:
         undone = {d["undoes"]: d["event_id"] for d in docs if d.get("action") == "undo" and d.get("undoes")}
         return [{**d, "undone_by": undone[d["event_id"]]} if d["event_id"] in undone else d for d in docs]
 
+    def events_from(self, start: int) -> list[dict]:
+        """``events()[start:]``, read alone (the table is append-only, in ``seq`` order): what a reader that
+        has the first ``start`` already lacks, without the whole trail read again (harvest.review.order's
+        tally). ``undone_by`` is marked as far as the undo is among them; the reader sees the undo itself."""
+        docs = [r[0] for r in self._q("SELECT doc FROM harvest.events WHERE mission_id = %s AND state <> %s "
+                                      "ORDER BY seq OFFSET %s", "conflict", max(0, int(start)))]
+        undone = {d["undoes"]: d["event_id"] for d in docs if d.get("action") == "undo" and d.get("undoes")}
+        return [{**d, "undone_by": undone[d["event_id"]]} if d["event_id"] in undone else d for d in docs]
+
     def events_newest_first(self) -> Iterator[dict]:
         """:meth:`events` from the newest, read ``EVENTS_PAGE`` at a time: undo and the stale check stop at
         the first that fits. An undo comes after what it undoes, so its mark is known when that is reached."""
