@@ -26,9 +26,9 @@ from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 
 from harvest.store.log_file import StoreError
+from harvest.store.mission import LOCK_TIMEOUT_S
 from harvest.store.pg.claims import PgClaims
 from harvest.store.pg.schema import check_schema
-from harvest.store.mission import LOCK_TIMEOUT_S
 from harvest.store.pg.transaction import PgTransaction, transaction
 from harvest.store.pg.url import connect, describe
 from harvest.store.pg.view import PgMissionView

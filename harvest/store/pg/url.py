@@ -65,9 +65,8 @@ def describe(url: str) -> str:
 def connect(url: str):
     """A psycopg 3 connection in autocommit mode: every transaction is an explicit ``conn.transaction()``
     block, so none is left open by a read. A failure is a StoreError naming the catalogue (never its password)."""
-    import psycopg
-
     import orjson
+    import psycopg
     from psycopg.types.json import set_json_loads
 
     parts = _parts(url)
