@@ -201,12 +201,14 @@ def refresh_digests(conn, mission: int, frame_ids: set[str], version: int) -> No
     if not frame_ids:
         return
     ids = sorted(frame_ids)
-    frames = conn.execute("SELECT doc FROM harvest.frames WHERE mission_id = %s AND frame_id = ANY(%s)",
-                          [mission, ids]).fetchall()
-    dets = conn.execute("SELECT doc FROM harvest.detections WHERE mission_id = %s AND frame_id = ANY(%s) "
-                        "AND doc IS NOT NULL ORDER BY seq", [mission, ids]).fetchall()
-    block = Block({"frames": {str(i + 1): r[0] for i, r in enumerate(frames)},
-                   "detections": {str(i + 1): r[0] for i, r in enumerate(dets)}})
+    rows = conn.execute(  # the frames' records, then their open boxes in order: one round trip
+        "SELECT 0, 0::bigint, doc FROM harvest.frames WHERE mission_id = %s AND frame_id = ANY(%s) UNION ALL "
+        "SELECT 1, seq, doc FROM harvest.detections WHERE mission_id = %s AND frame_id = ANY(%s) AND doc IS NOT NULL "
+        "ORDER BY 1, 2", [mission, ids, mission, ids]).fetchall()
+    frames = [doc for k, _, doc in rows if k == 0]
+    dets = [doc for k, _, doc in rows if k == 1]
+    block = Block({"frames": {str(i + 1): doc for i, doc in enumerate(frames)},
+                   "detections": {str(i + 1): doc for i, doc in enumerate(dets)}})
     conn.cursor().executemany(
         "UPDATE harvest.frames SET digest = %s, changed = %s WHERE mission_id = %s AND frame_id = %s",
         [(Jsonb(row), version, mission, row["frame_id"]) for row in sorted(block.digest(), key=lambda r: r["frame_id"])])
