@@ -28,6 +28,7 @@ from harvest.classes import TaxonomyError, load_taxonomy  # noqa: E402
 from harvest.media import MediaError  # noqa: E402
 from harvest.review import ReviewError  # noqa: E402
 from harvest.store import StoreError  # noqa: E402
+from harvest.workspace import adding_missions  # noqa: E402
 
 EXPECTED = (StoreError, ReviewError, TaxonomyError, MediaError, AccessDenied, OSError, ValueError)
 
@@ -72,8 +73,7 @@ def choose_mission() -> str | None:
     """The mission picked in the sidebar; kept in the URL (?mission=) so a reload shows the same one."""
     names = mission_names()
     if not names:
-        st.info(f"No missions in {shown_workspace()} yet. Record one: `harvest record FRAMES` "
-                "or `harvest demo`.")
+        st.info(f"No missions in {shown_workspace()} yet: {adding_missions(workspace())}.")
         return None
     wanted = st.query_params.get("mission") or st.session_state.get("mission") or names[0]
     index = names.index(wanted) if wanted in names else 0

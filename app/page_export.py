@@ -9,7 +9,7 @@ from common import friendly_errors, mission_names, require, store, taxonomy, wor
 from harvest.catalog import export_rows
 from harvest.dataset.export import FORMATS, ExportError, ExportOptions, export_dataset
 from harvest.store import StoreError
-from harvest.workspace import export_dir
+from harvest.workspace import adding_missions, export_dir
 
 st.title("Export")
 
@@ -18,7 +18,7 @@ def main() -> None:
     require("export")
     names = mission_names()
     if not names:
-        st.info("No missions yet: `harvest demo` or `harvest record FRAMES` make one.")
+        st.info(f"No missions yet: {adding_missions(workspace())}.")
         return
     chosen = st.multiselect("Missions", names, default=names[:1], key="export_missions")
     cols = st.columns(5)

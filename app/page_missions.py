@@ -6,6 +6,7 @@ import streamlit as st
 from common import friendly_errors, shown_workspace, workspace
 
 from harvest.catalog import mission_rows
+from harvest.workspace import adding_missions
 
 st.title("Missions")
 st.caption(f"Workspace: {shown_workspace()}")
@@ -14,7 +15,7 @@ with friendly_errors():
     for problem in problems:  # one broken mission must not hide the others
         st.error(problem)
     if not missions and not problems:
-        st.info("No missions yet. `harvest demo` records a demo mission; `harvest record FRAMES` records yours.")
+        st.info(f"No missions yet. {adding_missions(workspace())}.")
     if missions:
         st.dataframe([{
             "mission": m.mission, "frames": m.frames, "reviewed": f"{m.reviewed} / {m.frames}", "raw": m.raw,

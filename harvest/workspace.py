@@ -159,6 +159,15 @@ def mission_names(workspace: str | Path | None = None) -> list[str]:
     return catalogue_names(location)
 
 
+def adding_missions(workspace: str | Path | None = None) -> str:
+    """How missions get into a workspace, for a message that finds none: a folder's are recorded into it
+    (``harvest demo``, ``harvest record``); a catalogue's come from mission folders by ``harvest sync`` (a
+    recording writes a folder, never the catalogue)."""
+    if isinstance(workspace_location(workspace), Path):
+        return "`harvest demo` records a demo mission; `harvest record FRAMES` records yours"
+    return "`harvest sync MISSION_DIR --to URL --files DIR` brings in a mission folder that was recorded"
+
+
 def describe_workspace(workspace: str | Path | None = None) -> str:
     """The workspace as a message may show it: a folder resolved, a catalogue's URL without its password."""
     location = workspace_location(workspace)
