@@ -1,4 +1,6 @@
-"""harvest export: a YOLO dataset from reviewed frames, checked by Ultralytics' own loader."""
+"""harvest export: a YOLO dataset from reviewed frames, checked by Ultralytics' own loader; the tests that
+read or review a mission run on both backends of the store (the ``backend`` fixture: the folder, and the
+same mission in the catalogue)."""
 
 from __future__ import annotations
 
@@ -33,11 +35,18 @@ def recorded(tmp_path):
     return store
 
 
+@pytest.fixture
+def mission(recorded, backend):
+    """The recorded mission on the backend under test."""
+    return backend(recorded)
+
+
 def tree(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_only_reviewed_frames_by_default_and_pseudo_labels_on_request(recorded, tmp_path):
+def test_only_reviewed_frames_by_default_and_pseudo_labels_on_request(mission, tmp_path):
+    recorded = mission
     frames = [f.frame_id for f in recorded.view().frames()]
     for fid in frames[:2]:
         review.apply(recorded, review.accept_frame, fid, user=LOCAL)
@@ -56,6 +65,8 @@ def test_only_reviewed_frames_by_default_and_pseudo_labels_on_request(recorded, 
 
 
 def test_same_input_gives_byte_identical_output_and_force_is_needed_to_replace(recorded, tmp_path):
+    # folder only: the same folder twice (a catalogue's export is compared with its folder's, file for
+    # file, in tests/test_catalogue_team.py)
     opts = ExportOptions(include_unreviewed=True)
     export_dataset([recorded], tmp_path / "a", TAX, opts)
     with pytest.raises(ExportError, match="--force"):
@@ -66,6 +77,7 @@ def test_same_input_gives_byte_identical_output_and_force_is_needed_to_replace(r
 
 
 def test_a_write_error_mid_export_leaves_the_old_export_intact_and_no_half_folder(recorded, tmp_path, monkeypatch):
+    # folder only: about the export's own files on disk, whichever store they come from
     import harvest.dataset.export as ex
 
     opts = ExportOptions(include_unreviewed=True, force=True)
@@ -87,7 +99,8 @@ def test_a_write_error_mid_export_leaves_the_old_export_intact_and_no_half_folde
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e", "frames", "ws"]  # no temp folder left
 
 
-def test_empty_selection_and_unknown_classes_are_clear_errors(recorded, tmp_path):
+def test_empty_selection_and_unknown_classes_are_clear_errors(mission, tmp_path):
+    recorded = mission
     with pytest.raises(ExportError, match="none is reviewed"):
         export_dataset([recorded], tmp_path / "x", TAX)
     fid = recorded.view().frames()[0].frame_id
@@ -103,8 +116,9 @@ def test_empty_selection_and_unknown_classes_are_clear_errors(recorded, tmp_path
         export_dataset([], tmp_path / "x", TAX)
 
 
-def test_near_identical_consecutive_frames_stay_on_one_side(sds_store, tmp_path):
+def test_near_identical_consecutive_frames_stay_on_one_side(sds_store, backend, tmp_path):
     """SeaDronesSee's 101 consecutive video frames must not straddle train and val."""
+    sds_store = backend(sds_store)  # the shared mission, read only (a catalogue's copy syncs in 0.6 s)
     export_dataset([sds_store], tmp_path / "sds", TAX, ExportOptions(val=0.3))
     manifest = json.loads((tmp_path / "sds" / "manifest.json").read_text())
     view = sds_store.view()
@@ -118,6 +132,8 @@ def test_near_identical_consecutive_frames_stay_on_one_side(sds_store, tmp_path)
 
 
 def test_ultralytics_own_dataset_check_and_dataloader_accept_the_export(sds_store, tmp_path):
+    # folder only: Ultralytics' loader (seconds) judges the files, which are the same from a catalogue
+    # (tests/test_catalogue_team.py compares them)
     from harvest.onboard.detect import import_ultralytics
 
     import_ultralytics()
@@ -140,6 +156,7 @@ def test_ultralytics_own_dataset_check_and_dataloader_accept_the_export(sds_stor
 
 
 def test_export_cli(recorded, tmp_path):
+    # folder only: `harvest export --workspace URL` of a catalogue mission is tests/test_catalogue_team.py's
     out = subprocess.run([sys.executable, "-m", "harvest.cli", "export", "--mission", "m1", "--workspace",
                           str(tmp_path / "ws"), "--include-unreviewed", "--quiet"],
                          capture_output=True, text=True, cwd=ROOT)
@@ -152,6 +169,7 @@ def test_export_cli(recorded, tmp_path):
 
 
 def test_train_and_evaluate_refuse_a_weights_file_that_is_not_a_model(recorded, tmp_path):
+    # folder only: about the weights file, refused before any mission is read
     export_dataset([recorded], tmp_path / "e", TAX, ExportOptions(include_unreviewed=True))
     fake = tmp_path / "broken.pt"
     fake.write_bytes(b"PK\x03\x04 this is not a checkpoint")
@@ -167,7 +185,8 @@ def test_train_and_evaluate_refuse_a_weights_file_that_is_not_a_model(recorded, 
     assert out.returncode == 2 and "no data.yaml" in out.stderr
 
 
-def test_a_one_frame_export_still_has_a_train_split_the_trainer_can_read(recorded, tmp_path):
+def test_a_one_frame_export_still_has_a_train_split_the_trainer_can_read(mission, tmp_path):
+    recorded = mission
     fid = recorded.view().frames()[0].frame_id
     review.apply(recorded, review.accept_frame, fid, user=LOCAL)
     s = export_dataset([recorded], tmp_path / "one", TAX)
@@ -176,7 +195,7 @@ def test_a_one_frame_export_still_has_a_train_split_the_trainer_can_read(recorde
     assert (tmp_path / "one" / data["train"]).is_dir() and (tmp_path / "one" / data["val"]).is_dir()
 
 
-def test_a_frame_in_several_missions_is_exported_once_and_differing_labels_are_listed(realdata, tmp_path):
+def test_a_frame_in_several_missions_is_exported_once_and_differing_labels_are_listed(realdata, tmp_path, backend):
     """The same six real frames ingested into two missions (one reviewer moved a box in the second) and
     recorded unreviewed into a third: each frame is exported once, never in two splits, from the first
     mission listed, and a reviewed copy beats pseudo-labels whatever the order."""
@@ -197,7 +216,7 @@ def test_a_frame_in_several_missions_is_exported_once_and_differing_labels_are_l
     review.apply(second, review.move, moved.det_id, [v + 5 for v in moved.box], user=LOCAL)
     unreviewed = MissionStore.create(ws / "unreviewed")
     Recorder(unreviewed, ClusterDetector(), TAX).run(iter_source(str(src / "images")))
-    stores = {n: MissionStore.open(ws / n) for n in ("first", "second", "unreviewed")}
+    stores = {n: backend(MissionStore.open(ws / n)) for n in ("first", "second", "unreviewed")}  # one catalogue
 
     summary = export_dataset([stores["first"], stores["second"]], tmp_path / "a", TAX)
     manifest = json.loads((tmp_path / "a" / "manifest.json").read_text())
@@ -221,7 +240,7 @@ def test_a_frame_in_several_missions_is_exported_once_and_differing_labels_are_l
     assert "duplicates" not in json.loads((tmp_path / "d" / "manifest.json").read_text())
 
 
-def test_the_split_follows_the_frames_not_the_mission_name(realdata, tmp_path):
+def test_the_split_follows_the_frames_not_the_mission_name(realdata, tmp_path, backend):
     """Sixteen real frames from across SeaDronesSee (several videos and still flights: many groups),
     ingested with their labels under two mission names, and recorded (unreviewed, pseudo-labels)
     under two more: all four split frame for frame the same way, with both splits present, since a
@@ -242,7 +261,7 @@ def test_the_split_follows_the_frames_not_the_mission_name(realdata, tmp_path):
         Recorder(MissionStore.create(ws / name), ClusterDetector(), TAX).run(iter_source(str(src / "images")))
 
     def split_of(mission: str, options: ExportOptions) -> dict[str, str]:
-        export_dataset([MissionStore.open(ws / mission)], tmp_path / f"export-{mission}", TAX, options)
+        export_dataset([backend(MissionStore.open(ws / mission))], tmp_path / f"export-{mission}", TAX, options)
         files = json.loads((tmp_path / f"export-{mission}" / "manifest.json").read_text())["files"]
         return {f["frame_id"]: f["split"] for f in files}
 
