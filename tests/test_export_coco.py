@@ -1,5 +1,7 @@
 """harvest export --format coco: the RF-DETR / Roboflow layout, judged by pycocotools, and the same
-export as YOLO's (images, split, labels, tiles) in another format."""
+export as YOLO's (images, split, labels, tiles) in another format. The tests on missions reviewed or
+recorded here run on both backends of the store (the ``backend`` fixture); those on the shared
+SeaDronesSee's exports, made once a module, on the folder."""
 
 from __future__ import annotations
 
@@ -43,6 +45,8 @@ def by_frame(manifest: dict) -> dict[tuple, dict]:
 
 @pytest.fixture(scope="module")
 def sds_coco(sds_store, tmp_path_factory):
+    # folder only: two exports of 160 frames (seconds), shared by the module; COCO and YOLO read the store
+    # alike, and the catalogue's exports run below and in tests/test_export.py
     root = tmp_path_factory.mktemp("coco")
     options = dict(val=0.2, test=0.2)
     yolo = export_dataset([sds_store], root / "yolo", TAX, ExportOptions(**options))
@@ -130,6 +134,7 @@ def assert_same_export(yolo_dir: Path, coco_dir: Path) -> None:
 
 def test_tiles_and_background_tiles_are_the_yolo_exports(realdata, tmp_path):
     """On 20 real frames of every size (1080p, 4K, the multispectral stills)."""
+    # folder only: two tiled exports (seconds) of what the store gives as for any export
 
     store = ingest_some(realdata, tmp_path / "src", tmp_path / "ws" / "missions" / "sds", every=8)
     options = dict(tile=640, val=0.3, background_ratio=0.2)
@@ -162,10 +167,11 @@ def ingest_some(realdata: Path, src: Path, mission: Path, every: int) -> Mission
 
 
 @pytest.fixture
-def reviewed_real(realdata, tmp_path):
+def reviewed_real(realdata, tmp_path, backend):
     """Two missions on real SeaDronesSee frames, reviewed by hand: ground truth ingested and then
     corrected (a box moved by a fraction of a pixel, one drawn, one deleted), and recorded frames
-    whose predictions an operator confirmed (one frame emptied: a background; one left unreviewed)."""
+    whose predictions an operator confirmed (one frame emptied: a background; one left unreviewed);
+    on the backend under test."""
     sds = realdata / "seadronessee" / "val"
     labels = sorted((sds / "labels").glob("*.txt"))
     ws = tmp_path / "ws" / "missions"
@@ -187,7 +193,7 @@ def reviewed_real(realdata, tmp_path):
     emptied = frames[2].frame_id
     review.apply(recorded, review.delete, [d.det_id for d in recorded.view().detections(emptied, kind="merged")], user=LOCAL)
     review.apply(recorded, review.accept_frame, emptied, user=LOCAL)
-    return [truth, MissionStore.open(ws / "recorded")], tmp_path
+    return [backend(truth), backend(MissionStore.open(ws / "recorded"))], tmp_path  # on the backend under test
 
 
 def labels_of(stores: list[MissionStore]) -> dict[str, list[tuple[str, tuple]]]:
@@ -231,6 +237,7 @@ def test_ingesting_the_export_gives_the_missions_labels_again_within_a_pixel(rev
 
 
 def test_an_empty_split_is_a_valid_file_and_nothing_reviewed_exits_2(realdata, tmp_path):
+    # folder only: the CLI on a folder, the same bytes twice on it, and the trainer's refusal (seconds)
     (tmp_path / "frames").mkdir()
     label = sorted((realdata / "seadronessee" / "val" / "labels").glob("*.txt"))[0]
     image = realdata / "seadronessee" / "val" / "images" / f"{label.stem}.jpg"
@@ -265,7 +272,7 @@ def test_an_unknown_format_is_refused():
         export_dataset([object()], Path("/nonexistent/x"), TAX, ExportOptions(format="voc"))
 
 
-def test_a_sideways_or_16_bit_frame_is_written_as_pillow_should_read_it(realdata, tmp_path):
+def test_a_sideways_or_16_bit_frame_is_written_as_pillow_should_read_it(realdata, tmp_path, backend):
     """COCO readers open images with Pillow alone (RF-DETR: ``Image.open(...).convert("RGB")``): no EXIF
     rotation, 16-bit grey clipped to white. A real frame stored sideways (Orientation 6) and one as
     16-bit grey are written as their upright 8-bit pixels, the size their record gives; the YOLO
@@ -283,6 +290,7 @@ def test_a_sideways_or_16_bit_frame_is_written_as_pillow_should_read_it(realdata
     Image.fromarray(grey.astype(np.uint16) * 257).save(tmp_path / "frames" / "thermal.png")
     store = MissionStore.create(tmp_path / "ws" / "missions" / "m1")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
+    store = backend(store)  # the originals as the backend keeps them
     for f in store.view().frames():
         review.apply(store, review.accept_frame, f.frame_id, user=LOCAL)
     expected = {"portrait": upright, "thermal": np.repeat(grey[..., None], 3, axis=2)}
