@@ -55,6 +55,7 @@ def sds_coco(sds_store, tmp_path_factory):
 
 
 def test_pycocotools_loads_every_split_and_its_counts_match_the_manifest(sds_coco):
+    # folder only: the module's exports of the shared SeaDronesSee (see `sds_coco`)
     root, _, summary = sds_coco
     out = root / "coco"
     manifest = json.loads((out / "manifest.json").read_text())
@@ -83,6 +84,7 @@ def test_pycocotools_loads_every_split_and_its_counts_match_the_manifest(sds_coc
 
 def test_cocoeval_scores_the_labels_against_themselves_as_perfect(sds_coco):
     """bbox, area and iscrowd agree with each other as COCO's evaluator reads them."""
+    # folder only: the module's exports of the shared SeaDronesSee (see `sds_coco`)
     from pycocotools.cocoeval import COCOeval
 
     root, _, _ = sds_coco
@@ -97,6 +99,7 @@ def test_cocoeval_scores_the_labels_against_themselves_as_perfect(sds_coco):
 
 
 def test_the_coco_export_has_the_yolo_exports_images_split_and_labels(sds_coco):
+    # folder only: the module's exports of the shared SeaDronesSee (see `sds_coco`)
     root, yolo_summary, coco_summary = sds_coco
     yolo = json.loads((root / "yolo" / "manifest.json").read_text())
     made = json.loads((root / "coco" / "manifest.json").read_text())

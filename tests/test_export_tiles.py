@@ -1,4 +1,6 @@
-"""harvest export --tile: the tiles a tiled recorder sees, with clipped labels, taken by Ultralytics."""
+"""harvest export --tile: the tiles a tiled recorder sees, with clipped labels, taken by Ultralytics. A mission
+recorded here is read on both backends of the store (the ``backend`` fixture); the shared SeaDronesSee's
+tiled exports (16 s each on 2 cores) are the folder's."""
 
 from __future__ import annotations
 
@@ -24,6 +26,8 @@ def tree(root: Path) -> dict[str, bytes]:
 
 @pytest.fixture(scope="module")
 def tiled(sds_store, tmp_path_factory):
+    # folder only: one tiled export of 160 frames (16 s) for the module; a tiled export reads the store as any
+    # export does, which tests/test_export.py runs on the catalogue too
     out = tmp_path_factory.mktemp("tiled") / "export"
     summary = export_dataset([sds_store], out, TAX, TILED)
     return out, summary
@@ -44,6 +48,7 @@ def test_a_box_cut_by_a_tile_border_is_kept_clipped_when_half_of_it_is_inside():
 
 
 def test_ultralytics_loads_the_tiled_export(tiled):
+    # folder only: the module's tiled export of the shared SeaDronesSee (see `tiled`)
     from harvest.onboard.detect import import_ultralytics
 
     import_ultralytics()
@@ -65,6 +70,7 @@ def test_ultralytics_loads_the_tiled_export(tiled):
 
 
 def test_tiles_map_to_their_frames_and_no_frame_sits_in_two_splits(tiled, sds_store):
+    # folder only: the module's tiled export of the shared SeaDronesSee (see `tiled`)
     out, summary = tiled
     manifest = json.loads((out / "manifest.json").read_text())
     view = sds_store.view()
@@ -89,6 +95,7 @@ def test_tiles_map_to_their_frames_and_no_frame_sits_in_two_splits(tiled, sds_st
 
 
 def test_two_tiled_exports_are_byte_identical(sds_store, tmp_path):
+    # folder only: the same folder twice (two tiled exports of 160 frames)
     export_dataset([sds_store], tmp_path / "a", TAX, TILED)
     first = tree(tmp_path / "a")
     export_dataset([sds_store], tmp_path / "a", TAX, ExportOptions(**{**TILED.__dict__, "force": True}))
@@ -96,6 +103,7 @@ def test_two_tiled_exports_are_byte_identical(sds_store, tmp_path):
 
 
 def test_bad_tile_settings_are_clear_errors(sds_store, tmp_path):
+    # folder only: the settings are refused before the store is read
     with pytest.raises(ExportError, match="at least 32"):
         export_dataset([sds_store], tmp_path / "x", TAX, ExportOptions(tile=8))
     with pytest.raises(ExportError, match="background-ratio"):
@@ -120,7 +128,7 @@ def test_a_tile_that_a_dropped_sliver_touches_is_never_a_background():
     assert sum(1 for p in pieces2 if not p.det_index) == 2  # open water: backgrounds, up to the ratio
 
 
-def test_unreviewed_frames_are_flagged_pseudo_even_without_predictions(tmp_path):
+def test_unreviewed_frames_are_flagged_pseudo_even_without_predictions(tmp_path, backend):
     from harvest import review
     from harvest.onboard.recorder import Recorder, iter_source
     from harvest.store import MissionStore
@@ -129,6 +137,7 @@ def test_unreviewed_frames_are_flagged_pseudo_even_without_predictions(tmp_path)
     write_frames(tmp_path / "frames", 2)
     store = MissionStore.create(tmp_path / "ws" / "missions" / "m")
     Recorder(store, ClusterDetector(), TAX).run(iter_source(str(tmp_path / "frames")))
+    store = backend(store)
     empty = store.view().frames()[0].frame_id
     review.apply(store, review.delete, [d.det_id for d in review.open_boxes(store.view(), empty)], user=LOCAL)
     export_dataset([store], tmp_path / "e", TAX, ExportOptions(include_unreviewed=True))
