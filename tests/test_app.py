@@ -45,6 +45,7 @@ class Site:
 
 @pytest.fixture
 def workspace(tmp_path, monkeypatch, backend):
+    """A :class:`Site` with the mission flight1 (4 frames recorded), on each backend in turn."""
     yield from make_site(tmp_path, monkeypatch, backend)
 
 
