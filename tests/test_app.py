@@ -193,7 +193,8 @@ def test_an_empty_workspace_says_what_to_do(tmp_path, monkeypatch, backend):
         if tables:
             with connect(backend.url) as conn:
                 ensure_schema(conn, "the test's catalogue")
-        for page in ("page_missions.py", "page_review.py", "page_gallery.py", *(("page_export.py",) if tables else ())):
+        # each place that says it: the missions page, every page's mission picker (common.py), the export page
+        for page in ("page_missions.py", "page_review.py", *(("page_export.py",) if tables else ())):
             at = run(page)
             assert not at.exception, (page, at.exception)
             said = [m.value for m in (at.info if tables else at.error)]
