@@ -33,6 +33,9 @@ from harvest.viz import legend_html
 STATUS_FILTERS = {"to review": FrameStatus.PENDING.value, "reviewed": FrameStatus.REVIEWED.value, "all": None}
 EDITOR_KEY = "review_editor"
 PREFETCH = 2
+CLAIM_WINDOW = 256
+"""The queue frames from the user's position offered to a claim first: one claim per reviewer, so the
+first free one is among them unless a team of hundreds works the same queue (then the whole queue)."""
 
 st.title("Review")
 
@@ -97,13 +100,24 @@ def go_next(ids: list[str], current: str) -> None:
     _go(_after(ids, current))
 
 
+def _position(ids: list[str], frame_id: str | None) -> int | None:
+    """Where ``frame_id`` is in the queue (None: not in it). One scan, from the front, where the frame
+    shown usually is: at 100,000 frames a membership test, an index and a rotated copy of the queue took
+    several milliseconds each, a few times a run."""
+    try:
+        return ids.index(frame_id)
+    except ValueError:
+        return None
+
+
 def _after(ids: list[str], current: str, wrap: bool = False) -> str | None:
     """The queue's frame after ``current`` (the one at the user's queue position when it left the queue);
     ``wrap``: after the last one, the first."""
-    if current in ids:
-        k = ids.index(current)
-        rest = ids[k + 1:] + (ids[:k] if wrap else [])
-        return rest[0] if rest else None
+    k = _position(ids, current)
+    if k is not None:
+        if k + 1 < len(ids):
+            return ids[k + 1]
+        return ids[0] if wrap and k > 0 else None
     return ids[min(st.session_state.get("queue_pos", 0), len(ids) - 1)] if ids else None
 
 
@@ -186,16 +200,28 @@ def _choose_frame(s, view, ids: list[str], user) -> str | None:
     undo: an accepted frame that left the queue can be gone back to), else the one at the user's queue
     position; claimed for a reviewer (someone may have claimed it a moment ago: then the next free one)."""
     wanted = st.query_params.get("frame")
-    pos = ids.index(wanted) if wanted in ids else min(st.session_state.get("queue_pos", 0), max(0, len(ids) - 1))
-    candidates = ids[pos:] + ids[:pos]
+    at = _position(ids, wanted)
+    pos = at if at is not None else min(st.session_state.get("queue_pos", 0), max(0, len(ids) - 1))
     status = STATUS_FILTERS[st.session_state.get("status_filter", "to review")]  # a frame that left the queue
-    if wanted and wanted not in ids and wanted == st.session_state.get("review_goto") and view.frame(wanted):
-        candidates, status = [wanted, *candidates], None  # one this user went back to, whatever it is now
-    if not candidates:
+    back = bool(wanted and at is None and wanted == st.session_state.get("review_goto") and view.frame(wanted))
+    if back:
+        status = None  # one this user went back to, whatever it is now
+
+    def candidates(window: int) -> list[str]:
+        """The queue's first ``window`` frames from ``pos`` on, wrapping (the frame gone back to first)."""
+        n = min(window, len(ids))
+        rotated = ids[pos:pos + n] + ids[:max(0, n - (len(ids) - pos))]
+        return [wanted, *rotated] if back else rotated
+
+    first = candidates(CLAIM_WINDOW)
+    if not first:
         return None
     if not user.may("review"):
-        return candidates[0]
-    return claim_first(s, user.name, candidates, status=status)
+        return first[0]
+    chosen = claim_first(s, user.name, first, status=status)
+    if chosen is None and len(ids) > CLAIM_WINDOW:  # every one of them taken: the whole queue
+        chosen = claim_first(s, user.name, candidates(len(ids)), status=status)
+    return chosen
 
 
 def _review_area(name: str) -> None:
@@ -229,7 +255,7 @@ def _review_area(name: str) -> None:
     frame = view.frame(frame_id)
     if st.query_params.get("frame") != frame_id:
         st.query_params["frame"] = frame_id
-    pos = ids.index(frame_id) if frame_id in ids else None
+    pos = _position(ids, frame_id)
     if pos is not None:
         st.session_state["queue_pos"] = pos
     _remember(frame_id)
@@ -290,8 +316,8 @@ def _editor(s, view, frame, boxes, raw, ids, pos, current, message, shown, tax, 
     crops = {k: v for k, v in crops.items() if k not in sent}
     prefetch, ahead = {}, {}
     nav = _nav(ids, frame.frame_id)
-    upcoming = [f for f in (ids[pos + 1:pos + 1 + PREFETCH] if pos is not None
-                            else ids[st.session_state.get("queue_pos", 0):][:PREFETCH + 1]) if f != frame.frame_id]
+    qp = pos + 1 if pos is not None else st.session_state.get("queue_pos", 0)
+    upcoming = [f for f in ids[qp:qp + PREFETCH + (pos is None)] if f != frame.frame_id]
     for fid in dict.fromkeys([*upcoming[:PREFETCH], *(f for f in nav.values() if f)]):
         nxt = view.frame(fid)
         if nxt is None:
@@ -336,9 +362,19 @@ def _nav(ids: list[str], current: str) -> dict[str, str | None]:
             "prev": h["frames"][h["at"] - 1] if h["at"] > 0 else None}
 
 
+MOUSE_KEY = "review_mouse"
+
+
 def _mouse_controls(s, shown, boxes, tax) -> None:
-    st.session_state["review_selects"] = {_select_key(d) for d in boxes}  # what this run drew
-    with st.expander("Class, delete and split with the mouse"):
+    """A select box and buttons per box, in an expander drawn empty until it is opened (its state is a
+    widget's: opening it reruns the page): its 50 widgets of a 12-box frame, drawn closed at every run,
+    kept the first frame 0.1-0.2 s longer from the screen (the browser renders them with the editor;
+    bench/review_pace.py, 100,000 frames) and slowed every key after it."""
+    with st.expander("Class, delete and split with the mouse", key=MOUSE_KEY, on_change="rerun"):
+        st.session_state["review_selects"] = set()
+        if not st.session_state.get(MOUSE_KEY):
+            return
+        st.session_state["review_selects"] = {_select_key(d) for d in boxes}  # what this run drew
         for k, d in enumerate(boxes):
             row = st.columns([1, 5, 1, 1], vertical_alignment="center", gap="small")
             row[0].markdown(f"#{k + 1}")

@@ -96,6 +96,14 @@ def run(page: str, **query) -> AppTest:
     return at.run()
 
 
+def open_mouse_controls(at: AppTest) -> AppTest:
+    """The Review page's "with the mouse" expander opened, as a click on it does (its state is a widget's)."""
+    at.session_state["review_mouse"] = True
+    at.run()
+    assert [s for s in at.selectbox if s.key and s.key.startswith("cls-")], "no mouse controls once opened"
+    return at
+
+
 def test_missions_page_lists_counts_classes_progress_and_model(workspace):
     at = run("page_missions.py")
     assert not at.exception
@@ -114,6 +122,10 @@ def test_review_page_relabels_deletes_accepts_and_undoes(workspace):
     store = workspace.mission()
     boxes = {d.det_id: d for d in store.view().detections(frame_id, kind="merged")}
     cluster = next(k for k, d in boxes.items() if len(d.members) > 1)
+    # the mouse controls' expander is drawn empty until it is opened (opening it reruns the page)
+    assert not [s for s in at.selectbox if s.key and s.key.startswith("cls-")]
+    assert [e.label for e in at.expander] == ["Class, delete and split with the mouse"]
+    open_mouse_controls(at)
     at.selectbox(key=f"cls-{cluster}-{boxes[cluster].class_id}").set_value(TAX.resolve("ship")).run()
     assert store.view().detection(cluster).class_name == "ship"
     lone = next(k for k, d in boxes.items() if len(d.members) == 1)
@@ -144,6 +156,7 @@ def test_review_page_splits_a_merge_and_filters_by_class(workspace):
     frame_id = at.query_params["frame"]
     store = workspace.mission()
     cluster = next(d for d in store.view().detections(frame_id, kind="merged") if len(d.members) > 1)
+    open_mouse_controls(at)
     at.button(key=f"split-{cluster.det_id}").click().run()
     pieces = [d for d in store.view().detections(frame_id, kind="merged") if d.split_from == cluster.det_id]
     assert sorted(p.members[0] for p in pieces) == sorted(cluster.members)
@@ -363,6 +376,7 @@ def test_a_viewer_s_review_page_offers_no_review_action(workspace):
     at.session_state["harvest_user"] = "vera"
     at.session_state["harvest_seen"] = time.time()
     at.session_state["harvest_key"] = accounts.session_key("vera")
+    at.session_state["review_mouse"] = True  # the mouse controls' expander opened: nothing in it either
     at.run()
     assert not at.exception, at.exception
     labels = {b.label for b in at.button}

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from harvest import review
 from harvest.classes import load_taxonomy
 from harvest.store import MissionStore
 from tests.helpers import record_real
@@ -160,6 +161,7 @@ CHANGE = """
 import sys
 from harvest import review
 from harvest.accounts import User
+from harvest import review
 from harvest.classes import load_taxonomy
 from harvest.store import MissionStore
 store, action, det = MissionStore.open(sys.argv[1]), sys.argv[2], sys.argv[3]
@@ -206,3 +208,12 @@ def test_a_refused_key_paints_what_the_store_holds_never_the_change(real_mission
     assert log["frames"][f1] == "pending"
     assert log["dets"][boxes[0].det_id] == ["buoy", "relabelled"] and log["dets"][boxes[1].det_id][1] == "rejected"
     assert [e[0] for e in log["events"]] == ["relabel", "delete"]
+    # the mouse controls: an expander drawn empty until opened; opened, a select box and buttons per box
+    mouse = page.locator('[data-testid="stExpander"]').filter(has_text="with the mouse")
+    assert not mouse.locator('[data-testid="stSelectbox"]').count()
+    mouse.get_by_text("Class, delete and split with the mouse").click()
+    still_open = review.open_boxes(MissionStore(store.root).view(), f1)
+    wait_for(lambda: mouse.locator('[data-testid="stSelectbox"]').count() == len(still_open),
+             what="a select box per open box")
+    mouse.locator('[data-testid^="stBaseButton"]').first.click()  # the first box's delete (rejects it)
+    wait_for(lambda: another_process(store)["dets"][boxes[0].det_id][1] == "rejected", what="the box deleted")
