@@ -13,6 +13,10 @@
   edit. Reported: actions committed against the events in the catalogue, frames accepted by two
   reviewers (the target: 0), the p50 / p95 of an edit until the other connection sees it and of the
   next queue entry (targets: p95 < 100 ms).
+* **At an operator's pace**: the same reviewers on another mission of the catalogue, each pausing
+  ``--pace-ms`` (500) after each action, as a person looks at the next frame before a key: the latency
+  a team meets. The run without a pause is the stress: 8 processes that never wait, with the server, on
+  the machine's cores.
 * **TinyDB beside it**: the same reviewers on a mission folder of ``--tinydb-frames`` frames (100,000),
   in the same run.
 * **Sync**: a mission folder of ``--sync-frames`` frames (10,000) synced twice with ``harvest sync``
@@ -301,6 +305,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames-per-mission", type=int, default=10_000)
     ap.add_argument("--reviewers", type=int, default=8)
     ap.add_argument("--actions", type=int, default=500, help="actions of each reviewer")
+    ap.add_argument("--pace-ms", type=float, default=500.0,
+                    help="a second catalogue run, each reviewer pausing this long after each action (an operator's "
+                         "pace; 0: none); the first run pauses never (the stress)")
     ap.add_argument("--tinydb-frames", type=int, default=100_000)
     ap.add_argument("--sync-frames", type=int, default=10_000)
     ap.add_argument("--parts", nargs="+", default=["postgresql", "tinydb", "sync"], choices=["postgresql", "tinydb", "sync"],
@@ -328,6 +335,10 @@ def main(argv=None) -> int:
                 print(f"catalogue: {json.dumps(results['catalogue'])}", flush=True)
                 results["postgresql"] = run_reviewers(url, REVIEW_MISSION, args.reviewers, args.actions)
                 print(f"postgresql: {json.dumps(results['postgresql'])}", flush=True)
+                if args.pace_ms and len(names) > 1:  # another mission of the same catalogue, none of it reviewed
+                    results["postgresql_paced"] = run_reviewers(url, names[1], args.reviewers, args.actions,
+                                                                args.pace_ms / 1000)
+                    print(f"postgresql, paced: {json.dumps(results['postgresql_paced'])}", flush=True)
             if "tinydb" in args.parts:
                 tiny = tinydb_workspace(work, seed, args.tinydb_frames)
                 results["tinydb"] = {"frames": args.tinydb_frames,
@@ -361,6 +372,14 @@ def table(r: dict) -> str:
              f"{tiny['next_queue_entry']['p50_ms']} / {tiny['next_queue_entry']['p95_ms']}", "p95 < 100"),
             (f"sync of {r['sync']['frames']:,} frames: first / again (s)", f"{r['sync']['first_s']} / {r['sync']['again_s']}",
              "", "again < 2")]
+    paced = r.get("postgresql_paced")
+    if paced:
+        rows += [(f"at an operator's pace ({paced['think_ms']} ms after each action): an edit seen, p50 / p95 ms",
+                  f"{paced['edit_seen_by_another']['p50_ms']} / {paced['edit_seen_by_another']['p95_ms']}", "", "p95 < 100"),
+                 ("at that pace: the next queue entry, p50 / p95 ms",
+                  f"{paced['next_queue_entry']['p50_ms']} / {paced['next_queue_entry']['p95_ms']}", "", "p95 < 100"),
+                 ("at that pace: committed / events, frames accepted by two",
+                  f"{paced['committed']:,} / {paced['events']:,}, {paced['frames_accepted_by_two']}", "", "equal, 0")]
     lines = [f"| {pg['reviewers']} reviewers × {pg['actions_each']} actions | PostgreSQL | TinyDB | target |",
              "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
