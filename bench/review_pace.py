@@ -20,7 +20,9 @@ answered; a page without the mark paints only what is committed, so there both a
   ``harvest app`` started afresh for each page (``first_frame_fresh``: the server's first page, in a
   browser context of its own, its HTTP cache empty: a new user on a server just started).
 
-The next key waits for the commit. "Before" is commit ea9be4f (the page before this change, keys
+``--first-only``: the first frame alone, both servers running and their opens taken in turn (one
+page of each, then again; the fresh starts too), so that a slower minute of a shared machine weighs on
+both alike. The next key waits for the commit. "Before" is commit ea9be4f (the page before this change, keys
 and fragment already), run from a git worktree in the same run on a copy of the same mission; the
 floor is an empty Streamlit page's round trip (a button and a counter). Median and 95th percentile
 over ``--actions`` of each (at least 50). Targets: accept and next, and a relabel, median < 150 ms
@@ -337,6 +339,41 @@ def fresh_runs(browser, tree: Path, ws: Path, opens: int) -> dict:
     return {"painted": stats(first), "committed": stats(whole)}
 
 
+def first_frames_side_by_side(browser, servers: dict[str, tuple[Path, Path]], opens: int, fresh: int) -> dict:
+    """The first frame on each server (name -> (tree, workspace)), their opens taken in turn, one of each
+    and again, so that a slower minute of this shared machine weighs on every server alike: warm (every
+    server started and one page served first) ``opens`` times, then on a server started afresh for each
+    page ``fresh`` times. (run name -> {"painted", "committed"} -> {"first_frame", "first_frame_fresh"})."""
+    got = {name: {"first_frame": ([], []), "first_frame_fresh": ([], [])} for name in servers}
+    running = {}
+    try:
+        for name, (tree, ws) in servers.items():
+            running[name] = start([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws)], tree)
+        contexts = {name: browser.new_context(viewport={"width": 1500, "height": 1000}) for name in servers}
+        for name, (_, url) in running.items():
+            warm, _, _ = new_page(contexts[name], url, "/review?mission=pace")
+            warm.wait_for_timeout(2000)
+            warm.close()
+        for _ in range(opens):
+            for name, (_, url) in running.items():
+                page, (t1, t2), _ = new_page(contexts[name], url, "/review?mission=pace")
+                got[name]["first_frame"][0].append(t1)
+                got[name]["first_frame"][1].append(t2)
+                page.close()
+        for context in contexts.values():
+            context.close()
+    finally:
+        for proc, _ in running.values():
+            stop_group(proc, 10)
+    for _ in range(fresh):
+        for name, (tree, ws) in servers.items():
+            one = fresh_runs(browser, tree, ws, 1)
+            got[name]["first_frame_fresh"][0].append(one["painted"]["median_ms"] / 1000)
+            got[name]["first_frame_fresh"][1].append(one["committed"]["median_ms"] / 1000)
+    return {name: {how: {key: stats(v[k]) for key, v in runs.items()} for k, how in enumerate(("painted", "committed"))}
+            for name, runs in got.items()}
+
+
 def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
     """An empty Streamlit page: its round trip (a click until its text changes) and its first paint
     after the page opens (the text shown, from the navigation's start)."""
@@ -400,6 +437,8 @@ def main(argv=None) -> int:
     ap.add_argument("--actions", type=int, default=50, help="timed actions of each kind (at least 50 for the report)")
     ap.add_argument("--opens", type=int, default=10, help="page opens timed for the first frame")
     ap.add_argument("--base", default=BASE, help="the commit 'before' runs from")
+    ap.add_argument("--first-only", action="store_true",
+                    help="the first frame alone, the servers' opens in turn (no actions)")
     ap.add_argument("--out", type=Path, default=RESULTS / "review_pace.json")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="harvest-bench-pace-") as tmp_name:
@@ -421,7 +460,12 @@ def main(argv=None) -> int:
                     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
                 results["floor"] = floor_run(browser, tmp, max(30, args.actions // 2), args.opens)
                 print(f"floor (an empty Streamlit page): {results['floor']}", flush=True)
-                for name, tree in (("after", ROOT), ("before", old_tree)):
+                if args.first_only:
+                    results.update(first_frames_side_by_side(
+                        browser, {"after": (ROOT, tmp / "now"), "before": (old_tree, tmp / "before")}, args.opens,
+                        max(3, args.opens // 2)))
+                    print(json.dumps({k: results[k] for k in ("after", "before")}), flush=True)
+                for name, tree in () if args.first_only else (("after", ROOT), ("before", old_tree)):
                     ws = tmp / ("now" if name == "after" else "before")
                     proc, url = start([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws)], tree)
                     try:
