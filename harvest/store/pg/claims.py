@@ -37,17 +37,23 @@ class PgClaims:
 
     @contextmanager
     def changing(self, now: float) -> Iterator[dict[str, Claim]]:
-        """The live claims under the mission's claims lock; the mission's rows replaced by the dict as
-        the caller left it (expired ones dropped), only when it changed."""
+        """The live claims under the mission's claims lock; the mission's rows made the dict as the caller
+        left it (expired ones dropped), only when it changed, and only the rows that differ: a claim is
+        one reviewer's row gone and one made, not every reviewer's rows rewritten (8 reviewers claiming
+        70 times a second left the table mostly dead rows)."""
         mid = self._store.mission_id
         with database_transaction(self._store, "the claim") as conn:
             conn.execute("SELECT pg_advisory_xact_lock(%s::int, %s::int)", [CLAIMS_LOCK, mid & 0x7FFFFFFF])
-            claims = {fid: c for fid, c in self._rows(lambda q, p: conn.execute(q, p).fetchall()).items()
-                      if c.live(now)}
+            stored = self._rows(lambda q, p: conn.execute(q, p).fetchall())
+            claims = {fid: c for fid, c in stored.items() if c.live(now)}
             kept = dict(claims)
             yield kept
             if kept != claims:
-                conn.execute("DELETE FROM harvest.claims WHERE mission_id = %s", [mid])
-                conn.cursor().executemany(
-                    "INSERT INTO harvest.claims (mission_id, frame_id, user_name, until) VALUES (%s, %s, %s, %s)",
-                    [(mid, c.frame_id, c.user, c.until) for c in sorted(kept.values(), key=lambda c: c.frame_id)])
+                gone = sorted(fid for fid, c in stored.items() if kept.get(fid) != c)
+                new = sorted((c for fid, c in kept.items() if stored.get(fid) != c), key=lambda c: c.frame_id)
+                if gone:  # first: a user's new row may take the place of its old one (one row a user)
+                    conn.execute("DELETE FROM harvest.claims WHERE mission_id = %s AND frame_id = ANY(%s)", [mid, gone])
+                if new:
+                    conn.cursor().executemany(
+                        "INSERT INTO harvest.claims (mission_id, frame_id, user_name, until) VALUES (%s, %s, %s, %s)",
+                        [(mid, c.frame_id, c.user, c.until) for c in new])
