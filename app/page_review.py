@@ -367,9 +367,10 @@ MOUSE_KEY = "review_mouse"
 
 def _mouse_controls(s, shown, boxes, tax) -> None:
     """A select box and buttons per box, in an expander drawn empty until it is opened (its state is a
-    widget's: opening it reruns the page): its 50 widgets of a 12-box frame, drawn closed at every run,
-    kept the first frame 0.1-0.2 s longer from the screen (the browser renders them with the editor;
-    bench/review_pace.py, 100,000 frames) and slowed every key after it."""
+    widget's: opening it reruns the page). Its 50 widgets of a 12-box frame were drawn, closed, at every
+    run, and the browser rendered them with the editor: at 100,000 frames a key's commit came back 13-17 %
+    later (bench/review_pace.py), and alternating probes painted the first frame 0.1-0.2 s later (a gain
+    the bench's first-frame runs do not tell from their noise)."""
     with st.expander("Class, delete and split with the mouse", key=MOUSE_KEY, on_change="rerun"):
         st.session_state["review_selects"] = set()
         if not st.session_state.get(MOUSE_KEY):
