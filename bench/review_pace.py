@@ -322,21 +322,24 @@ def _strip_ready(page, timeout_s: float = 30.0) -> bool:
     return False
 
 
+def fresh_open(browser, tree: Path, ws: Path) -> tuple[float, float]:
+    """The first frame (painted, committed: seconds) of the first page a freshly started ``harvest app``
+    serves, in a browser context of its own (its HTTP cache empty)."""
+    proc, url = start([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws)], tree)
+    context = browser.new_context(viewport={"width": 1500, "height": 1000})
+    try:
+        page, times, _ = new_page(context, url, "/review?mission=pace")
+        page.close()
+        return times
+    finally:
+        context.close()
+        stop_group(proc, 10)
+
+
 def fresh_runs(browser, tree: Path, ws: Path, opens: int) -> dict:
-    """The first frame of the first page a freshly started ``harvest app`` serves, ``opens`` times."""
-    first, whole = [], []
-    for _ in range(opens):
-        proc, url = start([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws)], tree)
-        context = browser.new_context(viewport={"width": 1500, "height": 1000})
-        try:
-            page, (t1, t2), _ = new_page(context, url, "/review?mission=pace")
-            first.append(t1)
-            whole.append(t2)
-            page.close()
-        finally:
-            context.close()
-            stop_group(proc, 10)
-    return {"painted": stats(first), "committed": stats(whole)}
+    """:func:`fresh_open` ``opens`` times."""
+    first, whole = zip(*(fresh_open(browser, tree, ws) for _ in range(opens)), strict=True)
+    return {"painted": stats(list(first)), "committed": stats(list(whole))}
 
 
 def first_frames_side_by_side(browser, servers: dict[str, tuple[Path, Path]], opens: int, fresh: int) -> dict:
@@ -367,9 +370,9 @@ def first_frames_side_by_side(browser, servers: dict[str, tuple[Path, Path]], op
             stop_group(proc, 10)
     for _ in range(fresh):
         for name, (tree, ws) in servers.items():
-            one = fresh_runs(browser, tree, ws, 1)
-            got[name]["first_frame_fresh"][0].append(one["painted"]["median_ms"] / 1000)
-            got[name]["first_frame_fresh"][1].append(one["committed"]["median_ms"] / 1000)
+            t1, t2 = fresh_open(browser, tree, ws)
+            got[name]["first_frame_fresh"][0].append(t1)
+            got[name]["first_frame_fresh"][1].append(t2)
     return {name: {how: {key: stats(v[k]) for key, v in runs.items()} for k, how in enumerate(("painted", "committed"))}
             for name, runs in got.items()}
 

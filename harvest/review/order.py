@@ -87,8 +87,8 @@ def count_corrections(view: MissionView) -> dict[str, Counter]:
     """frame_id -> corrections per action (see :func:`corrections_in`) over the mission's audit trail.
 
     Tallied as the trail grows (:class:`_Tally`): a refit reads only the events since the last one. At
-    4,000 events of 6 KB each, reading the whole trail again took most of a second in each app process,
-    every refit (bench/catalog.py, 8 reviewers)."""
+    1,600 events of 6 KB each, reading the whole trail again took 0.35 s and counting it 0.4 s, in each
+    app process, every refit (a catalogue mission under bench/catalog.py's 8 reviewers)."""
     key = view.state[0]
     with _TALLY_LOCK:
         tally = _TALLIES.get(key)

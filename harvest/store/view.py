@@ -221,7 +221,7 @@ class MissionView:
         return [dict(d) for d in table_docs(self._manifest.get("skipped", {}))]
 
     def events(self) -> list[dict]:
-        return [e for n in range(self._journal_count()) for e in self._journal_block(n).docs()]
+        return self.events_from(0)
 
     def events_from(self, start: int) -> list[dict]:
         """``events()[start:]``: what a reader that has the first ``start`` lacks (harvest.review.order's

@@ -173,10 +173,7 @@ class PgMissionView:
         """The audit trail in the order the catalogue took it: every event it applied (or already held),
         with ``undone_by`` made from the undo events, as a folder's journal marks it. A folder's event that
         conflicted is no part of this state: :meth:`conflicts` has it."""
-        docs = [r[0] for r in self._q("SELECT doc FROM harvest.events WHERE mission_id = %s AND state <> %s "
-                                      "ORDER BY seq", "conflict")]
-        undone = {d["undoes"]: d["event_id"] for d in docs if d.get("action") == "undo" and d.get("undoes")}
-        return [{**d, "undone_by": undone[d["event_id"]]} if d["event_id"] in undone else d for d in docs]
+        return self.events_from(0)
 
     def events_from(self, start: int) -> list[dict]:
         """``events()[start:]``, read alone (the table is append-only, in ``seq`` order): what a reader that
