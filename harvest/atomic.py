@@ -7,8 +7,11 @@ on POSIX and Windows), and fsync the folder so the rename survives a power cut.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import functools
 import itertools
 import os
+import sys
 from pathlib import Path
 
 FILE_MODE = 0o666
@@ -92,9 +95,33 @@ def fsync_files(paths) -> None:
         _fsync_dir(folder)
 
 
-def sync_all() -> None:
-    """Flush every written file to disk (one call instead of one fsync per image)."""
-    os.sync()
+def sync_all(folder: str | Path | None = None) -> None:
+    """Flush every file written to ``folder``'s file system to disk: one call instead of one fsync per
+    image. On Linux that is ``syncfs``, so the cost is this file system's own writes, not every disk's:
+    ``os.sync`` waited, too, for whatever a training run or a database beside the recorder had just
+    written elsewhere, and a stopped recording's last commit with it. Elsewhere (or without a folder)
+    it is ``os.sync``."""
+    syncfs = _syncfs()
+    if folder is None or syncfs is None:
+        os.sync()
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        if syncfs(fd) != 0:
+            os.sync()  # a file system that refuses it: the whole machine's, as before
+    finally:
+        os.close(fd)
+
+
+@functools.cache
+def _syncfs():
+    """libc's ``syncfs`` (Linux), or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True).syncfs
+    except (OSError, AttributeError):
+        return None
 
 
 def atomic_write_text(path: str | Path, text: str, *, mode: int | None = None) -> Path:

@@ -14,9 +14,11 @@ parent, which nothing can catch, still leaves a child behind.
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -25,18 +27,51 @@ from contextlib import contextmanager
 GRACE_S = 10.0
 """How long a child has to end after SIGTERM before it gets SIGKILL."""
 
-_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+STOP_S = float(os.environ.get("HARVEST_STOP_S") or 30.0)
+"""How long an interrupted command has to stop (its children GRACE_S, its last commit) before it ends
+at once with 130, saying so and where each of its threads was. A stop that hangs (a thread waiting on
+one that will never answer) would otherwise keep a recorder running after a service manager's stop
+until SIGKILL, with no word of why; this way it ends, and says where it hung. Every commit made before
+is kept: each write is atomic. ``HARVEST_STOP_S`` changes it (the tests' short one)."""
+
+_SIGNALS = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
+_stopping = threading.Event()
 
 
 def _interrupt(signum, frame) -> None:
+    _watch_the_stop()
     raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _watch_the_stop() -> None:
+    """From the first interrupt on, the process has STOP_S to end. A Python thread ends it with 130 and
+    the threads' stacks; faulthandler's own thread, which needs no interpreter, ends it 5 s later (with 1)
+    if even that cannot run: a hang in the interpreter's own exit."""
+    if _stopping.is_set():
+        return
+    _stopping.set()
+    threading.Thread(target=_end_after, args=(STOP_S,), name="harvest-stop-watch", daemon=True).start()
+    faulthandler.dump_traceback_later(STOP_S + 5.0, exit=True)
+
+
+def _end_after(seconds: float) -> None:
+    time.sleep(seconds)
+    try:
+        sys.stderr.write(f"harvest: still stopping {seconds:.0f} s after the interrupt; ending now (every commit "
+                         "made is kept). Where each thread was:\n")
+        sys.stderr.flush()
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stdout.flush()
+    finally:
+        os._exit(130)
 
 
 @contextmanager
 def interrupts() -> Iterator[None]:
     """Within the block, SIGTERM and SIGHUP raise KeyboardInterrupt as Ctrl-C does, so ``finally``
-    blocks run and children are stopped; the handlers before are back after it. Outside the main
-    thread (where Python allows no handler) it changes nothing."""
+    blocks run and children are stopped; the handlers before are back after it. From the first of
+    them (Ctrl-C too) the process has STOP_S to end. Outside the main thread (where Python allows no
+    handler) it changes nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return

@@ -95,3 +95,58 @@ def test_a_child_of_a_child_is_stopped_with_it(tmp_path):
             proc.kill()
             proc.communicate()
         kill_left(marker)
+
+
+STUCK = """import sys, threading, time
+from harvest import children
+
+def stop_that_waits_on_a_thread_that_never_answers():
+    threading.Event().wait()
+
+def main():
+    try:  # the signal may come as soon as "working" is out
+        print("working", flush=True)
+        time.sleep(300)
+    except KeyboardInterrupt:
+        print("stopping", flush=True)
+        if sys.argv[1] == "hangs":
+            stop_that_waits_on_a_thread_that_never_answers()
+        time.sleep(0.2)
+        raise
+
+sys.exit(children.exit_code(main))
+"""
+
+
+def run_stopped(tmp_path, how: str, stop_s: float) -> tuple[subprocess.Popen, str, str, float]:
+    """The script above, sent SIGTERM once it works; its exit, output and seconds from SIGTERM to its end."""
+    script = tmp_path / "stuck.py"
+    script.write_text(STUCK)
+    proc = subprocess.Popen([sys.executable, str(script), how], cwd=ROOT, text=True, start_new_session=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT), "HARVEST_STOP_S": str(stop_s)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert proc.stdout.readline() == "working\n"
+        t0 = time.monotonic()
+        os.kill(proc.pid, signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+        return proc, out, err, time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def test_a_stop_that_hangs_ends_with_130_after_the_stop_time_and_says_where_it_hung(tmp_path):
+    proc, out, err, took = run_stopped(tmp_path, "hangs", 2)
+    assert proc.returncode == 130, out + err
+    assert "stopping" in out  # printed before the hang, kept
+    assert "harvest: still stopping 2 s after the interrupt; ending now" in err, err
+    assert "stop_that_waits_on_a_thread_that_never_answers" in err, err  # the stack that hung, named
+    assert 2 <= took < 20, took
+
+
+def test_a_stop_that_ends_in_time_is_not_cut_short_nor_said_to_hang(tmp_path):
+    proc, out, err, took = run_stopped(tmp_path, "ends", 5)
+    assert proc.returncode == 130 and "interrupted" in err, out + err
+    assert "still stopping" not in err and took < 5, (err, took)

@@ -100,14 +100,15 @@ def test_record_live_through_the_cli_then_sigterm_then_resume(demo_model, tmp_pa
         return sum(1 for p in originals.iterdir() if not p.name.startswith("."))
 
     proc = subprocess.Popen([*cmd[:4], str(long), *cmd[5:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=ROOT, start_new_session=True)
+                            text=True, cwd=ROOT, start_new_session=True,
+                            env={**os.environ, "HARVEST_STOP_S": "45"})  # a stop that hangs says where, in err
     try:
         deadline = time.monotonic() + 60
         while written() <= first and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
         assert proc.poll() is None, proc.communicate()
         os.kill(proc.pid, signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=60)  # its last commit's sync may wait on a busy disk
     finally:  # a recorder that did not end on SIGTERM fails the test, and is not left running
         stop_process_group(proc)
     assert proc.returncode == 130, out + err
@@ -188,7 +189,8 @@ def test_record_live_from_a_stream_that_ends_says_so_keeps_waiting_and_stops_on_
     proc = subprocess.Popen([sys.executable, "-m", "harvest.cli", "record", f"udp://127.0.0.1:{port}", "--live",
                              "--stall-warning", "2", "--model", str(demo_model), "--imgsz", "160", "--mission", "link",
                              "--workspace", str(ws), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=ROOT, start_new_session=True)
+                            text=True, cwd=ROOT, start_new_session=True,
+                            env={**os.environ, "HARVEST_STOP_S": "45"})  # a stop that hangs says where, in `lines`
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
     reader.start()
@@ -207,7 +209,7 @@ def test_record_live_from_a_stream_that_ends_says_so_keeps_waiting_and_stops_on_
         time.sleep(3)
         assert proc.poll() is None, lines  # still waiting for the link
         os.kill(proc.pid, signal.SIGTERM)
-        out, _ = proc.communicate(timeout=30)
+        out, _ = proc.communicate(timeout=60)  # its last commit's sync may wait on a busy disk
     finally:
         sender.kill()
         if proc.poll() is None:

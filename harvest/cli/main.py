@@ -6,6 +6,7 @@ Exit codes: 0 success; 1 an unexpected internal error; 2 bad usage or input that
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -259,6 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `harvest ... | head`: the reader left, which is not an error
         sys.stderr.close()
         return EXIT_OK
+    finally:  # what the command printed is out before the interpreter's own exit, whatever that meets
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
 
 
 if __name__ == "__main__":

@@ -143,7 +143,7 @@ def _ingest_mission(src: Path, target_root: Path, report: Reporter, progress) ->
             source_file = inside(src, rel)
             if source_file.is_file():
                 atomic_write_bytes(inside(target.root, rel), source_file.read_bytes(), fsync=False)
-    sync_all()
+    sync_all(target.root)
     with target.transaction() as tx:
         events = _events_to_copy(source_events, {f.frame_id for f, _ in good}, tx)
         if not tx.mission.get("model") and source.mission:

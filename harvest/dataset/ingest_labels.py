@@ -251,7 +251,7 @@ def ingest_labelled(folder, target_root, taxonomy, label_format, class_map, name
         positions = join_positions(track, frame_times, offset)  # TelemetryError: clocks do not overlap
         frames = [replace(f, position=p) if p else f for f, p in zip(frames, positions, strict=True)]
     summary.positioned = sum(1 for f in frames if f.position)
-    sync_all()
+    sync_all(target.root)
     by_frame: dict[str, list[Detection]] = {}
     for d in detections:
         by_frame.setdefault(d.frame_id, []).append(d)

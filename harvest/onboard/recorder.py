@@ -328,7 +328,7 @@ class Recorder:
         )
 
     def _commit(self, pending: _Pending) -> None:
-        sync_all()  # the images a batch names reach the disk before the log that names them
+        sync_all(self.store.root)  # the images a batch names reach the disk before the log that names them
         by_frame: dict[str, list[Detection]] = {}
         for det in pending.detections:
             by_frame.setdefault(det.frame_id, []).append(det)

@@ -27,7 +27,7 @@ from typing import Any
 
 from filelock import FileLock, Timeout
 
-from harvest.atomic import atomic_write_bytes, fsync_files
+from harvest.atomic import atomic_write_bytes, fsync_files, sync_all
 from harvest.store.files import LogFiles, collect, highest_commit, log_names, named_files, retire
 from harvest.store.log_file import StoreError, encode, file_stamp, read_log, write_log
 from harvest.store.schema import SCHEMA_VERSION, migrate, schema_version
@@ -204,7 +204,7 @@ class MissionStore:
         for name, parsed in pieces.items():
             atomic_write_bytes(self.root / name, encode(_payload(parsed)), fsync=False)
             self._files.put(name, parsed)
-        os.sync()  # every block on disk before the manifest that names them
+        sync_all(self.root)  # every block on disk before the manifest that names them
         keep = self.log_path.with_name(self.log_path.name + ".schema2")
         if not keep.exists():
             try:
