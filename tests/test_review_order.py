@@ -233,6 +233,27 @@ def test_the_corrections_tallied_as_the_trail_grows_are_the_whole_trail_s(store,
     assert seen[9] == {}
 
 
+def test_the_events_after_one_are_the_trail_behind_it_and_none_for_an_event_it_lacks(store, backend):
+    """events_after, which the tally reads: on both backends the trail's tail behind any of its events
+    (an undo's mark made as far as the undo is in that tail), [] after the newest, None for an id the
+    trail lacks (the tally then counts the whole trail again)."""
+    mission = backend(store)
+    fid = next(r["frame_id"] for r in mission.view().digest_rows() if r["open"])
+    box = boxes_of(mission, fid)[0]
+    review.apply(mission, review.relabel, box.det_id, (box.class_id + 1) % 4, TAX, user=LOCAL)
+    review.apply(mission, review.accept_frame, fid, user=LOCAL)
+    review.apply(mission, review.undo, user=LOCAL)
+    view = mission.view()
+    trail = view.events()
+    assert len(trail) == 3 and trail[1].get("undone_by") == trail[2]["event_id"]
+    for k, event in enumerate(trail):
+        tail = view.events_after(event["event_id"])
+        assert [e["event_id"] for e in tail] == [e["event_id"] for e in trail[k + 1:]]
+        assert all(e.get("undone_by") == trail[2]["event_id"] for e in tail if e["event_id"] == trail[1]["event_id"])
+    assert view.events_after(trail[-1]["event_id"]) == []
+    assert view.events_after("no-such-event") is None
+
+
 def test_a_refit_after_new_reviews_changes_the_order(store):
     rows = store.view().digest_rows()
     by_boxes = sorted(rows, key=lambda r: len(r["open"]))

@@ -114,12 +114,9 @@ class _Tally:
     def continued(self, view: MissionView) -> list[dict] | None:
         """The events of ``view`` after those read, or None when its trail does not continue the one read
         (an older state, a mission made again): then it is tallied from the start."""
-        if not self.read:
+        if not self.read or self.last is None:
             return None
-        more = view.events_from(self.read - 1)
-        if not more or more[0].get("event_id") != self.last:
-            return None
-        return more[1:]
+        return view.events_after(self.last)
 
     def add(self, events: list[dict]) -> None:
         for k, event in enumerate(events):
@@ -267,8 +264,14 @@ def fitted(views: Sequence[MissionView], *, refit: str = "wait", min_reviewed: i
 
 
 def _fit_in_background(key, roots, views, min_reviewed) -> None:
+    """A background fit: its rows made here, from this process's views and their memos; its trees grown
+    in a child at the lowest CPU priority (harvest.review.fit_worker), so that the pages this process
+    serves meanwhile are not kept waiting for a core or for the interpreter's lock."""
+    from harvest.review.fit_worker import fit_in_child
+
     try:
-        _remember(key, roots, _fit_for(views, min_reviewed))
+        x, y = training_rows(views)
+        _remember(key, roots, ((fit_in_child(x, y) if len(x) >= min_reviewed else None), len(x)))
     finally:
         with _LOCK:
             _RUNNING.discard(roots)

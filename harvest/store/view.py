@@ -221,18 +221,23 @@ class MissionView:
         return [dict(d) for d in table_docs(self._manifest.get("skipped", {}))]
 
     def events(self) -> list[dict]:
-        return self.events_from(0)
-
-    def events_from(self, start: int) -> list[dict]:
-        """``events()[start:]``: what a reader that has the first ``start`` lacks (harvest.review.order's
-        tally); each journal block is read once per view."""
-        out, at = [], 0
+        out: list[dict] = []
         for n in range(self._journal_count()):
-            docs = self._journal_block(n).docs()
-            if at + len(docs) > start:
-                out.extend(docs[max(0, start - at):])
-            at += len(docs)
+            out.extend(self._journal_block(n).docs())
         return out
+
+    def events_after(self, event_id: str) -> list[dict] | None:
+        """The events after the one with ``event_id``, or None when the trail holds none with it: what a
+        reader that has the trail up to that event lacks (harvest.review.order's tally). The journal's
+        blocks are walked from the newest, so a reader that is nearly up to date reads the last one."""
+        later: list[list[dict]] = []
+        for n in reversed(range(self._journal_count())):
+            docs = self._journal_block(n).docs()
+            for k in range(len(docs) - 1, -1, -1):
+                if docs[k].get("event_id") == event_id:
+                    return [*docs[k + 1:], *(d for block in reversed(later) for d in block)]
+            later.append(docs)
+        return None
 
     def events_newest_first(self) -> Iterator[dict]:
         """The audit trail backwards, reading journal blocks only as far as the caller goes."""

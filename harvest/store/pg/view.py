@@ -173,16 +173,24 @@ class PgMissionView:
         """The audit trail in the order the catalogue took it: every event it applied (or already held),
         with ``undone_by`` made from the undo events, as a folder's journal marks it. A folder's event that
         conflicted is no part of this state: :meth:`conflicts` has it."""
-        return self.events_from(0)
+        return _marked([r[0] for r in self._q("SELECT doc FROM harvest.events WHERE mission_id = %s AND state <> %s "
+                                              "ORDER BY seq", "conflict")])
 
-    def events_from(self, start: int) -> list[dict]:
-        """``events()[start:]``, read alone (the table is append-only, in ``seq`` order): what a reader that
-        has the first ``start`` already lacks, without the whole trail read again (harvest.review.order's
-        tally). ``undone_by`` is marked as far as the undo is among them; the reader sees the undo itself."""
-        docs = [r[0] for r in self._q("SELECT doc FROM harvest.events WHERE mission_id = %s AND state <> %s "
-                                      "ORDER BY seq OFFSET %s", "conflict", max(0, int(start)))]
-        undone = {d["undoes"]: d["event_id"] for d in docs if d.get("action") == "undo" and d.get("undoes")}
-        return [{**d, "undone_by": undone[d["event_id"]]} if d["event_id"] in undone else d for d in docs]
+    def events_after(self, event_id: str) -> list[dict] | None:
+        """The events after the one with ``event_id`` (in ``seq`` order, from the index: the table is
+        append-only), or None when the trail holds none with it: what a reader that has the trail up to it
+        lacks (harvest.review.order's tally). ``undone_by`` is marked as far as the undo is among them.
+
+        Why by the event and not by a count: ``OFFSET n`` walks the n rows it skips. With 8 reviewers'
+        2,600 events that took 0.2-0.33 s a refit in each of their processes, and the next queue entry's
+        p95 went from 45 ms to 150-350 ms for the rest of the run (bench/catalog.py at 100,000 frames)."""
+        rows = self._q("SELECT e.doc FROM (SELECT mission_id, seq FROM harvest.events WHERE mission_id = %s "
+                       "AND event_id = %s AND state <> %s) last LEFT JOIN harvest.events e ON e.mission_id = "
+                       "last.mission_id AND e.seq > last.seq AND e.state <> %s ORDER BY e.seq", event_id, "conflict",
+                       "conflict")
+        if not rows:
+            return None
+        return _marked([r[0] for r in rows if r[0] is not None])
 
     def events_newest_first(self) -> Iterator[dict]:
         """:meth:`events` from the newest, read ``EVENTS_PAGE`` at a time: undo and the stale check stop at
@@ -229,3 +237,9 @@ class PgMissionView:
         total["by_class"] = dict(sorted(by_class.items()))
         total["by_status"] = dict(sorted(by_status.items()))
         return total
+
+
+def _marked(docs: list[dict]) -> list[dict]:
+    """Events with ``undone_by`` made from the undo events among them."""
+    undone = {d["undoes"]: d["event_id"] for d in docs if d.get("action") == "undo" and d.get("undoes")}
+    return [{**d, "undone_by": undone[d["event_id"]]} if d["event_id"] in undone else d for d in docs]

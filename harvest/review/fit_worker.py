@@ -1,0 +1,150 @@
+"""The learned order's background fits, grown in a process of their own at the lowest CPU priority.
+
+Why a process: an app server refits its missions' order while it serves (harvest.review.order,
+``refit="background"``), and the trees of a fit are CPU work for seconds (1.4 s at 3,000 reviewed
+frames on these cores). In a thread they competed with the pages' own work, for the cores and for
+the interpreter's lock. 8 reviewer processes on 2 cores, each refitting, took the next queue entry's
+p95 from 40 ms to 150-350 ms for the rest of the run (bench/catalog.py, 100,000 frames). A thread of
+lower priority made it worse: it held the interpreter's lock while it waited for a core. A child at
+``nice 19`` takes only what the serving processes leave: when the machine is busy the order waits a
+little longer (a few reviews behind ranks the queue almost alike), and when it is idle it fits at once.
+
+The rows are made in the server (they come from its views and their memos); only the arrays go to
+the child, and the fitted model comes back (pickled between this process and its own child, nothing
+else reads the pipe). One child a server, started at the first background fit. It ends with its
+server: at the server's exit, when its pipe closes, or when it finds its parent gone. Where it
+cannot run (it died, it cannot start), the fit is made here, in the calling thread, as before.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import logging
+import os
+import pickle
+import struct
+import subprocess
+import sys
+import threading
+import time
+from typing import TYPE_CHECKING, BinaryIO
+
+if TYPE_CHECKING:
+    import numpy as np
+
+log = logging.getLogger(__name__)
+NICE = 19
+_LOCK = threading.Lock()  # one fit at a time through the child
+_child: subprocess.Popen | None = None
+_registered = False  # its stop at this process's exit
+_closing = False  # this process is exiting
+
+
+def fit_in_child(features: np.ndarray, corrections: np.ndarray):
+    """harvest.review.order.fit_order(features, corrections), grown in the low-priority child (its
+    ``token`` made here, so that memos keyed on it never meet a token of the child's). None only when
+    this process is ending: a fit then is wanted by nobody."""
+    from dataclasses import replace
+
+    from harvest.review.order import _TOKENS, fit_order
+
+    with _LOCK:
+        try:
+            child = _running()
+            _send(child.stdin, (features, corrections))
+            ok, value = _receive(child.stdout)
+        except (OSError, EOFError, ValueError, RuntimeError, pickle.UnpicklingError, struct.error) as exc:
+            if _closing:  # the pipes closed under it at the process's exit
+                return None
+            log.warning("the order's fit process is gone (%s); fitting here", exc)
+            _stop()
+            return fit_order(features, corrections)
+    if not ok:
+        raise value
+    return replace(value, token=next(_TOKENS))
+
+
+def _running() -> subprocess.Popen:
+    global _child, _registered
+    if _child is None or _child.poll() is not None:
+        if not _registered:  # RuntimeError at the interpreter's shutdown: no child is started then
+            atexit.register(_close)
+            _registered = True
+        # in this process's group, so that a stop of the group stops it too; it lowers its own priority
+        _child = subprocess.Popen([sys.executable, "-m", "harvest.review.fit_worker", str(os.getpid())],
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    return _child
+
+
+def _close() -> None:
+    """At this process's exit: the child ends with it."""
+    global _closing
+    _closing = True
+    _stop()
+
+
+def _stop() -> None:
+    """End the child (this process's exit, or a child found broken): its stdin closed, it returns."""
+    global _child
+    child, _child = _child, None
+    if child is None:
+        return
+    for pipe in (child.stdin, child.stdout):
+        with contextlib.suppress(OSError):
+            pipe.close()
+    try:
+        child.wait(timeout=2)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        child.wait()
+
+
+def _send(pipe: BinaryIO, value) -> None:
+    data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+    pipe.write(struct.pack("<Q", len(data)) + data)
+    pipe.flush()
+
+
+def _receive(pipe: BinaryIO):
+    head = pipe.read(8)
+    if len(head) < 8:
+        raise EOFError("the pipe closed")
+    (size,) = struct.unpack("<Q", head)
+    data = pipe.read(size)
+    if len(data) < size:
+        raise EOFError("the pipe closed mid-message")
+    return pickle.loads(data)
+
+
+def _watch_parent(parent: int) -> None:
+    """End this child when its parent is gone (a SIGKILL leaves no pipe to close in time)."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(0)
+
+
+def main(argv: list[str]) -> int:
+    """The child: fit what comes on stdin, answer on stdout, until stdin closes."""
+    import signal
+
+    os.nice(NICE)  # first: its imports too take only what the server leaves
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C at the server's terminal is the server's to handle
+    threading.Thread(target=_watch_parent, args=(int(argv[0]),), daemon=True).start()
+    from harvest.review.order import fit_order
+
+    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    while True:
+        try:
+            features, corrections = _receive(stdin)
+        except EOFError:
+            return 0
+        try:
+            answer = (True, fit_order(features, corrections))
+        except Exception as exc:  # a bug's own exception, raised again in the server
+            answer = (False, exc)
+        _send(stdout, answer)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
