@@ -18,7 +18,8 @@
   a team meets. The run without a pause is the stress: 8 processes that never wait, with the server, on
   the machine's cores.
 * **TinyDB beside it**: the same reviewers on a mission folder of ``--tinydb-frames`` frames (100,000),
-  in the same run.
+  in the same run, ``--tinydb-actions`` each (100): a folder serializes every commit and claim on one
+  file lock, so 8 x 500 there took over 20 minutes and some waiters gave up after a minute.
 * **Sync**: a mission folder of ``--sync-frames`` frames (10,000) synced twice with ``harvest sync``
   (bench/sync.py's mission and runs): the second sends nothing (the target: < 2 s).
 
@@ -309,6 +310,8 @@ def main(argv=None) -> int:
                     help="a second catalogue run, each reviewer pausing this long after each action (an operator's "
                          "pace; 0: none); the first run pauses never (the stress)")
     ap.add_argument("--tinydb-frames", type=int, default=100_000)
+    ap.add_argument("--tinydb-actions", type=int, default=100,
+                    help="actions of each reviewer on the folder (fewer: it serializes every one on a file lock)")
     ap.add_argument("--sync-frames", type=int, default=10_000)
     ap.add_argument("--parts", nargs="+", default=["postgresql", "tinydb", "sync"], choices=["postgresql", "tinydb", "sync"],
                     help="what to run (all, by default)")
@@ -342,7 +345,7 @@ def main(argv=None) -> int:
             if "tinydb" in args.parts:
                 tiny = tinydb_workspace(work, seed, args.tinydb_frames)
                 results["tinydb"] = {"frames": args.tinydb_frames,
-                                     **run_reviewers(str(tiny), REVIEW_MISSION, args.reviewers, args.actions)}
+                                     **run_reviewers(str(tiny), REVIEW_MISSION, args.reviewers, args.tinydb_actions)}
                 print(f"tinydb: {json.dumps(results['tinydb'])}", flush=True)
             if "sync" in args.parts:
                 results["sync"] = sync_twice(work, server.database("sync"), args.sync_frames)
@@ -380,7 +383,8 @@ def table(r: dict) -> str:
                   f"{paced['next_queue_entry']['p50_ms']} / {paced['next_queue_entry']['p95_ms']}", "", "p95 < 100"),
                  ("at that pace: committed / events, frames accepted by two",
                   f"{paced['committed']:,} / {paced['events']:,}, {paced['frames_accepted_by_two']}", "", "equal, 0")]
-    lines = [f"| {pg['reviewers']} reviewers × {pg['actions_each']} actions | PostgreSQL | TinyDB | target |",
+    lines = [f"| {pg['reviewers']} reviewers | PostgreSQL, {pg['actions_each']} actions each | TinyDB, "
+             f"{tiny['actions_each']} actions each | target |",
              "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
     return "\n".join(lines)

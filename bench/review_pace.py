@@ -18,7 +18,9 @@ answered; a page without the mark paints only what is committed, so there both a
 * **first frame**: a new page until its frame is painted (from the navigation's start; committed:
   until the whole picture replaced the small first one), on the running server (warm) and on a
   ``harvest app`` started afresh for each page (``first_frame_fresh``: the server's first page, in a
-  browser context of its own, its HTTP cache empty: a new user on a server just started).
+  browser context of its own, its HTTP cache empty: a new user on a server just started); with
+  ``--first-only`` also ``first_frame_restarted``: a server started afresh for each page on the port the
+  browser visited before, its HTTP cache kept (an operator's browser on a server restarted since).
 
 ``--first-only``: the first frame alone, both servers running and their opens taken in turn (one
 page of each, then again; the fresh starts too), so that a slower minute of a shared machine weighs on
@@ -201,8 +203,8 @@ def build(root: Path, n: int) -> list[str]:
     return real_ids
 
 
-def start(cmd: list[str], cwd: Path) -> tuple[subprocess.Popen, str]:
-    port = free_port()
+def start(cmd: list[str], cwd: Path, port: int | None = None) -> tuple[subprocess.Popen, str]:
+    port = port or free_port()
     env = {**os.environ, "PYTHONPATH": str(cwd)}
     proc = subprocess.Popen([*cmd, "--port" if "harvest.cli" in cmd else "--server.port", str(port)], cwd=cwd, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -373,8 +375,37 @@ def first_frames_side_by_side(browser, servers: dict[str, tuple[Path, Path]], op
             t1, t2 = fresh_open(browser, tree, ws)
             got[name]["first_frame_fresh"][0].append(t1)
             got[name]["first_frame_fresh"][1].append(t2)
+    for name, times in restarted_side_by_side(browser, servers, fresh).items():
+        got[name]["first_frame_restarted"] = times
     return {name: {how: {key: stats(v[k]) for key, v in runs.items()} for k, how in enumerate(("painted", "committed"))}
             for name, runs in got.items()}
+
+
+def restarted_side_by_side(browser, servers: dict[str, tuple[Path, Path]], opens: int) -> dict:
+    """The first frame on a ``harvest app`` started afresh for each page, on the port the browser has
+    visited before, its HTTP cache kept (Streamlit's scripts in it): an operator's browser on the server
+    restarted since their last visit. A first visit to each fills the cache; ``opens`` are timed, the
+    servers in turn. (name -> (painted, committed) seconds)."""
+    ports = {name: free_port() for name in servers}
+    contexts = {name: browser.new_context(viewport={"width": 1500, "height": 1000}) for name in servers}
+    got = {name: ([], []) for name in servers}
+    try:
+        for k in range(opens + 1):
+            for name, (tree, ws) in servers.items():
+                proc, url = start([sys.executable, "-m", "harvest.cli", "app", "--workspace", str(ws)], tree,
+                                  ports[name])
+                try:
+                    page, (t1, t2), _ = new_page(contexts[name], url, "/review?mission=pace")
+                    page.close()
+                finally:
+                    stop_group(proc, 10)
+                if k:
+                    got[name][0].append(t1)
+                    got[name][1].append(t2)
+    finally:
+        for context in contexts.values():
+            context.close()
+    return got
 
 
 def floor_run(browser, tmp: Path, clicks: int, opens: int) -> dict:
@@ -503,7 +534,9 @@ def table(results: dict) -> str:
                               ("undo_track", "undo the track's relabel", "-"),
                               ("first_frame", "first frame, warm server (committed: the whole picture)", "< 1,500"),
                               ("first_frame_fresh", "first frame, server just started, empty browser cache",
-                               "< 1,500")):
+                               "< 1,500"),
+                              ("first_frame_restarted", "first frame, server just started, the browser's cache from "
+                               "an earlier visit", "< 1,500")):
         b, a = results["before"], results["after"]
         if key not in a["painted"]:
             continue
