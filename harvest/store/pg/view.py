@@ -181,9 +181,10 @@ class PgMissionView:
         append-only), or None when the trail holds none with it: what a reader that has the trail up to it
         lacks (harvest.review.order's tally). ``undone_by`` is marked as far as the undo is among them.
 
-        Why by the event and not by a count: ``OFFSET n`` walks the n rows it skips. With 8 reviewers'
-        2,600 events that took 0.2-0.33 s a refit in each of their processes, and the next queue entry's
-        p95 went from 45 ms to 150-350 ms for the rest of the run (bench/catalog.py at 100,000 frames)."""
+        Why by the event and not by a count: ``OFFSET n`` walks the n rows it skips. At 8 reviewers'
+        2,600 events that took 0.2-0.33 s a refit in each of their processes (the server's log of slow
+        statements, bench/catalog.py at 100,000 frames): a part of what their refits cost the team's
+        pages (harvest.review.fit_worker has the rest)."""
         rows = self._q("SELECT e.doc FROM (SELECT mission_id, seq FROM harvest.events WHERE mission_id = %s "
                        "AND event_id = %s AND state <> %s) last LEFT JOIN harvest.events e ON e.mission_id = "
                        "last.mission_id AND e.seq > last.seq AND e.state <> %s ORDER BY e.seq", event_id, "conflict",
