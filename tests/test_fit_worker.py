@@ -1,6 +1,6 @@
-"""The learned order's background fit grown in a child at the lowest priority (harvest.review.fit_worker):
-the same model as a fit here, a child that ends with its parent (an exit, a SIGKILL), and a child gone
-meanwhile answered by a fit here."""
+"""The learned order's background fit grown in a child at the lowest priority (harvest.review.order's
+fit_order_in_child through harvest.review.fit_worker): the same model as a fit here, a child that ends with
+its parent (an exit, a SIGKILL), and a child gone meanwhile answered by a fit here."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from harvest.review import fit_worker
-from harvest.review.order import ACTIONS, FEATURES, fit_order
+from harvest.review.order import ACTIONS, FEATURES, fit_order, fit_order_in_child
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -37,7 +37,7 @@ def alive(pid: int) -> bool:
 
 def test_the_child_grows_the_model_a_fit_here_grows_at_the_lowest_priority():
     x, y = rows()
-    there = fit_worker.fit_in_child(x, y)
+    there = fit_order_in_child(x, y)
     child = fit_worker._child
     assert child is not None and child.poll() is None
     assert os.getpriority(os.PRIO_PROCESS, child.pid) == fit_worker.NICE
@@ -49,23 +49,23 @@ def test_the_child_grows_the_model_a_fit_here_grows_at_the_lowest_priority():
 
 def test_a_child_gone_meanwhile_is_answered_by_a_fit_here_and_the_next_fit_starts_another():
     x, y = rows()
-    fit_worker.fit_in_child(x, y)
+    fit_order_in_child(x, y)
     first = fit_worker._child
     first.kill()
     first.wait()
-    model = fit_worker.fit_in_child(x, y)  # the fit here
+    model = fit_order_in_child(x, y)  # the fit here
     assert np.allclose(model.predict(x[:5]), fit_order(x, y).predict(x[:5]))
-    fit_worker.fit_in_child(x, y)
+    fit_order_in_child(x, y)
     assert fit_worker._child is not None and fit_worker._child.pid != first.pid and fit_worker._child.poll() is None
 
 
 PARENT = """import sys, time
 import numpy as np
 from harvest.review import fit_worker
-from harvest.review.order import ACTIONS, FEATURES
+from harvest.review.order import ACTIONS, FEATURES, fit_order_in_child
 rng = np.random.default_rng(0)
 x = rng.normal(size=(100, len(FEATURES)))
-fit_worker.fit_in_child(x, rng.poisson(1.0, size=(100, len(ACTIONS))).astype(float))
+fit_order_in_child(x, rng.poisson(1.0, size=(100, len(ACTIONS))).astype(float))
 print(fit_worker._child.pid, flush=True)
 if sys.argv[1] == "waits":
     time.sleep(300)

@@ -1,4 +1,5 @@
-"""The learned order's background fits, grown in a process of their own at the lowest CPU priority.
+"""Work done aside, in a process of its own at the lowest CPU priority: the learned order's background
+fits (harvest.review.order.fit_order_in_child).
 
 Why a process: an app server refits its missions' order while it serves (harvest.review.order,
 ``refit="background"``), and the trees of a fit are CPU work for seconds (1.4 s at 3,000 reviewed
@@ -11,16 +12,15 @@ little longer (a few reviews behind ranks the queue almost alike), and when it i
 
 The rows are made in the server (they come from its views and their memos); only the arrays go to
 the child, and the fitted model comes back (pickled between this process and its own child, nothing
-else reads the pipe). One child a server, started at the first background fit. It ends with its
-server: at the server's exit, when its pipe closes, or when it finds its parent gone. Where it
-cannot run (it died, it cannot start), the fit is made here, in the calling thread, as before.
+else reads the pipe). One child a server, started at the first call. It ends with its server: at the
+server's exit, when its pipe closes, or when it finds its parent gone. Where it cannot answer (it died,
+it cannot start), :func:`call` says so (ChildGone) and the caller does the work itself.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
-import logging
 import os
 import pickle
 import struct
@@ -28,41 +28,40 @@ import subprocess
 import sys
 import threading
 import time
-from typing import TYPE_CHECKING, BinaryIO
+from typing import BinaryIO
 
-if TYPE_CHECKING:
-    import numpy as np
-
-log = logging.getLogger(__name__)
 NICE = 19
-_LOCK = threading.Lock()  # one fit at a time through the child
+_LOCK = threading.Lock()  # one call at a time through the child
 _child: subprocess.Popen | None = None
 _registered = False  # its stop at this process's exit
 _closing = False  # this process is exiting
 
 
-def fit_in_child(features: np.ndarray, corrections: np.ndarray):
-    """harvest.review.order.fit_order(features, corrections), grown in the low-priority child (its
-    ``token`` made here, so that memos keyed on it never meet a token of the child's). None only when
-    this process is ending: a fit then is wanted by nobody."""
-    from dataclasses import replace
+class ChildGone(Exception):
+    """The child cannot answer: it died, it cannot start, or this process is exiting (``closing``)."""
 
-    from harvest.review.order import _TOKENS, fit_order
+    def __init__(self, why: str, closing: bool = False):
+        super().__init__(why)
+        self.closing = closing
 
+
+def call(module: str, function: str, *args):
+    """``module.function(*args)`` in the low-priority child, its answer returned (its exception raised
+    here). ChildGone when the child cannot answer; the caller then does the work itself. A function named
+    by its module, so that this module serves any caller and imports none of them."""
     with _LOCK:
         try:
             child = _running()
-            _send(child.stdin, (features, corrections))
+            _send(child.stdin, (module, function, args))
             ok, value = _receive(child.stdout)
         except (OSError, EOFError, ValueError, RuntimeError, pickle.UnpicklingError, struct.error) as exc:
             if _closing:  # the pipes closed under it at the process's exit
-                return None
-            log.warning("the order's fit process is gone (%s); fitting here", exc)
+                raise ChildGone("this process is exiting", closing=True) from None
             _stop()
-            return fit_order(features, corrections)
+            raise ChildGone(f"the low-priority child is gone ({exc})") from None
     if not ok:
         raise value
-    return replace(value, token=next(_TOKENS))
+    return value
 
 
 def _running() -> subprocess.Popen:
@@ -125,22 +124,21 @@ def _watch_parent(parent: int) -> None:
 
 
 def main(argv: list[str]) -> int:
-    """The child: fit what comes on stdin, answer on stdout, until stdin closes."""
+    """The child: run what comes on stdin, answer on stdout, until stdin closes."""
+    import importlib
     import signal
 
     os.nice(NICE)  # first: its imports too take only what the server leaves
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C at the server's terminal is the server's to handle
     threading.Thread(target=_watch_parent, args=(int(argv[0]),), daemon=True).start()
-    from harvest.review.order import fit_order
-
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     while True:
         try:
-            features, corrections = _receive(stdin)
+            module, function, args = _receive(stdin)
         except EOFError:
             return 0
         try:
-            answer = (True, fit_order(features, corrections))
+            answer = (True, getattr(importlib.import_module(module), function)(*args))
         except Exception as exc:  # a bug's own exception, raised again in the server
             answer = (False, exc)
         _send(stdout, answer)

@@ -27,11 +27,12 @@ the last fit while a newer one is made in a thread, so the page never waits for 
 from __future__ import annotations
 
 import itertools
+import logging
 import threading
 import time
 from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -39,6 +40,7 @@ from harvest.store import MissionView
 from harvest.store.features import FEATURES
 from harvest.types import FrameStatus
 
+log = logging.getLogger(__name__)
 ACTIONS = ("relabel", "move", "delete", "add")
 """The corrections counted and predicted (accepting a frame is not one)."""
 MIN_REVIEWED = 20
@@ -267,14 +269,30 @@ def _fit_in_background(key, roots, views, min_reviewed) -> None:
     """A background fit: its rows made here, from this process's views and their memos; its trees grown
     in a child at the lowest CPU priority (harvest.review.fit_worker), so that the pages this process
     serves meanwhile are not kept waiting for a core or for the interpreter's lock."""
-    from harvest.review.fit_worker import fit_in_child
-
     try:
         x, y = training_rows(views)
-        _remember(key, roots, ((fit_in_child(x, y) if len(x) >= min_reviewed else None), len(x)))
+        model = fit_order_in_child(x, y) if len(x) >= min_reviewed else None
+        if model is not False:  # False: this process is exiting, and nobody wants the fit
+            _remember(key, roots, (model, len(x)))
     finally:
         with _LOCK:
             _RUNNING.discard(roots)
+
+
+def fit_order_in_child(features: np.ndarray, corrections: np.ndarray) -> OrderModel | bool:
+    """:func:`fit_order`, its trees grown in harvest.review.fit_worker's child at the lowest CPU priority,
+    with a token of this process (memos never meet one of the child's); where that child cannot answer,
+    grown here. False only when this process is exiting."""
+    from harvest.review import fit_worker
+
+    try:
+        model = fit_worker.call("harvest.review.order", "fit_order", features, corrections)
+    except fit_worker.ChildGone as gone:
+        if gone.closing:
+            return False
+        log.warning("%s; the order is fitted here", gone)
+        return fit_order(features, corrections)
+    return replace(model, token=next(_TOKENS))
 
 
 def _remember(key, roots, found: tuple[OrderModel | None, int]) -> None:
@@ -286,4 +304,4 @@ def _remember(key, roots, found: tuple[OrderModel | None, int]) -> None:
 
 
 __all__ = ["ACTIONS", "MIN_REVIEWED", "NEIGHBOUR_WEIGHT", "OrderModel", "corrections_in", "count_corrections",
-           "fit_order", "fitted", "training_rows"]
+           "fit_order", "fit_order_in_child", "fitted", "training_rows"]
