@@ -95,14 +95,13 @@ def fsync_files(paths) -> None:
         _fsync_dir(folder)
 
 
-def sync_all(folder: str | Path | None = None) -> None:
+def sync_all(folder: str | Path) -> None:
     """Flush every file written to ``folder``'s file system to disk: one call instead of one fsync per
     image. On Linux that is ``syncfs``, so the cost is this file system's own writes, not every disk's:
     ``os.sync`` waited, too, for whatever a training run or a database beside the recorder had just
-    written elsewhere, and a stopped recording's last commit with it. Elsewhere (or without a folder)
-    it is ``os.sync``."""
+    written elsewhere, and a stopped recording's last commit with it. Elsewhere it is ``os.sync``."""
     syncfs = _syncfs()
-    if folder is None or syncfs is None:
+    if syncfs is None:
         os.sync()
         return
     fd = os.open(folder, os.O_RDONLY)
@@ -119,7 +118,7 @@ def _syncfs():
     if not sys.platform.startswith("linux"):
         return None
     try:
-        return ctypes.CDLL(None, use_errno=True).syncfs
+        return ctypes.CDLL(None).syncfs
     except (OSError, AttributeError):
         return None
 

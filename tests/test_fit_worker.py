@@ -37,6 +37,7 @@ def alive(pid: int) -> bool:
 
 def test_the_child_grows_the_model_a_fit_here_grows_at_the_lowest_priority():
     x, y = rows()
+    before = fit_order(x, y)  # a token of this process's: the child's own count would start again at 1
     there = fit_order_in_child(x, y)
     child = fit_worker._child
     assert child is not None and child.poll() is None
@@ -44,7 +45,7 @@ def test_the_child_grows_the_model_a_fit_here_grows_at_the_lowest_priority():
     here = fit_order(x, y)
     probe = rows(50, seed=1)[0]
     assert np.allclose(there.predict(probe), here.predict(probe))
-    assert there.token != here.token and there.reviewed == here.reviewed == len(x)
+    assert before.token < there.token < here.token and there.reviewed == here.reviewed == len(x)
 
 
 def test_a_child_gone_meanwhile_is_answered_by_a_fit_here_and_the_next_fit_starts_another():

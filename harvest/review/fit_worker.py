@@ -11,8 +11,8 @@ lower priority made it worse: it held the interpreter's lock while it waited for
 little longer (a few reviews behind ranks the queue almost alike), and when it is idle it fits at once.
 
 The rows are made in the server (they come from its views and their memos); only the arrays go to
-the child, and the fitted model comes back (pickled between this process and its own child, nothing
-else reads the pipe). One child a server, started at the first call. It ends with its server: at the
+the child, and the fitted model comes back (pickled by multiprocessing's Connection between this process
+and its own child; nothing else reads those pipes). One child a server, started at the first call. It ends with its server: at the
 server's exit, when its pipe closes, or when it finds its parent gone. Where it cannot answer (it died,
 it cannot start), :func:`call` says so (ChildGone) and the caller does the work itself.
 """
@@ -20,19 +20,18 @@ it cannot start), :func:`call` says so (ChildGone) and the caller does the work 
 from __future__ import annotations
 
 import atexit
-import contextlib
 import os
 import pickle
-import struct
 import subprocess
 import sys
 import threading
 import time
-from typing import BinaryIO
+from multiprocessing.connection import Connection
 
 NICE = 19
 _LOCK = threading.Lock()  # one call at a time through the child
 _child: subprocess.Popen | None = None
+_pipes: tuple[Connection, ...] = ()  # to the child, from it (multiprocessing's framing of pickles)
 _registered = False  # its stop at this process's exit
 _closing = False  # this process is exiting
 
@@ -51,10 +50,12 @@ def call(module: str, function: str, *args):
     by its module, so that this module serves any caller and imports none of them."""
     with _LOCK:
         try:
-            child = _running()
-            _send(child.stdin, (module, function, args))
-            ok, value = _receive(child.stdout)
-        except (OSError, EOFError, ValueError, RuntimeError, pickle.UnpicklingError, struct.error) as exc:
+            if _closing:  # no child is started after this process's exit began
+                raise EOFError("exiting")
+            to_child, from_child = _running()
+            to_child.send((module, function, args))
+            ok, value = from_child.recv()
+        except (OSError, EOFError, ValueError, RuntimeError, pickle.UnpicklingError) as exc:
             if _closing:  # the pipes closed under it at the process's exit
                 raise ChildGone("this process is exiting", closing=True) from None
             _stop()
@@ -64,16 +65,28 @@ def call(module: str, function: str, *args):
     return value
 
 
-def _running() -> subprocess.Popen:
-    global _child, _registered
+def _running() -> tuple[Connection, Connection]:
+    """The child's two ends (to it, from it), the child started if it is not running."""
+    global _child, _pipes, _registered
     if _child is None or _child.poll() is not None:
+        _stop()
         if not _registered:  # RuntimeError at the interpreter's shutdown: no child is started then
             atexit.register(_close)
             _registered = True
-        # in this process's group, so that a stop of the group stops it too; it lowers its own priority
-        _child = subprocess.Popen([sys.executable, "-m", "harvest.review.fit_worker", str(os.getpid())],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-    return _child
+        its_stdin, to_child = os.pipe()
+        from_child, its_stdout = os.pipe()
+        try:  # in this process's group, so that a stop of the group stops it too; it lowers its own priority
+            _child = subprocess.Popen([sys.executable, "-m", "harvest.review.fit_worker", str(os.getpid())],
+                                      stdin=its_stdin, stdout=its_stdout)
+        except OSError:
+            os.close(to_child)
+            os.close(from_child)
+            raise
+        finally:
+            os.close(its_stdin)
+            os.close(its_stdout)
+        _pipes = (Connection(to_child, readable=False), Connection(from_child, writable=False))
+    return _pipes
 
 
 def _close() -> None:
@@ -85,35 +98,17 @@ def _close() -> None:
 
 def _stop() -> None:
     """End the child (this process's exit, or a child found broken): its stdin closed, it returns."""
-    global _child
-    child, _child = _child, None
+    global _child, _pipes
+    child, pipes, _child, _pipes = _child, _pipes, None, ()
+    for end in pipes:
+        end.close()
     if child is None:
         return
-    for pipe in (child.stdin, child.stdout):
-        with contextlib.suppress(OSError):
-            pipe.close()
     try:
         child.wait(timeout=2)
     except subprocess.TimeoutExpired:
         child.kill()
         child.wait()
-
-
-def _send(pipe: BinaryIO, value) -> None:
-    data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
-    pipe.write(struct.pack("<Q", len(data)) + data)
-    pipe.flush()
-
-
-def _receive(pipe: BinaryIO):
-    head = pipe.read(8)
-    if len(head) < 8:
-        raise EOFError("the pipe closed")
-    (size,) = struct.unpack("<Q", head)
-    data = pipe.read(size)
-    if len(data) < size:
-        raise EOFError("the pipe closed mid-message")
-    return pickle.loads(data)
 
 
 def _watch_parent(parent: int) -> None:
@@ -131,17 +126,19 @@ def main(argv: list[str]) -> int:
     os.nice(NICE)  # first: its imports too take only what the server leaves
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C at the server's terminal is the server's to handle
     threading.Thread(target=_watch_parent, args=(int(argv[0]),), daemon=True).start()
-    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    from_parent = Connection(os.dup(0), writable=False)
+    to_parent = Connection(os.dup(1), readable=False)
+    os.dup2(2, 1)  # whatever the work prints goes to stderr, never into the answers
     while True:
         try:
-            module, function, args = _receive(stdin)
+            module, function, args = from_parent.recv()
         except EOFError:
             return 0
         try:
             answer = (True, getattr(importlib.import_module(module), function)(*args))
         except Exception as exc:  # a bug's own exception, raised again in the server
             answer = (False, exc)
-        _send(stdout, answer)
+        to_parent.send(answer)
 
 
 if __name__ == "__main__":

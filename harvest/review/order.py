@@ -116,7 +116,7 @@ class _Tally:
     def continued(self, view: MissionView) -> list[dict] | None:
         """The events of ``view`` after those read, or None when its trail does not continue the one read
         (an older state, a mission made again): then it is tallied from the start."""
-        if not self.read or self.last is None:
+        if self.last is None:  # nothing read yet, or an event without an id last
             return None
         return view.events_after(self.last)
 

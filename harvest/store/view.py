@@ -221,10 +221,7 @@ class MissionView:
         return [dict(d) for d in table_docs(self._manifest.get("skipped", {}))]
 
     def events(self) -> list[dict]:
-        out: list[dict] = []
-        for n in range(self._journal_count()):
-            out.extend(self._journal_block(n).docs())
-        return out
+        return [e for n in range(self._journal_count()) for e in self._journal_block(n).docs()]
 
     def events_after(self, event_id: str) -> list[dict] | None:
         """The events after the one with ``event_id``, or None when the trail holds none with it: what a
